@@ -1,0 +1,227 @@
+"""Control-allocation problem, result and metrics (thesis chapter 1.3, 2 and (6.1)-(6.3)).
+
+The allocation task: given the input matrix B (k x m, rank k < m), actuator bounds
+``umin <= u <= umax`` (the box Omega (1.31)) and a demanded virtual control v (k), find u with
+B u = v, or the best compromise when v lies outside the attainable moment set (AMS) Phi (1.34).
+
+QCAT conventions (wls_alloc): the weighted least-squares problem (6.1) is
+
+    min_u ||Wu (u - up)||^2 + gamma ||Wv (B u - v)||^2   s.t.  umin <= u <= umax
+
+with ``gamma`` on the virtual-control term, default ``gamma = 1e6`` (QCAT's default), ``Wu = Wv =
+I`` and ``up = 0`` when not given.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from workbench.errors import BoundsError, DimensionError, NonFiniteError, NotConvexError
+from workbench.qp import QP, Status
+
+__all__ = [
+    "AllocationProblem",
+    "AllocationResult",
+    "allocation_error",
+    "relative_error",
+    "saturation_flags",
+    "DEFAULT_GAMMA",
+]
+
+#: QCAT's default weight of the virtual-control error in (6.1).
+DEFAULT_GAMMA = 1e6
+
+
+def _vector(name: str, value, size: int) -> np.ndarray:
+    arr = np.asarray(value, dtype=float)
+    if arr.ndim == 0:
+        arr = np.full(size, float(arr))
+    if arr.shape != (size,):
+        raise DimensionError(f"{name}: expected shape ({size},), got {arr.shape}")
+    if not np.isfinite(arr).all():
+        raise NonFiniteError(f"{name}: expected finite entries, found NaN or inf")
+    return arr
+
+
+def _weight(name: str, value, size: int) -> np.ndarray:
+    if value is None:
+        return np.eye(size)
+    W = np.asarray(value, dtype=float)
+    if W.ndim == 1:
+        W = np.diag(W)
+    if W.shape != (size, size):
+        raise DimensionError(f"{name}: expected shape ({size}, {size}) (or a diagonal of length {size}), got {W.shape}")
+    if not np.isfinite(W).all():
+        raise NonFiniteError(f"{name}: expected finite entries, found NaN or inf")
+    if np.linalg.matrix_rank(W) < size:
+        raise NotConvexError(f"{name}: expected a full-rank weighting matrix")
+    return W
+
+
+@dataclass(eq=False)
+class AllocationProblem:
+    """One allocation problem (6.1): B (k x m), box [umin, umax], weights and preferred u.
+
+    Parameters
+    ----------
+    B : (k, m) input (control effectiveness) matrix, k <= m.
+    umin, umax : (m,) actuator bounds (scalars broadcast), umin <= umax.
+    Wu : (m, m) full-rank actuator weighting (or its diagonal); W = Wu' Wu in (6.2a). Default I.
+    Wv : (k, k) full-rank virtual-control weighting (or its diagonal). Default I.
+    up : (m,) preferred actuator position. Default 0.
+    gamma : weight of the virtual-control error in (6.1a). Default 1e6 (QCAT).
+
+    Cheap checks run always; the rank of B is not checked here (methods that need full rank check
+    it and name themselves in the error).
+    """
+
+    B: np.ndarray
+    umin: np.ndarray
+    umax: np.ndarray
+    Wu: np.ndarray | None = None
+    Wv: np.ndarray | None = None
+    up: np.ndarray | None = None
+    gamma: float | None = None
+    W: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        B = np.asarray(self.B, dtype=float)
+        if B.ndim == 1:
+            B = B.reshape(1, -1)
+        if B.ndim != 2:
+            raise DimensionError(f"B: expected a (k, m) matrix, got shape {B.shape}")
+        if not np.isfinite(B).all():
+            raise NonFiniteError("B: expected finite entries, found NaN or inf")
+        k, m = B.shape
+        if k > m:
+            raise DimensionError(f"B: expected k <= m (an over-actuated system), got k = {k} > m = {m}")
+        self.B = B
+        self.umin = _vector("umin", self.umin, m)
+        self.umax = _vector("umax", self.umax, m)
+        bad = self.umin > self.umax
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise BoundsError(f"umin, umax: expected umin <= umax, but umin[{i}] = {self.umin[i]} "
+                              f"> umax[{i}] = {self.umax[i]}")
+        self.Wu = _weight("Wu", self.Wu, m)
+        self.Wv = _weight("Wv", self.Wv, k)
+        self.up = np.zeros(m) if self.up is None else _vector("up", self.up, m)
+        self.gamma = DEFAULT_GAMMA if self.gamma is None else float(self.gamma)
+        if not (np.isfinite(self.gamma) and self.gamma > 0):
+            raise ValueError(f"gamma: expected a finite positive number, got {self.gamma}")
+        self.W = self.Wu.T @ self.Wu
+
+    @property
+    def k(self) -> int:
+        return self.B.shape[0]
+
+    @property
+    def m(self) -> int:
+        return self.B.shape[1]
+
+    def check_v(self, v) -> np.ndarray:
+        """v as a float vector of length k, or a clear error."""
+        return _vector("v", v, self.k)
+
+    def with_data(self, B=None, umin=None, umax=None) -> AllocationProblem:
+        """The same weights with a new B and/or bounds (for allocators whose plant changes)."""
+        return AllocationProblem(self.B if B is None else B, self.umin if umin is None else umin,
+                                 self.umax if umax is None else umax, self.Wu, self.Wv, self.up, self.gamma)
+
+    def to_qp(self, v, form: str = "wls") -> QP:
+        """The QP of (6.1) (``form="wls"``) or of (6.2) (``form="equality"``).
+
+        With the objective 1/2 x'Hx + g'x:
+        (6.1): H = 2 (W + gamma B'Wv'Wv B), g = -2 (W up + gamma B'Wv'Wv v), box bounds;
+        (6.2): H = 2 W, g = -2 W up (= c_u), A_eq = B, b_eq = v, box bounds.
+        The constant terms are dropped, so objectives differ from (6.1a) by a constant.
+        """
+        v = self.check_v(v)
+        if form == "wls":
+            BtV = self.B.T @ (self.Wv.T @ self.Wv)
+            H = 2.0 * (self.W + self.gamma * BtV @ self.B)
+            g = -2.0 * (self.W @ self.up + self.gamma * BtV @ v)
+            return QP(0.5 * (H + H.T), g, lb=self.umin, ub=self.umax, check_convexity=False)
+        if form == "equality":
+            return QP(2.0 * self.W, -2.0 * self.W @ self.up, A_eq=self.B, b_eq=v, lb=self.umin, ub=self.umax,
+                      check_convexity=False)
+        raise ValueError(f"form: expected 'wls' (6.1) or 'equality' (6.2), got {form!r}")
+
+    def cost(self, u) -> float:
+        """f_u(u) of (6.2a) without the constant: u'Wu - 2 up'W u."""
+        u = np.asarray(u, dtype=float)
+        return float(u @ self.W @ u - 2.0 * self.up @ self.W @ u)
+
+    def virtual_error(self, u, v) -> float:
+        """d(u, v) = ||Wv (B u - v)||^2, (6.3)."""
+        r = self.Wv @ (self.B @ np.asarray(u, dtype=float) - np.asarray(v, dtype=float))
+        return float(r @ r)
+
+    def box_violation(self, u) -> float:
+        """Largest violation of umin <= u <= umax (0 inside the box)."""
+        u = np.asarray(u, dtype=float)
+        return float(max(0.0, (self.umin - u).max(), (u - self.umax).max()))
+
+    def clip(self, u) -> np.ndarray:
+        return np.clip(u, self.umin, self.umax)
+
+
+def saturation_flags(u, umin, umax, tol: float = 1e-9) -> np.ndarray:
+    """Per actuator: -1 at the lower bound, +1 at the upper bound, 0 inside."""
+    u = np.asarray(u, dtype=float)
+    scale = tol * np.maximum(1.0, np.maximum(np.abs(umin), np.abs(umax)))
+    return np.where(u >= umax - scale, 1, 0) + np.where(u <= umin + scale, -1, 0)
+
+
+def allocation_error(B, u, v) -> float:
+    """||v - B u||_2."""
+    return float(np.linalg.norm(np.asarray(v, dtype=float) - np.asarray(B) @ np.asarray(u, dtype=float)))
+
+
+def relative_error(B, u, v) -> float:
+    """||v - B u|| / ||v|| (0 when v = 0 and B u = 0)."""
+    nv = float(np.linalg.norm(v))
+    err = allocation_error(B, u, v)
+    return err / nv if nv > 0 else err
+
+
+@dataclass
+class AllocationResult:
+    """Outcome of one allocation.
+
+    Attributes
+    ----------
+    u : (m,) actuator command, always inside [umin, umax].
+    status : Status ("solved", "infeasible" when v was unattainable and a compromise is returned,
+        "max_iter", "numerical_error").
+    iterations : method's own iteration count (0 for closed forms).
+    solve_time : seconds (perf_counter around the method's numerical work).
+    achieved : B u.   unallocated : v - B u.   saturation : -1/0/+1 per actuator.
+    method : name.    info : method-specific extras.
+    """
+
+    u: np.ndarray
+    status: Status
+    iterations: int
+    solve_time: float
+    achieved: np.ndarray
+    unallocated: np.ndarray
+    saturation: np.ndarray
+    method: str = ""
+    info: dict = field(default_factory=dict)
+
+    @classmethod
+    def build(cls, prob: AllocationProblem, v, u, *, method: str, status=Status.SOLVED, iterations: int = 0,
+              solve_time: float = 0.0, info: dict | None = None, B=None) -> AllocationResult:
+        """Assemble a result; ``B`` overrides ``prob.B`` for the achieved moment (e.g. a true plant)."""
+        u = np.asarray(u, dtype=float)
+        achieved = (prob.B if B is None else B) @ u
+        return cls(u=u, status=Status(status), iterations=int(iterations), solve_time=float(solve_time),
+                   achieved=achieved, unallocated=np.asarray(v, dtype=float) - achieved,
+                   saturation=saturation_flags(u, prob.umin, prob.umax), method=method, info=info or {})
+
+    @property
+    def allocation_error(self) -> float:
+        return float(np.linalg.norm(self.unallocated))

@@ -1,0 +1,540 @@
+"""The common QP interface: problem, solution, status, backend registry, one-shot and persistent solves.
+
+Every solver in the workbench (EPA and the external ones) is reached through this module::
+
+    qp = QP(H, g, A_eq=None, b_eq=None, A_in=None, b_in=None, lb=None, ub=None)
+    sol = solve_qp(qp, solver="daqp")          # min 1/2 x'Hx + g'x  s.t.  A_eq x = b_eq, A_in x <= b_in, lb <= x <= ub
+    session = QPSolver("osqp", qp)             # keeps the solver's workspace
+    session.update(g=new_g); session.solve()   # warm start from the last solution
+
+Backends are found through the entry-point group ``workbench.qp_solvers`` (declared in
+pyproject.toml) or registered at run time with :func:`register_solver`; this module never imports an
+implementation. A backend is an object with the :class:`Backend` interface.
+
+The allocation problems (6.1) and (6.2) of the thesis become QPs through
+:meth:`workbench.allocation.AllocationProblem.to_qp`.
+"""
+
+from __future__ import annotations
+
+import enum
+import time
+from dataclasses import dataclass
+from importlib.metadata import entry_points
+from typing import Any, Protocol
+
+import numpy as np
+
+from workbench.errors import (
+    BoundsError,
+    DimensionError,
+    NonFiniteError,
+    NotConvexError,
+    SolverUnavailableError,
+    UnknownNameError,
+)
+
+__all__ = [
+    "QP",
+    "Status",
+    "Solution",
+    "Capabilities",
+    "Backend",
+    "Session",
+    "ResolveSession",
+    "solve_qp",
+    "QPSolver",
+    "register_solver",
+    "get_backend",
+    "available_solvers",
+    "solver_info",
+]
+
+#: Relative tolerance of the symmetry and positive-semidefiniteness checks of H.
+SYMMETRY_TOL = 1e-9
+PSD_TOL = 1e-10
+
+_FIELDS = ("H", "g", "A_eq", "b_eq", "A_in", "b_in", "lb", "ub")
+
+
+class Status(str, enum.Enum):
+    """Outcome of a solve, common to all backends."""
+
+    SOLVED = "solved"
+    INFEASIBLE = "infeasible"
+    MAX_ITER = "max_iter"
+    NUMERICAL_ERROR = "numerical_error"
+
+    def __str__(self) -> str:
+        return self.value
+
+
+# ---------------------------------------------------------------------------------------------
+# The problem
+# ---------------------------------------------------------------------------------------------
+
+
+def _as_float_array(name: str, value: Any, ndim: int) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise DimensionError(f"{name}: expected a real array, got {type(value).__name__} ({exc})") from None
+    if ndim == 1 and arr.ndim == 0:
+        arr = arr.reshape(1)
+    if ndim == 2 and arr.ndim == 1 and name.startswith("A_"):
+        arr = arr.reshape(1, -1)
+    if arr.ndim != ndim:
+        raise DimensionError(f"{name}: expected a {ndim}-D array, got shape {arr.shape}")
+    return arr
+
+
+def _check_finite(name: str, arr: np.ndarray) -> None:
+    if not np.isfinite(arr).all():
+        raise NonFiniteError(f"{name}: expected finite entries, found NaN or inf")
+
+
+def _check_no_nan(name: str, arr: np.ndarray) -> None:
+    if np.isnan(arr).any():
+        raise NonFiniteError(f"{name}: expected numbers, found NaN")
+
+
+def _check_psd(H: np.ndarray) -> None:
+    scale = max(1.0, float(np.abs(H).max(initial=0.0)))
+    if not np.allclose(H, H.T, rtol=0.0, atol=SYMMETRY_TOL * scale):
+        raise NotConvexError("H: expected a symmetric matrix (|H - H'| <= 1e-9 max|H|)")
+    if H.shape[0] and np.linalg.eigvalsh(H)[0] < -PSD_TOL * scale * H.shape[0]:
+        raise NotConvexError("H: expected a positive semidefinite matrix, found a negative eigenvalue")
+
+
+class QP:
+    """Dense convex QP ``min 1/2 x'Hx + g'x  s.t.  A_eq x = b_eq, A_in x <= b_in, lb <= x <= ub``.
+
+    Validated when constructed: shapes agree, entries are finite (bounds and ``b_in`` may be
+    infinite in the direction where that means "no constraint"), H is symmetric and positive
+    semidefinite, ``lb <= ub``. Every violation raises a ``ValueError`` subclass naming the field.
+    Missing parts are stored as empty arrays (0 rows) and infinite bounds, so that backends never
+    need to test for ``None``.
+
+    Parameters
+    ----------
+    check_convexity
+        Run the O(n^3) symmetry / PSD test of H (default True). A caller that has already checked
+        the same H (a closed loop that only changes g) may skip it.
+    """
+
+    __slots__ = _FIELDS + ("n",)
+
+    def __init__(
+        self,
+        H,
+        g,
+        A_eq=None,
+        b_eq=None,
+        A_in=None,
+        b_in=None,
+        lb=None,
+        ub=None,
+        *,
+        check_convexity: bool = True,
+    ) -> None:
+        H = _as_float_array("H", H, 2)
+        n = H.shape[0]
+        if H.shape != (n, n):
+            raise DimensionError(f"H: expected a square matrix, got shape {H.shape}")
+        g = _as_float_array("g", g, 1)
+        if g.shape != (n,):
+            raise DimensionError(f"g: expected shape ({n},) to match H, got {g.shape}")
+        self.A_eq, self.b_eq = self._constraint_pair("A_eq", "b_eq", A_eq, b_eq, n)
+        self.A_in, self.b_in = self._constraint_pair("A_in", "b_in", A_in, b_in, n)
+        self.lb = self._bound("lb", lb, n, -np.inf)
+        self.ub = self._bound("ub", ub, n, np.inf)
+        self.H, self.g, self.n = H, g, n
+        self._check_values(_FIELDS if check_convexity else tuple(f for f in _FIELDS if f != "H"))
+        if not check_convexity:
+            _check_finite("H", H)
+
+    def _check_values(self, names) -> None:
+        """Finiteness, bound order and (for H) symmetry / PSD of the named fields."""
+        for name in names:
+            arr = getattr(self, name)
+            if name in ("H", "g", "A_eq", "b_eq", "A_in"):
+                _check_finite(name, arr)
+            elif name == "b_in":
+                _check_no_nan("b_in", arr)
+                if np.isneginf(arr).any():
+                    raise NonFiniteError("b_in: expected finite or +inf entries, found -inf (infeasible row)")
+            else:
+                _check_no_nan(name, arr)
+                if name == "lb" and np.isposinf(arr).any():
+                    raise NonFiniteError("lb: expected finite or -inf entries, found +inf")
+                if name == "ub" and np.isneginf(arr).any():
+                    raise NonFiniteError("ub: expected finite or +inf entries, found -inf")
+        if "lb" in names or "ub" in names:
+            bad = self.lb > self.ub
+            if bad.any():
+                i = int(np.flatnonzero(bad)[0])
+                raise BoundsError(f"lb, ub: expected lb <= ub, but lb[{i}] = {self.lb[i]} > ub[{i}] = {self.ub[i]}")
+        if "H" in names:
+            _check_psd(self.H)
+
+    @staticmethod
+    def _constraint_pair(a_name, b_name, A, b, n):
+        if A is None and b is None:
+            return np.zeros((0, n)), np.zeros(0)
+        if A is None or b is None:
+            missing = a_name if A is None else b_name
+            raise DimensionError(f"{missing}: expected an array because {a_name}/{b_name} come in pairs")
+        A = _as_float_array(a_name, A, 2)
+        if A.shape[1] != n:
+            raise DimensionError(f"{a_name}: expected {n} columns to match H, got shape {A.shape}")
+        b = _as_float_array(b_name, b, 1)
+        if b.shape != (A.shape[0],):
+            raise DimensionError(f"{b_name}: expected shape ({A.shape[0]},) to match {a_name}, got {b.shape}")
+        return A, b
+
+    @staticmethod
+    def _bound(name, value, n, default):
+        if value is None:
+            return np.full(n, default)
+        arr = _as_float_array(name, value, 1)
+        if arr.shape == (1,) and n != 1:
+            arr = np.full(n, arr[0])
+        if arr.shape != (n,):
+            raise DimensionError(f"{name}: expected shape ({n},) to match H, got {arr.shape}")
+        return arr
+
+    # -- derived sizes -----------------------------------------------------------------------
+    @property
+    def n_eq(self) -> int:
+        return self.A_eq.shape[0]
+
+    @property
+    def n_in(self) -> int:
+        return self.A_in.shape[0]
+
+    @property
+    def has_bounds(self) -> bool:
+        return bool(np.isfinite(self.lb).any() or np.isfinite(self.ub).any())
+
+    def replace(self, **fields) -> QP:
+        """A new QP with some fields changed (same shapes); checks only the changed fields, the
+        PSD test only if H changed."""
+        unknown = set(fields) - set(_FIELDS)
+        if unknown:
+            raise TypeError(f"QP.replace: unknown field(s) {sorted(unknown)}; expected some of {_FIELDS}")
+        new = object.__new__(QP)
+        for name in _FIELDS:
+            setattr(new, name, getattr(self, name))
+        new.n = self.n
+        for name, value in fields.items():
+            old = getattr(self, name)
+            arr = _as_float_array(name, value, old.ndim)
+            if arr.shape != old.shape:
+                raise DimensionError(f"{name}: expected shape {old.shape} (the structure is fixed), got {arr.shape}")
+            setattr(new, name, arr)
+        new._check_values(tuple(fields))
+        return new
+
+    def objective(self, x: np.ndarray) -> float:
+        """1/2 x'Hx + g'x."""
+        return float(0.5 * x @ self.H @ x + self.g @ x)
+
+    def primal_residual(self, x: np.ndarray) -> float:
+        """Largest violation of any constraint (equalities, inequalities, bounds) at x; 0 if feasible."""
+        worst = 0.0
+        if self.A_eq.shape[0]:
+            worst = max(worst, float(np.abs(self.A_eq @ x - self.b_eq).max()))
+        if self.A_in.shape[0]:
+            worst = max(worst, float((self.A_in @ x - self.b_in).max()))
+        worst = max(worst, float((self.lb - x).max(initial=0.0)), float((x - self.ub).max(initial=0.0)))
+        return worst
+
+    def __repr__(self) -> str:
+        return f"QP(n={self.n}, n_eq={self.n_eq}, n_in={self.n_in}, bounds={self.has_bounds})"
+
+
+# ---------------------------------------------------------------------------------------------
+# The solution
+# ---------------------------------------------------------------------------------------------
+
+
+class Solution:
+    """Result of a solve.
+
+    Attributes
+    ----------
+    x : ndarray or None
+        The primal solution (the best iterate the solver returned; None if it returned none).
+    status : Status
+    objective : float
+        1/2 x'Hx + g'x at ``x`` (computed on first access if the solver did not report it).
+    iterations : int
+        The solver's own iteration count (-1 if it does not report one).
+    solve_time, setup_time : float
+        Seconds, ``time.perf_counter()`` around the solve call and around the setup alone.
+    primal_residual : float
+        Largest constraint violation at ``x``, computed by the interface (not by the solver) on
+        first access, so that every backend is judged alike and the hot path pays nothing for it.
+    solver : str
+    raw : Any
+        The solver's own result object, for anything not mapped here.
+    info : dict
+        Backend-specific extras (e.g. EPA's exterior and gradient-projection iteration counts).
+    """
+
+    __slots__ = ("x", "status", "iterations", "solve_time", "setup_time", "solver", "raw", "info",
+                 "_qp", "_objective", "_residual")
+
+    def __init__(self, x, status, iterations=-1, solve_time=0.0, setup_time=0.0, solver="", raw=None,
+                 info=None, objective=None, qp: QP | None = None) -> None:
+        self.x = x
+        self.status = Status(status)
+        self.iterations = int(iterations)
+        self.solve_time = float(solve_time)
+        self.setup_time = float(setup_time)
+        self.solver = solver
+        self.raw = raw
+        self.info = {} if info is None else info
+        self._qp = qp
+        self._objective = objective
+        self._residual = None
+
+    @property
+    def objective(self) -> float:
+        if self._objective is None:
+            self._objective = np.nan if self.x is None or self._qp is None else self._qp.objective(self.x)
+        return float(self._objective)
+
+    @property
+    def primal_residual(self) -> float:
+        if self._residual is None:
+            self._residual = np.inf if self.x is None or self._qp is None else self._qp.primal_residual(self.x)
+        return self._residual
+
+    @property
+    def total_time(self) -> float:
+        return self.setup_time + self.solve_time
+
+    def __repr__(self) -> str:
+        return (f"Solution(solver={self.solver!r}, status={self.status.value!r}, iterations={self.iterations}, "
+                f"solve_time={self.solve_time:.3g})")
+
+
+# ---------------------------------------------------------------------------------------------
+# Backends and the registry
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Capabilities:
+    """What a backend can do, declared as data and asserted by the tests."""
+
+    dense: bool = True
+    sparse: bool = False
+    warm_start: bool = False  # accepts a primal (and/or dual) starting point
+    hot_start: bool = False  # reuses its factorisation / active set across solves
+    data_update: bool = False  # updates its workspace in place instead of rebuilding
+    infeasibility_detection: bool = False  # reports "infeasible" reliably
+    general_inequalities: bool = True  # handles A_in x <= b_in (EPA: yes, via (6.65))
+
+
+class Session(Protocol):
+    """A backend's persistent workspace for one problem structure."""
+
+    def update(self, qp: QP, changed: frozenset[str]) -> None: ...
+
+    def solve(self) -> Solution: ...
+
+
+class Backend(Protocol):
+    """The interface every QP backend offers (see solvers/external.py for the adapters)."""
+
+    name: str
+    capabilities: Capabilities
+
+    def version(self) -> str: ...
+
+    def available(self) -> tuple[bool, str]:
+        """(True, "") if usable here, else (False, reason)."""
+        ...
+
+    def solve(self, qp: QP, warm_start: np.ndarray | None = None, **options) -> Solution: ...
+
+    def session(self, qp: QP, **options) -> Session: ...
+
+
+class ResolveSession:
+    """Session for a backend without an update path: each solve is a fresh solve warm-started from
+    the previous solution where the backend accepts a starting point."""
+
+    def __init__(self, backend: Backend, qp: QP, **options) -> None:
+        self.backend, self.qp, self.options = backend, qp, options
+        self.last_x: np.ndarray | None = None
+
+    def update(self, qp: QP, changed: frozenset[str]) -> None:
+        self.qp = qp
+
+    def solve(self) -> Solution:
+        warm = self.last_x if self.backend.capabilities.warm_start else None
+        sol = self.backend.solve(self.qp, warm_start=warm, **self.options)
+        if sol.x is not None and sol.status is Status.SOLVED:
+            self.last_x = sol.x
+        return sol
+
+
+@dataclass
+class _Entry:
+    factory: Any  # an entry point or a callable
+    backend: Backend | None = None
+    error: str = ""
+    loaded: bool = False
+
+
+_REGISTRY: dict[str, _Entry] = {}
+_ENTRY_POINTS_READ = False
+
+
+def register_solver(name: str, backend: Backend | Any, *, replace: bool = False) -> None:
+    """Register a backend (or a zero-argument factory of one) under ``name``."""
+    _read_entry_points()
+    if name in _REGISTRY and not replace:
+        raise ValueError(f"solver {name!r} is already registered; pass replace=True to override")
+    if callable(backend) and not hasattr(backend, "solve"):
+        _REGISTRY[name] = _Entry(factory=backend)
+    else:
+        _REGISTRY[name] = _Entry(factory=None, backend=backend, loaded=True)
+
+
+def _read_entry_points() -> None:
+    global _ENTRY_POINTS_READ
+    if _ENTRY_POINTS_READ:
+        return
+    _ENTRY_POINTS_READ = True
+    for ep in entry_points(group="workbench.qp_solvers"):
+        _REGISTRY.setdefault(ep.name, _Entry(factory=ep))
+
+
+def _load(entry: _Entry) -> None:
+    if entry.loaded:
+        return
+    entry.loaded = True
+    try:
+        factory = entry.factory.load() if hasattr(entry.factory, "load") else entry.factory
+        entry.backend = factory()
+    except Exception as exc:  # a broken plug-in must not break the registry
+        entry.error = f"failed to load: {type(exc).__name__}: {exc}"
+
+
+def registered_solvers() -> list[str]:
+    """Every registered solver name, usable here or not."""
+    _read_entry_points()
+    return sorted(_REGISTRY)
+
+
+def get_backend(solver: str) -> Backend:
+    """The backend for ``solver``; ``"base:variant"`` names (e.g. ``"cvxpy:CLARABEL"``) are passed to
+    the base backend's ``variant(name)``."""
+    _read_entry_points()
+    base, _, variant = solver.partition(":")
+    entry = _REGISTRY.get(base)
+    if entry is None:
+        raise UnknownNameError(f"unknown solver {solver!r}; registered: {', '.join(registered_solvers())}")
+    _load(entry)
+    if entry.backend is None:
+        raise SolverUnavailableError(f"solver {base!r} is not usable here: {entry.error}")
+    backend = entry.backend
+    if variant:
+        if not hasattr(backend, "variant"):
+            raise UnknownNameError(f"solver {base!r} has no variants (asked for {solver!r})")
+        backend = backend.variant(variant)
+    ok, why = backend.available()
+    if not ok:
+        raise SolverUnavailableError(f"solver {solver!r} is not usable here: {why}")
+    return backend
+
+
+def solver_info() -> list[dict[str, str]]:
+    """One row per registered solver: name, version, available, reason (for ``workbench solvers``)."""
+    rows = []
+    for name in registered_solvers():
+        entry = _REGISTRY[name]
+        _load(entry)
+        if entry.backend is None:
+            rows.append({"name": name, "version": "", "available": "no", "reason": entry.error})
+            continue
+        ok, why = entry.backend.available()
+        version = entry.backend.version() if ok else ""
+        rows.append({"name": name, "version": version, "available": "yes" if ok else "no", "reason": why})
+    return rows
+
+
+def available_solvers() -> list[str]:
+    """Names of the solvers usable here, in registry order (alphabetical)."""
+    return [row["name"] for row in solver_info() if row["available"] == "yes"]
+
+
+# ---------------------------------------------------------------------------------------------
+# Solving
+# ---------------------------------------------------------------------------------------------
+
+
+def _check_warm_start(qp: QP, warm_start) -> np.ndarray | None:
+    if warm_start is None:
+        return None
+    x0 = np.asarray(warm_start, dtype=float)
+    if x0.shape != (qp.n,):
+        raise DimensionError(f"warm_start: expected shape ({qp.n},), got {x0.shape}")
+    _check_finite("warm_start", x0)
+    return x0
+
+
+def solve_qp(qp: QP, solver: str = "daqp", warm_start=None, **options) -> Solution:
+    """Solve ``qp`` with the named backend. Options pass through to the solver (unknown ones are
+    rejected with a ``TypeError``). Never raises on an infeasible problem: returns status
+    ``"infeasible"``."""
+    if not isinstance(qp, QP):
+        raise TypeError(f"qp: expected a workbench.qp.QP, got {type(qp).__name__}")
+    backend = get_backend(solver)
+    return backend.solve(qp, warm_start=_check_warm_start(qp, warm_start), **options)
+
+
+class QPSolver:
+    """A persistent solve session: the backend's workspace is built once, ``update`` changes data
+    (through the solver's own update path where it has one) and ``solve`` warm-starts.
+
+    ``update`` validates only what changed: shapes and finiteness always, the PSD test of H only
+    when H changes; the sparsity / size structure may not change (build a new QPSolver for that).
+    """
+
+    def __init__(self, solver: str, qp: QP, **options) -> None:
+        if not isinstance(qp, QP):
+            raise TypeError(f"qp: expected a workbench.qp.QP, got {type(qp).__name__}")
+        self.solver = solver
+        self.backend = get_backend(solver)
+        self.qp = qp
+        start = time.perf_counter()
+        self._session = self.backend.session(qp, **options)
+        self.setup_time = time.perf_counter() - start
+        self.last: Solution | None = None
+
+    @property
+    def capabilities(self) -> Capabilities:
+        return self.backend.capabilities
+
+    def update(self, **fields) -> None:
+        """Change some of H, g, A_eq, b_eq, A_in, b_in, lb, ub (same shapes as before)."""
+        if not fields:
+            return
+        old = self.qp
+        for name, value in fields.items():
+            if name in _FIELDS:
+                shape = getattr(old, name).shape
+                if np.shape(value) != shape:
+                    raise DimensionError(f"{name}: update must keep the shape {shape}, got {np.shape(value)}")
+        self.qp = old.replace(**fields)
+        self._session.update(self.qp, frozenset(fields))
+
+    def solve(self) -> Solution:
+        sol = self._session.solve()
+        self.last = sol
+        return sol
