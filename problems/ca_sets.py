@@ -1,0 +1,169 @@
+"""Thesis example problems and the random allocation sets of section 6.5.
+
+The thesis does not publish its random generator, so the one here is our choice, documented per
+function and seeded through an explicit ``numpy.random.Generator``:
+
+* B has standard-normal entries (full row rank with probability one);
+* ``umax_i ~ U(0.5, 2)`` and ``umin_i ~ -U(0.5, 2)`` independently (an asymmetric box around 0);
+* a *feasible* v is B u* with u* uniform in the box shrunk by 10 % (so v lies inside the AMS);
+* an *infeasible* v points in a random direction c and has length ``s * h(c)`` with
+  ``h(c) = max_{u in box} c'Bu`` the support function of the AMS and ``s ~ U(1.2, 2)``; hence
+  ``c'v > h(c)`` and v is outside the AMS, guaranteed;
+* weightings: "identity"; "diagonal" with entries ``U(0.5, 2)``; "dense" ``Q diag(s) Q'`` with Q a
+  random orthogonal matrix and ``s ~ U(0.5, 2)`` (condition number at most 4 for Wu, 16 for W);
+* up: "zero" or "random" (uniform in the box, as for Table 6.6).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+
+import numpy as np
+
+from workbench.allocation import AllocationProblem
+from workbench.qp import QP
+
+__all__ = [
+    "thesis_example_664",
+    "random_weight",
+    "random_allocation_problem",
+    "RandomCase",
+    "random_cases",
+    "random_inequality_qp",
+    "WEIGHT_KINDS",
+]
+
+WEIGHT_KINDS = ("identity", "diagonal", "dense")
+
+
+# --- (6.64): the small example of section 6.5.1 --------------------------------------------------------
+
+
+def thesis_example_664(Wv=None) -> tuple[AllocationProblem, np.ndarray, np.ndarray]:
+    """Problem (6.64): B (3 x 5), box, up = 0, W = I; returns (problem, v_fea, v_inf).
+
+    ``Wv`` defaults to I; Table 6.3 uses ``Wv = diag(100, 3, 52)``.
+    """
+    B = np.array(
+        [
+            [10.0, 8.0, 2.0, 1.0, 0.0],
+            [-8.0, 10.0, -1.0, 2.0, 0.0],
+            [-2366.0 / 1171.0, -869.0 / 2060.0, 91128.0 / 7709.0, -149.0 / 2393.0, 5.0],
+        ]
+    )
+    umax = np.array([1.0, 2.0, 2.0, 5.0, 1.0])
+    umin = np.array([-1.0, -1.0, -4.0, -4.0, -4.0])
+    prob = AllocationProblem(B, umin, umax, Wv=Wv)
+    return prob, np.array([20.0, 28.0, 27.0]), np.array([30.0, -25.0, 25.0])
+
+
+# --- random sets of section 6.5 ----------------------------------------------------------------------
+
+
+def random_weight(rng: np.random.Generator, size: int, kind: str) -> np.ndarray:
+    """A full-rank weighting matrix of the given kind ("identity", "diagonal", "dense")."""
+    if kind == "identity":
+        return np.eye(size)
+    if kind == "diagonal":
+        return np.diag(rng.uniform(0.5, 2.0, size))
+    if kind == "dense":
+        Q, R = np.linalg.qr(rng.standard_normal((size, size)))
+        Q = Q * np.sign(np.diag(R))
+        return (Q * rng.uniform(0.5, 2.0, size)) @ Q.T
+    raise ValueError(f"kind: expected one of {WEIGHT_KINDS}, got {kind!r}")
+
+
+def _support(B: np.ndarray, umin: np.ndarray, umax: np.ndarray, c: np.ndarray) -> float:
+    """h(c) = max over the box of c'Bu."""
+    b = B.T @ c
+    return float(np.maximum(b * umin, b * umax).sum())
+
+
+def random_allocation_problem(
+    rng: np.random.Generator,
+    m: int,
+    k: int,
+    *,
+    feasible: bool = True,
+    wu: str = "identity",
+    wv: str = "identity",
+    up: str = "zero",
+    gamma: float | None = None,
+) -> tuple[AllocationProblem, np.ndarray]:
+    """One random allocation problem (6.1)/(6.2) and its v, by the rules in the module docstring."""
+    if not 0 < k < m:
+        raise ValueError(f"m, k: expected 0 < k < m, got m = {m}, k = {k}")
+    B = rng.standard_normal((k, m))
+    umax = rng.uniform(0.5, 2.0, m)
+    umin = -rng.uniform(0.5, 2.0, m)
+    Wu = random_weight(rng, m, wu)
+    Wv = random_weight(rng, k, wv)
+    if up == "zero":
+        u_pref = np.zeros(m)
+    elif up == "random":
+        u_pref = rng.uniform(umin, umax)
+    else:
+        raise ValueError(f"up: expected 'zero' or 'random', got {up!r}")
+    if feasible:
+        mid, half = 0.5 * (umax + umin), 0.5 * (umax - umin)
+        v = B @ (mid + 0.9 * half * rng.uniform(-1.0, 1.0, m))
+    else:
+        c = rng.standard_normal(k)
+        c /= np.linalg.norm(c)
+        v = c * rng.uniform(1.2, 2.0) * _support(B, umin, umax, c)
+    return AllocationProblem(B, umin, umax, Wu=Wu, Wv=Wv, up=u_pref, gamma=gamma), v
+
+
+@dataclass(frozen=True)
+class RandomCase:
+    """A member of a random set: where it came from and the problem itself."""
+
+    index: int
+    m: int
+    k: int
+    feasible: bool
+    wu: str
+    wv: str
+    up: str
+    problem: AllocationProblem
+    v: np.ndarray
+
+
+def random_cases(
+    seed: int, m: int, k: int, count: int, *, feasible: bool = True, wu: str = "identity",
+    wv: str = "identity", up: str = "zero",
+) -> Iterator[RandomCase]:
+    """``count`` random problems of one cell; case i depends only on (seed, m, k, cell, i), so any
+    subset can be regenerated independently (e.g. by a resumed or distributed study)."""
+    cell = (m, k, int(feasible), WEIGHT_KINDS.index(wu), WEIGHT_KINDS.index(wv), ("zero", "random").index(up))
+    for i in range(count):
+        rng = np.random.default_rng((seed, *cell, i))
+        prob, v = random_allocation_problem(rng, m, k, feasible=feasible, wu=wu, wv=wv, up=up)
+        yield RandomCase(i, m, k, feasible, wu, wv, up, prob, v)
+
+
+def random_inequality_qp(rng: np.random.Generator, n: int = 500, n_in: int = 500, w: str = "identity") -> QP:
+    """A strictly convex QP of the Table 6.7 kind: box bounds, no equalities (k = 0), ``n_in``
+    general inequalities A_in x <= b_in (6.65) and a non-zero linear term (c_u != 0).
+
+    Our choice: H = 2 W with W = Wu'Wu from :func:`random_weight`; g ~ N(0, 1) * n**0.5 (so that
+    the unconstrained minimiser lies outside the feasible set and constraints become active);
+    box [-1, 1]; A_in standard normal with b_in ~ U(1, 2) * sqrt(n) (x = 0 is strictly feasible).
+    """
+    Wu = random_weight(rng, n, w)
+    H = 2.0 * Wu.T @ Wu
+    H = 0.5 * (H + H.T)
+    g = rng.standard_normal(n) * np.sqrt(n)
+    A = rng.standard_normal((n_in, n))
+    b = rng.uniform(1.0, 2.0, n_in) * np.sqrt(n)
+    return QP(H, g, A_in=A, b_in=b, lb=-np.ones(n), ub=np.ones(n))
+
+
+# --- (5.21): the ERPINV example of chapter 5 (pinv helper) ---------------------------------------------
+
+
+# --- section 4.5: NINV examples 1 and 2 (ninv helper) --------------------------------------------------
+
+
+# --- (6.66)-(6.67): the closed-loop example of section 6.5.3 (EPA helper) ------------------------------
