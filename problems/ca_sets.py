@@ -18,6 +18,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from dataclasses import dataclass
+from fractions import Fraction
 
 import numpy as np
 
@@ -32,6 +33,8 @@ __all__ = [
     "random_cases",
     "random_inequality_qp",
     "WEIGHT_KINDS",
+    "ERPINVExample",
+    "thesis_example_521",
 ]
 
 WEIGHT_KINDS = ("identity", "diagonal", "dense")
@@ -161,6 +164,46 @@ def random_inequality_qp(rng: np.random.Generator, n: int = 500, n_in: int = 500
 
 
 # --- (5.21): the ERPINV example of chapter 5 (pinv helper) ---------------------------------------------
+
+
+@dataclass(frozen=True)
+class ERPINVExample:
+    """Plant (5.21) of section 5.3: x' = A x + Bu u, -umax <= u <= umax, three factorisations
+    Bu = Bv_i B_i, the orthogonal-column transformation T12 (5.22) between 1 and 2, the initial state
+    x0 and the weighting W = diag(1/umax)."""
+
+    A: np.ndarray
+    Bu: np.ndarray
+    umin: np.ndarray
+    umax: np.ndarray
+    factorizations: tuple[tuple[np.ndarray, np.ndarray], ...]
+    T12: np.ndarray
+    x0: np.ndarray
+    W: np.ndarray
+
+    def problem(self, i: int) -> AllocationProblem:
+        """The allocation problem of factorisation i (1, 2 or 3) with W = diag(1/umax) (Wu = W^1/2)."""
+        _, B = self.factorizations[i - 1]
+        return AllocationProblem(B, self.umin, self.umax, Wu=np.sqrt(np.diag(self.W)))
+
+
+def thesis_example_521() -> ERPINVExample:
+    """The ERPINV example (5.21)-(5.22) with the three factorisations of section 5.3 (exact fractions)."""
+    F = lambda rows: np.array([[float(Fraction(x)) for x in row] for row in rows])
+    A = F([[1, 0, -1], [1, 2, 0], [-1, 1, 2]])
+    Bu = F([[-6, 1, 1, 10], [-4, 0, 9, -5], [-1, 8, 3, 4]])
+    Bv1 = F([[1, 0, 0], ["2/3", "-4/47", 1], ["1/6", 1, 0]])
+    B1 = F([[-6, 1, 1, 10], [0, "47/6", "17/6", "7/3"], [0, 0, "403/47", "-539/47"]])
+    Bv2 = F([[-7, 4, 4], ["-142/141", "1516/141", "139/141"], ["17/6", "-1/3", "26/3"]])
+    B2 = F([["14/27", "73/243", "5447/11421", "-15022/11421"],
+            ["-8/27", "-23/486", "19673/22842", "-7625/11421"],
+            ["-8/27", "200/243", "2551/11421", "9889/11421"]])
+    umax = F([[1, 13, 13, 12]])[0]
+    return ERPINVExample(A=A, Bu=Bu, umin=-umax, umax=umax,
+                         factorizations=((Bv1, B1), (Bv2, B2), (np.eye(3), Bu.copy())),
+                         T12=F([[-7, 4, 4], [4, -1, 8], [4, 8, -1]]), x0=F([[-7, -2, 14]])[0],
+                         W=np.diag(1.0 / umax))
+
 
 
 # --- section 4.5: NINV examples 1 and 2 (ninv helper) --------------------------------------------------

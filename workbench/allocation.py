@@ -28,6 +28,9 @@ __all__ = [
     "relative_error",
     "saturation_flags",
     "DEFAULT_GAMMA",
+    "attainable",
+    "attainability_gap",
+    "direction_error",
 ]
 
 #: QCAT's default weight of the virtual-control error in (6.1).
@@ -225,3 +228,60 @@ class AllocationResult:
     @property
     def allocation_error(self) -> float:
         return float(np.linalg.norm(self.unallocated))
+
+
+# --- attainability (AMS membership) and direction metrics ------------------------------------------------
+
+
+def _box_problem(prob_or_B, umin, umax) -> AllocationProblem:
+    if isinstance(prob_or_B, AllocationProblem):
+        if umin is not None or umax is not None:
+            raise TypeError("umin, umax: give them only with a matrix B, not with an AllocationProblem")
+        return prob_or_B
+    if umin is None or umax is None:
+        raise TypeError("attainable: with a matrix B, umin and umax are required")
+    return AllocationProblem(prob_or_B, umin, umax)
+
+
+def attainability_gap(prob_or_B, v, umin=None, umax=None) -> float:
+    """min over the box of ||B u - v||_inf, by an LP (HiGHS): 0 exactly when v is in the AMS (1.34)."""
+    from scipy.optimize import linprog
+
+    prob = _box_problem(prob_or_B, umin, umax)
+    v = prob.check_v(v)
+    k, m = prob.k, prob.m
+    # variables [u, s]: min s  s.t.  B u - v <= s 1,  v - B u <= s 1
+    c = np.zeros(m + 1)
+    c[-1] = 1.0
+    ones = np.ones((k, 1))
+    A_ub = np.block([[prob.B, -ones], [-prob.B, -ones]])
+    b_ub = np.concatenate([v, -v])
+    res = linprog(c, A_ub=A_ub, b_ub=b_ub, bounds=list(zip(prob.umin, prob.umax)) + [(0.0, None)], method="highs")
+    if res.status != 0:
+        raise RuntimeError(f"attainability_gap: the LP failed ({res.message})")
+    return float(res.x[-1])
+
+
+def attainable(prob_or_B, v, umin=None, umax=None, tol: float = 1e-9) -> bool:
+    """v in the AMS Phi = {B u : umin <= u <= umax} (1.34), within ``tol * max(1, ||v||_inf)``.
+
+    Accepts an AllocationProblem, or B with umin and umax.
+    """
+    gap = attainability_gap(prob_or_B, v, umin, umax)
+    return gap <= tol * max(1.0, float(np.abs(np.asarray(v, dtype=float)).max(initial=0.0)))
+
+
+def direction_error(B, u, v) -> float:
+    """Angle (radians) between the achieved B u and the demand v; 0 when B u is parallel to v (2.24).
+
+    Defined as 0 when v = 0 and B u = 0, and pi/2 when exactly one of them vanishes.
+    """
+    a = np.asarray(B) @ np.asarray(u, dtype=float)
+    v = np.asarray(v, dtype=float)
+    na, nv = float(np.linalg.norm(a)), float(np.linalg.norm(v))
+    if na == 0.0 or nv == 0.0:
+        return 0.0 if na == nv else float(np.pi / 2)
+    cos = float(np.clip(a @ v / (na * nv), -1.0, 1.0))
+    # arccos loses accuracy near 0; use the sine part for a stable small angle
+    sin = float(np.linalg.norm(a / na - cos * v / nv))
+    return float(np.arctan2(sin, cos))

@@ -1,0 +1,151 @@
+"""Direct allocation (section 2.1.5): geometric (2.22)-(2.24), as the LP (2.25), and with the weighted
+nullspace modification (7.8)-(7.11).
+
+DA scales the demand v to the boundary of the attainable moment set Phi: v* = t v on dPhi with
+t = max{t : t v in Phi}, u* in dOmega the (unique, for B in general position) preimage of v* (2.22),
+and u = u*/t when t >= 1 (v attainable, B u = v), u = u* otherwise (direction preserved, (2.24)).
+
+Origin: DA scales about u = 0 and therefore needs 0 in the box. When 0 is outside [umin, umax] both
+forms use the shift (8.47)-(8.49) to the box centre (u' = u + du, du = -(umax + umin)/2,
+v' = v + B du); then the direction of v - B u_c (u_c the centre) is what is preserved. Our choice,
+documented and tested.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from scipy.linalg import null_space
+from scipy.optimize import linprog
+
+from solvers.pinv import RANK_RTOL, STATUS_RTOL, _inverse_sqrt, _start, _weight
+from workbench.allocation import AllocationProblem, AllocationResult
+from workbench.errors import RankError
+from workbench.factorization import facet_normals, support
+from workbench.qp import Status
+
+__all__ = ["direct_allocation", "direct_allocation_lp", "da_nullspace", "boundary_scale"]
+
+
+def _check_rank(B: np.ndarray, method: str) -> None:
+    s = np.linalg.svd(B, compute_uv=False)
+    rank = int((s > RANK_RTOL * s[0]).sum()) if s[0] > 0 else 0
+    if rank < B.shape[0]:
+        raise RankError(f"{method}: needs B of full row rank k = {B.shape[0]} (a k-dimensional AMS), got rank {rank}")
+
+
+def _shift(prob: AllocationProblem, v: np.ndarray):
+    """(8.47)-(8.49) when 0 is outside the box: returns (umin', umax', v', du); du = 0 otherwise."""
+    if (prob.umin <= 0).all() and (prob.umax >= 0).all():
+        return prob.umin, prob.umax, v, np.zeros(prob.m)
+    du = -0.5 * (prob.umax + prob.umin)
+    return prob.umin + du, prob.umax + du, v + prob.B @ du, du
+
+
+def boundary_scale(B, umin, umax, v) -> tuple[float, np.ndarray]:
+    """t = max{t >= 0 : t v in Phi} and the boundary point u* with B u* = t v (2.22); needs 0 in the box.
+
+    t comes from the facet description of the zonotope Phi (normals of (k-1)-column subsets and the
+    support function): t = min over facets n with n'v > 0 of h(n) / n'v. u* has every actuator whose
+    column is not parallel to the facet at the bound picked by sign(n'b_i); the k - 1 (or more, for
+    degenerate B) remaining ones solve B_S u_S = t v - B_F u_F. Returns (inf, 0) for v = 0.
+    """
+    normals = facet_normals(B)
+    nv = normals @ v
+    pos = nv > 1e-14 * max(1.0, float(np.abs(nv).max(initial=0.0)))
+    if not pos.any():
+        return np.inf, np.zeros(B.shape[1])
+    cand = np.flatnonzero(pos)
+    h = support(B, umin, umax, normals[cand])
+    ratios = h / nv[cand]
+    best = int(np.argmin(ratios))
+    t = max(float(ratios[best]), 0.0)
+    g = normals[cand[best]] @ B
+    tiny = 1e-10 * max(float(np.abs(g).max()), 1e-300)
+    on_facet = np.abs(g) <= tiny
+    u_star = np.where(g > 0, umax, umin)
+    if on_facet.any():
+        rhs = t * v - B[:, ~on_facet] @ u_star[~on_facet]
+        u_star[on_facet] = np.linalg.lstsq(B[:, on_facet], rhs, rcond=None)[0]
+    return t, np.clip(u_star, umin, umax)
+
+
+def _scale_result(prob, v, u_star, t, du, method, t0, info):
+    """(2.24): u = u*/t if t >= 1 else u*, undo the shift, build the result."""
+    u = u_star / t if t >= 1.0 else u_star
+    u = prob.clip(u - du)
+    err = np.linalg.norm(prob.B @ u - v)
+    status = Status.SOLVED if err <= STATUS_RTOL * 1e2 * max(1.0, float(np.linalg.norm(v))) else Status.INFEASIBLE
+    info = {"scale": t, **info}
+    return AllocationResult.build(prob, v, u, method=method, status=status, solve_time=time.perf_counter() - t0,
+                                  info=info)
+
+
+def direct_allocation(prob: AllocationProblem, v) -> AllocationResult:
+    """Geometric direct allocation (2.22)-(2.24): boundary intersection of the AMS along v.
+
+    info["scale"] is t = 1/a of (2.23): t >= 1 means v is attainable. RankError when rank(B) < k.
+    """
+    v = _start(prob, v, "da")
+    _check_rank(prob.B, "da")
+    t0 = time.perf_counter()
+    lo, hi, v_shift, du = _shift(prob, v)
+    t, u_star = boundary_scale(prob.B, lo, hi, v_shift)
+    if not np.isfinite(t):  # v' = 0: the origin (the box centre after a shift) allocates it
+        return _scale_result(prob, v, np.zeros(prob.m), 1.0, du, "da", t0, {"boundary": np.zeros(prob.m) - du})
+    return _scale_result(prob, v, u_star, t, du, "da", t0, {"boundary": u_star - du})
+
+
+def direct_allocation_lp(prob: AllocationProblem, v) -> AllocationResult:
+    """Direct allocation as the LP (2.25): max rho s.t. B u* = rho v, u* in the box; u = u*/rho if
+    rho > 1 else u* (HiGHS through scipy.optimize.linprog). Same shift rule as the geometric form."""
+    v = _start(prob, v, "da_lp")
+    _check_rank(prob.B, "da_lp")
+    t0 = time.perf_counter()
+    lo, hi, v_shift, du = _shift(prob, v)
+    m = prob.m
+    if not np.any(v_shift):
+        return _scale_result(prob, v, np.zeros(m), 1.0, du, "da_lp", t0, {"boundary": np.zeros(m) - du})
+    c = np.zeros(m + 1)
+    c[-1] = -1.0
+    res = linprog(c, A_eq=np.column_stack([prob.B, -v_shift]), b_eq=np.zeros(prob.k),
+                  bounds=list(zip(lo, hi)) + [(0.0, None)], method="highs")
+    if res.status != 0:
+        u = prob.clip(-du)
+        return AllocationResult.build(prob, v, u, method="da_lp", status=Status.NUMERICAL_ERROR,
+                                      solve_time=time.perf_counter() - t0, info={"linprog": res.message})
+    rho, u_star = float(res.x[-1]), np.clip(res.x[:m], lo, hi)
+    out = _scale_result(prob, v, u_star, rho, du, "da_lp", t0, {"boundary": u_star - du})
+    out.iterations = int(getattr(res, "nit", 0))
+    return out
+
+
+def da_nullspace(prob: AllocationProblem, v, *, W=None, base: str = "geometric") -> AllocationResult:
+    """DA with weighted nullspace modification (7.8)-(7.11).
+
+    u_DA from direct allocation (``base`` "geometric" or "lp"); N an orthonormal basis of Nr(B);
+    x = -(N'WN)^-1 N'W (u_DA - up) minimises (7.8) (the thesis has up = 0; with up the deviation from
+    the preferred position is minimised); u = u_DA + alpha N x with the largest alpha in [0, 1] keeping
+    u in the box (7.11), computed exactly by a ratio test (the thesis approximates it by a line
+    search; the set of feasible alpha is an interval because the box is convex). B u = B u_DA.
+    """
+    v = _start(prob, v, "da_nullspace")
+    if base not in ("geometric", "lp"):
+        raise ValueError(f"base: expected 'geometric' or 'lp', got {base!r}")
+    Wm = _weight(prob, W)
+    _inverse_sqrt(Wm)  # validates W (positive definite)
+    t_start = time.perf_counter()
+    da = direct_allocation(prob, v) if base == "geometric" else direct_allocation_lp(prob, v)
+    N = null_space(prob.B)
+    x = -np.linalg.solve(N.T @ Wm @ N, N.T @ Wm @ (da.u - prob.up))
+    d = N @ x
+    alpha = 1.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        up_room = np.where(d > 0, (prob.umax - da.u) / d, np.inf)
+        lo_room = np.where(d < 0, (prob.umin - da.u) / d, np.inf)
+    alpha = float(np.clip(min(1.0, up_room.min(initial=np.inf), lo_room.min(initial=np.inf)), 0.0, 1.0))
+    u = prob.clip(da.u + alpha * d)
+    return AllocationResult.build(prob, v, u, method="da_nullspace", status=da.status,
+                                  solve_time=time.perf_counter() - t_start,
+                                  info={"alpha": alpha, "x": x, "u_da": da.u, "scale": da.info.get("scale")})

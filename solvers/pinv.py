@@ -1,0 +1,399 @@
+"""Generalised-inverse allocation methods: explicit ganging (2.3)-(2.4), WPINV (2.8)-(2.9), daisy
+chaining (2.10)-(2.14), RPINV (2.15)-(2.21) with (3.49)-(3.51), ERPINV (section 5.2.1) and
+traditional allocation (8.50).
+
+Every method is ``fn(prob, v, **options) -> AllocationResult``. None returns u outside the box: the
+unconstrained results are saturated, and the status is "infeasible" whenever B u differs from v
+(relative tolerance ``STATUS_RTOL``), "solved" otherwise.
+
+Conventions shared by the weighted methods (our choices, documented here once):
+
+* W defaults to ``prob.W`` (= Wu'Wu); the option ``W=`` overrides it (a full matrix or its diagonal;
+  e.g. the thesis' W = diag(1/umax) of chapters 4, 5 and 8).
+* The preferred position ``prob.up`` plays the role of -c in (2.7)-(2.8a): u = up + B#(v - B up).
+* Weighted pseudoinverses are computed as B# = W^-1/2 (B W^-1/2)^+ with W^-1/2 the inverse Cholesky
+  factor (3.49)-(3.51), through one SVD; this equals (2.8b) for full rank and gives the SVD
+  rank-deficient and the regularised (2.9) variants from the same singular values.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+
+import numpy as np
+from scipy.linalg import null_space, solve_triangular
+
+from workbench.allocation import AllocationProblem, AllocationResult
+from workbench.errors import DimensionError, NonFiniteError, NotConvexError, RankError
+from workbench.qp import Status
+
+__all__ = ["ganging", "wpinv", "daisy_chain", "rpinv", "erpinv", "traditional", "weighted_pinv"]
+
+#: ||B u - v|| <= STATUS_RTOL * max(1, ||v||) counts as "solved".
+STATUS_RTOL = 1e-8
+#: Singular values below RANK_RTOL * (largest) count as zero.
+RANK_RTOL = 1e-10
+_VARIANTS = ("full", "svd", "regularized")
+
+
+# --- shared helpers -------------------------------------------------------------------------------------
+
+
+def _start(prob: AllocationProblem, v, method: str) -> np.ndarray:
+    """Common input checks: the problem type, over-actuation k < m, v."""
+    if not isinstance(prob, AllocationProblem):
+        raise TypeError(f"{method}: prob must be a workbench.allocation.AllocationProblem, got {type(prob).__name__}")
+    if prob.k >= prob.m:
+        raise DimensionError(f"{method}: needs an over-actuated problem k < m, got B of shape {prob.B.shape}")
+    return prob.check_v(v)
+
+
+def _status(prob: AllocationProblem, u: np.ndarray, v: np.ndarray) -> Status:
+    err = np.linalg.norm(prob.B @ u - v)
+    return Status.SOLVED if err <= STATUS_RTOL * max(1.0, float(np.linalg.norm(v))) else Status.INFEASIBLE
+
+
+def _finish(prob, v, u, method, t0, iterations=0, info=None) -> AllocationResult:
+    u = prob.clip(u)
+    return AllocationResult.build(prob, v, u, method=method, status=_status(prob, u, v), iterations=iterations,
+                                  solve_time=time.perf_counter() - t0, info=info)
+
+
+def _weight(prob: AllocationProblem, W) -> np.ndarray:
+    """The weighting W of (2.7): ``prob.W`` or the user's override (full or diagonal), validated."""
+    if W is None:
+        return prob.W
+    W = np.asarray(W, dtype=float)
+    if W.ndim == 1:
+        W = np.diag(W)
+    if W.shape != (prob.m, prob.m):
+        raise DimensionError(f"W: expected shape ({prob.m}, {prob.m}) or a diagonal of length {prob.m}, got {W.shape}")
+    if not np.isfinite(W).all():
+        raise NonFiniteError("W: expected finite entries, found NaN or inf")
+    return W
+
+
+def _inverse_sqrt(W: np.ndarray) -> np.ndarray:
+    """W^-1/2 := Ŵ^-1 with W = Ŵ'Ŵ, Ŵ upper triangular (Cholesky, section 3.6.1)."""
+    d = np.diag(W)
+    if np.count_nonzero(W - np.diag(d)) == 0:
+        if (d <= 0).any():
+            raise NotConvexError("W: expected a positive definite weighting matrix (a diagonal entry is <= 0)")
+        return np.diag(1.0 / np.sqrt(d))
+    if not np.allclose(W, W.T, rtol=1e-10, atol=1e-12 * np.abs(W).max()):
+        raise NotConvexError("W: expected a symmetric positive definite weighting matrix, W is not symmetric")
+    try:
+        L = np.linalg.cholesky(W)
+    except np.linalg.LinAlgError:
+        raise NotConvexError("W: expected a symmetric positive definite weighting matrix") from None
+    return solve_triangular(L.T, np.eye(len(W)), lower=False)
+
+
+def weighted_pinv(B, Winv_sqrt, *, variant: str = "full", eps: float = 1e-6, method: str = "wpinv"):
+    """Weighted pseudoinverse B# = Ŵ^-1 (B Ŵ^-1)^+ ((2.8b), (2.9), (3.51)); returns (B#, rank).
+
+    variant "full": (2.8b), RankError naming ``method`` when rank(B) < k;
+    "svd": rank-deficient inverse through the SVD (3.42)-(3.45) (singular values below
+    RANK_RTOL * largest dropped); "regularized": (2.9), W^-1 B'(B W^-1 B' + eps I)^-1.
+    """
+    B = np.asarray(B, dtype=float)
+    BW = B @ Winv_sqrt
+    U, s, Vt = np.linalg.svd(BW, full_matrices=False)
+    smax = s[0] if s.size else 0.0
+    rank = int((s > RANK_RTOL * smax).sum()) if smax > 0 else 0
+    if variant == "full":
+        if rank < B.shape[0]:
+            raise RankError(f"{method}: needs B of full row rank k = {B.shape[0]}, got rank {rank} "
+                            "(use variant='svd' or 'regularized' for rank-deficient B)")
+        inv_s = 1.0 / s
+    elif variant == "svd":
+        inv_s = np.divide(1.0, s, out=np.zeros_like(s), where=s > RANK_RTOL * smax)
+    elif variant == "regularized":
+        if not (np.isfinite(eps) and eps > 0):
+            raise ValueError(f"eps: expected a small positive number for (2.9), got {eps}")
+        inv_s = s / (s * s + eps)
+    else:
+        raise ValueError(f"variant: expected one of {_VARIANTS}, got {variant!r}")
+    return Winv_sqrt @ ((Vt.T * inv_s) @ U.T), rank
+
+
+# --- explicit ganging (2.3)-(2.4) -------------------------------------------------------------------
+
+
+def ganging(prob: AllocationProblem, v, *, G=None) -> AllocationResult:
+    """Explicit ganging (2.3)-(2.4): u = G (B G)^-1 v, saturated to the box.
+
+    Parameters
+    ----------
+    G : (m, k) gang matrix of full column rank chosen by the designer; required (there is no
+        sensible default: the ganging *is* the designer's choice). B G must be invertible.
+    """
+    v = _start(prob, v, "ganging")
+    if G is None:
+        raise TypeError(f"ganging: the gang matrix G (m x k = {prob.m} x {prob.k}) is required, e.g. "
+                        "allocate(prob, v, method='ganging', G=G)")
+    G = np.asarray(G, dtype=float)
+    if G.shape != (prob.m, prob.k):
+        raise DimensionError(f"G: expected shape ({prob.m}, {prob.k}), got {G.shape}")
+    if not np.isfinite(G).all():
+        raise NonFiniteError("G: expected finite entries, found NaN or inf")
+    t0 = time.perf_counter()
+    BG = prob.B @ G
+    s = np.linalg.svd(BG, compute_uv=False)
+    rank = int((s > RANK_RTOL * s[0]).sum()) if s[0] > 0 else 0
+    if rank < prob.k:
+        raise RankError(f"ganging: B G must be invertible (rank k = {prob.k}), got rank {rank}")
+    u_pseudo = np.linalg.solve(BG, v)
+    return _finish(prob, v, G @ u_pseudo, "ganging", t0, info={"u_pseudo": u_pseudo})
+
+
+# --- WPINV (2.8), (2.9) -----------------------------------------------------------------------------
+
+
+def wpinv(prob: AllocationProblem, v, *, W=None, variant: str = "full", eps: float = 1e-6) -> AllocationResult:
+    """Weighted pseudoinverse allocation (2.8): u = sat(up + B#(v - B up)), B# = W^-1 B'(B W^-1 B')^-1.
+
+    Parameters
+    ----------
+    W : weighting override (default ``prob.W``).
+    variant : "full" (2.8b; RankError when rank(B) < k), "svd" (rank-deficient SVD inverse), or
+        "regularized" (2.9) with ``eps``.
+    """
+    v = _start(prob, v, "wpinv")
+    t0 = time.perf_counter()
+    Bsharp, rank = weighted_pinv(prob.B, _inverse_sqrt(_weight(prob, W)), variant=variant, eps=eps, method="wpinv")
+    u = prob.up + Bsharp @ (v - prob.B @ prob.up)
+    return _finish(prob, v, u, "wpinv", t0, info={"rank": rank, "unsaturated": u})
+
+
+# --- daisy chaining (2.10)-(2.14) -------------------------------------------------------------------
+
+
+def _groups(groups, m: int, k: int) -> list[np.ndarray]:
+    if groups is None:
+        return [np.arange(k), np.arange(k, m)]
+    out = [np.asarray(g, dtype=int).ravel() for g in groups]
+    flat = np.concatenate(out) if out else np.zeros(0, int)
+    if any(g.size == 0 for g in out) or flat.size != m or set(flat.tolist()) != set(range(m)):
+        raise ValueError(f"groups: expected non-empty lists of 0-based actuator indices covering 0..{m - 1} "
+                         f"exactly once, got {groups!r}")
+    return out
+
+
+def daisy_chain(prob: AllocationProblem, v, *, groups: Sequence[Sequence[int]] | None = None) -> AllocationResult:
+    """Daisy chaining (2.10)-(2.14): groups in priority order, each allocating what the previous left.
+
+    For group j: u~_j = B_j^+ v_j (MPP, any rank) (2.12), u_j = sat(u~_j) (2.13),
+    v_{j+1} = v_j - B_j u_j (2.14). Actuators of unused groups stay at 0 (then saturated to the box).
+
+    Parameters
+    ----------
+    groups : list of 0-based index lists, highest priority first, covering every actuator once.
+        Default: the first k actuators, then the remaining m - k (primary and secondary set).
+
+    Our reading of the stopping rule: the chain moves on to the next group when the group saturated
+    (thesis step 3) *or* could not produce v_j even unsaturated (a left- or rank-deficient inverse,
+    which the thesis allows for B_j but does not cover in its rule); it stops otherwise.
+    """
+    v = _start(prob, v, "daisy")
+    parts = _groups(groups, prob.m, prob.k)
+    t0 = time.perf_counter()
+    u = np.zeros(prob.m)
+    remaining = v.copy()
+    tol = STATUS_RTOL * max(1.0, float(np.linalg.norm(v)))
+    used = 0
+    for idx in parts:
+        used += 1
+        Bj = prob.B[:, idx]
+        u_tilde = np.linalg.pinv(Bj, rcond=RANK_RTOL) @ remaining
+        uj = np.clip(u_tilde, prob.umin[idx], prob.umax[idx])
+        u[idx] = uj
+        remaining = remaining - Bj @ uj
+        if np.array_equal(uj, u_tilde) and np.linalg.norm(remaining) <= tol:
+            break
+    return _finish(prob, v, u, "daisy", t0, iterations=used, info={"groups_used": used})
+
+
+# --- RPINV (2.15)-(2.21), (3.49)-(3.51) and ERPINV (5.2.1) --------------------------------------------
+
+
+def _free_inverse(B: np.ndarray, Winv_sqrt: np.ndarray, free: np.ndarray) -> np.ndarray:
+    """Rows ``free`` of B# = RR'Ŵ^-1 (B0 RR'Ŵ^-1)^+ (3.49)-(3.51) (the (2.21) modification, also valid
+    when fewer than k actuators are free, where it reduces to R B~^+ (3.48), (3.55))."""
+    rows = Winv_sqrt[free, :]
+    return rows @ np.linalg.pinv(B[:, free] @ rows, rcond=RANK_RTOL)
+
+
+def _priority_step(B: np.ndarray, free: np.ndarray, target: np.ndarray, priority: list[int]):
+    """ERPINV steps 1-5 for j = |free| < k: the free actuators' part of (5.20), or None when B~_j is
+    singular (step 2: fall back to RPINV).
+
+    target = v + B0 c (the demand left for the free actuators, with c as in (2.15)).
+    """
+    k, j = B.shape[0], free.size
+    if j > len(priority):
+        return None
+    rows = np.asarray(priority[:j])  # step 1
+    rest = np.setdiff1d(np.arange(k), rows)
+    Bt = B[:, free]  # B~ (3.46)
+    Bj = Bt[rows]
+    if np.linalg.cond(Bj) > 1.0 / RANK_RTOL:  # step 2
+        return None
+    # Step 3: T_{k-j} (our choice: the unit vectors of the non-prioritised components), N_T its left nullspace.
+    T_rest = np.eye(k)[:, rest]
+    N_T = null_space(T_rest.T).T  # (j, k), N_T T_rest = 0
+    # Step 4: T_j = (N_T - B~_{k-j}' T_{k-j}')' B~_j^-1 (5.16); T^-1 = [T_j T_{k-j}] in component order.
+    T_inv = np.empty((k, k))
+    T_inv[:, rest] = T_rest
+    T_inv[:, rows] = np.linalg.solve(Bj.T, N_T - Bt[rest].T @ T_rest.T).T
+    # Step 5: (5.20) with the transformed B, B0 and v (3.11), (3.21); W has no influence for j < k (Lemma 3.6.1).
+    Bt_T = T_inv @ Bt
+    return np.linalg.pinv(Bt_T, rcond=RANK_RTOL) @ (T_inv @ target), T_inv
+
+
+def _redistribute(prob: AllocationProblem, v: np.ndarray, W, priority: list[int] | None, max_iter: int | None):
+    """The RPINV iteration (2.15)-(2.19), optionally with the ERPINV steps for j < k."""
+    B, umin, umax, up = prob.B, prob.umin, prob.umax, prob.up
+    Winv_sqrt = _inverse_sqrt(_weight(prob, W))
+    m = prob.m
+    u = np.array(up, dtype=float)
+    free = np.ones(m, dtype=bool)  # all actuators free at the start: u^1 is the plain WPINV (2.8)
+    limit = m + 1 if max_iter is None else int(max_iter)
+    if limit < 1:
+        raise ValueError(f"max_iter: expected a positive integer, got {max_iter}")
+    transforms, T_inv, status, iterations = 0, None, Status.SOLVED, 0
+    scale = 1e-12 * np.maximum(1.0, np.maximum(np.abs(umin), np.abs(umax)))
+    while True:
+        if iterations == limit:
+            status = Status.MAX_ITER
+            break
+        iterations += 1
+        idx = np.flatnonzero(free)
+        fixed = ~free
+        # c of (2.15): -bound on saturated actuators, -up on free ones (the offset of (2.8a)).
+        target = v - B[:, fixed] @ u[fixed] - B[:, idx] @ up[idx]
+        step = None
+        if priority is not None and 0 < idx.size < prob.k:
+            step = _priority_step(B, idx, target, priority)
+        if step is None:
+            u[idx] = up[idx] + _free_inverse(B, Winv_sqrt, idx) @ target
+        else:
+            delta, T_inv = step
+            u[idx] = up[idx] + delta
+            transforms += 1
+        over, under = (u > umax + scale) & free, (u < umin - scale) & free
+        if not (over.any() or under.any()):
+            break
+        u[over], u[under] = umax[over], umin[under]
+        free &= ~(over | under)
+        if not free.any():
+            break
+    info = {"free": np.flatnonzero(free).tolist(), "transformed_steps": transforms}
+    if T_inv is not None:
+        info["T_inv"] = T_inv
+    return u, iterations, status, info
+
+
+def rpinv(prob: AllocationProblem, v, *, W=None, max_iter: int | None = None) -> AllocationResult:
+    """Redistributed pseudoinverse (2.15)-(2.19) with the modification (2.21), general W by (3.49)-(3.51).
+
+    Start with all actuators free (u^1 = WPINV); fix every actuator that violates its bounds at the
+    violated bound, recompute the weighted pseudoinverse of the remaining free columns, repeat until no
+    new violation occurs or all actuators are saturated (at most m + 1 pseudoinverses). With fewer
+    than k free actuators B# is the rank-deficient inverse R B~^+ (3.48), on which W has no influence
+    (Lemma 3.6.1), and B u = v generally fails (status "infeasible").
+
+    Parameters
+    ----------
+    W : weighting override (default ``prob.W``).
+    max_iter : cap on the number of pseudoinverse computations (default m + 1, never reached).
+    """
+    v = _start(prob, v, "rpinv")
+    t0 = time.perf_counter()
+    u, iterations, status, info = _redistribute(prob, v, W, None, max_iter)
+    res = _finish(prob, v, u, "rpinv", t0, iterations, info)
+    if status is Status.MAX_ITER:
+        res.status = Status.MAX_ITER
+    return res
+
+
+def _priority(priority, k: int) -> list[int]:
+    if priority is None:
+        return list(range(k - 1))
+    out = [int(p) for p in priority]
+    if len(set(out)) != len(out) or not all(0 <= p < k for p in out) or not 0 < len(out) <= k:
+        raise ValueError(f"priority: expected distinct 0-based virtual-control indices in 0..{k - 1} "
+                         f"(at most k = {k}, the thesis uses k - 1), got {priority!r}")
+    return out
+
+
+def erpinv(prob: AllocationProblem, v, *, priority: Sequence[int] | None = None, W=None,
+           max_iter: int | None = None) -> AllocationResult:
+    """Enhanced redistributed pseudoinverse, section 5.2.1 steps 1-7.
+
+    RPINV, except that as soon as fewer than k actuators (j < k) are free, the components
+    ``priority[:j]`` of the effect error e_v = v - B u are made to vanish: B~_j (rows priority[:j] of
+    the free columns B~) forms with T_{k-j} and its left nullspace N_T the transformation
+    T^-1 = [T_j T_{k-j}] of (5.16), and the step (5.20) uses the transformed B and v. If B~_j is singular
+    (step 2) or j exceeds the list, the ordinary RPINV step is taken. As in the thesis, B is taken in
+    the factorisation with Bv = I (the error of ``prob.B u`` is the effect error).
+
+    Parameters
+    ----------
+    priority : 0-based virtual-control indices, most important first; the thesis uses k - 1 of them
+        (the hover's "[2 1]" is ``priority=[1, 0]``). Default [0, 1, ..., k-2].
+    W, max_iter : as for :func:`rpinv`.
+    """
+    v = _start(prob, v, "erpinv")
+    order = _priority(priority, prob.k)
+    t0 = time.perf_counter()
+    u, iterations, status, info = _redistribute(prob, v, W, order, max_iter)
+    res = _finish(prob, v, u, "erpinv", t0, iterations, info)
+    if status is Status.MAX_ITER:
+        res.status = Status.MAX_ITER
+    return res
+
+
+# --- traditional allocation (8.50) ------------------------------------------------------------------
+
+
+def traditional(prob: AllocationProblem, v, *, extra_rows=None, extra_v=None) -> AllocationResult:
+    """Traditional allocation (8.50): u = sat([B; C]^-1 [v; w]), one square system, bounds ignored.
+
+    With k < m the designer adds m - k rows C (``extra_rows``) and their demands w (``extra_v``), as
+    the quadrotor's total-thrust row kf [1 1 1 1] and F in (8.50). A square B (k = m) needs none.
+    RankError when the stacked matrix is singular.
+    """
+    if not isinstance(prob, AllocationProblem):
+        raise TypeError("traditional: prob must be a workbench.allocation.AllocationProblem, "
+                        f"got {type(prob).__name__}")
+    v = prob.check_v(v)
+    k, m = prob.k, prob.m
+    if k < m:
+        if extra_rows is None or extra_v is None:
+            raise TypeError(f"traditional: B is {k} x {m}; (8.50) needs extra_rows ({m - k} x {m}) and extra_v "
+                            f"({m - k},) to make the system square")
+        C = np.asarray(extra_rows, dtype=float).reshape(-1, m) if np.size(extra_rows) % m == 0 else None
+        w = np.atleast_1d(np.asarray(extra_v, dtype=float))
+        if C is None or C.shape != (m - k, m) or w.shape != (m - k,):
+            raise DimensionError(f"extra_rows, extra_v: expected shapes ({m - k}, {m}) and ({m - k},), "
+                                 f"got {np.shape(extra_rows)} and {np.shape(extra_v)}")
+        if not (np.isfinite(C).all() and np.isfinite(w).all()):
+            raise NonFiniteError("extra_rows, extra_v: expected finite entries, found NaN or inf")
+        M, rhs = np.vstack([prob.B, C]), np.concatenate([v, w])
+    elif extra_rows is not None or extra_v is not None:
+        raise TypeError("traditional: extra_rows/extra_v only apply when k < m")
+    else:
+        M, rhs = prob.B, v
+    t0 = time.perf_counter()
+    s = np.linalg.svd(M, compute_uv=False)
+    rank = int((s > RANK_RTOL * s[0]).sum()) if s[0] > 0 else 0
+    if rank < m:
+        raise RankError(f"traditional: the square system (8.50) must be invertible (rank {m}), got rank {rank}")
+    u = np.linalg.solve(M, rhs)
+    info = {"unsaturated": u}
+    res = _finish(prob, v, u, "traditional", t0, info=info)
+    if k < m:
+        res.info["extra_achieved"] = C @ res.u
+    return res
