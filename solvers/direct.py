@@ -19,20 +19,12 @@ import numpy as np
 from scipy.linalg import null_space
 from scipy.optimize import linprog
 
-from solvers.pinv import RANK_RTOL, STATUS_RTOL, _inverse_sqrt, _start, _weight
+from solvers.pinv import STATUS_RTOL, _check_full_rank, _inverse_sqrt, _start, _weight
 from workbench.allocation import AllocationProblem, AllocationResult
-from workbench.errors import RankError
 from workbench.factorization import facet_normals, support
 from workbench.qp import Status
 
 __all__ = ["direct_allocation", "direct_allocation_lp", "da_nullspace", "boundary_scale"]
-
-
-def _check_rank(B: np.ndarray, method: str) -> None:
-    s = np.linalg.svd(B, compute_uv=False)
-    rank = int((s > RANK_RTOL * s[0]).sum()) if s[0] > 0 else 0
-    if rank < B.shape[0]:
-        raise RankError(f"{method}: needs B of full row rank k = {B.shape[0]} (a k-dimensional AMS), got rank {rank}")
 
 
 def _shift(prob: AllocationProblem, v: np.ndarray):
@@ -88,7 +80,7 @@ def direct_allocation(prob: AllocationProblem, v) -> AllocationResult:
     info["scale"] is t = 1/a of (2.23): t >= 1 means v is attainable. RankError when rank(B) < k.
     """
     v = _start(prob, v, "da")
-    _check_rank(prob.B, "da")
+    _check_full_rank(prob.B, "da")
     t0 = time.perf_counter()
     lo, hi, v_shift, du = _shift(prob, v)
     t, u_star = boundary_scale(prob.B, lo, hi, v_shift)
@@ -101,7 +93,7 @@ def direct_allocation_lp(prob: AllocationProblem, v) -> AllocationResult:
     """Direct allocation as the LP (2.25): max rho s.t. B u* = rho v, u* in the box; u = u*/rho if
     rho > 1 else u* (HiGHS through scipy.optimize.linprog). Same shift rule as the geometric form."""
     v = _start(prob, v, "da_lp")
-    _check_rank(prob.B, "da_lp")
+    _check_full_rank(prob.B, "da_lp")
     t0 = time.perf_counter()
     lo, hi, v_shift, du = _shift(prob, v)
     m = prob.m
@@ -131,6 +123,7 @@ def da_nullspace(prob: AllocationProblem, v, *, W=None, base: str = "geometric")
     search; the set of feasible alpha is an interval because the box is convex). B u = B u_DA.
     """
     v = _start(prob, v, "da_nullspace")
+    _check_full_rank(prob.B, "da_nullspace")
     if base not in ("geometric", "lp"):
         raise ValueError(f"base: expected 'geometric' or 'lp', got {base!r}")
     Wm = _weight(prob, W)

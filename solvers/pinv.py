@@ -252,9 +252,19 @@ def _priority_step(B: np.ndarray, free: np.ndarray, target: np.ndarray, priority
     return np.linalg.pinv(Bt_T, rcond=RANK_RTOL) @ (T_inv @ target), T_inv
 
 
-def _redistribute(prob: AllocationProblem, v: np.ndarray, W, priority: list[int] | None, max_iter: int | None):
-    """The RPINV iteration (2.15)-(2.19), optionally with the ERPINV steps for j < k."""
+def _check_full_rank(B: np.ndarray, method: str) -> None:
+    s = np.linalg.svd(B, compute_uv=False)
+    rank = int((s > RANK_RTOL * s[0]).sum()) if s[0] > 0 else 0
+    if rank < B.shape[0]:
+        raise RankError(f"{method}: needs B of full row rank k = {B.shape[0]}, got rank {rank}")
+
+
+def _redistribute(prob: AllocationProblem, v: np.ndarray, W, priority: list[int] | None, max_iter: int | None,
+                  method: str):
+    """The RPINV iteration (2.15)-(2.19), optionally with the ERPINV steps for j < k. The first step is
+    the full-rank WPINV (2.8b), so B must have full row rank."""
     B, umin, umax, up = prob.B, prob.umin, prob.umax, prob.up
+    _check_full_rank(B, method)
     Winv_sqrt = _inverse_sqrt(_weight(prob, W))
     m = prob.m
     u = np.array(up, dtype=float)
@@ -311,7 +321,7 @@ def rpinv(prob: AllocationProblem, v, *, W=None, max_iter: int | None = None) ->
     """
     v = _start(prob, v, "rpinv")
     t0 = time.perf_counter()
-    u, iterations, status, info = _redistribute(prob, v, W, None, max_iter)
+    u, iterations, status, info = _redistribute(prob, v, W, None, max_iter, "rpinv")
     res = _finish(prob, v, u, "rpinv", t0, iterations, info)
     if status is Status.MAX_ITER:
         res.status = Status.MAX_ITER
@@ -348,7 +358,7 @@ def erpinv(prob: AllocationProblem, v, *, priority: Sequence[int] | None = None,
     v = _start(prob, v, "erpinv")
     order = _priority(priority, prob.k)
     t0 = time.perf_counter()
-    u, iterations, status, info = _redistribute(prob, v, W, order, max_iter)
+    u, iterations, status, info = _redistribute(prob, v, W, order, max_iter, "erpinv")
     res = _finish(prob, v, u, "erpinv", t0, iterations, info)
     if status is Status.MAX_ITER:
         res.status = Status.MAX_ITER

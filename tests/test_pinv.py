@@ -296,3 +296,33 @@ def test_continuous_methods_change_u_continuously(seed, feasible, method):
     span = np.linalg.norm(prob.umax - prob.umin)
     assert du_big <= 0.2 * span
     assert du_small <= 1e-3 * span + 1e-6
+
+
+# --- bad input across the methods -----------------------------------------------------------------------
+
+METHODS = ["wpinv", "daisy", "rpinv", "erpinv", "da", "da_lp", "da_nullspace"]
+FULL_RANK = ["wpinv", "rpinv", "erpinv", "da", "da_lp", "da_nullspace"]
+
+
+@pytest.mark.parametrize("method", FULL_RANK)
+def test_rank_deficient_b_is_named_with_method_and_rank(method):
+    B = np.array([[1.0, 2.0, 3.0, 4.0], [2.0, 4.0, 6.0, 8.0]])
+    prob = AllocationProblem(B, -np.ones(4), np.ones(4))
+    with pytest.raises(RankError, match=rf"{method}: .*rank 1"):
+        allocate(prob, np.ones(2), method=method)
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_common_bad_input(method):
+    square = AllocationProblem(np.eye(3), -np.ones(3), np.ones(3))
+    with pytest.raises(DimensionError, match="k < m"):
+        allocate(square, np.zeros(3), method=method)
+    prob = AllocationProblem(np.array([[1.0, 0.5, -1.0], [0.2, 1.0, 0.7]]), -np.ones(3), np.ones(3))
+    with pytest.raises(DimensionError, match="v"):
+        allocate(prob, np.zeros(4), method=method)
+    with pytest.raises(ValueError, match="finite"):
+        allocate(prob, [np.inf, 0.0], method=method)
+    with pytest.raises(TypeError, match="nonsense"):
+        allocate(prob, np.zeros(2), method=method, nonsense=True)
+    with pytest.raises(ValueError, match="umin"):
+        AllocationProblem(prob.B, np.ones(3), -np.ones(3))
