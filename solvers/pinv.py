@@ -220,9 +220,21 @@ def daisy_chain(prob: AllocationProblem, v, *, groups: Sequence[Sequence[int]] |
 
 def _free_inverse(B: np.ndarray, Winv_sqrt: np.ndarray, free: np.ndarray) -> np.ndarray:
     """Rows ``free`` of B# = RR'Ŵ^-1 (B0 RR'Ŵ^-1)^+ (3.49)-(3.51) (the (2.21) modification, also valid
-    when fewer than k actuators are free, where it reduces to R B~^+ (3.48), (3.55))."""
+    when fewer than k actuators are free, where it reduces to R B~^+ (3.48), (3.55)).
+
+    With rank(B_W) = k the MPP is B_W'(B_W B_W')^-1 (one Cholesky solve); otherwise the SVD."""
     rows = Winv_sqrt[free, :]
-    return rows @ np.linalg.pinv(B[:, free] @ rows, rcond=RANK_RTOL)
+    BW = B[:, free] @ rows
+    k = B.shape[0]
+    if free.size >= k:
+        M = BW @ BW.T
+        try:
+            L = np.linalg.cholesky(M)
+        except np.linalg.LinAlgError:
+            L = None
+        if L is not None and np.diag(L).min() ** 2 > RANK_RTOL * np.diag(M).max():
+            return rows @ np.linalg.solve(M, BW).T
+    return rows @ np.linalg.pinv(BW, rcond=RANK_RTOL)
 
 
 def _priority_step(B: np.ndarray, free: np.ndarray, target: np.ndarray, priority: list[int]):
