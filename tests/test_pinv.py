@@ -326,3 +326,17 @@ def test_common_bad_input(method):
         allocate(prob, np.zeros(2), method=method, nonsense=True)
     with pytest.raises(ValueError, match="umin"):
         AllocationProblem(prob.B, np.ones(3), -np.ones(3))
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=SEEDS, method=st.sampled_from(METHODS), feasible=st.booleans(), offset=st.sampled_from([0.0, 2.5]))
+def test_every_method_stays_in_the_box_and_flags_misses(seed, method, feasible, offset):
+    """Also with boxes that exclude u = 0 (offset): never outside, "solved" exactly when B u = v."""
+    prob, v = _problem(seed, m=6, k=3, feasible=feasible)
+    if offset:
+        prob = AllocationProblem(prob.B, prob.umin + offset, prob.umax + offset)
+        v = v + prob.B @ np.full(6, offset)
+    res = allocate(prob, v, method=method)
+    assert prob.box_violation(res.u) == 0.0
+    miss = np.linalg.norm(prob.B @ res.u - v) > 1e-6 * max(1.0, np.linalg.norm(v))
+    assert (res.status == "infeasible") == miss
