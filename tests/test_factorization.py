@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from scipy.spatial import ConvexHull
+from scipy.spatial import ConvexHull, HalfspaceIntersection
 
 from workbench.allocation import attainability_gap, attainable
 from workbench.errors import BoundsError, DimensionError, NonFiniteError, RankError
@@ -89,20 +89,19 @@ def _brute_phi(B, umin, umax):
     return ConvexHull(corners)
 
 
-def _brute_pi_volume(B, P, umin, umax):
-    """Vertices of Theta(P) = {P w} in the box by solving every k-subset of the 2m constraints."""
+def _reference_pi_volume(B, P, umin, umax):
+    """Pi from its half-space description by Qhull's half-space intersection (a different algorithm
+    from the vertex enumeration under test; reliable for k <= 3), with the interior point 0."""
+    G = P @ np.linalg.inv(B @ P)
+    halfspaces = np.column_stack([np.vstack([G, -G]), -np.concatenate([umax, -umin])])
+    return ConvexHull(HalfspaceIntersection(halfspaces, np.zeros(B.shape[0])).intersections).volume
+
+
+def _zonotope_volume(B, umin, umax):
+    """V(Phi) = sum over k-subsets S of |det B_S| prod_{i in S} (umax_i - umin_i) (zonotope formula)."""
     k, m = B.shape
-    rows = np.vstack([P, -P])
-    rhs = np.concatenate([umax, -umin])
-    pts = []
-    for idx in itertools.combinations(range(2 * m), k):
-        A = rows[list(idx)]
-        if abs(np.linalg.det(A)) < 1e-12:
-            continue
-        w = np.linalg.solve(A, rhs[list(idx)])
-        if (rows @ w <= rhs + 1e-9).all():
-            pts.append(B @ P @ w)
-    return ConvexHull(np.array(pts)).volume
+    return sum(abs(np.linalg.det(B[:, list(S)])) * np.prod((umax - umin)[list(S)])
+               for S in itertools.combinations(range(m), k))
 
 
 @FAST
@@ -118,7 +117,7 @@ def test_volume_ratio_matches_brute_force(seed, shape):
     assert np.isclose(phi.volume, hull.volume, rtol=1e-9)
     assert len(phi.vertices) == len(hull.vertices)
     ratio = volume_ratio(B, P, umin, umax)
-    assert np.isclose(ratio, _brute_pi_volume(B, P, umin, umax) / hull.volume, rtol=1e-8)
+    assert np.isclose(ratio, _reference_pi_volume(B, P, umin, umax) / hull.volume, rtol=1e-8)
     assert 0 < ratio <= 1 + 1e-12
 
 
@@ -136,6 +135,30 @@ def test_volume_ratio_is_invariant_under_factorization_3_38(seed):
     # while each volume scales by |det T^-1| (3.36)-(3.37)
     v1, v2 = attainable_set(B1, umin, umax).volume, attainable_set(B2, umin, umax).volume
     assert np.isclose(v2, v1 / abs(np.linalg.det(T)), rtol=1e-9)
+
+
+@settings(max_examples=10, deadline=None)
+@given(seed=SEEDS, shape=st.sampled_from([(4, 8), (5, 10), (3, 9)]))
+def test_ams_volume_matches_the_zonotope_formula_at_allocation_sizes(seed, shape):
+    k, m = shape
+    rng = np.random.default_rng(seed)
+    B = rng.standard_normal((k, m))
+    umin, umax = _box(rng, m)
+    assert np.isclose(attainable_set(B, umin, umax).volume, _zonotope_volume(B, umin, umax), rtol=1e-8)
+
+
+@settings(max_examples=15, deadline=None)
+@given(seed=SEEDS, shape=st.sampled_from([(2, 4), (3, 5), (3, 7)]))
+def test_pi_of_vertex_spanned_inverses_matches_the_reference(seed, shape):
+    """NINV-like P (columns are box vertices): Theta(P) has degenerate vertices on box corners."""
+    k, m = shape
+    rng = np.random.default_rng(seed)
+    B = rng.standard_normal((k, m))
+    umax = rng.uniform(0.5, 2.0, m)
+    P = umax[:, None] * np.sign(rng.standard_normal((m, k)))
+    if abs(np.linalg.det(B @ P)) < 1e-6:
+        return
+    assert np.isclose(pi_polytope(B, P, -umax, umax).volume, _reference_pi_volume(B, P, -umax, umax), rtol=1e-8)
 
 
 def test_k_equals_one_intervals():
