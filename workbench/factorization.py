@@ -256,11 +256,15 @@ def _facet_normals(B: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     if k == 1:
         return np.array([[1.0], [-1.0]]), np.zeros((2, 0), dtype=int)
     subsets = _column_subsets(m, k - 1)
-    stacks = B.T[subsets].transpose(0, 2, 1)  # (nsub, k, k-1)
-    U, s, _ = np.linalg.svd(stacks, full_matrices=True)
-    smax = max(float(np.abs(B).max()), 1e-300)
-    keep = s[:, -1] > 1e-10 * smax
-    normals = U[keep, :, -1]
+    cols = B.T[subsets]  # (nsub, k-1, k): the subset's columns as rows
+    # generalised cross product: n_i = (-1)^i det(B_S without row i), orthogonal to every column of S
+    normals = np.empty((len(subsets), k))
+    for i in range(k):
+        normals[:, i] = (-1) ** i * np.linalg.det(np.delete(cols, i, axis=2))
+    length = np.linalg.norm(normals, axis=1)
+    scale = np.prod(np.linalg.norm(cols, axis=2), axis=1)
+    keep = length > 1e-10 * np.maximum(scale, 1e-300)  # subsets of rank k-1 only
+    normals = normals[keep] / length[keep, None]
     return np.vstack([normals, -normals]), np.vstack([subsets[keep], subsets[keep]])
 
 
