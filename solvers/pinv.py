@@ -76,8 +76,8 @@ def _weight(prob: AllocationProblem, W) -> np.ndarray:
 
 def _inverse_sqrt(W: np.ndarray) -> np.ndarray:
     """W^-1/2 := Ŵ^-1 with W = Ŵ'Ŵ, Ŵ upper triangular (Cholesky, section 3.6.1)."""
-    d = np.diag(W)
-    if np.count_nonzero(W - np.diag(d)) == 0:
+    d = W.diagonal()
+    if np.count_nonzero(W) == np.count_nonzero(d):  # no off-diagonal entries
         if (d <= 0).any():
             raise NotConvexError("W: expected a positive definite weighting matrix (a diagonal entry is <= 0)")
         return np.diag(1.0 / np.sqrt(d))
