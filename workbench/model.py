@@ -478,31 +478,39 @@ class Model:
     # ----------------------------------------------------------------------------------------
     def _build_discretize(self, method: str = "taylor", order: int = 4) -> ca.Function:
         """(x, u, p, Ts) -> (A, B, z); taylor (8.69)/(8.74), or "exact" by scaling and squaring."""
+        if method == "exact":
+            return self._build_discretize_exact()
+        if method != "taylor":
+            raise ValueError(f"method: expected one of {DISCRETIZATION_METHODS}, got {method!r}")
+        order = _check_order(order)
         Ts = ca.SX.sym("Ts")
-        n, m = self.nx, self.nu
+        n = self.nx
         A_c = ca.jacobian(self.rhs, self.x)
         B_c = ca.jacobian(self.rhs, self.u)
-        if method == "taylor":
-            order = _check_order(order)
-            Phi = ca.SX.eye(n)
-            Gamma = ca.SX.eye(n) * Ts
-            term = ca.SX.eye(n)
-            for i in range(1, order + 1):
-                term = ca.mtimes(term, A_c) * Ts / i          # (Â Ts)^i / i!
-                Phi = Phi + term
-                Gamma = Gamma + term * Ts / (i + 1)           # Â^i Ts^(i+1) / (i+1)!   (8.74)
-            A, B, z = Phi, ca.mtimes(Gamma, B_c), ca.mtimes(Gamma, self.rhs)
-        elif method == "exact":
-            M = ca.SX.zeros(n + m + 1, n + m + 1)
-            M[:n, :n] = A_c
-            M[:n, n:n + m] = B_c
-            M[:n, n + m] = self.rhs
-            E = _expm_scaling_squaring(M * Ts)
-            A, B, z = E[:n, :n], E[:n, n:n + m], E[:n, n + m]
-        else:
-            raise ValueError(f"method: expected one of {DISCRETIZATION_METHODS}, got {method!r}")
-        return ca.Function(f"{self.name}_discretize_{method}", [self.x, self.u, self.p, Ts],
+        Phi = ca.SX.eye(n)
+        Gamma = ca.SX.eye(n) * Ts
+        term = ca.SX.eye(n)
+        for i in range(1, order + 1):
+            term = ca.mtimes(term, A_c) * Ts / i          # (Â Ts)^i / i!
+            Phi = Phi + term
+            Gamma = Gamma + term * Ts / (i + 1)           # Â^i Ts^(i+1) / (i+1)!   (8.74)
+        A, B, z = Phi, ca.mtimes(Gamma, B_c), ca.mtimes(Gamma, self.rhs)
+        return ca.Function(f"{self.name}_discretize_taylor", [self.x, self.u, self.p, Ts],
                            [ca.densify(A), ca.densify(B), ca.densify(z)], ["x", "u", "p", "Ts"], ["A", "B", "z"])
+
+    def _build_discretize_exact(self) -> ca.Function:
+        """(x, u, p, Ts) -> (A, B, z) from exp([[Â, B̂, ẑ], [0, 0, 0]] Ts) by scaling and squaring.
+
+        Built over MX around the Jacobian Function, so the matrix products stay loops (compact C).
+        """
+        n, m = self.nx, self.nu
+        x, u, p, Ts = (ca.MX.sym(k, s) for k, s in (("x", n), ("u", m), ("p", self.np), ("Ts", 1)))
+        A_c, B_c = self.function("jacobian")(x, u, p)
+        z_c = self.function("f")(x, u, p)
+        M = ca.vertcat(ca.horzcat(A_c, B_c, z_c), ca.MX.zeros(m + 1, n + m + 1))
+        E = _expm_scaling_squaring(M * Ts)
+        return ca.Function(f"{self.name}_discretize_exact", [x, u, p, Ts],
+                           [E[:n, :n], E[:n, n:n + m], E[:n, n + m]], ["x", "u", "p", "Ts"], ["A", "B", "z"])
 
     def _build_rk4(self, dt: float = 1e-3, substeps: int = 1) -> ca.Function:
         """Classical fourth-order Runge-Kutta over dt with the input held constant."""
@@ -543,12 +551,12 @@ def _check_order(order) -> int:
     return int(order)
 
 
-def _expm_scaling_squaring(M: ca.SX) -> ca.SX:
+def _expm_scaling_squaring(M: ca.MX) -> ca.MX:
     """exp(M) by a degree-EXACT_TAYLOR_DEGREE Taylor polynomial of M / 2**s, squared s times."""
     n = M.size1()
     S = M / 2.0**EXACT_SQUARINGS
-    E = ca.SX.eye(n)
-    term = ca.SX.eye(n)
+    E = ca.MX.eye(n)
+    term = ca.MX.eye(n)
     for i in range(1, EXACT_TAYLOR_DEGREE + 1):
         term = ca.mtimes(term, S) / i
         E = E + term

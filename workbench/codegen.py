@@ -1,0 +1,231 @@
+"""C code of a model's CasADi Functions: generate, compile, load back, verify; a C client program.
+
+    from workbench.codegen import generate_model_code
+    result = generate_model_code(model, out_dir)     # writes NAME.c, NAME.h, NAME.so, NAME_client.c
+    result.library, result.header, result.functions  # paths, C function names
+    result.max_relative_error                        # {name: error} of the compiled vs symbolic code
+
+The generated functions (C symbols ``{model}_{kind}``, CasADi's calling convention, see the header):
+
+    {model}_f                (x, u, p) -> xdot
+    {model}_jacobian         (x, u, p) -> (A, B)
+    {model}_input_matrix     (x, p) -> B_u           (input-affine models only)
+    {model}_drift            (x, p) -> a             (input-affine models only)
+    {model}_discretize_taylor, {model}_discretize_exact   (x, u, p, Ts) -> (A, B, z)  (8.68)-(8.74)
+
+The library is built with the system C compiler (``$CC``, default gcc: ``-O2 -shared -fPIC``),
+loaded with ``casadi.external`` and compared with the symbolic Functions at random points
+(relative error <= 1e-12, else :class:`CodegenError`). For input-affine models a small C program
+(``{model}_client.c``) that evaluates the generated B_u(x) at a state given on its command line
+and prints it is written and compiled as well: a real client of the generated code.
+
+CLI: ``workbench codegen MODEL --out DIR`` (models from the entry-point group ``workbench.models``).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+from dataclasses import dataclass, field
+from importlib.metadata import entry_points
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from workbench.errors import UnknownNameError, WorkbenchError
+from workbench.model import Model
+
+__all__ = ["CodegenError", "CodegenResult", "generate_model_code", "model_functions", "compile_shared",
+           "compile_client", "verify", "available_models", "load_model", "cli_codegen", "TAYLOR_ORDER"]
+
+#: n_d of the generated Taylor discretisation (8.74), the thesis' choice.
+TAYLOR_ORDER = 4
+VERIFY_TOLERANCE = 1e-12
+
+
+class CodegenError(WorkbenchError, RuntimeError):
+    """Generating, compiling or verifying C code failed."""
+
+
+@dataclass
+class CodegenResult:
+    """Files written and the verification outcome."""
+
+    source: Path
+    header: Path
+    library: Path
+    functions: list[str]
+    max_relative_error: dict[str, float] = field(default_factory=dict)
+    client_source: Path | None = None
+    client: Path | None = None
+
+
+def model_functions(model: Model) -> dict[str, ca.Function]:
+    """The Functions that are generated, by C name, with dense outputs."""
+    funs = {"f": model.function("f"), "jacobian": model.function("jacobian")}
+    if model.is_input_affine():
+        funs["input_matrix"] = model.function("input_matrix")
+        funs["drift"] = model.function("drift")
+    funs["discretize_taylor"] = model.function("discretize", method="taylor", order=TAYLOR_ORDER)
+    funs["discretize_exact"] = model.function("discretize", method="exact")
+    out = {}
+    for kind, fun in funs.items():
+        name = f"{model.name}_{kind}"
+        args = fun.sx_in() if fun.is_a("SXFunction") else fun.mx_in()
+        out[name] = ca.Function(name, args, [ca.densify(o) for o in fun.call(args)], fun.name_in(), fun.name_out())
+    return out
+
+
+def _compiler() -> str:
+    cc = os.environ.get("CC", "gcc")
+    if shutil.which(cc) is None:
+        raise CodegenError(f"C compiler {cc!r} not found (set CC to a C compiler)")
+    return cc
+
+
+def _run(cmd: list[str]) -> None:
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise CodegenError(f"{' '.join(cmd)} failed: {proc.stderr.strip()[:400]}")
+
+
+def compile_shared(source: Path, library: Path) -> Path:
+    """Compile generated C into a shared library with the system compiler."""
+    _run([_compiler(), "-O2", "-shared", "-fPIC", "-o", str(library), str(source), "-lm"])
+    return library
+
+
+def verify(symbolic: dict[str, ca.Function], library: Path, model: Model, points: int = 20,
+           seed: int = 0) -> dict[str, float]:
+    """Largest relative error of the compiled Functions against the symbolic ones at random points.
+
+    States and inputs are drawn from N(0, 0.5^2), parameters within +-10 % of the defaults and
+    sample times from [1 ms, 20 ms]; the error of an output is max|c - s| / max(max|s|, 1e-300).
+    """
+    rng = np.random.default_rng(seed)
+    errors: dict[str, float] = {}
+    for name, fun in symbolic.items():
+        compiled = ca.external(name, str(library))
+        worst = 0.0
+        for _ in range(points):
+            args = []
+            for label in fun.name_in():
+                size = fun.nnz_in(label)
+                if label == "p":
+                    args.append(model.parameter_vector() * rng.uniform(0.9, 1.1, size))
+                elif label == "Ts":
+                    args.append(rng.uniform(1e-3, 2e-2))
+                else:
+                    args.append(rng.normal(0.0, 0.5, size))
+            for s, c in zip(fun.call(args), compiled.call(args)):
+                s, c = np.asarray(s, dtype=float), np.asarray(c, dtype=float)
+                worst = max(worst, float(np.abs(c - s).max() / max(np.abs(s).max(), 1e-300)))
+        errors[name] = worst
+    return errors
+
+
+_CLIENT = r"""/* A client of the generated code: B_u(x) of model {model} at the state given on the command line.
+   Usage: {model}_client x_1 ... x_{nx}   (the parameters are the model's defaults) */
+#include <stdio.h>
+#include <stdlib.h>
+#include "{header}"
+
+int main(int argc, char **argv) {{
+  const casadi_real p[{np_alloc}] = {{{defaults}}};
+  casadi_real x[{nx}], Bu[{nx} * {nu}];
+  casadi_int sz_arg, sz_res, sz_iw, sz_w;
+  int i, j;
+  if (argc != {nx} + 1) {{
+    fprintf(stderr, "usage: %s x_1 ... x_{nx}\n", argv[0]);
+    return 2;
+  }}
+  for (i = 0; i < {nx}; ++i) x[i] = strtod(argv[i + 1], NULL);
+  {fun}_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
+  {{
+    const casadi_real *arg[{fun}_SZ_ARG > 0 ? {fun}_SZ_ARG : 1];
+    casadi_real *res[{fun}_SZ_RES > 0 ? {fun}_SZ_RES : 1];
+    casadi_int *iw = (casadi_int *)malloc(sizeof(casadi_int) * (sz_iw > 0 ? sz_iw : 1));
+    casadi_real *w = (casadi_real *)malloc(sizeof(casadi_real) * (sz_w > 0 ? sz_w : 1));
+    arg[0] = x;
+    arg[1] = p;
+    res[0] = Bu;
+    if ({fun}(arg, res, iw, w, 0)) return 1;
+    free(iw);
+    free(w);
+  }}
+  /* CasADi stores matrices column by column; print row by row */
+  for (i = 0; i < {nx}; ++i) {{
+    for (j = 0; j < {nu}; ++j) printf("%s%.17g", j ? " " : "", Bu[i + j * {nx}]);
+    printf("\n");
+  }}
+  return 0;
+}}
+"""
+
+
+def compile_client(model: Model, out: Path, header: Path, source: Path) -> tuple[Path, Path]:
+    """Write and compile the B_u(x) client program; returns (client source, executable)."""
+    fun = f"{model.name}_input_matrix"
+    defaults = ", ".join(repr(float(v)) for v in model.parameter_vector()) or "0"
+    text = _CLIENT.format(model=model.name, header=header.name, nx=model.nx, nu=model.nu,
+                          np_alloc=max(model.np, 1), defaults=defaults, fun=fun)
+    client_source = out / f"{model.name}_client.c"
+    client_source.write_text(text)
+    client = out / f"{model.name}_client"
+    _run([_compiler(), "-O2", "-o", str(client), str(client_source), str(source), "-I", str(out), "-lm"])
+    return client_source, client
+
+
+def generate_model_code(model: Model, out: Path, *, verify_points: int = 20, seed: int = 0) -> CodegenResult:
+    """Generate, compile, load and verify the C code of ``model`` in directory ``out``."""
+    out = Path(out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise CodegenError(f"--out: cannot create directory {out}: {exc}") from exc
+    symbolic = model_functions(model)
+    gen = ca.CodeGenerator(f"{model.name}.c", {"with_header": True, "casadi_real": "double"})
+    for fun in symbolic.values():
+        gen.add(fun)
+    gen.generate(str(out) + os.sep)
+    source, header = out / f"{model.name}.c", out / f"{model.name}.h"
+    library = compile_shared(source, out / f"{model.name}.so")
+    errors = verify(symbolic, library, model, points=verify_points, seed=seed)
+    bad = {k: v for k, v in errors.items() if not v <= VERIFY_TOLERANCE}
+    if bad:
+        raise CodegenError(f"compiled code differs from the symbolic Functions: {bad}")
+    result = CodegenResult(source=source, header=header, library=library, functions=list(symbolic),
+                           max_relative_error=errors)
+    if model.is_input_affine():
+        result.client_source, result.client = compile_client(model, out, header, source)
+    return result
+
+
+def available_models() -> dict[str, str]:
+    """Model names -> entry-point values of the group ``workbench.models``."""
+    return {ep.name: ep.value for ep in entry_points(group="workbench.models")}
+
+
+def load_model(name: str) -> Model:
+    """The Model registered as ``name`` in the entry-point group ``workbench.models``."""
+    for ep in entry_points(group="workbench.models"):
+        if ep.name == name:
+            model = ep.load()()
+            if not isinstance(model, Model):
+                raise CodegenError(f"model entry point {name!r} returned {type(model).__name__}, not a Model")
+            return model
+    raise UnknownNameError(f"unknown model {name!r}; known: {', '.join(sorted(available_models())) or 'none'}")
+
+
+def cli_codegen(args) -> int:
+    """``workbench codegen MODEL --out DIR``: generate, compile, verify; print a summary."""
+    model = load_model(args.model)
+    result = generate_model_code(model, Path(args.out))
+    print(f"{model.name}: {result.source} {result.header} {result.library}")
+    for name, err in result.max_relative_error.items():
+        print(f"  {name:<32s} compiled vs symbolic: max relative error {err:.1e}")
+    if result.client is not None:
+        print(f"  client program: {result.client} (B_u(x) at a state given on the command line)")
+    return 0
