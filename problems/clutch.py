@@ -57,7 +57,7 @@ from workbench.errors import DimensionError, NonFiniteError, UnknownNameError
 from workbench.model import Model, ModelBuilder, check_vector
 from workbench.simulate import SimulationResult, simulate
 
-__all__ = ["ClutchParams", "ClutchActuator", "SplineTable", "MU0", "LUT_KINDS"]
+__all__ = ["ClutchParams", "ClutchActuator", "SplineTable", "clutch_model", "MU0", "LUT_KINDS"]
 
 MU0 = 4e-7 * math.pi  # vacuum permeability, V s / (A m)
 LUT_KINDS = ("spline", "interpolant")
@@ -208,9 +208,11 @@ class SplineTable:
         Uniform, increasing grids (at least 4 points each).
     values : 2-D array
         Table values, ``values[j, k]`` at ``(x[j], y[k])``.
+    rank_tol : float
+        Singular values of the coefficient matrix below ``rank_tol`` times the largest are dropped.
     """
 
-    def __init__(self, name: str, x, y, values) -> None:
+    def __init__(self, name: str, x, y, values, rank_tol: float = 1e-9) -> None:
         self.name = name
         self.x, self.hx = _uniform_grid("x", x)
         self.y, self.hy = _uniform_grid("y", y)
@@ -223,15 +225,26 @@ class SplineTable:
         C = np.linalg.solve(_collocation(self.x.size), rhs_x)  # (nx + 2, ny)
         rhs_y = np.vstack([C.T, np.zeros((2, C.shape[0]))])
         self.coefficients = np.linalg.solve(_collocation(self.y.size), rhs_y).T  # (nx + 2, ny + 2)
+        # smooth tables have rapidly decaying singular values: evaluate C = U V' in low rank
+        # (fewer operations in the expression graph and the generated C, same table to ~rank_tol)
+        U, sv, Vt = np.linalg.svd(self.coefficients, full_matrices=False)
+        rank = max(1, int(np.sum(sv > rank_tol * sv[0])))
+        self.left, self.right = U[:, :rank] * sv[:rank], Vt[:rank].T
 
     def _centres(self, grid: np.ndarray, h: float) -> np.ndarray:
         return np.concatenate([[grid[0] - h], grid, [grid[-1] + h]])
 
     def __call__(self, x, y):
-        """Value at symbolic or numeric scalars ``(x, y)`` (SX in, SX out)."""
+        """Value at symbolic or numeric scalars ``(x, y)`` (SX in, SX out).
+
+        Outside the grid the table holds its boundary values (the arguments are clamped), so a
+        model built on it is finite for every state, as generated code must be.
+        """
+        x = ca.fmin(ca.fmax(x, self.x[0]), self.x[-1])
+        y = ca.fmin(ca.fmax(y, self.y[0]), self.y[-1])
         bx = _cubic_bspline((x - ca.DM(self._centres(self.x, self.hx))) / self.hx)
         by = _cubic_bspline((y - ca.DM(self._centres(self.y, self.hy))) / self.hy)
-        return ca.dot(bx, ca.mtimes(ca.DM(self.coefficients), by))
+        return ca.dot(ca.mtimes(ca.DM(self.left.T), bx), ca.mtimes(ca.DM(self.right.T), by))
 
 
 def _interpolant_table(name: str, x, y, values):
@@ -477,3 +490,8 @@ def _build_model(actuator: ClutchActuator) -> Model:
     return b.build(f, outputs={"s1": s1, "Fax": _axial_force(q, s1, v1)}, output_units={"s1": "m", "Fax": "N"},
                    expressions={"Fm": Fm, "Fsp": _spring_force(q, s1), "L": L, "Psi": L * i,
                                 "power_in": u * i, "power_resistive": R * i**2})
+
+
+def clutch_model() -> Model:
+    """The clutch actuator model (C.13) with the default synthetic maps: the ``workbench.models`` entry."""
+    return ClutchActuator().model

@@ -49,6 +49,7 @@ __all__ = [
     "HEVDriveline",
     "ClutchModeLogic",
     "mode_changes",
+    "hev_model",
     "MODEL_NAMES",
 ]
 
@@ -478,3 +479,8 @@ _BUILDERS: dict = {
     "plant_slip": lambda p: _plant(p, "slip"),
     "plant_lock": lambda p: _plant(p, "lock"),
 }
+
+
+def hev_model() -> Model:
+    """Model (7.16) (slipping clutch, PT1 actuators, outputs w1 and Teff): the ``workbench.models`` entry."""
+    return HEVDriveline().model("slip")

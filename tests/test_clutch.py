@@ -192,3 +192,45 @@ def test_bad_states_and_inputs(clutch):
         clutch.equilibrium(3e-3)
     with pytest.raises(TypeError):
         ClutchActuator([1.0])
+
+
+# --- code generation ---------------------------------------------------------------------------------
+
+
+def _check_generated_clutch(model, out_dir, rng):
+    import subprocess
+
+    import casadi as ca
+
+    compiled = ca.external("clutch_f", str(out_dir / "clutch.so"))
+    for _ in range(5):
+        x = np.array([rng.uniform(0.0, 2.3e-3), rng.uniform(-0.1, 0.1), rng.uniform(-15.0, 15.0)])
+        u = np.array([rng.uniform(-10.0, 10.0)])
+        out = np.asarray(compiled(x, u, model.parameter_vector())).ravel()
+        np.testing.assert_allclose(out, model.f(x, u), rtol=1e-13, atol=1e-9)
+    x = np.array([1.8e-3, 0.01, 7.5])
+    printed = subprocess.run([str(out_dir / "clutch_client"), *(f"{v:.17g}" for v in x)], capture_output=True,
+                             text=True, check=True).stdout
+    B = np.array([[float(v) for v in line.split()] for line in printed.strip().splitlines()])
+    np.testing.assert_allclose(B, model.input_matrix(x), rtol=1e-14)
+
+
+def test_codegen_round_trip_small_tables(tmp_path, rng):
+    """The generated C of (C.13) (coarse tables: same code path, quick to compile) matches the model."""
+    from workbench.codegen import generate_model_code
+
+    model = ClutchActuator({"grid_positions": 6, "grid_currents": 7}).model
+    result = generate_model_code(model, tmp_path)
+    assert "clutch_input_matrix" in result.functions
+    assert all(err <= 1e-12 for err in result.max_relative_error.values())
+    _check_generated_clutch(model, tmp_path, rng)
+
+
+@pytest.mark.slow
+def test_codegen_cli_default_clutch(tmp_path, rng):
+    """`workbench codegen clutch` with the default tables (a few MB of C: tens of seconds to compile)."""
+    from workbench.cli import main
+    from workbench.codegen import load_model
+
+    assert main(["codegen", "clutch", "--out", str(tmp_path)]) == 0
+    _check_generated_clutch(load_model("clutch"), tmp_path, rng)

@@ -262,3 +262,30 @@ def test_bad_states_inputs_and_names(hev):
 def test_commands_are_saturated_to_7_1(hev):
     res = hev.simulate([0.0] * 5, 0.01, 1e-3, u0=[500.0, -500.0, -10.0])
     np.testing.assert_array_equal(res.u[0], [140.0, -250.0, 0.0])
+
+
+# --- code generation ---------------------------------------------------------------------------------
+
+
+def test_codegen_round_trip(tmp_path, rng):
+    """`workbench codegen hev`: the compiled (7.16) matches the symbolic model; its C client prints B_u."""
+    import subprocess
+
+    import casadi as ca
+
+    from workbench.cli import main
+    from workbench.codegen import load_model
+
+    model = load_model("hev")
+    assert model.name == "hev_slip" and model.nx == 5 and model.nu == 3
+    assert main(["codegen", "hev", "--out", str(tmp_path)]) == 0
+    compiled = ca.external("hev_slip_f", str(tmp_path / "hev_slip.so"))
+    for _ in range(5):
+        x, u = rng.normal(size=5) * 50, rng.normal(size=3) * 100
+        out = np.asarray(compiled(x, u, model.parameter_vector())).ravel()
+        np.testing.assert_allclose(out, model.f(x, u), rtol=1e-14, atol=1e-12)
+    x = np.array([10.0, 20.0, 300.0, 50.0, 80.0])
+    printed = subprocess.run([str(tmp_path / "hev_slip_client"), *map(str, x)], capture_output=True, text=True,
+                             check=True).stdout
+    B = np.array([[float(v) for v in line.split()] for line in printed.strip().splitlines()])
+    np.testing.assert_allclose(B, model.input_matrix(x), rtol=1e-15)
