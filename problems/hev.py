@@ -316,12 +316,20 @@ class ClutchModeLogic:
         self.armed = True
         self._slip_prev: float | None = None
 
+    def _common_speed(self, x: np.ndarray) -> float:
+        """Speed of the locked shafts that conserves the angular momentum ``J1 w1 + J2 w2``."""
+        p = self.driveline.params
+        return (p.J1 * x[3] + p.J2 * x[4]) / (p.J1 + p.J2)
+
     def __call__(self, t: float, x, u, mode: str) -> tuple[str, np.ndarray]:
         x = check_vector("x", x, 5).copy()
         if mode not in ("slip+", "slip-", "lock"):
             raise UnknownNameError(f"mode: expected 'slip+', 'slip-' or 'lock', got {mode!r}")
         slip = x[3] - x[4]
         slip_prev, self._slip_prev = self._slip_prev, slip
+        if mode == "lock" and slip != 0.0:  # e.g. a locked start from unequal speeds: one DOF
+            x[3] = x[4] = self._common_speed(x)
+            slip = self._slip_prev = 0.0
         demand, limit = self.driveline.clutch_demand(x, self.Tload)
         if mode == "lock":
             if abs(demand) > limit:
@@ -333,8 +341,7 @@ class ClutchModeLogic:
         within = abs(slip) <= self.tol
         self.armed = self.armed or not within or crossed
         if self.armed and (within or crossed) and abs(demand) <= limit:
-            p = self.driveline.params
-            x[3] = x[4] = (p.J1 * x[3] + p.J2 * x[4]) / (p.J1 + p.J2)
+            x[3] = x[4] = self._common_speed(x)
             self._slip_prev = 0.0
             return "lock", x
         if slip * sign < 0:

@@ -38,6 +38,18 @@ def test_tables_reproduce_the_closed_form_circuit(clutch):
     np.testing.assert_allclose(other.magnetic_force(s, i), Fm, rtol=1e-2, atol=1.0)
 
 
+def test_interpolant_variant_is_the_same_model(clutch, rng):
+    """lut="interpolant" (casadi.interpolant bspline tables) agrees with the default within table accuracy."""
+    other = ClutchActuator(lut="interpolant").model
+    for _ in range(10):
+        x = np.array([rng.uniform(0.0, 2.2e-3), rng.uniform(-0.1, 0.1), rng.uniform(1.0, 20.0)])
+        u = [rng.uniform(-10.0, 10.0)]
+        np.testing.assert_allclose(other.f(x, u), clutch.model.f(x, u), rtol=2e-2, atol=1e-6)
+        np.testing.assert_allclose(other.h(x), clutch.model.h(x), rtol=1e-12)
+    with pytest.raises(ValueError):
+        ClutchActuator(lut="polynomial")
+
+
 def test_spline_table_is_the_natural_tensor_product_spline(rng):
     """On separable data the table equals the product of SciPy's natural cubic splines, and hits the nodes."""
     x, y = np.linspace(0.0, 2.0, 9), np.linspace(-1.0, 3.0, 7)

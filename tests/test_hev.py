@@ -121,6 +121,12 @@ def test_no_chattering_when_the_holding_force_fades(hev):
     assert mode_changes(res.mode) == 1 and res.mode[-1] == "slip+"
 
 
+def test_locked_start_from_unequal_speeds_conserves_momentum(hev):
+    res = hev.simulate([10.0, 10.0, 2000.0, 40.0, 60.0], 0.01, 1e-3, u0=[10.0, 10.0, 2000.0], mode="lock")
+    assert res.x[0, 3] == res.x[0, 4] == pytest.approx((0.25 * 40.0 + 0.2 * 60.0) / 0.45)
+    assert set(res.mode) == {"lock"}
+
+
 def test_speeds_cross_without_locking_when_the_clutch_is_open(hev):
     """Fax = 0: Tc_max = 0 cannot hold the shafts together; the slip direction flips once."""
     res = hev.simulate([100.0, 0.0, 0.0, 0.0, 50.0], 2.0, 1e-3, u0=[100.0, 0.0, 0.0])
