@@ -402,7 +402,7 @@ class ClutchActuator:
 
         The stops are the ``switch`` hook (:meth:`apply_stops` before every step; ``result.mode`` is
         the contact "free"/"stop1"/"stop2"). Voltages (controller output or ``u0``) are saturated
-        to ``|u| <= u_max``. The elasticity region is stiff (``k_el``): use ``dt`` of about 1e-5 s.
+        to ``|u| <= u_max``. The elasticity region is stiff (``k_el``): RK4 needs ``dt <= 1e-4`` s.
         """
         saturate = lambda u: np.clip(check_vector("u", u, 1), -self.params.u_max, self.params.u_max)
         if controller is not None:

@@ -489,5 +489,8 @@ _BUILDERS: dict = {
 
 
 def hev_model() -> Model:
-    """Model (7.16) (slipping clutch, PT1 actuators, outputs w1 and Teff): the ``workbench.models`` entry."""
-    return HEVDriveline().model("slip")
+    """Model (1.14), whose input matrix is the state-dependent ``B_u1(w)``: the ``workbench.models`` entry.
+
+    (The other models generate the same way: ``generate_model_code(HEVDriveline().model(name), dir)``.)
+    """
+    return HEVDriveline().model("speed")

@@ -274,24 +274,28 @@ def test_commands_are_saturated_to_7_1(hev):
 
 
 def test_codegen_round_trip(tmp_path, rng):
-    """`workbench codegen hev`: the compiled (7.16) matches the symbolic model; its C client prints B_u."""
+    """`workbench codegen hev`: the compiled (1.14) matches the symbolic model; its C client prints B_u1(w)."""
     import subprocess
 
     import casadi as ca
 
     from workbench.cli import main
-    from workbench.codegen import load_model
+    from workbench.codegen import generate_model_code, load_model
 
+    hev = HEVDriveline()
     model = load_model("hev")
-    assert model.name == "hev_slip" and model.nx == 5 and model.nu == 3
+    assert model.name == "hev_speed" and model.nx == 2 and model.nu == 3
     assert main(["codegen", "hev", "--out", str(tmp_path)]) == 0
-    compiled = ca.external("hev_slip_f", str(tmp_path / "hev_slip.so"))
+    compiled = ca.external("hev_speed_f", str(tmp_path / "hev_speed.so"))
     for _ in range(5):
-        x, u = rng.normal(size=5) * 50, rng.normal(size=3) * 100
+        x, u = rng.normal(size=2) * 50, rng.normal(size=3) * 100
         out = np.asarray(compiled(x, u, model.parameter_vector())).ravel()
         np.testing.assert_allclose(out, model.f(x, u), rtol=1e-14, atol=1e-12)
-    x = np.array([10.0, 20.0, 300.0, 50.0, 80.0])
-    printed = subprocess.run([str(tmp_path / "hev_slip_client"), *map(str, x)], capture_output=True, text=True,
-                             check=True).stdout
-    B = np.array([[float(v) for v in line.split()] for line in printed.strip().splitlines()])
-    np.testing.assert_allclose(B, model.input_matrix(x), rtol=1e-15)
+    for w in ([50.0, 80.0], [80.0, 50.0]):
+        printed = subprocess.run([str(tmp_path / "hev_speed_client"), *map(str, w)], capture_output=True,
+                                 text=True, check=True).stdout
+        B = np.array([[float(v) for v in line.split()] for line in printed.strip().splitlines()])
+        np.testing.assert_allclose(B, hev.input_matrix(w), rtol=1e-15)
+    # the actuated slipping model (7.16) generates and verifies the same way
+    result = generate_model_code(hev.model("slip"), tmp_path / "slip")
+    assert all(err <= 1e-12 for err in result.max_relative_error.values())
