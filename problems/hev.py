@@ -34,7 +34,7 @@ Choices where the thesis is terse (each tested):
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass, fields, replace
+from dataclasses import dataclass, fields, replace
 
 import casadi as ca
 import numpy as np
@@ -152,6 +152,7 @@ class HEVDriveline:
 
     def __init__(self, params=None) -> None:
         self.params = _params(params)
+        self._values = self.params.values()  # plain floats for the per-step mode logic
         self._models: dict = {}
 
     # --- bounds and scalar relations --------------------------------------------------------------
@@ -185,7 +186,7 @@ class HEVDriveline:
         ``omega2`` defaults to ``omega1`` (locked clutch).
         """
         omega2 = omega1 if omega2 is None else omega2
-        return float(_locked_demand(asdict(self.params), T1, T2, omega1, omega2, Tload))
+        return float(_locked_demand(self._values, T1, T2, omega1, omega2, Tload))
 
     def locked_torque(self, T1: float, T2: float, omega: float, Fax: float, Tload: float = 0.0) -> float:
         """Torque transmitted in locked mode (1.10): ``Tc_bar`` limited to ``+-Tc_max``."""
