@@ -121,6 +121,18 @@ def test_no_chattering_when_the_holding_force_fades(hev):
     assert mode_changes(res.mode) == 1 and res.mode[-1] == "slip+"
 
 
+def test_no_chattering_with_a_noisy_holding_force(hev):
+    """Axial force jittering around the holding limit with a wide speed band (0.5 rad/s): after the
+    clutch lets go it must not re-lock while the speeds are still inside the band (it would chatter
+    about twenty times here without the arming rule)."""
+    T1, T2, w = 60.0, 20.0, 80.0
+    F0 = hev.locked_torque_demand(T1, T2, w) / hev.clutch_torque_max(1.0)  # holds exactly Tc_bar
+    noise = np.random.default_rng(1).normal(0.0, 0.05 * F0, 4001)
+    u = lambda t: [T1, T2, 1.02 * F0 + noise[int(round(t / 1e-3))]]
+    res = hev.simulate([T1, T2, 1.02 * F0, w, w], 4.0, 1e-3, u0=u, mode="lock", tol=0.5)
+    assert mode_changes(res.mode) == 1 and res.mode[-1] == "slip+"
+
+
 def test_locked_start_from_unequal_speeds_conserves_momentum(hev):
     res = hev.simulate([10.0, 10.0, 2000.0, 40.0, 60.0], 0.01, 1e-3, u0=[10.0, 10.0, 2000.0], mode="lock")
     assert res.x[0, 3] == res.x[0, 4] == pytest.approx((0.25 * 40.0 + 0.2 * 60.0) / 0.45)
