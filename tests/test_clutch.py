@@ -1,16 +1,25 @@
 """Electromagnetic clutch actuator (appendix C): maps, springs, equilibria, current dynamics, stops."""
 
+import functools
+
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy.interpolate import CubicSpline
 
 from problems.clutch import ClutchActuator, ClutchParams, SplineTable
 from workbench.errors import DimensionError, NonFiniteError, UnknownNameError
 
 
+@functools.cache
+def _default_clutch() -> ClutchActuator:
+    return ClutchActuator()
+
+
 @pytest.fixture(scope="module")
 def clutch() -> ClutchActuator:
-    return ClutchActuator()
+    return _default_clutch()
 
 
 def test_documented_figures_of_the_thesis(clutch):
@@ -170,6 +179,18 @@ def test_stops_are_respected(clutch):
     # and released: with u = -10 V the current decays and the return spring opens the clutch
     release = clutch.simulate(high.x[-1], 0.4, 1e-4, u0=lambda t: [-10.0 if t < 0.02 else 0.0])
     assert release.mode[-1] == "stop1" and release.x[:, 0].max() <= p.s1_max
+
+
+@settings(max_examples=10, deadline=None)
+@given(s0=st.floats(0.0, 2.3e-3), v0=st.floats(-0.2, 0.2), i0=st.floats(-20.0, 20.0),
+       volts=st.lists(st.floats(-15.0, 15.0), min_size=4, max_size=4))
+def test_stops_hold_for_any_voltage_sequence(s0, v0, i0, volts):
+    clutch = _default_clutch()
+    u = lambda t: [volts[min(int(t / 0.01), 3)]]
+    res = clutch.simulate([s0, v0, i0], 0.04, 1e-4, u0=u)
+    assert res.status == "ok"
+    assert res.x[:, 0].min() >= 0.0 and res.x[:, 0].max() <= clutch.params.s1_max
+    assert np.all(np.abs(res.u) <= clutch.params.u_max)
 
 
 def test_input_matrix_is_one_over_the_differential_inductance(clutch):
