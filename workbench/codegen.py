@@ -38,6 +38,7 @@ from workbench.errors import UnknownNameError, WorkbenchError
 from workbench.model import Model
 
 __all__ = ["CodegenError", "CodegenResult", "generate_model_code", "model_functions", "compile_shared",
+           "compile_function",
            "compile_client", "verify", "available_models", "load_model", "cli_codegen", "TAYLOR_ORDER"]
 
 #: n_d of the generated Taylor discretisation (8.74), the thesis' choice.
@@ -95,6 +96,26 @@ def compile_shared(source: Path, library: Path) -> Path:
     """Compile generated C into a shared library with the system compiler."""
     _run([_compiler(), "-O2", "-shared", "-fPIC", "-o", str(library), str(source), "-lm"])
     return library
+
+
+def compile_function(function: ca.Function, directory: Path | None = None, flags: tuple[str, ...] = ("-O2",)
+                     ) -> ca.Function:
+    """``function`` as generated C, compiled to a shared library and loaded back with casadi.external.
+
+    The files go to ``directory`` (default: a fresh temporary directory that lives as long as the
+    process); the returned Function evaluates the compiled code.
+    """
+    import tempfile
+
+    directory = Path(directory) if directory is not None else Path(tempfile.mkdtemp(prefix="workbench_cg_"))
+    directory.mkdir(parents=True, exist_ok=True)
+    name = function.name()
+    gen = ca.CodeGenerator(f"{name}.c", {"casadi_real": "double"})
+    gen.add(function)
+    gen.generate(str(directory) + os.sep)
+    library = directory / f"{name}.so"
+    _run([_compiler(), *flags, "-shared", "-fPIC", "-o", str(library), str(directory / f"{name}.c"), "-lm"])
+    return ca.external(name, str(library))
 
 
 def verify(symbolic: dict[str, ca.Function], library: Path, model: Model, points: int = 20,

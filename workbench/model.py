@@ -110,15 +110,19 @@ class Parameter:
 
 def check_vector(name: str, value: Any, size: int) -> np.ndarray:
     """Return ``value`` as a finite float vector of length ``size`` or raise a clear error."""
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise TypeError(f"{name}: expected a numeric vector of length {size}, got {type(value).__name__}") from exc
-    if arr.ndim > 1 and arr.size == size and max(arr.shape) == size:
-        arr = arr.reshape(size)  # accept column / row vectors
-    if arr.ndim != 1 or arr.shape[0] != size:
-        raise DimensionError(f"{name}: expected a vector of length {size}, got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
+    if type(value) is np.ndarray and value.dtype == np.float64 and value.shape == (size,):
+        arr = value  # the hot path of closed loops: no conversion
+    else:
+        try:
+            arr = np.asarray(value, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise TypeError(f"{name}: expected a numeric vector of length {size}, got {type(value).__name__}") from exc
+        if arr.ndim > 1 and arr.size == size and max(arr.shape) == size:
+            arr = arr.reshape(size)  # accept column / row vectors
+        if arr.ndim != 1 or arr.shape[0] != size:
+            raise DimensionError(f"{name}: expected a vector of length {size}, got shape {arr.shape}")
+    # a finite sum implies finite entries (NaN and inf propagate); the full test only on suspicion
+    if not math.isfinite(arr.sum()) and not np.all(np.isfinite(arr)):
         raise NonFiniteError(f"{name}: entries must be finite, got {arr}")
     return arr
 
@@ -147,8 +151,11 @@ class FastFunction:
         matrix = list(matrix_outputs) if matrix_outputs is not None else [False] * self.function.n_out()
         self._args = [np.zeros(self.function.nnz_in(i)) for i in range(self.function.n_in())]
         self._res = [np.zeros(self.function.nnz_out(i)) for i in range(self.function.n_out())]
-        self._shapes = [self.function.size_out(i) if matrix[i] else self._shape(self.function.size_out(i))
-                        for i in range(self.function.n_out())]
+        self._matrix_in = [self.function.size2_in(i) > 1 for i in range(self.function.n_in())]
+        # views of the result buffers in the output shapes (column-major, as CasADi stores them)
+        self._views = [r.reshape(self.function.size_out(i) if matrix[i] else self._shape(self.function.size_out(i)),
+                                 order="F") for i, r in enumerate(self._res)]
+        self._single = self.function.n_out() == 1
         self._buffer, self._eval = self.function.buffer()
         for i, arr in enumerate(self._args):
             self._buffer.set_arg(i, memoryview(arr))
@@ -164,11 +171,12 @@ class FastFunction:
         """Evaluate; returns one array for a single-output Function, else a tuple."""
         if len(args) != len(self._args):
             raise TypeError(f"{self.function.name()}: expected {len(self._args)} arguments, got {len(args)}")
-        for dst, src in zip(self._args, args):
-            dst[:] = np.ravel(src, order="F")
+        for dst, src, matrix in zip(self._args, args, self._matrix_in):
+            dst[:] = np.ravel(src, order="F") if matrix else src
         self._eval()
-        out = tuple(r.reshape(s, order="F").copy() for r, s in zip(self._res, self._shapes))
-        return out[0] if len(out) == 1 else out
+        if self._single:
+            return self._views[0].copy()
+        return tuple(v.copy() for v in self._views)
 
 
 def _dense_outputs(function: ca.Function) -> ca.Function:
@@ -417,7 +425,11 @@ class Model:
     # numeric evaluation
     # ----------------------------------------------------------------------------------------
     def _xup(self, x, u, p):
-        return check_vector("x", x, self.nx), check_vector("u", u, self.nu), self.parameter_vector(p)
+        return check_vector("x", x, self.nx), check_vector("u", u, self.nu), self._parameters(p)
+
+    def _parameters(self, p) -> np.ndarray:
+        # the defaults are passed without a copy: FastFunction copies its arguments
+        return self._p0 if p is None else self.parameter_vector(p)
 
     def f(self, x, u, p=None) -> np.ndarray:
         """dx/dt = f(x, u, p)."""
@@ -425,12 +437,12 @@ class Model:
 
     def h(self, x, p=None) -> np.ndarray:
         """y = h(x, p)."""
-        return self.fast("h")(check_vector("x", x, self.nx), self.parameter_vector(p))
+        return self.fast("h")(check_vector("x", x, self.nx), self._parameters(p))
 
     def output_matrix(self, x=None, p=None) -> np.ndarray:
         """C = dh/dx at x (default the origin)."""
         x = np.zeros(self.nx) if x is None else x
-        return self.fast("output_matrix")(check_vector("x", x, self.nx), self.parameter_vector(p))
+        return self.fast("output_matrix")(check_vector("x", x, self.nx), self._parameters(p))
 
     def linearize(self, x, u, p=None) -> tuple[np.ndarray, np.ndarray]:
         """Exact Jacobians A = df/dx, B = df/du at (x, u) (first-order terms of (8.56) / (8.64))."""
@@ -439,11 +451,11 @@ class Model:
     def input_matrix(self, x, p=None) -> np.ndarray:
         """B_u(x) of an input-affine model f = a(x) + B_u(x) u (8.24); NotInputAffineError otherwise."""
         fun = self.fast("input_matrix")
-        return fun(check_vector("x", x, self.nx), self.parameter_vector(p))
+        return fun(check_vector("x", x, self.nx), self._parameters(p))
 
     def drift(self, x, p=None) -> np.ndarray:
         """a(x) = f(x, 0, p) of an input-affine model."""
-        return self.fast("drift")(check_vector("x", x, self.nx), self.parameter_vector(p))
+        return self.fast("drift")(check_vector("x", x, self.nx), self._parameters(p))
 
     def expression(self, name: str, x, u, p=None):
         """Value of the named extra expression at (x, u, p)."""

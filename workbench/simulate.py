@@ -26,10 +26,11 @@ the controller, before each integration step.  ``on_step(t, x, u, mode)`` is an 
 For long runs with a controller expressible in CasADi, :class:`Rollout` compiles the whole loop
 into one Function (``mapaccum`` over the samples: no Python per step)::
 
-    roll = Rollout(model, dt=1e-3, n_samples=30000, controller=K_fun, substeps=1)
+    roll = Rollout(model, dt=1e-3, n_samples=30000, controller=K_fun, substeps=1, compiled=False)
     X, U = roll(x0, R, p=None)     # R: (n_samples, n_r) controller inputs beside x (references)
 
 ``K_fun`` is a casadi.Function (x, r) -> u; without a controller, R are the plant inputs.
+``compiled=True`` generates C of the whole loop, compiles it (gcc) and runs that.
 """
 
 from __future__ import annotations
@@ -218,10 +219,13 @@ class Rollout:
         (x, r) -> u evaluated once per sample; without it the per-sample inputs are u itself.
     substeps : int
         RK4 steps per sample.
+    compiled : bool
+        Generate C code of the whole rollout, compile it with the system C compiler and evaluate
+        that (a few seconds once; then several times faster than CasADi's virtual machine).
     """
 
     def __init__(self, model: Model, dt: float, n_samples: int, controller: ca.Function | None = None,
-                 substeps: int = 1):
+                 substeps: int = 1, compiled: bool = False):
         dt = _positive("dt", dt)
         if int(n_samples) < 1:
             raise ValueError(f"n_samples: expected a positive integer, got {n_samples}")
@@ -244,6 +248,10 @@ class Rollout:
             u = controller(x, r)
         one = ca.Function("sample", [x, r, p], [step(x, u, p), u], ["x", "r", "p"], ["x_next", "u"])
         self.function = one.mapaccum(f"{model.name}_rollout", self.n_samples, [0], [0])
+        if compiled:
+            from workbench.codegen import compile_function
+
+            self.function = compile_function(self.function)
 
     def __call__(self, x0, R, p=None) -> tuple[np.ndarray, np.ndarray]:
         """States X (n_samples + 1, nx) from x0 and inputs U (n_samples, nu) applied per sample."""
