@@ -43,6 +43,9 @@ __all__ = [
     "TABLE_8_5",
     "TABLE_8_2",
     "VARIANTS",
+    "VOLTAGE_BOUNDS",
+    "SQUARED_VOLTAGE_BOUNDS",
+    "NULLSPACE",
     "STATES",
     "body_jacobian",
     "kinetic_energy",
@@ -84,6 +87,11 @@ STATES = [Signal("phi", "rad", "roll"), Signal("theta", "rad", "pitch"), Signal(
 SQUARED_INPUTS = [Signal(f"u{i}", "V^2", f"squared voltage of rotor {i} (8.21)") for i in range(1, 5)]
 VOLTAGE_INPUTS = [Signal(f"U{i}", "V", f"voltage of rotor {i} (8.53)") for i in range(1, 5)]
 OUTPUTS = [Signal("phi", "rad"), Signal("theta", "rad"), Signal("psi", "rad")]
+
+#: Limits of the motor voltages U_i (V) of (8.30) (the amplifier's gain of 3 gives 12 V at the motors);
+#: the squared-voltage inputs (8.21) are then limited to [0, 16] V^2.
+VOLTAGE_BOUNDS = (0.0, 4.0)
+SQUARED_VOLTAGE_BOUNDS = (0.0, 16.0)
 
 #: The state-independent right nullspace of B_u(x) (D.2), normalised.
 NULLSPACE = np.full(4, 0.5)

@@ -106,3 +106,11 @@ def test_bad_arguments():
         simulate(m, [0, 0], 1.0, -0.01)
     with pytest.raises(DimensionError, match="R: expected shape"):
         Rollout(m, 0.01, 10)([0, 0], np.zeros((5, 1)))
+
+
+def test_compiled_rollout_equals_virtual_machine():
+    m = oscillator()
+    U = np.sin(np.arange(50) * 0.1).reshape(-1, 1)
+    X_vm, _ = Rollout(m, dt=0.02, n_samples=50)([0.3, 0.1], U)
+    X_c, _ = Rollout(m, dt=0.02, n_samples=50, compiled=True)([0.3, 0.1], U)
+    np.testing.assert_allclose(X_c, X_vm, rtol=1e-14, atol=1e-15)
