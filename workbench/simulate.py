@@ -135,7 +135,6 @@ def simulate(plant, x0, t_end: float, dt: float, *, controller: Callable | None 
         raise ValueError("switch: needs a hybrid plant (a mapping mode -> Model)")
     step_options = {"dt": dt, "substeps": int(substeps)} if method == "rk4" else {"dt": dt}
     steppers = {k: m.fast(method, **step_options) for k, m in models.items()}
-    outputs = {k: m.fast("h") for k, m in models.items()}
     params = {k: m.parameter_vector(p) for k, m in models.items()}
 
     u_signal = u0 if callable(u0) else None
@@ -144,7 +143,6 @@ def simulate(plant, x0, t_end: float, dt: float, *, controller: Callable | None 
     t_grid = np.arange(n_steps + 1) * dt
     X = np.full((n_steps + 1, first.nx), np.nan)
     U = np.full((n_steps + 1, first.nu), np.nan)
-    Y = np.full((n_steps + 1, first.ny), np.nan)
     modes = [] if len(models) > 1 or None not in models else None
     log: dict[str, list] = {"t": []}
     status, last = "ok", n_steps
@@ -157,7 +155,6 @@ def simulate(plant, x0, t_end: float, dt: float, *, controller: Callable | None 
         if switch is not None:
             mode, x = _switch(switch, t, x, u, mode, models, first.nx)
         X[k], U[k] = x, u
-        Y[k] = outputs[mode](x, params[mode])
         if modes is not None:
             modes.append(mode)
         if on_step is not None:
@@ -165,15 +162,28 @@ def simulate(plant, x0, t_end: float, dt: float, *, controller: Callable | None 
         if k == n_steps:
             break
         x = steppers[mode](x, u, params[mode])
-        if not np.all(np.isfinite(x)):
+        if not math.isfinite(x.sum()):  # NaN / inf propagate into the sum
             status, last = "diverged", k
             break
     keep = slice(0, last + 1)
-    return SimulationResult(t=t_grid[keep], x=X[keep], u=U[keep], y=Y[keep],
+    X, U = X[keep], U[keep]
+    Y = _outputs(models, params, X, None if modes is None else np.array(modes, dtype=object))
+    return SimulationResult(t=t_grid[keep], x=X, u=U, y=Y,
                             mode=None if modes is None else np.array(modes, dtype=object),
                             log={key: np.asarray(v) for key, v in log.items()}, status=status,
                             state_names=first.state_names, input_names=first.input_names,
                             output_names=first.output_names)
+
+
+def _outputs(models: dict, params: dict, X: np.ndarray, modes: np.ndarray | None) -> np.ndarray:
+    """y = h(x) of every sample, one mapped CasADi call per mode (not one call per step)."""
+    first = next(iter(models.values()))
+    Y = np.empty((X.shape[0], first.ny))
+    for key, model in models.items():
+        rows = np.arange(X.shape[0]) if modes is None else np.nonzero(modes == key)[0]
+        if rows.size:
+            Y[rows] = np.asarray(model.function("h").map(rows.size)(X[rows].T, params[key])).T.reshape(rows.size, -1)
+    return Y
 
 
 def _call_controller(controller, t, x, nu, log) -> np.ndarray:
