@@ -36,7 +36,7 @@ SCENARIOS = {
 
 @dataclass
 class Config:
-    t_end: float = 20.0
+    t_end: float = 30.0
     dt: float = 1e-3
     u0: float = 1.5
     q: list = field(default_factory=lambda: [100.0, 100.0, 50.0, 0.0, 0.0, 0.0])
@@ -148,7 +148,8 @@ def summarize(records: list[dict], config: Config) -> dict:
                      "MSE psi [deg^2]": round(mse[2], 4),
                      "final error phi/theta/psi [deg]": "/".join(f"{e:.3f}" for e in rec["final_error_deg"]),
                      "saturated samples": f"{100 * rec['saturated_fraction']:.1f} %",
-                     "U range [V]": f"{rec['u_range'][0]:.2f}..{rec['u_range'][1]:.2f}"})
+                     "U range [V]": f"{rec['u_range'][0]:.2f}..{rec['u_range'][1]:.2f}",
+                     "simulation wall time [s]": round(rec["timing"]["simulation_s"], 3)})
         fig, axes = plt.subplots(4, 1, figsize=(7, 8), sharex=True)
         t, y, r, u = (np.asarray(rec[k]) for k in ("t", "y_deg", "r_deg", "u"))
         for i, label in enumerate(("phi", "theta", "psi")):
@@ -174,6 +175,8 @@ def summarize(records: list[dict], config: Config) -> dict:
         "steady-state errors away from the equilibrium and saturation of 0 <= U <= 4 V for large steps "
         "(Figs 8.22-8.25). The laboratory runs (Figs 8.26-8.29) are simulated on the identified full model, "
         "so model mismatch is absent.",
+        f"Each run simulates {config.t_end} s at {1 / config.dt:.0f} Hz (RK4, controller every step) as one "
+        "CasADi Function (workbench.simulate.Rollout, mapaccum); 'simulation wall time' is that call alone.",
     ]
     return {"tables": {"LQR tracking (section 8.4)": rows}, "figures": figures, "notes": notes}
 

@@ -148,3 +148,17 @@ def test_bad_construction():
         b.input("a")
     with pytest.raises(UnknownNameError, match="missing"):
         b.build(f={"b": 0})
+
+
+def test_fast_function_zero_copy_interface():
+    m = pendulum()
+    fast = m.fast("jacobian")
+    x, u, p = np.array([0.4, -0.2]), np.array([0.5]), m.parameter_vector()
+    for buf, val in zip(fast.args, (x, u, p)):
+        buf[:] = val
+    fast.evaluate()
+    A, B = fast.results
+    np.testing.assert_allclose(A, m.linearize(x, u)[0])
+    assert B.shape == (2, 1)
+    with pytest.raises(TypeError, match="expected 3 arguments"):
+        fast(x, u)

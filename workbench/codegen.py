@@ -20,6 +20,7 @@ loaded with ``casadi.external`` and compared with the symbolic Functions at rand
 and prints it is written and compiled as well: a real client of the generated code.
 
 CLI: ``workbench codegen MODEL --out DIR`` (models from the entry-point group ``workbench.models``).
+Per-call timings of the symbolic and the compiled Functions: ``python -m workbench.codegen MODEL``.
 """
 
 from __future__ import annotations
@@ -27,6 +28,9 @@ from __future__ import annotations
 import os
 import shutil
 import subprocess
+import sys
+import tempfile
+import time
 from dataclasses import dataclass, field
 from importlib.metadata import entry_points
 from pathlib import Path
@@ -105,8 +109,6 @@ def compile_function(function: ca.Function, directory: Path | None = None, flags
     The files go to ``directory`` (default: a fresh temporary directory that lives as long as the
     process); the returned Function evaluates the compiled code.
     """
-    import tempfile
-
     directory = Path(directory) if directory is not None else Path(tempfile.mkdtemp(prefix="workbench_cg_"))
     directory.mkdir(parents=True, exist_ok=True)
     name = function.name()
@@ -250,3 +252,42 @@ def cli_codegen(args) -> int:
     if result.client is not None:
         print(f"  client program: {result.client} (B_u(x) at a state given on the command line)")
     return 0
+
+
+def benchmark_calls(model: Model, kinds: tuple[str, ...] = ("f", "input_matrix"), calls: int = 20000,
+                    repeats: int = 7) -> list[dict]:
+    """Median per-call time (us) of model Functions: symbolic / compiled, NumPy call / FastFunction / raw."""
+    from workbench.model import FastFunction
+
+    result = generate_model_code(model, Path(tempfile.mkdtemp(prefix="workbench_bench_")), verify_points=2)
+    rng = np.random.default_rng(0)
+    values = {"x": rng.normal(0, 0.3, model.nx), "u": rng.uniform(0, 2, model.nu), "p": model.parameter_vector()}
+
+    def median_us(fn) -> float:
+        times = []
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            for _ in range(calls):
+                fn()
+            times.append((time.perf_counter() - t0) / calls * 1e6)
+        return float(np.median(times))
+
+    rows = []
+    for kind in kinds:
+        symbolic = model.function(kind)
+        compiled = ca.external(f"{model.name}_{kind}", str(result.library))
+        args = [values[n] for n in symbolic.name_in()]
+        for label, fun in (("symbolic", symbolic), ("compiled", compiled)):
+            fast = FastFunction(fun)
+            for buf, val in zip(fast.args, args):
+                buf[:] = val
+            rows.append({"function": kind, "code": label,
+                         "casadi call, NumPy args [us]": median_us(lambda f=fun, a=args: f(*a)),
+                         "FastFunction call [us]": median_us(lambda f=fast, a=args: f(*a)),
+                         "buffer evaluate only [us]": median_us(fast.evaluate)})
+    return rows
+
+
+if __name__ == "__main__":
+    for _row in benchmark_calls(load_model(sys.argv[1] if len(sys.argv) > 1 else "hover")):
+        print("  ".join(f"{k}: {v:.2f}" if isinstance(v, float) else f"{k}: {v}" for k, v in _row.items()))

@@ -44,8 +44,9 @@ bigger expressions such as MPC QPs)::
     model.function("expression:NAME")             (x, u, p) -> value
 
 Every numeric method above goes through a :class:`FastFunction` (``Function.buffer()`` with
-preallocated arrays), about 1 us per call instead of the 6-25 us of a plain CasADi call.
-``model.fast(name, **options)`` gives that evaluator for any of the Functions above.
+preallocated arrays), a few us per call instead of the 6-25 us of a plain CasADi call.
+``model.fast(name, **options)`` gives that evaluator for any of the Functions above; its
+``args`` / ``evaluate()`` / ``results`` avoid even the copies (zero-copy hot loops).
 
 Names: states, inputs, outputs and parameters are :class:`Signal` / :class:`Parameter` records
 (name, unit, description; parameters also a default); ``model.state_names``, ``.input_names``,
@@ -144,6 +145,9 @@ class FastFunction:
     returned as fresh NumPy arrays shaped like the Function's outputs (column outputs as 1-D arrays
     unless flagged in ``matrix_outputs``).
     Not thread-safe (one set of buffers per instance).
+
+    Zero-copy use in hot loops: write into ``args[i]`` (flat, column-major arrays), call
+    :meth:`evaluate`, read ``results[i]`` (views in the output shapes, overwritten by the next call).
     """
 
     def __init__(self, function: ca.Function, matrix_outputs: Sequence[bool] | None = None):
@@ -166,6 +170,20 @@ class FastFunction:
     def _shape(size: tuple[int, int]) -> tuple[int, ...]:
         rows, cols = size
         return (rows,) if cols == 1 else (rows, cols)
+
+    @property
+    def args(self) -> list[np.ndarray]:
+        """The input buffers (flat, column-major)."""
+        return self._args
+
+    @property
+    def results(self) -> list[np.ndarray]:
+        """The outputs of the last :meth:`evaluate`, as views in the output shapes."""
+        return self._views
+
+    def evaluate(self) -> None:
+        """Run the Function on the current input buffers."""
+        self._eval()
 
     def __call__(self, *args):
         """Evaluate; returns one array for a single-output Function, else a tuple."""
