@@ -70,11 +70,11 @@ def test_exact_discretisation_matches_expm(point):
     z_c = m.f(x, u)
     A, B, z = m.discretize(Ts, x, u)
     np.testing.assert_allclose(A, scipy.linalg.expm(A_c * Ts), rtol=1e-13, atol=1e-15)
-    # Gamma by quadrature of expm(A t) independently of the augmented-matrix trick
-    ts = np.linspace(0, Ts, 2001)
-    Gamma = scipy.integrate.simpson(np.array([scipy.linalg.expm(A_c * t) for t in ts]), x=ts, axis=0)
-    np.testing.assert_allclose(B, Gamma @ B_c, rtol=1e-10, atol=1e-14)
-    np.testing.assert_allclose(z, Gamma @ z_c, rtol=1e-10, atol=1e-14)
+    # Gamma by Gauss-Legendre quadrature of expm(A t), independently of the augmented-matrix trick
+    nodes, weights = np.polynomial.legendre.leggauss(12)
+    Gamma = sum(w * Ts / 2 * scipy.linalg.expm(A_c * Ts / 2 * (1 + s)) for s, w in zip(nodes, weights))
+    np.testing.assert_allclose(B, Gamma @ B_c, rtol=1e-13, atol=1e-16)
+    np.testing.assert_allclose(z, Gamma @ z_c, rtol=1e-13, atol=1e-16)
     # the CasADi (scaling-and-squaring) form of "exact" agrees with SciPy
     Af, Bf, zf = m.function("discretize", method="exact")(x, u, m.parameter_vector(), Ts)
     np.testing.assert_allclose(np.asarray(Af), A, rtol=1e-13, atol=1e-15)
@@ -162,3 +162,13 @@ def test_fast_function_zero_copy_interface():
     assert B.shape == (2, 1)
     with pytest.raises(TypeError, match="expected 3 arguments"):
         fast(x, u)
+
+
+def test_discretize_of_linear_model_defaults_to_origin():
+    x, u = ca.SX.sym("x", 2), ca.SX.sym("u")
+    A = np.array([[0.0, 1.0], [-2.0, -0.5]])
+    m = Model("lin", x, u, ca.mtimes(ca.DM(A), x) + ca.vertcat(0, u))
+    Ad, Bd, z = m.discretize(0.1)
+    np.testing.assert_allclose(Ad, scipy.linalg.expm(A * 0.1), rtol=1e-14)
+    np.testing.assert_allclose(z, 0)
+    np.testing.assert_allclose(Bd, np.linalg.solve(A, (Ad - np.eye(2))) @ [[0], [1]], rtol=1e-12)

@@ -27,7 +27,8 @@ by name, or a full vector; x, u are 1-D arrays)::
     model.input_matrix(x, p=None)    -> B_u(x)      (nx, nu) for input-affine f = a(x) + B_u(x) u;
                                                     NotInputAffineError otherwise
     model.drift(x, p=None)           -> a(x)        f(x, 0, p) of an input-affine model
-    model.discretize(Ts, x, u, p=None, method="exact"|"taylor", order=4) -> (A, B, z)   (8.68)-(8.74)
+    model.discretize(Ts, x=None, u=None, p=None, method="exact"|"taylor", order=4) -> (A, B, z)
+                                                    (8.68)-(8.74); x, u default to zero
     model.expression(name, x, u, p=None)            a named extra expression (energy, thrust, ...)
     model.parameter_vector(p=None)   -> (np,)       defaults with overrides; unknown names rejected
 
@@ -479,7 +480,7 @@ class Model:
         """Value of the named extra expression at (x, u, p)."""
         return self.fast(f"expression:{name}")(*self._xup(x, u, p))
 
-    def discretize(self, Ts, x, u, p=None, *, method: str = "exact", order: int = 4):
+    def discretize(self, Ts, x=None, u=None, p=None, *, method: str = "exact", order: int = 4):
         """Discrete-time affine model x+ = A x + B u + z of the linearisation at (x, u) (8.66)-(8.74).
 
         With Â, B̂ the Jacobians and ẑ = f(x, u) (8.64), A = Φ(Ts) (8.68a), B = Γ B̂ (8.68b) and
@@ -488,8 +489,11 @@ class Model:
         method="exact" evaluates Φ and Γ through the matrix exponential of the augmented matrix
         [[Â, B̂, ẑ], [0, 0, 0]] Ts (scipy.linalg.expm); method="taylor" uses the truncated series
         (8.69) and (8.74) with ``order`` = n_d terms beyond the identity (n_d = 4 in the thesis).
+        ``x`` and ``u`` default to zero (the natural point for a linear model).
         """
         Ts = _check_time("Ts", Ts)
+        x = np.zeros(self.nx) if x is None else x
+        u = np.zeros(self.nu) if u is None else u
         x, u, p = self._xup(x, u, p)
         if method == "taylor":
             return self.fast("discretize", method="taylor", order=_check_order(order))(x, u, p, Ts)
