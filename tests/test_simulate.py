@@ -114,3 +114,13 @@ def test_compiled_rollout_equals_virtual_machine():
     X_vm, _ = Rollout(m, dt=0.02, n_samples=50)([0.3, 0.1], U)
     X_c, _ = Rollout(m, dt=0.02, n_samples=50, compiled=True)([0.3, 0.1], U)
     np.testing.assert_allclose(X_c, X_vm, rtol=1e-14, atol=1e-15)
+
+
+def test_compiled_step_equals_virtual_machine():
+    m = oscillator()
+    ctrl = lambda t, x: np.array([-2.0 * x[0]])
+    a = simulate(m, [1.0, 0.0], 1.0, 0.01, controller=ctrl)
+    b = simulate(m, [1.0, 0.0], 1.0, 0.01, controller=ctrl, compiled=True)
+    np.testing.assert_allclose(b.x, a.x, rtol=1e-14, atol=1e-15)
+    with pytest.raises(ValueError, match="CVODES"):
+        simulate(m, [1.0, 0.0], 1.0, 0.01, method="cvodes", compiled=True)

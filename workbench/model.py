@@ -47,7 +47,8 @@ bigger expressions such as MPC QPs)::
 Every numeric method above goes through a :class:`FastFunction` (``Function.buffer()`` with
 preallocated arrays), a few us per call instead of the 6-25 us of a plain CasADi call.
 ``model.fast(name, **options)`` gives that evaluator for any of the Functions above; its
-``args`` / ``evaluate()`` / ``results`` avoid even the copies (zero-copy hot loops).
+``args`` / ``evaluate()`` / ``results`` avoid even the copies (zero-copy hot loops), and
+``model.fast(name, compiled=True, ...)`` evaluates generated, gcc-compiled C code instead.
 
 Names: states, inputs, outputs and parameters are :class:`Signal` / :class:`Parameter` records
 (name, unit, description; parameters also a default); ``model.state_names``, ``.input_names``,
@@ -432,12 +433,22 @@ class Model:
             self._functions[key] = self._build(kind, options)
         return self._functions[key]
 
-    def fast(self, kind: str, **options) -> FastFunction:
-        """Low-overhead NumPy evaluator of ``function(kind, **options)`` (cached)."""
-        key = (kind, tuple(sorted(options.items())))
+    def fast(self, kind: str, *, compiled: bool = False, **options) -> FastFunction:
+        """Low-overhead NumPy evaluator of ``function(kind, **options)`` (cached).
+
+        ``compiled=True`` evaluates generated C instead (compiled once with the system C compiler,
+        see :func:`workbench.codegen.compile_function`; not for "cvodes").
+        """
+        key = (kind, tuple(sorted(options.items())), bool(compiled))
         if key not in self._fast:
-            matrix = _MATRIX_OUTPUTS.get(kind)
-            self._fast[key] = FastFunction(self.function(kind, **options), matrix)
+            fun = self.function(kind, **options)
+            if compiled:
+                if kind == "cvodes":
+                    raise ValueError("compiled: CasADi cannot generate C code of the CVODES integrator; use rk4")
+                from workbench.codegen import compile_function  # codegen builds on this module
+
+                fun = compile_function(_dense_outputs(fun))
+            self._fast[key] = FastFunction(fun, _MATRIX_OUTPUTS.get(kind))
         return self._fast[key]
 
     # ----------------------------------------------------------------------------------------

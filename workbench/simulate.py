@@ -13,7 +13,8 @@ API (stable; later changes are additions only)
                                                # may also be a callable u(t) for open-loop runs
                    p=None,                     # parameters: None, {name: value}, or a vector
                    method="rk4",               # or "cvodes" (CasADi's CVODES over each step)
-                   substeps=1)                 # RK4 substeps per dt
+                   substeps=1,                 # RK4 substeps per dt
+                   compiled=False)             # True: the RK4 step as gcc-compiled generated C
     res.t (N+1,), res.x (N+1, nx), res.u (N+1, nu) (input held on [t_k, t_k+1)), res.y (N+1, ny),
     res.mode (N+1,) or None, res.log {"t": ..., name: array} (one row per controller sample),
     res.status ("ok" | "diverged": the state became non-finite; arrays end at the last finite state)
@@ -115,12 +116,14 @@ def _plants(plant, mode) -> tuple[dict[Any, Model], Any]:
 
 def simulate(plant, x0, t_end: float, dt: float, *, controller: Callable | None = None,
              controller_dt: float | None = None, u0=None, p=None, method: str = "rk4", substeps: int = 1,
-             mode=None, switch: Callable | None = None, on_step: Callable | None = None) -> SimulationResult:
+             mode=None, switch: Callable | None = None, on_step: Callable | None = None,
+             compiled: bool = False) -> SimulationResult:
     """Fixed-step simulation of a (possibly hybrid) plant in closed loop with a sampled controller.
 
     The controller runs at t = 0, controller_dt, 2 controller_dt, ... and its output is held in
     between (zero-order hold); the plant advances by ``dt`` per step with RK4 (``substeps`` per
-    step) or CVODES. See the module docstring for the arguments.
+    step) or CVODES. ``compiled=True`` runs the RK4 step as generated, compiled C (compiled once per
+    model and step options). See the module docstring for the other arguments.
     """
     models, mode = _plants(plant, mode)
     first = next(iter(models.values()))
@@ -134,7 +137,7 @@ def simulate(plant, x0, t_end: float, dt: float, *, controller: Callable | None 
     if switch is not None and len(models) == 1 and None in models:
         raise ValueError("switch: needs a hybrid plant (a mapping mode -> Model)")
     step_options = {"dt": dt, "substeps": int(substeps)} if method == "rk4" else {"dt": dt}
-    steppers = {k: m.fast(method, **step_options) for k, m in models.items()}
+    steppers = {k: m.fast(method, compiled=compiled, **step_options) for k, m in models.items()}
     params = {k: m.parameter_vector(p) for k, m in models.items()}
 
     u_signal = u0 if callable(u0) else None
