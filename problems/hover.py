@@ -40,6 +40,7 @@ from workbench.model import Model, Parameter, Signal, check_vector
 __all__ = [
     "Hover",
     "hover_model",
+    "small_angle_model",
     "TABLE_8_5",
     "TABLE_8_2",
     "VARIANTS",
@@ -337,3 +338,8 @@ class Hover:
 def hover_model() -> Model:
     """The full nonlinear hover (8.23) with squared-voltage inputs: the ``workbench.models`` entry."""
     return Hover().model
+
+
+def small_angle_model() -> Model:
+    """The small-angle hover (8.25)-(8.26), Table 8.5 small-angle column: a ``workbench.models`` entry."""
+    return Hover(variant="small_angle").model
