@@ -141,7 +141,7 @@ def simulate(plant, x0, t_end: float, dt: float, *, controller: Callable | None 
     params = {k: m.parameter_vector(p) for k, m in models.items()}
 
     u_signal = u0 if callable(u0) else None
-    u = np.zeros(first.nu) if u0 is None or u_signal else check_vector("u0", u0, first.nu)
+    u = np.zeros(first.nu) if u0 is None or u_signal is not None else check_vector("u0", u0, first.nu)
     x = check_vector("x0", x0, first.nx).copy()
     t_grid = np.arange(n_steps + 1) * dt
     X = np.full((n_steps + 1, first.nx), np.nan)
@@ -170,9 +170,12 @@ def simulate(plant, x0, t_end: float, dt: float, *, controller: Callable | None 
             break
     keep = slice(0, last + 1)
     X, U = X[keep], U[keep]
-    Y = _outputs(models, params, X, None if modes is None else np.array(modes, dtype=object))
-    return SimulationResult(t=t_grid[keep], x=X, u=U, y=Y,
-                            mode=None if modes is None else np.array(modes, dtype=object),
+    mode_array = None
+    if modes is not None:
+        mode_array = np.empty(len(modes), dtype=object)  # element-wise, whatever the mode keys are
+        mode_array[:] = modes
+    Y = _outputs(models, params, X, mode_array)
+    return SimulationResult(t=t_grid[keep], x=X, u=U, y=Y, mode=mode_array,
                             log={key: np.asarray(v) for key, v in log.items()}, status=status,
                             state_names=first.state_names, input_names=first.input_names,
                             output_names=first.output_names)
