@@ -40,9 +40,13 @@ from workbench.model import Model, Parameter, Signal, check_vector
 __all__ = [
     "Hover",
     "hover_model",
+    "small_angle_model",
     "TABLE_8_5",
     "TABLE_8_2",
     "VARIANTS",
+    "VOLTAGE_BOUNDS",
+    "SQUARED_VOLTAGE_BOUNDS",
+    "NULLSPACE",
     "STATES",
     "body_jacobian",
     "kinetic_energy",
@@ -84,6 +88,11 @@ STATES = [Signal("phi", "rad", "roll"), Signal("theta", "rad", "pitch"), Signal(
 SQUARED_INPUTS = [Signal(f"u{i}", "V^2", f"squared voltage of rotor {i} (8.21)") for i in range(1, 5)]
 VOLTAGE_INPUTS = [Signal(f"U{i}", "V", f"voltage of rotor {i} (8.53)") for i in range(1, 5)]
 OUTPUTS = [Signal("phi", "rad"), Signal("theta", "rad"), Signal("psi", "rad")]
+
+#: Limits of the motor voltages U_i (V) of (8.30) (the amplifier's gain of 3 gives 12 V at the motors);
+#: the squared-voltage inputs (8.21) are then limited to [0, 16] V^2.
+VOLTAGE_BOUNDS = (0.0, 4.0)
+SQUARED_VOLTAGE_BOUNDS = (0.0, 16.0)
 
 #: The state-independent right nullspace of B_u(x) (D.2), normalised.
 NULLSPACE = np.full(4, 0.5)
@@ -329,3 +338,8 @@ class Hover:
 def hover_model() -> Model:
     """The full nonlinear hover (8.23) with squared-voltage inputs: the ``workbench.models`` entry."""
     return Hover().model
+
+
+def small_angle_model() -> Model:
+    """The small-angle hover (8.25)-(8.26), Table 8.5 small-angle column: a ``workbench.models`` entry."""
+    return Hover(variant="small_angle").model

@@ -27,7 +27,8 @@ by name, or a full vector; x, u are 1-D arrays)::
     model.input_matrix(x, p=None)    -> B_u(x)      (nx, nu) for input-affine f = a(x) + B_u(x) u;
                                                     NotInputAffineError otherwise
     model.drift(x, p=None)           -> a(x)        f(x, 0, p) of an input-affine model
-    model.discretize(Ts, x, u, p=None, method="exact"|"taylor", order=4) -> (A, B, z)   (8.68)-(8.74)
+    model.discretize(Ts, x=None, u=None, p=None, method="exact"|"taylor", order=4) -> (A, B, z)
+                                                    (8.68)-(8.74); x, u default to zero
     model.expression(name, x, u, p=None)            a named extra expression (energy, thrust, ...)
     model.parameter_vector(p=None)   -> (np,)       defaults with overrides; unknown names rejected
 
@@ -44,8 +45,10 @@ bigger expressions such as MPC QPs)::
     model.function("expression:NAME")             (x, u, p) -> value
 
 Every numeric method above goes through a :class:`FastFunction` (``Function.buffer()`` with
-preallocated arrays), about 1 us per call instead of the 6-25 us of a plain CasADi call.
-``model.fast(name, **options)`` gives that evaluator for any of the Functions above.
+preallocated arrays), a few us per call instead of the 6-25 us of a plain CasADi call.
+``model.fast(name, **options)`` gives that evaluator for any of the Functions above; its
+``args`` / ``evaluate()`` / ``results`` avoid even the copies (zero-copy hot loops), and
+``model.fast(name, compiled=True, ...)`` evaluates generated, gcc-compiled C code instead.
 
 Names: states, inputs, outputs and parameters are :class:`Signal` / :class:`Parameter` records
 (name, unit, description; parameters also a default); ``model.state_names``, ``.input_names``,
@@ -110,15 +113,19 @@ class Parameter:
 
 def check_vector(name: str, value: Any, size: int) -> np.ndarray:
     """Return ``value`` as a finite float vector of length ``size`` or raise a clear error."""
-    try:
-        arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise TypeError(f"{name}: expected a numeric vector of length {size}, got {type(value).__name__}") from exc
-    if arr.ndim > 1 and arr.size == size and max(arr.shape) == size:
-        arr = arr.reshape(size)  # accept column / row vectors
-    if arr.ndim != 1 or arr.shape[0] != size:
-        raise DimensionError(f"{name}: expected a vector of length {size}, got shape {arr.shape}")
-    if not np.all(np.isfinite(arr)):
+    if type(value) is np.ndarray and value.dtype == np.float64 and value.shape == (size,):
+        arr = value  # the hot path of closed loops: no conversion
+    else:
+        try:
+            arr = np.asarray(value, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise TypeError(f"{name}: expected a numeric vector of length {size}, got {type(value).__name__}") from exc
+        if arr.ndim > 1 and arr.size == size and max(arr.shape) == size:
+            arr = arr.reshape(size)  # accept column / row vectors
+        if arr.ndim != 1 or arr.shape[0] != size:
+            raise DimensionError(f"{name}: expected a vector of length {size}, got shape {arr.shape}")
+    # a finite sum implies finite entries (NaN and inf propagate); the full test only on suspicion
+    if not math.isfinite(arr.sum()) and not np.all(np.isfinite(arr)):
         raise NonFiniteError(f"{name}: entries must be finite, got {arr}")
     return arr
 
@@ -140,6 +147,9 @@ class FastFunction:
     returned as fresh NumPy arrays shaped like the Function's outputs (column outputs as 1-D arrays
     unless flagged in ``matrix_outputs``).
     Not thread-safe (one set of buffers per instance).
+
+    Zero-copy use in hot loops: write into ``args[i]`` (flat, column-major arrays), call
+    :meth:`evaluate`, read ``results[i]`` (views in the output shapes, overwritten by the next call).
     """
 
     def __init__(self, function: ca.Function, matrix_outputs: Sequence[bool] | None = None):
@@ -147,8 +157,11 @@ class FastFunction:
         matrix = list(matrix_outputs) if matrix_outputs is not None else [False] * self.function.n_out()
         self._args = [np.zeros(self.function.nnz_in(i)) for i in range(self.function.n_in())]
         self._res = [np.zeros(self.function.nnz_out(i)) for i in range(self.function.n_out())]
-        self._shapes = [self.function.size_out(i) if matrix[i] else self._shape(self.function.size_out(i))
-                        for i in range(self.function.n_out())]
+        self._matrix_in = [self.function.size2_in(i) > 1 for i in range(self.function.n_in())]
+        # views of the result buffers in the output shapes (column-major, as CasADi stores them)
+        self._views = [r.reshape(self.function.size_out(i) if matrix[i] else self._shape(self.function.size_out(i)),
+                                 order="F") for i, r in enumerate(self._res)]
+        self._single = self.function.n_out() == 1
         self._buffer, self._eval = self.function.buffer()
         for i, arr in enumerate(self._args):
             self._buffer.set_arg(i, memoryview(arr))
@@ -160,15 +173,30 @@ class FastFunction:
         rows, cols = size
         return (rows,) if cols == 1 else (rows, cols)
 
+    @property
+    def args(self) -> list[np.ndarray]:
+        """The input buffers (flat, column-major)."""
+        return self._args
+
+    @property
+    def results(self) -> list[np.ndarray]:
+        """The outputs of the last :meth:`evaluate`, as views in the output shapes."""
+        return self._views
+
+    def evaluate(self) -> None:
+        """Run the Function on the current input buffers."""
+        self._eval()
+
     def __call__(self, *args):
         """Evaluate; returns one array for a single-output Function, else a tuple."""
         if len(args) != len(self._args):
             raise TypeError(f"{self.function.name()}: expected {len(self._args)} arguments, got {len(args)}")
-        for dst, src in zip(self._args, args):
-            dst[:] = np.ravel(src, order="F")
+        for dst, src, matrix in zip(self._args, args, self._matrix_in):
+            dst[:] = np.ravel(src, order="F") if matrix else src
         self._eval()
-        out = tuple(r.reshape(s, order="F").copy() for r, s in zip(self._res, self._shapes))
-        return out[0] if len(out) == 1 else out
+        if self._single:
+            return self._views[0].copy()
+        return tuple(v.copy() for v in self._views)
 
 
 def _dense_outputs(function: ca.Function) -> ca.Function:
@@ -405,19 +433,33 @@ class Model:
             self._functions[key] = self._build(kind, options)
         return self._functions[key]
 
-    def fast(self, kind: str, **options) -> FastFunction:
-        """Low-overhead NumPy evaluator of ``function(kind, **options)`` (cached)."""
-        key = (kind, tuple(sorted(options.items())))
+    def fast(self, kind: str, *, compiled: bool = False, **options) -> FastFunction:
+        """Low-overhead NumPy evaluator of ``function(kind, **options)`` (cached).
+
+        ``compiled=True`` evaluates generated C instead (compiled once with the system C compiler,
+        see :func:`workbench.codegen.compile_function`; not for "cvodes").
+        """
+        key = (kind, tuple(sorted(options.items())), bool(compiled))
         if key not in self._fast:
-            matrix = _MATRIX_OUTPUTS.get(kind)
-            self._fast[key] = FastFunction(self.function(kind, **options), matrix)
+            fun = self.function(kind, **options)
+            if compiled:
+                if kind == "cvodes":
+                    raise ValueError("compiled: CasADi cannot generate C code of the CVODES integrator; use rk4")
+                from workbench.codegen import compile_function  # codegen builds on this module
+
+                fun = compile_function(_dense_outputs(fun))
+            self._fast[key] = FastFunction(fun, _MATRIX_OUTPUTS.get(kind))
         return self._fast[key]
 
     # ----------------------------------------------------------------------------------------
     # numeric evaluation
     # ----------------------------------------------------------------------------------------
     def _xup(self, x, u, p):
-        return check_vector("x", x, self.nx), check_vector("u", u, self.nu), self.parameter_vector(p)
+        return check_vector("x", x, self.nx), check_vector("u", u, self.nu), self._parameters(p)
+
+    def _parameters(self, p) -> np.ndarray:
+        # the defaults are passed without a copy: FastFunction copies its arguments
+        return self._p0 if p is None else self.parameter_vector(p)
 
     def f(self, x, u, p=None) -> np.ndarray:
         """dx/dt = f(x, u, p)."""
@@ -425,12 +467,12 @@ class Model:
 
     def h(self, x, p=None) -> np.ndarray:
         """y = h(x, p)."""
-        return self.fast("h")(check_vector("x", x, self.nx), self.parameter_vector(p))
+        return self.fast("h")(check_vector("x", x, self.nx), self._parameters(p))
 
     def output_matrix(self, x=None, p=None) -> np.ndarray:
         """C = dh/dx at x (default the origin)."""
         x = np.zeros(self.nx) if x is None else x
-        return self.fast("output_matrix")(check_vector("x", x, self.nx), self.parameter_vector(p))
+        return self.fast("output_matrix")(check_vector("x", x, self.nx), self._parameters(p))
 
     def linearize(self, x, u, p=None) -> tuple[np.ndarray, np.ndarray]:
         """Exact Jacobians A = df/dx, B = df/du at (x, u) (first-order terms of (8.56) / (8.64))."""
@@ -439,17 +481,17 @@ class Model:
     def input_matrix(self, x, p=None) -> np.ndarray:
         """B_u(x) of an input-affine model f = a(x) + B_u(x) u (8.24); NotInputAffineError otherwise."""
         fun = self.fast("input_matrix")
-        return fun(check_vector("x", x, self.nx), self.parameter_vector(p))
+        return fun(check_vector("x", x, self.nx), self._parameters(p))
 
     def drift(self, x, p=None) -> np.ndarray:
         """a(x) = f(x, 0, p) of an input-affine model."""
-        return self.fast("drift")(check_vector("x", x, self.nx), self.parameter_vector(p))
+        return self.fast("drift")(check_vector("x", x, self.nx), self._parameters(p))
 
     def expression(self, name: str, x, u, p=None):
         """Value of the named extra expression at (x, u, p)."""
         return self.fast(f"expression:{name}")(*self._xup(x, u, p))
 
-    def discretize(self, Ts, x, u, p=None, *, method: str = "exact", order: int = 4):
+    def discretize(self, Ts, x=None, u=None, p=None, *, method: str = "exact", order: int = 4):
         """Discrete-time affine model x+ = A x + B u + z of the linearisation at (x, u) (8.66)-(8.74).
 
         With Â, B̂ the Jacobians and ẑ = f(x, u) (8.64), A = Φ(Ts) (8.68a), B = Γ B̂ (8.68b) and
@@ -458,8 +500,11 @@ class Model:
         method="exact" evaluates Φ and Γ through the matrix exponential of the augmented matrix
         [[Â, B̂, ẑ], [0, 0, 0]] Ts (scipy.linalg.expm); method="taylor" uses the truncated series
         (8.69) and (8.74) with ``order`` = n_d terms beyond the identity (n_d = 4 in the thesis).
+        ``x`` and ``u`` default to zero (the natural point for a linear model).
         """
         Ts = _check_time("Ts", Ts)
+        x = np.zeros(self.nx) if x is None else x
+        u = np.zeros(self.nu) if u is None else u
         x, u, p = self._xup(x, u, p)
         if method == "taylor":
             return self.fast("discretize", method="taylor", order=_check_order(order))(x, u, p, Ts)

@@ -13,7 +13,8 @@ API (stable; later changes are additions only)
                                                # may also be a callable u(t) for open-loop runs
                    p=None,                     # parameters: None, {name: value}, or a vector
                    method="rk4",               # or "cvodes" (CasADi's CVODES over each step)
-                   substeps=1)                 # RK4 substeps per dt
+                   substeps=1,                 # RK4 substeps per dt
+                   compiled=False)             # True: the RK4 step as gcc-compiled generated C
     res.t (N+1,), res.x (N+1, nx), res.u (N+1, nu) (input held on [t_k, t_k+1)), res.y (N+1, ny),
     res.mode (N+1,) or None, res.log {"t": ..., name: array} (one row per controller sample),
     res.status ("ok" | "diverged": the state became non-finite; arrays end at the last finite state)
@@ -26,10 +27,11 @@ the controller, before each integration step.  ``on_step(t, x, u, mode)`` is an 
 For long runs with a controller expressible in CasADi, :class:`Rollout` compiles the whole loop
 into one Function (``mapaccum`` over the samples: no Python per step)::
 
-    roll = Rollout(model, dt=1e-3, n_samples=30000, controller=K_fun, substeps=1)
+    roll = Rollout(model, dt=1e-3, n_samples=30000, controller=K_fun, substeps=1, compiled=False)
     X, U = roll(x0, R, p=None)     # R: (n_samples, n_r) controller inputs beside x (references)
 
 ``K_fun`` is a casadi.Function (x, r) -> u; without a controller, R are the plant inputs.
+``compiled=True`` generates C of the whole loop, compiles it (gcc) and runs that.
 """
 
 from __future__ import annotations
@@ -114,12 +116,14 @@ def _plants(plant, mode) -> tuple[dict[Any, Model], Any]:
 
 def simulate(plant, x0, t_end: float, dt: float, *, controller: Callable | None = None,
              controller_dt: float | None = None, u0=None, p=None, method: str = "rk4", substeps: int = 1,
-             mode=None, switch: Callable | None = None, on_step: Callable | None = None) -> SimulationResult:
+             mode=None, switch: Callable | None = None, on_step: Callable | None = None,
+             compiled: bool = False) -> SimulationResult:
     """Fixed-step simulation of a (possibly hybrid) plant in closed loop with a sampled controller.
 
     The controller runs at t = 0, controller_dt, 2 controller_dt, ... and its output is held in
     between (zero-order hold); the plant advances by ``dt`` per step with RK4 (``substeps`` per
-    step) or CVODES. See the module docstring for the arguments.
+    step) or CVODES. ``compiled=True`` runs the RK4 step as generated, compiled C (compiled once per
+    model and step options). See the module docstring for the other arguments.
     """
     models, mode = _plants(plant, mode)
     first = next(iter(models.values()))
@@ -133,17 +137,15 @@ def simulate(plant, x0, t_end: float, dt: float, *, controller: Callable | None 
     if switch is not None and len(models) == 1 and None in models:
         raise ValueError("switch: needs a hybrid plant (a mapping mode -> Model)")
     step_options = {"dt": dt, "substeps": int(substeps)} if method == "rk4" else {"dt": dt}
-    steppers = {k: m.fast(method, **step_options) for k, m in models.items()}
-    outputs = {k: m.fast("h") for k, m in models.items()}
+    steppers = {k: m.fast(method, compiled=compiled, **step_options) for k, m in models.items()}
     params = {k: m.parameter_vector(p) for k, m in models.items()}
 
     u_signal = u0 if callable(u0) else None
-    u = np.zeros(first.nu) if u0 is None or u_signal else check_vector("u0", u0, first.nu)
+    u = np.zeros(first.nu) if u0 is None or u_signal is not None else check_vector("u0", u0, first.nu)
     x = check_vector("x0", x0, first.nx).copy()
     t_grid = np.arange(n_steps + 1) * dt
     X = np.full((n_steps + 1, first.nx), np.nan)
     U = np.full((n_steps + 1, first.nu), np.nan)
-    Y = np.full((n_steps + 1, first.ny), np.nan)
     modes = [] if len(models) > 1 or None not in models else None
     log: dict[str, list] = {"t": []}
     status, last = "ok", n_steps
@@ -156,7 +158,6 @@ def simulate(plant, x0, t_end: float, dt: float, *, controller: Callable | None 
         if switch is not None:
             mode, x = _switch(switch, t, x, u, mode, models, first.nx)
         X[k], U[k] = x, u
-        Y[k] = outputs[mode](x, params[mode])
         if modes is not None:
             modes.append(mode)
         if on_step is not None:
@@ -164,15 +165,31 @@ def simulate(plant, x0, t_end: float, dt: float, *, controller: Callable | None 
         if k == n_steps:
             break
         x = steppers[mode](x, u, params[mode])
-        if not np.all(np.isfinite(x)):
+        if not math.isfinite(x.sum()):  # NaN / inf propagate into the sum
             status, last = "diverged", k
             break
     keep = slice(0, last + 1)
-    return SimulationResult(t=t_grid[keep], x=X[keep], u=U[keep], y=Y[keep],
-                            mode=None if modes is None else np.array(modes, dtype=object),
+    X, U = X[keep], U[keep]
+    mode_array = None
+    if modes is not None:
+        mode_array = np.empty(len(modes), dtype=object)  # element-wise, whatever the mode keys are
+        mode_array[:] = modes
+    Y = _outputs(models, params, X, mode_array)
+    return SimulationResult(t=t_grid[keep], x=X, u=U, y=Y, mode=mode_array,
                             log={key: np.asarray(v) for key, v in log.items()}, status=status,
                             state_names=first.state_names, input_names=first.input_names,
                             output_names=first.output_names)
+
+
+def _outputs(models: dict, params: dict, X: np.ndarray, modes: np.ndarray | None) -> np.ndarray:
+    """y = h(x) of every sample, one mapped CasADi call per mode (not one call per step)."""
+    first = next(iter(models.values()))
+    Y = np.empty((X.shape[0], first.ny))
+    for key, model in models.items():
+        rows = np.arange(X.shape[0]) if modes is None else np.nonzero(modes == key)[0]
+        if rows.size:
+            Y[rows] = np.asarray(model.function("h").map(rows.size)(X[rows].T, params[key])).T.reshape(rows.size, -1)
+    return Y
 
 
 def _call_controller(controller, t, x, nu, log) -> np.ndarray:
@@ -218,10 +235,13 @@ class Rollout:
         (x, r) -> u evaluated once per sample; without it the per-sample inputs are u itself.
     substeps : int
         RK4 steps per sample.
+    compiled : bool
+        Generate C code of the whole rollout, compile it with the system C compiler and evaluate
+        that (a few seconds once; then several times faster than CasADi's virtual machine).
     """
 
     def __init__(self, model: Model, dt: float, n_samples: int, controller: ca.Function | None = None,
-                 substeps: int = 1):
+                 substeps: int = 1, compiled: bool = False):
         dt = _positive("dt", dt)
         if int(n_samples) < 1:
             raise ValueError(f"n_samples: expected a positive integer, got {n_samples}")
@@ -244,6 +264,10 @@ class Rollout:
             u = controller(x, r)
         one = ca.Function("sample", [x, r, p], [step(x, u, p), u], ["x", "r", "p"], ["x_next", "u"])
         self.function = one.mapaccum(f"{model.name}_rollout", self.n_samples, [0], [0])
+        if compiled:
+            from workbench.codegen import compile_function
+
+            self.function = compile_function(self.function)
 
     def __call__(self, x0, R, p=None) -> tuple[np.ndarray, np.ndarray]:
         """States X (n_samples + 1, nx) from x0 and inputs U (n_samples, nu) applied per sample."""
