@@ -397,12 +397,14 @@ class ClutchActuator:
         return "free", x
 
     def simulate(self, x0, t_end: float, dt: float, *, controller=None, controller_dt=None, u0=None, p=None,
-                 method: str = "rk4", substeps: int = 1) -> SimulationResult:
+                 method: str = "rk4", substeps: int = 1, compiled: bool = False) -> SimulationResult:
         """Fixed-step simulation of (C.13) with the mechanical stops, through :func:`workbench.simulate.simulate`.
 
         The stops are the ``switch`` hook (:meth:`apply_stops` before every step; ``result.mode`` is
         the contact "free"/"stop1"/"stop2"). Voltages (controller output or ``u0``) are saturated
         to ``|u| <= u_max``. The elasticity region is stiff (``k_el``): RK4 needs ``dt <= 1e-4`` s.
+        ``compiled=True`` steps with generated, compiled C (see :func:`workbench.simulate.simulate`;
+        with the default tables the one-off compilation takes a while, the steps are then fast).
         """
         saturate = lambda u: np.clip(check_vector("u", u, 1), -self.params.u_max, self.params.u_max)
         if controller is not None:
@@ -417,7 +419,7 @@ class ClutchActuator:
         plant = {name: self.model for name in ("free", "stop1", "stop2")}
         return simulate(plant, x0, t_end, dt, controller=controller, controller_dt=controller_dt, u0=u0, p=p,
                         method=method, substeps=substeps, mode=contact,
-                        switch=lambda t, x, u, mode: self.apply_stops(x))
+                        switch=lambda t, x, u, mode: self.apply_stops(x), compiled=compiled)
 
     def equilibrium(self, s1: float) -> tuple[float, float]:
         """Static equilibrium at position s1: the current with ``Fm(s1, i) = Fsp(s1)`` and ``u = R i``.

@@ -257,14 +257,15 @@ class HEVDriveline:
 
     def simulate(self, x0, t_end: float, dt: float, *, controller=None, controller_dt=None, u0=None,
                  mode: str | None = None, tol: float = 1e-3, Tload: float = 0.0, method: str = "rk4",
-                 substeps: int = 1) -> SimulationResult:
+                 substeps: int = 1, compiled: bool = False) -> SimulationResult:
         """Fixed-step simulation of the driving shaft with the clutch mode logic (1.5)-(1.12).
 
         Runs :func:`workbench.simulate.simulate` on :meth:`hybrid_plant` with a
         :class:`ClutchModeLogic` as its ``switch``. Commands (controller output or ``u0``) are
         saturated to the bounds (7.1), as real actuators do. ``x0 = [T1, T2, Fax, w1, w2]``;
         ``result.mode`` holds the clutch mode per sample; the initial ``mode`` defaults to slipping
-        in the direction of ``sign(w1 - w2)`` ("slip+" for equal speeds).
+        in the direction of ``sign(w1 - w2)`` ("slip+" for equal speeds). ``compiled=True`` steps
+        with generated, compiled C (see :func:`workbench.simulate.simulate`).
         """
         x0 = check_vector("x0", x0, 5)
         if mode is None:
@@ -281,7 +282,7 @@ class HEVDriveline:
         logic = ClutchModeLogic(self, tol=tol, Tload=Tload)
         return simulate(self.hybrid_plant(), x0, t_end, dt, controller=controller, controller_dt=controller_dt,
                         u0=u0, p={"Tload": float(Tload)}, method=method, substeps=substeps, mode=mode,
-                        switch=logic)
+                        switch=logic, compiled=compiled)
 
 
 def _map_command(out, saturate):

@@ -311,3 +311,12 @@ def test_codegen_round_trip(tmp_path, rng):
     # the actuated slipping model (7.16) generates and verifies the same way
     result = generate_model_code(hev.model("slip"), tmp_path / "slip")
     assert all(err <= 1e-12 for err in result.max_relative_error.values())
+
+
+def test_compiled_simulation_matches(hev):
+    """simulate(compiled=True) (the RK4 step as generated C) reproduces the hybrid run."""
+    a = _start_up_scenario(hev)
+    b = hev.simulate([0.0, 0.0, 0.0, 0.0, 100.0], 3.0, 1e-3, u0=lambda t: [20.0, 60.0, 600.0 if t < 1.5 else 0.0],
+                     compiled=True)
+    assert list(a.mode) == list(b.mode)
+    np.testing.assert_allclose(b.x, a.x, rtol=1e-12, atol=1e-9)
