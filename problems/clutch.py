@@ -194,11 +194,12 @@ def _collocation(n: int) -> np.ndarray:
 
 
 class SplineTable:
-    """A 2-D look-up table on a uniform grid, interpolated by tensor-product cubic B-splines in pure SX.
+    """2-D look-up tables on a uniform grid, interpolated by tensor-product cubic B-splines in pure SX.
 
     The interpolant passes through every table value, is twice continuously differentiable, has
     natural end conditions, and evaluates to plain SX arithmetic (no call nodes), so CasADi's
-    derivatives and generated C code treat it like any other expression.
+    derivatives and generated C code treat it like any other expression. Several tables on the
+    same grid share one evaluation of the B-spline basis.
 
     Parameters
     ----------
@@ -206,10 +207,10 @@ class SplineTable:
         Table name (documentation only).
     x, y : 1-D arrays
         Uniform, increasing grids (at least 4 points each).
-    values : 2-D array
-        Table values, ``values[j, k]`` at ``(x[j], y[k])``.
+    values : array (nx, ny) or (k, nx, ny)
+        Table values, ``values[j, k]`` at ``(x[j], y[k])``; a stack of k tables gives k outputs.
     rank_tol : float
-        Singular values of the coefficient matrix below ``rank_tol`` times the largest are dropped.
+        Singular values of a coefficient matrix below ``rank_tol`` times the largest are dropped.
     """
 
     def __init__(self, name: str, x, y, values, rank_tol: float = 1e-9) -> None:
@@ -217,39 +218,51 @@ class SplineTable:
         self.x, self.hx = _uniform_grid("x", x)
         self.y, self.hy = _uniform_grid("y", y)
         values = np.asarray(values, dtype=float)
-        if values.shape != (self.x.size, self.y.size):
-            raise DimensionError(f"values: expected shape {(self.x.size, self.y.size)}, got {values.shape}")
-        if not np.all(np.isfinite(values)):
+        self.stacked = values.ndim == 3
+        layers = values if self.stacked else values[None]
+        if layers.ndim != 3 or layers.shape[1:] != (self.x.size, self.y.size):
+            raise DimensionError(f"values: expected shape {(self.x.size, self.y.size)} (or a stack of them), "
+                                 f"got {values.shape}")
+        if not np.all(np.isfinite(layers)):
             raise NonFiniteError(f"values of table {name!r}: expected finite entries")
-        rhs_x = np.vstack([values, np.zeros((2, self.y.size))])
-        C = np.linalg.solve(_collocation(self.x.size), rhs_x)  # (nx + 2, ny)
-        rhs_y = np.vstack([C.T, np.zeros((2, C.shape[0]))])
-        self.coefficients = np.linalg.solve(_collocation(self.y.size), rhs_y).T  # (nx + 2, ny + 2)
+        self.coefficients = [self._fit(v) for v in layers]  # each (nx + 2, ny + 2)
         # smooth tables have rapidly decaying singular values: evaluate C = U V' in low rank
         # (fewer operations in the expression graph and the generated C, same table to ~rank_tol)
-        U, sv, Vt = np.linalg.svd(self.coefficients, full_matrices=False)
-        rank = max(1, int(np.sum(sv > rank_tol * sv[0])))
-        self.left, self.right = U[:, :rank] * sv[:rank], Vt[:rank].T
+        self.factors = [_low_rank(C, rank_tol) for C in self.coefficients]
 
-    def _centres(self, grid: np.ndarray, h: float) -> np.ndarray:
+    def _fit(self, values: np.ndarray) -> np.ndarray:
+        C = np.linalg.solve(_collocation(self.x.size), np.vstack([values, np.zeros((2, self.y.size))]))
+        return np.linalg.solve(_collocation(self.y.size), np.vstack([C.T, np.zeros((2, C.shape[0]))])).T
+
+    @staticmethod
+    def _centres(grid: np.ndarray, h: float) -> np.ndarray:
         return np.concatenate([[grid[0] - h], grid, [grid[-1] + h]])
 
     def __call__(self, x, y):
-        """Value at symbolic or numeric scalars ``(x, y)`` (SX in, SX out).
+        """Value(s) at symbolic or numeric scalars ``(x, y)`` (SX in, SX out; a column for a stack).
 
-        Outside the grid the table holds its boundary values (the arguments are clamped), so a
-        model built on it is finite for every state, as generated code must be.
+        Outside the grid the tables hold their boundary values (the arguments are clamped), so a
+        model built on them is finite for every state, as generated code must be.
         """
         x = ca.fmin(ca.fmax(x, self.x[0]), self.x[-1])
         y = ca.fmin(ca.fmax(y, self.y[0]), self.y[-1])
         bx = _cubic_bspline((x - ca.DM(self._centres(self.x, self.hx))) / self.hx)
         by = _cubic_bspline((y - ca.DM(self._centres(self.y, self.hy))) / self.hy)
-        return ca.dot(ca.mtimes(ca.DM(self.left.T), bx), ca.mtimes(ca.DM(self.right.T), by))
+        out = [ca.dot(ca.mtimes(ca.DM(left.T), bx), ca.mtimes(ca.DM(right.T), by)) for left, right in self.factors]
+        return ca.vertcat(*out) if self.stacked else out[0]
 
 
-def _interpolant_table(name: str, x, y, values):
-    """The table as ``casadi.interpolant(name, "bspline", ...)``, called like a SplineTable."""
-    table = ca.interpolant(name, "bspline", [x, y], np.asarray(values, dtype=float).ravel(order="F"))
+def _low_rank(C: np.ndarray, rank_tol: float) -> tuple[np.ndarray, np.ndarray]:
+    U, sv, Vt = np.linalg.svd(C, full_matrices=False)
+    rank = max(1, int(np.sum(sv > rank_tol * sv[0])))
+    return U[:, :rank] * sv[:rank], Vt[:rank].T
+
+
+def _interpolant_tables(name: str, x, y, values):
+    """The stacked tables as ``casadi.interpolant(name, "bspline", ...)`` with one output per table."""
+    values = np.asarray(values, dtype=float)
+    flat = np.stack([v.ravel(order="F") for v in values], axis=1).ravel()  # outputs fastest
+    table = ca.interpolant(name, "bspline", [x, y], flat)
     return lambda a, b: table(ca.vertcat(a, b))
 
 
@@ -295,25 +308,26 @@ class ClutchActuator:
         return s, i
 
     @cached_property
-    def tables(self) -> dict:
-        """The look-up tables ``{"L": ..., "Fm": ...}`` sampled from the synthetic circuit on :attr:`grid`.
+    def tables(self):
+        """The look-up tables of ``[L, Fm]`` sampled from the synthetic circuit on :attr:`grid`.
 
-        Each is callable on CasADi symbols ``(s1, i)``: a :class:`SplineTable` for ``lut="spline"``,
-        a ``casadi.interpolant(..., "bspline")`` Function for ``lut="interpolant"``.
+        Callable on CasADi symbols ``(s1, i)``, returning the column ``[L, Fm]``: a
+        :class:`SplineTable` for ``lut="spline"``, a ``casadi.interpolant(..., "bspline")`` with two
+        outputs for ``lut="interpolant"``.
         """
         s, i = self.grid
         S, I = np.meshgrid(s, i, indexing="ij")
         _, L, Fm = _circuit(self.params, S, I)
-        make = _interpolant_table if self.lut == "interpolant" else SplineTable
-        return {"L": make("clutch_L", s, i, L), "Fm": make("clutch_Fm", s, i, Fm)}
+        make = _interpolant_tables if self.lut == "interpolant" else SplineTable
+        return make("clutch_maps", s, i, np.stack([L, Fm]))
 
     @cached_property
     def maps(self) -> ca.Function:
         """``(s1, i) -> (Fm, L, dL/ds1, dL/di, Psi, L~)`` from the tables ((C.2), (C.3), (C.17))."""
         s1, i = ca.SX.sym("s1"), ca.SX.sym("i")
-        L = self.tables["L"](s1, i)
+        values = self.tables(s1, i)
+        L, Fm = values[0], values[1]
         dL = ca.jacobian(L, ca.vertcat(s1, i))
-        Fm = self.tables["Fm"](s1, i)
         return ca.Function("clutch_maps", [s1, i], [Fm, L, dL[0], dL[1], L * i, L + dL[1] * i],
                            ["s1", "i"], ["Fm", "L", "dL_ds1", "dL_di", "Psi", "L_tilde"])
 
