@@ -70,7 +70,7 @@ def test_spline_table_is_the_natural_tensor_product_spline(rng):
     for j, k in ((0, 0), (3, 5), (8, 6)):
         assert float(table(x[j], y[k])) == pytest.approx(fx[j] * fy[k], rel=1e-12, abs=1e-14)
     stacked = SplineTable("t2", x, y, np.stack([np.outer(fx, fy), -3.0 * np.outer(fx, fy)]))
-    np.testing.assert_allclose(np.asarray(stacked(0.7, 1.1)).ravel(), [1.0, -3.0] * (sx(0.7) * sy(1.1)),
+    np.testing.assert_allclose(np.asarray(stacked(0.7, 1.1)).ravel(), np.array([1.0, -3.0]) * (sx(0.7) * sy(1.1)),
                                rtol=1e-10)
     with pytest.raises(ValueError):
         SplineTable("t", np.r_[0.0, 1.0, 3.0, 4.0], y, np.zeros((4, 7)))
