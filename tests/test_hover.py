@@ -217,3 +217,14 @@ def test_parameter_columns():
 def test_bad_input(make, error, match):
     with pytest.raises(error, match=match):
         make()
+
+
+@settings(max_examples=30, deadline=None)
+@given(state, st.lists(st.floats(0, 16), min_size=4, max_size=4))
+def test_input_affine_structure_824(x, u):
+    """f(x, u) = [x456; a(x) + B_u(x) u] (8.24) for every variant."""
+    u = np.array(u)
+    for hv in HOVERS.values():
+        f = hv.f(x, u)
+        np.testing.assert_allclose(f[:3], x[3:])
+        np.testing.assert_allclose(f[3:], hv.drift(x) + hv.input_matrix(x) @ u, rtol=1e-12, atol=1e-12)
