@@ -65,12 +65,12 @@ def reference(scenario: str, t: np.ndarray, equilibrium: tuple[float, float]) ->
         R[t >= 1.0, 0] = 5 * deg
         R[t >= 5.0, 1] = 15 * deg
     elif scenario in ("step_sequence", "small_steps"):
-        k = np.floor(t / 5.0).astype(int)
-        pattern = np.array([0, 1, -1, 1, 0, -1])[k % 6]
+        k = np.floor(t / 5.0).astype(int) % 6
+        patterns = np.array([[0, 1, -1, 1, 0, -1], [0, 1, -1, -1, 1, 0], [0, 1, 1, -1, -1, 0]])  # phi, theta, psi
         amp = (10, 10, 20) if scenario == "step_sequence" else (3, 3, 0)
-        R[:, 0] += amp[0] * deg * pattern
-        R[:, 1] += amp[1] * deg * np.roll(pattern, 1)
-        R[:, 2] = amp[2] * deg * pattern
+        R[:, 0] += amp[0] * deg * patterns[0, k]
+        R[:, 1] += amp[1] * deg * patterns[1, k]
+        R[:, 2] = amp[2] * deg * patterns[2, k]
     elif scenario == "square":
         s = np.where(np.sin(2 * np.pi * t / 10.0) >= 0, 1.0, -1.0)
         R[:, 0] += 5 * deg * s
