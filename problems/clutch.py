@@ -29,9 +29,8 @@ R = 0.51 Ohm at 25 C, |u| <= 10 V):
 As in the thesis (C.3), L and Fm enter the model as look-up tables: the closed forms above are
 sampled on a uniform grid (0.1 mm x 1.5 A) and interpolated by cubic B-splines, so the model stays
 differentiable (the partial derivatives of L are the exact derivatives of its table) and
-code-generatable. By default the B-splines are written out in SX (:class:`SplineTable`); with
-``lut="interpolant"`` they are ``casadi.interpolant(..., "bspline")`` Functions (same role; see
-:class:`ClutchActuator` for why that is not the default).
+code-generatable. By default they are ``casadi.interpolant(..., "bspline")`` Functions; with
+``lut="spline"`` the same B-splines are written out in SX (:class:`SplineTable`).
 
 Springs: return spring ``Fsp2 = F2_pl + k2 s1`` (preload), stiff linear elasticity
 ``Fel = k_el (s1 - s_kp)`` beyond the kiss point, main spring ``Fsp1 = F1_pl + k1 (s1 - s2_max)``
@@ -284,14 +283,15 @@ class ClutchActuator:
     params : None, dict or ClutchParams
         None for the defaults documented in :class:`ClutchParams`; a dict overrides single values.
     lut : {"spline", "interpolant"}
-        How the tables enter the model: "spline" (default) as pure-SX tensor-product cubic B-splines
-        (:class:`SplineTable`); "interpolant" as ``casadi.interpolant(..., "bspline")`` Functions.
-        Both are differentiable and code-generatable; "interpolant" enters the expression graph as
-        call nodes, whose derivatives with respect to u are not structurally zero, so
-        ``Model.input_matrix`` (which checks affinity in u structurally) refuses that variant.
+        How the tables enter the model: "interpolant" (default) as ``casadi.interpolant(...,
+        "bspline")`` Functions (small expression graph: f about 3x faster and the generated C about
+        100x smaller than the alternative); "spline" as pure-SX tensor-product cubic B-splines
+        (:class:`SplineTable`), kept as an independent check of the interpolant. Both are
+        differentiable, input-affine (``Model.input_matrix`` takes df/du in reverse mode) and
+        code-generatable.
     """
 
-    def __init__(self, params=None, *, lut: str = "spline") -> None:
+    def __init__(self, params=None, *, lut: str = "interpolant") -> None:
         self.params = _params(params)
         if lut not in LUT_KINDS:
             raise ValueError(f"lut: expected one of {LUT_KINDS}, got {lut!r}")

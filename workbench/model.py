@@ -376,7 +376,13 @@ class Model:
     # ----------------------------------------------------------------------------------------
     def is_input_affine(self) -> bool:
         """True if f is affine in u, i.e. df/du does not depend on u."""
-        return self.nu == 0 or not ca.depends_on(ca.jacobian(self.rhs, self.u), self.u)
+        return self.nu == 0 or not ca.depends_on(self._input_jacobian(), self.u)
+
+    def _input_jacobian(self) -> ca.SX:
+        """df/du in reverse mode: exact through look-up-table calls, whose forward-mode Jacobian keeps
+        terms like u * (derivative with zero seed) that never simplify and would make an input-affine
+        model look non-affine."""
+        return ca.jacobian(self.rhs, self.u, {"allow_forward": False})
 
     def _require_input_affine(self) -> None:
         if not self.is_input_affine():
@@ -398,7 +404,7 @@ class Model:
                                ["x", "u", "p"], ["A", "B"])
         if kind == "input_matrix":
             self._require_input_affine()
-            Bu = ca.densify(ca.jacobian(f, u))
+            Bu = ca.densify(self._input_jacobian())
             return ca.Function(f"{n}_input_matrix", [x, p], [Bu], ["x", "p"], ["Bu"])
         if kind == "drift":
             self._require_input_affine()
