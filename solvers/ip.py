@@ -1,0 +1,160 @@
+"""Primal-dual interior-point allocation (QCAT ``ip_alloc``, Petersen and Bodson [35]) for (6.1).
+
+(6.1) is the box-constrained QP  min 1/2 u'Hu + g'u,  lb <= u <= ub  with
+H = 2 (W + gamma B'Wv'Wv B) and g = -2 (W up + gamma B'Wv'Wv v). With slacks s_l = u - lb,
+s_u = ub - u and multipliers z_l, z_u >= 0 its KKT conditions are
+
+    H u + g - z_l + z_u = 0,    s_l z_l = 0,    s_u z_u = 0,
+
+which the method follows along the central path (s z = mu) with Mehrotra's predictor-corrector
+steps; the Newton system reduces to (H + Z_l/S_l + Z_u/S_u) du = rhs, factored once per iteration
+(Cholesky) and used for both the predictor and the corrector. Iterates stay strictly inside the box
+(fraction to the boundary 0.995), so u is always feasible.
+
+Choices (documented deviations from QCAT):
+
+* general Wu, Wv (QCAT's ip_alloc handles identity weights only, hence the gaps in Tables 6.3-6.5);
+* gamma defaults to the problem's gamma (1e6) so that every method solves the same (6.1); QCAT's
+  standalone default is 1e4;
+* the objective is scaled by 1 / max|H_ii| before solving (the central path of the ill-conditioned
+  gamma = 1e6 problem is then followed with tolerances that mean something);
+* stopping: on the central path u - u* is about rd / lambda_min(H) (dual residual
+  rd = H u + g - z_l + z_u) and mu / (s lambda_min(H)), so the method stops when mean complementarity
+  mu and ||rd||_inf are below tol * lambda_min(H) * min(umax - umin) (rd: or its rounding floor); this
+  makes ``tol`` (default 1e-9) a bound on the error in u relative to the box, also for gamma = 1e6
+  where H is ill-conditioned (QCAT stops on mu < 1e-4 alone, which is why its result depends so
+  much on gamma, section 6.5.1). ``max_iter`` = 100 (QCAT's imax) gives status "max_iter";
+* actuators with umin = umax are fixed beforehand (they have no interior).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from scipy.linalg import cho_factor, cho_solve
+
+from solvers.wls import (
+    certified_unattainable,
+    check_problem,
+    iteration_limit,
+    max_control_cost,
+    positive_number,
+    take_options,
+)
+from workbench.allocation import AllocationProblem, AllocationResult
+from workbench.qp import Status
+
+__all__ = ["ip"]
+
+DEFAULT_MAX_ITER = 100
+_OPTIONS = {"gamma": None, "tol": 1e-9, "max_iter": DEFAULT_MAX_ITER}
+_FRACTION_TO_BOUNDARY = 0.995
+
+
+def _max_step(x: np.ndarray, dx: np.ndarray) -> float:
+    """Largest alpha in (0, 1] with x + alpha dx >= 0 (x > 0)."""
+    neg = dx < 0
+    return min(1.0, float(np.min(-x[neg] / dx[neg]))) if neg.any() else 1.0
+
+
+def _newton_direction(factor, point, cl, cu):
+    """Newton step (du, dzl, dzu) for the complementarity targets sl dzl + zl du = cl and
+    su dzu - zu du = cu, with H du - dzl + dzu = -rd eliminated to (H + Zl/Sl + Zu/Su) du = rhs."""
+    rd, sl, su, zl, zu = point
+    du = cho_solve(factor, -rd + cl / sl - cu / su, check_finite=False)
+    return du, (cl - zl * du) / sl, (cu + zu * du) / su
+
+
+def _box_qp_interior_point(H, g, lb, ub, tol, max_iter):
+    """Mehrotra predictor-corrector for min 1/2 u'Hu + g'u, lb < ub elementwise.
+
+    Stops when the distance to the minimiser implied by the residuals is below ``tol`` times the
+    smallest box width (see ``ip``). Returns (u, iterations, converged, mu)."""
+    n = g.size
+    width = ub - lb
+    lam_min = float(np.linalg.eigvalsh(H)[0])
+    # u - u* ~ rd / lam_min and ~ mu / (s lam_min) on the central path; rounding floors rd at ~eps |g|.
+    mu_tol = tol * lam_min * float(width.min())
+    scale = float(np.abs(g).max()) + float(np.abs(H).sum(axis=1).max()) * float(np.abs(np.concatenate([lb, ub])).max())
+    rd_tol = max(tol * lam_min * float(width.min()), 2.0 * np.finfo(float).eps * scale)
+
+    def done(rd, mu):
+        return mu <= mu_tol and float(np.abs(rd).max()) <= rd_tol
+
+    u = lb + 0.5 * width
+    sl, su = u - lb, ub - u
+    zl, zu = np.ones(n), np.ones(n)
+    mu = float((sl @ zl + su @ zu) / (2 * n))
+    for it in range(1, max_iter + 1):
+        rd = H @ u + g - zl + zu
+        mu = float((sl @ zl + su @ zu) / (2 * n))
+        if done(rd, mu):
+            return u, it - 1, True, mu
+        factor = cho_factor(H + np.diag(zl / sl + zu / su), check_finite=False)
+        point = (rd, sl, su, zl, zu)
+        du, dzl, dzu = _newton_direction(factor, point, -sl * zl, -su * zu)  # predictor (affine scaling)
+        a_p = min(_max_step(sl, du), _max_step(su, -du))
+        a_d = min(_max_step(zl, dzl), _max_step(zu, dzu))
+        mu_aff = float(((sl + a_p * du) @ (zl + a_d * dzl) + (su - a_p * du) @ (zu + a_d * dzu)) / (2 * n))
+        sigma = (mu_aff / mu) ** 3
+        du, dzl, dzu = _newton_direction(factor, point, sigma * mu - sl * zl - du * dzl,
+                                         sigma * mu - su * zu + du * dzu)
+        a_p = _FRACTION_TO_BOUNDARY * min(_max_step(sl, du), _max_step(su, -du))
+        a_d = _FRACTION_TO_BOUNDARY * min(_max_step(zl, dzl), _max_step(zu, dzu))
+        # slacks are updated, not recomputed from u: u - lb would round to 0 at an active bound
+        u, sl, su = u + a_p * du, sl + a_p * du, su - a_p * du
+        zl, zu = zl + a_d * dzl, zu + a_d * dzu
+    rd = H @ u + g - zl + zu
+    mu = float((sl @ zl + su @ zu) / (2 * n))
+    return u, max_iter, done(rd, mu), mu
+
+
+def ip(prob: AllocationProblem, v, **options) -> AllocationResult:
+    """Primal-dual interior-point solution of (6.1) [35] (module docstring).
+
+    Parameters
+    ----------
+    prob : the allocation problem (B, box, Wu, Wv, up, gamma).
+    v : (k,) demanded virtual control.
+    gamma : override of ``prob.gamma``.
+    tol : stopping tolerance, roughly the error in u relative to the smallest box width (default 1e-9).
+    max_iter : iteration limit (default 100, QCAT's imax).
+
+    Returns
+    -------
+    AllocationResult; ``info["mu"]`` is the final complementarity.
+    """
+    check_problem("ip", prob)
+    opts = take_options("ip", options, _OPTIONS)
+    v = prob.check_v(v)
+    gamma = prob.gamma if opts["gamma"] is None else positive_number("gamma", opts["gamma"])
+    tol = positive_number("tol", opts["tol"])
+    max_iter = iteration_limit(opts["max_iter"])
+
+    t0 = time.perf_counter()
+    BtQ = prob.B.T @ (prob.Wv.T @ prob.Wv)
+    H = 2.0 * (prob.W + gamma * BtQ @ prob.B)
+    g = -2.0 * (prob.W @ prob.up + gamma * BtQ @ v)
+    scale = 1.0 / float(np.max(np.diag(H)))
+    H, g = scale * 0.5 * (H + H.T), scale * g
+    u = prob.umin.copy()
+    movable = prob.umax > prob.umin
+    iterations, converged, mu = 0, True, 0.0
+    if movable.any():
+        idx, fixed = np.flatnonzero(movable), np.flatnonzero(~movable)
+        g_red = g[idx] + H[np.ix_(idx, fixed)] @ u[fixed]
+        u_red, iterations, converged, mu = _box_qp_interior_point(
+            H[np.ix_(idx, idx)], g_red, prob.umin[idx], prob.umax[idx], tol, max_iter)
+        u[idx] = u_red
+    u = np.clip(u, prob.umin, prob.umax)
+    elapsed = time.perf_counter() - t0
+
+    if not converged:
+        status = Status.MAX_ITER
+    elif certified_unattainable(prob, u, v, gamma, max_control_cost(prob)):
+        status = Status.INFEASIBLE
+    else:
+        status = Status.SOLVED
+    return AllocationResult.build(prob, v, u, method="ip", status=status, iterations=iterations,
+                                  solve_time=elapsed, info={"mu": mu, "gamma": gamma})

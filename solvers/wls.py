@@ -1,0 +1,466 @@
+"""Active-set weighted least squares (WLS, section 2.1.6 and (6.1)) and sequential least squares.
+
+``wls`` solves problem (6.1) (the mixed optimisation problem (2.28) with 2-norms)
+
+    min_u ||Wu (u - up)||^2 + gamma ||Wv (B u - v)||^2   s.t.  umin <= u <= umax
+
+with the active-set method of QCAT's ``wls_alloc`` (Haerkegaard [6]): the problem is written as a
+bounded least-squares problem min ||A u - b|| with A = [sqrt(gamma) Wv B; Wu] and
+b = [sqrt(gamma) Wv v; Wu up]; each iteration solves the least-squares problem of the free
+variables, either takes the full step (and then frees the bound with the most negative Lagrange
+multiplier, or stops when none is negative) or moves to the first bound it meets and adds it to the
+working set. Iterates stay in the box, so a result stopped by the iteration limit (status
+``"max_iter"``) is still a feasible u. Working-set syntax as in QCAT: ``-1`` at umin, ``+1`` at umax,
+``0`` free. The iteration count is QCAT's (number of working-set changes + 1).
+
+``sls`` solves the sequential problem of QCAT's ``sls_alloc`` - (2.26) then (2.27) with exact
+priority of the allocation error over the control effort:
+
+    phase 1:  M = argmin_{u in box} ||Wv (B u - v)||
+    phase 2:  min_{u in M} ||Wu (u - up)||,   i.e.  min ||Wu (u - up)|| s.t. B u = B u1, u in box,
+
+since every minimiser of phase 1 produces the same B u (Wv has full rank). Phase 1 is a bounded
+least-squares active set with minimum-norm steps; phase 2 is a primal active set for the
+equality-constrained problem whose working set is kept linearly independent (the free columns of B
+keep full row rank; a bound met by a step is always independent of the working set), so its
+multipliers are unique even where QCAT's would be ambiguous (more than m - k saturated actuators).
+
+Attainability certificate (status ``"infeasible"``): WLS minimises a penalty, so B u = v only up to
+the gamma-induced tolerance. A result is reported ``"infeasible"`` only when it proves v outside
+the AMS: if gamma ||Wv (B u - v)||^2 exceeds the largest control cost ||Wu (u - up)||^2 over the
+box (bounded by ||Wu||_F^2 max ||u - up||^2), no u in the box can reach v (the WLS optimum is at
+most the cost of any exact solution). Inside that band the status is ``"solved"``.
+"""
+
+from __future__ import annotations
+
+import copy
+import time
+
+import numpy as np
+from scipy.linalg import get_lapack_funcs
+
+from workbench.allocation import AllocationProblem, AllocationResult
+from workbench.errors import BoundsError, DimensionError, NonFiniteError, UnknownOptionError
+from workbench.qp import Status
+
+__all__ = ["wls", "sls", "WLSAllocator", "active_set_lsq"]
+
+#: QCAT's default iteration limit (imax) of wls_alloc and sls_alloc.
+DEFAULT_MAX_ITER = 100
+
+_gels = get_lapack_funcs("gels", dtype=np.float64)
+
+
+# --- shared helpers (also used by fxp, ip and dynamic) --------------------------------------------------
+
+
+def take_options(method: str, options: dict, defaults: dict) -> dict:
+    """``defaults`` updated by ``options``; unknown names raise UnknownOptionError naming them."""
+    unknown = sorted(set(options) - set(defaults))
+    if unknown:
+        raise UnknownOptionError(f"{method}: unknown option(s) {', '.join(unknown)}; "
+                                 f"accepted: {', '.join(sorted(defaults))}")
+    return {**defaults, **options}
+
+
+def check_problem(method: str, prob) -> None:
+    if not isinstance(prob, AllocationProblem):
+        raise TypeError(f"{method}: prob: expected a workbench.allocation.AllocationProblem, "
+                        f"got {type(prob).__name__}")
+
+
+def positive_number(name: str, value) -> float:
+    value = float(value)
+    if not (np.isfinite(value) and value > 0):
+        raise ValueError(f"{name}: expected a finite positive number, got {value}")
+    return value
+
+
+def iteration_limit(value) -> int:
+    if isinstance(value, bool) or int(value) != value or value < 1:
+        raise ValueError(f"max_iter: expected a positive integer, got {value!r}")
+    return int(value)
+
+
+def max_control_cost(prob: AllocationProblem) -> float:
+    """An upper bound of ||Wu (u - up)||^2 over the box: ||Wu||_F^2 max_box ||u - up||^2."""
+    far = np.maximum(np.abs(prob.umin - prob.up), np.abs(prob.umax - prob.up))
+    return float(np.sum(prob.Wu * prob.Wu) * (far @ far))
+
+
+def certified_unattainable(prob: AllocationProblem, u, v, gamma: float, control_bound: float) -> bool:
+    """True when gamma ||Wv (B u - v)||^2 of a (6.1) solution proves v outside the AMS (module doc)."""
+    r = prob.Wv @ (prob.B @ u - v)
+    return bool(gamma * (r @ r) > control_bound * (1.0 + 1e-9) + 1e-12)
+
+
+def start_point(prob: AllocationProblem, u0, ws0) -> tuple[np.ndarray, np.ndarray]:
+    """A feasible start consistent with its working set: u0 clipped into the box, working-set
+    members moved onto their bounds. Defaults (QCAT): the box centre and an empty working set."""
+    m = prob.m
+    if u0 is None:
+        u = 0.5 * (prob.umin + prob.umax)
+    else:
+        u = np.asarray(u0, dtype=float).copy()
+        if u.shape != (m,):
+            raise DimensionError(f"u0: expected shape ({m},), got {u.shape}")
+        if not np.isfinite(u).all():
+            raise NonFiniteError("u0: expected finite entries, found NaN or inf")
+        np.clip(u, prob.umin, prob.umax, out=u)
+    if ws0 is None:
+        ws = np.zeros(m)
+    else:
+        ws = np.asarray(ws0, dtype=float).copy()
+        if ws.shape != (m,) or not np.isin(ws, (-1.0, 0.0, 1.0)).all():
+            raise ValueError(f"ws0: expected a working set of shape ({m},) with entries -1, 0, +1")
+    u[ws < 0] = prob.umin[ws < 0]
+    u[ws > 0] = prob.umax[ws > 0]
+    return u, ws
+
+
+def _full_rank_lsq(A: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """argmin ||A p - d|| for A of full column rank (LAPACK gels: Householder QR)."""
+    _, x, info = _gels(A, d)
+    if info != 0:
+        raise np.linalg.LinAlgError("least-squares matrix is rank deficient")
+    return x[: A.shape[1]]
+
+
+def _min_norm_lsq(A: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """Minimum-norm least-squares solution (any rank)."""
+    return np.linalg.lstsq(A, d, rcond=None)[0]
+
+
+def _step_tolerance(lb, ub) -> float:
+    """Step components below this are rounding noise (they would make degenerate zero steps)."""
+    return 1e-13 * max(1.0, float(np.max(ub - lb)))
+
+
+def _ratio_test(u, p, lb, ub, free):
+    """Largest step alpha <= 1 along p keeping the free variables in [lb, ub]; (alpha, index, sign)."""
+    alpha, j = 1.0, -1
+    for i in np.flatnonzero(free):
+        if p[i] < 0.0:
+            step = (lb[i] - u[i]) / p[i]
+        elif p[i] > 0.0:
+            step = (ub[i] - u[i]) / p[i]
+        else:
+            continue
+        if step < alpha:
+            alpha, j = step, i
+    return max(alpha, 0.0), j, (1.0 if j >= 0 and p[j] > 0 else -1.0)
+
+
+def active_set_lsq(A, b, lb, ub, u, ws, max_iter, lsq=_full_rank_lsq):
+    """Bounded least squares min ||A u - b|| s.t. lb <= u <= ub by the active set of wls_alloc.
+
+    ``u`` (feasible, consistent with the working set ``ws``) and ``ws`` are updated in place.
+    Returns (iterations, converged). ``lsq(A_free, d)`` solves the free variables' subproblem.
+    """
+    d = b - A @ u
+    free = ws == 0
+    ptol = _step_tolerance(lb, ub)
+    # Multiplier tolerance relative to the problem's gradient scale (QCAT: -eps absolute).
+    tol = 1e-11 * max(1.0, float(np.abs(A.T @ b).max(initial=0.0)), float(np.abs(A.T @ d).max(initial=0.0)))
+    for it in range(1, max_iter + 1):
+        idx = np.flatnonzero(free)
+        p = np.zeros_like(u)
+        if idx.size:
+            Af = A[:, idx]
+            p[idx] = lsq(Af, d)
+            p[np.abs(p) <= ptol] = 0.0
+        u_new = u + p
+        if np.all(u_new[idx] >= lb[idx]) and np.all(u_new[idx] <= ub[idx]):
+            u[:] = u_new
+            d -= A @ p
+            lam = ws * (A.T @ d)
+            i = int(np.argmin(lam))
+            if lam[i] >= -tol:
+                return it, True
+            ws[i] = 0.0
+            free[i] = True
+        else:
+            alpha, j, side = _ratio_test(u, p, lb, ub, free)
+            u += alpha * p
+            ws[j] = side
+            free[j] = False
+            u[j] = ub[j] if side > 0 else lb[j]  # exactly on the bound, no drift
+            d = b - A @ u
+    return max_iter, False
+
+
+# --- WLS -------------------------------------------------------------------------------------------------
+
+
+def _wls_matrices(prob: AllocationProblem, gamma: float):
+    """A = [sqrt(gamma) Wv B; Wu] and the constant lower part Wu up of b."""
+    sg = np.sqrt(gamma)
+    A = np.vstack([sg * (prob.Wv @ prob.B), prob.Wu])
+    return A, prob.Wu @ prob.up, sg
+
+
+def _wls_result(prob, v, u, ws, iterations, converged, elapsed, gamma, control_bound, method="wls"):
+    if not converged:
+        status = Status.MAX_ITER
+    elif certified_unattainable(prob, u, v, gamma, control_bound):
+        status = Status.INFEASIBLE
+    else:
+        status = Status.SOLVED
+    return AllocationResult.build(prob, v, u, method=method, status=status, iterations=iterations,
+                                  solve_time=elapsed, info={"working_set": ws.astype(int), "gamma": gamma})
+
+
+_WLS_OPTIONS = {"gamma": None, "u0": None, "ws0": None, "max_iter": DEFAULT_MAX_ITER}
+
+
+def wls(prob: AllocationProblem, v, **options) -> AllocationResult:
+    """Active-set WLS allocation of (6.1) with QCAT ``wls_alloc`` semantics (module docstring).
+
+    Parameters
+    ----------
+    prob : the allocation problem; its ``gamma`` (default 1e6, QCAT's) weights the Wv term.
+    v : (k,) demanded virtual control.
+    gamma : optional override of ``prob.gamma``.
+    u0 : (m,) initial point (clipped into the box); default the box centre (QCAT).
+    ws0 : (m,) initial working set (-1 at umin, +1 at umax, 0 free); default empty.
+    max_iter : iteration limit (QCAT's imax, default 100); reaching it gives status ``"max_iter"``.
+
+    Returns
+    -------
+    AllocationResult with ``info["working_set"]`` (for a hot start) and ``info["gamma"]``.
+    """
+    check_problem("wls", prob)
+    opts = take_options("wls", options, _WLS_OPTIONS)
+    v = prob.check_v(v)
+    gamma = prob.gamma if opts["gamma"] is None else positive_number("gamma", opts["gamma"])
+    max_iter = iteration_limit(opts["max_iter"])
+    u, ws = start_point(prob, opts["u0"], opts["ws0"])
+    t0 = time.perf_counter()
+    A, b_low, sg = _wls_matrices(prob, gamma)
+    b = np.concatenate([sg * (prob.Wv @ v), b_low])
+    iterations, converged = active_set_lsq(A, b, prob.umin, prob.umax, u, ws, max_iter)
+    elapsed = time.perf_counter() - t0
+    return _wls_result(prob, v, u, ws, iterations, converged, elapsed, gamma, max_control_cost(prob))
+
+
+def replace_plant(prob: AllocationProblem, B=None, umin=None, umax=None) -> AllocationProblem:
+    """``prob`` with a new B and/or bounds, checking only what changed (shapes, finiteness, bound
+    order): the weights were validated once, and re-checking their rank on every call of a closed
+    loop would cost more than the allocation itself."""
+    new = copy.copy(prob)
+    if B is not None:
+        B = np.asarray(B, dtype=float)
+        if B.shape != prob.B.shape:
+            raise DimensionError(f"B: expected shape {prob.B.shape}, got {B.shape}")
+        if not np.isfinite(B).all():
+            raise NonFiniteError("B: expected finite entries, found NaN or inf")
+        new.B = B
+    for name, value in (("umin", umin), ("umax", umax)):
+        if value is not None:
+            arr = np.broadcast_to(np.asarray(value, dtype=float), (prob.m,)) if np.ndim(value) == 0 \
+                else np.asarray(value, dtype=float)
+            if arr.shape != (prob.m,):
+                raise DimensionError(f"{name}: expected shape ({prob.m},), got {arr.shape}")
+            if not np.isfinite(arr).all():
+                raise NonFiniteError(f"{name}: expected finite entries, found NaN or inf")
+            setattr(new, name, arr.copy())
+    if umin is not None or umax is not None:
+        bad = new.umin > new.umax
+        if bad.any():
+            i = int(np.flatnonzero(bad)[0])
+            raise BoundsError(f"umin, umax: expected umin <= umax, but umin[{i}] = {new.umin[i]} "
+                              f"> umax[{i}] = {new.umax[i]}")
+    return new
+
+
+class WLSAllocator:
+    """Stateful WLS allocator: ``alloc(v, B=None, umin=None, umax=None)``.
+
+    With ``hot_start=True`` each call starts from the previous u and working set (QCAT's u0, W0),
+    which in a closed loop usually needs one or two iterations. A new B or new bounds keep the
+    working set; the previous u is clipped into the new box and working-set members are put on
+    their new bounds. Options as for :func:`wls` (``gamma``, ``max_iter``, and ``u0``/``ws0`` for
+    the first call).
+    """
+
+    def __init__(self, prob: AllocationProblem, hot_start: bool = True, **options) -> None:
+        check_problem("WLSAllocator", prob)
+        opts = take_options("WLSAllocator", options, _WLS_OPTIONS)
+        self.hot_start = bool(hot_start)
+        self.gamma = prob.gamma if opts["gamma"] is None else positive_number("gamma", opts["gamma"])
+        self.max_iter = iteration_limit(opts["max_iter"])
+        self._start = (opts["u0"], opts["ws0"])
+        self._set_problem(prob)
+        self.u, self.ws = start_point(prob, *self._start)
+
+    def _set_problem(self, prob: AllocationProblem) -> None:
+        self.prob = prob
+        self._A, self._b_low, self._sg = _wls_matrices(prob, self.gamma)
+        self._WvT = self._sg * prob.Wv
+        self._control_bound = max_control_cost(prob)
+
+    def reset(self) -> None:
+        """Forget the previous solution (the next call is a cold start)."""
+        self.u, self.ws = start_point(self.prob, *self._start)
+
+    def __call__(self, v, B=None, umin=None, umax=None) -> AllocationResult:
+        if B is not None or umin is not None or umax is not None:
+            self._set_problem(replace_plant(self.prob, B, umin, umax))
+        prob = self.prob
+        v = prob.check_v(v)
+        if self.hot_start:
+            u, ws = start_point(prob, self.u, self.ws)
+        else:
+            u, ws = start_point(prob, *self._start)
+        t0 = time.perf_counter()
+        b = np.concatenate([self._WvT @ v, self._b_low])
+        iterations, converged = active_set_lsq(self._A, b, prob.umin, prob.umax, u, ws, self.max_iter)
+        elapsed = time.perf_counter() - t0
+        self.u, self.ws = u.copy(), ws.copy()
+        return _wls_result(prob, v, u, ws, iterations, converged, elapsed, self.gamma, self._control_bound)
+
+
+# --- SLS -------------------------------------------------------------------------------------------------
+
+
+def _row_basis(M: np.ndarray) -> np.ndarray:
+    """Orthonormal rows spanning the row space of M (numerical rank by the SVD)."""
+    if M.size == 0:
+        return np.zeros((0, M.shape[1]))
+    _, sv, Vt = np.linalg.svd(M, full_matrices=False)
+    rank = int(np.sum(sv > 1e-10 * sv[0])) if sv.size and sv[0] > 0 else 0
+    return Vt[:rank]
+
+
+def _independent_working_set(C: np.ndarray, ws: np.ndarray) -> None:
+    """Free bounds from ``ws`` (in place) until the free columns of C have full row rank, so the
+    working set of phase 2 (C x = c plus the bounds) is linearly independent."""
+    r = C.shape[0]
+    free = ws == 0
+    rank = np.linalg.matrix_rank(C[:, free]) if free.any() else 0
+    for i in np.flatnonzero(~free):
+        if rank == r:
+            return
+        trial = free.copy()
+        trial[i] = True
+        new_rank = np.linalg.matrix_rank(C[:, trial])
+        if new_rank > rank:
+            free, rank = trial, new_rank
+            ws[i] = 0.0
+
+
+def _kkt_step(H, C, grad, idx):
+    """Step p (on idx) and multipliers mu of min 1/2 p'Hp + grad'p s.t. C p = 0, p = 0 off idx."""
+    nf, r = idx.size, C.shape[0]
+    kkt = np.zeros((nf + r, nf + r))
+    kkt[:nf, :nf] = H[np.ix_(idx, idx)]
+    kkt[:nf, nf:] = C[:, idx].T
+    kkt[nf:, :nf] = C[:, idx]
+    rhs = np.concatenate([-grad[idx], np.zeros(r)])
+    try:
+        sol = np.linalg.solve(kkt, rhs)
+    except np.linalg.LinAlgError:  # rank lost to rounding: the minimum-norm KKT solution still works
+        sol = np.linalg.lstsq(kkt, rhs, rcond=None)[0]
+    return sol[:nf], sol[nf:]
+
+
+def _equality_active_set(H, lin, C, lb, ub, x, ws, max_iter):
+    """min 1/2 x'Hx + lin'x s.t. C x = C x(start), lb <= x <= ub: primal active set whose working set
+    stays linearly independent (N&W-style; C has orthonormal rows). ``x``, ``ws`` updated in place;
+    returns (iterations, converged)."""
+    _independent_working_set(C, ws)
+    ptol = _step_tolerance(lb, ub)
+    grad = H @ x + lin
+    tol = 1e-11 * max(1.0, float(np.abs(grad).max(initial=0.0)), float(np.abs(lin).max(initial=0.0)))
+    for it in range(1, max_iter + 1):
+        free = ws == 0
+        idx = np.flatnonzero(free)
+        p = np.zeros_like(x)
+        pf, mu = _kkt_step(H, C, grad, idx)
+        p[idx] = pf
+        p[np.abs(p) <= ptol] = 0.0
+        x_new = x + p
+        if np.all(x_new[idx] >= lb[idx]) and np.all(x_new[idx] <= ub[idx]):
+            x[:] = x_new
+            grad = H @ x + lin
+            lam = -ws * (grad + C.T @ mu)
+            i = int(np.argmin(lam)) if lam.size else 0
+            if not lam.size or lam[i] >= -tol:
+                return it, True
+            ws[i] = 0.0
+        else:
+            alpha, j, side = _ratio_test(x, p, lb, ub, free)
+            x += alpha * p
+            ws[j] = side
+            x[j] = ub[j] if side > 0 else lb[j]
+            grad = H @ x + lin
+    return max_iter, False
+
+
+def _sls_phase2(prob: AllocationProblem, u, ws, residual, max_iter):
+    """Phase 2 of SLS on the minimiser set M of phase 1 (updates u, ws in place).
+
+    A bound with a non-zero phase-1 multiplier holds for every point of M (for u' in M the phase-1
+    gradient g satisfies g'(u' - u) = 0, and every term of that sum has the same sign), so those
+    actuators stay fixed; the others move in the nullspace of their columns of B.
+    """
+    g = prob.B.T @ (prob.Wv.T @ residual)  # phase-1 gradient (halved) at u
+    tol = 1e-9 * max(1.0, float(np.abs(prob.Wv @ prob.B).max()) * float(np.linalg.norm(residual)))
+    movable = ~((ws != 0) & (np.abs(g) > tol))
+    R = np.flatnonzero(movable)
+    if R.size == 0:
+        return 1, True
+    S = np.flatnonzero(~movable)
+    W = prob.W
+    H = W[np.ix_(R, R)]
+    lin = W[np.ix_(R, S)] @ (u[S] - prob.up[S]) - H @ prob.up[R]
+    C = _row_basis(prob.B[:, R])
+    x, wsR = u[R].copy(), ws[R].copy()
+    iterations, converged = _equality_active_set(H, lin, C, prob.umin[R], prob.umax[R], x, wsR, max_iter)
+    u[R], ws[R] = x, wsR
+    return iterations, converged
+
+
+_SLS_OPTIONS = {"u0": None, "ws0": None, "max_iter": DEFAULT_MAX_ITER, "tol": 1e-9}
+
+
+def sls(prob: AllocationProblem, v, **options) -> AllocationResult:
+    """Sequential least squares (QCAT ``sls_alloc``): (2.26) over the box, then (2.27) among its
+    minimisers - the allocation error has exact priority over the control effort (module docstring).
+
+    Parameters
+    ----------
+    prob : the allocation problem (``gamma`` is not used: the priority is exact).
+    v : (k,) demanded virtual control.
+    u0, ws0 : phase-1 start and working set (default: box centre, empty; QCAT).
+    max_iter : iteration limit of each phase (default 100).
+    tol : v counts as attainable (status ``"solved"``) when the phase-1 error
+        ||Wv (B u - v)|| <= tol * max(1, ||Wv v||); otherwise the status is ``"infeasible"``.
+
+    Returns
+    -------
+    AllocationResult; ``iterations`` = phase 1 + phase 2, ``info`` has both and the working set.
+    """
+    check_problem("sls", prob)
+    opts = take_options("sls", options, _SLS_OPTIONS)
+    v = prob.check_v(v)
+    max_iter = iteration_limit(opts["max_iter"])
+    tol = positive_number("tol", opts["tol"])
+    u, ws = start_point(prob, opts["u0"], opts["ws0"])
+    t0 = time.perf_counter()
+    A, b = prob.Wv @ prob.B, prob.Wv @ v
+    it1, ok1 = active_set_lsq(A, b, prob.umin, prob.umax, u, ws, max_iter, lsq=_min_norm_lsq)
+    it2, ok2 = _sls_phase2(prob, u, ws, A @ u - b, max_iter) if ok1 else (0, False)
+    elapsed = time.perf_counter() - t0
+    error = float(np.linalg.norm(A @ u - b))
+    if not (ok1 and ok2):
+        status = Status.MAX_ITER
+    elif error > tol * max(1.0, float(np.linalg.norm(b))):
+        status = Status.INFEASIBLE
+    else:
+        status = Status.SOLVED
+    return AllocationResult.build(prob, v, u, method="sls", status=status, iterations=it1 + it2,
+                                  solve_time=elapsed,
+                                  info={"phase1_iterations": it1, "phase2_iterations": it2,
+                                        "working_set": ws.astype(int), "weighted_error": error})
