@@ -50,6 +50,7 @@ __all__ = ["wls", "sls", "WLSAllocator", "active_set_lsq"]
 DEFAULT_MAX_ITER = 100
 
 _gels = get_lapack_funcs("gels", dtype=np.float64)
+_EPS = float(np.finfo(float).eps)
 
 
 # --- shared helpers (also used by fxp, ip and dynamic) --------------------------------------------------
@@ -137,56 +138,70 @@ def _step_tolerance(lb, ub) -> float:
     return 1e-13 * max(1.0, float(np.max(ub - lb)))
 
 
-def _ratio_test(u, p, lb, ub, free):
-    """Largest step alpha <= 1 along p keeping the free variables in [lb, ub]; (alpha, index, sign)."""
-    alpha, j = 1.0, -1
-    for i in np.flatnonzero(free):
-        if p[i] < 0.0:
-            step = (lb[i] - u[i]) / p[i]
-        elif p[i] > 0.0:
-            step = (ub[i] - u[i]) / p[i]
+def _ratio_test(u, p, lb, ub, idx, ptol):
+    """Largest step alpha <= 1 along p keeping the free variables ``idx`` in [lb, ub]; returns
+    (alpha, blocking index or -1, side +1/-1). Components |p_i| <= ptol are rounding noise.
+    Plain floats: for the handful of actuators this beats vectorised NumPy by a wide margin."""
+    alpha, j, side = 1.0, -1, 0.0
+    ul, pl, lbl, ubl = u.tolist(), p.tolist(), lb.tolist(), ub.tolist()
+    for i in idx.tolist():
+        pi = pl[i]
+        if pi < -ptol:
+            step, s = (lbl[i] - ul[i]) / pi, -1.0
+        elif pi > ptol:
+            step, s = (ubl[i] - ul[i]) / pi, 1.0
         else:
             continue
         if step < alpha:
-            alpha, j = step, i
-    return max(alpha, 0.0), j, (1.0 if j >= 0 and p[j] > 0 else -1.0)
+            alpha, j, side = step, i, s
+    return max(alpha, 0.0), j, side
 
 
-def active_set_lsq(A, b, lb, ub, u, ws, max_iter, lsq=_full_rank_lsq):
+def _multiplier_tolerance(A, b, lb, ub) -> float:
+    """Rounding-error bound of the multipliers A'(b - A u) over the box (QCAT: eps, absolute, which
+    is below the rounding noise once gamma is large and would let noise drop bounds)."""
+    absA = np.abs(A)
+    reach = np.maximum(np.abs(lb), np.abs(ub))
+    return 8.0 * _EPS * float((absA.T @ (np.abs(b) + absA @ reach)).max())
+
+
+def active_set_lsq(A, b, lb, ub, u, ws, max_iter, lsq=_full_rank_lsq, ptol=None):
     """Bounded least squares min ||A u - b|| s.t. lb <= u <= ub by the active set of wls_alloc.
 
     ``u`` (feasible, consistent with the working set ``ws``) and ``ws`` are updated in place.
-    Returns (iterations, converged). ``lsq(A_free, d)`` solves the free variables' subproblem.
+    Returns (iterations, converged). ``lsq(A_free, d)`` solves the free variables' subproblem;
+    ``ptol`` (default from the box) is the step size treated as rounding noise.
     """
+    m = u.size
     d = b - A @ u
     free = ws == 0
-    ptol = _step_tolerance(lb, ub)
-    # Multiplier tolerance relative to the problem's gradient scale (QCAT: -eps absolute).
-    tol = 1e-11 * max(1.0, float(np.abs(A.T @ b).max(initial=0.0)), float(np.abs(A.T @ d).max(initial=0.0)))
+    if ptol is None:
+        ptol = _step_tolerance(lb, ub)
+    tol = _multiplier_tolerance(A, b, lb, ub)
     for it in range(1, max_iter + 1):
-        idx = np.flatnonzero(free)
-        p = np.zeros_like(u)
+        idx = free.nonzero()[0]
+        p = np.zeros(m)
         if idx.size:
-            Af = A[:, idx]
-            p[idx] = lsq(Af, d)
-            p[np.abs(p) <= ptol] = 0.0
-        u_new = u + p
-        if np.all(u_new[idx] >= lb[idx]) and np.all(u_new[idx] <= ub[idx]):
-            u[:] = u_new
-            d -= A @ p
-            lam = ws * (A.T @ d)
-            i = int(np.argmin(lam))
-            if lam[i] >= -tol:
-                return it, True
-            ws[i] = 0.0
-            free[i] = True
-        else:
-            alpha, j, side = _ratio_test(u, p, lb, ub, free)
-            u += alpha * p
-            ws[j] = side
-            free[j] = False
-            u[j] = ub[j] if side > 0 else lb[j]  # exactly on the bound, no drift
-            d = b - A @ u
+            p[idx] = lsq(A[:, idx], d)
+        u_new = u + p  # fixed variables sit exactly on their bounds with p = 0
+        if ((u_new < lb) | (u_new > ub)).any():
+            alpha, j, side = _ratio_test(u, p, lb, ub, idx, ptol)
+            if j >= 0:  # move to the first bound met and add it to the working set
+                u += alpha * p
+                ws[j] = side
+                free[j] = False
+                u[j] = ub[j] if side > 0 else lb[j]  # exactly on the bound, no drift
+                d = b - A @ u
+                continue
+            np.clip(u_new, lb, ub, out=u_new)  # the violations were rounding noise
+        u[:] = u_new
+        d = b - A @ u
+        lam = ws * (A.T @ d)
+        i = lam.argmin()
+        if lam[i] >= -tol:
+            return it, True
+        ws[i] = 0.0
+        free[i] = True
     return max_iter, False
 
 
@@ -299,25 +314,31 @@ class WLSAllocator:
         self._A, self._b_low, self._sg = _wls_matrices(prob, self.gamma)
         self._WvT = self._sg * prob.Wv
         self._control_bound = max_control_cost(prob)
+        self._ptol = _step_tolerance(prob.umin, prob.umax)
+        self._consistent = False  # the stored u, ws must be re-fitted to a new box
 
     def reset(self) -> None:
         """Forget the previous solution (the next call is a cold start)."""
         self.u, self.ws = start_point(self.prob, *self._start)
+        self._consistent = True
 
     def __call__(self, v, B=None, umin=None, umax=None) -> AllocationResult:
         if B is not None or umin is not None or umax is not None:
             self._set_problem(replace_plant(self.prob, B, umin, umax))
         prob = self.prob
         v = prob.check_v(v)
-        if self.hot_start:
-            u, ws = start_point(prob, self.u, self.ws)
-        else:
+        if not self.hot_start:
             u, ws = start_point(prob, *self._start)
+        elif self._consistent:
+            u, ws = self.u.copy(), self.ws.copy()
+        else:
+            u, ws = start_point(prob, self.u, self.ws)
         t0 = time.perf_counter()
         b = np.concatenate([self._WvT @ v, self._b_low])
-        iterations, converged = active_set_lsq(self._A, b, prob.umin, prob.umax, u, ws, self.max_iter)
+        iterations, converged = active_set_lsq(self._A, b, prob.umin, prob.umax, u, ws, self.max_iter,
+                                               ptol=self._ptol)
         elapsed = time.perf_counter() - t0
-        self.u, self.ws = u.copy(), ws.copy()
+        self.u, self.ws, self._consistent = u.copy(), ws.copy(), True
         return _wls_result(prob, v, u, ws, iterations, converged, elapsed, self.gamma, self._control_bound)
 
 
@@ -374,27 +395,27 @@ def _equality_active_set(H, lin, C, lb, ub, x, ws, max_iter):
     grad = H @ x + lin
     tol = 1e-11 * max(1.0, float(np.abs(grad).max(initial=0.0)), float(np.abs(lin).max(initial=0.0)))
     for it in range(1, max_iter + 1):
-        free = ws == 0
-        idx = np.flatnonzero(free)
+        idx = (ws == 0).nonzero()[0]
         p = np.zeros_like(x)
         pf, mu = _kkt_step(H, C, grad, idx)
         p[idx] = pf
-        p[np.abs(p) <= ptol] = 0.0
         x_new = x + p
-        if np.all(x_new[idx] >= lb[idx]) and np.all(x_new[idx] <= ub[idx]):
-            x[:] = x_new
-            grad = H @ x + lin
-            lam = -ws * (grad + C.T @ mu)
-            i = int(np.argmin(lam)) if lam.size else 0
-            if not lam.size or lam[i] >= -tol:
-                return it, True
-            ws[i] = 0.0
-        else:
-            alpha, j, side = _ratio_test(x, p, lb, ub, free)
-            x += alpha * p
-            ws[j] = side
-            x[j] = ub[j] if side > 0 else lb[j]
-            grad = H @ x + lin
+        if ((x_new < lb) | (x_new > ub)).any():
+            alpha, j, side = _ratio_test(x, p, lb, ub, idx, ptol)
+            if j >= 0:
+                x += alpha * p
+                ws[j] = side
+                x[j] = ub[j] if side > 0 else lb[j]
+                grad = H @ x + lin
+                continue
+            np.clip(x_new, lb, ub, out=x_new)
+        x[:] = x_new
+        grad = H @ x + lin
+        lam = -ws * (grad + C.T @ mu)
+        i = lam.argmin()
+        if lam[i] >= -tol:
+            return it, True
+        ws[i] = 0.0
     return max_iter, False
 
 

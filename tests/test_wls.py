@@ -1,0 +1,300 @@
+"""Active-set WLS and SLS (solvers.wls) against high-accuracy QP references (cvxpy + Clarabel)."""
+
+import cvxpy as cp
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from problems.ca_sets import random_cases, thesis_example_664
+from solvers import allocate, make_allocator
+from solvers.wls import WLSAllocator, sls, wls
+from workbench.allocation import AllocationProblem
+from workbench.errors import DimensionError, NonFiniteError, UnknownOptionError
+
+CLARABEL = {"solver": "CLARABEL", "tol_gap_abs": 1e-11, "tol_gap_rel": 1e-11, "tol_feas": 1e-11, "max_iter": 400}
+
+
+def qp_reference_wls(prob: AllocationProblem, v, gamma=None) -> np.ndarray:
+    """(6.1) solved by Clarabel through cvxpy."""
+    gamma = prob.gamma if gamma is None else gamma
+    u = cp.Variable(prob.m)
+    cost = cp.sum_squares(prob.Wu @ (u - prob.up)) + gamma * cp.sum_squares(prob.Wv @ (prob.B @ u - v))
+    cp.Problem(cp.Minimize(cost), [u >= prob.umin, u <= prob.umax]).solve(**CLARABEL)
+    return u.value
+
+
+def wls_cost(prob, u, v, gamma=None):
+    gamma = prob.gamma if gamma is None else gamma
+    e = prob.Wu @ (u - prob.up)
+    return float(e @ e + gamma * prob.virtual_error(u, v))
+
+
+def reference_min_error(prob, v) -> float:
+    """min over the box of ||Wv (B u - v)||^2 (phase 1 of SLS)."""
+    u = cp.Variable(prob.m)
+    p = cp.Problem(cp.Minimize(cp.sum_squares(prob.Wv @ (prob.B @ u - v))), [u >= prob.umin, u <= prob.umax])
+    p.solve(**CLARABEL)
+    return float(p.value)
+
+
+def reference_equality_qp(prob, y) -> np.ndarray:
+    """min ||Wu (u - up)||^2 s.t. B u = y, u in the box ((6.2) for y = v)."""
+    u = cp.Variable(prob.m)
+    cp.Problem(cp.Minimize(cp.sum_squares(prob.Wu @ (u - prob.up))),
+               [u >= prob.umin, u <= prob.umax, prob.B @ u == y]).solve(**CLARABEL)
+    return u.value
+
+
+def in_box(prob, u) -> bool:
+    return bool(np.all(u >= prob.umin) and np.all(u <= prob.umax))
+
+
+# --- (6.64): Tables 6.1-6.3 ----------------------------------------------------------------------------
+
+THESIS_CASES = [  # (Wv, which v, WLA iterations of Tables 6.1, 6.2, 6.3)
+    (None, 0, 3),
+    (None, 1, 4),
+    (np.diag([100.0, 3.0, 52.0]), 1, 6),
+]
+
+
+@pytest.mark.parametrize("Wv, which, iterations", THESIS_CASES)
+def test_wls_on_example_664_matches_qp_and_table_iterations(Wv, which, iterations):
+    prob, v_fea, v_inf = thesis_example_664(Wv)
+    v = (v_fea, v_inf)[which]
+    res = wls(prob, v)
+    ref = qp_reference_wls(prob, v)
+    assert res.iterations == iterations  # QCAT's count, cold start from the box centre
+    assert np.abs(res.u - ref).max() < 1e-7
+    assert wls_cost(prob, res.u, v) <= wls_cost(prob, ref, v) * (1 + 1e-10) + 1e-12
+    assert res.status == ("solved" if which == 0 else "infeasible")
+    assert in_box(prob, res.u)
+
+
+def test_wls_result_fields_on_example_664():
+    prob, v_fea, _ = thesis_example_664()
+    res = wls(prob, v_fea)
+    np.testing.assert_allclose(res.achieved, prob.B @ res.u)
+    np.testing.assert_allclose(res.unallocated, v_fea - prob.B @ res.u)
+    assert res.method == "wls" and res.solve_time > 0
+    ws = res.info["working_set"]
+    np.testing.assert_array_equal(res.u[ws > 0], prob.umax[ws > 0])
+    np.testing.assert_array_equal(res.u[ws < 0], prob.umin[ws < 0])
+    assert np.linalg.norm(res.unallocated) < 1e-5  # attainable: only the gamma-induced error
+
+
+# --- random sets of section 6.5 ------------------------------------------------------------------------
+
+CELLS = [(feasible, wu, wv) for feasible in (True, False) for wu in ("identity", "diagonal", "dense")
+         for wv in ("identity", "dense")]
+
+
+@pytest.mark.parametrize("feasible, wu, wv", CELLS)
+def test_wls_matches_qp_reference_on_random_sets(feasible, wu, wv):
+    for case in random_cases(7, 10, 5, 6, feasible=feasible, wu=wu, wv=wv, up="random"):
+        prob, v = case.problem, case.v
+        res = wls(prob, v)
+        ref = qp_reference_wls(prob, v)
+        assert res.status == ("solved" if feasible else "infeasible")
+        assert in_box(prob, res.u)
+        assert wls_cost(prob, res.u, v) <= wls_cost(prob, ref, v) * (1 + 1e-9) + 1e-9
+        assert np.abs(res.u - ref).max() < 1e-5
+
+
+@pytest.mark.parametrize("feasible, wu, wv", CELLS)
+def test_sls_has_exact_priority_on_random_sets(feasible, wu, wv):
+    for case in random_cases(8, 10, 5, 6, feasible=feasible, wu=wu, wv=wv, up="random"):
+        prob, v = case.problem, case.v
+        res = sls(prob, v)
+        assert in_box(prob, res.u)
+        # phase 1: the weighted allocation error is the smallest the box allows
+        err = prob.virtual_error(res.u, v)
+        assert err <= reference_min_error(prob, v) + 1e-9 * max(1.0, float(v @ v))
+        # phase 2: among controls with the same B u, the control cost is minimal
+        ref = reference_equality_qp(prob, v if feasible else prob.B @ res.u)
+        assert np.abs(res.u - ref).max() < 1e-6
+        assert res.status == ("solved" if feasible else "infeasible")
+
+
+def test_sls_on_example_664_exact_allocation_for_attainable_v():
+    prob, v_fea, v_inf = thesis_example_664()
+    res = sls(prob, v_fea)
+    np.testing.assert_allclose(prob.B @ res.u, v_fea, atol=1e-12)
+    np.testing.assert_allclose(res.u, reference_equality_qp(prob, v_fea), atol=1e-7)
+    res = sls(prob, v_inf)
+    assert res.status == "infeasible"
+    assert prob.virtual_error(res.u, v_inf) <= reference_min_error(prob, v_inf) + 1e-9
+
+
+def test_wls_tends_to_sls_for_large_gamma():
+    for case in random_cases(9, 8, 3, 5, feasible=False, wu="diagonal", wv="dense"):
+        prob, v = case.problem, case.v
+        exact = sls(prob, v).u
+        assert np.abs(wls(prob, v, gamma=1e10).u - exact).max() < 1e-4
+
+
+# --- hot start -------------------------------------------------------------------------------------------
+
+
+def test_hot_start_same_solution_no_more_iterations():
+    prob, v_fea, v_inf = thesis_example_664(np.diag([100.0, 3.0, 52.0]))
+    alloc = WLSAllocator(prob)
+    cold = WLSAllocator(prob, hot_start=False)
+    total_hot = total_cold = 0
+    for t in np.linspace(0.0, 1.0, 25):
+        v = (1 - t) * v_fea + t * v_inf
+        r_hot, r_cold = alloc(v), cold(v)
+        np.testing.assert_allclose(r_hot.u, r_cold.u, atol=1e-9)
+        np.testing.assert_allclose(r_cold.u, wls(prob, v).u, atol=1e-12)
+        total_hot += r_hot.iterations
+        total_cold += r_cold.iterations
+    assert total_hot < total_cold
+    assert alloc(v).iterations == 1  # the same v again: the stored working set is optimal
+
+
+def test_hot_start_explicit_initial_point_and_working_set():
+    prob, _, v_inf = thesis_example_664()
+    first = wls(prob, v_inf)
+    again = wls(prob, v_inf, u0=first.u, ws0=first.info["working_set"])
+    assert again.iterations == 1
+    np.testing.assert_allclose(again.u, first.u, atol=1e-12)
+
+
+def test_allocator_with_new_plant_data_equals_one_shot():
+    prob, v_fea, _ = thesis_example_664()
+    alloc = make_allocator("wls", prob)
+    assert isinstance(alloc, WLSAllocator)
+    alloc(v_fea)
+    B2 = prob.B * 1.1
+    umax2 = prob.umax * 0.5
+    res = alloc(v_fea, B=B2, umax=umax2)
+    changed = AllocationProblem(B2, prob.umin, umax2)
+    ref = wls(changed, v_fea)
+    np.testing.assert_allclose(res.u, ref.u, atol=1e-9)
+    assert in_box(changed, res.u)
+    np.testing.assert_allclose(res.achieved, B2 @ res.u)
+
+
+def test_allocate_dispatch():
+    prob, v_fea, _ = thesis_example_664()
+    np.testing.assert_array_equal(allocate(prob, v_fea, method="wls").u, wls(prob, v_fea).u)
+    np.testing.assert_array_equal(allocate(prob, v_fea, method="sls").u, sls(prob, v_fea).u)
+
+
+def test_iteration_limit_keeps_u_in_box():
+    prob, _, v_inf = thesis_example_664()
+    res = wls(prob, v_inf, max_iter=1)
+    assert res.status == "max_iter" and res.iterations == 1
+    assert in_box(prob, res.u)
+    res = sls(prob, v_inf, max_iter=1)
+    assert res.status == "max_iter" and in_box(prob, res.u)
+
+
+# --- PX4-style quad-x ---------------------------------------------------------------------------------
+
+# roll, pitch, yaw effectiveness of a quad-x (motor order front-right, rear-left, front-left,
+# rear-right; PX4's quad_x geometry with unit arm and yaw coefficient), thrust normalised to [0, 1].
+QUAD_X = np.array([
+    [-0.7071, 0.7071, 0.7071, -0.7071],
+    [0.7071, -0.7071, 0.7071, -0.7071],
+    [1.0, 1.0, -1.0, -1.0],
+])
+
+
+def test_quad_x_closed_form_without_saturation():
+    hover = np.full(4, 0.5)
+    prob = AllocationProblem(QUAD_X, np.zeros(4), np.ones(4), up=hover)
+    v = np.array([0.1, -0.05, 0.08])
+    closed_form = hover + np.linalg.pinv(QUAD_X) @ (v - QUAD_X @ hover)  # min ||u - up|| s.t. Bu = v
+    np.testing.assert_allclose(sls(prob, v).u, closed_form, atol=1e-12)
+    np.testing.assert_allclose(wls(prob, v).u, closed_form, atol=1e-6)
+    np.testing.assert_allclose(wls(prob, v, gamma=1e12).u, closed_form, atol=1e-10)
+
+
+def test_quad_x_yaw_saturation_keeps_roll_pitch_with_weighting():
+    hover = np.full(4, 0.5)
+    Wv = np.diag([100.0, 100.0, 1.0])  # roll/pitch before yaw, as PX4's airmode-less mixer
+    prob = AllocationProblem(QUAD_X, np.zeros(4), np.ones(4), Wv=Wv, up=hover)
+    v = np.array([0.2, 0.1, 2.5])  # yaw far beyond what the motors can give
+    res = wls(prob, v)
+    assert res.status == "infeasible" and in_box(prob, res.u)
+    np.testing.assert_allclose(res.u, qp_reference_wls(prob, v), atol=1e-7)
+    np.testing.assert_allclose(res.achieved[:2], v[:2], atol=1e-3)
+    assert res.achieved[2] < v[2]
+    s = sls(prob, v)
+    assert prob.virtual_error(s.u, v) <= reference_min_error(prob, v) + 1e-9
+
+
+def test_small_change_of_v_changes_u_continuously():
+    prob, v_fea, v_inf = thesis_example_664()
+    for v in (v_fea, v_inf):
+        u = wls(prob, v).u
+        u2 = wls(prob, 1.01 * v).u
+        assert np.linalg.norm(u2 - u) <= 2.0 * np.linalg.norm(0.01 * v)
+
+
+# --- properties ------------------------------------------------------------------------------------------
+
+
+@st.composite
+def attainable_problems(draw):
+    k = draw(st.integers(1, 4))
+    m = draw(st.integers(k + 1, 7))
+    seed = draw(st.integers(0, 2**32 - 1))
+    rng = np.random.default_rng(seed)
+    B = rng.standard_normal((k, m))
+    umin, umax = -rng.uniform(0.1, 3.0, m), rng.uniform(0.1, 3.0, m)
+    u_star = rng.uniform(umin, umax)
+    scale = draw(st.sampled_from([0.5, 1.0, 3.0]))  # 3.0: usually outside the AMS
+    return B, umin, umax, u_star, scale
+
+
+@settings(max_examples=60, deadline=None)
+@given(attainable_problems())
+def test_property_box_and_gamma_tolerance(data):
+    B, umin, umax, u_star, scale = data
+    prob = AllocationProblem(B, umin, umax, gamma=1e8)
+    v = B @ u_star * scale
+    for fn in (wls, sls):
+        res = fn(prob, v)
+        assert res.status != "max_iter"
+        assert in_box(prob, res.u)
+    if scale <= 1.0:  # v = B (scale u*) with scale u* in the box: attainable
+        # gamma ||Bu - v||^2 <= ||u_att||^2 for the WLS optimum u (Wu = Wv = I, up = 0)
+        u_att = scale * u_star
+        assert np.linalg.norm(wls(prob, v).u @ B.T - v) <= np.linalg.norm(u_att) / np.sqrt(prob.gamma) * (1 + 1e-6)
+        np.testing.assert_allclose(B @ sls(prob, v).u, v, atol=1e-9 * max(1.0, np.abs(v).max()))
+
+
+# --- bad input -------------------------------------------------------------------------------------------
+
+
+def test_bad_input():
+    prob, v_fea, _ = thesis_example_664()
+    for fn in (wls, sls):
+        with pytest.raises(DimensionError, match="v"):
+            fn(prob, np.ones(4))
+        with pytest.raises(NonFiniteError, match="v"):
+            fn(prob, np.array([1.0, np.nan, 0.0]))
+        with pytest.raises(UnknownOptionError, match="bogus"):
+            fn(prob, v_fea, bogus=1)
+        with pytest.raises(TypeError, match="AllocationProblem"):
+            fn("not a problem", v_fea)
+        with pytest.raises(DimensionError, match="u0"):
+            fn(prob, v_fea, u0=np.zeros(3))
+        with pytest.raises(ValueError, match="ws0"):
+            fn(prob, v_fea, ws0=np.full(5, 2.0))
+        with pytest.raises(ValueError, match="max_iter"):
+            fn(prob, v_fea, max_iter=0)
+    with pytest.raises(ValueError, match="gamma"):
+        wls(prob, v_fea, gamma=-1.0)
+    with pytest.raises(UnknownOptionError, match="bogus"):
+        WLSAllocator(prob, bogus=True)
+    alloc = WLSAllocator(prob)
+    with pytest.raises(DimensionError, match="B"):
+        alloc(v_fea, B=np.ones((3, 4)))
+    with pytest.raises(ValueError, match="umin"):
+        alloc(v_fea, umin=prob.umax + 1.0)
+    with pytest.raises(NonFiniteError, match="umax"):
+        alloc(v_fea, umax=np.full(5, np.inf))
