@@ -19,7 +19,8 @@ Choices (documented deviations from QCAT):
 * the preferred position enters as v - B up (QCAT uses v, which is only right for up = 0).
 * QCAT always runs ``imax`` iterations (default 100; the thesis used 200, 300 and 400 in Tables
   6.1-6.4). Here the iteration also stops early, with status "solved", once a step changes no
-  actuator by more than ``tol`` times the largest box width; ``tol=0`` gives QCAT's behaviour.
+  actuator by more than ``tol`` times the largest box width; ``tol=0`` gives QCAT's behaviour
+  (always ``max_iter`` iterations).
   Stopping at ``max_iter`` gives status "max_iter" (an approximate, feasible u).
 """
 
@@ -59,7 +60,7 @@ def fxp(prob: AllocationProblem, v, **options) -> AllocationResult:
     gamma : override of ``prob.gamma``.
     u0 : (m,) initial point (clipped into the box); default the box centre (QCAT).
     max_iter : iteration limit (QCAT's imax, default 100).
-    tol : early stop when max |x_new - x| <= tol * max(1, max(umax - umin)); 0 disables it.
+    tol : early stop when max |x_new - x| <= tol * max(1, max(umax - umin)); 0 disables it (QCAT).
 
     Returns
     -------
@@ -90,7 +91,7 @@ def fxp(prob: AllocationProblem, v, **options) -> AllocationResult:
         x_new = np.clip(F - G @ x, xmin, xmax)
         step = float(np.abs(x_new - x).max())
         x = x_new
-        if step <= threshold:
+        if tol > 0 and step <= threshold:
             status, iterations = Status.SOLVED, it
             break
     u = np.clip(x + prob.up, prob.umin, prob.umax)

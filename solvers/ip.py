@@ -20,10 +20,13 @@ Choices (documented deviations from QCAT):
   gamma = 1e6 problem is then followed with tolerances that mean something);
 * stopping: on the central path u - u* is about rd / lambda_min(H) (dual residual
   rd = H u + g - z_l + z_u) and mu / (s lambda_min(H)), so the method stops when mean complementarity
-  mu and ||rd||_inf are below tol * lambda_min(H) * min(umax - umin) (rd: or its rounding floor); this
-  makes ``tol`` (default 1e-9) a bound on the error in u relative to the box, also for gamma = 1e6
-  where H is ill-conditioned (QCAT stops on mu < 1e-4 alone, which is why its result depends so
-  much on gamma, section 6.5.1). ``max_iter`` = 100 (QCAT's imax) gives status "max_iter";
+  mu and ||rd||_inf are below tol * lambda_min(H) * min(umax - umin) (rd: or its rounding floor) and
+  the last step (the estimate of the distance left once Newton converges fast) is below
+  tol * min(umax - umin) (or the rounding floor rd_floor / lambda_min(H)); ``tol`` (default 1e-9)
+  is then about the error in u relative to the box, also for gamma = 1e6 where H is ill-conditioned
+  (measured: <= 2e-8 against WLS on (10, 5) random sets, rounding-limited). QCAT stops on
+  mu < 1e-4 alone, which is why its result depends so much on gamma (section 6.5.1).
+  ``max_iter`` = 100 (QCAT's imax) gives status "max_iter";
 * actuators with umin = umax are fixed beforehand (they have no interior).
 """
 
@@ -77,10 +80,15 @@ def _box_qp_interior_point(H, g, lb, ub, tol, max_iter):
     # u - u* ~ rd / lam_min and ~ mu / (s lam_min) on the central path; rounding floors rd at ~eps |g|.
     mu_tol = tol * lam_min * float(width.min())
     scale = float(np.abs(g).max()) + float(np.abs(H).sum(axis=1).max()) * float(np.abs(np.concatenate([lb, ub])).max())
-    rd_tol = max(tol * lam_min * float(width.min()), 2.0 * np.finfo(float).eps * scale)
+    rd_floor = 2.0 * np.finfo(float).eps * scale
+    rd_tol = max(tol * lam_min * float(width.min()), rd_floor)
+
+    step_tol = max(tol * float(width.min()), 10.0 * rd_floor / lam_min)  # steps are noise below that
+    last_step = np.inf
 
     def done(rd, mu):
-        return mu <= mu_tol and float(np.abs(rd).max()) <= rd_tol
+        # the last step is the best estimate of the distance left where Newton converges fast
+        return mu <= mu_tol and float(np.abs(rd).max()) <= rd_tol and last_step <= step_tol
 
     u = lb + 0.5 * width
     sl, su = u - lb, ub - u
@@ -104,6 +112,7 @@ def _box_qp_interior_point(H, g, lb, ub, tol, max_iter):
         a_d = _FRACTION_TO_BOUNDARY * min(_max_step(zl, dzl), _max_step(zu, dzu))
         # slacks are updated, not recomputed from u: u - lb would round to 0 at an active bound
         u, sl, su = u + a_p * du, sl + a_p * du, su - a_p * du
+        last_step = a_p * float(np.abs(du).max())
         zl, zu = zl + a_d * dzl, zu + a_d * dzu
     rd = H @ u + g - zl + zu
     mu = float((sl @ zl + su @ zu) / (2 * n))
