@@ -8,6 +8,7 @@ from hypothesis import strategies as st
 
 from problems.ca_sets import random_cases, thesis_example_664
 from solvers import allocate, make_allocator
+from solvers.ip import ip
 from solvers.wls import WLSAllocator, sls, wls
 from workbench.allocation import AllocationProblem
 from workbench.errors import DimensionError, NonFiniteError, UnknownOptionError
@@ -298,3 +299,23 @@ def test_bad_input():
         alloc(v_fea, umin=prob.umax + 1.0)
     with pytest.raises(NonFiniteError, match="umax"):
         alloc(v_fea, umax=np.full(5, np.inf))
+
+
+def test_coplanar_columns_and_fixed_actuators(rng):
+    B = rng.standard_normal((3, 6))
+    B[:, 5] = B[:, 4]  # two identical actuators
+    B[:, 2] = B[:, 0] + B[:, 1]  # a coplanar one
+    umin, umax = -np.ones(6), np.ones(6)
+    umin[3] = umax[3] = 0.3  # a stuck actuator
+    prob = AllocationProblem(B, umin, umax)
+    for v in (B @ rng.uniform(-0.8, 0.8, 6), 5.0 * rng.standard_normal(3)):
+        res = wls(prob, v)
+        assert res.u[3] == 0.3 and in_box(prob, res.u)
+        # at costs ~1e7 Clarabel stops ~1e-5 away in u; its cost and a tight interior point agree
+        ref = qp_reference_wls(prob, v)
+        assert wls_cost(prob, res.u, v) <= wls_cost(prob, ref, v) * (1 + 1e-12) + 1e-9
+        np.testing.assert_allclose(res.u, ip(prob, v, tol=1e-12).u, atol=1e-8)
+        s = sls(prob, v)
+        assert s.u[3] == 0.3 and in_box(prob, s.u)
+        assert prob.virtual_error(s.u, v) <= reference_min_error(prob, v) + 1e-9
+        np.testing.assert_allclose(s.u, reference_equality_qp(prob, prob.B @ s.u), atol=1e-6)
