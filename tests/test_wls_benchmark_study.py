@@ -1,0 +1,31 @@
+"""Smoke test of studies.allocation_benchmark (the study protocol, not the timings)."""
+
+import json
+
+from studies import allocation_benchmark as study
+
+
+def test_study_protocol_small_run():
+    config = study.Config(cases=1, repeats=2, methods=("wls", "sls", "ip", "no_such_module_yet"))
+    study.ALLOCATORS["no_such_module_yet"] = "solvers.not_written:fn"  # a method another helper owes
+    try:
+        specs = list(study.tasks(config))
+        assert len({s["id"] for s in specs}) == len(specs) == 8
+        records = [study.run_task(s) for s in specs]
+        again = [study.run_task(s) for s in specs]
+    finally:
+        del study.ALLOCATORS["no_such_module_yet"]
+    json.dumps(records)
+    strip = lambda rec: {k: v for k, v in rec.items() if k != "timing"}  # noqa: E731
+    assert [strip(r) for r in records] == [strip(r) for r in again]  # deterministic apart from timing
+    skipped = [r for r in records if r["skipped"]]
+    assert {r["method"] for r in skipped} == {"no_such_module_yet"}
+    summary = study.summarize(records, config)
+    (rows,) = summary["tables"].values()
+    assert {(r["set"], r["method"]) for r in rows} == {(s, m) for s in study.SETS for m in ("wls", "sls", "ip")}
+    for row in rows:
+        assert row["max box violation"] == 0.0
+        assert row["solved / infeasible / max_iter / failed"] == "1/1/0/0"
+    assert any("no_such_module_yet" in note for note in summary["notes"])
+    fig, plotted = summary["figures"]["allocation_time"]
+    assert len(plotted) == len(rows)
