@@ -34,7 +34,6 @@ from solvers.wls import (
     certified_unattainable,
     check_problem,
     iteration_limit,
-    max_control_cost,
     positive_number,
     start_point,
     take_options,
@@ -97,7 +96,7 @@ def fxp(prob: AllocationProblem, v, **options) -> AllocationResult:
     u = np.clip(x + prob.up, prob.umin, prob.umax)
     elapsed = time.perf_counter() - t0
 
-    if status == Status.SOLVED and certified_unattainable(prob, u, v, gamma, max_control_cost(prob)):
+    if status == Status.SOLVED and certified_unattainable(prob, u, v, gamma):
         status = Status.INFEASIBLE
     return AllocationResult.build(prob, v, u, method="fxp", status=status, iterations=iterations,
                                   solve_time=elapsed, info={"step": step, "gamma": gamma})

@@ -41,7 +41,6 @@ from solvers.wls import (
     certified_unattainable,
     check_problem,
     iteration_limit,
-    max_control_cost,
     positive_number,
     take_options,
 )
@@ -161,7 +160,7 @@ def ip(prob: AllocationProblem, v, **options) -> AllocationResult:
 
     if not converged:
         status = Status.MAX_ITER
-    elif certified_unattainable(prob, u, v, gamma, max_control_cost(prob)):
+    elif certified_unattainable(prob, u, v, gamma):
         status = Status.INFEASIBLE
     else:
         status = Status.SOLVED

@@ -49,7 +49,8 @@ __all__ = ["wls", "sls", "WLSAllocator", "active_set_lsq"]
 #: QCAT's default iteration limit (imax) of wls_alloc and sls_alloc.
 DEFAULT_MAX_ITER = 100
 
-_gels = get_lapack_funcs("gels", dtype=np.float64)
+_gels, _gelsy, _gelsy_lwork = get_lapack_funcs(("gels", "gelsy", "gelsy_lwork"), dtype=np.float64)
+_GELSY_LWORK: dict[tuple[int, int], int] = {}
 _EPS = float(np.finfo(float).eps)
 
 
@@ -90,10 +91,16 @@ def max_control_cost(prob: AllocationProblem) -> float:
     return float(np.sum(prob.Wu * prob.Wu) * (far @ far))
 
 
-def certified_unattainable(prob: AllocationProblem, u, v, gamma: float, control_bound: float) -> bool:
-    """True when gamma ||Wv (B u - v)||^2 of a (6.1) solution proves v outside the AMS (module doc)."""
+def certified_unattainable(prob: AllocationProblem, u, v, gamma: float, control_bound: float | None = None) -> bool:
+    """True when gamma ||Wv (B u - v)||^2 of a (6.1) solution proves v outside the AMS (module doc).
+    ``control_bound`` (default :func:`max_control_cost`) is only computed when it matters."""
     r = prob.Wv @ (prob.B @ u - v)
-    return bool(gamma * (r @ r) > control_bound * (1.0 + 1e-9) + 1e-12)
+    penalty = gamma * float(r @ r)
+    e = prob.Wu @ (u - prob.up)
+    if penalty <= float(e @ e):  # below the cost of u itself, hence below the bound: no proof
+        return False
+    bound = max_control_cost(prob) if control_bound is None else control_bound
+    return penalty > bound * (1.0 + 1e-9) + 1e-12
 
 
 def start_point(prob: AllocationProblem, u0, ws0) -> tuple[np.ndarray, np.ndarray]:
@@ -129,8 +136,18 @@ def _full_rank_lsq(A: np.ndarray, d: np.ndarray) -> np.ndarray:
 
 
 def _min_norm_lsq(A: np.ndarray, d: np.ndarray) -> np.ndarray:
-    """Minimum-norm least-squares solution (any rank)."""
-    return np.linalg.lstsq(A, d, rcond=None)[0]
+    """Minimum-norm least-squares solution of any rank (LAPACK gelsy: QR with column pivoting and
+    a complete orthogonal factorisation; rank cut at 1e-12 relative), as QCAT's coplanar-safe SLS."""
+    k, n = A.shape
+    lwork = _GELSY_LWORK.get((k, n))
+    if lwork is None:
+        lwork = _GELSY_LWORK[(k, n)] = int(_gelsy_lwork(k, n, 1, 1e-12)[0])
+    rhs = np.zeros((max(k, n), 1))
+    rhs[:k, 0] = d
+    x, info = _gelsy(A, rhs, np.zeros(n, dtype=np.int32), 1e-12, lwork)[1::3]
+    if info != 0:
+        raise np.linalg.LinAlgError(f"gelsy failed with info = {info}")
+    return x[:n, 0]
 
 
 def _step_tolerance(lb, ub) -> float:
@@ -256,7 +273,7 @@ def wls(prob: AllocationProblem, v, **options) -> AllocationResult:
     b = np.concatenate([sg * (prob.Wv @ v), b_low])
     iterations, converged = active_set_lsq(A, b, prob.umin, prob.umax, u, ws, max_iter)
     elapsed = time.perf_counter() - t0
-    return _wls_result(prob, v, u, ws, iterations, converged, elapsed, gamma, max_control_cost(prob))
+    return _wls_result(prob, v, u, ws, iterations, converged, elapsed, gamma, None)
 
 
 def replace_plant(prob: AllocationProblem, B=None, umin=None, umax=None) -> AllocationProblem:
