@@ -8,7 +8,7 @@ s_u = ub - u and multipliers z_l, z_u >= 0 its KKT conditions are
 
 which the method follows along the central path (s z = mu) with Mehrotra's predictor-corrector
 steps; the Newton system reduces to (H + Z_l/S_l + Z_u/S_u) du = rhs, factored once per iteration
-(Cholesky) and used for both the predictor and the corrector. Iterates stay strictly inside the box
+(Cholesky, LAPACK potrf) and used for both the predictor and the corrector. Iterates stay strictly inside the box
 (fraction to the boundary 0.995), so u is always feasible.
 
 Choices (documented deviations from QCAT):
@@ -35,7 +35,7 @@ from __future__ import annotations
 import time
 
 import numpy as np
-from scipy.linalg import cho_factor, cho_solve
+from scipy.linalg import get_lapack_funcs
 
 from solvers.wls import (
     certified_unattainable,
@@ -52,25 +52,30 @@ __all__ = ["ip"]
 DEFAULT_MAX_ITER = 100
 _OPTIONS = {"gamma": None, "tol": 1e-9, "max_iter": DEFAULT_MAX_ITER}
 _FRACTION_TO_BOUNDARY = 0.995
+_potrf, _potrs = get_lapack_funcs(("potrf", "potrs"), dtype=np.float64)
 
 
 def _max_step(x: np.ndarray, dx: np.ndarray) -> float:
     """Largest alpha in (0, 1] with x + alpha dx >= 0 (x > 0)."""
     neg = dx < 0
-    return min(1.0, float(np.min(-x[neg] / dx[neg]))) if neg.any() else 1.0
+    return min(1.0, float((-x[neg] / dx[neg]).min(initial=np.inf)))
 
 
-def _newton_direction(factor, point, cl, cu):
-    """Newton step (du, dzl, dzu) for the complementarity targets sl dzl + zl du = cl and
-    su dzu - zu du = cu, with H du - dzl + dzu = -rd eliminated to (H + Zl/Sl + Zu/Su) du = rhs."""
-    rd, sl, su, zl, zu = point
-    du = cho_solve(factor, -rd + cl / sl - cu / su, check_finite=False)
-    return du, (cl - zl * du) / sl, (cu + zu * du) / su
+def _newton(factor, rd, s, ratio, c):
+    """(du, ds, dz) for the complementarity targets c, with the Cholesky factor of the reduced system."""
+    n = rd.size
+    cs = c / s
+    du = _potrs(factor, -rd + cs[:n] - cs[n:], lower=1)[0]
+    ds = np.concatenate([du, -du])
+    return du, ds, cs - ratio * ds
 
 
 def _box_qp_interior_point(H, g, lb, ub, tol, max_iter):
     """Mehrotra predictor-corrector for min 1/2 u'Hu + g'u, lb < ub elementwise.
 
+    Slacks s = [u - lb; ub - u] and multipliers z = [z_l; z_u] are stacked; a step du moves the
+    slacks by ds = [du; -du]. For complementarity targets c (s dz + z ds = c) the Newton system
+    H du - dz_l + dz_u = -rd reduces to (H + Z_l/S_l + Z_u/S_u) du = -rd + c_l/s_l - c_u/s_u.
     Stops when the distance to the minimiser implied by the residuals is below ``tol`` times the
     smallest box width (see ``ip``). Returns (u, iterations, converged, mu)."""
     n = g.size
@@ -81,41 +86,38 @@ def _box_qp_interior_point(H, g, lb, ub, tol, max_iter):
     scale = float(np.abs(g).max()) + float(np.abs(H).sum(axis=1).max()) * float(np.abs(np.concatenate([lb, ub])).max())
     rd_floor = 2.0 * np.finfo(float).eps * scale
     rd_tol = max(tol * lam_min * float(width.min()), rd_floor)
-
     step_tol = max(tol * float(width.min()), 10.0 * rd_floor / lam_min)  # steps are noise below that
-    last_step = np.inf
-
-    def done(rd, mu):
-        # the last step is the best estimate of the distance left where Newton converges fast
-        return mu <= mu_tol and float(np.abs(rd).max()) <= rd_tol and last_step <= step_tol
+    last_step = np.inf  # the last step: the best estimate of the distance left once Newton is fast
 
     u = lb + 0.5 * width
-    sl, su = u - lb, ub - u
-    zl, zu = np.ones(n), np.ones(n)
-    mu = float((sl @ zl + su @ zu) / (2 * n))
+    s = np.concatenate([u - lb, ub - u])
+    z = np.ones(2 * n)
+    diag = np.arange(n)
     for it in range(1, max_iter + 1):
-        rd = H @ u + g - zl + zu
-        mu = float((sl @ zl + su @ zu) / (2 * n))
-        if done(rd, mu):
+        rd = H @ u + g - z[:n] + z[n:]
+        mu = float(s @ z) / (2 * n)
+        if mu <= mu_tol and float(np.abs(rd).max()) <= rd_tol and last_step <= step_tol:
             return u, it - 1, True, mu
-        factor = cho_factor(H + np.diag(zl / sl + zu / su), check_finite=False)
-        point = (rd, sl, su, zl, zu)
-        du, dzl, dzu = _newton_direction(factor, point, -sl * zl, -su * zu)  # predictor (affine scaling)
-        a_p = min(_max_step(sl, du), _max_step(su, -du))
-        a_d = min(_max_step(zl, dzl), _max_step(zu, dzu))
-        mu_aff = float(((sl + a_p * du) @ (zl + a_d * dzl) + (su - a_p * du) @ (zu + a_d * dzu)) / (2 * n))
+        ratio = z / s
+        M = H.copy()
+        M[diag, diag] += ratio[:n] + ratio[n:]
+        factor, info = _potrf(M, lower=1)
+        if info != 0:
+            return u, it - 1, False, mu
+        du, ds, dz = _newton(factor, rd, s, ratio, -s * z)  # predictor (affine scaling)
+        a_p, a_d = _max_step(s, ds), _max_step(z, dz)
+        mu_aff = float((s + a_p * ds) @ (z + a_d * dz)) / (2 * n)
         sigma = (mu_aff / mu) ** 3
-        du, dzl, dzu = _newton_direction(factor, point, sigma * mu - sl * zl - du * dzl,
-                                         sigma * mu - su * zu + du * dzu)
-        a_p = _FRACTION_TO_BOUNDARY * min(_max_step(sl, du), _max_step(su, -du))
-        a_d = _FRACTION_TO_BOUNDARY * min(_max_step(zl, dzl), _max_step(zu, dzu))
+        du, ds, dz = _newton(factor, rd, s, ratio, sigma * mu - s * z - ds * dz)  # corrector
+        a_p = _FRACTION_TO_BOUNDARY * _max_step(s, ds)
+        a_d = _FRACTION_TO_BOUNDARY * _max_step(z, dz)
         # slacks are updated, not recomputed from u: u - lb would round to 0 at an active bound
-        u, sl, su = u + a_p * du, sl + a_p * du, su - a_p * du
+        u, s, z = u + a_p * du, s + a_p * ds, z + a_d * dz
         last_step = a_p * float(np.abs(du).max())
-        zl, zu = zl + a_d * dzl, zu + a_d * dzu
-    rd = H @ u + g - zl + zu
-    mu = float((sl @ zl + su @ zu) / (2 * n))
-    return u, max_iter, done(rd, mu), mu
+    rd = H @ u + g - z[:n] + z[n:]
+    mu = float(s @ z) / (2 * n)
+    converged = mu <= mu_tol and float(np.abs(rd).max()) <= rd_tol and last_step <= step_tol
+    return u, max_iter, converged, mu
 
 
 def ip(prob: AllocationProblem, v, **options) -> AllocationResult:
