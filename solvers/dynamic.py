@@ -96,7 +96,8 @@ class DynamicAllocator:
     W2 : (p, m) weight of the change u - u(t - T). Default identity, unless K and T are given.
     S : (m, k) static target map us = S v; default: us = prob.up.
     K, T : gain (scalar or (m-k, m-k), K > 0) and sample time of (2.30); they set
-        W2 = (K T)^{-1/2} N' (mutually exclusive with W2).
+        W2 = (K T)^{-1/2} N' with N = scipy.linalg.null_space(B) (orthonormal; recomputed when B
+        changes). Mutually exclusive with W2.
     u0 : initial u(t - T); default none: the first call is the static allocation (no W2 term).
     gamma : override of prob.gamma. max_iter : active-set limit.
     priority : "weighted" (the gamma term of (6.1)) or "exact" (B u = v first, as SLS).
@@ -122,11 +123,11 @@ class DynamicAllocator:
             if opts["K"] is None or opts["T"] is None:
                 raise TypeError("DynamicAllocator: K and T must be given together")
             T = positive_number("T", opts["T"])
-            N = nullspace_basis(prob.B)
-            K = _gain("K", opts["K"], N.shape[1])
+            K = _gain("K", opts["K"], m - np.linalg.matrix_rank(prob.B))
             vals, vecs = np.linalg.eigh(K * T)
-            self.W2 = (vecs / np.sqrt(vals)) @ vecs.T @ N.T
+            self._gain_root = (vecs / np.sqrt(vals)) @ vecs.T  # (K T)^(-1/2); W2 follows B's nullspace
         else:
+            self._gain_root = None
             self.W2 = np.eye(m) if opts["W2"] is None else _matrix("W2", opts["W2"], None, m)
         self.S = None if opts["S"] is None else _matrix("S", opts["S"], m, k)
         self.u_prev = None if opts["u0"] is None else start_point(prob, opts["u0"], None)[0]
@@ -135,6 +136,12 @@ class DynamicAllocator:
 
     def _set_problem(self, prob: AllocationProblem) -> None:
         self.prob = prob
+        if self._gain_root is not None:
+            N = nullspace_basis(prob.B)
+            if N.shape[1] != self._gain_root.shape[0]:
+                raise DimensionError(f"B: the nullspace dimension changed to {N.shape[1]}; K is "
+                                     f"{self._gain_root.shape[0]} x {self._gain_root.shape[0]}")
+            self.W2 = self._gain_root @ N.T
         Q1 = self.W1.T @ self.W1
         self._Q1 = Q1
         self._Q2 = self.W2.T @ self.W2

@@ -232,14 +232,14 @@ def _wls_matrices(prob: AllocationProblem, gamma: float):
     return A, prob.Wu @ prob.up, sg
 
 
-def _wls_result(prob, v, u, ws, iterations, converged, elapsed, gamma, control_bound, method="wls"):
+def _wls_result(prob, v, u, ws, iterations, converged, elapsed, gamma, control_bound):
     if not converged:
         status = Status.MAX_ITER
     elif certified_unattainable(prob, u, v, gamma, control_bound):
         status = Status.INFEASIBLE
     else:
         status = Status.SOLVED
-    return AllocationResult.build(prob, v, u, method=method, status=status, iterations=iterations,
+    return AllocationResult.build(prob, v, u, method="wls", status=status, iterations=iterations,
                                   solve_time=elapsed, info={"working_set": ws.astype(int), "gamma": gamma})
 
 

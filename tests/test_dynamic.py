@@ -189,3 +189,15 @@ def test_bad_input(plant):
         alloc(np.ones(2))
     with pytest.raises(DimensionError, match="N"):
         alloc(np.ones(m), N=np.ones((m, 1)))
+
+
+def test_new_plant_data_rebuilds_the_nullspace_weight(plant, rng):
+    m = plant.m
+    alloc = DynamicAllocator(plant, K=2.0, T=0.05, priority="exact")
+    u1 = alloc(np.array([0.3, 0.1])).u
+    B2 = plant.B + 0.1 * rng.standard_normal(plant.B.shape)
+    res = alloc(np.array([0.3, 0.1]), B=B2, umin=-5.0)
+    fresh = DynamicAllocator(AllocationProblem(B2, -5.0, 10.0), K=2.0, T=0.05, u0=u1, priority="exact")
+    np.testing.assert_allclose(res.u, fresh(np.array([0.3, 0.1])).u, atol=1e-12)
+    np.testing.assert_allclose(B2 @ res.u, [0.3, 0.1], atol=1e-12)
+    assert np.all(res.u >= -5.0) and m == res.u.size
