@@ -20,10 +20,17 @@ priority of the allocation error over the control effort:
     phase 2:  min_{u in M} ||Wu (u - up)||,   i.e.  min ||Wu (u - up)|| s.t. B u = B u1, u in box,
 
 since every minimiser of phase 1 produces the same B u (Wv has full rank). Phase 1 is a bounded
-least-squares active set with minimum-norm steps; phase 2 is a primal active set for the
-equality-constrained problem whose working set is kept linearly independent (the free columns of B
-keep full row rank; a bound met by a step is always independent of the working set), so its
-multipliers are unique even where QCAT's would be ambiguous (more than m - k saturated actuators).
+least-squares active set with minimum-norm steps (rank-revealing, so coplanar columns are fine).
+Phase 2 keeps the actuators whose phase-1 multiplier is non-zero on their bounds (they are fixed on
+all of M) and runs a primal active set for the equality-constrained problem of the others, whose
+working set is kept linearly independent (the free columns of B keep full row rank; a bound met by
+a step is always independent of the working set), so its multipliers are unique even where QCAT's
+would be ambiguous (more than m - k saturated actuators, the usual case for unattainable v).
+
+Multipliers count as negative below minus a rounding-error bound of A'(b - A u)
+(8 eps |A|'(|b| + |A| max|u|)); QCAT's absolute -eps is below the rounding noise once gamma is
+large, and with a hot start a too-large relative tolerance stopped early in a test, so the bound is
+derived rather than tuned.
 
 Attainability certificate (status ``"infeasible"``): WLS minimises a penalty, so B u = v only up to
 the gamma-induced tolerance. A result is reported ``"infeasible"`` only when it proves v outside
