@@ -201,3 +201,18 @@ def test_new_plant_data_rebuilds_the_nullspace_weight(plant, rng):
     np.testing.assert_allclose(res.u, fresh(np.array([0.3, 0.1])).u, atol=1e-12)
     np.testing.assert_allclose(B2 @ res.u, [0.3, 0.1], atol=1e-12)
     assert np.all(res.u >= -5.0) and m == res.u.size
+
+
+def test_static_target_map_is_the_steady_state(plant, rng):
+    """With us = S v and B S = I (S a right inverse), the allocator settles at S v."""
+    m = plant.m
+    S = np.linalg.pinv(plant.B) + null_space(plant.B) @ rng.standard_normal((m - plant.k, plant.k))
+    alloc = DynamicAllocator(plant, W1=np.diag(rng.uniform(0.5, 2, m)), W2=2.0 * np.eye(m), S=S,
+                             u0=np.zeros(m), priority="exact")
+    v = np.array([0.5, -1.0])
+    first = alloc(v).u
+    for _ in range(300):
+        last = alloc(v).u
+    assert np.linalg.norm(first - S @ v) > 1e-2
+    np.testing.assert_allclose(last, S @ v, atol=1e-9)
+    np.testing.assert_allclose(alloc.target(v), S @ v)

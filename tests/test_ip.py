@@ -2,9 +2,12 @@
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from problems.ca_sets import random_cases, thesis_example_664
 from solvers import allocate
+from solvers.fxp import fxp
 from solvers.ip import ip
 from solvers.wls import wls
 from workbench.allocation import AllocationProblem
@@ -86,3 +89,19 @@ def test_bad_input():
         ip(prob, v_fea, tol=0.0)
     with pytest.raises(ValueError, match="max_iter"):
         ip(prob, v_fea, max_iter=2.5)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.floats(0.2, 3.0))
+def test_property_ip_and_fxp_in_box_and_ip_matches_wls(seed, scale):
+    rng = np.random.default_rng(seed)
+    k = int(rng.integers(1, 4))
+    m = k + int(rng.integers(1, 4))
+    B = rng.standard_normal((k, m))
+    prob = AllocationProblem(B, -rng.uniform(0.1, 2, m), rng.uniform(0.1, 2, m), gamma=1e4)
+    v = B @ rng.uniform(prob.umin, prob.umax) * scale
+    res = ip(prob, v)
+    assert res.status != "max_iter"
+    assert in_box(prob, res.u)
+    np.testing.assert_allclose(res.u, wls(prob, v).u, atol=1e-6)
+    assert in_box(prob, fxp(prob, v, max_iter=50).u)
