@@ -333,13 +333,14 @@ class WLSAllocator:
         self._set_problem(prob)
         self.u, self.ws = start_point(prob, *self._start)
 
-    def _set_problem(self, prob: AllocationProblem) -> None:
+    def _set_problem(self, prob: AllocationProblem, bounds_changed: bool = True) -> None:
         self.prob = prob
         self._A, self._b_low, self._sg = _wls_matrices(prob, self.gamma)
         self._WvT = self._sg * prob.Wv
-        self._control_bound = max_control_cost(prob)
-        self._ptol = _step_tolerance(prob.umin, prob.umax)
-        self._consistent = False  # the stored u, ws must be re-fitted to a new box
+        if bounds_changed:
+            self._control_bound = max_control_cost(prob)
+            self._ptol = _step_tolerance(prob.umin, prob.umax)
+            self._consistent = False  # the stored u, ws must be re-fitted to the new box
 
     def reset(self) -> None:
         """Forget the previous solution (the next call is a cold start)."""
@@ -348,7 +349,7 @@ class WLSAllocator:
 
     def __call__(self, v, B=None, umin=None, umax=None) -> AllocationResult:
         if B is not None or umin is not None or umax is not None:
-            self._set_problem(replace_plant(self.prob, B, umin, umax))
+            self._set_problem(replace_plant(self.prob, B, umin, umax), umin is not None or umax is not None)
         prob = self.prob
         v = prob.check_v(v)
         if not self.hot_start:

@@ -319,3 +319,16 @@ def test_coplanar_columns_and_fixed_actuators(rng):
         assert s.u[3] == 0.3 and in_box(prob, s.u)
         assert prob.virtual_error(s.u, v) <= reference_min_error(prob, v) + 1e-9
         np.testing.assert_allclose(s.u, reference_equality_qp(prob, prob.B @ s.u), atol=1e-6)
+
+
+def test_hot_start_with_changing_plant_in_a_loop(rng):
+    prob, v_fea, _ = thesis_example_664()
+    alloc = WLSAllocator(prob)
+    for step in range(30):
+        B = prob.B * (1.0 + 0.05 * np.sin(0.3 * step)) + 0.01 * rng.standard_normal(prob.B.shape)
+        umax = prob.umax * (0.6 if step >= 15 else 1.0)  # a rate/position limit tightens mid-way
+        v = v_fea * (1.0 + 0.2 * np.cos(0.2 * step))
+        res = alloc(v, B=B, umax=umax if step in (0, 15) else None)
+        ref = wls(AllocationProblem(B, prob.umin, umax), v)
+        np.testing.assert_allclose(res.u, ref.u, atol=1e-9)
+        assert np.all(res.u <= umax) and np.all(res.u >= prob.umin)
