@@ -129,6 +129,7 @@ def start_point(prob: AllocationProblem, u0, ws0) -> tuple[np.ndarray, np.ndarra
         ws = np.asarray(ws0, dtype=float).copy()
         if ws.shape != (m,) or not np.isin(ws, (-1.0, 0.0, 1.0)).all():
             raise ValueError(f"ws0: expected a working set of shape ({m},) with entries -1, 0, +1")
+    ws[(ws == 0) & (prob.umin == prob.umax)] = 1.0  # stuck actuators start (and stay) in the working set
     u[ws < 0] = prob.umin[ws < 0]
     u[ws > 0] = prob.umax[ws > 0]
     return u, ws
@@ -189,6 +190,17 @@ def _multiplier_tolerance(A, b, lb, ub) -> float:
     return 8.0 * _EPS * float((absA.T @ (np.abs(b) + absA @ reach)).max())
 
 
+def _leaving_bound(lam: np.ndarray, tol: float, bland: bool) -> int:
+    """The bound to free: the most negative multiplier (QCAT), or once zero-length steps have
+    occurred the lowest-index negative one (Bland's rule, against cycling at degenerate points);
+    -1 when none is below -tol."""
+    if bland:
+        negative = (lam < -tol).nonzero()[0]
+        return int(negative[0]) if negative.size else -1
+    i = int(lam.argmin())
+    return i if lam[i] < -tol else -1
+
+
 def active_set_lsq(A, b, lb, ub, u, ws, max_iter, lsq=_full_rank_lsq, ptol=None):
     """Bounded least squares min ||A u - b|| s.t. lb <= u <= ub by the active set of wls_alloc.
 
@@ -202,6 +214,8 @@ def active_set_lsq(A, b, lb, ub, u, ws, max_iter, lsq=_full_rank_lsq, ptol=None)
     if ptol is None:
         ptol = _step_tolerance(lb, ub)
     tol = _multiplier_tolerance(A, b, lb, ub)
+    stuck = lb == ub  # never freed: they cannot move either way
+    zero_steps = 0
     for it in range(1, max_iter + 1):
         idx = free.nonzero()[0]
         p = np.zeros(m)
@@ -211,6 +225,7 @@ def active_set_lsq(A, b, lb, ub, u, ws, max_iter, lsq=_full_rank_lsq, ptol=None)
         if ((u_new < lb) | (u_new > ub)).any():
             alpha, j, side = _ratio_test(u, p, lb, ub, idx, ptol)
             if j >= 0:  # move to the first bound met and add it to the working set
+                zero_steps += alpha == 0.0
                 u += alpha * p
                 ws[j] = side
                 free[j] = False
@@ -221,8 +236,9 @@ def active_set_lsq(A, b, lb, ub, u, ws, max_iter, lsq=_full_rank_lsq, ptol=None)
         u[:] = u_new
         d = b - A @ u
         lam = ws * (A.T @ d)
-        i = lam.argmin()
-        if lam[i] >= -tol:
+        lam[stuck] = 0.0
+        i = _leaving_bound(lam, tol, zero_steps >= 2)
+        if i < 0:
             return it, True
         ws[i] = 0.0
         free[i] = True
@@ -399,6 +415,9 @@ def _independent_working_set(C: np.ndarray, ws: np.ndarray) -> None:
 def _kkt_step(H, C, grad, idx):
     """Step p (on idx) and multipliers mu of min 1/2 p'Hp + grad'p s.t. C p = 0, p = 0 off idx."""
     nf, r = idx.size, C.shape[0]
+    if nf <= r:  # C restricted to idx is square and regular: no room to move, p = 0 exactly
+        Cf = C[:, idx]
+        return np.zeros(nf), np.linalg.lstsq(Cf.T, -grad[idx], rcond=None)[0]
     kkt = np.zeros((nf + r, nf + r))
     kkt[:nf, :nf] = H[np.ix_(idx, idx)]
     kkt[:nf, nf:] = C[:, idx].T
@@ -419,6 +438,7 @@ def _equality_active_set(H, lin, C, lb, ub, x, ws, max_iter):
     ptol = _step_tolerance(lb, ub)
     grad = H @ x + lin
     tol = 1e-11 * max(1.0, float(np.abs(grad).max(initial=0.0)), float(np.abs(lin).max(initial=0.0)))
+    zero_steps = 0
     for it in range(1, max_iter + 1):
         idx = (ws == 0).nonzero()[0]
         p = np.zeros_like(x)
@@ -428,6 +448,7 @@ def _equality_active_set(H, lin, C, lb, ub, x, ws, max_iter):
         if ((x_new < lb) | (x_new > ub)).any():
             alpha, j, side = _ratio_test(x, p, lb, ub, idx, ptol)
             if j >= 0:
+                zero_steps += alpha == 0.0
                 x += alpha * p
                 ws[j] = side
                 x[j] = ub[j] if side > 0 else lb[j]
@@ -437,8 +458,8 @@ def _equality_active_set(H, lin, C, lb, ub, x, ws, max_iter):
         x[:] = x_new
         grad = H @ x + lin
         lam = -ws * (grad + C.T @ mu)
-        i = lam.argmin()
-        if lam[i] >= -tol:
+        i = _leaving_bound(lam, tol, zero_steps >= 2)
+        if i < 0:
             return it, True
         ws[i] = 0.0
     return max_iter, False
@@ -453,7 +474,7 @@ def _sls_phase2(prob: AllocationProblem, u, ws, residual, max_iter):
     """
     g = prob.B.T @ (prob.Wv.T @ residual)  # phase-1 gradient (halved) at u
     tol = 1e-9 * max(1.0, float(np.abs(prob.Wv @ prob.B).max()) * float(np.linalg.norm(residual)))
-    movable = ~((ws != 0) & (np.abs(g) > tol))
+    movable = ~((ws != 0) & (np.abs(g) > tol)) & (prob.umin < prob.umax)
     R = np.flatnonzero(movable)
     if R.size == 0:
         return 1, True

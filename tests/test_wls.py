@@ -332,3 +332,48 @@ def test_hot_start_with_changing_plant_in_a_loop(rng):
         ref = wls(AllocationProblem(B, prob.umin, umax), v)
         np.testing.assert_allclose(res.u, ref.u, atol=1e-9)
         assert np.all(res.u <= umax) and np.all(res.u >= prob.umin)
+
+
+def degenerate_cases(seed: int, count: int):
+    """Integer B, integer boxes (some actuators stuck at umin = umax) and v at or near AMS vertices:
+    the primal-degenerate problems where active sets cycle without anti-cycling."""
+    rng = np.random.default_rng(seed)
+    while count:
+        k = int(rng.integers(1, 5))
+        m = k + int(rng.integers(1, 6))
+        B = rng.integers(-2, 3, (k, m)).astype(float)
+        if np.linalg.matrix_rank(B) < k:
+            continue
+        umin, umax = -rng.integers(0, 3, m).astype(float), rng.integers(0, 3, m).astype(float)
+        corner = np.where(rng.random(m) < 0.5, umin, umax)
+        v = B @ corner * rng.choice([0.5, 1.0, 1.5])
+        count -= 1
+        yield AllocationProblem(B, umin, umax, Wu=np.diag(rng.uniform(0.5, 2, m)), up=rng.uniform(umin, umax),
+                                gamma=1e4), v
+
+
+def test_degenerate_vertices_terminate_and_agree():
+    for prob, v in degenerate_cases(11, 300):
+        res, s = wls(prob, v), sls(prob, v)
+        assert res.status != "max_iter" and s.status != "max_iter"
+        assert in_box(prob, res.u) and in_box(prob, s.u)
+        np.testing.assert_allclose(res.u, ip(prob, v, tol=1e-12).u, atol=1e-7)
+    for prob, v in degenerate_cases(12, 15):
+        s = sls(prob, v)
+        assert prob.virtual_error(s.u, v) <= reference_min_error(prob, v) + 1e-9
+        ref = reference_equality_qp(prob, prob.B @ s.u)
+        e_ours, e_ref = prob.Wu @ (s.u - prob.up), prob.Wu @ (ref - prob.up)
+        assert e_ours @ e_ours <= e_ref @ e_ref + 1e-9
+
+
+def test_sls_does_not_cycle_at_a_degenerate_vertex():
+    """A case where noise-sized steps used to break the working set's independence (phase 2 cycled)."""
+    B = np.array([[0.35044758, -2.80026124, 0.02363558, 0.43392725, 0.68250657, -0.05044206, 0.69898784],
+                  [1.39882787, 0.47906461, 0.6951352, 1.99559273, 1.06456227, 1.36072723, 0.12715344],
+                  [-0.05051971, -0.78520036, -0.04533195, 0.82427675, 0.00454281, 0.30765459, -0.9517904]])
+    umin, umax = -np.array([0, 1, 0, 1, 1, 2, 2.0]), np.array([1, 0, 1, 1, 0, 0, 1.0])
+    vertex = np.array([0, 0, 1, -1, 0, -2, 1.0])
+    prob = AllocationProblem(B, umin, umax)
+    res = sls(prob, B @ vertex)
+    assert res.status == "solved"
+    np.testing.assert_allclose(res.u, reference_equality_qp(prob, B @ vertex), atol=1e-7)
