@@ -227,6 +227,7 @@ def active_set_lsq(A, b, lb, ub, u, ws, max_iter, lsq=_full_rank_lsq, ptol=None)
             if j >= 0:  # move to the first bound met and add it to the working set
                 zero_steps += alpha == 0.0
                 u += alpha * p
+                np.clip(u, lb, ub, out=u)  # rounding in u + alpha p may overshoot other bounds by an ulp
                 ws[j] = side
                 free[j] = False
                 u[j] = ub[j] if side > 0 else lb[j]  # exactly on the bound, no drift
@@ -450,6 +451,7 @@ def _equality_active_set(H, lin, C, lb, ub, x, ws, max_iter):
             if j >= 0:
                 zero_steps += alpha == 0.0
                 x += alpha * p
+                np.clip(x, lb, ub, out=x)
                 ws[j] = side
                 x[j] = ub[j] if side > 0 else lb[j]
                 grad = H @ x + lin
