@@ -182,12 +182,17 @@ def _ratio_test(u, p, lb, ub, idx, ptol):
     return max(alpha, 0.0), j, side
 
 
-def _multiplier_tolerance(A, b, lb, ub) -> float:
-    """Rounding-error bound of the multipliers A'(b - A u) over the box (QCAT: eps, absolute, which
-    is below the rounding noise once gamma is large and would let noise drop bounds)."""
-    absA = np.abs(A)
-    reach = np.maximum(np.abs(lb), np.abs(ub))
-    return 8.0 * _EPS * float((absA.T @ (np.abs(b) + absA @ reach)).max())
+class _MultiplierTolerance:
+    """Rounding-error bound 8 eps |A|'(|b| + |A| max|u|) of the multipliers A'(b - A u) over the box
+    (QCAT: eps, absolute, which is below the rounding noise once gamma is large and would let noise
+    drop bounds). The part that does not depend on b is computed once per A and box."""
+
+    def __init__(self, A, lb, ub) -> None:
+        self.absAT = np.abs(A).T
+        self.fixed = self.absAT @ (self.absAT.T @ np.maximum(np.abs(lb), np.abs(ub)))
+
+    def __call__(self, b) -> float:
+        return 8.0 * _EPS * float((self.absAT @ np.abs(b) + self.fixed).max())
 
 
 def _leaving_bound(lam: np.ndarray, tol: float, bland: bool) -> int:
@@ -201,19 +206,20 @@ def _leaving_bound(lam: np.ndarray, tol: float, bland: bool) -> int:
     return i if lam[i] < -tol else -1
 
 
-def active_set_lsq(A, b, lb, ub, u, ws, max_iter, lsq=_full_rank_lsq, ptol=None):
+def active_set_lsq(A, b, lb, ub, u, ws, max_iter, lsq=_full_rank_lsq, ptol=None, tolerance=None):
     """Bounded least squares min ||A u - b|| s.t. lb <= u <= ub by the active set of wls_alloc.
 
     ``u`` (feasible, consistent with the working set ``ws``) and ``ws`` are updated in place.
     Returns (iterations, converged). ``lsq(A_free, d)`` solves the free variables' subproblem;
-    ``ptol`` (default from the box) is the step size treated as rounding noise.
+    ``ptol`` (default from the box) is the step size treated as rounding noise; ``tolerance`` a
+    cached :class:`_MultiplierTolerance` of (A, lb, ub).
     """
     m = u.size
     d = b - A @ u
     free = ws == 0
     if ptol is None:
         ptol = _step_tolerance(lb, ub)
-    tol = _multiplier_tolerance(A, b, lb, ub)
+    tol = (tolerance or _MultiplierTolerance(A, lb, ub))(b)
     stuck = lb == ub  # never freed: they cannot move either way
     zero_steps = 0
     for it in range(1, max_iter + 1):
@@ -354,6 +360,7 @@ class WLSAllocator:
         self.prob = prob
         self._A, self._b_low, self._sg = _wls_matrices(prob, self.gamma)
         self._WvT = self._sg * prob.Wv
+        self._tolerance = _MultiplierTolerance(self._A, prob.umin, prob.umax)
         if bounds_changed:
             self._control_bound = max_control_cost(prob)
             self._ptol = _step_tolerance(prob.umin, prob.umax)
@@ -378,7 +385,7 @@ class WLSAllocator:
         t0 = time.perf_counter()
         b = np.concatenate([self._WvT @ v, self._b_low])
         iterations, converged = active_set_lsq(self._A, b, prob.umin, prob.umax, u, ws, self.max_iter,
-                                               ptol=self._ptol)
+                                               ptol=self._ptol, tolerance=self._tolerance)
         elapsed = time.perf_counter() - t0
         self.u, self.ws, self._consistent = u.copy(), ws.copy(), True
         return _wls_result(prob, v, u, ws, iterations, converged, elapsed, self.gamma, self._control_bound)
