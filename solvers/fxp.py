@@ -86,13 +86,20 @@ def fxp(prob: AllocationProblem, v, **options) -> AllocationResult:
     xmin, xmax = prob.umin - prob.up, prob.umax - prob.up
     threshold = tol * max(1.0, float(np.max(prob.umax - prob.umin)))
     status, step, iterations = Status.MAX_ITER, np.inf, max_iter
+    x_new = np.empty_like(x)
     for it in range(1, max_iter + 1):
-        x_new = np.clip(F - G @ x, xmin, xmax)
-        step = float(np.abs(x_new - x).max())
-        x = x_new
+        np.dot(G, x, out=x_new)  # x_new = sat(F - G x) in place: no allocation per iteration
+        np.subtract(F, x_new, out=x_new)
+        np.maximum(x_new, xmin, out=x_new)
+        np.minimum(x_new, xmax, out=x_new)
+        if tol > 0:
+            step = float(np.abs(x_new - x).max())
+        x, x_new = x_new, x
         if tol > 0 and step <= threshold:
             status, iterations = Status.SOLVED, it
             break
+    if tol == 0:
+        step = float(np.abs(x - x_new).max())  # after the swap x_new holds the previous iterate
     u = np.clip(x + prob.up, prob.umin, prob.umax)
     elapsed = time.perf_counter() - t0
 

@@ -79,3 +79,11 @@ def test_bad_input():
         fxp(prob, v_fea, gamma=0.0)
     with pytest.raises(DimensionError, match="u0"):
         fxp(prob, v_fea, u0=np.ones(4))
+
+
+def test_reported_step_is_the_last_change():
+    prob, v_fea, _ = thesis_example_664()
+    a = fxp(prob, v_fea, max_iter=10, tol=0.0)
+    b = fxp(prob, v_fea, max_iter=11, tol=0.0)
+    assert a.info["step"] > 0
+    np.testing.assert_allclose(b.info["step"], np.abs(b.u - a.u).max(), rtol=1e-12)
