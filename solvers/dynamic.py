@@ -24,8 +24,8 @@ exact priority (``priority="exact"``, the SLS method).
 :class:`NullspaceAllocator` (``alloc(y_c)``, the form of chapter 7): the controller supplies the
 whole input vector y_c (7.22), (7.26); the allocator state w follows (2.30a)/(7.29) exactly
 (zero-order hold over the sample time T: w+ = e^{-MT} (w - w_inf) + w_inf with M = K N'W N and
-w_inf = -(N'WN)^{-1} N'W y_c) and u = y_c + N w (7.27), clipped to the box. The weight W (7.30) and the nullspace
-basis N (7.28) may change from call to call.
+w_inf = -(N'WN)^{-1} N'W y_c) and u = y_c + N w (7.27), clipped to the box. The weight W (7.30)
+and the nullspace basis N (7.28) may change from call to call.
 """
 
 from __future__ import annotations
@@ -37,6 +37,7 @@ import numpy as np
 from scipy.linalg import cho_factor, cho_solve, expm, null_space
 
 from solvers.wls import (
+    _min_norm_lsq,
     _sls_phase2,
     active_set_lsq,
     certified_unattainable,
@@ -201,7 +202,7 @@ class DynamicAllocator:
         ||L'(u - centre)||^2 on its minimisers (the SLS method of solvers.wls)."""
         A, b = prob.Wv @ prob.B, prob.Wv @ v
         it1, ok1 = active_set_lsq(A, b, prob.umin, prob.umax, u, ws, self.max_iter,
-                                  lsq=lambda M, d: np.linalg.lstsq(M, d, rcond=None)[0])
+                                  lsq=_min_norm_lsq)
         if not ok1:
             return it1, False
         proxy = copy.copy(prob)

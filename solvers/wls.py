@@ -100,14 +100,16 @@ def max_control_cost(prob: AllocationProblem) -> float:
 
 def certified_unattainable(prob: AllocationProblem, u, v, gamma: float, control_bound: float | None = None) -> bool:
     """True when gamma ||Wv (B u - v)||^2 of a (6.1) solution proves v outside the AMS (module doc).
-    ``control_bound`` (default :func:`max_control_cost`) is only computed when it matters."""
+    ``control_bound``: an upper bound of the control cost over the box; default
+    :func:`max_control_cost`, computed only when the cost of u itself does not already decide."""
     r = prob.Wv @ (prob.B @ u - v)
     penalty = gamma * float(r @ r)
-    e = prob.Wu @ (u - prob.up)
-    if penalty <= float(e @ e):  # below the cost of u itself, hence below the bound: no proof
-        return False
-    bound = max_control_cost(prob) if control_bound is None else control_bound
-    return penalty > bound * (1.0 + 1e-9) + 1e-12
+    if control_bound is None:
+        e = prob.Wu @ (u - prob.up)
+        if penalty <= float(e @ e):  # below the cost of u itself, hence below the bound: no proof
+            return False
+        control_bound = max_control_cost(prob)
+    return penalty > control_bound * (1.0 + 1e-9) + 1e-12
 
 
 def start_point(prob: AllocationProblem, u0, ws0) -> tuple[np.ndarray, np.ndarray]:
