@@ -377,3 +377,21 @@ def test_sls_does_not_cycle_at_a_degenerate_vertex():
     res = sls(prob, B @ vertex)
     assert res.status == "solved"
     np.testing.assert_allclose(res.u, reference_equality_qp(prob, B @ vertex), atol=1e-7)
+
+
+def test_reset_gives_a_cold_start_again():
+    prob, v_fea, v_inf = thesis_example_664()
+    alloc = WLSAllocator(prob)
+    alloc(v_inf)
+    alloc.reset()
+    res = alloc(v_fea)
+    assert res.iterations == 3  # as the cold start of Table 6.1
+    np.testing.assert_allclose(res.u, wls(prob, v_fea).u, atol=1e-14)
+
+
+def test_sls_hot_start_from_its_own_solution():
+    prob, _, v_inf = thesis_example_664(np.diag([100.0, 3.0, 52.0]))
+    first = sls(prob, v_inf)
+    again = sls(prob, v_inf, u0=first.u, ws0=first.info["working_set"])
+    assert again.iterations <= 2 < first.iterations
+    np.testing.assert_allclose(again.u, first.u, atol=1e-12)
