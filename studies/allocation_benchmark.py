@@ -1,7 +1,9 @@
 """Per-call time and allocation error of every allocation method (issue 5, closing benchmark).
 
-Two problem sets, each with ``cases`` attainable and ``cases`` unattainable virtual controls:
+Three problem sets:
 
+* ``example_664``: problem (6.64) with v_fea, v_inf, and v_inf with Wv = diag(100, 3, 52) - the
+  three cases of Tables 6.1-6.3, whose iteration counts are compared with the thesis';
 * ``hover``: the 3-DOF hover's B_u(x_e) (3 x 4, squared-voltage inputs (8.21)) from
   ``problems.hover.Hover().input_matrix`` with the box 0 <= u_i <= 4 of (8.30). When
   ``problems.hover`` is not importable a documented stand-in of the same structure is used (yaw from
@@ -9,7 +11,8 @@ Two problem sets, each with ``cases`` attainable and ``cases`` unattainable virt
   lever 0.197, torque coefficient 0.0036) and the record says so;
 * ``random_10_5``: the (m, k) = (10, 5) random sets of section 6.5 (``problems.ca_sets``).
 
-Attainable v = B u* with u* uniform in the box shrunk by 10 %; unattainable v points in a random
+The last two have ``cases`` attainable and ``cases`` unattainable virtual controls. Attainable
+v = B u* with u* uniform in the box shrunk by 10 %; unattainable v points in a random
 direction c with length 1.2-2 times the AMS support h(c) (so c'v > h(c)). Every method in
 ``solvers.ALLOCATORS`` is called through ``solvers.allocate`` with its default options; a method
 whose module does not import (other helpers are still writing them) is skipped with the reason.
@@ -30,12 +33,14 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from problems.ca_sets import random_cases  # noqa: E402
+from problems.ca_sets import random_cases, thesis_example_664  # noqa: E402
 from solvers import ALLOCATORS, allocate  # noqa: E402
 from workbench.allocation import AllocationProblem  # noqa: E402
 
 NAME = "allocation-benchmark"
-SETS = ("hover", "random_10_5")
+SETS = ("example_664", "hover", "random_10_5")
+#: iterations of QCAT's / the thesis' implementations on (6.64), Tables 6.1, 6.2, 6.3 (None: not run)
+THESIS_ITERATIONS = {"wls": (3, 4, 6), "fxp": (200, 200, 200), "ip": (11, 10, None), "epa": (6, 11, 11)}
 HOVER_BOX = (0.0, 4.0)  # (8.30)
 
 
@@ -69,6 +74,10 @@ def _support(B, umin, umax, c) -> float:
 
 def problem_set(name: str, cases: int, seed: int) -> tuple[list[tuple[AllocationProblem, np.ndarray, bool]], str]:
     """[(problem, v, attainable)] of one set, and the source of B."""
+    if name == "example_664":
+        prob, v_fea, v_inf = thesis_example_664()
+        weighted, _, _ = thesis_example_664(np.diag([100.0, 3.0, 52.0]))
+        return [(prob, v_fea, True), (prob, v_inf, False), (weighted, v_inf, False)], "(6.64)"
     if name == "random_10_5":
         out = [(c.problem, c.v, feasible) for feasible in (True, False)
                for c in random_cases(seed, 10, 5, cases, feasible=feasible)]
@@ -187,14 +196,33 @@ def summarize(records: list[dict], config: Config) -> dict:
     ax.legend()
     fig.tight_layout()
     notes = [f"B of set `{name}`: {src}." for name, src in sources.items()]
-    notes.append(f"{config.cases} attainable and {config.cases} unattainable v per set, {config.repeats} timed "
-                 "calls per case (perf_counter around `solvers.allocate`, median); default options of each method.")
+    tables = {"allocation methods: time and allocation error": rows}
+    thesis_rows = _thesis_iterations(records)
+    if thesis_rows:
+        tables["iterations on (6.64): ours vs Tables 6.1-6.3"] = thesis_rows
+    notes.append(f"{config.cases} attainable and {config.cases} unattainable v per random/hover set (example_664: "
+                 f"its three cases), {config.repeats} timed calls per case (perf_counter around "
+                 "`solvers.allocate`, median); default options of each method (FXP: 100 iterations, the "
+                 "thesis ran 200).")
     if skipped:
         notes.append("Skipped (not importable here):\n" + "\n".join(skipped))
     if failures:
         notes.append("Calls that raised:\n" + "\n".join(failures))
-    return {"tables": {"allocation methods: time and allocation error": rows},
-            "figures": {"allocation_time": (fig, plotted)}, "notes": notes}
+    return {"tables": tables, "figures": {"allocation_time": (fig, plotted)}, "notes": notes}
+
+
+def _thesis_iterations(records: list[dict]) -> list[dict]:
+    """Our iteration counts on the three (6.64) cases beside the thesis' (default options here;
+    the thesis ran FXP with 200 iterations)."""
+    rows = []
+    for rec in records:
+        if rec["set"] != "example_664" or rec["skipped"] or rec["method"] not in THESIS_ITERATIONS:
+            continue
+        ours = {c["index"]: c.get("iterations") for c in rec["cases"]}
+        for index, table in enumerate(("6.1 v_fea", "6.2 v_inf", "6.3 v_inf, Wv = diag(100, 3, 52)")):
+            rows.append({"method": rec["method"], "table": table, "ours": ours.get(index),
+                         "thesis": THESIS_ITERATIONS[rec["method"]][index]})
+    return rows
 
 
 if __name__ == "__main__":

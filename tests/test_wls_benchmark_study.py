@@ -10,7 +10,7 @@ def test_study_protocol_small_run():
     study.ALLOCATORS["no_such_module_yet"] = "solvers.not_written:fn"  # a method another helper owes
     try:
         specs = list(study.tasks(config))
-        assert len({s["id"] for s in specs}) == len(specs) == 8
+        assert len({s["id"] for s in specs}) == len(specs) == 12
         records = [study.run_task(s) for s in specs]
         again = [study.run_task(s) for s in specs]
     finally:
@@ -21,11 +21,15 @@ def test_study_protocol_small_run():
     skipped = [r for r in records if r["skipped"]]
     assert {r["method"] for r in skipped} == {"no_such_module_yet"}
     summary = study.summarize(records, config)
-    (rows,) = summary["tables"].values()
+    rows = summary["tables"]["allocation methods: time and allocation error"]
     assert {(r["set"], r["method"]) for r in rows} == {(s, m) for s in study.SETS for m in ("wls", "sls", "ip")}
     for row in rows:
         assert row["max box violation"] == 0.0
-        assert row["solved / infeasible / max_iter / failed"] == "1/1/0/0"
+        expected = "1/2/0/0" if row["set"] == "example_664" else "1/1/0/0"
+        assert row["solved / infeasible / max_iter / failed"] == expected
+    thesis = summary["tables"]["iterations on (6.64): ours vs Tables 6.1-6.3"]
+    assert [r["ours"] for r in thesis if r["method"] == "wls"] == [3, 4, 6] == [
+        r["thesis"] for r in thesis if r["method"] == "wls"]
     assert any("no_such_module_yet" in note for note in summary["notes"])
     fig, plotted = summary["figures"]["allocation_time"]
     assert len(plotted) == len(rows)
