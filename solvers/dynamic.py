@@ -37,14 +37,14 @@ import numpy as np
 from scipy.linalg import cho_factor, cho_solve, expm, null_space
 
 from solvers.wls import (
-    _min_norm_lsq,
-    _sls_phase2,
     active_set_lsq,
     certified_unattainable,
     check_problem,
     iteration_limit,
+    min_norm_lsq,
     positive_number,
     replace_plant,
+    sls_phase2,
     start_point,
     take_options,
 )
@@ -202,13 +202,13 @@ class DynamicAllocator:
         ||L'(u - centre)||^2 on its minimisers (the SLS method of solvers.wls)."""
         A, b = prob.Wv @ prob.B, prob.Wv @ v
         it1, ok1 = active_set_lsq(A, b, prob.umin, prob.umax, u, ws, self.max_iter,
-                                  lsq=_min_norm_lsq)
+                                  lsq=min_norm_lsq)
         if not ok1:
             return it1, False
         proxy = copy.copy(prob)
         proxy.W = L @ L.T
         proxy.up = centre
-        it2, ok2 = _sls_phase2(proxy, u, ws, A @ u - b, self.max_iter)
+        it2, ok2 = sls_phase2(proxy, u, ws, A @ u - b, self.max_iter)
         return it1 + it2, ok2
 
 

@@ -145,7 +145,7 @@ def _full_rank_lsq(A: np.ndarray, d: np.ndarray) -> np.ndarray:
     return x[: A.shape[1]]
 
 
-def _min_norm_lsq(A: np.ndarray, d: np.ndarray) -> np.ndarray:
+def min_norm_lsq(A: np.ndarray, d: np.ndarray) -> np.ndarray:
     """Minimum-norm least-squares solution of any rank (LAPACK gelsy: QR with column pivoting and
     a complete orthogonal factorisation; rank cut at 1e-12 relative), as QCAT's coplanar-safe SLS."""
     k, n = A.shape
@@ -476,7 +476,7 @@ def _equality_active_set(H, lin, C, lb, ub, x, ws, max_iter):
     return max_iter, False
 
 
-def _sls_phase2(prob: AllocationProblem, u, ws, residual, max_iter):
+def sls_phase2(prob: AllocationProblem, u, ws, residual, max_iter):
     """Phase 2 of SLS on the minimiser set M of phase 1 (updates u, ws in place).
 
     A bound with a non-zero phase-1 multiplier holds for every point of M (for u' in M the phase-1
@@ -528,8 +528,8 @@ def sls(prob: AllocationProblem, v, **options) -> AllocationResult:
     u, ws = start_point(prob, opts["u0"], opts["ws0"])
     t0 = time.perf_counter()
     A, b = prob.Wv @ prob.B, prob.Wv @ v
-    it1, ok1 = active_set_lsq(A, b, prob.umin, prob.umax, u, ws, max_iter, lsq=_min_norm_lsq)
-    it2, ok2 = _sls_phase2(prob, u, ws, A @ u - b, max_iter) if ok1 else (0, False)
+    it1, ok1 = active_set_lsq(A, b, prob.umin, prob.umax, u, ws, max_iter, lsq=min_norm_lsq)
+    it2, ok2 = sls_phase2(prob, u, ws, A @ u - b, max_iter) if ok1 else (0, False)
     elapsed = time.perf_counter() - t0
     error = float(np.linalg.norm(A @ u - b))
     if not (ok1 and ok2):
