@@ -43,7 +43,6 @@ from solvers.wls import (
     iteration_limit,
     min_norm_lsq,
     positive_number,
-    replace_plant,
     sls_phase2,
     start_point,
     take_options,
@@ -164,7 +163,7 @@ class DynamicAllocator:
 
     def __call__(self, v, B=None, umin=None, umax=None) -> AllocationResult:
         if B is not None or umin is not None or umax is not None:
-            self._set_problem(replace_plant(self.prob, B, umin, umax))
+            self._set_problem(self.prob.with_data(B, umin, umax))
         prob = self.prob
         v = prob.check_v(v)
         memory = self.u_prev is not None

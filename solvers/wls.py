@@ -41,14 +41,13 @@ most the cost of any exact solution). Inside that band the status is ``"solved"`
 
 from __future__ import annotations
 
-import copy
 import time
 
 import numpy as np
 from scipy.linalg import get_lapack_funcs
 
 from workbench.allocation import AllocationProblem, AllocationResult
-from workbench.errors import BoundsError, DimensionError, NonFiniteError, UnknownOptionError
+from workbench.errors import DimensionError, NonFiniteError, UnknownOptionError
 from workbench.qp import Status
 
 __all__ = ["wls", "sls", "WLSAllocator", "active_set_lsq"]
@@ -308,36 +307,6 @@ def wls(prob: AllocationProblem, v, **options) -> AllocationResult:
     return _wls_result(prob, v, u, ws, iterations, converged, elapsed, gamma, None)
 
 
-def replace_plant(prob: AllocationProblem, B=None, umin=None, umax=None) -> AllocationProblem:
-    """``prob`` with a new B and/or bounds, checking only what changed (shapes, finiteness, bound
-    order): the weights were validated once, and re-checking their rank on every call of a closed
-    loop would cost more than the allocation itself."""
-    new = copy.copy(prob)
-    if B is not None:
-        B = np.asarray(B, dtype=float)
-        if B.shape != prob.B.shape:
-            raise DimensionError(f"B: expected shape {prob.B.shape}, got {B.shape}")
-        if not np.isfinite(B).all():
-            raise NonFiniteError("B: expected finite entries, found NaN or inf")
-        new.B = B
-    for name, value in (("umin", umin), ("umax", umax)):
-        if value is not None:
-            arr = np.broadcast_to(np.asarray(value, dtype=float), (prob.m,)) if np.ndim(value) == 0 \
-                else np.asarray(value, dtype=float)
-            if arr.shape != (prob.m,):
-                raise DimensionError(f"{name}: expected shape ({prob.m},), got {arr.shape}")
-            if not np.isfinite(arr).all():
-                raise NonFiniteError(f"{name}: expected finite entries, found NaN or inf")
-            setattr(new, name, arr.copy())
-    if umin is not None or umax is not None:
-        bad = new.umin > new.umax
-        if bad.any():
-            i = int(np.flatnonzero(bad)[0])
-            raise BoundsError(f"umin, umax: expected umin <= umax, but umin[{i}] = {new.umin[i]} "
-                              f"> umax[{i}] = {new.umax[i]}")
-    return new
-
-
 class WLSAllocator:
     """Stateful WLS allocator: ``alloc(v, B=None, umin=None, umax=None)``.
 
@@ -375,7 +344,7 @@ class WLSAllocator:
 
     def __call__(self, v, B=None, umin=None, umax=None) -> AllocationResult:
         if B is not None or umin is not None or umax is not None:
-            self._set_problem(replace_plant(self.prob, B, umin, umax), umin is not None or umax is not None)
+            self._set_problem(self.prob.with_data(B, umin, umax), umin is not None or umax is not None)
         prob = self.prob
         v = prob.check_v(v)
         if not self.hot_start:

@@ -14,6 +14,7 @@ I`` and ``up = 0`` when not given.
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -129,9 +130,29 @@ class AllocationProblem:
         return _vector("v", v, self.k)
 
     def with_data(self, B=None, umin=None, umax=None) -> AllocationProblem:
-        """The same weights with a new B and/or bounds (for allocators whose plant changes)."""
-        return AllocationProblem(self.B if B is None else B, self.umin if umin is None else umin,
-                                 self.umax if umax is None else umax, self.Wu, self.Wv, self.up, self.gamma)
+        """The same weights with a new B and/or bounds (same shapes), for allocators whose plant
+        changes between calls. Checks only what changed (shapes, finiteness, bound order): the
+        weights were validated once, and re-checking their rank on every call of a 1 kHz loop would
+        cost more than the allocation itself."""
+        new = copy.copy(self)
+        if B is not None:
+            B = np.asarray(B, dtype=float)
+            if B.shape != self.B.shape:
+                raise DimensionError(f"B: expected shape {self.B.shape}, got {B.shape}")
+            if not np.isfinite(B).all():
+                raise NonFiniteError("B: expected finite entries, found NaN or inf")
+            new.B = B
+        if umin is not None:
+            new.umin = _vector("umin", umin, self.m)
+        if umax is not None:
+            new.umax = _vector("umax", umax, self.m)
+        if umin is not None or umax is not None:
+            bad = new.umin > new.umax
+            if bad.any():
+                i = int(np.flatnonzero(bad)[0])
+                raise BoundsError(f"umin, umax: expected umin <= umax, but umin[{i}] = {new.umin[i]} "
+                                  f"> umax[{i}] = {new.umax[i]}")
+        return new
 
     def to_qp(self, v, form: str = "wls") -> QP:
         """The QP of (6.1) (``form="wls"``) or of (6.2) (``form="equality"``).
