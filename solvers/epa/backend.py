@@ -1,0 +1,111 @@
+"""EPA as a backend of :mod:`workbench.qp` (entry point ``epa``).
+
+The QP ``min 1/2 x'Hx + g'x s.t. A_eq x = b_eq, A_in x <= b_in, lb <= x <= ub`` is (6.2) with
+(6.65) for W = H/2 and c_u = g. EPA needs H positive definite (a strictly convex QP) and A_eq of
+full row rank; otherwise it raises NotConvexError / RankError. Equalities + box + general
+inequalities are handled; when the constraints are inconsistent the status is "infeasible" and x is
+the compromise of 6.2.4 (with the option ``infeasible="gradient_projection"`` the box-feasible x
+minimising ||A_eq x - b_eq||^2, (6.33) with Wv = I; general inequalities may then be violated).
+
+Options: ``infeasible`` and every field of :class:`solvers.epa.options.EPAOptions`.
+``Solution.info`` holds ``exterior_iterations``, ``gp_iterations``, ``newton_steps`` and ``alpha``.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from solvers.epa.engine import EPAEngine, core_available
+from solvers.epa.options import EPAOptions
+from workbench.qp import QP, Capabilities, Solution
+
+__all__ = ["EPABackend", "EPASession"]
+
+_DEFAULT = EPAOptions()
+
+
+def _split_options(options: dict) -> tuple[EPAOptions, str]:
+    if not options:
+        return _DEFAULT, "projection"
+    options = dict(options)
+    infeasible = options.pop("infeasible", "projection")
+    return (EPAOptions.build(**options) if options else _DEFAULT), infeasible
+
+
+class EPABackend:
+    """The Exterior Point Algorithm of thesis chapter 6 behind the Backend protocol."""
+
+    name = "epa"
+    capabilities = Capabilities(dense=True, sparse=False, warm_start=False, hot_start=True, data_update=True,
+                                infeasibility_detection=True, general_inequalities=True)
+
+    def __init__(self) -> None:
+        self._engines: dict[tuple, EPAEngine] = {}
+        self._plain: dict[tuple, EPAEngine] = {}  # default options, keyed by size only (the hot path)
+
+    def version(self) -> str:
+        from importlib.metadata import version
+
+        ok, _ = core_available()
+        return f"{version('ca-workbench')} ({'numba core' if ok else 'NumPy reference'})"
+
+    def available(self) -> tuple[bool, str]:
+        return True, ""
+
+    def _engine(self, qp: QP, opts: EPAOptions, infeasible: str) -> EPAEngine:
+        key = (qp.n, qp.A_eq.shape[0], qp.A_in.shape[0], opts, infeasible)
+        engine = self._engines.get(key)
+        if engine is None:
+            engine = self._engines[key] = EPAEngine(qp.n, key[1], key[2], opts, infeasible)
+        return engine
+
+    def solve(self, qp: QP, warm_start: np.ndarray | None = None, **options) -> Solution:
+        """One cold solve (the workspace of this size is reused, nothing else). ``warm_start`` is
+        accepted and ignored: EPA starts from its own initial solution (6.36)."""
+        start = time.perf_counter()
+        if options:
+            engine = self._engine(qp, *_split_options(options))
+        else:
+            size = (qp.n, qp.A_eq.shape[0], qp.A_in.shape[0])
+            engine = self._plain.get(size)
+            if engine is None:
+                engine = self._plain[size] = EPAEngine(*size, _DEFAULT)
+        out = engine.solve(qp.H, 0.5, qp.g, qp.A_eq, qp.b_eq, qp.lb, qp.ub, qp.A_in, qp.b_in, qp.A_eq, qp.b_eq)
+        return _solution(out, qp, time.perf_counter() - start, 0.0)
+
+    def session(self, qp: QP, **options) -> EPASession:
+        return EPASession(qp, **options)
+
+
+def _solution(out, qp: QP, solve_time: float, setup_time: float) -> Solution:
+    info = {"exterior_iterations": out.exterior_iterations, "gp_iterations": out.gp_iterations,
+            "newton_steps": out.newton_steps, "alpha": out.alpha}
+    return Solution(out.u, out.status, out.exterior_iterations + out.gp_iterations, solve_time, setup_time, "epa",
+                    raw=out, info=info, qp=qp)
+
+
+class EPASession:
+    """A persistent EPA workspace: factorisations are kept while H and A_eq are unchanged and each
+    solve hot-starts from the last x and alpha (6.3.5) unless ``hot_start=False``."""
+
+    def __init__(self, qp: QP, hot_start: bool = True, **options) -> None:
+        opts, infeasible = _split_options(options)
+        self.qp = qp
+        self.engine = EPAEngine(qp.n, qp.A_eq.shape[0], qp.A_in.shape[0], opts, infeasible, hot_start=hot_start)
+        self._changed: frozenset | None = None
+
+    def update(self, qp: QP, changed: frozenset[str]) -> None:
+        self.qp = qp
+        names = set() if self._changed is None else set(self._changed)
+        names |= {"W" if c == "H" else ("B" if c == "A_eq" else c) for c in changed}
+        self._changed = frozenset(names)
+
+    def solve(self) -> Solution:
+        qp = self.qp
+        start = time.perf_counter()
+        out = self.engine.solve(qp.H, 0.5, qp.g, qp.A_eq, qp.b_eq, qp.lb, qp.ub, qp.A_in, qp.b_in, qp.A_eq,
+                                qp.b_eq, changed=self._changed if self._changed is not None else frozenset())
+        self._changed = frozenset()
+        return _solution(out, qp, time.perf_counter() - start, 0.0)

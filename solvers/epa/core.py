@@ -1,0 +1,688 @@
+"""Compiled EPA core (numba): the same steps as :mod:`solvers.epa.reference`, in preallocated memory.
+
+Why numba and not a C99 extension: measured on this machine, a numba call with ~18 array
+arguments costs about 1.5 us of dispatch, a ctypes call of a C function with the same arguments
+about the same; numba needs no compiler on the user's machine (it is a binary wheel), and
+``cache=True`` keeps the one-time compilation (about 10 s) out of every later process.
+
+Memory: one flat float64 workspace per problem size holds every matrix and vector (views are
+sliced inside the compiled function); the hot path allocates nothing for nullspace dimensions below
+``BLAS_FROM`` (larger problems use BLAS/LAPACK through NumPy calls, which allocate their results).
+
+Exploited structure: with N from (6.38), Q = N'WN = I and c = 0 in (6.9) (see the reference), so
+H_P = 2 (A'VA + alpha I), grad P = 2 A'V(Ax - b) + 2 alpha x and f(x) = x'x + c0.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+#: Nullspace dimension from which Hessian products and Cholesky factorisations go through BLAS/LAPACK.
+BLAS_FROM = 48
+
+
+def workspace_size(m: int, k: int, p: int, window: int) -> int:
+    """Length of the flat workspace for m variables, k equalities, p inequalities."""
+    nk = m - k
+    rows = 2 * m + p
+    return (5 * m * m + m * k + 2 * k + m * nk + p * nk + 13 * m + p + rows + 4 * nk + 2 * nk * nk
+            + (window + 1) * nk)
+
+
+@njit(cache=True)
+def _cholesky(A, L, n):
+    """L L' = A[:n, :n] (lower); False if a pivot is not positive."""
+    for j in range(n):
+        s = A[j, j]
+        for q in range(j):
+            s -= L[j, q] * L[j, q]
+        if not s > 0.0:
+            return False
+        d = np.sqrt(s)
+        L[j, j] = d
+        for i in range(j + 1, n):
+            s = A[i, j]
+            for q in range(j):
+                s -= L[i, q] * L[j, q]
+            L[i, j] = s / d
+        for i in range(j):
+            L[i, j] = 0.0
+    return True
+
+
+@njit(cache=True)
+def _chol_solve(L, b, out, n):
+    """out = (L L')^-1 b."""
+    for i in range(n):
+        s = b[i]
+        for q in range(i):
+            s -= L[i, q] * out[q]
+        out[i] = s / L[i, i]
+    for i in range(n - 1, -1, -1):
+        s = out[i]
+        for q in range(i + 1, n):
+            s -= L[q, i] * out[q]
+        out[i] = s / L[i, i]
+
+
+@njit(cache=True)
+def _factor(H, n, L, kappa_max):
+    """Cholesky factor of H, or of H + gamma_H I when the estimate (max L_ii / min L_ii)^2 reaches
+    kappa_max or the factorisation fails (6.42); False if both fail. Overwrites nothing but L."""
+    ok = _factor_plain(H, n, L)
+    if ok:
+        dmax, dmin = 0.0, np.inf
+        for i in range(n):
+            d = abs(L[i, i])
+            dmax = max(dmax, d)
+            dmin = min(dmin, d)
+        if (dmax / dmin) ** 2 < kappa_max:
+            return True
+    hmax = -np.inf
+    for i in range(n):
+        hmax = max(hmax, H[i, i])
+    gamma = hmax / kappa_max
+    for i in range(n):
+        H[i, i] += gamma
+    ok = _factor_plain(H, n, L)
+    for i in range(n):
+        H[i, i] -= gamma
+    return ok
+
+
+@njit(cache=True)
+def _factor_plain(H, n, L):
+    if n < BLAS_FROM:
+        return _cholesky(H, L, n)
+    try:
+        L[:n, :n] = np.linalg.cholesky(np.ascontiguousarray(H[:n, :n]))
+    except Exception:  # numba raises a generic LinAlgError here  # noqa: BLE001
+        return False
+    return True
+
+
+# --- 6.3.2: initial solution and nullspace matrix --------------------------------------------------------
+
+
+@njit(cache=True)
+def _factor_problem(H, wscale, Aeq, L, BWT, tau, Qf, N, rank_tol):
+    """Cholesky of W = wscale H, Householder QR of B_W' (6.37) in LAPACK's convention and
+    N = What^-1 Qbar (6.38). Returns 0, or 10 (W not positive definite), 11 (B rank deficient)."""
+    m = H.shape[0]
+    k = Aeq.shape[0]
+    nk = m - k
+    for i in range(m):
+        for j in range(m):
+            Qf[i, j] = wscale * H[i, j]  # W, temporarily
+    if not _factor_plain(Qf, m, L):
+        return 10
+    # B_W' = L^-1 B' (6.35), column by column
+    for c in range(k):
+        for i in range(m):
+            s = Aeq[c, i]
+            for q in range(i):
+                s -= L[i, q] * BWT[q, c]
+            BWT[i, c] = s / L[i, i]
+    # Householder QR, H_j = I - tau_j v_j v_j' with v_j[j] = 1 (dgeqrf / dlarfg)
+    rmax, rmin = 0.0, np.inf
+    for j in range(k):
+        alpha = BWT[j, j]
+        xnorm = 0.0
+        for i in range(j + 1, m):
+            xnorm += BWT[i, j] * BWT[i, j]
+        xnorm = np.sqrt(xnorm)
+        if xnorm == 0.0:
+            tau[j] = 0.0
+            beta = alpha
+        else:
+            beta = -np.copysign(np.hypot(alpha, xnorm), alpha)
+            tau[j] = (beta - alpha) / beta
+            scal = 1.0 / (alpha - beta)
+            for i in range(j + 1, m):
+                BWT[i, j] *= scal
+        BWT[j, j] = beta
+        for c in range(j + 1, k):  # apply H_j to the remaining columns
+            s = BWT[j, c]
+            for i in range(j + 1, m):
+                s += BWT[i, j] * BWT[i, c]
+            s *= tau[j]
+            BWT[j, c] -= s
+            for i in range(j + 1, m):
+                BWT[i, c] -= s * BWT[i, j]
+        rmax = max(rmax, abs(beta))
+        rmin = min(rmin, abs(beta))
+    if k > 0 and rmin <= rank_tol * max(rmax, 1e-300):
+        return 11
+    # Q = H_0 H_1 ... H_{k-1} (dorgqr): accumulate from the right end
+    for i in range(m):
+        for j in range(m):
+            Qf[i, j] = 1.0 if i == j else 0.0
+    for j in range(k - 1, -1, -1):
+        if tau[j] == 0.0:
+            continue
+        for c in range(j, m):
+            s = Qf[j, c]
+            for i in range(j + 1, m):
+                s += BWT[i, j] * Qf[i, c]
+            s *= tau[j]
+            Qf[j, c] -= s
+            for i in range(j + 1, m):
+                Qf[i, c] -= s * BWT[i, j]
+    # N = L'^-1 Qbar: back substitution per column
+    for c in range(nk):
+        for i in range(m - 1, -1, -1):
+            s = Qf[i, k + c]
+            for q in range(i + 1, m):
+                s -= L[q, i] * N[q, c]
+            N[i, c] = s / L[i, i]
+    return 0
+
+
+@njit(cache=True)
+def _initial_solution(cu, Aeq, beq, L, BWT, Qf, winvc, y, u0, tmp):
+    """u0 from (6.39)-(6.40)."""
+    m = L.shape[0]
+    k = Aeq.shape[0]
+    _chol_solve(L, cu, winvc, m)  # W^-1 c_u
+    for c in range(k):  # rhs of (6.39): v + 1/2 B W^-1 c_u, then forward substitution with Rhat'
+        s = beq[c]
+        for i in range(m):
+            s += 0.5 * Aeq[c, i] * winvc[i]
+        for q in range(c):
+            s -= BWT[q, c] * y[q]
+        y[c] = s / BWT[c, c]
+    for i in range(m):  # Qhat y
+        s = 0.0
+        for c in range(k):
+            s += Qf[i, c] * y[c]
+        tmp[i] = s
+    for i in range(m - 1, -1, -1):  # What^-1 Qhat y, back substitution with L'
+        s = tmp[i]
+        for q in range(i + 1, m):
+            s -= L[q, i] * u0[q]
+        u0[i] = s / L[i, i]
+    for i in range(m):
+        u0[i] -= 0.5 * winvc[i]
+
+
+# --- 6.2.3: penalty function --------------------------------------------------------------------------------
+
+
+@njit(cache=True)
+def _residuals(x, u0, N, lb, ub, AinN, bnull, u, r):
+    """r = A x - b for the rows of (6.9c) in the order [upper bounds, lower bounds, A_in] (-inf for
+    rows that do not exist); u = u0 + N x. Returns v(x) (6.10)."""
+    m, nk = N.shape
+    p = AinN.shape[0]
+    for i in range(m):
+        s = u0[i]
+        for j in range(nk):
+            s += N[i, j] * x[j]
+        u[i] = s
+    pen = 0.0
+    for i in range(m):
+        ri = u[i] - ub[i]
+        r[i] = ri
+        if ri > 0.0:
+            pen += ri * ri
+        ri = lb[i] - u[i]
+        r[m + i] = ri
+        if ri > 0.0:
+            pen += ri * ri
+    for q in range(p):
+        s = -bnull[q]
+        for j in range(nk):
+            s += AinN[q, j] * x[j]
+        r[2 * m + q] = s
+        if s > 0.0:
+            pen += s * s
+    return pen
+
+
+@njit(cache=True)
+def _gradient(x, alpha, N, AinN, r, grad):
+    """grad P_alpha = 2 A'V(Ax - b) + 2 alpha x (6.58) with Q = I, c = 0; returns its 2-norm."""
+    m, nk = N.shape
+    p = AinN.shape[0]
+    for j in range(nk):
+        grad[j] = 2.0 * alpha * x[j]
+    for i in range(m):
+        if r[i] > 0.0:  # row N_i
+            for j in range(nk):
+                grad[j] += 2.0 * r[i] * N[i, j]
+        if r[m + i] > 0.0:  # row -N_i
+            for j in range(nk):
+                grad[j] -= 2.0 * r[m + i] * N[i, j]
+    for q in range(p):
+        if r[2 * m + q] > 0.0:
+            for j in range(nk):
+                grad[j] += 2.0 * r[2 * m + q] * AinN[q, j]
+    s = 0.0
+    for j in range(nk):
+        s += grad[j] * grad[j]
+    return np.sqrt(s)
+
+
+@njit(cache=True)
+def _add_outer(Hp, row, nk):
+    for a in range(nk):
+        ra = 2.0 * row[a]
+        if ra != 0.0:
+            for b in range(a, nk):
+                Hp[a, b] += ra * row[b]
+
+
+@njit(cache=True)
+def _hessian(alpha, N, AinN, r, Hp, gather):
+    """H_P = 2 (A'VA + alpha I) (6.60), from the violated rows."""
+    m, nk = N.shape
+    p = AinN.shape[0]
+    if nk >= BLAS_FROM:
+        nv = 0
+        for i in range(m):
+            if r[i] > 0.0 or r[m + i] > 0.0:
+                gather[nv, :nk] = N[i]
+                nv += 1
+        for q in range(p):
+            if r[2 * m + q] > 0.0:
+                gather[nv, :nk] = AinN[q]
+                nv += 1
+        G = gather[:nv, :nk]
+        Hp[:nk, :nk] = 2.0 * np.dot(G.T, G)
+        for a in range(nk):
+            Hp[a, a] += 2.0 * alpha
+        return
+    for a in range(nk):
+        for b in range(a, nk):
+            Hp[a, b] = 0.0
+        Hp[a, a] = 2.0 * alpha
+    for i in range(m):
+        if r[i] > 0.0 or r[m + i] > 0.0:
+            _add_outer(Hp, N[i], nk)
+    for q in range(p):
+        if r[2 * m + q] > 0.0:
+            _add_outer(Hp, AinN[q], nk)
+    for a in range(nk):
+        for b in range(a):
+            Hp[a, b] = Hp[b, a]
+
+
+# --- 6.3.6: gradient projection -------------------------------------------------------------------------
+
+
+@njit(cache=True)
+def _gp_gradient(G, cG, u, g):
+    m = u.shape[0]
+    for i in range(m):
+        s = cG[i]
+        for j in range(m):
+            s += G[i, j] * u[j]
+        g[i] = s
+
+
+@njit(cache=True)
+def _cauchy_point(G, cG, u, lb, ub, uc, g, d, t, gc):
+    """(6.45)-(6.46): first local minimiser along proj[u - l g(u)]; result in uc."""
+    m = u.shape[0]
+    _gp_gradient(G, cG, u, g)
+    for i in range(m):
+        uc[i] = u[i]
+        if g[i] > 0.0:
+            t[i] = (u[i] - lb[i]) / g[i]
+        elif g[i] < 0.0:
+            t[i] = (u[i] - ub[i]) / g[i]
+        else:
+            t[i] = np.inf
+        if np.isnan(t[i]):
+            t[i] = np.inf
+        d[i] = -g[i] if t[i] > 0.0 else 0.0
+    t_prev = 0.0
+    while True:
+        t_next = np.inf  # the next breakpoint: smallest t_i > t_prev
+        for i in range(m):
+            if t[i] > t_prev and t[i] < t_next:
+                t_next = t[i]
+        _gp_gradient(G, cG, uc, gc)
+        slope = 0.0
+        for i in range(m):
+            slope += gc[i] * d[i]
+        if slope >= 0.0:
+            return
+        curvature = 0.0
+        for i in range(m):
+            if d[i] != 0.0:
+                s = 0.0
+                for j in range(m):
+                    s += G[i, j] * d[j]
+                curvature += d[i] * s
+        step = t_next - t_prev
+        if curvature > 0.0 and -slope / curvature < step:
+            lam = -slope / curvature
+            for i in range(m):
+                uc[i] += lam * d[i]
+            return
+        if not np.isfinite(step):
+            return
+        for i in range(m):
+            uc[i] += step * d[i]
+        for i in range(m):
+            if t[i] == t_next:
+                uc[i] = lb[i] if g[i] > 0.0 else ub[i]
+                d[i] = 0.0
+        t_prev = t_next
+
+
+@njit(cache=True)
+def _subspace_step(G, cG, uc, lb, ub, k, shift, uH, gc, free, Gs, Ls, cs, ps):
+    """(6.47)-(6.53): modified Newton step on the free variables, largest feasible length <= 1."""
+    m = uc.shape[0]
+    nf = 0
+    for i in range(m):
+        uH[i] = uc[i]
+        if uc[i] > lb[i] and uc[i] < ub[i]:
+            free[nf] = i
+            nf += 1
+    if nf == 0:
+        return
+    _gp_gradient(G, cG, uc, gc)
+    for a in range(nf):
+        cs[a] = gc[free[a]]
+        for b in range(nf):
+            Gs[a, b] = G[free[a], free[b]]
+    if nf > k:
+        for a in range(nf):
+            Gs[a, a] += shift  # (6.52)
+    if not _factor_plain(Gs, nf, Ls):
+        for a in range(nf):
+            Gs[a, a] += shift
+        if not _factor_plain(Gs, nf, Ls):
+            return
+    _chol_solve(Ls, cs, ps, nf)
+    lH = 1.0
+    for a in range(nf):
+        pa = -ps[a]
+        ps[a] = pa
+        i = free[a]
+        if pa > 0.0:
+            lH = min(lH, (ub[i] - uc[i]) / pa)
+        elif pa < 0.0:
+            lH = min(lH, (lb[i] - uc[i]) / pa)
+    for a in range(nf):
+        i = free[a]
+        uH[i] = min(max(uc[i] + lH * ps[a], lb[i]), ub[i])
+
+
+@njit(cache=True)
+def _gradient_projection(GB, Gv, u, lb, ub, k, gp_max_iter, gp_tol, gp_shift, G, cG, uc, uH, g, d, t, gc,
+                         free, Gs, Ls, cs, ps):
+    """min over the box of 1/2 u'Gu + cG'u (6.33); u in/out. Returns (iterations, converged)."""
+    m = u.shape[0]
+    kk = GB.shape[0]
+    gmax = 0.0
+    for i in range(m):
+        s2 = 0.0
+        for q in range(kk):
+            s2 -= GB[q, i] * Gv[q]
+        cG[i] = s2
+        for j in range(i, m):
+            s = 0.0
+            for q in range(kk):
+                s += GB[q, i] * GB[q, j]
+            G[i, j] = s
+            G[j, i] = s
+        gmax = max(gmax, G[i, i])
+    shift = gp_shift * max(gmax, 1e-300)
+    for it in range(1, gp_max_iter + 1):
+        _cauchy_point(G, cG, u, lb, ub, uc, g, d, t, gc)
+        _subspace_step(G, cG, uc, lb, ub, k, shift, uH, gc, free, Gs, Ls, cs, ps)
+        dmax, umax_abs = 0.0, 0.0
+        for i in range(m):
+            dmax = max(dmax, abs(uH[i] - u[i]))
+            umax_abs = max(umax_abs, abs(uH[i]))
+            u[i] = uH[i]
+        if dmax < gp_tol * (1.0 + umax_abs):  # (6.54)
+            return it, True
+    return gp_max_iter, False
+
+
+# --- Algorithm 1 -------------------------------------------------------------------------------------------
+
+
+@njit(cache=True)
+def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, fopt, x_io, u_out, info):
+    """EPA (Algorithm 1) for min u'Wu + c_u'u, W = wscale H, s.t. Aeq u = beq, lb <= u <= ub,
+    Ain u <= bin_; gradient projection on 1/2 ||GB u - Gv||^2 (6.33) when unattainable.
+    ws: float workspace of ``workspace_size``; iws: int64 workspace of length m.
+
+    iopt = [max_iter, newton_steps, window, gp_max_iter, refactor, gp_mode], refactor: bit 1 W/Aeq
+    changed, bit 2 Ain changed. fopt = EPAOptions.pack()[1]. x_io: hot-start x in, final x out.
+    info[0]: alpha_start in (<= 0: cold), final alpha out; info[1..4] out: status, exterior
+    iterations, gp iterations, Newton solves. Returns the status code.
+    """
+    m = H.shape[0]
+    k = Aeq.shape[0]
+    p = Ain.shape[0]
+    nk = m - k
+    rows = 2 * m + p
+    max_iter, newton_steps, window, gp_max_iter, refactor, gp_mode = (
+        iopt[0], iopt[1], iopt[2], iopt[3], iopt[4], iopt[5])
+    grad_tol, progress_tol, kappa_max, alpha_init, f_offset_opt = fopt[0], fopt[1], fopt[2], fopt[3], fopt[4]
+    hot_shrink, hot_alpha, feas_tol, gp_tol, gp_shift, rank_tol = fopt[5], fopt[6], fopt[7], fopt[8], fopt[9], fopt[10]
+
+    # carve the workspace
+    o = 0
+    L = ws[o:o + m * m].reshape(m, m)
+    o += m * m
+    Qf = ws[o:o + m * m].reshape(m, m)
+    o += m * m
+    BWT = ws[o:o + m * k].reshape(m, k)
+    o += m * k
+    tau = ws[o:o + k]
+    o += k
+    N = ws[o:o + m * nk].reshape(m, nk)
+    o += m * nk
+    AinN = ws[o:o + p * nk].reshape(p, nk)
+    o += p * nk
+    winvc = ws[o:o + m]
+    o += m
+    u0 = ws[o:o + m]
+    o += m
+    u = ws[o:o + m]
+    o += m
+    tmp = ws[o:o + m]
+    o += m
+    y = ws[o:o + k]
+    o += k
+    bnull = ws[o:o + p]
+    o += p
+    r = ws[o:o + rows]
+    o += rows
+    x = ws[o:o + nk]
+    o += nk
+    xn = ws[o:o + nk]
+    o += nk
+    grad = ws[o:o + nk]
+    o += nk
+    step = ws[o:o + nk]
+    o += nk
+    Hp = ws[o:o + nk * nk].reshape(nk, nk)
+    o += nk * nk
+    Lh = ws[o:o + nk * nk].reshape(nk, nk)
+    o += nk * nk
+    hist = ws[o:o + (window + 1) * nk].reshape(window + 1, nk)
+    o += (window + 1) * nk
+    gather = ws[o:o + m * m].reshape(m, m)  # violated rows for the BLAS path, then G of (6.33)
+    o += m * m
+    Gs = ws[o:o + m * m].reshape(m, m)
+    o += m * m
+    Ls = ws[o:o + m * m].reshape(m, m)
+    o += m * m
+    cG = ws[o:o + m]
+    o += m
+    uc = ws[o:o + m]
+    o += m
+    uH = ws[o:o + m]
+    o += m
+    g = ws[o:o + m]
+    o += m
+    gd = ws[o:o + m]
+    o += m
+    gt = ws[o:o + m]
+    o += m
+    gc = ws[o:o + m]
+    o += m
+    cs = ws[o:o + m]
+    o += m
+    ps = ws[o:o + m]
+    o += m
+
+    # steps 1)-2): factorisations (only when W or Aeq changed) and u0
+    if refactor & 1:
+        code = _factor_problem(H, wscale, Aeq, L, BWT, tau, Qf, N, rank_tol)
+        if code != 0:
+            info[1] = code
+            return code
+    if refactor & 3:
+        for q in range(p):
+            for j in range(nk):
+                s = 0.0
+                for i in range(m):
+                    s += Ain[q, i] * N[i, j]
+                AinN[q, j] = s
+    _initial_solution(cu, Aeq, beq, L, BWT, Qf, winvc, y, u0, tmp)
+    for q in range(p):  # b of the A_in rows: b_in - A_in u0
+        s = bin_[q]
+        for i in range(m):
+            s -= Ain[q, i] * u0[i]
+        bnull[q] = s
+    c0 = 0.0  # f_u(u0) = u0'W u0 + c_u'u0
+    for i in range(m):
+        s = 0.0
+        for j in range(m):
+            s += H[i, j] * u0[j]
+        c0 += (wscale * s + cu[i]) * u0[i]
+    scale = 0.0
+    for i in range(m):
+        if np.isfinite(ub[i]):
+            scale = max(scale, abs(ub[i] - u0[i]))
+        if np.isfinite(lb[i]):
+            scale = max(scale, abs(u0[i] - lb[i]))
+    for q in range(p):
+        if np.isfinite(bnull[q]):
+            scale = max(scale, abs(bnull[q]))
+    scale += 1.0
+
+    for j in range(nk):
+        x[j] = 0.0
+    pen = _residuals(x, u0, N, lb, ub, AinN, bnull, u, r)
+    if pen == 0.0:  # u0 feasible (6.2.1)
+        for i in range(m):
+            u_out[i] = min(max(u0[i], lb[i]), ub[i])
+        for j in range(nk):
+            x_io[j] = 0.0
+        info[0] = 0.0
+        info[1] = 0.0
+        info[2] = 0.0
+        info[3] = 0.0
+        info[4] = 0.0
+        return 0
+    f_offset = max(0.0, -c0) + f_offset_opt
+
+    # step 3): initial values (6.3.5)
+    alpha_start = info[0]
+    if alpha_start > 0.0:
+        for j in range(nk):
+            x[j] = hot_shrink * x_io[j]
+        alpha = hot_alpha * alpha_start
+        alpha_ok = max(alpha_init, 2.0 * alpha)
+        pen = _residuals(x, u0, N, lb, ub, AinN, bnull, u, r)
+    else:
+        alpha_ok = alpha_init
+        alpha = min(0.5 * alpha_ok, pen / (c0 + f_offset))
+    for j in range(nk):
+        hist[0, j] = x[j]
+    n_hist = 1
+
+    newton_total = 0
+    converged = False
+    it = 0
+    for it in range(1, max_iter + 1):
+        # 4.1) Newton steps from x for the current alpha; x's residuals are in r
+        for j in range(nk):
+            xn[j] = x[j]
+        success = False
+        if it > 1:
+            pen = _residuals(xn, u0, N, lb, ub, AinN, bnull, u, r)
+        for _s in range(newton_steps):
+            _gradient(xn, alpha, N, AinN, r, grad)
+            _hessian(alpha, N, AinN, r, Hp, gather)
+            newton_total += 1
+            if not _factor(Hp, nk, Lh, kappa_max):
+                break
+            _chol_solve(Lh, grad, step, nk)
+            for j in range(nk):
+                xn[j] -= step[j]
+            pen = _residuals(xn, u0, N, lb, ub, AinN, bnull, u, r)
+            if _gradient(xn, alpha, N, AinN, r, grad) < grad_tol * scale:
+                success = True
+                break
+        # 4.2) penalty parameter (6.43) / (6.44)
+        if success:
+            for j in range(nk):
+                x[j] = xn[j]
+            alpha_ok = alpha
+            xx = 0.0
+            for j in range(nk):
+                xx += x[j] * x[j]
+            alpha = max(min(0.5 * alpha, pen / (xx + c0 + f_offset)), 2.2250738585072014e-308)
+        else:
+            alpha = 0.5 * (alpha_ok + alpha)
+        slot = n_hist % (window + 1)
+        for j in range(nk):
+            hist[slot, j] = x[j]
+        n_hist += 1
+        # 4.3) stopping criteria (see reference._converged); r holds x's residuals after a success
+        if success:
+            worst = 0.0
+            for i in range(rows):
+                if r[i] > worst:
+                    worst = r[i]
+            if worst <= progress_tol * scale:
+                converged = True
+                break
+            if n_hist > window:
+                old = (n_hist - 1 - window) % (window + 1)
+                dmax = 0.0
+                for j in range(nk):
+                    dmax = max(dmax, abs(x[j] - hist[old, j]))
+                if dmax <= progress_tol * scale:
+                    converged = True
+                    break
+
+    # step 5): result and infeasibility handling
+    pen = _residuals(x, u0, N, lb, ub, AinN, bnull, u, r)
+    worst = 0.0
+    for i in range(rows):
+        if r[i] > worst:
+            worst = r[i]
+    for i in range(m):
+        u_out[i] = min(max(u[i], lb[i]), ub[i])  # (6.15)
+    for j in range(nk):
+        x_io[j] = x[j]
+    gp_it = 0
+    if worst <= feas_tol * scale:
+        status = 0 if converged else 2
+    else:
+        status = 1 if converged else 2
+        if gp_mode == 1 and k > 0:
+            gp_it, gp_ok = _gradient_projection(GB, Gv, u_out, lb, ub, k, gp_max_iter, gp_tol, gp_shift, gather,
+                                                cG, uc, uH, g, gd, gt, gc, iws, Gs, Ls, cs, ps)
+            if not gp_ok:
+                status = 2
+    info[0] = alpha_ok
+    info[1] = status
+    info[2] = it
+    info[3] = gp_it
+    info[4] = newton_total
+    return status

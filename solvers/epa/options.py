@@ -1,0 +1,114 @@
+"""EPA's tuning parameters, their defaults and their packing for the compiled core.
+
+The thesis names the parameters (imax, epsilon, N, kappa_max, gamma_H, f_offset, delta_1, delta_2,
+epsilon_g, epsilon_H) but publishes no values; the defaults here are our choice, documented per field
+and exercised by the tests. Scale-dependent thresholds are relative: ``grad_tol``, ``progress_tol``
+and ``feas_tol`` are multiplied by ``scale = 1 + max |b_i|`` over the finite rows of (6.9d), so that
+EPA behaves the same for u in volts or in kilovolts.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, fields
+
+import numpy as np
+
+from workbench.errors import UnknownOptionError
+
+__all__ = ["EPAOptions", "INFEASIBLE_MODES", "STATUS_NAMES"]
+
+#: Infeasibility handlings of 6.2.4: projection onto the box (6.15) or gradient projection (6.33).
+INFEASIBLE_MODES = ("projection", "gradient_projection")
+
+#: Core status codes -> workbench.qp.Status values (codes >= 10 are input errors raised in Python).
+STATUS_NAMES = {0: "solved", 1: "infeasible", 2: "max_iter", 3: "numerical_error"}
+SOLVED, INFEASIBLE, MAX_ITER, NUMERICAL_ERROR = 0, 1, 2, 3
+NOT_POSITIVE_DEFINITE, RANK_DEFICIENT = 10, 11
+
+
+@dataclass(frozen=True)
+class EPAOptions:
+    """Parameters of Algorithm 1 and of the gradient-projection stage 6.3.6.
+
+    Attributes
+    ----------
+    max_iter : imax, the limit of exterior-point iterations (Algorithm 1, step 4).
+    newton_steps : Newton steps tried per iteration before it counts as failed (section 6.4: "EPA
+        repeats computing Newton steps for a number of times N > 1"); the failed steps are discarded.
+    grad_tol : epsilon of step 4.2: a Newton point x is the minimiser of P_alpha when
+        ||grad P_alpha(x)||_2 < grad_tol * scale.
+    progress_tol, progress_window : the minimum-progress criterion of 6.3.1: stop after a
+        successful iteration when ||x_i - x_{i-N}||_inf <= progress_tol * scale, N = progress_window
+        (iterations counted including failed ones, whose x is unchanged).
+    kappa_max : (6.42): Hessian modification when the condition number estimate
+        (max_i L_ii / min_i L_ii)^2 of the Cholesky factor L of H_P reaches kappa_max (or the
+        factorisation fails); then gamma_H = max_i (H_P)_ii / kappa_max.
+    alpha_init : alpha_0 of 6.3.5 (cold start x = 0, alpha_0 = 2, then (6.43)).
+    f_offset : f+(x) = f(x) + f_offset in (6.43) with f_offset = f_offset_option - c0, so that
+        f+(x) = x'Qx + c'x + f_offset_option >= f_offset_option > 0 (min f = c0 at x = 0 since Q = I, c = 0).
+    hot_shrink, hot_alpha_factor : delta_1 in (0, 1) and delta_2 > 1 of the hot start 6.3.5.
+    feas_tol : u_E counts as inside Omega (and A_in u_E <= b_in) when its largest violation is
+        below feas_tol * scale (Algorithm 1, step 5).
+    gp_max_iter, gp_tol : iteration limit and epsilon of the gradient-projection stop (6.54),
+        |u_H^(j) - u_H^(j-1)| < gp_tol * (1 + max |u|).
+    gp_shift : epsilon_H of (6.52), relative to max_i G_ii.
+    rank_tol : A_eq B_W' is rank deficient when min |R_ii| <= rank_tol * max |R_ii| (6.37).
+    """
+
+    max_iter: int = 100
+    newton_steps: int = 3
+    grad_tol: float = 1e-10
+    progress_tol: float = 1e-10
+    progress_window: int = 2
+    kappa_max: float = 1e12
+    alpha_init: float = 2.0
+    f_offset: float = 1.0
+    hot_shrink: float = 0.9
+    hot_alpha_factor: float = 10.0
+    feas_tol: float = 1e-9
+    gp_max_iter: int = 500
+    gp_tol: float = 1e-10
+    gp_shift: float = 1e-9
+    rank_tol: float = 1e-12
+
+    @classmethod
+    def build(cls, **options) -> EPAOptions:
+        """Options from keywords; unknown names are a TypeError naming them, bad values a ValueError."""
+        names = {f.name for f in fields(cls)}
+        unknown = sorted(set(options) - names)
+        if unknown:
+            raise UnknownOptionError(f"EPA: unknown option(s) {unknown}; known: {sorted(names)}")
+        opts = cls(**options)
+        opts._check()
+        return opts
+
+    def _check(self) -> None:
+        for name in ("max_iter", "newton_steps", "progress_window", "gp_max_iter"):
+            value = getattr(self, name)
+            if not isinstance(value, (int, np.integer)) or value < 1:
+                raise ValueError(f"{name}: expected a positive integer, got {value!r}")
+        for name in ("grad_tol", "progress_tol", "kappa_max", "alpha_init", "f_offset", "hot_alpha_factor",
+                     "feas_tol", "gp_tol", "gp_shift", "rank_tol"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"{name}: expected a finite positive number, got {value!r}")
+        if not 0 < self.hot_shrink <= 1:
+            raise ValueError(f"hot_shrink: expected delta_1 in (0, 1], got {self.hot_shrink!r}")
+        if self.hot_alpha_factor < 1:
+            raise ValueError(f"hot_alpha_factor: expected delta_2 >= 1, got {self.hot_alpha_factor!r}")
+        if self.kappa_max <= 1:
+            raise ValueError(f"kappa_max: expected a number > 1, got {self.kappa_max!r}")
+
+    def pack(self) -> tuple[np.ndarray, np.ndarray]:
+        """(integer, float) parameter arrays in the order the compiled core reads them."""
+        ints = np.array([self.max_iter, self.newton_steps, self.progress_window, self.gp_max_iter], dtype=np.int64)
+        floats = np.array([self.grad_tol, self.progress_tol, self.kappa_max, self.alpha_init, self.f_offset,
+                           self.hot_shrink, self.hot_alpha_factor, self.feas_tol, self.gp_tol, self.gp_shift,
+                           self.rank_tol])
+        return ints, floats
+
+
+def check_infeasible_mode(infeasible: str) -> str:
+    if infeasible not in INFEASIBLE_MODES:
+        raise ValueError(f"infeasible: expected one of {INFEASIBLE_MODES}, got {infeasible!r}")
+    return infeasible
