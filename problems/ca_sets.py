@@ -167,3 +167,46 @@ def random_inequality_qp(rng: np.random.Generator, n: int = 500, n_in: int = 500
 
 
 # --- (6.66)-(6.67): the closed-loop example of section 6.5.3 (EPA helper) ------------------------------
+
+
+@dataclass(frozen=True)
+class ClosedLoopExample:
+    """The closed-loop example (6.66)-(6.67) of section 6.5.3.
+
+    Plant x' = A_st x + B_u u + e_2 d(t), d(t) = 70 sin(10 t), box -umax <= u <= umax, x(0) = x0.
+    ``Bv`` (3 x 3) and ``B`` (3 x 5) are the factorisation (6.32) of B_u (B_v B = B_u, all singular
+    values of B equal to one); ``K`` is the state feedback v = -K x placing every closed-loop
+    eigenvalue of A_st - Bv K at -12 (Bv is square and invertible, so K = Bv^-1 (A_st + 12 I));
+    ``W = diag(1/umax)`` and up = 0 are the allocation weights.
+    """
+
+    A_st: np.ndarray
+    B_u: np.ndarray
+    umax: np.ndarray
+    x0: np.ndarray
+    Bv: np.ndarray
+    B: np.ndarray
+    K: np.ndarray
+    W: np.ndarray
+    disturbance_amplitude: float = 70.0
+    disturbance_frequency: float = 10.0
+
+    def disturbance(self, t: float) -> float:
+        """d(t) of (6.67), acting on the second state."""
+        return self.disturbance_amplitude * np.sin(self.disturbance_frequency * t)
+
+    def allocation_problem(self) -> AllocationProblem:
+        """The allocation problem of the loop: B of (6.32), box, Wu = W^(1/2) so that Wu'Wu = W."""
+        return AllocationProblem(self.B, -self.umax, self.umax, Wu=np.sqrt(self.W))
+
+
+def closed_loop_example_666(poles: float = -12.0) -> ClosedLoopExample:
+    """Data of (6.66)-(6.67) with the factorisation (6.32) and the pole-placing feedback."""
+    A_st = np.array([[0.0, 2.0, 2.0], [0.0, 2.0, 1.0], [1.0, -1.0, -2.0]])
+    B_u = np.array([[-7.0, -3.0, 6.0, 4.0, 1.0], [0.0, 2.0, -4.0, 8.0, -7.0], [10.0, -5.0, 1.0, 10.0, -7.0]])
+    umax = np.array([2.0, 7.0, 14.0, 5.0, 9.0])
+    U, s, Vt = np.linalg.svd(B_u, full_matrices=False)
+    Bv, B = U * s, Vt  # (6.32a), (6.32b)
+    K = np.linalg.solve(Bv, A_st - poles * np.eye(3))
+    return ClosedLoopExample(A_st=A_st, B_u=B_u, umax=umax, x0=np.array([7.0, -2.0, -4.0]), Bv=Bv, B=B, K=K,
+                             W=np.diag(1.0 / umax))

@@ -1,0 +1,93 @@
+"""EPA as a control allocator: ``allocate(prob, v, method="epa")`` and ``make_allocator("epa", prob)``.
+
+The allocation problem (6.2) is solved with W = Wu'Wu, c_u = -2 W up (gamma plays no role: EPA
+treats B u = v as a hard constraint). When v is unattainable the status is "infeasible" and u is
+the compromise: the projection (6.15) of u*_E (``infeasible="projection"``, default) or the result
+of the gradient projection (6.33)-(6.54) minimising ||Wv (B u - v)||^2 over the box
+(``infeasible="gradient_projection"``). u is always inside [umin, umax]; "max_iter" when an
+iteration limit was reached (u is then the last iterate projected into the box).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from solvers.epa.engine import EPAEngine
+from solvers.epa.options import EPAOptions
+from workbench.allocation import AllocationProblem, AllocationResult
+from workbench.errors import DimensionError
+
+__all__ = ["epa_allocate", "EPAAllocator"]
+
+_NO_INEQUALITIES: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _no_inequalities(m: int) -> tuple[np.ndarray, np.ndarray]:
+    if m not in _NO_INEQUALITIES:
+        _NO_INEQUALITIES[m] = (np.zeros((0, m)), np.zeros(0))
+    return _NO_INEQUALITIES[m]
+
+
+class EPAAllocator:
+    """Stateful EPA allocator ``alloc(v, B=None, umin=None, umax=None)`` with hot start (6.3.5).
+
+    B, umin and umax may change between calls (B keeps its shape); the factorisations of W and B
+    (6.35)-(6.38) are redone only when B changes. With ``hot_start`` each call starts from the final
+    nullspace point and penalty parameter of the previous one.
+
+    Parameters
+    ----------
+    prob : the allocation problem (weights, preferred u, initial B and bounds).
+    hot_start : reuse x* and alpha of the last call (6.3.5).
+    infeasible : "projection" (6.15) or "gradient_projection" (6.33).
+    **options : fields of :class:`solvers.epa.options.EPAOptions` (unknown names: TypeError).
+    """
+
+    def __init__(self, prob: AllocationProblem, hot_start: bool = True, infeasible: str = "projection",
+                 **options) -> None:
+        if not isinstance(prob, AllocationProblem):
+            raise TypeError(f"prob: expected a workbench.allocation.AllocationProblem, got {type(prob).__name__}")
+        self.options = EPAOptions.build(**options)
+        self.engine = EPAEngine(prob.m, prob.k, 0, self.options, infeasible, hot_start=hot_start)
+        self.infeasible = infeasible
+        self._set_problem(prob)
+        self._changed: frozenset | None = None
+
+    def _set_problem(self, prob: AllocationProblem) -> None:
+        self.prob = prob
+        self._c_u = -2.0 * prob.W @ prob.up
+        self._WvB = np.ascontiguousarray(prob.Wv @ prob.B)
+        self._Wv = prob.Wv
+        self._W = np.ascontiguousarray(prob.W)
+        self._B = np.ascontiguousarray(prob.B)
+
+    def __call__(self, v, B=None, umin=None, umax=None) -> AllocationResult:
+        changed = self._changed
+        if B is not None or umin is not None or umax is not None:
+            new = self.prob.with_data(B=B, umin=umin, umax=umax)
+            if new.B.shape != self.prob.B.shape:
+                raise DimensionError(f"B: expected shape {self.prob.B.shape} (fixed by the allocator), "
+                                     f"got {new.B.shape}")
+            self._set_problem(new)
+            if B is not None:
+                changed = frozenset({"B"})
+        prob = self.prob
+        v = prob.check_v(v)
+        A_in, b_in = _no_inequalities(prob.m)
+        start = time.perf_counter()
+        out = self.engine.solve(self._W, 1.0, self._c_u, self._B, v, prob.umin, prob.umax, A_in, b_in, self._WvB,
+                                self._Wv @ v, changed=changed if changed is not None else frozenset())
+        elapsed = time.perf_counter() - start
+        self._changed = frozenset()
+        info = {"exterior_iterations": out.exterior_iterations, "gp_iterations": out.gp_iterations,
+                "newton_steps": out.newton_steps, "alpha": out.alpha, "x": out.x}
+        return AllocationResult.build(prob, v, out.u, method="epa", status=out.status,
+                                      iterations=out.exterior_iterations + out.gp_iterations, solve_time=elapsed,
+                                      info=info)
+
+
+def epa_allocate(prob: AllocationProblem, v, *, infeasible: str = "projection", **options) -> AllocationResult:
+    """Allocate v with EPA (Algorithm 1), one cold solve; see :class:`EPAAllocator` for the options."""
+    return EPAAllocator(prob, hot_start=False, infeasible=infeasible, **options)(v)

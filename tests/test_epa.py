@@ -1,0 +1,324 @@
+"""EPA (thesis chapter 6) against independent references: the thesis example (6.64), random sets of
+6.5 solved by the 6.5.1 criterion against Clarabel, the reference/core agreement, hot start,
+properties and bad input."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from problems.ca_sets import closed_loop_example_666, random_cases, random_inequality_qp, thesis_example_664
+from solvers import allocate, make_allocator
+from solvers.epa.engine import EPAEngine, core_available
+from solvers.epa.options import EPAOptions
+from solvers.epa.reference import solve_reference
+from workbench.allocation import AllocationProblem
+from workbench.errors import (
+    BoundsError,
+    DimensionError,
+    NonFiniteError,
+    NotConvexError,
+    RankError,
+    UnknownOptionError,
+)
+from workbench.qp import QP, QPSolver, solve_qp
+
+REL = 1e-4  # the 0.01 % of section 6.5.1
+
+
+def clarabel(qp: QP) -> np.ndarray:
+    """High-accuracy reference solution through cvxpy + Clarabel (independent of the workbench adapters)."""
+    import cvxpy as cp
+
+    x = cp.Variable(qp.n)
+    cons = []
+    if qp.n_eq:
+        cons.append(qp.A_eq @ x == qp.b_eq)
+    if qp.n_in:
+        cons.append(qp.A_in @ x <= qp.b_in)
+    lo, hi = np.isfinite(qp.lb), np.isfinite(qp.ub)
+    if lo.any():
+        cons.append(x[lo] >= qp.lb[lo])
+    if hi.any():
+        cons.append(x[hi] <= qp.ub[hi])
+    problem = cp.Problem(cp.Minimize(0.5 * cp.quad_form(x, cp.psd_wrap(qp.H)) + qp.g @ x), cons)
+    problem.solve(solver="CLARABEL", tol_gap_abs=1e-12, tol_gap_rel=1e-12, tol_feas=1e-12)
+    assert problem.status == "optimal", problem.status
+    return np.asarray(x.value)
+
+
+def best_virtual_error(prob, v) -> float:
+    """min over the box of d(u, v) = ||Wv (B u - v)||^2 (6.3), by Clarabel."""
+    WB = prob.Wv @ prob.B
+    H = 2.0 * WB.T @ WB + 1e-12 * np.eye(prob.m)
+    qp = QP(0.5 * (H + H.T), -2.0 * WB.T @ (prob.Wv @ v), lb=prob.umin, ub=prob.umax, check_convexity=False)
+    u = np.clip(clarabel(qp), prob.umin, prob.umax)
+    return prob.virtual_error(u, v)
+
+
+def solved_feasible(prob, v, u) -> bool:
+    """6.5.1, feasible v: violation of (6.2b)/(6.2c) below 0.01 % and cost within 0.01 % of the best."""
+    u_ref = clarabel(prob.to_qp(v, form="equality"))
+    scale = 1.0 + np.abs(v).max()
+    violation = max(prob.box_violation(u), np.abs(prob.B @ u - v).max() / scale)
+    best = min(prob.cost(u_ref), prob.cost(u))
+    return violation <= REL and prob.cost(u) <= best + REL * max(abs(best), 1.0)
+
+
+def solved_infeasible(prob, v, u) -> bool:
+    """6.5.1, infeasible v: box violation below 0.01 % and d(u, v) at most 0.01 % above the best."""
+    return prob.box_violation(u) <= REL and prob.virtual_error(u, v) <= best_virtual_error(prob, v) * (1 + REL) + 1e-9
+
+
+# --- the thesis example (6.64), Tables 6.1-6.3 -------------------------------------------------------------
+
+
+def test_664_feasible_matches_high_accuracy_qp():
+    prob, v_fea, _ = thesis_example_664()
+    res = allocate(prob, v_fea, method="epa")
+    u_ref = clarabel(prob.to_qp(v_fea, form="equality"))
+    assert res.status == "solved"
+    np.testing.assert_allclose(res.u, u_ref, atol=1e-7)
+    np.testing.assert_allclose(prob.B @ res.u, v_fea, atol=1e-9)
+    assert res.info["gp_iterations"] == 0 and 1 <= res.info["exterior_iterations"] <= 10
+
+
+def test_664_infeasible_projection_is_wls_optimal_because_singular_values_are_equal():
+    """Theorem 6.2.1: Wv = I and equal singular values of B, so proj(u*_E) minimises d(u, v)."""
+    prob, _, v_inf = thesis_example_664()
+    assert np.ptp(np.linalg.svd(prob.B, compute_uv=False)) < 1e-3 * np.linalg.norm(prob.B, 2)
+    res = allocate(prob, v_inf, method="epa")
+    assert res.status == "infeasible" and res.info["gp_iterations"] == 0
+    assert prob.virtual_error(res.u, v_inf) <= best_virtual_error(prob, v_inf) * (1 + 1e-6)
+
+
+def test_664_weighted_wv_needs_gradient_projection():
+    prob, _, v_inf = thesis_example_664(Wv=np.diag([100.0, 3.0, 52.0]))
+    projected = allocate(prob, v_inf, method="epa")
+    res = allocate(prob, v_inf, method="epa", infeasible="gradient_projection")
+    best = best_virtual_error(prob, v_inf)
+    assert res.status == "infeasible" and res.info["gp_iterations"] >= 1
+    assert prob.virtual_error(res.u, v_inf) <= best * (1 + 1e-8)
+    assert prob.virtual_error(projected.u, v_inf) > best * (1 + 1e-3)  # projection alone is not enough here
+
+
+# --- random sets of section 6.5 -------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("m, k, count", [(10, 5, 6), (50, 25, 2), (100, 50, 1)])
+@pytest.mark.parametrize("wu", ["identity", "diagonal", "dense"])
+@pytest.mark.parametrize("feasible", [True, False])
+def test_random_sets_solved_by_the_651_criterion(m, k, count, wu, feasible):
+    wv = "identity" if feasible else "diagonal"
+    for case in random_cases(7, m, k, count, feasible=feasible, wu=wu, wv=wv):
+        res = allocate(case.problem, case.v, method="epa", infeasible="gradient_projection")
+        if feasible:
+            assert res.status == "solved" and solved_feasible(case.problem, case.v, res.u), case.index
+        else:
+            assert res.status == "infeasible" and solved_infeasible(case.problem, case.v, res.u), case.index
+
+
+def test_general_inequalities_table_67_kind_against_clarabel():
+    qp = random_inequality_qp(np.random.default_rng(3), n=60, n_in=60)
+    sol = solve_qp(qp, solver="epa")
+    x_ref = clarabel(qp)
+    assert sol.status == "solved"
+    assert sol.primal_residual <= 1e-8
+    assert sol.objective <= qp.objective(x_ref) + REL * abs(qp.objective(x_ref))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("w", ["identity", "diagonal", "dense"])
+def test_general_inequalities_m500(w):
+    for seed in range(3):
+        qp = random_inequality_qp(np.random.default_rng(seed), n=500, n_in=500, w=w)
+        sol = solve_qp(qp, solver="epa")
+        best = qp.objective(clarabel(qp))
+        assert sol.status == "solved" and sol.primal_residual <= 1e-7
+        assert sol.objective <= best + REL * abs(best)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("m, k, count", [(10, 5, 300), (50, 25, 60), (100, 50, 20)])
+def test_random_sets_large(m, k, count):
+    failures = 0
+    for wu in ("identity", "diagonal", "dense"):
+        for feasible in (True, False):
+            for case in random_cases(11, m, k, count, feasible=feasible, wu=wu, wv="identity" if feasible else "dense"):
+                res = allocate(case.problem, case.v, method="epa", infeasible="gradient_projection")
+                check = solved_feasible if feasible else solved_infeasible
+                failures += not check(case.problem, case.v, res.u)
+    assert failures <= 0.002 * 6 * count
+
+
+# --- the compiled core runs the reference's steps -----------------------------------------------------------
+
+
+def _agreement(cases):
+    assert core_available()[0], core_available()[1]
+    opts = EPAOptions()
+    for case in cases:
+        prob, v = case.problem, case.v
+        ref = solve_reference(prob.W, -2 * prob.W @ prob.up, prob.B, v, prob.umin, prob.umax, G_B=prob.Wv @ prob.B,
+                              G_v=prob.Wv @ v, infeasible="gradient_projection", options=opts)
+        fast = allocate(prob, v, method="epa", infeasible="gradient_projection")
+        assert fast.status == ref.status, case
+        assert fast.info["exterior_iterations"] == ref.exterior_iterations, case
+        assert abs(fast.info["gp_iterations"] - ref.gp_iterations) <= 1, case  # (6.54) may tip at rounding level
+        np.testing.assert_allclose(fast.u, ref.u, atol=1e-8 * (1 + np.abs(ref.u).max()))
+        np.testing.assert_allclose(fast.info["x"], ref.x, atol=1e-7 * (1 + np.abs(ref.x).max()))
+
+
+def _mixed_cases(seed, count):
+    for feasible in (True, False):
+        for wu in ("identity", "diagonal", "dense"):
+            yield from random_cases(seed, 10, 5, count, feasible=feasible, wu=wu, wv="diagonal")
+            yield from random_cases(seed, 12, 3, count // 3 + 1, feasible=feasible, wu=wu, wv="dense", up="random")
+
+
+def test_core_agrees_with_reference():
+    _agreement(_mixed_cases(5, 12))
+
+
+@pytest.mark.slow
+def test_core_agrees_with_reference_thousands():
+    _agreement(_mixed_cases(6, 400))
+
+
+def test_fallback_to_reference_gives_the_same_result():
+    prob, v_fea, _ = thesis_example_664()
+    args = (prob.W, 1.0, np.zeros(5), prob.B, v_fea, prob.umin, prob.umax, np.zeros((0, 5)), np.zeros(0), prob.B, v_fea)
+    fast = EPAEngine(5, 3, 0, EPAOptions()).solve(*args)
+    slow = EPAEngine(5, 3, 0, EPAOptions(), use_core=False).solve(*args)
+    np.testing.assert_allclose(fast.u, slow.u, atol=1e-10)
+    assert fast.exterior_iterations == slow.exterior_iterations
+
+
+# --- hot start ---------------------------------------------------------------------------------------------
+
+
+def test_hot_start_keeps_the_solution_and_saves_iterations_on_the_666_loop():
+    ex = closed_loop_example_666()
+    prob = ex.allocation_problem()
+    hot, cold = make_allocator("epa", prob, hot_start=True), make_allocator("epa", prob, hot_start=False)
+    rng = np.random.default_rng(1)
+    v = ex.Bv @ (0.5 * ex.B @ rng.uniform(-ex.umax, ex.umax))
+    v = np.linalg.solve(ex.Bv, ex.Bv @ (ex.B @ np.clip(rng.uniform(-1, 1, 5) * ex.umax, -ex.umax, ex.umax)))
+    hot_its = cold_its = 0
+    for step in range(40):
+        v_step = v * (1 + 0.01 * np.sin(0.3 * step))
+        a, b = hot(v_step), cold(v_step)
+        np.testing.assert_allclose(a.u, b.u, atol=1e-7)
+        hot_its += a.iterations
+        cold_its += b.iterations
+    assert hot_its <= cold_its
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), feasible=st.booleans(), scale=st.floats(0.05, 1.5))
+def test_properties_box_equality_and_hot_start(seed, feasible, scale):
+    rng = np.random.default_rng(seed)
+    prob, v = __import__("problems.ca_sets", fromlist=["x"]).random_allocation_problem(
+        rng, 8, 3, feasible=feasible, wu="dense", wv="diagonal")
+    alloc = make_allocator("epa", prob, hot_start=True, infeasible="gradient_projection")
+    first = alloc(v)
+    for v_step in (v, scale * v):
+        hot = alloc(v_step)
+        cold = allocate(prob, v_step, method="epa", infeasible="gradient_projection")
+        for res in (hot, cold):
+            assert np.all(res.u >= prob.umin) and np.all(res.u <= prob.umax)
+            if res.status == "solved":
+                np.testing.assert_allclose(prob.B @ res.u, v_step, atol=1e-8 * (1 + np.abs(v_step).max()))
+        assert hot.status == cold.status
+        np.testing.assert_allclose(hot.u, cold.u, atol=1e-6 * (1 + np.abs(cold.u).max()))
+    assert first.status in ("solved", "infeasible")
+
+
+def test_allocator_accepts_changing_b_and_bounds():
+    prob, v_fea, _ = thesis_example_664()
+    alloc = make_allocator("epa", prob)
+    alloc(v_fea)
+    B2 = prob.B * 1.1
+    res = alloc(v_fea, B=B2, umin=prob.umin * 0.9)
+    ref = allocate(AllocationProblem(B2, prob.umin * 0.9, prob.umax), v_fea, method="epa")
+    np.testing.assert_allclose(res.u, ref.u, atol=1e-8)
+    assert np.all(res.u >= prob.umin * 0.9 - 1e-15)
+
+
+def test_qp_session_hot_start_matches_fresh_solves():
+    cases = list(random_cases(3, 10, 5, 5, feasible=True, wu="dense"))
+    prob = cases[0].problem
+    session = QPSolver("epa", prob.to_qp(cases[0].v, form="equality"))
+    for case in cases[:1]:
+        for s in (1.0, 0.9, 1.05):
+            qp = prob.to_qp(s * case.v, form="equality")
+            session.update(b_eq=qp.b_eq)
+            a, b = session.solve(), solve_qp(qp, solver="epa")
+            assert a.status == b.status
+            np.testing.assert_allclose(a.x, b.x, atol=1e-8)
+            assert set(a.info) >= {"exterior_iterations", "gp_iterations", "alpha"}
+
+
+def test_backend_declares_its_capabilities():
+    from solvers.epa.backend import EPABackend
+
+    backend = EPABackend()
+    assert backend.name == "epa" and backend.available() == (True, "")
+    caps = backend.capabilities
+    assert caps.hot_start and caps.data_update and caps.general_inequalities and not caps.sparse
+    qp = QP(2 * np.eye(2), [-2.0, -2.0], A_eq=[[1.0, 1.0]], b_eq=[3.0], lb=[0, 0], ub=[1, 1])
+    sol = backend.solve(qp)
+    assert sol.status == "infeasible" and np.all(sol.x <= 1) and np.all(sol.x >= 0)
+
+
+def test_no_equalities_and_no_constraints():
+    qp = QP(np.diag([2.0, 4.0]), [-2.0, 4.0])
+    np.testing.assert_allclose(solve_qp(qp, solver="epa").x, [1.0, -1.0])
+    qp = QP(np.diag([2.0, 4.0]), [-2.0, 4.0], lb=[0, 0], ub=[2, 2])
+    np.testing.assert_allclose(solve_qp(qp, solver="epa").x, [1.0, 0.0], atol=1e-9)
+
+
+# --- bad input and limits ------------------------------------------------------------------------------------
+
+
+def test_not_positive_definite_h_is_a_clear_error():
+    qp = QP(np.diag([1.0, 0.0]), [0.0, 1.0], lb=[-1, -1], ub=[1, 1])
+    with pytest.raises(NotConvexError, match="positive definite"):
+        solve_qp(qp, solver="epa")
+
+
+def test_rank_deficient_b_is_a_clear_error():
+    B = np.array([[1.0, 2.0, 3.0], [2.0, 4.0, 6.0]])
+    with pytest.raises(RankError, match="full row rank"):
+        allocate(AllocationProblem(B, -np.ones(3), np.ones(3)), [1.0, 2.0], method="epa")
+
+
+@pytest.mark.parametrize("v, error", [([np.nan, 1.0, 1.0], NonFiniteError), ([1.0, np.inf, 1.0], NonFiniteError),
+                                      ([1.0, 2.0], DimensionError)])
+def test_bad_v(v, error):
+    prob, _, _ = thesis_example_664()
+    with pytest.raises(error, match="v"):
+        allocate(prob, v, method="epa")
+
+
+def test_bad_bounds_and_options():
+    prob, v, _ = thesis_example_664()
+    alloc = make_allocator("epa", prob)
+    with pytest.raises(BoundsError, match="umin"):
+        alloc(v, umin=prob.umax + 1)
+    with pytest.raises(UnknownOptionError, match="bogus"):
+        allocate(prob, v, method="epa", bogus=1)
+    with pytest.raises(ValueError, match="infeasible"):
+        allocate(prob, v, method="epa", infeasible="clip")
+    with pytest.raises(ValueError, match="max_iter"):
+        allocate(prob, v, method="epa", max_iter=0)
+
+
+def test_iteration_limit_gives_max_iter_and_u_in_the_box():
+    prob, v_fea, v_inf = thesis_example_664(Wv=np.diag([100.0, 3.0, 52.0]))
+    for v in (v_fea, v_inf):
+        res = allocate(prob, v, method="epa", max_iter=1, infeasible="gradient_projection")
+        assert res.status == "max_iter"
+        assert np.all(res.u >= prob.umin) and np.all(res.u <= prob.umax)
+    res = allocate(prob, v_inf, method="epa", gp_max_iter=1, infeasible="gradient_projection")
+    assert res.status == "max_iter" and np.all(res.u >= prob.umin) and np.all(res.u <= prob.umax)
