@@ -26,8 +26,8 @@ def workspace_size(m: int, k: int, p: int, window: int) -> int:
     """Length of the flat workspace for m variables, k equalities, p inequalities."""
     nk = m - k
     rows = 2 * m + p
-    return (5 * m * m + m * k + 2 * k + m * nk + p * nk + 13 * m + p + rows + 4 * nk + 2 * nk * nk
-            + (window + 1) * nk)
+    return (4 * m * m + max(m * m, (m + p) * nk) + m * k + 2 * k + m * nk + p * nk + 13 * m + p + rows + 4 * nk
+            + 2 * nk * nk + (window + 1) * nk)
 
 
 @njit(cache=True)
@@ -288,7 +288,7 @@ def _hessian(alpha, N, AinN, r, Hp, gather):
             if r[2 * m + q] > 0.0:
                 gather[nv, :nk] = AinN[q]
                 nv += 1
-        G = gather[:nv, :nk]
+        G = gather[:nv]
         Hp[:nk, :nk] = 2.0 * np.dot(G.T, G)
         for a in range(nk):
             Hp[a, a] += 2.0 * alpha
@@ -512,8 +512,9 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
     o += nk * nk
     hist = ws[o:o + (window + 1) * nk].reshape(window + 1, nk)
     o += (window + 1) * nk
-    gather = ws[o:o + m * m].reshape(m, m)  # violated rows for the BLAS path, then G of (6.33)
-    o += m * m
+    gather = ws[o:o + (m + p) * nk].reshape(m + p, nk)  # violated rows for the BLAS path
+    G = ws[o:o + m * m].reshape(m, m)  # the same memory holds G of (6.33) after the exterior stage
+    o += max(m * m, (m + p) * nk)
     Gs = ws[o:o + m * m].reshape(m, m)
     o += m * m
     Ls = ws[o:o + m * m].reshape(m, m)
@@ -676,7 +677,7 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
     else:
         status = 1 if converged else 2
         if gp_mode == 1 and k > 0:
-            gp_it, gp_ok = _gradient_projection(GB, Gv, u_out, lb, ub, k, gp_max_iter, gp_tol, gp_shift, gather,
+            gp_it, gp_ok = _gradient_projection(GB, Gv, u_out, lb, ub, k, gp_max_iter, gp_tol, gp_shift, G,
                                                 cG, uc, uH, g, gd, gt, gc, iws, Gs, Ls, cs, ps)
             if not gp_ok:
                 status = 2
