@@ -214,6 +214,21 @@ def test_hot_start_keeps_the_solution_and_saves_iterations_on_the_666_loop():
     assert hot_its <= cold_its
 
 
+def test_hot_start_along_the_666_closed_loop_equals_cold_solves():
+    """The loop of (6.66) with cold EPA; a hot-started allocator fed the same v sequence must agree."""
+    from studies.epa_hotstart import run_task
+
+    ex = closed_loop_example_666()
+    cold = run_task({"id": "epa", "method": "epa", "duration": 0.4, "dt": 0.002})
+    hot = make_allocator("epa", ex.allocation_problem(), hot_start=True)
+    hot_its = 0
+    for x, u in zip(cold["x"], cold["u"]):
+        res = hot(-ex.K @ np.array(x))
+        np.testing.assert_allclose(res.u, u, atol=1e-7)
+        hot_its += res.iterations
+    assert hot_its < 0.7 * sum(cold["iterations"])
+
+
 @settings(max_examples=40, deadline=None)
 @given(seed=st.integers(0, 2**31 - 1), feasible=st.booleans(), scale=st.floats(0.05, 1.5))
 def test_properties_box_equality_and_hot_start(seed, feasible, scale):

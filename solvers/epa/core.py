@@ -469,6 +469,7 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
         iopt[0], iopt[1], iopt[2], iopt[3], iopt[4], iopt[5])
     grad_tol, progress_tol, kappa_max, alpha_init, f_offset_opt = fopt[0], fopt[1], fopt[2], fopt[3], fopt[4]
     hot_shrink, hot_alpha, feas_tol, gp_tol, gp_shift, rank_tol = fopt[5], fopt[6], fopt[7], fopt[8], fopt[9], fopt[10]
+    hot_alpha_min = fopt[11]
 
     # carve the workspace
     o = 0
@@ -595,7 +596,7 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
     if alpha_start > 0.0:
         for j in range(nk):
             x[j] = hot_shrink * x_io[j]
-        alpha = hot_alpha * alpha_start
+        alpha = max(hot_alpha * alpha_start, hot_alpha_min)
         alpha_ok = max(alpha_init, 2.0 * alpha)
         pen = _residuals(x, u0, N, lb, ub, AinN, bnull, u, r)
     else:

@@ -47,6 +47,11 @@ class EPAOptions:
     f_offset : f+(x) = f(x) + f_offset in (6.43) with f_offset = f_offset_option - c0, so that
         f+(x) = x'Qx + c'x + f_offset_option >= f_offset_option > 0 (min f = c0 at x = 0 since Q = I, c = 0).
     hot_shrink, hot_alpha_factor : delta_1 in (0, 1) and delta_2 > 1 of the hot start 6.3.5.
+    hot_alpha_min : lower limit of the hot-start alpha_1 = max(delta_2 alpha, hot_alpha_min) (our
+        safeguard): the final alpha of a solve is often below 1e-15, and for such an alpha every point
+        of Psi passes the gradient test of step 4.2 (there grad P_alpha = 2 alpha x), so a hot start
+        from it could stop at a feasible but non-optimal point. The default, 1000 grad_tol, keeps
+        2 alpha ||x|| far above the gradient threshold.
     feas_tol : u_E counts as inside Omega (and A_in u_E <= b_in) when its largest violation is
         below feas_tol * scale (Algorithm 1, step 5).
     gp_max_iter, gp_tol : iteration limit and epsilon of the gradient-projection stop (6.54),
@@ -65,6 +70,7 @@ class EPAOptions:
     f_offset: float = 1.0
     hot_shrink: float = 0.9
     hot_alpha_factor: float = 10.0
+    hot_alpha_min: float = 1e-7
     feas_tol: float = 1e-9
     gp_max_iter: int = 500
     gp_tol: float = 1e-10
@@ -88,7 +94,7 @@ class EPAOptions:
             if not isinstance(value, (int, np.integer)) or value < 1:
                 raise ValueError(f"{name}: expected a positive integer, got {value!r}")
         for name in ("grad_tol", "progress_tol", "kappa_max", "alpha_init", "f_offset", "hot_alpha_factor",
-                     "feas_tol", "gp_tol", "gp_shift", "rank_tol"):
+                     "hot_alpha_min", "feas_tol", "gp_tol", "gp_shift", "rank_tol"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"{name}: expected a finite positive number, got {value!r}")
@@ -104,7 +110,7 @@ class EPAOptions:
         ints = np.array([self.max_iter, self.newton_steps, self.progress_window, self.gp_max_iter], dtype=np.int64)
         floats = np.array([self.grad_tol, self.progress_tol, self.kappa_max, self.alpha_init, self.f_offset,
                            self.hot_shrink, self.hot_alpha_factor, self.feas_tol, self.gp_tol, self.gp_shift,
-                           self.rank_tol])
+                           self.rank_tol, self.hot_alpha_min])
         return ints, floats
 
 

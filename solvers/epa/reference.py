@@ -248,7 +248,7 @@ def solve_reference(
         (G = G_B'G_B, c_G = -G_B'G_v); default B and v (Wv = I).
     infeasible : "projection" (6.15) or "gradient_projection" (6.33)-(6.54).
     x_start, alpha_start : hot start (6.3.5) from the final x and alpha of a previous solve;
-        x_1 = delta_1 x_start, alpha_1 = delta_2 alpha_start. alpha_start <= 0 means a cold start.
+        x_1 = delta_1 x_start, alpha_1 = max(delta_2 alpha_start, hot_alpha_min). alpha_start <= 0 means a cold start.
     """
     opts = options or EPAOptions()
     check_infeasible_mode(infeasible)
@@ -273,7 +273,7 @@ def solve_reference(
     # step 3): initial x and alpha (6.3.5)
     if alpha_start > 0 and x_start is not None and np.shape(x_start) == (nk,):
         x = opts.hot_shrink * np.asarray(x_start, dtype=float)
-        alpha = opts.hot_alpha_factor * alpha_start
+        alpha = max(opts.hot_alpha_factor * alpha_start, opts.hot_alpha_min)
         alpha_ok = max(opts.alpha_init, 2.0 * alpha)
     else:
         x = np.zeros(nk)

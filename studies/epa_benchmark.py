@@ -1,0 +1,190 @@
+"""EPA vs every available QP solver, side by side on the same problems (Tables 6.4-6.7).
+
+What is timed is what a user pays: for a new problem the whole ``solve_qp`` call (conversion, setup
+and solve), for a closed-loop sequence ``QPSolver.update`` + ``solve``. Solvers are measured
+interleaved in one process on the same problems; each time is the median of ``repeats`` calls.
+Feasible cells solve the equality form (6.2) with every solver; infeasible cells give EPA the
+equality form with ``infeasible="gradient_projection"`` (Wv = I) and the other solvers the WLS form
+(6.1), as in the thesis. "solved" is the criterion of 6.5.1 against the best result of the cell's
+solvers. DAQP's native API (``daqp.solve``) is timed as an extra row "daqp-native" (new problems).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from problems.ca_sets import random_cases, random_inequality_qp
+from workbench.qp import QPSolver, available_solvers, solve_qp
+
+NAME = "epa-benchmark"
+SHIFT = 1e-5  # seconds, the shift of the shifted geometric mean
+REL = 1e-4  # 6.5.1
+
+
+@dataclass
+class Config:
+    cases: int = 10
+    seed: int = 0
+    sizes: list = field(default_factory=lambda: [[10, 5], [50, 25], [100, 50]])
+    weights: list = field(default_factory=lambda: ["identity", "diagonal", "dense"])
+    inequality_n: int = 100  # the Table 6.7 cell (the thesis: 500); 0 to skip
+    inequality_cases: int = 2
+    loop_steps: int = 30
+    repeats: int = 5
+    solvers: list = field(default_factory=list)  # empty: every available solver
+
+
+def tasks(config: Config) -> Iterable[dict]:
+    solvers = list(config.solvers) or available_solvers()
+    common = {"seed": config.seed, "solvers": solvers, "repeats": config.repeats, "loop_steps": config.loop_steps}
+    for m, k in config.sizes:
+        for feasible in (True, False):
+            for wu in config.weights:
+                yield {"id": f"{m}x{k}-{'fea' if feasible else 'inf'}-{wu}", "kind": "allocation", "m": m, "k": k,
+                       "feasible": feasible, "wu": wu, "count": config.cases, **common}
+    if config.inequality_n:
+        for w in config.weights:
+            yield {"id": f"ineq{config.inequality_n}-{w}", "kind": "inequality", "m": config.inequality_n, "k": 0,
+                   "feasible": True, "wu": w, "count": config.inequality_cases, **common}
+
+
+def _median_time(fn, repeats: int) -> tuple[float, object]:
+    times, out = [], None
+    for _ in range(repeats):
+        start = time.perf_counter()
+        out = fn()
+        times.append(time.perf_counter() - start)
+    return float(np.median(times)), out
+
+
+def _daqp_native(qp):
+    import daqp
+
+    def run():
+        n = qp.n
+        A = np.vstack([qp.A_eq, qp.A_in])
+        upper = np.concatenate([qp.ub, qp.b_eq, qp.b_in])
+        lower = np.concatenate([qp.lb, qp.b_eq, np.full(qp.n_in, -1e30)])
+        sense = np.zeros(n + A.shape[0], dtype=np.int32)
+        sense[n:n + qp.n_eq] = 5
+        x, _, flag, _ = daqp.solve(qp.H, qp.g, A, np.minimum(upper, 1e30), np.maximum(lower, -1e30), sense)
+        return x, flag
+
+    return run
+
+
+def _problems(spec):
+    if spec["kind"] == "inequality":
+        for i in range(spec["count"]):
+            qp = random_inequality_qp(np.random.default_rng((spec["seed"], spec["m"], i)), n=spec["m"],
+                                      n_in=spec["m"], w=spec["wu"])
+            yield None, None, qp, qp
+        return
+    for case in random_cases(spec["seed"], spec["m"], spec["k"], spec["count"], feasible=spec["feasible"],
+                             wu=spec["wu"]):
+        eq = case.problem.to_qp(case.v, form="equality")
+        yield case.problem, case.v, eq, (eq if spec["feasible"] else case.problem.to_qp(case.v, form="wls"))
+
+
+def _quality(spec, prob, v, qp, x):
+    """(objective used by 6.5.1, violation) of a result."""
+    if x is None:
+        return np.inf, np.inf
+    if spec["feasible"]:
+        return qp.objective(x), qp.primal_residual(x)
+    return prob.virtual_error(x, v), prob.box_violation(x)
+
+
+def run_task(spec: dict) -> dict:
+    names = list(spec["solvers"]) + ["daqp-native"]
+    rows = {name: {"time": [], "loop_time": [], "iterations": [], "value": [], "violation": []} for name in names}
+    for prob, v, eq_qp, peer_qp in _problems(spec):
+        for name in names:
+            qp = eq_qp if name == "epa" else peer_qp
+            opts = {"infeasible": "gradient_projection"} if (name == "epa" and not spec["feasible"]) else {}
+            try:
+                if name == "daqp-native":
+                    t, (x, _flag) = _median_time(_daqp_native(qp), spec["repeats"])
+                    its = -1
+                else:
+                    t, sol = _median_time(lambda qp=qp, name=name, opts=opts: solve_qp(qp, solver=name, **opts),
+                                          spec["repeats"])
+                    x, its = sol.x, sol.iterations
+            except Exception as exc:  # a solver failing on a problem is a result, not a crash  # noqa: BLE001
+                t, x, its = np.nan, None, -1
+                rows[name].setdefault("errors", []).append(f"{type(exc).__name__}: {exc}"[:200])
+            value, violation = _quality(spec, prob, v, qp if spec["feasible"] else eq_qp, x)
+            row = rows[name]
+            row["time"].append(t)
+            row["iterations"].append(its)
+            row["value"].append(float(value))
+            row["violation"].append(float(violation))
+        if prob is not None and spec["feasible"]:
+            _loop(spec, prob, v, rows)
+    return {"id": spec["id"], "spec": spec, "timing": {n: {"time": r["time"], "loop_time": r["loop_time"]}
+                                                        for n, r in rows.items()},
+            "results": {n: {k: r[k] for k in ("iterations", "value", "violation")} | {"errors": r.get("errors", [])}
+                        for n, r in rows.items()}}
+
+
+def _loop(spec, prob, v, rows):
+    """Closed-loop sequence: v(t) = v (1 + 0.05 sin(0.2 t)); median QPSolver update + solve per step."""
+    for name in spec["solvers"]:
+        try:
+            session = QPSolver(name, prob.to_qp(v, form="equality"))
+            session.solve()
+            times = []
+            for step in range(spec["loop_steps"]):
+                b = v * (1.0 + 0.05 * np.sin(0.2 * step))
+                start = time.perf_counter()
+                session.update(b_eq=b)
+                session.solve()
+                times.append(time.perf_counter() - start)
+            rows[name]["loop_time"].append(float(np.median(times)))
+        except Exception:  # noqa: BLE001 - a solver without a working session simply has no loop row
+            rows[name]["loop_time"].append(np.nan)
+
+
+def _sgm(times) -> float:
+    t = np.asarray(times, dtype=float)
+    t = t[np.isfinite(t)]
+    return float(np.exp(np.mean(np.log(t + SHIFT))) - SHIFT) if t.size else np.nan
+
+
+def summarize(records: list[dict], config: Config) -> dict:
+    rows = []
+    for rec in records:
+        res, tim = rec["results"], rec["timing"]
+        values = np.array([res[n]["value"] for n in res])  # solvers x cases
+        violations = np.array([res[n]["violation"] for n in res])
+        ok_violation = violations <= REL
+        best = np.where(ok_violation, values, np.inf).min(axis=0)
+        for i, name in enumerate(res):
+            solved = int(np.sum(ok_violation[i] & (values[i] <= best + REL * np.maximum(np.abs(best), 1.0))))
+            t = np.asarray(tim[name]["time"], dtype=float)
+            loop = np.asarray(tim[name]["loop_time"], dtype=float)
+            its = [x for x in res[name]["iterations"] if x >= 0]
+            rows.append({"cell": rec["id"], "solver": name, "median_us": float(np.nanmedian(t) * 1e6) if
+                         np.isfinite(t).any() else np.nan, "sgm_us": _sgm(t) * 1e6, "solved": solved,
+                         "cases": len(t), "mean_iterations": float(np.mean(its)) if its else np.nan,
+                         "loop_median_us": float(np.nanmedian(loop) * 1e6) if np.isfinite(loop).any() else np.nan})
+    winners = {}
+    for row in rows:
+        if row["solved"] == row["cases"] and np.isfinite(row["median_us"]):
+            if row["cell"] not in winners or row["median_us"] < winners[row["cell"]][1]:
+                winners[row["cell"]] = (row["solver"], row["median_us"])
+    notes = [f"Fastest solver that solved every case, per cell: "
+             + ", ".join(f"{c}: {s} ({t:.1f} us)" for c, (s, t) in winners.items())]
+    return {"tables": {"solve_qp wall time per cell (Tables 6.4-6.7)": rows}, "figures": {}, "notes": notes}
+
+
+if __name__ == "__main__":
+    cfg = Config()
+    out = summarize([run_task(s) for s in tasks(cfg)], cfg)
+    for row in out["tables"]["solve_qp wall time per cell (Tables 6.4-6.7)"]:
+        print(row)
+    print(*out["notes"], sep="\n")
