@@ -177,7 +177,7 @@ def summarize(records: list[dict], config: Config) -> dict:
         if row["solved"] == row["cases"] and np.isfinite(row["median_us"]):
             if row["cell"] not in winners or row["median_us"] < winners[row["cell"]][1]:
                 winners[row["cell"]] = (row["solver"], row["median_us"])
-    notes = [f"Fastest solver that solved every case, per cell: "
+    notes = ["Fastest solver that solved every case, per cell: "
              + ", ".join(f"{c}: {s} ({t:.1f} us)" for c, (s, t) in winners.items())]
     return {"tables": {"solve_qp wall time per cell (Tables 6.4-6.7)": rows}, "figures": {}, "notes": notes}
 

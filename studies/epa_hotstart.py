@@ -39,6 +39,7 @@ def tasks(config: Config) -> Iterable[dict]:
 def _wls_allocator(prob):
     try:
         from solvers.wls import wls  # noqa: F401  (the WLS helper's module)
+
         from solvers import allocate
 
         return lambda v: allocate(prob, v, method="wls").u
