@@ -106,9 +106,10 @@ def _factor_plain(H, n, L):
 
 
 @njit(cache=True)
-def _factor_problem(H, wscale, Aeq, L, BWT, tau, Qf, N, rank_tol):
+def _factor_problem(H, wscale, Aeq, L, BWT, tau, Qf, N, rank_tol, w):
     """Cholesky of W = wscale H, Householder QR of B_W' (6.37) in LAPACK's convention and
-    N = What^-1 Qbar (6.38). Returns 0, or 10 (W not positive definite), 11 (B rank deficient)."""
+    N = What^-1 Qbar (6.38); w is scratch of length m. Returns 0, or 10 (W not positive definite),
+    11 (B rank deficient)."""
     m = H.shape[0]
     k = Aeq.shape[0]
     nk = m - k
@@ -117,13 +118,18 @@ def _factor_problem(H, wscale, Aeq, L, BWT, tau, Qf, N, rank_tol):
             Qf[i, j] = wscale * H[i, j]  # W, temporarily
     if not _factor_plain(Qf, m, L):
         return 10
-    # B_W' = L^-1 B' (6.35), column by column
-    for c in range(k):
-        for i in range(m):
-            s = Aeq[c, i]
-            for q in range(i):
-                s -= L[i, q] * BWT[q, c]
-            BWT[i, c] = s / L[i, i]
+    # B_W' = L^-1 B' (6.35), by rows (inner loops run along contiguous rows)
+    for i in range(m):
+        for c in range(k):
+            BWT[i, c] = Aeq[c, i]
+        for q in range(i):
+            a = L[i, q]
+            if a != 0.0:
+                for c in range(k):
+                    BWT[i, c] -= a * BWT[q, c]
+        d = 1.0 / L[i, i]
+        for c in range(k):
+            BWT[i, c] *= d
     # Householder QR, H_j = I - tau_j v_j v_j' with v_j[j] = 1 (dgeqrf / dlarfg)
     rmax, rmin = 0.0, np.inf
     for j in range(k):
@@ -142,19 +148,24 @@ def _factor_problem(H, wscale, Aeq, L, BWT, tau, Qf, N, rank_tol):
             for i in range(j + 1, m):
                 BWT[i, j] *= scal
         BWT[j, j] = beta
-        for c in range(j + 1, k):  # apply H_j to the remaining columns
-            s = BWT[j, c]
+        if tau[j] != 0.0 and j + 1 < k:  # apply H_j to the remaining columns: w = v'A, A -= tau v w
+            for c in range(j + 1, k):
+                w[c] = BWT[j, c]
             for i in range(j + 1, m):
-                s += BWT[i, j] * BWT[i, c]
-            s *= tau[j]
-            BWT[j, c] -= s
+                vi = BWT[i, j]
+                for c in range(j + 1, k):
+                    w[c] += vi * BWT[i, c]
+            for c in range(j + 1, k):
+                BWT[j, c] -= tau[j] * w[c]
             for i in range(j + 1, m):
-                BWT[i, c] -= s * BWT[i, j]
+                f = tau[j] * BWT[i, j]
+                for c in range(j + 1, k):
+                    BWT[i, c] -= f * w[c]
         rmax = max(rmax, abs(beta))
         rmin = min(rmin, abs(beta))
     if k > 0 and rmin <= rank_tol * max(rmax, 1e-300):
         return 11
-    # Q = H_0 H_1 ... H_{k-1} (dorgqr): accumulate from the right end
+    # Q = H_0 H_1 ... H_{k-1} (dorgqr): accumulate from the right end, row-oriented
     for i in range(m):
         for j in range(m):
             Qf[i, j] = 1.0 if i == j else 0.0
@@ -162,20 +173,29 @@ def _factor_problem(H, wscale, Aeq, L, BWT, tau, Qf, N, rank_tol):
         if tau[j] == 0.0:
             continue
         for c in range(j, m):
-            s = Qf[j, c]
-            for i in range(j + 1, m):
-                s += BWT[i, j] * Qf[i, c]
-            s *= tau[j]
-            Qf[j, c] -= s
-            for i in range(j + 1, m):
-                Qf[i, c] -= s * BWT[i, j]
-    # N = L'^-1 Qbar: back substitution per column
-    for c in range(nk):
-        for i in range(m - 1, -1, -1):
-            s = Qf[i, k + c]
-            for q in range(i + 1, m):
-                s -= L[q, i] * N[q, c]
-            N[i, c] = s / L[i, i]
+            w[c] = Qf[j, c]
+        for i in range(j + 1, m):
+            vi = BWT[i, j]
+            for c in range(j, m):
+                w[c] += vi * Qf[i, c]
+        for c in range(j, m):
+            Qf[j, c] -= tau[j] * w[c]
+        for i in range(j + 1, m):
+            f = tau[j] * BWT[i, j]
+            for c in range(j, m):
+                Qf[i, c] -= f * w[c]
+    # N = L'^-1 Qbar: back substitution by rows
+    for i in range(m - 1, -1, -1):
+        for c in range(nk):
+            N[i, c] = Qf[i, k + c]
+        for q in range(i + 1, m):
+            a = L[q, i]
+            if a != 0.0:
+                for c in range(nk):
+                    N[i, c] -= a * N[q, c]
+        d = 1.0 / L[i, i]
+        for c in range(nk):
+            N[i, c] *= d
     return 0
 
 
@@ -541,17 +561,19 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
 
     # steps 1)-2): factorisations (only when W or Aeq changed) and u0
     if refactor & 1:
-        code = _factor_problem(H, wscale, Aeq, L, BWT, tau, Qf, N, rank_tol)
+        code = _factor_problem(H, wscale, Aeq, L, BWT, tau, Qf, N, rank_tol, tmp)
         if code != 0:
             info[1] = code
             return code
     if refactor & 3:
         for q in range(p):
             for j in range(nk):
-                s = 0.0
-                for i in range(m):
-                    s += Ain[q, i] * N[i, j]
-                AinN[q, j] = s
+                AinN[q, j] = 0.0
+            for i in range(m):
+                a = Ain[q, i]
+                if a != 0.0:
+                    for j in range(nk):
+                        AinN[q, j] += a * N[i, j]
     _initial_solution(cu, Aeq, beq, L, BWT, Qf, winvc, y, u0, tmp)
     for q in range(p):  # b of the A_in rows: b_in - A_in u0
         s = bin_[q]

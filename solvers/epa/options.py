@@ -61,7 +61,7 @@ class EPAOptions:
     """
 
     max_iter: int = 100
-    newton_steps: int = 3
+    newton_steps: int = 10
     grad_tol: float = 1e-10
     progress_tol: float = 1e-10
     progress_window: int = 2
