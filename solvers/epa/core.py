@@ -342,12 +342,14 @@ def _gp_gradient(G, cG, u, g):
 
 
 @njit(cache=True)
-def _cauchy_point(G, cG, u, lb, ub, uc, g, d, t, gc):
-    """(6.45)-(6.46): first local minimiser along proj[u - l g(u)]; result in uc."""
+def _cauchy_point(G, cG, u, lb, ub, uc, g, d, t, gc, Gd):
+    """(6.45)-(6.46): first local minimiser along proj[u - l g(u)]; result in uc. The gradient at uc
+    (gc) and G d (Gd) are updated along the path instead of recomputed, O(m^2) in all."""
     m = u.shape[0]
     _gp_gradient(G, cG, u, g)
     for i in range(m):
         uc[i] = u[i]
+        gc[i] = g[i]
         if g[i] > 0.0:
             t[i] = (u[i] - lb[i]) / g[i]
         elif g[i] < 0.0:
@@ -357,25 +359,25 @@ def _cauchy_point(G, cG, u, lb, ub, uc, g, d, t, gc):
         if np.isnan(t[i]):
             t[i] = np.inf
         d[i] = -g[i] if t[i] > 0.0 else 0.0
+    for i in range(m):
+        s = 0.0
+        for j in range(m):
+            if d[j] != 0.0:
+                s += G[i, j] * d[j]
+        Gd[i] = s
     t_prev = 0.0
     while True:
         t_next = np.inf  # the next breakpoint: smallest t_i > t_prev
         for i in range(m):
             if t[i] > t_prev and t[i] < t_next:
                 t_next = t[i]
-        _gp_gradient(G, cG, uc, gc)
         slope = 0.0
-        for i in range(m):
-            slope += gc[i] * d[i]
-        if slope >= 0.0:
-            return
         curvature = 0.0
         for i in range(m):
-            if d[i] != 0.0:
-                s = 0.0
-                for j in range(m):
-                    s += G[i, j] * d[j]
-                curvature += d[i] * s
+            slope += gc[i] * d[i]
+            curvature += d[i] * Gd[i]
+        if slope >= 0.0:
+            return
         step = t_next - t_prev
         if curvature > 0.0 and -slope / curvature < step:
             lam = -slope / curvature
@@ -386,10 +388,17 @@ def _cauchy_point(G, cG, u, lb, ub, uc, g, d, t, gc):
             return
         for i in range(m):
             uc[i] += step * d[i]
+            gc[i] += step * Gd[i]
         for i in range(m):
             if t[i] == t_next:
-                uc[i] = lb[i] if g[i] > 0.0 else ub[i]
+                bound = lb[i] if g[i] > 0.0 else ub[i]
+                delta = bound - uc[i]
+                di = d[i]
+                uc[i] = bound
                 d[i] = 0.0
+                for j in range(m):  # G is symmetric: row i is column i
+                    gc[j] += G[i, j] * delta
+                    Gd[j] -= G[i, j] * di
         t_prev = t_next
 
 
@@ -454,7 +463,7 @@ def _gradient_projection(GB, Gv, u, lb, ub, k, gp_max_iter, gp_tol, gp_shift, G,
         gmax = max(gmax, G[i, i])
     shift = gp_shift * max(gmax, 1e-300)
     for it in range(1, gp_max_iter + 1):
-        _cauchy_point(G, cG, u, lb, ub, uc, g, d, t, gc)
+        _cauchy_point(G, cG, u, lb, ub, uc, g, d, t, gc, cs)
         _subspace_step(G, cG, uc, lb, ub, k, shift, uH, gc, free, Gs, Ls, cs, ps)
         dmax, umax_abs = 0.0, 0.0
         for i in range(m):
