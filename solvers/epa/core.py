@@ -165,24 +165,25 @@ def _factor_problem(H, wscale, Aeq, L, BWT, tau, Qf, N, rank_tol, w):
         rmin = min(rmin, abs(beta))
     if k > 0 and rmin <= rank_tol * max(rmax, 1e-300):
         return 11
-    # Q = H_0 H_1 ... H_{k-1} (dorgqr): accumulate from the right end, row-oriented
+    # Qbar = H_0 H_1 ... H_{k-1} [0; I] (the last m - k columns of dorgqr's Q), row-oriented; Qhat is
+    # never formed: Qhat y is applied with the reflectors in _initial_solution
     for i in range(m):
-        for j in range(m):
-            Qf[i, j] = 1.0 if i == j else 0.0
+        for c in range(k, m):
+            Qf[i, c] = 1.0 if i == c else 0.0
     for j in range(k - 1, -1, -1):
         if tau[j] == 0.0:
             continue
-        for c in range(j, m):
+        for c in range(k, m):
             w[c] = Qf[j, c]
         for i in range(j + 1, m):
             vi = BWT[i, j]
-            for c in range(j, m):
+            for c in range(k, m):
                 w[c] += vi * Qf[i, c]
-        for c in range(j, m):
+        for c in range(k, m):
             Qf[j, c] -= tau[j] * w[c]
         for i in range(j + 1, m):
             f = tau[j] * BWT[i, j]
-            for c in range(j, m):
+            for c in range(k, m):
                 Qf[i, c] -= f * w[c]
     # N = L'^-1 Qbar: back substitution by rows
     for i in range(m - 1, -1, -1):
@@ -200,7 +201,7 @@ def _factor_problem(H, wscale, Aeq, L, BWT, tau, Qf, N, rank_tol, w):
 
 
 @njit(cache=True)
-def _initial_solution(cu, Aeq, beq, L, BWT, Qf, winvc, y, u0, tmp):
+def _initial_solution(cu, Aeq, beq, L, BWT, tau, winvc, y, u0, tmp):
     """u0 from (6.39)-(6.40)."""
     m = L.shape[0]
     k = Aeq.shape[0]
@@ -212,11 +213,16 @@ def _initial_solution(cu, Aeq, beq, L, BWT, Qf, winvc, y, u0, tmp):
         for q in range(c):
             s -= BWT[q, c] * y[q]
         y[c] = s / BWT[c, c]
-    for i in range(m):  # Qhat y
-        s = 0.0
-        for c in range(k):
-            s += Qf[i, c] * y[c]
-        tmp[i] = s
+    for i in range(m):  # Qhat y = H_0 ... H_{k-1} [y; 0]
+        tmp[i] = y[i] if i < k else 0.0
+    for j in range(k - 1, -1, -1):
+        s = tmp[j]
+        for i in range(j + 1, m):
+            s += BWT[i, j] * tmp[i]
+        s *= tau[j]
+        tmp[j] -= s
+        for i in range(j + 1, m):
+            tmp[i] -= s * BWT[i, j]
     for i in range(m - 1, -1, -1):  # What^-1 Qhat y, back substitution with L'
         s = tmp[i]
         for q in range(i + 1, m):
@@ -583,7 +589,7 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
                 if a != 0.0:
                     for j in range(nk):
                         AinN[q, j] += a * N[i, j]
-    _initial_solution(cu, Aeq, beq, L, BWT, Qf, winvc, y, u0, tmp)
+    _initial_solution(cu, Aeq, beq, L, BWT, tau, winvc, y, u0, tmp)
     for q in range(p):  # b of the A_in rows: b_in - A_in u0
         s = bin_[q]
         for i in range(m):
