@@ -1,0 +1,65 @@
+"""The EPA studies run, follow the study protocol and report what the solvers computed."""
+
+import json
+import sys
+
+import numpy as np
+import pytest
+
+import solvers.epa
+from problems.ca_sets import thesis_example_664
+from solvers import allocate
+from solvers.epa import engine as epa_engine
+from solvers.epa.options import EPAOptions
+
+
+def test_epa_examples_tables_match_the_allocator():
+    from studies import epa_examples as study
+
+    cfg = study.Config(grid=15)
+    records = [study.run_task(spec) for spec in study.tasks(cfg)]
+    json.dumps(records)
+    out = study.summarize(records, cfg)
+    table = out["tables"]["Tables 6.1-6.3: problem (6.64)"]
+    assert [row["case"] for row in table] == list(study.CASES)
+    prob, v_fea, _ = thesis_example_664()
+    assert table[0]["f_u(u)"] == pytest.approx(prob.cost(allocate(prob, v_fea, method="epa").u), rel=1e-9)
+    assert table[2]["gp_iterations"] >= 1 and set(out["figures"]) == {f"exterior_path_{c}" for c in study.CASES}
+
+
+def test_epa_hotstart_study_small():
+    from studies import epa_hotstart as study
+
+    cfg = study.Config(duration=0.06, dt=0.002)
+    records = [study.run_task(spec) for spec in study.tasks(cfg)]
+    json.dumps(records)
+    rows = study.summarize(records, cfg)["tables"]["(6.66) closed loop: EPA and EPA-HS vs WLS"]
+    assert {row["method"] for row in rows} == {"epa", "epa-hs"}
+    assert all(row["max |u - u_WLS|"] < 1e-3 for row in rows)
+
+
+def test_epa_benchmark_study_small():
+    from studies import epa_benchmark as study
+
+    cfg = study.Config(cases=2, sizes=[[10, 5]], weights=["identity"], inequality_n=20, inequality_cases=1,
+                       loop_steps=3, repeats=1, solvers=["epa"])
+    records = [study.run_task(spec) for spec in study.tasks(cfg)]
+    json.dumps(records)
+    rows = study.summarize(records, cfg)["tables"]["solve_qp wall time per cell (Tables 6.4-6.7)"]
+    epa_rows = [row for row in rows if row["solver"] == "epa"]
+    assert len(epa_rows) == 3 and all(row["solved"] == row["cases"] for row in epa_rows)
+
+
+def test_missing_core_falls_back_to_the_reference_with_a_warning(monkeypatch):
+    monkeypatch.setattr(epa_engine, "_CORE", None)
+    monkeypatch.setattr(epa_engine, "_CORE_ERROR", "")
+    monkeypatch.setitem(sys.modules, "solvers.epa.core", None)  # makes the import fail
+    monkeypatch.delattr(solvers.epa, "core", raising=False)
+    with pytest.warns(RuntimeWarning, match="NumPy reference"):
+        eng = epa_engine.EPAEngine(5, 3, 0, EPAOptions())
+    assert eng.core is None
+    prob, v_fea, _ = thesis_example_664()
+    out = eng.solve(prob.W, 1.0, np.zeros(5), prob.B, v_fea, prob.umin, prob.umax, np.zeros((0, 5)), np.zeros(0),
+                    prob.B, v_fea)
+    assert out.status == "solved"
+    np.testing.assert_allclose(prob.B @ out.u, v_fea, atol=1e-8)
