@@ -546,15 +546,14 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
     o += nk * nk
     Lh = ws[o:o + nk * nk].reshape(nk, nk)
     o += nk * nk
-    hist = ws[o:o + (window + 1) * nk].reshape(window + 1, nk)
+    hist = ws[o:o + (window + 1) * nk]  # ring buffer of the last window + 1 iterates, row-major
     o += (window + 1) * nk
-    gather = ws[o:o + (m + p) * nk].reshape(m + p, nk)  # violated rows for the BLAS path
-    G = ws[o:o + m * m].reshape(m, m)  # the same memory holds G of (6.33) after the exterior stage
+    # (reshaping costs ~35 ns per view: the BLAS buffer and the GP matrices are carved only when used)
+    o_gather = o  # violated rows for the BLAS path; G of (6.33) after the exterior stage
+    gather = ws[o:o + (m + p) * nk].reshape(m + p, nk) if nk >= BLAS_FROM else Hp
     o += max(m * m, (m + p) * nk)
-    Gs = ws[o:o + m * m].reshape(m, m)
-    o += m * m
-    Ls = ws[o:o + m * m].reshape(m, m)
-    o += m * m
+    o_gp = o
+    o += 2 * m * m
     cG = ws[o:o + m]
     o += m
     uc = ws[o:o + m]
@@ -640,7 +639,7 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
         alpha_ok = alpha_init
         alpha = min(0.5 * alpha_ok, pen / (c0 + f_offset))
     for j in range(nk):
-        hist[0, j] = x[j]
+        hist[j] = x[j]
     n_hist = 1
 
     newton_total = 0
@@ -677,9 +676,9 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
             alpha = max(min(0.5 * alpha, pen / (xx + c0 + f_offset)), 2.2250738585072014e-308)
         else:
             alpha = 0.5 * (alpha_ok + alpha)
-        slot = n_hist % (window + 1)
+        slot = (n_hist % (window + 1)) * nk
         for j in range(nk):
-            hist[slot, j] = x[j]
+            hist[slot + j] = x[j]
         n_hist += 1
         # 4.3) stopping criteria (see reference._converged); r holds x's residuals after a success
         if success:
@@ -691,10 +690,10 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
                 converged = True
                 break
             if n_hist > window:
-                old = (n_hist - 1 - window) % (window + 1)
+                old = ((n_hist - 1 - window) % (window + 1)) * nk
                 dmax = 0.0
                 for j in range(nk):
-                    dmax = max(dmax, abs(x[j] - hist[old, j]))
+                    dmax = max(dmax, abs(x[j] - hist[old + j]))
                 if dmax <= progress_tol * scale:
                     converged = True
                     break
@@ -715,6 +714,9 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
     else:
         status = 1 if converged else 2
         if gp_mode == 1 and k > 0:
+            G = ws[o_gather:o_gather + m * m].reshape(m, m)
+            Gs = ws[o_gp:o_gp + m * m].reshape(m, m)
+            Ls = ws[o_gp + m * m:o_gp + 2 * m * m].reshape(m, m)
             gp_it, gp_ok = _gradient_projection(GB, Gv, u_out, lb, ub, k, gp_max_iter, gp_tol, gp_shift, G,
                                                 cG, uc, uH, g, gd, gt, gc, iws, Gs, Ls, cs, ps)
             if not gp_ok:

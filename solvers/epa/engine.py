@@ -103,10 +103,10 @@ class EPAEngine:
             self._factored = False
             self._raise(code)
         self._factored = True
-        alpha, ext, gp, newton = info[0], int(info[2]), int(info[3]), int(info[4])
+        alpha, _, ext, gp, newton = info.tolist()
         if self.hot_start:
             self._alpha = alpha
-        return EPAOutcome(u, STATUS_NAMES[code], ext, gp, newton, alpha, x.copy())
+        return EPAOutcome(u, STATUS_NAMES[code], int(ext), int(gp), int(newton), alpha, x.copy())
 
     @staticmethod
     def _raise(code: int) -> None:

@@ -11,8 +11,14 @@ This module is the specification the compiled core (:mod:`solvers.epa.core`) is 
 both run exactly the same steps, so they produce the same iterates up to rounding. It is slow
 (it builds the 2m + p rows of (6.9c) explicitly) and meant for reading and testing.
 
-Two facts of the construction (6.35)-(6.40) that the core exploits: with N = W^-1/2-like basis
-(6.38), ``Q = N'WN = I`` and ``c = N'(2 W u0 + c_u) = 0`` (u0 minimises f_u on B u = v), so the
+Choices where the thesis gives no detail (documented in :class:`solvers.epa.options.EPAOptions`):
+the SPD systems (6.41) and (6.51) are solved by Cholesky instead of Gaussian elimination; kappa in
+(6.42) is estimated from the Cholesky diagonal; an iteration tries up to ``newton_steps`` Newton
+steps (section 6.4); besides the progress criterion EPA stops when x violates (6.9b) by at most
+``progress_tol * scale``; the gradient-projection step length is the largest feasible one <= 1.
+
+Two facts of the construction (6.35)-(6.40) that the core exploits: with N = What^-1 Qbar (6.38),
+``Q = N'WN = Qbar'Qbar = I`` and ``c = N'(2 W u0 + c_u) = 0`` (u0 minimises f_u on B u = v), so the
 unconstrained minimum of f(x) lies at x = 0, "the center of nullspace" (Fig. 6.3). This reference
 still computes Q and c by their definitions (6.9).
 """
