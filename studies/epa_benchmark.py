@@ -6,7 +6,8 @@ interleaved in one process on the same problems; each time is the median of ``re
 Feasible cells solve the equality form (6.2) with every solver; infeasible cells give EPA the
 equality form with ``infeasible="gradient_projection"`` (Wv = I) and the other solvers the WLS form
 (6.1), as in the thesis. "solved" is the criterion of 6.5.1 against the best result of the cell's
-solvers. DAQP's native API (``daqp.solve``) is timed as an extra row "daqp-native" (new problems).
+solvers. DAQP's native API is timed as an extra row "daqp-native" (``daqp.solve`` for a new problem,
+``daqp.Model.update`` + ``solve`` for the loop), the fastest peer measured before the project.
 """
 
 from __future__ import annotations
@@ -131,8 +132,33 @@ def run_task(spec: dict) -> dict:
                         for n, r in rows.items()}}
 
 
+def _daqp_native_loop(prob, v, steps):
+    """DAQP's own persistent API: Model.setup once, then update(bupper, blower) + solve per step."""
+    import daqp
+
+    qp = prob.to_qp(v, form="equality")
+    n = qp.n
+    sense = np.zeros(n + qp.n_eq, dtype=np.int32)
+    sense[n:] = 5
+    model = daqp.Model()
+    model.setup(qp.H, qp.g, qp.A_eq, np.concatenate([qp.ub, qp.b_eq]), np.concatenate([qp.lb, qp.b_eq]), sense)
+    model.solve()
+    times = []
+    for step in range(steps):
+        b = v * (1.0 + 0.05 * np.sin(0.2 * step))
+        start = time.perf_counter()
+        model.update(bupper=np.concatenate([qp.ub, b]), blower=np.concatenate([qp.lb, b]))
+        model.solve()
+        times.append(time.perf_counter() - start)
+    return float(np.median(times))
+
+
 def _loop(spec, prob, v, rows):
     """Closed-loop sequence: v(t) = v (1 + 0.05 sin(0.2 t)); median QPSolver update + solve per step."""
+    try:
+        rows["daqp-native"]["loop_time"].append(_daqp_native_loop(prob, v, spec["loop_steps"]))
+    except Exception:  # noqa: BLE001 - daqp missing or its API changed: no native loop row
+        rows["daqp-native"]["loop_time"].append(np.nan)
     for name in spec["solvers"]:
         try:
             session = QPSolver(name, prob.to_qp(v, form="equality"))
