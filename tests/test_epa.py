@@ -118,8 +118,9 @@ def test_random_sets_solved_by_the_651_criterion(m, k, count, wu, feasible):
             assert res.status == "infeasible" and solved_infeasible(case.problem, case.v, res.u), case.index
 
 
-def test_general_inequalities_table_67_kind_against_clarabel():
-    qp = random_inequality_qp(np.random.default_rng(3), n=60, n_in=60)
+@pytest.mark.parametrize("n", [60, 500])
+def test_general_inequalities_table_67_kind_against_clarabel(n):
+    qp = random_inequality_qp(np.random.default_rng(3), n=n, n_in=n)
     sol = solve_qp(qp, solver="epa")
     x_ref = clarabel(qp)
     assert sol.status == "solved"
