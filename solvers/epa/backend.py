@@ -46,10 +46,14 @@ class EPABackend:
         self._plain: dict[tuple, EPAEngine] = {}  # default options, keyed by size only (the hot path)
 
     def version(self) -> str:
-        from importlib.metadata import version
+        from importlib.metadata import PackageNotFoundError, version
 
+        try:
+            own = version("ca-workbench")
+        except PackageNotFoundError:  # running from a source tree that is not installed
+            own = "unknown"
         ok, _ = core_available()
-        return f"{version('ca-workbench')} ({'numba core' if ok else 'NumPy reference'})"
+        return f"{own} ({'numba core' if ok else 'NumPy reference'})"
 
     def available(self) -> tuple[bool, str]:
         return True, ""
