@@ -504,7 +504,7 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
         iopt[0], iopt[1], iopt[2], iopt[3], iopt[4], iopt[5])
     grad_tol, progress_tol, kappa_max, alpha_init, f_offset_opt = fopt[0], fopt[1], fopt[2], fopt[3], fopt[4]
     hot_shrink, hot_alpha, feas_tol, gp_tol, gp_shift, rank_tol = fopt[5], fopt[6], fopt[7], fopt[8], fopt[9], fopt[10]
-    hot_alpha_min = fopt[11]
+    hot_alpha_min, violation_tol = fopt[11], fopt[12]
 
     # carve the workspace
     o = 0
@@ -686,7 +686,7 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
             for i in range(rows):
                 if r[i] > worst:
                     worst = r[i]
-            if worst <= progress_tol * scale:
+            if worst <= violation_tol * scale:
                 converged = True
                 break
             if n_hist > window:

@@ -40,6 +40,8 @@ class EPAOptions:
     progress_tol, progress_window : the minimum-progress criterion of 6.3.1: stop after a
         successful iteration when ||x_i - x_{i-N}||_inf <= progress_tol * scale, N = progress_window
         (iterations counted including failed ones, whose x is unchanged).
+    violation_tol : our additional stop: after a successful iteration whose x violates (6.9b) by at
+        most violation_tol * scale, the exterior path has reached Psi (x = x*_Q to that accuracy).
     kappa_max : (6.42): Hessian modification when the condition number estimate
         (max_i L_ii / min_i L_ii)^2 of the Cholesky factor L of H_P reaches kappa_max (or the
         factorisation fails); then gamma_H = max_i (H_P)_ii / kappa_max.
@@ -65,6 +67,7 @@ class EPAOptions:
     grad_tol: float = 1e-10
     progress_tol: float = 1e-10
     progress_window: int = 2
+    violation_tol: float = 1e-12
     kappa_max: float = 1e12
     alpha_init: float = 2.0
     f_offset: float = 1.0
@@ -94,7 +97,7 @@ class EPAOptions:
             if not isinstance(value, (int, np.integer)) or value < 1:
                 raise ValueError(f"{name}: expected a positive integer, got {value!r}")
         for name in ("grad_tol", "progress_tol", "kappa_max", "alpha_init", "f_offset", "hot_alpha_factor",
-                     "hot_alpha_min", "feas_tol", "gp_tol", "gp_shift", "rank_tol"):
+                     "hot_alpha_min", "feas_tol", "gp_tol", "gp_shift", "rank_tol", "violation_tol"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"{name}: expected a finite positive number, got {value!r}")
@@ -110,7 +113,7 @@ class EPAOptions:
         ints = np.array([self.max_iter, self.newton_steps, self.progress_window, self.gp_max_iter], dtype=np.int64)
         floats = np.array([self.grad_tol, self.progress_tol, self.kappa_max, self.alpha_init, self.f_offset,
                            self.hot_shrink, self.hot_alpha_factor, self.feas_tol, self.gp_tol, self.gp_shift,
-                           self.rank_tol, self.hot_alpha_min])
+                           self.rank_tol, self.hot_alpha_min, self.violation_tol])
         return ints, floats
 
 

@@ -15,7 +15,7 @@ Choices where the thesis gives no detail (documented in :class:`solvers.epa.opti
 the SPD systems (6.41) and (6.51) are solved by Cholesky instead of Gaussian elimination; kappa in
 (6.42) is estimated from the Cholesky diagonal; an iteration tries up to ``newton_steps`` Newton
 steps (section 6.4); besides the progress criterion EPA stops when x violates (6.9b) by at most
-``progress_tol * scale``; the gradient-projection step length is the largest feasible one <= 1.
+``violation_tol * scale``; the gradient-projection step length is the largest feasible one <= 1.
 
 Two facts of the construction (6.35)-(6.40) that the core exploits: with N = What^-1 Qbar (6.38),
 ``Q = N'WN = Qbar'Qbar = I`` and ``c = N'(2 W u0 + c_u) = 0`` (u0 minimises f_u on B u = v), so the
@@ -318,10 +318,10 @@ def solve_reference(
 
 def _converged(qp: NullspaceQP, x, history, opts: EPAOptions, scale: float) -> bool:
     """Stopping test after a successful iteration (6.3.1). Besides the minimum progress over the last
-    N iterations we stop when x violates (6.9b) by at most progress_tol * scale: a minimiser of
+    N iterations we stop when x violates (6.9b) by at most violation_tol * scale: a minimiser of
     P_alpha that is feasible to this accuracy is x*_Q to the same accuracy, and continuing would only
     drive alpha below rounding level where V(x) is decided by rounding noise."""
-    if (qp.A @ x - qp.b).max(initial=0.0) <= opts.progress_tol * scale:
+    if (qp.A @ x - qp.b).max(initial=0.0) <= opts.violation_tol * scale:
         return True
     if len(history) <= opts.progress_window:
         return False
