@@ -301,6 +301,12 @@ def test_not_positive_definite_h_is_a_clear_error():
     qp = QP(np.diag([1.0, 0.0]), [0.0, 1.0], lb=[-1, -1], ub=[1, 1])
     with pytest.raises(NotConvexError, match="positive definite"):
         solve_qp(qp, solver="epa")
+    A = np.random.default_rng(0).standard_normal((59, 60))  # PSD of rank 59: Cholesky may pass by rounding
+    qp = QP(A.T @ A, np.ones(60), lb=-np.ones(60), ub=np.ones(60))
+    with pytest.raises(NotConvexError, match="positive definite"):
+        solve_qp(qp, solver="epa")
+    with pytest.raises(NotConvexError, match="positive definite"):
+        solve_reference(qp.H / 2, qp.g, qp.A_eq, qp.b_eq, qp.lb, qp.ub)
 
 
 def test_rank_deficient_b_is_a_clear_error():

@@ -118,6 +118,12 @@ def _factor_problem(H, wscale, Aeq, L, BWT, tau, Qf, N, rank_tol, w):
             Qf[i, j] = wscale * H[i, j]  # W, temporarily
     if not _factor_plain(Qf, m, L):
         return 10
+    dmax, dmin = 0.0, np.inf
+    for i in range(m):
+        dmax = max(dmax, L[i, i])
+        dmin = min(dmin, L[i, i])
+    if (dmin / dmax) ** 2 <= rank_tol:  # numerically singular: positive semidefinite only
+        return 10
     # B_W' = L^-1 B' (6.35), by rows (inner loops run along contiguous rows)
     for i in range(m):
         for c in range(k):

@@ -69,11 +69,15 @@ class EPAResult:
 
 def initial_solution(W, c_u, B, v, rank_tol: float = 1e-12):
     """u0 (6.36)-(6.40) and the nullspace matrix N (6.38) from the Cholesky factor of W and a QR
-    factorisation of B_W' (6.37). Returns (u0, N)."""
+    factorisation of B_W' (6.37). Returns (u0, N). W counts as not positive definite when its
+    Cholesky factorisation fails or (min L_ii / max L_ii)^2 <= rank_tol (numerically singular)."""
     try:
         L = np.linalg.cholesky(W)  # W = L L' = What' What with What = L' upper triangular
     except np.linalg.LinAlgError:
-        raise NotConvexError("W (= H/2): expected a positive definite matrix; EPA needs a strictly convex QP") from None
+        L = None
+    d = None if L is None else np.diag(L)
+    if d is None or (d.min() / d.max()) ** 2 <= rank_tol:  # failed, or numerically singular
+        raise NotConvexError("W (= H/2): expected a positive definite matrix; EPA needs a strictly convex QP")
     W_inv_cu = sla.cho_solve((L, True), c_u)
     m, k = W.shape[0], B.shape[0]
     if k == 0:
