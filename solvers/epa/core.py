@@ -1,9 +1,11 @@
 """Compiled EPA core (numba): the same steps as :mod:`solvers.epa.reference`, in preallocated memory.
 
-Why numba and not a C99 extension: measured on this machine, a numba call with ~18 array
-arguments costs about 1.5 us of dispatch, a ctypes call of a C function with the same arguments
-about the same; numba needs no compiler on the user's machine (it is a binary wheel), and
-``cache=True`` keeps the one-time compilation (about 10 s) out of every later process.
+Why numba and not a C99 extension: numba is a binary wheel (no compiler needed on the user's
+machine, nothing to build at install time) and ``cache=True`` keeps the one-time compilation
+(about 20 s) out of every later process (about 0.5 s to load). Measured here: the dispatch of a
+jitted call costs 0.38 us with 6 array arguments and 1.0 us with 18; the whole ``solve_qp`` call of a
+new (10, 5) problem is about 8-9 us, within the 10 us goal, so a C core (whose ctypes/CPython call
+would also cost about a microsecond) was not needed; it was not built or measured.
 
 Memory: one flat float64 workspace per problem size holds every matrix and vector (views are
 sliced inside the compiled function); the hot path allocates nothing for nullspace dimensions below
