@@ -35,6 +35,8 @@ __all__ = [
     "WEIGHT_KINDS",
     "ERPINVExample",
     "thesis_example_521",
+    "ClosedLoopExample",
+    "closed_loop_example_666",
 ]
 
 WEIGHT_KINDS = ("identity", "diagonal", "dense")
