@@ -1,0 +1,932 @@
+"""Adapters of the external QP solvers to the workbench QP interface (:mod:`workbench.qp`).
+
+Each backend solves the dense convex QP of :class:`workbench.qp.QP`,
+
+    min 1/2 x'Hx + g'x   s.t.   A_eq x = b_eq,   A_in x <= b_in,   lb <= x <= ub,
+
+through the solver's own Python API, maps the solver's status to :class:`~workbench.qp.Status`,
+reports its iteration count, and never raises on an infeasible problem (status "infeasible"; a
+dual-infeasible, i.e. unbounded, problem is reported as "infeasible" too, with
+``info["infeasibility"] = "dual"``).
+
+Defaults
+--------
+The solvers' own defaults are often loose (OSQP: eps 1e-3, residuals up to 1e-2; proxsuite: eps_abs
+1e-5), which makes side-by-side comparisons meaningless. Every backend therefore has documented
+defaults (its ``defaults`` attribute) that agree with a high-accuracy reference to 1e-6 on
+well-conditioned problems; any option passes through to the solver and overrides them; an option the
+solver does not know raises :class:`~workbench.errors.UnknownOptionError` (a ``TypeError``).
+
+Sessions
+--------
+``backend.session(qp, **options)`` converts the matrices once and keeps the solver's workspace;
+``update(qp, changed)`` writes only the changed fields through the solver's own update path and
+``solve()`` warm/hot-starts from the previous solve: OSQP (update + warm start, factorisation kept
+while H and A stay), PIQP (data update), qpOASES (hot start of its active set), DAQP (update, working
+set kept), proxsuite (update, warm start from the previous result). quadprog, Clarabel and cvxpy
+re-solve (:class:`workbench.qp.ResolveSession`). ``Solution.setup_time`` of a session solve is the
+time of the updates since the previous solve; ``solve_time`` is always the solver's solve call alone.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+import importlib
+import os
+import sys
+from importlib.metadata import PackageNotFoundError, version
+from time import perf_counter
+from typing import Any
+
+import numpy as np
+
+from workbench.errors import UnknownOptionError
+from workbench.qp import QP, Capabilities, ResolveSession, Solution, Status
+
+__all__ = [
+    "OSQPBackend",
+    "PIQPBackend",
+    "QPOASESBackend",
+    "DAQPBackend",
+    "ProxQPBackend",
+    "QuadprogBackend",
+    "ClarabelBackend",
+    "CvxpyBackend",
+]
+
+SOLVED, INFEASIBLE, MAX_ITER = Status.SOLVED, Status.INFEASIBLE, Status.MAX_ITER
+NUMERICAL_ERROR = Status.NUMERICAL_ERROR
+_DUAL = {"infeasibility": "dual"}
+
+
+# ---------------------------------------------------------------------------------------------
+# Common machinery
+# ---------------------------------------------------------------------------------------------
+
+
+class _Backend:
+    """Base of the adapters: availability, version, option checking, one-shot solve via a session."""
+
+    name = ""
+    module = ""  # import name, for available()
+    distribution = ""  # PyPI name, for version()
+    capabilities = Capabilities()
+    defaults: dict[str, Any] = {}
+    _session_class: type  # the _NativeSession subclass that drives the solver
+    native_session = True  # False: sessions re-solve through workbench.qp.ResolveSession
+
+    def version(self) -> str:
+        try:
+            return version(self.distribution)
+        except PackageNotFoundError:
+            return ""
+
+    def available(self) -> tuple[bool, str]:
+        try:
+            importlib.import_module(self.module)
+        except ImportError as exc:
+            return False, f"cannot import {self.module}: {exc}"
+        return True, ""
+
+    def known_options(self) -> frozenset[str]:
+        """Every option name the solver accepts."""
+        raise NotImplementedError
+
+    def _options(self, options: dict) -> dict:
+        """The documented defaults overridden by ``options``; unknown names are a TypeError."""
+        if options:
+            unknown = set(options) - self.known_options()
+            if unknown:
+                raise UnknownOptionError(f"{self.name}: unknown option(s) {sorted(unknown)}; "
+                                         f"known: {', '.join(sorted(self.known_options()))}")
+            return {**self.defaults, **options}
+        return self.defaults
+
+    def solve(self, qp: QP, warm_start: np.ndarray | None = None, **options) -> Solution:
+        start = perf_counter()
+        session = self._session_class(self, qp, self._options(options), warm_start)
+        setup_time = perf_counter() - start
+        sol = session.solve()
+        sol.setup_time = setup_time
+        return sol
+
+    def session(self, qp: QP, **options):
+        merged = self._options(options)  # unknown options fail here, not at the first solve
+        if not self.native_session:
+            return ResolveSession(self, qp, **options)
+        return self._session_class(self, qp, merged, None)
+
+
+class _NativeSession:
+    """A solver workspace for one problem structure: ``_build`` once, ``_write`` changed fields,
+    ``_run`` the solver. Subclasses implement those three."""
+
+    def __init__(self, backend: _Backend, qp: QP, options: dict, warm_start: np.ndarray | None) -> None:
+        self.name = backend.name
+        self.qp = qp
+        self.options = options
+        self.update_time = 0.0
+        self._build(qp, options, warm_start)
+
+    def update(self, qp: QP, changed: frozenset[str]) -> None:
+        start = perf_counter()
+        self._write(qp, changed)
+        self.qp = qp
+        self.update_time += perf_counter() - start
+
+    def solve(self) -> Solution:
+        sol = self._run()
+        sol.setup_time, self.update_time = self.update_time, 0.0
+        return sol
+
+    def _build(self, qp: QP, options: dict, warm_start) -> None:
+        raise NotImplementedError
+
+    def _write(self, qp: QP, changed: frozenset[str]) -> None:
+        raise NotImplementedError
+
+    def _run(self) -> Solution:
+        raise NotImplementedError
+
+
+def _finite_or_none(x) -> np.ndarray | None:
+    if x is None:
+        return None
+    x = np.array(x, dtype=float)
+    return x if np.isfinite(x).all() else None
+
+
+def _attribute_names(obj) -> frozenset[str]:
+    return frozenset(a for a in dir(obj) if not a.startswith("_"))
+
+
+# ---------------------------------------------------------------------------------------------
+# OSQP
+# ---------------------------------------------------------------------------------------------
+
+
+class _OSQPSession(_NativeSession):
+    """OSQP on ``l <= [A_eq; A_in; I] x <= u``; P is the full upper triangle of H (explicit zeros
+    kept), so that ``update(Px=...)`` / ``update(Ax=...)`` always see the same sparsity pattern."""
+
+    def _build(self, qp, options, warm_start):
+        import osqp
+        import scipy.sparse as sp
+
+        n, ne, ni = qp.n, qp.n_eq, qp.n_in
+        nc = ne + ni
+        col, row = np.tril_indices(n)  # column-major order of the upper triangle: (row <= col)
+        self._P_index = (row, col)
+        P = sp.csc_matrix((qp.H[row, col], row, np.r_[0, np.cumsum(np.arange(1, n + 1))]), shape=(n, n))
+        self._A_data = np.empty((n, nc + 1))  # row j = the nonzeros of column j of [A_eq; A_in; I]
+        self._fill_A(qp)
+        self._A_data[:, nc] = 1.0
+        indices = np.hstack([np.tile(np.arange(nc), (n, 1)), (nc + np.arange(n))[:, None]]).ravel()
+        A = sp.csc_matrix((self._A_data.ravel(), indices, np.arange(n + 1) * (nc + 1)), shape=(nc + n, n))
+        self._l = np.concatenate([qp.b_eq, np.full(ni, -np.inf), qp.lb])
+        self._u = np.concatenate([qp.b_eq, qp.b_in, qp.ub])
+        settings = dict(options)
+        algebra = settings.pop("algebra", "builtin")
+        self.solver = osqp.OSQP(algebra=algebra)
+        self.solver.setup(P, qp.g, A, self._l, self._u, **settings)
+        if warm_start is not None:
+            self.solver.warm_start(x=warm_start)
+        self._status_map = _osqp_status_map()
+
+    def _fill_A(self, qp):
+        ne, nc = qp.n_eq, qp.n_eq + qp.n_in
+        self._A_data[:, :ne] = qp.A_eq.T
+        self._A_data[:, ne:nc] = qp.A_in.T
+
+    def _write(self, qp, changed):
+        ne, ni = qp.n_eq, qp.n_in
+        data = {}
+        if "g" in changed:
+            data["q"] = qp.g
+        if changed & {"b_eq", "b_in", "lb", "ub"}:
+            self._l[:ne] = self._u[:ne] = qp.b_eq
+            self._u[ne:ne + ni] = qp.b_in
+            self._l[ne + ni:], self._u[ne + ni:] = qp.lb, qp.ub
+            data["l"], data["u"] = self._l, self._u
+        if "H" in changed:
+            data["Px"] = qp.H[self._P_index]
+        if changed & {"A_eq", "A_in"}:
+            self._fill_A(qp)
+            data["Ax"] = self._A_data.ravel()
+        self.solver.update(**data)
+
+    def _run(self):
+        start = perf_counter()
+        res = self.solver.solve(raise_error=False)
+        solve_time = perf_counter() - start
+        status, info = self._status_map.get(res.info.status_val, (NUMERICAL_ERROR, None))
+        return Solution(_finite_or_none(res.x), status, res.info.iter, solve_time, 0.0, self.name, res, info,
+                        qp=self.qp)
+
+
+@functools.cache
+def _osqp_status_map() -> dict[int, tuple[Status, dict | None]]:
+    import osqp
+
+    names = {
+        "OSQP_SOLVED": (SOLVED, None),
+        "OSQP_SOLVED_INACCURATE": (MAX_ITER, None),  # only at the iteration / time limit
+        "OSQP_PRIMAL_INFEASIBLE": (INFEASIBLE, None),
+        "OSQP_PRIMAL_INFEASIBLE_INACCURATE": (INFEASIBLE, None),
+        "OSQP_DUAL_INFEASIBLE": (INFEASIBLE, _DUAL),
+        "OSQP_DUAL_INFEASIBLE_INACCURATE": (INFEASIBLE, _DUAL),
+        "OSQP_MAX_ITER_REACHED": (MAX_ITER, None),
+        "OSQP_TIME_LIMIT_REACHED": (MAX_ITER, None),
+    }
+    return {int(getattr(osqp.SolverStatus, k)): v for k, v in names.items()}
+
+
+class OSQPBackend(_Backend):
+    """OSQP (ADMM, sparse), ``osqp.OSQP(algebra="builtin")``.
+
+    Defaults: ``eps_abs = eps_rel = 1e-7``, ``polishing = True``, ``max_iter = 100000``,
+    ``verbose = False`` (OSQP's own eps 1e-3 leaves residuals up to 1e-2). Options: OSQP's settings,
+    plus ``algebra`` (default "builtin": ~5 us to construct instead of ~85 us).
+    """
+
+    name, module, distribution = "osqp", "osqp", "osqp"
+    capabilities = Capabilities(dense=True, sparse=True, warm_start=True, hot_start=True, data_update=True,
+                                infeasibility_detection=True)
+    defaults = {"eps_abs": 1e-7, "eps_rel": 1e-7, "polishing": True, "max_iter": 100000, "verbose": False}
+    _session_class = _OSQPSession
+    _known: frozenset[str] | None = None
+
+    def known_options(self):
+        if OSQPBackend._known is None:
+            import osqp
+
+            ext = osqp.OSQP(algebra="builtin").ext
+            names = {k for k in ext.OSQPSettings.__dict__ if not k.startswith("_")}
+            OSQPBackend._known = frozenset(names | {"algebra", "solver_type", "cg_preconditioner"})
+        return OSQPBackend._known
+
+
+
+# ---------------------------------------------------------------------------------------------
+# PIQP (dense interface)
+# ---------------------------------------------------------------------------------------------
+
+
+class _PIQPSession(_NativeSession):
+    """PIQP's DenseSolver on ``A_eq x = b_eq, G x <= h_u, x_l <= x <= x_u``. Rows of A_in with
+    ``b_in = +inf`` are left out (PIQP warns about them); if that set changes the solver is rebuilt."""
+
+    def _build(self, qp, options, warm_start):
+        import piqp
+
+        self._piqp = piqp
+        self.solver = piqp.DenseSolver()
+        for key, value in options.items():
+            setattr(self.solver.settings, key, value)
+        self._setup(qp)
+
+    def _setup(self, qp):
+        self._keep = np.isfinite(qp.b_in)
+        G = np.asfortranarray(qp.A_in[self._keep]) if self._keep.any() else None
+        h = qp.b_in[self._keep] if self._keep.any() else None
+        A = np.asfortranarray(qp.A_eq) if qp.n_eq else None
+        b = qp.b_eq if qp.n_eq else None
+        self.solver.setup(qp.H.T, qp.g, A, b, G, None, h, qp.lb, qp.ub)
+
+    def _write(self, qp, changed):
+        if "b_in" in changed and not np.array_equal(np.isfinite(qp.b_in), self._keep):
+            self._setup(qp)
+            return
+        data = {}
+        if "H" in changed:
+            data["P"] = qp.H.T  # symmetric: H' is the F-contiguous view PIQP wants
+        if "g" in changed:
+            data["c"] = qp.g
+        if "A_eq" in changed and qp.n_eq:
+            data["A"] = np.asfortranarray(qp.A_eq)
+        if "b_eq" in changed and qp.n_eq:
+            data["b"] = qp.b_eq
+        if "A_in" in changed and self._keep.any():
+            data["G"] = np.asfortranarray(qp.A_in[self._keep])
+        if "b_in" in changed and self._keep.any():
+            data["h_u"] = qp.b_in[self._keep]
+        if "lb" in changed:
+            data["x_l"] = qp.lb
+        if "ub" in changed:
+            data["x_u"] = qp.ub
+        self.solver.update(**data)
+
+    def _run(self):
+        start = perf_counter()
+        code = self.solver.solve()
+        solve_time = perf_counter() - start
+        result = self.solver.result
+        status, info = _PIQP_STATUS.get(code.name, (NUMERICAL_ERROR, None))
+        return Solution(_finite_or_none(result.x), status, result.info.iter, solve_time, 0.0, self.name, result,
+                        info, qp=self.qp)
+
+
+_PIQP_STATUS = {
+    "PIQP_SOLVED": (SOLVED, None),
+    "PIQP_PRIMAL_INFEASIBLE": (INFEASIBLE, None),
+    "PIQP_DUAL_INFEASIBLE": (INFEASIBLE, _DUAL),
+    "PIQP_MAX_ITER_REACHED": (MAX_ITER, None),
+}
+
+
+class PIQPBackend(_Backend):
+    """PIQP (proximal interior point), dense interface ``piqp.DenseSolver``.
+
+    Defaults: ``eps_abs = 1e-9``, ``eps_rel = 1e-10``, ``verbose = False``, ``compute_timings = False``.
+    Options: the attributes of ``piqp.Settings``.
+    """
+
+    name, module, distribution = "piqp", "piqp", "piqp"
+    capabilities = Capabilities(dense=True, sparse=False, warm_start=False, hot_start=False, data_update=True,
+                                infeasibility_detection=True)
+    defaults = {"eps_abs": 1e-9, "eps_rel": 1e-10, "verbose": False, "compute_timings": False}
+    _session_class = _PIQPSession
+
+    def known_options(self):
+        import piqp
+
+        return _attribute_names(piqp.DenseSolver().settings)
+
+
+# ---------------------------------------------------------------------------------------------
+# qpOASES through CasADi's conic interface
+# ---------------------------------------------------------------------------------------------
+
+
+_LIBC = None
+
+
+def _silenced(call):
+    """Run ``call()`` with the C-level stdout sent to /dev/null: qpOASES prints its licence banner
+    whenever CasADi allocates a memory for it (Function construction, ``buffer()``), and no option
+    turns that off."""
+    global _LIBC
+    if _LIBC is None:
+        _LIBC = ctypes.CDLL(None)
+    sys.stdout.flush()
+    saved = os.dup(1)
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 1)
+        return call()
+    finally:
+        _LIBC.fflush(None)
+        os.dup2(saved, 1)
+        os.close(saved)
+        os.close(devnull)
+
+
+class _QPOASESSession(_NativeSession):
+    """qpOASES (CasADi ``conic(..., "qpoases")``) evaluated through ``Function.buffer()`` on
+    preallocated arrays, so a call costs well under a microsecond of CasADi overhead. The buffers
+    keep one qpOASES memory, so every solve after the first is a hot start of the last active set.
+
+    Linear constraints are ``lba <= [A_eq; A_in] x <= uba`` (equalities as lba = uba). A problem
+    without any gets one zero row with infinite bounds, because CasADi's qpOASES does not hot-start
+    a problem without linear constraints.
+    """
+
+    def _build(self, qp, options, warm_start):
+        import casadi
+
+        n, ne, ni = qp.n, qp.n_eq, qp.n_in
+        self._nc = nc = max(ne + ni, 1)
+        sparsity = {"h": casadi.Sparsity.dense(n, n), "a": casadi.Sparsity.dense(nc, n)}
+        self.function = _silenced(lambda: casadi.conic("qpoases", "qpoases", sparsity, options))
+        self._h = np.empty(n * n)
+        self._a = np.zeros((n, nc))  # column-major storage of the (nc, n) matrix
+        self._lba, self._uba = np.full(nc, -np.inf), np.full(nc, np.inf)
+        self._args = {"h": self._h, "g": qp.g.copy(), "a": self._a, "lba": self._lba, "uba": self._uba,
+                      "lbx": qp.lb.copy(), "ubx": qp.ub.copy(), "x0": np.zeros(n) if warm_start is None else
+                      warm_start.copy(), "lam_x0": np.zeros(n), "lam_a0": np.zeros(nc), "q": np.zeros(0),
+                      "p": np.zeros(0)}
+        self._write(qp, frozenset(("H", "A_eq", "A_in", "b_eq", "b_in")))
+        self._x = np.zeros(n)
+        results = {"x": self._x, "cost": np.zeros(1), "lam_a": np.zeros(nc), "lam_x": np.zeros(n)}
+        self._buffer, self._evaluate = _silenced(self.function.buffer)
+        for i, name in enumerate(self.function.name_in()):
+            self._buffer.set_arg(i, memoryview(self._args[name]))
+        for i, name in enumerate(self.function.name_out()):
+            self._buffer.set_res(i, memoryview(results[name]))
+
+    def _write(self, qp, changed):
+        ne, ni = qp.n_eq, qp.n_in
+        args = self._args
+        if "H" in changed:
+            self._h[:] = qp.H.ravel()  # symmetric: row- and column-major agree
+        if "g" in changed:
+            args["g"][:] = qp.g
+        if "A_eq" in changed:
+            self._a[:, :ne] = qp.A_eq.T
+        if "A_in" in changed:
+            self._a[:, ne:ne + ni] = qp.A_in.T
+        if "b_eq" in changed:
+            self._lba[:ne] = self._uba[:ne] = qp.b_eq
+        if "b_in" in changed:
+            self._uba[ne:ne + ni] = qp.b_in
+        if "lb" in changed:
+            args["lbx"][:] = qp.lb
+        if "ub" in changed:
+            args["ubx"][:] = qp.ub
+
+    def _run(self):
+        start = perf_counter()
+        self._evaluate()
+        solve_time = perf_counter() - start
+        stats = self._buffer.stats()
+        status = self._status(stats["return_status"])
+        return Solution(self._x.copy(), status, stats.get("iter_count", -1), solve_time, 0.0, self.name, stats,
+                        qp=self.qp)
+
+    def _status(self, message: str) -> Status:
+        """qpOASES' own return message (never CasADi's unified status, which says UNKNOWN on
+        infeasible problems); a message we do not know is judged by the residual at x."""
+        text = message.lower()
+        if text.startswith("successful return"):
+            return SOLVED
+        if "infeasib" in text:
+            return INFEASIBLE
+        if "maximum number of working set" in text or "nwsr" in text:
+            return MAX_ITER
+        if "unbounded" in text:
+            return INFEASIBLE
+        if self.qp.primal_residual(self._x) > 1e-6 * max(1.0, float(np.abs(self._x).max(initial=0.0))):
+            return INFEASIBLE
+        return NUMERICAL_ERROR
+
+
+class QPOASESBackend(_Backend):
+    """qpOASES (online active set) through CasADi's ``conic`` plugin (the binding shipped and
+    maintained with CasADi; the other PyPI wrappers are single-maintainer or C++-only packages).
+
+    Defaults: ``printLevel = "none"``, ``initialStatusBounds = "inactive"`` (the default initial
+    bound status costs ~20x more iterations on MPC problems), ``error_on_fail = False`` (status is
+    mapped from qpOASES' own message), ``nWSR = 100000``. Options: CasADi's qpoases conic options.
+    """
+
+    name, module, distribution = "qpoases", "casadi", "casadi"
+    capabilities = Capabilities(dense=True, sparse=False, warm_start=False, hot_start=True, data_update=True,
+                                infeasibility_detection=True)
+    defaults = {"printLevel": "none", "initialStatusBounds": "inactive", "error_on_fail": False, "nWSR": 100000}
+    _session_class = _QPOASESSession
+    _GENERIC = frozenset({"error_on_fail", "print_time", "print_problem", "record_time", "verbose", "dump_in",
+                          "dump_out", "dump", "discrete", "equality", "print_in", "print_out"})
+
+    def version(self) -> str:
+        return f"casadi {super().version()}"
+
+    def available(self):
+        ok, why = super().available()
+        if not ok:
+            return ok, why
+        import casadi
+
+        return (True, "") if casadi.has_conic("qpoases") else (False, "casadi has no qpoases plugin")
+
+    def known_options(self):
+        import casadi
+
+        return frozenset(casadi.conic_options("qpoases")) | self._GENERIC
+
+
+# ---------------------------------------------------------------------------------------------
+# DAQP
+# ---------------------------------------------------------------------------------------------
+
+
+_DAQP_EQUALITY = 5  # ACTIVE + IMMUTABLE in DAQP's sense flags
+
+
+class _DAQPSession(_NativeSession):
+    """DAQP's ``Model`` on ``blower <= [x; A_eq x; A_in x] <= bupper`` (the first n rows are simple
+    bounds). A problem without linear constraints gets one zero row with infinite bounds, because
+    ``Model.update`` raises IndexError on a 0-row constraint matrix."""
+
+    def _build(self, qp, options, warm_start):
+        import daqp
+
+        n, ne, ni = qp.n, qp.n_eq, qp.n_in
+        nc = ne + ni
+        self._A = np.zeros((max(nc, 1), n))
+        self._bu = np.full(n + max(nc, 1), np.inf)
+        self._bl = np.full(n + max(nc, 1), -np.inf)
+        self._write_into(qp, frozenset(("A_eq", "A_in", "b_eq", "b_in", "lb", "ub")))
+        sense = np.zeros(n + max(nc, 1), dtype=np.int32)
+        sense[n:n + ne] = _DAQP_EQUALITY
+        self.model = daqp.Model()
+        if options:
+            self.model.settings = options
+        exitflag = self.model.setup(qp.H, qp.g, self._A, self._bu, self._bl, sense,
+                                    **({} if warm_start is None else {"primal_start": warm_start}))[0]
+        self._setup_flag = exitflag  # < 0: setup failed (e.g. H not positive definite)
+
+    def _write_into(self, qp, changed):
+        n, ne, ni = qp.n, qp.n_eq, qp.n_in
+        if "A_eq" in changed:
+            self._A[:ne] = qp.A_eq
+        if "A_in" in changed:
+            self._A[ne:ne + ni] = qp.A_in
+        if "lb" in changed:
+            self._bl[:n] = qp.lb
+        if "ub" in changed:
+            self._bu[:n] = qp.ub
+        if "b_eq" in changed:
+            self._bl[n:n + ne] = self._bu[n:n + ne] = qp.b_eq
+        if "b_in" in changed:
+            self._bu[n + ne:n + ne + ni] = qp.b_in
+
+    def _write(self, qp, changed):
+        self._write_into(qp, changed)
+        data = {}
+        if "H" in changed:
+            data["H"] = qp.H
+        if "g" in changed:
+            data["f"] = qp.g
+        if changed & {"A_eq", "A_in"}:
+            data["A"] = self._A
+        if changed & {"b_eq", "b_in", "lb", "ub"}:
+            data["bupper"], data["blower"] = self._bu, self._bl
+        self._setup_flag = min(self._setup_flag, self.model.update(**data))
+
+    def _run(self):
+        if self._setup_flag < 0:
+            return Solution(None, NUMERICAL_ERROR, 0, 0.0, 0.0, self.name, {"exitflag": self._setup_flag}, qp=self.qp)
+        start = perf_counter()
+        x, _, exitflag, info = self.model.solve()
+        solve_time = perf_counter() - start
+        status, extra = _DAQP_STATUS.get(exitflag, (NUMERICAL_ERROR, None))
+        if exitflag > 0:
+            status = SOLVED
+        info["exitflag"] = exitflag
+        return Solution(_finite_or_none(x), status, info["iterations"], solve_time, 0.0, self.name, info, extra,
+                        qp=self.qp)
+
+
+_DAQP_STATUS = {-1: (INFEASIBLE, None), -3: (INFEASIBLE, _DUAL), -4: (MAX_ITER, None)}
+
+
+class DAQPBackend(_Backend):
+    """DAQP (dual active set), ``daqp.Model``.
+
+    Defaults: DAQP's own (primal_tol 1e-6 on the constraints, exact active-set solution otherwise).
+    Options: the keys of ``daqp.Model().settings``. exitflag > 0 -> solved, -1 -> infeasible,
+    -3 (unbounded) -> infeasible (dual), -4 -> max_iter, other -> numerical_error.
+    """
+
+    name, module, distribution = "daqp", "daqp", "daqp"
+    capabilities = Capabilities(dense=True, sparse=False, warm_start=True, hot_start=True, data_update=True,
+                                infeasibility_detection=True)
+    defaults: dict[str, Any] = {}
+    _session_class = _DAQPSession
+
+    def known_options(self):
+        import daqp
+
+        return frozenset(daqp.Model().settings)
+
+
+# ---------------------------------------------------------------------------------------------
+# proxsuite (ProxQP, dense)
+# ---------------------------------------------------------------------------------------------
+
+
+class _ProxQPSession(_NativeSession):
+    """proxsuite's dense ProxQP with box constraints: ``A_eq x = b_eq, -inf <= A_in x <= b_in,
+    lb <= x <= ub``. Sessions warm-start from the previous result."""
+
+    def _build(self, qp, options, warm_start):
+        import proxsuite  # `from proxsuite.proxqp import dense` does not work
+
+        proxqp = proxsuite.proxqp
+        self.solver = proxqp.dense.QP(qp.n, qp.n_eq, qp.n_in, True)
+        settings = self.solver.settings
+        for key, value in options.items():
+            setattr(settings, key, value)
+        self._l_in = np.full(qp.n_in, -np.inf)
+        self.solver.init(qp.H, qp.g, qp.A_eq, qp.b_eq, qp.A_in, self._l_in, qp.b_in, qp.lb, qp.ub)
+        self._warm_start = warm_start
+        # WARM_START_WITH_PREVIOUS_RESULT before any result exists segfaults (proxsuite 0.8): set
+        # it after the first solve, unless the caller chose an initial guess
+        self._previous = None if "initial_guess" in options else proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+        if warm_start is not None:
+            settings.initial_guess = proxqp.InitialGuess.WARM_START
+
+    def _write(self, qp, changed):
+        data = {}
+        for field, key in (("H", "H"), ("g", "g"), ("A_eq", "A"), ("b_eq", "b"), ("A_in", "C"), ("b_in", "u"),
+                           ("lb", "l_box"), ("ub", "u_box")):
+            if field in changed:
+                data[key] = getattr(qp, field)
+        if "lb" in changed or "ub" in changed:  # proxsuite's update needs both box sides together
+            data["l_box"], data["u_box"] = qp.lb, qp.ub
+        if "b_in" in changed:
+            data["l"] = self._l_in
+        self.solver.update(**data)
+
+    def _run(self):
+        start = perf_counter()
+        if self._warm_start is not None:
+            self.solver.solve(self._warm_start, None, None)
+        else:
+            self.solver.solve()
+        solve_time = perf_counter() - start
+        if self._previous is not None:
+            self.solver.settings.initial_guess, self._previous, self._warm_start = self._previous, None, None
+        results = self.solver.results
+        status, info = _PROXQP_STATUS.get(results.info.status.name, (NUMERICAL_ERROR, None))
+        return Solution(_finite_or_none(results.x), status, results.info.iter, solve_time, 0.0, self.name, results,
+                        info, qp=self.qp)
+
+
+_PROXQP_STATUS = {
+    "PROXQP_SOLVED": (SOLVED, None),
+    "PROXQP_PRIMAL_INFEASIBLE": (INFEASIBLE, None),
+    "PROXQP_SOLVED_CLOSEST_PRIMAL_FEASIBLE": (INFEASIBLE, None),
+    "PROXQP_DUAL_INFEASIBLE": (INFEASIBLE, _DUAL),
+    "PROXQP_MAX_ITER_REACHED": (MAX_ITER, None),
+}
+
+
+class ProxQPBackend(_Backend):
+    """ProxQP (proximal augmented Lagrangian), ``proxsuite.proxqp.dense.QP`` with box constraints.
+
+    Defaults: ``eps_abs = 1e-9`` (proxsuite's 1e-5 is loose), ``eps_rel = 0``, ``verbose = False``,
+    ``max_iter = 100000``. Options: the attributes of ``proxsuite.proxqp.Settings``.
+    """
+
+    name, module, distribution = "proxqp", "proxsuite", "proxsuite"
+    capabilities = Capabilities(dense=True, sparse=False, warm_start=True, hot_start=False, data_update=True,
+                                infeasibility_detection=True)
+    defaults = {"eps_abs": 1e-9, "eps_rel": 0.0, "verbose": False, "max_iter": 100000}
+    _session_class = _ProxQPSession
+
+    def known_options(self):
+        import proxsuite
+
+        return _attribute_names(proxsuite.proxqp.dense.QP(1, 0, 0).settings)
+
+
+# ---------------------------------------------------------------------------------------------
+# quadprog
+# ---------------------------------------------------------------------------------------------
+
+
+class _QuadprogSession(_NativeSession):
+    """quadprog (Goldfarb-Idnani dual active set): ``min 1/2 x'Gx - a'x s.t. C'x >= b``, the first
+    ``meq`` rows equalities. Infinite rows are left out. Stateless: a new problem each solve."""
+
+    def _build(self, qp, options, warm_start):
+        import quadprog
+
+        self._solve_qp = quadprog.solve_qp
+        self._factorized = options.get("factorized", False)
+        self._write(qp, frozenset())
+
+    def _write(self, qp, changed):
+        fin_in, fin_ub, fin_lb = np.isfinite(qp.b_in), np.isfinite(qp.ub), np.isfinite(qp.lb)
+        eye = np.eye(qp.n)
+        self._C = np.vstack([qp.A_eq, -qp.A_in[fin_in], -eye[fin_ub], eye[fin_lb]]).T
+        self._b = np.concatenate([qp.b_eq, -qp.b_in[fin_in], -qp.ub[fin_ub], qp.lb[fin_lb]])
+        self._neg_g = -qp.g
+
+    def _run(self):
+        qp = self.qp
+        start = perf_counter()
+        try:
+            x, _, _, iterations, _, _ = self._solve_qp(qp.H, self._neg_g, self._C, self._b, qp.n_eq, self._factorized)
+        except ValueError as exc:  # quadprog reports failures only by raising
+            solve_time = perf_counter() - start
+            status = INFEASIBLE if "inconsistent" in str(exc) else NUMERICAL_ERROR
+            return Solution(None, status, -1, solve_time, 0.0, self.name, str(exc), qp=qp)
+        solve_time = perf_counter() - start
+        return Solution(x, SOLVED, iterations[0], solve_time, 0.0, self.name, None, qp=qp)
+
+
+class QuadprogBackend(_Backend):
+    """quadprog (Goldfarb-Idnani). Needs H positive definite (else status numerical_error).
+
+    Defaults: none (an exact active-set method). Options: ``factorized`` (H holds R^-1 of H = R'R).
+    "constraints are inconsistent" -> infeasible.
+    """
+
+    name, module, distribution = "quadprog", "quadprog", "quadprog"
+    capabilities = Capabilities(dense=True, sparse=False, warm_start=False, hot_start=False, data_update=False,
+                                infeasibility_detection=True)
+    defaults: dict[str, Any] = {}
+    _session_class = _QuadprogSession
+    native_session = False
+
+    def known_options(self):
+        return frozenset({"factorized"})
+
+
+
+# ---------------------------------------------------------------------------------------------
+# Clarabel (native API)
+# ---------------------------------------------------------------------------------------------
+
+
+class _ClarabelSession(_NativeSession):
+    """Clarabel's ``DefaultSolver`` on ``[A_eq; A_in; I; -I] x + s = [b_eq; b_in; ub; -lb]``,
+    s in {0} x R+ (rows with infinite right-hand side left out). Stateless: a new solver each solve."""
+
+    def _build(self, qp, options, warm_start):
+        import clarabel
+        import scipy.sparse as sp
+
+        self._clarabel, self._sp = clarabel, sp
+        self._settings = clarabel.DefaultSettings()
+        for key, value in options.items():
+            setattr(self._settings, key, value)
+        self._write(qp, frozenset())
+
+    def _write(self, qp, changed):
+        sp, clarabel = self._sp, self._clarabel
+        fin_in, fin_ub, fin_lb = np.isfinite(qp.b_in), np.isfinite(qp.ub), np.isfinite(qp.lb)
+        eye = np.eye(qp.n)
+        A = np.vstack([qp.A_eq, qp.A_in[fin_in], eye[fin_ub], -eye[fin_lb]])
+        b = np.concatenate([qp.b_eq, qp.b_in[fin_in], qp.ub[fin_ub], -qp.lb[fin_lb]])
+        cones = []
+        if qp.n_eq:
+            cones.append(clarabel.ZeroConeT(qp.n_eq))
+        if A.shape[0] > qp.n_eq:
+            cones.append(clarabel.NonnegativeConeT(A.shape[0] - qp.n_eq))
+        P = sp.triu(sp.csc_matrix(qp.H), format="csc")
+        self.solver = clarabel.DefaultSolver(P, qp.g, sp.csc_matrix(A), b, cones, self._settings)
+
+    def _run(self):
+        start = perf_counter()
+        sol = self.solver.solve()
+        solve_time = perf_counter() - start
+        status, info = _CLARABEL_STATUS.get(str(sol.status), (NUMERICAL_ERROR, None))
+        return Solution(_finite_or_none(sol.x), status, sol.iterations, solve_time, 0.0, self.name, sol, info,
+                        qp=self.qp)
+
+
+_CLARABEL_STATUS = {
+    "Solved": (SOLVED, None),
+    "PrimalInfeasible": (INFEASIBLE, None),
+    "AlmostPrimalInfeasible": (INFEASIBLE, None),
+    "DualInfeasible": (INFEASIBLE, _DUAL),
+    "AlmostDualInfeasible": (INFEASIBLE, _DUAL),
+    "MaxIterations": (MAX_ITER, None),
+    "MaxTime": (MAX_ITER, None),
+}
+
+
+class ClarabelBackend(_Backend):
+    """Clarabel (interior point, sparse), native API ``clarabel.DefaultSolver``.
+
+    Defaults: ``tol_gap_abs = tol_gap_rel = tol_feas = 1e-10``, ``direct_solve_method = "qdldl"``
+    (the automatic choice can be 4x slower), ``verbose = False``. "AlmostSolved" (only the reduced
+    tolerances met) -> numerical_error. Options: the attributes of ``clarabel.DefaultSettings``.
+    """
+
+    name, module, distribution = "clarabel", "clarabel", "clarabel"
+    capabilities = Capabilities(dense=True, sparse=True, warm_start=False, hot_start=False, data_update=False,
+                                infeasibility_detection=True)
+    defaults = {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10, "direct_solve_method": "qdldl",
+                "verbose": False}
+    _session_class = _ClarabelSession
+    native_session = False
+
+    def known_options(self):
+        import clarabel
+
+        return _attribute_names(clarabel.DefaultSettings())
+
+
+
+# ---------------------------------------------------------------------------------------------
+# cvxpy
+# ---------------------------------------------------------------------------------------------
+
+
+#: Tight defaults for the solvers cvxpy may pick (names as in cvxpy.installed_solvers()).
+CVXPY_DEFAULTS: dict[str, dict[str, Any]] = {
+    "OSQP": {"eps_abs": 1e-8, "eps_rel": 1e-8, "polish": True, "max_iter": 200000},
+    "CLARABEL": {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10},
+    "PIQP": {"eps_abs": 1e-9, "eps_rel": 1e-10},
+    "PROXQP": {"eps_abs": 1e-9, "eps_rel": 0.0},
+    "SCS": {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iters": 200000},
+}
+
+#: Keyword arguments of cvxpy's Problem.solve itself (not solver settings).
+_CVXPY_SOLVE_KWARGS = frozenset({"verbose", "warm_start", "ignore_dpp", "canon_backend", "enforce_dpp"})
+
+
+class _CvxpySession(_NativeSession):
+    """The QP as a cvxpy Problem (infinite rows left out), solved by ``self.solver_name``."""
+
+    def _build(self, qp, options, warm_start):
+        import cvxpy as cp
+
+        self._cp = cp
+        self._options = dict(options)
+        self._solver_name = self._options.pop("__solver__")
+        x = self._x = cp.Variable(qp.n)
+        fin_in, fin_ub, fin_lb = np.isfinite(qp.b_in), np.isfinite(qp.ub), np.isfinite(qp.lb)
+        constraints = []
+        if qp.n_eq:
+            constraints.append(qp.A_eq @ x == qp.b_eq)
+        if fin_in.any():
+            constraints.append(qp.A_in[fin_in] @ x <= qp.b_in[fin_in])
+        if fin_ub.any():
+            constraints.append(x[np.flatnonzero(fin_ub)] <= qp.ub[fin_ub])
+        if fin_lb.any():
+            constraints.append(x[np.flatnonzero(fin_lb)] >= qp.lb[fin_lb])
+        objective = cp.Minimize(0.5 * cp.quad_form(x, cp.psd_wrap(qp.H)) + qp.g @ x)
+        self.problem = cp.Problem(objective, constraints)
+
+    def _run(self):
+        cp = self._cp
+        start = perf_counter()
+        try:
+            self.problem.solve(solver=self._solver_name, **self._options)
+        except (TypeError, ValueError, cp.error.SolverError) as exc:
+            solve_time = perf_counter() - start
+            text = str(exc)
+            if any(word in text.lower() for word in ("unrecognized", "unknown", "unexpected keyword", "invalid")):
+                raise UnknownOptionError(f"cvxpy:{self._solver_name}: rejected option(s) "
+                                         f"{sorted(self._options)}: {text}") from None
+            return Solution(None, NUMERICAL_ERROR, -1, solve_time, 0.0, self.name, text, qp=self.qp)
+        solve_time = perf_counter() - start
+        status, info = _CVXPY_STATUS.get(self.problem.status, (NUMERICAL_ERROR, None))
+        iterations = self.problem.solver_stats.num_iters
+        x = _finite_or_none(self._x.value) if status is SOLVED else None
+        return Solution(x, status, -1 if iterations is None else iterations, solve_time, 0.0, self.name,
+                        self.problem.solver_stats, info, qp=self.qp)
+
+
+_CVXPY_STATUS = {
+    "optimal": (SOLVED, None),
+    "infeasible": (INFEASIBLE, None),
+    "infeasible_inaccurate": (INFEASIBLE, None),
+    "unbounded": (INFEASIBLE, _DUAL),
+    "unbounded_inaccurate": (INFEASIBLE, _DUAL),
+    "user_limit": (MAX_ITER, None),
+}
+
+
+class CvxpyBackend(_Backend):
+    """cvxpy, as "cvxpy" (the solver cvxpy itself picks for a QP: the first installed one of its
+    ``QP_SOLVERS`` list) or "cvxpy:NAME" (any installed solver, via :meth:`variant`).
+
+    Defaults: the tight settings of :data:`CVXPY_DEFAULTS` for the chosen solver. Options: cvxpy's
+    ``Problem.solve`` keywords and the solver's settings; a setting the solver rejects raises
+    UnknownOptionError. "optimal_inaccurate" -> numerical_error. Costs >= 1 ms per solve (problem
+    compilation): for references and LPs, not for timing comparisons.
+    """
+
+    module, distribution = "cvxpy", "cvxpy"
+    capabilities = Capabilities(dense=True, sparse=True, warm_start=False, hot_start=False, data_update=False,
+                                infeasibility_detection=True)
+    _session_class = _CvxpySession
+    native_session = False
+
+    def __init__(self, solver: str | None = None) -> None:
+        self._solver = None if solver is None else solver.upper()
+        self.name = "cvxpy" if solver is None else f"cvxpy:{self._solver}"
+
+    @property
+    def solver_name(self) -> str:
+        """The cvxpy solver this backend uses."""
+        if self._solver is not None:
+            return self._solver
+        import cvxpy as cp
+        from cvxpy.reductions.solvers.defines import QP_SOLVERS
+
+        installed = cp.installed_solvers()
+        return next((s for s in QP_SOLVERS if s in installed), "CLARABEL")
+
+    @property
+    def defaults(self) -> dict:  # type: ignore[override]
+        return {"__solver__": self.solver_name, **CVXPY_DEFAULTS.get(self.solver_name, {})}
+
+    def variant(self, name: str) -> CvxpyBackend:
+        return CvxpyBackend(name)
+
+    def version(self) -> str:
+        return f"{super().version()} ({self.solver_name})"
+
+    def available(self):
+        ok, why = super().available()
+        if not ok:
+            return ok, why
+        import cvxpy as cp
+
+        if self.solver_name not in cp.installed_solvers():
+            return False, f"cvxpy solver {self.solver_name!r} is not installed; installed: {cp.installed_solvers()}"
+        return True, ""
+
+    def _options(self, options):
+        if "__solver__" in options:
+            raise UnknownOptionError(f"{self.name}: unknown option '__solver__'")
+        return {**self.defaults, **options}
+
