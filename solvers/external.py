@@ -30,11 +30,10 @@ time of the updates since the previous solve; ``solve_time`` is always the solve
 
 from __future__ import annotations
 
-import ctypes
+import contextlib
 import functools
 import importlib
-import os
-import sys
+import io
 from importlib.metadata import PackageNotFoundError, version
 from time import perf_counter
 from typing import Any
@@ -338,14 +337,17 @@ _PIQP_STATUS = {
 class PIQPBackend(_Backend):
     """PIQP (proximal interior point), dense interface ``piqp.DenseSolver``.
 
-    Defaults: ``eps_abs = 1e-9``, ``eps_rel = 1e-10``, ``verbose = False``, ``compute_timings = False``.
+    Defaults: ``eps_abs = eps_duality_gap_abs = 1e-10``, ``eps_rel = eps_duality_gap_rel = 1e-12``
+    (PIQP's 1e-8 / 1e-9 leave errors of ~6e-6 in x on (6.1) with cond(H) ~ 1e3), ``verbose = False``,
+    ``compute_timings = False``.
     Options: the attributes of ``piqp.Settings``.
     """
 
     name, module, distribution = "piqp", "piqp", "piqp"
     capabilities = Capabilities(dense=True, sparse=False, warm_start=False, hot_start=False, data_update=True,
                                 infeasibility_detection=True)
-    defaults = {"eps_abs": 1e-9, "eps_rel": 1e-10, "verbose": False, "compute_timings": False}
+    defaults = {"eps_abs": 1e-10, "eps_rel": 1e-12, "eps_duality_gap_abs": 1e-10, "eps_duality_gap_rel": 1e-12,
+                "verbose": False, "compute_timings": False}
     _session_class = _PIQPSession
 
     def known_options(self):
@@ -359,27 +361,12 @@ class PIQPBackend(_Backend):
 # ---------------------------------------------------------------------------------------------
 
 
-_LIBC = None
-
-
 def _silenced(call):
-    """Run ``call()`` with the C-level stdout sent to /dev/null: qpOASES prints its licence banner
-    whenever CasADi allocates a memory for it (Function construction, ``buffer()``), and no option
-    turns that off."""
-    global _LIBC
-    if _LIBC is None:
-        _LIBC = ctypes.CDLL(None)
-    sys.stdout.flush()
-    saved = os.dup(1)
-    devnull = os.open(os.devnull, os.O_WRONLY)
-    try:
-        os.dup2(devnull, 1)
+    """Run ``call()`` with standard output discarded: qpOASES prints its licence banner whenever
+    CasADi allocates a memory for it (Function construction, ``buffer()``), and no option turns
+    that off. CasADi routes its plugins' output to Python's ``sys.stdout``, so swapping that is enough."""
+    with contextlib.redirect_stdout(io.StringIO()):
         return call()
-    finally:
-        _LIBC.fflush(None)
-        os.dup2(saved, 1)
-        os.close(saved)
-        os.close(devnull)
 
 
 class _QPOASESSession(_NativeSession):
@@ -408,7 +395,8 @@ class _QPOASESSession(_NativeSession):
                       "p": np.zeros(0)}
         self._write(qp, frozenset(("H", "A_eq", "A_in", "b_eq", "b_in")))
         self._x = np.zeros(n)
-        results = {"x": self._x, "cost": np.zeros(1), "lam_a": np.zeros(nc), "lam_x": np.zeros(n)}
+        # the buffers write into these arrays: they must live as long as the session
+        self._results = results = {"x": self._x, "cost": np.zeros(1), "lam_a": np.zeros(nc), "lam_x": np.zeros(n)}
         self._buffer, self._evaluate = _silenced(self.function.buffer)
         for i, name in enumerate(self.function.name_in()):
             self._buffer.set_arg(i, memoryview(self._args[name]))
@@ -468,6 +456,8 @@ class QPOASESBackend(_Backend):
     Defaults: ``printLevel = "none"``, ``initialStatusBounds = "inactive"`` (the default initial
     bound status costs ~20x more iterations on MPC problems), ``error_on_fail = False`` (status is
     mapped from qpOASES' own message), ``nWSR = 100000``. Options: CasADi's qpoases conic options.
+    A singular (semidefinite) H needs ``enableRegularisation=True``; without it qpOASES fails to
+    initialise ("numerical_error").
     """
 
     name, module, distribution = "qpoases", "casadi", "casadi"
@@ -656,14 +646,16 @@ _PROXQP_STATUS = {
 class ProxQPBackend(_Backend):
     """ProxQP (proximal augmented Lagrangian), ``proxsuite.proxqp.dense.QP`` with box constraints.
 
-    Defaults: ``eps_abs = 1e-9`` (proxsuite's 1e-5 is loose), ``eps_rel = 0``, ``verbose = False``,
-    ``max_iter = 100000``. Options: the attributes of ``proxsuite.proxqp.Settings``.
+    Defaults: ``eps_abs = 1e-9`` (proxsuite's 1e-5 is loose), ``eps_rel = 0``, ``check_duality_gap =
+    True`` (without it a warm start whose constraints were relaxed stops at once with the old,
+    now suboptimal x: primal and dual residuals alone do not see the stale multipliers),
+    ``verbose = False``, ``max_iter = 100000``. Options: the attributes of ``proxsuite.proxqp.Settings``.
     """
 
     name, module, distribution = "proxqp", "proxsuite", "proxsuite"
     capabilities = Capabilities(dense=True, sparse=False, warm_start=True, hot_start=False, data_update=True,
                                 infeasibility_detection=True)
-    defaults = {"eps_abs": 1e-9, "eps_rel": 0.0, "verbose": False, "max_iter": 100000}
+    defaults = {"eps_abs": 1e-9, "eps_rel": 0.0, "check_duality_gap": True, "verbose": False, "max_iter": 100000}
     _session_class = _ProxQPSession
 
     def known_options(self):
@@ -783,7 +775,8 @@ _CLARABEL_STATUS = {
 class ClarabelBackend(_Backend):
     """Clarabel (interior point, sparse), native API ``clarabel.DefaultSolver``.
 
-    Defaults: ``tol_gap_abs = tol_gap_rel = tol_feas = 1e-10``, ``direct_solve_method = "qdldl"``
+    Defaults: ``tol_gap_abs = tol_gap_rel = 1e-12``, ``tol_feas = 1e-10`` (the default gaps 1e-8 leave
+    errors of ~1e-6 in x on (6.1) with cond(H) ~ 1e3), ``direct_solve_method = "qdldl"``
     (the automatic choice can be 4x slower), ``verbose = False``. "AlmostSolved" (only the reduced
     tolerances met) -> numerical_error. Options: the attributes of ``clarabel.DefaultSettings``.
     """
@@ -791,7 +784,7 @@ class ClarabelBackend(_Backend):
     name, module, distribution = "clarabel", "clarabel", "clarabel"
     capabilities = Capabilities(dense=True, sparse=True, warm_start=False, hot_start=False, data_update=False,
                                 infeasibility_detection=True)
-    defaults = {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10, "direct_solve_method": "qdldl",
+    defaults = {"tol_gap_abs": 1e-12, "tol_gap_rel": 1e-12, "tol_feas": 1e-10, "direct_solve_method": "qdldl",
                 "verbose": False}
     _session_class = _ClarabelSession
     native_session = False
@@ -810,10 +803,10 @@ class ClarabelBackend(_Backend):
 
 #: Tight defaults for the solvers cvxpy may pick (names as in cvxpy.installed_solvers()).
 CVXPY_DEFAULTS: dict[str, dict[str, Any]] = {
-    "OSQP": {"eps_abs": 1e-8, "eps_rel": 1e-8, "polish": True, "max_iter": 200000},
-    "CLARABEL": {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10},
-    "PIQP": {"eps_abs": 1e-9, "eps_rel": 1e-10},
-    "PROXQP": {"eps_abs": 1e-9, "eps_rel": 0.0},
+    "OSQP": {"eps_abs": 1e-8, "eps_rel": 1e-8, "polishing": True, "max_iter": 200000},
+    "CLARABEL": {"tol_gap_abs": 1e-12, "tol_gap_rel": 1e-12, "tol_feas": 1e-10},
+    "PIQP": {"eps_abs": 1e-10, "eps_rel": 1e-12, "eps_duality_gap_abs": 1e-10, "eps_duality_gap_rel": 1e-12},
+    "PROXQP": {"eps_abs": 1e-9, "eps_rel": 0.0, "check_duality_gap": True},
     "SCS": {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iters": 200000},
 }
 
