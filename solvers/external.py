@@ -57,6 +57,8 @@ __all__ = [
 SOLVED, INFEASIBLE, MAX_ITER = Status.SOLVED, Status.INFEASIBLE, Status.MAX_ITER
 NUMERICAL_ERROR = Status.NUMERICAL_ERROR
 _DUAL = {"infeasibility": "dual"}
+_RHS = frozenset(("b_eq", "b_in", "lb", "ub"))
+_MATRICES = frozenset(("A_eq", "A_in"))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -149,7 +151,11 @@ class _NativeSession:
         raise NotImplementedError
 
 
-def _finite_or_none(x) -> np.ndarray | None:
+def _solution_x(x, status: Status, copy: bool = False) -> np.ndarray | None:
+    """The iterate to report: as returned (copied if the solver reuses its memory) when solved,
+    else only if it is finite (solvers fill NaN on some failures)."""
+    if status is SOLVED:
+        return np.array(x, dtype=float) if copy else x
     if x is None:
         return None
     x = np.array(x, dtype=float)
@@ -203,14 +209,14 @@ class _OSQPSession(_NativeSession):
         data = {}
         if "g" in changed:
             data["q"] = qp.g
-        if changed & {"b_eq", "b_in", "lb", "ub"}:
+        if not changed.isdisjoint(_RHS):
             self._l[:ne] = self._u[:ne] = qp.b_eq
             self._u[ne:ne + ni] = qp.b_in
             self._l[ne + ni:], self._u[ne + ni:] = qp.lb, qp.ub
             data["l"], data["u"] = self._l, self._u
         if "H" in changed:
             data["Px"] = qp.H[self._P_index]
-        if changed & {"A_eq", "A_in"}:
+        if not changed.isdisjoint(_MATRICES):
             self._fill_A(qp)
             data["Ax"] = self._A_data.ravel()
         self.solver.update(**data)
@@ -220,7 +226,7 @@ class _OSQPSession(_NativeSession):
         res = self.solver.solve(raise_error=False)
         solve_time = perf_counter() - start
         status, info = self._status_map.get(res.info.status_val, (NUMERICAL_ERROR, None))
-        return Solution(_finite_or_none(res.x), status, res.info.iter, solve_time, 0.0, self.name, res, info,
+        return Solution(_solution_x(res.x, status), status, res.info.iter, solve_time, 0.0, self.name, res, info,
                         qp=self.qp)
 
 
@@ -322,8 +328,8 @@ class _PIQPSession(_NativeSession):
         solve_time = perf_counter() - start
         result = self.solver.result
         status, info = _PIQP_STATUS.get(code.name, (NUMERICAL_ERROR, None))
-        return Solution(_finite_or_none(result.x), status, result.info.iter, solve_time, 0.0, self.name, result,
-                        info, qp=self.qp)
+        x = _solution_x(result.x, status, copy=True)  # result.x is PIQP's own memory
+        return Solution(x, status, result.info.iter, solve_time, 0.0, self.name, result, info, qp=self.qp)
 
 
 _PIQP_STATUS = {
@@ -538,9 +544,9 @@ class _DAQPSession(_NativeSession):
             data["H"] = qp.H
         if "g" in changed:
             data["f"] = qp.g
-        if changed & {"A_eq", "A_in"}:
+        if not changed.isdisjoint(_MATRICES):
             data["A"] = self._A
-        if changed & {"b_eq", "b_in", "lb", "ub"}:
+        if not changed.isdisjoint(_RHS):
             data["bupper"], data["blower"] = self._bu, self._bl
         self._setup_flag = min(self._setup_flag, self.model.update(**data))
 
@@ -554,7 +560,7 @@ class _DAQPSession(_NativeSession):
         if exitflag > 0:
             status = SOLVED
         info["exitflag"] = exitflag
-        return Solution(_finite_or_none(x), status, info["iterations"], solve_time, 0.0, self.name, info, extra,
+        return Solution(_solution_x(x, status), status, info["iterations"], solve_time, 0.0, self.name, info, extra,
                         qp=self.qp)
 
 
@@ -630,8 +636,8 @@ class _ProxQPSession(_NativeSession):
             self.solver.settings.initial_guess, self._previous, self._warm_start = self._previous, None, None
         results = self.solver.results
         status, info = _PROXQP_STATUS.get(results.info.status.name, (NUMERICAL_ERROR, None))
-        return Solution(_finite_or_none(results.x), status, results.info.iter, solve_time, 0.0, self.name, results,
-                        info, qp=self.qp)
+        x = _solution_x(results.x, status, copy=True)  # results.x is proxsuite's own memory
+        return Solution(x, status, results.info.iter, solve_time, 0.0, self.name, results, info, qp=self.qp)
 
 
 _PROXQP_STATUS = {
@@ -757,8 +763,8 @@ class _ClarabelSession(_NativeSession):
         sol = self.solver.solve()
         solve_time = perf_counter() - start
         status, info = _CLARABEL_STATUS.get(str(sol.status), (NUMERICAL_ERROR, None))
-        return Solution(_finite_or_none(sol.x), status, sol.iterations, solve_time, 0.0, self.name, sol, info,
-                        qp=self.qp)
+        x = _solution_x(sol.x, status, copy=True)
+        return Solution(x, status, sol.iterations, solve_time, 0.0, self.name, sol, info, qp=self.qp)
 
 
 _CLARABEL_STATUS = {
@@ -852,7 +858,7 @@ class _CvxpySession(_NativeSession):
         solve_time = perf_counter() - start
         status, info = _CVXPY_STATUS.get(self.problem.status, (NUMERICAL_ERROR, None))
         iterations = self.problem.solver_stats.num_iters
-        x = _finite_or_none(self._x.value) if status is SOLVED else None
+        x = _solution_x(self._x.value, status, copy=True) if status is SOLVED else None
         return Solution(x, status, -1 if iterations is None else iterations, solve_time, 0.0, self.name,
                         self.problem.solver_stats, info, qp=self.qp)
 

@@ -18,6 +18,7 @@ The allocation problems (6.1) and (6.2) of the thesis become QPs through
 from __future__ import annotations
 
 import enum
+import math
 import time
 from dataclasses import dataclass
 from importlib.metadata import entry_points
@@ -55,6 +56,8 @@ SYMMETRY_TOL = 1e-9
 PSD_TOL = 1e-10
 
 _FIELDS = ("H", "g", "A_eq", "b_eq", "A_in", "b_in", "lb", "ub")
+_FIELD_SET = frozenset(_FIELDS)
+_FINITE_FIELDS = frozenset(("H", "g", "A_eq", "b_eq", "A_in"))
 
 
 class Status(str, enum.Enum):
@@ -91,6 +94,13 @@ def _as_float_array(name: str, value: Any, ndim: int) -> np.ndarray:
 def _check_finite(name: str, arr: np.ndarray) -> None:
     if not np.isfinite(arr).all():
         raise NonFiniteError(f"{name}: expected finite entries, found NaN or inf")
+
+
+def _all_finite(arr: np.ndarray) -> bool:
+    """True if every entry is finite: one dot product (~0.3 us, NaN and inf propagate into it), the
+    exact test only if that is not finite (NaN/inf entries, or an overflow of entries > 1e154)."""
+    flat = arr.ravel()
+    return math.isfinite(flat.dot(flat)) or bool(np.isfinite(arr).all())
 
 
 def _check_no_nan(name: str, arr: np.ndarray) -> None:
@@ -154,28 +164,36 @@ class QP:
             _check_finite("H", H)
 
     def _check_values(self, names) -> None:
-        """Finiteness, bound order and (for H) symmetry / PSD of the named fields."""
+        """Finiteness, bound order and (for H) symmetry / PSD of the named fields.
+
+        One cheap NumPy reduction per field decides that all is well; only a field that fails it
+        gets the detailed diagnosis (so a valid update costs ~1-2 us per field, not ~5)."""
         for name in names:
             arr = getattr(self, name)
-            if name in ("H", "g", "A_eq", "b_eq", "A_in"):
-                _check_finite(name, arr)
+            if name in _FINITE_FIELDS:
+                if not _all_finite(arr):
+                    _check_finite(name, arr)
             elif name == "b_in":
-                _check_no_nan("b_in", arr)
-                if np.isneginf(arr).any():
+                if arr.size and not arr.min() > -np.inf:  # False for NaN and -inf
+                    _check_no_nan("b_in", arr)
                     raise NonFiniteError("b_in: expected finite or +inf entries, found -inf (infeasible row)")
-            else:
-                _check_no_nan(name, arr)
-                if name == "lb" and np.isposinf(arr).any():
-                    raise NonFiniteError("lb: expected finite or -inf entries, found +inf")
-                if name == "ub" and np.isneginf(arr).any():
-                    raise NonFiniteError("ub: expected finite or +inf entries, found -inf")
         if "lb" in names or "ub" in names:
-            bad = self.lb > self.ub
-            if bad.any():
-                i = int(np.flatnonzero(bad)[0])
-                raise BoundsError(f"lb, ub: expected lb <= ub, but lb[{i}] = {self.lb[i]} > ub[{i}] = {self.ub[i]}")
+            gap = self.ub - self.lb  # >= 0 everywhere unless NaN, lb = +inf, ub = -inf or lb > ub
+            if gap.size and not gap.min() >= 0.0:
+                self._diagnose_bounds()
         if "H" in names:
             _check_psd(self.H)
+
+    def _diagnose_bounds(self) -> None:
+        """Raise the specific error for bounds that failed the cheap test in _check_values."""
+        _check_no_nan("lb", self.lb)
+        _check_no_nan("ub", self.ub)
+        if np.isposinf(self.lb).any():
+            raise NonFiniteError("lb: expected finite or -inf entries, found +inf")
+        if np.isneginf(self.ub).any():
+            raise NonFiniteError("ub: expected finite or +inf entries, found -inf")
+        i = int(np.flatnonzero(self.lb > self.ub)[0])
+        raise BoundsError(f"lb, ub: expected lb <= ub, but lb[{i}] = {self.lb[i]} > ub[{i}] = {self.ub[i]}")
 
     @staticmethod
     def _constraint_pair(a_name, b_name, A, b, n):
@@ -219,20 +237,22 @@ class QP:
     def replace(self, **fields) -> QP:
         """A new QP with some fields changed (same shapes); checks only the changed fields, the
         PSD test only if H changed."""
-        unknown = set(fields) - set(_FIELDS)
-        if unknown:
-            raise TypeError(f"QP.replace: unknown field(s) {sorted(unknown)}; expected some of {_FIELDS}")
         new = object.__new__(QP)
-        for name in _FIELDS:
-            setattr(new, name, getattr(self, name))
-        new.n = self.n
+        new.H, new.g, new.A_eq, new.b_eq = self.H, self.g, self.A_eq, self.b_eq
+        new.A_in, new.b_in, new.lb, new.ub, new.n = self.A_in, self.b_in, self.lb, self.ub, self.n
         for name, value in fields.items():
+            if name not in _FIELD_SET:
+                unknown = sorted(set(fields) - _FIELD_SET)
+                raise TypeError(f"QP.replace: unknown field(s) {unknown}; expected some of {_FIELDS}")
             old = getattr(self, name)
-            arr = _as_float_array(name, value, old.ndim)
+            if type(value) is np.ndarray and value.dtype == np.float64:
+                arr = value
+            else:
+                arr = _as_float_array(name, value, old.ndim)
             if arr.shape != old.shape:
                 raise DimensionError(f"{name}: expected shape {old.shape} (the structure is fixed), got {arr.shape}")
             setattr(new, name, arr)
-        new._check_values(tuple(fields))
+        new._check_values(fields)
         return new
 
     def objective(self, x: np.ndarray) -> float:
@@ -288,10 +308,10 @@ class Solution:
     def __init__(self, x, status, iterations=-1, solve_time=0.0, setup_time=0.0, solver="", raw=None,
                  info=None, objective=None, qp: QP | None = None) -> None:
         self.x = x
-        self.status = Status(status)
+        self.status = status if type(status) is Status else Status(status)
         self.iterations = int(iterations)
-        self.solve_time = float(solve_time)
-        self.setup_time = float(setup_time)
+        self.solve_time = solve_time
+        self.setup_time = setup_time
         self.solver = solver
         self.raw = raw
         self.info = {} if info is None else info
@@ -525,13 +545,7 @@ class QPSolver:
         """Change some of H, g, A_eq, b_eq, A_in, b_in, lb, ub (same shapes as before)."""
         if not fields:
             return
-        old = self.qp
-        for name, value in fields.items():
-            if name in _FIELDS:
-                shape = getattr(old, name).shape
-                if np.shape(value) != shape:
-                    raise DimensionError(f"{name}: update must keep the shape {shape}, got {np.shape(value)}")
-        self.qp = old.replace(**fields)
+        self.qp = self.qp.replace(**fields)  # validates the changed fields and keeps the shapes
         self._session.update(self.qp, frozenset(fields))
 
     def solve(self) -> Solution:
