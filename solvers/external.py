@@ -84,6 +84,13 @@ class _Backend:
             return ""
 
     def available(self) -> tuple[bool, str]:
+        """(True, "") if usable here, else (False, why); checked once (get_backend asks every call)."""
+        cached = self.__dict__.get("_availability")
+        if cached is None:
+            cached = self._availability = self._check_available()
+        return cached
+
+    def _check_available(self) -> tuple[bool, str]:
         try:
             importlib.import_module(self.module)
         except ImportError as exc:
@@ -91,7 +98,13 @@ class _Backend:
         return True, ""
 
     def known_options(self) -> frozenset[str]:
-        """Every option name the solver accepts."""
+        """Every option name the solver accepts (asked of the solver once)."""
+        cached = self.__dict__.get("_known")
+        if cached is None:
+            cached = self._known = self._known_options()
+        return cached
+
+    def _known_options(self) -> frozenset[str]:
         raise NotImplementedError
 
     def _options(self, options: dict) -> dict:
@@ -172,37 +185,44 @@ def _attribute_names(obj) -> frozenset[str]:
 
 
 class _OSQPSession(_NativeSession):
-    """OSQP on ``l <= [A_eq; A_in; I] x <= u``; P is the full upper triangle of H (explicit zeros
-    kept), so that ``update(Px=...)`` / ``update(Ax=...)`` always see the same sparsity pattern."""
+    """OSQP on ``l <= [A_eq; A_in; I] x <= u`` with P = triu(H), both in the sparsity pattern of
+    the data (a dense pattern of a diagonal H makes OSQP's factorisation ~10x slower). An update
+    of H or A whose nonzeros stay in the pattern goes through ``update(Px=/Ax=)``; one that leaves
+    it rebuilds the solver, warm-started from the last x."""
 
     def _build(self, qp, options, warm_start):
         import osqp
         import scipy.sparse as sp
 
-        n, ne, ni = qp.n, qp.n_eq, qp.n_in
-        nc = ne + ni
-        col, row = np.tril_indices(n)  # column-major order of the upper triangle: (row <= col)
-        self._P_index = (row, col)
-        P = sp.csc_matrix((qp.H[row, col], row, np.r_[0, np.cumsum(np.arange(1, n + 1))]), shape=(n, n))
-        self._A_data = np.empty((n, nc + 1))  # row j = the nonzeros of column j of [A_eq; A_in; I]
-        self._fill_A(qp)
-        self._A_data[:, nc] = 1.0
-        indices = np.hstack([np.tile(np.arange(nc), (n, 1)), (nc + np.arange(n))[:, None]]).ravel()
-        A = sp.csc_matrix((self._A_data.ravel(), indices, np.arange(n + 1) * (nc + 1)), shape=(nc + n, n))
-        self._l = np.concatenate([qp.b_eq, np.full(ni, -np.inf), qp.lb])
-        self._u = np.concatenate([qp.b_eq, qp.b_in, qp.ub])
+        self._osqp, self._sp = osqp, sp
         settings = dict(options)
-        algebra = settings.pop("algebra", "builtin")
-        self.solver = osqp.OSQP(algebra=algebra)
-        self.solver.setup(P, qp.g, A, self._l, self._u, **settings)
+        self._algebra = settings.pop("algebra", "builtin")
+        self._settings = settings
+        self._l = np.concatenate([qp.b_eq, np.full(qp.n_in, -np.inf), qp.lb])
+        self._u = np.concatenate([qp.b_eq, qp.b_in, qp.ub])
+        self._status_map = _osqp_status_map()
+        self._x_last = None
+        self._setup(qp, warm_start)
+
+    def _stacked(self, qp) -> np.ndarray:
+        return np.vstack([qp.A_eq, qp.A_in, np.eye(qp.n)])
+
+    def _setup(self, qp, warm_start):
+        sp = self._sp
+        P = sp.csc_matrix(np.triu(qp.H))
+        A = sp.csc_matrix(self._stacked(qp))
+        self._P_index = (P.indices, np.repeat(np.arange(qp.n), np.diff(P.indptr)))
+        self._A_index = (A.indices, np.repeat(np.arange(qp.n), np.diff(A.indptr)))
+        self.solver = self._osqp.OSQP(algebra=self._algebra)
+        self.solver.setup(P, qp.g, A, self._l, self._u, **self._settings)
         if warm_start is not None:
             self.solver.warm_start(x=warm_start)
-        self._status_map = _osqp_status_map()
 
-    def _fill_A(self, qp):
-        ne, nc = qp.n_eq, qp.n_eq + qp.n_in
-        self._A_data[:, :ne] = qp.A_eq.T
-        self._A_data[:, ne:nc] = qp.A_in.T
+    @staticmethod
+    def _in_pattern(dense: np.ndarray, index) -> np.ndarray | None:
+        """The values of ``dense`` at ``index`` (CSC order), or None if it has nonzeros elsewhere."""
+        values = dense[index]
+        return values if np.count_nonzero(values) == np.count_nonzero(dense) else None
 
     def _write(self, qp, changed):
         ne, ni = qp.n_eq, qp.n_in
@@ -215,10 +235,12 @@ class _OSQPSession(_NativeSession):
             self._l[ne + ni:], self._u[ne + ni:] = qp.lb, qp.ub
             data["l"], data["u"] = self._l, self._u
         if "H" in changed:
-            data["Px"] = qp.H[self._P_index]
+            data["Px"] = self._in_pattern(np.triu(qp.H), self._P_index)
         if not changed.isdisjoint(_MATRICES):
-            self._fill_A(qp)
-            data["Ax"] = self._A_data.ravel()
+            data["Ax"] = self._in_pattern(self._stacked(qp), self._A_index)
+        if data.get("Px", 0) is None or data.get("Ax", 0) is None:  # the pattern changed
+            self._setup(qp, self._x_last)
+            return
         self.solver.update(**data)
 
     def _run(self):
@@ -226,6 +248,7 @@ class _OSQPSession(_NativeSession):
         res = self.solver.solve(raise_error=False)
         solve_time = perf_counter() - start
         status, info = self._status_map.get(res.info.status_val, (NUMERICAL_ERROR, None))
+        self._x_last = res.x if status is SOLVED else None
         return Solution(_solution_x(res.x, status), status, res.info.iter, solve_time, 0.0, self.name, res, info,
                         qp=self.qp)
 
@@ -260,16 +283,12 @@ class OSQPBackend(_Backend):
                                 infeasibility_detection=True)
     defaults = {"eps_abs": 1e-7, "eps_rel": 1e-7, "polishing": True, "max_iter": 100000, "verbose": False}
     _session_class = _OSQPSession
-    _known: frozenset[str] | None = None
 
-    def known_options(self):
-        if OSQPBackend._known is None:
-            import osqp
+    def _known_options(self):
+        import osqp
 
-            ext = osqp.OSQP(algebra="builtin").ext
-            names = {k for k in ext.OSQPSettings.__dict__ if not k.startswith("_")}
-            OSQPBackend._known = frozenset(names | {"algebra", "solver_type", "cg_preconditioner"})
-        return OSQPBackend._known
+        names = {k for k in osqp.OSQP(algebra="builtin").ext.OSQPSettings.__dict__ if not k.startswith("_")}
+        return frozenset(names | {"algebra", "solver_type", "cg_preconditioner"})
 
 
 
@@ -356,7 +375,7 @@ class PIQPBackend(_Backend):
                 "verbose": False, "compute_timings": False}
     _session_class = _PIQPSession
 
-    def known_options(self):
+    def _known_options(self):
         import piqp
 
         return _attribute_names(piqp.DenseSolver().settings)
@@ -477,15 +496,15 @@ class QPOASESBackend(_Backend):
     def version(self) -> str:
         return f"casadi {super().version()}"
 
-    def available(self):
-        ok, why = super().available()
+    def _check_available(self):
+        ok, why = super()._check_available()
         if not ok:
             return ok, why
         import casadi
 
         return (True, "") if casadi.has_conic("qpoases") else (False, "casadi has no qpoases plugin")
 
-    def known_options(self):
+    def _known_options(self):
         import casadi
 
         return frozenset(casadi.conic_options("qpoases")) | self._GENERIC
@@ -581,7 +600,7 @@ class DAQPBackend(_Backend):
     defaults: dict[str, Any] = {}
     _session_class = _DAQPSession
 
-    def known_options(self):
+    def _known_options(self):
         import daqp
 
         return frozenset(daqp.Model().settings)
@@ -664,7 +683,7 @@ class ProxQPBackend(_Backend):
     defaults = {"eps_abs": 1e-9, "eps_rel": 0.0, "check_duality_gap": True, "verbose": False, "max_iter": 100000}
     _session_class = _ProxQPSession
 
-    def known_options(self):
+    def _known_options(self):
         import proxsuite
 
         return _attribute_names(proxsuite.proxqp.dense.QP(1, 0, 0).settings)
@@ -720,7 +739,7 @@ class QuadprogBackend(_Backend):
     _session_class = _QuadprogSession
     native_session = False
 
-    def known_options(self):
+    def _known_options(self):
         return frozenset({"factorized"})
 
 
@@ -795,7 +814,7 @@ class ClarabelBackend(_Backend):
     _session_class = _ClarabelSession
     native_session = False
 
-    def known_options(self):
+    def _known_options(self):
         import clarabel
 
         return _attribute_names(clarabel.DefaultSettings())
@@ -891,22 +910,25 @@ class CvxpyBackend(_Backend):
 
     def __init__(self, solver: str | None = None) -> None:
         self._solver = None if solver is None else solver.upper()
+        self._defaults: dict | None = None
         self.name = "cvxpy" if solver is None else f"cvxpy:{self._solver}"
 
     @property
     def solver_name(self) -> str:
-        """The cvxpy solver this backend uses."""
-        if self._solver is not None:
-            return self._solver
-        import cvxpy as cp
-        from cvxpy.reductions.solvers.defines import QP_SOLVERS
+        """The cvxpy solver this backend uses (cvxpy.installed_solvers() takes milliseconds: asked once)."""
+        if self._solver is None:
+            import cvxpy as cp
+            from cvxpy.reductions.solvers.defines import QP_SOLVERS
 
-        installed = cp.installed_solvers()
-        return next((s for s in QP_SOLVERS if s in installed), "CLARABEL")
+            installed = cp.installed_solvers()
+            self._solver = next((s for s in QP_SOLVERS if s in installed), "CLARABEL")
+        return self._solver
 
     @property
     def defaults(self) -> dict:  # type: ignore[override]
-        return {"__solver__": self.solver_name, **CVXPY_DEFAULTS.get(self.solver_name, {})}
+        if self._defaults is None:
+            self._defaults = {"__solver__": self.solver_name, **CVXPY_DEFAULTS.get(self.solver_name, {})}
+        return self._defaults
 
     def variant(self, name: str) -> CvxpyBackend:
         return CvxpyBackend(name)
@@ -914,8 +936,8 @@ class CvxpyBackend(_Backend):
     def version(self) -> str:
         return f"{super().version()} ({self.solver_name})"
 
-    def available(self):
-        ok, why = super().available()
+    def _check_available(self):
+        ok, why = super()._check_available()
         if not ok:
             return ok, why
         import cvxpy as cp

@@ -190,6 +190,22 @@ def test_session_updates_of_every_field_match_a_fresh_reference(solver):
             raise AssertionError(f"{solver} after update of {fields}") from exc
 
 
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_session_updates_that_change_the_sparsity_pattern(solver):
+    """A diagonal H and a sparse A become dense (sparse solvers must rebuild, not mis-update)."""
+    rng = np.random.default_rng(12)
+    n = 10
+    A_in = np.where(rng.random((4, n)) < 0.5, rng.standard_normal((4, n)), 0.0)
+    qp = QP(np.diag(rng.uniform(1.0, 2.0, n)), 3.0 * rng.standard_normal(n), A_eq=np.eye(1, n), b_eq=[0.1],
+            A_in=A_in, b_in=np.full(4, 0.5), lb=-np.ones(n), ub=np.ones(n))
+    session = QPSolver(solver, qp)
+    assert_agrees(session.solve(), *reference(qp))
+    M = rng.standard_normal((n, n))
+    session.update(H=qp.H + M @ M.T / n, A_in=A_in + 0.3 * rng.standard_normal((4, n)),
+                   A_eq=np.ones((1, n)) / n)
+    assert_agrees(session.solve(), *reference(session.qp))
+
+
 @pytest.mark.parametrize("solver", [s for s in SOLVERS if EXPECTED_CAPABILITIES[s]["warm_start"]
                                     or EXPECTED_CAPABILITIES[s]["hot_start"]])
 def test_warm_started_session_needs_no_more_iterations_than_a_cold_solve(solver):

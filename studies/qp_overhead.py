@@ -1,0 +1,432 @@
+"""Study "qp-overhead": what the common QP interface costs on top of each solver's native API.
+
+For ``cases`` random allocation problems of section 6.5.1 at each (m, k) (B standard normal, box
+[-U(0.5,2), U(0.5,2)], W = I, feasible v; :func:`problems.ca_sets.random_cases`) in the form (6.2)
+(``form="equality"``: H = 2W, A_eq = B, b_eq = v, box; or (6.1) with ``form="wls"``), each solver is
+timed in two ways, ours and native interleaved case by case:
+
+* one-shot: ``solve_qp(qp, solver)`` vs the native API building and solving the same problem
+  (the same options: the adapter's documented defaults);
+* session: ``QPSolver(solver, qp)`` then ``steps`` updates of v (``update(b_eq=v)`` or
+  ``update(g=...)``) each followed by ``solve()``, vs the native update + solve on the same data
+  (quadprog, Clarabel and cvxpy have no update path in the adapter; their native side re-solves
+  from scratch too, so the comparison is like for like).
+
+Reported: medians of ``Solution.solve_time`` (the solver's solve call) and ``setup_time``, of the
+wall time of the whole call (ours, native) and of the per-case difference ours - native, the
+adapter overhead. Goal: overhead <= max(2 us, 10 % of the solver's solve time).
+Native calls that need the solver's C-level output silenced (qpOASES' banner) are silenced like ours.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from time import perf_counter
+
+import numpy as np
+
+from problems.ca_sets import random_cases
+from workbench.qp import QP, QPSolver, get_backend, solve_qp
+
+NAME = "qp-overhead"
+
+SOLVERS = ["daqp", "quadprog", "piqp", "proxqp", "qpoases", "osqp", "clarabel", "cvxpy"]
+
+
+@dataclass
+class Config:
+    cases: int = 200
+    sizes: list = field(default_factory=lambda: [[10, 5], [50, 25], [100, 50]])
+    solvers: list = field(default_factory=lambda: list(SOLVERS))
+    steps: int = 5  # v updates per case in the session sequence
+    form: str = "equality"
+    seed: int = 0
+
+
+def tasks(config: Config) -> Iterable[dict]:
+    for m, k in config.sizes:
+        for solver in config.solvers:
+            yield {"id": f"{solver}-m{m}-k{k}-{config.form}", "solver": solver, "m": int(m), "k": int(k),
+                   "cases": int(config.cases), "steps": int(config.steps), "form": config.form,
+                   "seed": int(config.seed)}
+
+
+# ---------------------------------------------------------------------------------------------
+# Native API baselines: what a user would write against each solver directly
+# ---------------------------------------------------------------------------------------------
+
+
+class _Native:
+    """One solver driven through its own API: ``oneshot(qp)`` builds and solves; ``start(qp)`` then
+    ``step(qp)`` (data of the changed right-hand side already in qp) updates and solves."""
+
+    def __init__(self, options: dict) -> None:
+        self.options = options
+
+    def oneshot(self, qp: QP):
+        self.start(qp)
+        return self.solve()
+
+    def step(self, qp: QP, changed: str):
+        self.start(qp)
+        return self.solve()
+
+
+class _NativeOSQP(_Native):
+    def start(self, qp):
+        import osqp
+        import scipy.sparse as sp
+
+        A = sp.vstack([sp.csc_matrix(np.vstack([qp.A_eq, qp.A_in])), sp.eye(qp.n, format="csc")], format="csc")
+        self.l = np.concatenate([qp.b_eq, np.full(qp.n_in, -np.inf), qp.lb])
+        self.u = np.concatenate([qp.b_eq, qp.b_in, qp.ub])
+        self.s = osqp.OSQP(algebra="builtin")
+        self.s.setup(sp.triu(sp.csc_matrix(qp.H), format="csc"), qp.g, A, self.l, self.u, **self.options)
+
+    def solve(self):
+        return self.s.solve(raise_error=False)
+
+    def step(self, qp, changed):
+        if changed == "g":
+            self.s.update(q=qp.g)
+        else:
+            self.l[:qp.n_eq] = self.u[:qp.n_eq] = qp.b_eq
+            self.s.update(l=self.l, u=self.u)
+        return self.solve()
+
+
+class _NativePIQP(_Native):
+    def start(self, qp):
+        import piqp
+
+        self.s = piqp.DenseSolver()
+        for key, value in self.options.items():
+            setattr(self.s.settings, key, value)
+        A = np.asfortranarray(qp.A_eq) if qp.n_eq else None
+        self.s.setup(qp.H.T, qp.g, A, qp.b_eq if qp.n_eq else None, None, None, None, qp.lb, qp.ub)
+
+    def solve(self):
+        self.s.solve()
+        return self.s.result.x.copy()
+
+    def step(self, qp, changed):
+        if changed == "g":
+            self.s.update(c=qp.g)
+        else:
+            self.s.update(b=qp.b_eq)
+        return self.solve()
+
+
+class _NativeDAQP(_Native):
+    def _data(self, qp):
+        self.bu = np.concatenate([qp.ub, qp.b_eq, qp.b_in])
+        self.bl = np.concatenate([qp.lb, qp.b_eq, np.full(qp.n_in, -np.inf)])
+        self.sense = np.zeros(self.bu.size, dtype=np.int32)
+        self.sense[qp.n:qp.n + qp.n_eq] = 5
+        self.A = np.vstack([qp.A_eq, qp.A_in])
+
+    def oneshot(self, qp):
+        import daqp
+
+        self._data(qp)
+        return daqp.solve(qp.H, qp.g, self.A, self.bu, self.bl, self.sense, **self.options)
+
+    def start(self, qp):
+        import daqp
+
+        self._data(qp)
+        if self.A.shape[0] == 0:  # Model.update fails on a 0-row A
+            self.A = np.zeros((1, qp.n))
+            self.bu, self.bl = np.r_[self.bu, np.inf], np.r_[self.bl, -np.inf]
+            self.sense = np.r_[self.sense, np.int32(0)].astype(np.int32)
+        self.model = daqp.Model()
+        if self.options:
+            self.model.settings = self.options
+        self.model.setup(qp.H, qp.g, self.A, self.bu, self.bl, self.sense)
+
+    def solve(self):
+        return self.model.solve()
+
+    def step(self, qp, changed):
+        if changed == "g":
+            self.model.update(f=qp.g)
+        else:
+            n, k = qp.n, qp.n_eq
+            self.bu[n:n + k] = self.bl[n:n + k] = qp.b_eq
+            self.model.update(bupper=self.bu, blower=self.bl)
+        return self.solve()
+
+
+class _NativeProxQP(_Native):
+    def start(self, qp):
+        import proxsuite
+
+        self.s = proxsuite.proxqp.dense.QP(qp.n, qp.n_eq, qp.n_in, True)
+        for key, value in self.options.items():
+            setattr(self.s.settings, key, value)
+        self.s.init(qp.H, qp.g, qp.A_eq, qp.b_eq, qp.A_in, np.full(qp.n_in, -np.inf), qp.b_in, qp.lb, qp.ub)
+        self.first = True
+
+    def solve(self):
+        self.s.solve()
+        if self.first:
+            import proxsuite
+
+            self.s.settings.initial_guess = proxsuite.proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+            self.first = False
+        return self.s.results.x.copy()
+
+    def step(self, qp, changed):
+        if changed == "g":
+            self.s.update(g=qp.g)
+        else:
+            self.s.update(b=qp.b_eq)
+        return self.solve()
+
+
+class _NativeQuadprog(_Native):
+    def start(self, qp):
+        import quadprog
+
+        self._solve = quadprog.solve_qp
+        fin_in, fin_ub, fin_lb = np.isfinite(qp.b_in), np.isfinite(qp.ub), np.isfinite(qp.lb)
+        eye = np.eye(qp.n)
+        self.C = np.vstack([qp.A_eq, -qp.A_in[fin_in], -eye[fin_ub], eye[fin_lb]]).T
+        self.b = np.concatenate([qp.b_eq, -qp.b_in[fin_in], -qp.ub[fin_ub], qp.lb[fin_lb]])
+        self.qp = qp
+
+    def solve(self):
+        try:
+            return self._solve(self.qp.H, -self.qp.g, self.C, self.b, self.qp.n_eq)
+        except ValueError:
+            return None
+
+
+class _NativeClarabel(_Native):
+    def start(self, qp):
+        import clarabel
+        import scipy.sparse as sp
+
+        settings = clarabel.DefaultSettings()
+        for key, value in self.options.items():
+            setattr(settings, key, value)
+        fin_in, fin_ub, fin_lb = np.isfinite(qp.b_in), np.isfinite(qp.ub), np.isfinite(qp.lb)
+        eye = np.eye(qp.n)
+        A = np.vstack([qp.A_eq, qp.A_in[fin_in], eye[fin_ub], -eye[fin_lb]])
+        b = np.concatenate([qp.b_eq, qp.b_in[fin_in], qp.ub[fin_ub], -qp.lb[fin_lb]])
+        cones = ([clarabel.ZeroConeT(qp.n_eq)] if qp.n_eq else []) + [clarabel.NonnegativeConeT(A.shape[0] - qp.n_eq)]
+        self.s = clarabel.DefaultSolver(sp.triu(sp.csc_matrix(qp.H), format="csc"), qp.g, sp.csc_matrix(A), b, cones,
+                                        settings)
+
+    def solve(self):
+        return self.s.solve()
+
+
+class _NativeCvxpy(_Native):
+    def start(self, qp):
+        import cvxpy as cp
+
+        options = dict(self.options)
+        self.solver = options.pop("__solver__")
+        self.solve_options = options
+        x = cp.Variable(qp.n)
+        cons = [qp.A_eq @ x == qp.b_eq] if qp.n_eq else []
+        cons += [x <= qp.ub, x >= qp.lb]
+        self.problem = cp.Problem(cp.Minimize(0.5 * cp.quad_form(x, cp.psd_wrap(qp.H)) + qp.g @ x), cons)
+
+    def solve(self):
+        return self.problem.solve(solver=self.solver, **self.solve_options)
+
+
+class _NativeQPOASES(_Native):
+    """The standard CasADi way: a conic Function called with NumPy arrays (hot-starts across calls
+    on the same Function, as its memory is reused)."""
+
+    def start(self, qp):
+        import casadi
+
+        n, nc = qp.n, max(qp.n_eq + qp.n_in, 1)
+        sparsity = {"h": casadi.Sparsity.dense(n, n), "a": casadi.Sparsity.dense(nc, n)}
+        with contextlib.redirect_stdout(io.StringIO()):  # qpOASES' licence banner
+            self.f = casadi.conic("q", "qpoases", sparsity, self.options)
+        A = np.vstack([qp.A_eq, qp.A_in]) if qp.n_eq + qp.n_in else np.zeros((1, n))
+        self.lba = np.concatenate([qp.b_eq, np.full(qp.n_in, -np.inf)]) if qp.n_eq + qp.n_in else -np.inf * np.ones(1)
+        self.uba = np.concatenate([qp.b_eq, qp.b_in]) if qp.n_eq + qp.n_in else np.inf * np.ones(1)
+        self.data = {"h": qp.H, "g": qp.g, "a": A, "lbx": qp.lb, "ubx": qp.ub}
+        self.first = True
+
+    def solve(self):
+        if self.first:
+            self.first = False
+            with contextlib.redirect_stdout(io.StringIO()):
+                return self.f(lba=self.lba, uba=self.uba, **self.data)
+        return self.f(lba=self.lba, uba=self.uba, **self.data)
+
+    def step(self, qp, changed):
+        if changed == "g":
+            self.data["g"] = qp.g
+        else:
+            self.lba[:qp.n_eq] = self.uba[:qp.n_eq] = qp.b_eq
+        return self.solve()
+
+
+NATIVE = {"osqp": _NativeOSQP, "piqp": _NativePIQP, "daqp": _NativeDAQP, "proxqp": _NativeProxQP,
+          "quadprog": _NativeQuadprog, "clarabel": _NativeClarabel, "cvxpy": _NativeCvxpy, "qpoases": _NativeQPOASES}
+
+
+# ---------------------------------------------------------------------------------------------
+# One task: one solver at one size
+# ---------------------------------------------------------------------------------------------
+
+
+def _sequence(case, qp: QP, form: str, steps: int, rng) -> list[tuple[str, QP, dict]]:
+    """``steps`` small moves of v: (the changed field, the QP after the move, the update kwargs);
+    v enters (6.2) as b_eq and (6.1) through g."""
+    out, v = [], case.v
+    changed = "b_eq" if form == "equality" else "g"
+    for _ in range(steps):
+        v = v + 0.01 * np.linalg.norm(v) / np.sqrt(v.size) * rng.standard_normal(v.size)
+        value = getattr(case.problem.to_qp(v, form=form), changed)
+        new = qp.replace(**{changed: value})
+        out.append((changed, new, {changed: new.b_eq if changed == "b_eq" else new.g}))
+    return out
+
+
+def run_task(spec: dict) -> dict:
+    solver, m, k, form, steps = spec["solver"], spec["m"], spec["k"], spec["form"], spec["steps"]
+    backend = get_backend(solver)
+    native = NATIVE[solver](backend.defaults)
+    rng = np.random.default_rng((spec["seed"], m, k, SOLVERS.index(solver) if solver in SOLVERS else 99))
+    t = {key: [] for key in ("solve", "setup", "ours", "native", "diff", "s_solve", "s_setup", "s_ours", "s_native",
+                             "s_diff")}
+    solved = iterations = 0
+    s_iterations = []
+    for case in random_cases(spec["seed"], m, k, spec["cases"]):
+        qp = case.problem.to_qp(case.v, form=form)
+        sequence = _sequence(case, qp, form, steps, rng)
+        # one-shot
+        start = perf_counter()
+        sol = solve_qp(qp, solver=solver)
+        ours = perf_counter() - start
+        start = perf_counter()
+        native.oneshot(qp)
+        base = perf_counter() - start
+        t["solve"].append(sol.solve_time)
+        t["setup"].append(sol.setup_time)
+        t["ours"].append(ours)
+        t["native"].append(base)
+        t["diff"].append(ours - base)
+        solved += sol.status == "solved"
+        iterations += sol.iterations
+        # session: build once, then the v sequence (first solve not timed: it is the cold start)
+        session = QPSolver(solver, qp)
+        session.solve()
+        native.start(qp)
+        native.solve()
+        for changed, new_qp, fields in sequence:
+            start = perf_counter()
+            session.update(**fields)
+            sol = session.solve()
+            ours = perf_counter() - start
+            start = perf_counter()
+            native.step(new_qp, changed)
+            base = perf_counter() - start
+            t["s_solve"].append(sol.solve_time)
+            t["s_setup"].append(sol.setup_time)
+            t["s_ours"].append(ours)
+            t["s_native"].append(base)
+            t["s_diff"].append(ours - base)
+            s_iterations.append(sol.iterations)
+    timing = {key: float(np.median(values)) for key, values in t.items()}
+    return {"id": spec["id"], "solver": solver, "m": m, "k": k, "form": form, "cases": spec["cases"],
+            "solved": int(solved), "mean_iterations": iterations / spec["cases"],
+            "session_mean_iterations": float(np.mean(s_iterations)), "timing": timing}
+
+
+# ---------------------------------------------------------------------------------------------
+# Summary
+# ---------------------------------------------------------------------------------------------
+
+
+def _goal(overhead: float, solve: float) -> str:
+    return "yes" if overhead <= max(2e-6, 0.1 * solve) else "no"
+
+
+def _us(x: float) -> float:
+    return round(1e6 * x, 1)
+
+
+def summarize(records: list[dict], config: Config) -> dict:
+    rows, session_rows = [], []
+    order = {s: i for i, s in enumerate(SOLVERS)}
+    for r in sorted(records, key=lambda r: (r["m"], order.get(r["solver"], 99))):
+        t = r["timing"]
+        rows.append({"m": r["m"], "k": r["k"], "solver": r["solver"], "solved": f"{r['solved']}/{r['cases']}",
+                     "solve_us": _us(t["solve"]), "setup_us": _us(t["setup"]), "ours_us": _us(t["ours"]),
+                     "native_us": _us(t["native"]), "overhead_us": _us(t["diff"]),
+                     "goal": _goal(t["diff"], t["solve"])})
+        session_rows.append({"m": r["m"], "k": r["k"], "solver": r["solver"],
+                             "iterations": round(r["session_mean_iterations"], 1), "solve_us": _us(t["s_solve"]),
+                             "update_us": _us(t["s_setup"]), "ours_us": _us(t["s_ours"]),
+                             "native_us": _us(t["s_native"]), "overhead_us": _us(t["s_diff"]),
+                             "goal": _goal(t["s_diff"], t["s_solve"])})
+    notes = [
+        f"{config.cases} random allocation QPs per size, form {config.form!r}, seed {config.seed}; medians. "
+        "solve/setup = Solution.solve_time/setup_time (the solver's solve call; conversion and setup); "
+        "ours/native = wall time of the whole call; overhead = median over cases of ours - native. "
+        "Goal: overhead <= max(2 us, 10 % of solve).",
+        f"Session: QPSolver built once per case, then {config.steps} updates of v (b_eq in (6.2), g in (6.1)), each "
+        "update + solve; native = the solver's own update + solve on the same data. update_us is "
+        "Solution.setup_time (the adapter's writes into the solver). quadprog, clarabel and cvxpy "
+        "re-solve from scratch on both sides. qpoases native = a CasADi conic Function called with "
+        "NumPy arrays; the adapter uses Function.buffer(), hence negative overheads.",
+    ]
+    return {"tables": {"solve_qp: one-shot": rows, "QPSolver: update + solve": session_rows},
+            "figures": _figures(rows, session_rows), "notes": notes}
+
+
+def _figures(rows: list[dict], session_rows: list[dict]) -> dict:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4), sharey=True)
+    data = []
+    for ax, table, title in ((axes[0], rows, "solve_qp (one-shot)"), (axes[1], session_rows, "QPSolver update+solve")):
+        sizes = sorted({(r["m"], r["k"]) for r in table})
+        solvers = [s for s in SOLVERS if any(r["solver"] == s for r in table)]
+        width = 0.8 / max(len(sizes), 1)
+        for j, size in enumerate(sizes):
+            values = [next((r["ours_us"] for r in table if (r["m"], r["k"]) == size and r["solver"] == s), np.nan)
+                      for s in solvers]
+            ax.bar(np.arange(len(solvers)) + j * width, values, width, label=f"(m, k) = {size}")
+            data += [{"path": title, "m": size[0], "k": size[1], "solver": s, "ours_us": v}
+                     for s, v in zip(solvers, values)]
+        ax.set_xticks(np.arange(len(solvers)) + 0.4 - width / 2, solvers, rotation=45)
+        ax.set_yscale("log")
+        ax.set_title(title)
+    axes[0].set_ylabel("median wall time per call (us)")
+    axes[0].legend()
+    fig.tight_layout()
+    return {"qp_overhead_times": (fig, data)}
+
+
+def _print_tables(summary: dict) -> None:
+    for title, rows in summary["tables"].items():
+        print(f"\n## {title}\n")
+        cols = list(rows[0])
+        print("| " + " | ".join(cols) + " |")
+        print("|" + "---|" * len(cols))
+        for row in rows:
+            print("| " + " | ".join(str(row[c]) for c in cols) + " |")
+    for note in summary["notes"]:
+        print(f"\n{note}")
+
+
+if __name__ == "__main__":
+    cfg = Config()
+    _print_tables(summarize([run_task(spec) for spec in tasks(cfg)], cfg))
