@@ -175,6 +175,18 @@ def _solution_x(x, status: Status, copy: bool = False) -> np.ndarray | None:
     return x if np.isfinite(x).all() else None
 
 
+_ENUM_MAPS: dict[type, dict] = {}
+
+
+def _enum_map(enum_type, by_name: dict) -> dict:
+    """``by_name`` (solver status name -> (Status, info)) keyed by the solver's enum members, built
+    once per enum type (hashing a member is cheaper than asking its name on every solve)."""
+    mapping = _ENUM_MAPS.get(enum_type)
+    if mapping is None:
+        mapping = _ENUM_MAPS[enum_type] = {getattr(enum_type, k): v for k, v in by_name.items()}
+    return mapping
+
+
 def _attribute_names(obj) -> frozenset[str]:
     return frozenset(a for a in dir(obj) if not a.startswith("_"))
 
@@ -304,7 +316,7 @@ class _PIQPSession(_NativeSession):
     def _build(self, qp, options, warm_start):
         import piqp
 
-        self._piqp = piqp
+        self._status_map = _enum_map(piqp.Status, _PIQP_STATUS)
         self.solver = piqp.DenseSolver()
         for key, value in options.items():
             setattr(self.solver.settings, key, value)
@@ -346,7 +358,7 @@ class _PIQPSession(_NativeSession):
         code = self.solver.solve()
         solve_time = perf_counter() - start
         result = self.solver.result
-        status, info = _PIQP_STATUS.get(code.name, (NUMERICAL_ERROR, None))
+        status, info = self._status_map.get(code, (NUMERICAL_ERROR, None))
         x = _solution_x(result.x, status, copy=True)  # result.x is PIQP's own memory
         return Solution(x, status, result.info.iter, solve_time, 0.0, self.name, result, info, qp=self.qp)
 
@@ -518,22 +530,39 @@ class QPOASESBackend(_Backend):
 _DAQP_EQUALITY = 5  # ACTIVE + IMMUTABLE in DAQP's sense flags
 
 
+def _daqp_arrays(qp: QP, min_rows: int):
+    """DAQP's ``A`` (at least ``min_rows`` rows: zero rows with infinite bounds pad it), ``bupper``,
+    ``blower`` and ``sense`` for ``blower <= [x; A_eq x; A_in x] <= bupper`` (the first n rows are
+    simple bounds, the A_eq rows equalities)."""
+    n, ne, ni = qp.n, qp.n_eq, qp.n_in
+    rows = max(ne + ni, min_rows)
+    A = np.zeros((rows, n))
+    A[:ne], A[ne:ne + ni] = qp.A_eq, qp.A_in
+    bu, bl = np.full(n + rows, np.inf), np.full(n + rows, -np.inf)
+    bu[:n], bl[:n] = qp.ub, qp.lb
+    bu[n:n + ne] = bl[n:n + ne] = qp.b_eq
+    bu[n + ne:n + ne + ni] = qp.b_in
+    sense = np.zeros(n + rows, dtype=np.int32)
+    sense[n:n + ne] = _DAQP_EQUALITY
+    return A, bu, bl, sense
+
+
+def _daqp_solution(name, qp, x, exitflag, info, solve_time) -> Solution:
+    status, extra = _DAQP_STATUS.get(exitflag, (NUMERICAL_ERROR, None))
+    if exitflag > 0:
+        status = SOLVED
+    info["exitflag"] = exitflag
+    return Solution(_solution_x(x, status), status, info["iterations"], solve_time, 0.0, name, info, extra, qp=qp)
+
+
 class _DAQPSession(_NativeSession):
-    """DAQP's ``Model`` on ``blower <= [x; A_eq x; A_in x] <= bupper`` (the first n rows are simple
-    bounds). A problem without linear constraints gets one zero row with infinite bounds, because
-    ``Model.update`` raises IndexError on a 0-row constraint matrix."""
+    """DAQP's ``Model`` (see :func:`_daqp_arrays`). A problem without linear constraints gets one
+    zero row with infinite bounds, because ``Model.update`` raises IndexError on a 0-row matrix."""
 
     def _build(self, qp, options, warm_start):
         import daqp
 
-        n, ne, ni = qp.n, qp.n_eq, qp.n_in
-        nc = ne + ni
-        self._A = np.zeros((max(nc, 1), n))
-        self._bu = np.full(n + max(nc, 1), np.inf)
-        self._bl = np.full(n + max(nc, 1), -np.inf)
-        self._write_into(qp, frozenset(("A_eq", "A_in", "b_eq", "b_in", "lb", "ub")))
-        sense = np.zeros(n + max(nc, 1), dtype=np.int32)
-        sense[n:n + ne] = _DAQP_EQUALITY
+        self._A, self._bu, self._bl, sense = _daqp_arrays(qp, 1)
         self.model = daqp.Model()
         if options:
             self.model.settings = options
@@ -541,31 +570,25 @@ class _DAQPSession(_NativeSession):
                                     **({} if warm_start is None else {"primal_start": warm_start}))[0]
         self._setup_flag = exitflag  # < 0: setup failed (e.g. H not positive definite)
 
-    def _write_into(self, qp, changed):
-        n, ne, ni = qp.n, qp.n_eq, qp.n_in
-        if "A_eq" in changed:
-            self._A[:ne] = qp.A_eq
-        if "A_in" in changed:
-            self._A[ne:ne + ni] = qp.A_in
-        if "lb" in changed:
-            self._bl[:n] = qp.lb
-        if "ub" in changed:
-            self._bu[:n] = qp.ub
-        if "b_eq" in changed:
-            self._bl[n:n + ne] = self._bu[n:n + ne] = qp.b_eq
-        if "b_in" in changed:
-            self._bu[n + ne:n + ne + ni] = qp.b_in
-
     def _write(self, qp, changed):
-        self._write_into(qp, changed)
+        n, ne, ni = qp.n, qp.n_eq, qp.n_in
         data = {}
         if "H" in changed:
             data["H"] = qp.H
         if "g" in changed:
             data["f"] = qp.g
         if not changed.isdisjoint(_MATRICES):
+            self._A[:ne], self._A[ne:ne + ni] = qp.A_eq, qp.A_in
             data["A"] = self._A
         if not changed.isdisjoint(_RHS):
+            if "b_eq" in changed:
+                self._bu[n:n + ne] = self._bl[n:n + ne] = qp.b_eq
+            if "b_in" in changed:
+                self._bu[n + ne:n + ne + ni] = qp.b_in
+            if "ub" in changed:
+                self._bu[:n] = qp.ub
+            if "lb" in changed:
+                self._bl[:n] = qp.lb
             data["bupper"], data["blower"] = self._bu, self._bl
         self._setup_flag = min(self._setup_flag, self.model.update(**data))
 
@@ -575,12 +598,7 @@ class _DAQPSession(_NativeSession):
         start = perf_counter()
         x, _, exitflag, info = self.model.solve()
         solve_time = perf_counter() - start
-        status, extra = _DAQP_STATUS.get(exitflag, (NUMERICAL_ERROR, None))
-        if exitflag > 0:
-            status = SOLVED
-        info["exitflag"] = exitflag
-        return Solution(_solution_x(x, status), status, info["iterations"], solve_time, 0.0, self.name, info, extra,
-                        qp=self.qp)
+        return _daqp_solution(self.name, self.qp, x, exitflag, info, solve_time)
 
 
 _DAQP_STATUS = {-1: (INFEASIBLE, None), -3: (INFEASIBLE, _DUAL), -4: (MAX_ITER, None)}
@@ -599,6 +617,20 @@ class DAQPBackend(_Backend):
                                 infeasibility_detection=True)
     defaults: dict[str, Any] = {}
     _session_class = _DAQPSession
+
+    def solve(self, qp, warm_start=None, **options):
+        """One shot through ``daqp.solve`` (setup and solve in one C call, no Model object)."""
+        import daqp
+
+        settings = self._options(options)
+        start = perf_counter()
+        A, bu, bl, sense = _daqp_arrays(qp, 0)
+        setup_time = perf_counter() - start
+        start = perf_counter()
+        x, _, exitflag, info = daqp.solve(qp.H, qp.g, A, bu, bl, sense, primal_start=warm_start, **settings)
+        sol = _daqp_solution(self.name, qp, x, exitflag, info, perf_counter() - start)
+        sol.setup_time = setup_time
+        return sol
 
     def _known_options(self):
         import daqp
@@ -619,6 +651,7 @@ class _ProxQPSession(_NativeSession):
         import proxsuite  # `from proxsuite.proxqp import dense` does not work
 
         proxqp = proxsuite.proxqp
+        self._status_map = _enum_map(proxqp.QPSolverOutput, _PROXQP_STATUS)
         self.solver = proxqp.dense.QP(qp.n, qp.n_eq, qp.n_in, True)
         settings = self.solver.settings
         for key, value in options.items():
@@ -654,7 +687,7 @@ class _ProxQPSession(_NativeSession):
         if self._previous is not None:
             self.solver.settings.initial_guess, self._previous, self._warm_start = self._previous, None, None
         results = self.solver.results
-        status, info = _PROXQP_STATUS.get(results.info.status.name, (NUMERICAL_ERROR, None))
+        status, info = self._status_map.get(results.info.status, (NUMERICAL_ERROR, None))
         x = _solution_x(results.x, status, copy=True)  # results.x is proxsuite's own memory
         return Solution(x, status, results.info.iter, solve_time, 0.0, self.name, results, info, qp=self.qp)
 
@@ -758,6 +791,7 @@ class _ClarabelSession(_NativeSession):
         import scipy.sparse as sp
 
         self._clarabel, self._sp = clarabel, sp
+        self._status_map = _enum_map(clarabel.SolverStatus, _CLARABEL_STATUS)
         self._settings = clarabel.DefaultSettings()
         for key, value in options.items():
             setattr(self._settings, key, value)
@@ -781,7 +815,7 @@ class _ClarabelSession(_NativeSession):
         start = perf_counter()
         sol = self.solver.solve()
         solve_time = perf_counter() - start
-        status, info = _CLARABEL_STATUS.get(str(sol.status), (NUMERICAL_ERROR, None))
+        status, info = self._status_map.get(sol.status, (NUMERICAL_ERROR, None))
         x = _solution_x(sol.x, status, copy=True)
         return Solution(x, status, sol.iterations, solve_time, 0.0, self.name, sol, info, qp=self.qp)
 

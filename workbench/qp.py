@@ -411,6 +411,7 @@ class _Entry:
 
 
 _REGISTRY: dict[str, _Entry] = {}
+_RESOLVED: dict[str, Backend] = {}  # solver name (with variant) -> usable backend
 _ENTRY_POINTS_READ = False
 
 
@@ -419,6 +420,7 @@ def register_solver(name: str, backend: Backend | Any, *, replace: bool = False)
     _read_entry_points()
     if name in _REGISTRY and not replace:
         raise ValueError(f"solver {name!r} is already registered; pass replace=True to override")
+    _RESOLVED.clear()
     if callable(backend) and not hasattr(backend, "solve"):
         _REGISTRY[name] = _Entry(factory=backend)
     else:
@@ -453,7 +455,11 @@ def registered_solvers() -> list[str]:
 
 def get_backend(solver: str) -> Backend:
     """The backend for ``solver``; ``"base:variant"`` names (e.g. ``"cvxpy:CLARABEL"``) are passed to
-    the base backend's ``variant(name)``."""
+    the base backend's ``variant(name)``. A usable backend is remembered, so later calls cost a
+    dictionary lookup (``register_solver`` forgets them)."""
+    backend = _RESOLVED.get(solver)
+    if backend is not None:
+        return backend
     _read_entry_points()
     base, _, variant = solver.partition(":")
     entry = _REGISTRY.get(base)
@@ -470,6 +476,7 @@ def get_backend(solver: str) -> Backend:
     ok, why = backend.available()
     if not ok:
         raise SolverUnavailableError(f"solver {solver!r} is not usable here: {why}")
+    _RESOLVED[solver] = backend
     return backend
 
 
