@@ -41,16 +41,19 @@ class Config:
     cases: int = 200
     sizes: list = field(default_factory=lambda: [[10, 5], [50, 25], [100, 50]])
     solvers: list = field(default_factory=lambda: list(SOLVERS))
-    steps: int = 5  # v updates per case in the session sequence
+    steps: int = 3  # v updates per case in the session sequence
     form: str = "equality"
     seed: int = 0
+    #: fewer cases for the solvers whose calls take milliseconds (keeps the default run ~2 min)
+    case_limits: dict = field(default_factory=lambda: {"cvxpy": 20, "clarabel": 50, "qpoases": 50})
 
 
 def tasks(config: Config) -> Iterable[dict]:
     for m, k in config.sizes:
         for solver in config.solvers:
+            cases = min(int(config.cases), int(config.case_limits.get(solver, config.cases)))
             yield {"id": f"{solver}-m{m}-k{k}-{config.form}", "solver": solver, "m": int(m), "k": int(k),
-                   "cases": int(config.cases), "steps": int(config.steps), "form": config.form,
+                   "cases": cases, "steps": int(config.steps), "form": config.form,
                    "seed": int(config.seed)}
 
 
@@ -74,6 +77,11 @@ class _Native:
         self.start(qp)
         return self.solve()
 
+    @staticmethod
+    def x_of(result) -> np.ndarray:
+        """The primal solution in what ``solve``/``oneshot`` returned (for the tests)."""
+        return np.asarray(result, dtype=float)
+
 
 class _NativeOSQP(_Native):
     def start(self, qp):
@@ -88,6 +96,10 @@ class _NativeOSQP(_Native):
 
     def solve(self):
         return self.s.solve(raise_error=False)
+
+    @staticmethod
+    def x_of(result):
+        return result.x
 
     def step(self, qp, changed):
         if changed == "g":
@@ -150,6 +162,10 @@ class _NativeDAQP(_Native):
     def solve(self):
         return self.model.solve()
 
+    @staticmethod
+    def x_of(result):
+        return result[0]
+
     def step(self, qp, changed):
         if changed == "g":
             self.model.update(f=qp.g)
@@ -204,6 +220,10 @@ class _NativeQuadprog(_Native):
         except ValueError:
             return None
 
+    @staticmethod
+    def x_of(result):
+        return result[0]
+
 
 class _NativeClarabel(_Native):
     def start(self, qp):
@@ -224,6 +244,10 @@ class _NativeClarabel(_Native):
     def solve(self):
         return self.s.solve()
 
+    @staticmethod
+    def x_of(result):
+        return np.asarray(result.x)
+
 
 class _NativeCvxpy(_Native):
     def start(self, qp):
@@ -238,7 +262,8 @@ class _NativeCvxpy(_Native):
         self.problem = cp.Problem(cp.Minimize(0.5 * cp.quad_form(x, cp.psd_wrap(qp.H)) + qp.g @ x), cons)
 
     def solve(self):
-        return self.problem.solve(solver=self.solver, **self.solve_options)
+        self.problem.solve(solver=self.solver, **self.solve_options)
+        return self.problem.variables()[0].value
 
 
 class _NativeQPOASES(_Native):
@@ -264,6 +289,10 @@ class _NativeQPOASES(_Native):
             with contextlib.redirect_stdout(io.StringIO()):
                 return self.f(lba=self.lba, uba=self.uba, **self.data)
         return self.f(lba=self.lba, uba=self.uba, **self.data)
+
+    @staticmethod
+    def x_of(result):
+        return result["x"].full().ravel()
 
     def step(self, qp, changed):
         if changed == "g":
@@ -374,7 +403,8 @@ def summarize(records: list[dict], config: Config) -> dict:
                              "native_us": _us(t["s_native"]), "overhead_us": _us(t["s_diff"]),
                              "goal": _goal(t["s_diff"], t["s_solve"])})
     notes = [
-        f"{config.cases} random allocation QPs per size, form {config.form!r}, seed {config.seed}; medians. "
+        f"{config.cases} random allocation QPs per size (fewer for {config.case_limits}: see 'solved'), "
+        f"form {config.form!r}, seed {config.seed}; medians. "
         "solve/setup = Solution.solve_time/setup_time (the solver's solve call; conversion and setup); "
         "ours/native = wall time of the whole call; overhead = median over cases of ours - native. "
         "Goal: overhead <= max(2 us, 10 % of solve).",
