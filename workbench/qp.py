@@ -97,10 +97,9 @@ def _check_finite(name: str, arr: np.ndarray) -> None:
 
 
 def _all_finite(arr: np.ndarray) -> bool:
-    """True if every entry is finite: one dot product (~0.3 us, NaN and inf propagate into it), the
-    exact test only if that is not finite (NaN/inf entries, or an overflow of entries > 1e154)."""
-    flat = arr.ravel()
-    return math.isfinite(flat.dot(flat)) or bool(np.isfinite(arr).all())
+    """True if every entry is finite: one reduction (the sum, ~0.5 us: NaN and inf propagate into
+    it), the exact test only if the sum is not finite (NaN/inf entries, or a sum beyond 1.8e308)."""
+    return math.isfinite(np.add.reduce(arr.ravel())) or bool(np.isfinite(arr).all())
 
 
 def _check_no_nan(name: str, arr: np.ndarray) -> None:
