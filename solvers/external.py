@@ -967,6 +967,12 @@ class CvxpyBackend(_Backend):
     def variant(self, name: str) -> CvxpyBackend:
         return CvxpyBackend(name)
 
+    def variants(self) -> list[str]:
+        """The solver names usable as "cvxpy:NAME" here."""
+        import cvxpy as cp
+
+        return list(cp.installed_solvers())
+
     def version(self) -> str:
         return f"{super().version()} ({self.solver_name})"
 

@@ -4,7 +4,18 @@ import numpy as np
 import pytest
 
 from workbench.errors import BoundsError, DimensionError, NonFiniteError, NotConvexError, UnknownNameError
-from workbench.qp import QP, Solution, Status, get_backend
+from workbench.qp import (
+    QP,
+    Capabilities,
+    ResolveSession,
+    Solution,
+    Status,
+    available_solvers,
+    get_backend,
+    register_solver,
+    solve_qp,
+    solver_info,
+)
 
 
 def test_valid_qp_fills_missing_parts():
@@ -197,8 +208,6 @@ def test_a_rejected_update_leaves_the_session_unchanged():
 
 
 def test_solve_qp_argument_errors():
-    from workbench.qp import solve_qp
-
     qp = QP(np.eye(2), np.zeros(2))
     with pytest.raises(TypeError, match="qp"):
         solve_qp(np.eye(2), solver="daqp")
@@ -206,3 +215,69 @@ def test_solve_qp_argument_errors():
         solve_qp(qp, solver="daqp", warm_start=np.zeros(3))
     with pytest.raises(NonFiniteError, match="warm_start"):
         solve_qp(qp, solver="daqp", warm_start=[np.nan, 0.0])
+
+
+class _FixedPointBackend:
+    """A minimal third-party backend: returns the box projection of -g (exact for H = I)."""
+
+    name = "test-fixed"
+    capabilities = Capabilities()
+
+    def __init__(self, tag: str = "a") -> None:
+        self.tag = tag
+
+    def version(self) -> str:
+        return self.tag
+
+    def available(self):
+        return True, ""
+
+    def solve(self, qp, warm_start=None, **options):
+        return Solution(np.clip(-qp.g, qp.lb, qp.ub), "solved", iterations=1, solver=self.name, qp=qp)
+
+    def session(self, qp, **options):
+        return ResolveSession(self, qp, **options)
+
+
+@pytest.fixture
+def registered_fake():
+    from workbench import qp as qp_module
+
+    register_solver("test-fixed", _FixedPointBackend())
+    yield
+    qp_module._REGISTRY.pop("test-fixed", None)
+    qp_module._RESOLVED.clear()
+
+
+def test_a_backend_registered_at_run_time_is_used_everywhere(registered_fake):
+    qp = QP(np.eye(2), np.array([-3.0, 0.5]), lb=-np.ones(2), ub=np.ones(2))
+    assert "test-fixed" in available_solvers()
+    assert np.array_equal(solve_qp(qp, solver="test-fixed").x, [1.0, -0.5])
+    session = QPSolver("test-fixed", qp)
+    session.update(g=[0.5, 0.5])
+    assert np.array_equal(session.solve().x, [-0.5, -0.5])
+    row = next(r for r in solver_info() if r["name"] == "test-fixed")
+    assert row["available"] == "yes" and row["version"] == "a" and row["capabilities"] == ""
+    with pytest.raises(ValueError, match="already registered"):
+        register_solver("test-fixed", _FixedPointBackend())
+    register_solver("test-fixed", _FixedPointBackend("b"), replace=True)
+    assert get_backend("test-fixed").version() == "b"  # the remembered backend was forgotten
+
+
+def test_solver_info_lists_every_registered_solver_with_its_capabilities():
+    rows = {r["name"]: r for r in solver_info()}
+    assert {"osqp", "piqp", "qpoases", "daqp", "proxqp", "quadprog", "clarabel", "cvxpy", "epa"} <= set(rows)
+    assert rows["daqp"]["capabilities"] == "warm_start, hot_start, data_update, infeasibility_detection"
+    assert "cvxpy:CLARABEL" in rows["cvxpy"]["variants"]
+    for row in rows.values():
+        assert row["available"] in ("yes", "no")
+        assert row["available"] == "yes" or row["reason"]
+
+
+def test_cli_solvers_prints_every_solver(capsys):
+    from workbench.cli import main
+
+    assert main(["solvers"]) == 0
+    out = capsys.readouterr().out
+    for name in ("osqp", "piqp", "qpoases", "daqp", "proxqp", "quadprog", "clarabel", "cvxpy"):
+        assert any(line.startswith(name) and " yes " in line for line in out.splitlines()), name

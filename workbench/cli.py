@@ -33,10 +33,16 @@ def _cmd_solvers(args: argparse.Namespace) -> int:
 
     rows = solver_info()
     width = max([len(r["name"]) for r in rows] + [6])
-    print(f"{'solver'.ljust(width)}  {'version'.ljust(10)}  available")
+    vwidth = max([len(r["version"]) for r in rows] + [7])
+    print(f"{'solver'.ljust(width)}  {'version'.ljust(vwidth)}  available  capabilities")
     for r in rows:
-        note = "yes" if r["available"] == "yes" else f"no: {r['reason']}"
-        print(f"{r['name'].ljust(width)}  {r['version'].ljust(10)}  {note}")
+        if r["available"] == "yes":
+            print(f"{r['name'].ljust(width)}  {r['version'].ljust(vwidth)}  {'yes'.ljust(9)}  {r['capabilities']}")
+        else:
+            print(f"{r['name'].ljust(width)}  {r['version'].ljust(vwidth)}  no: {r['reason']}")
+    for r in rows:
+        if r.get("variants"):
+            print(f"\n{r['name']} variants: {r['variants']}")
     return 0
 
 

@@ -479,18 +479,28 @@ def get_backend(solver: str) -> Backend:
     return backend
 
 
+_CAPABILITY_FLAGS = ("warm_start", "hot_start", "data_update", "infeasibility_detection", "sparse")
+
+
 def solver_info() -> list[dict[str, str]]:
-    """One row per registered solver: name, version, available, reason (for ``workbench solvers``)."""
+    """One row per registered solver (for ``workbench solvers``): name, version, available ("yes" /
+    "no"), reason (why not), capabilities (the true flags of :class:`Capabilities`, comma-separated)
+    and variants (``"base:NAME"`` names it accepts, e.g. the cvxpy solvers installed here)."""
     rows = []
     for name in registered_solvers():
         entry = _REGISTRY[name]
         _load(entry)
-        if entry.backend is None:
-            rows.append({"name": name, "version": "", "available": "no", "reason": entry.error})
-            continue
-        ok, why = entry.backend.available()
-        version = entry.backend.version() if ok else ""
-        rows.append({"name": name, "version": version, "available": "yes" if ok else "no", "reason": why})
+        row = {"name": name, "version": "", "available": "no", "reason": entry.error, "capabilities": "",
+               "variants": ""}
+        backend = entry.backend
+        if backend is not None:
+            ok, why = backend.available()
+            caps = getattr(backend, "capabilities", None)
+            row.update(available="yes" if ok else "no", reason=why, version=backend.version() if ok else "",
+                       capabilities=", ".join(f for f in _CAPABILITY_FLAGS if getattr(caps, f, False)))
+            if ok and hasattr(backend, "variants"):
+                row["variants"] = ", ".join(f"{name}:{v}" for v in backend.variants())
+        rows.append(row)
     return rows
 
 
