@@ -470,19 +470,18 @@ class _QPOASESSession(_NativeSession):
                         qp=self.qp)
 
     def _status(self, message: str) -> Status:
-        """qpOASES' own return message (never CasADi's unified status, which says UNKNOWN on
-        infeasible problems); a message we do not know is judged by the residual at x."""
+        """From qpOASES' own return message, never CasADi's unified status (UNKNOWN on infeasible
+        problems). A "successful return" is also checked against the residual of the linear
+        constraints (one matrix-vector product; the bounds are kept exactly by the active set)."""
         text = message.lower()
         if text.startswith("successful return"):
-            return SOLVED
-        if "infeasib" in text:
+            ax = self._x @ self._a
+            worst = max(float((self._lba - ax).max()), float((ax - self._uba).max()))
+            return SOLVED if worst <= 1e-6 * (1.0 + float(np.abs(ax).max())) else NUMERICAL_ERROR
+        if "infeasib" in text or "unbounded" in text:
             return INFEASIBLE
         if "maximum number of working set" in text or "nwsr" in text:
             return MAX_ITER
-        if "unbounded" in text:
-            return INFEASIBLE
-        if self.qp.primal_residual(self._x) > 1e-6 * max(1.0, float(np.abs(self._x).max(initial=0.0))):
-            return INFEASIBLE
         return NUMERICAL_ERROR
 
 
@@ -666,14 +665,10 @@ class _ProxQPSession(_NativeSession):
             settings.initial_guess = proxqp.InitialGuess.WARM_START
 
     def _write(self, qp, changed):
-        data = {}
-        for field, key in (("H", "H"), ("g", "g"), ("A_eq", "A"), ("b_eq", "b"), ("A_in", "C"), ("b_in", "u"),
-                           ("lb", "l_box"), ("ub", "u_box")):
-            if field in changed:
-                data[key] = getattr(qp, field)
-        if "lb" in changed or "ub" in changed:  # proxsuite's update needs both box sides together
+        data = {_PROXQP_KEYS[field]: getattr(qp, field) for field in changed}
+        if "l_box" in data or "u_box" in data:  # proxsuite's update needs both box sides together
             data["l_box"], data["u_box"] = qp.lb, qp.ub
-        if "b_in" in changed:
+        if "u" in data:
             data["l"] = self._l_in
         self.solver.update(**data)
 
@@ -692,6 +687,7 @@ class _ProxQPSession(_NativeSession):
         return Solution(x, status, results.info.iter, solve_time, 0.0, self.name, results, info, qp=self.qp)
 
 
+_PROXQP_KEYS = {"H": "H", "g": "g", "A_eq": "A", "b_eq": "b", "A_in": "C", "b_in": "u", "lb": "l_box", "ub": "u_box"}
 _PROXQP_STATUS = {
     "PROXQP_SOLVED": (SOLVED, None),
     "PROXQP_PRIMAL_INFEASIBLE": (INFEASIBLE, None),

@@ -24,7 +24,7 @@ import contextlib
 import io
 from collections.abc import Iterable
 from dataclasses import dataclass, field
-from time import perf_counter
+from time import perf_counter, thread_time
 
 import numpy as np
 
@@ -324,55 +324,62 @@ def _sequence(case, qp: QP, form: str, steps: int, rng) -> list[tuple[str, QP, d
     return out
 
 
+def _timed(call, *args, **kwargs):
+    """(wall seconds, CPU seconds of this thread, result) of ``call(*args, **kwargs)``. The CPU time
+    does not count the time the process waits for a core, so ours - native stays meaningful on a
+    busy machine."""
+    wall, cpu = perf_counter(), thread_time()
+    result = call(*args, **kwargs)
+    cpu, wall = thread_time() - cpu, perf_counter() - wall
+    return wall, cpu, result
+
+
+def _record(t: dict, prefix: str, sol, ours: tuple, base: tuple) -> None:
+    t[prefix + "solve"].append(sol.solve_time)
+    t[prefix + "setup"].append(sol.setup_time)
+    t[prefix + "ours_wall"].append(ours[0])
+    t[prefix + "native_wall"].append(base[0])
+    t[prefix + "ours"].append(ours[1])
+    t[prefix + "native"].append(base[1])
+    t[prefix + "diff"].append(ours[1] - base[1])
+
+
+def _update_and_solve(session: QPSolver, fields: dict):
+    session.update(**fields)
+    return session.solve()
+
+
 def run_task(spec: dict) -> dict:
     solver, m, k, form, steps = spec["solver"], spec["m"], spec["k"], spec["form"], spec["steps"]
     backend = get_backend(solver)
     native = NATIVE[solver](backend.defaults)
     rng = np.random.default_rng((spec["seed"], m, k, SOLVERS.index(solver) if solver in SOLVERS else 99))
-    t = {key: [] for key in ("solve", "setup", "ours", "native", "diff", "s_solve", "s_setup", "s_ours", "s_native",
-                             "s_diff")}
-    solved = iterations = 0
+    t = {p + key: [] for p in ("", "s_") for key in ("solve", "setup", "ours_wall", "native_wall", "ours", "native",
+                                                     "diff")}
+    solved = 0
     s_iterations = []
     for case in random_cases(spec["seed"], m, k, spec["cases"]):
         qp = case.problem.to_qp(case.v, form=form)
         sequence = _sequence(case, qp, form, steps, rng)
         # one-shot
-        start = perf_counter()
-        sol = solve_qp(qp, solver=solver)
-        ours = perf_counter() - start
-        start = perf_counter()
-        native.oneshot(qp)
-        base = perf_counter() - start
-        t["solve"].append(sol.solve_time)
-        t["setup"].append(sol.setup_time)
-        t["ours"].append(ours)
-        t["native"].append(base)
-        t["diff"].append(ours - base)
+        ours = _timed(solve_qp, qp, solver=solver)
+        base = _timed(native.oneshot, qp)
+        sol = ours[2]
+        _record(t, "", sol, ours, base)
         solved += sol.status == "solved"
-        iterations += sol.iterations
-        # session: build once, then the v sequence (first solve not timed: it is the cold start)
+        # session: build once, then the v sequence (the first solve is the cold start, not timed)
         session = QPSolver(solver, qp)
         session.solve()
         native.start(qp)
         native.solve()
         for changed, new_qp, fields in sequence:
-            start = perf_counter()
-            session.update(**fields)
-            sol = session.solve()
-            ours = perf_counter() - start
-            start = perf_counter()
-            native.step(new_qp, changed)
-            base = perf_counter() - start
-            t["s_solve"].append(sol.solve_time)
-            t["s_setup"].append(sol.setup_time)
-            t["s_ours"].append(ours)
-            t["s_native"].append(base)
-            t["s_diff"].append(ours - base)
-            s_iterations.append(sol.iterations)
+            ours = _timed(_update_and_solve, session, fields)
+            base = _timed(native.step, new_qp, changed)
+            _record(t, "s_", ours[2], ours, base)
+            s_iterations.append(ours[2].iterations)
     timing = {key: float(np.median(values)) for key, values in t.items()}
     return {"id": spec["id"], "solver": solver, "m": m, "k": k, "form": form, "cases": spec["cases"],
-            "solved": int(solved), "mean_iterations": iterations / spec["cases"],
-            "session_mean_iterations": float(np.mean(s_iterations)), "timing": timing}
+            "solved": int(solved), "session_mean_iterations": float(np.mean(s_iterations)), "timing": timing}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -405,8 +412,10 @@ def summarize(records: list[dict], config: Config) -> dict:
     notes = [
         f"{config.cases} random allocation QPs per size (fewer for {config.case_limits}: see 'solved'), "
         f"form {config.form!r}, seed {config.seed}; medians. "
-        "solve/setup = Solution.solve_time/setup_time (the solver's solve call; conversion and setup); "
-        "ours/native = wall time of the whole call; overhead = median over cases of ours - native. "
+        "solve/setup = Solution.solve_time/setup_time (perf_counter around the solver's solve call; "
+        "conversion and setup); ours/native = CPU time (time.thread_time) of the whole call, which a "
+        "busy machine does not inflate (wall times are in the records); overhead = median over cases of "
+        "ours - native. "
         "Goal: overhead <= max(2 us, 10 % of solve).",
         f"Session: QPSolver built once per case, then {config.steps} updates of v (b_eq in (6.2), g in (6.1)), each "
         "update + solve; native = the solver's own update + solve on the same data. update_us is "
