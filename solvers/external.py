@@ -804,7 +804,7 @@ class _ClarabelSession(_NativeSession):
             cones.append(clarabel.ZeroConeT(qp.n_eq))
         if A.shape[0] > qp.n_eq:
             cones.append(clarabel.NonnegativeConeT(A.shape[0] - qp.n_eq))
-        P = sp.triu(sp.csc_matrix(qp.H), format="csc")
+        P = sp.csc_matrix(np.triu(qp.H))  # dense -> CSC directly (scipy's sparse triu costs ~50 us)
         self.solver = clarabel.DefaultSolver(P, qp.g, sp.csc_matrix(A), b, cones, self._settings)
 
     def _run(self):

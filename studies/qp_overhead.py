@@ -88,11 +88,12 @@ class _NativeOSQP(_Native):
         import osqp
         import scipy.sparse as sp
 
-        A = sp.vstack([sp.csc_matrix(np.vstack([qp.A_eq, qp.A_in])), sp.eye(qp.n, format="csc")], format="csc")
+        # dense -> CSC directly: scipy's sparse vstack / triu cost ~100 us at these sizes
+        A = sp.csc_matrix(np.vstack([qp.A_eq, qp.A_in, np.eye(qp.n)]))
         self.l = np.concatenate([qp.b_eq, np.full(qp.n_in, -np.inf), qp.lb])
         self.u = np.concatenate([qp.b_eq, qp.b_in, qp.ub])
         self.s = osqp.OSQP(algebra="builtin")
-        self.s.setup(sp.triu(sp.csc_matrix(qp.H), format="csc"), qp.g, A, self.l, self.u, **self.options)
+        self.s.setup(sp.csc_matrix(np.triu(qp.H)), qp.g, A, self.l, self.u, **self.options)
 
     def solve(self):
         return self.s.solve(raise_error=False)
@@ -238,8 +239,7 @@ class _NativeClarabel(_Native):
         A = np.vstack([qp.A_eq, qp.A_in[fin_in], eye[fin_ub], -eye[fin_lb]])
         b = np.concatenate([qp.b_eq, qp.b_in[fin_in], qp.ub[fin_ub], -qp.lb[fin_lb]])
         cones = ([clarabel.ZeroConeT(qp.n_eq)] if qp.n_eq else []) + [clarabel.NonnegativeConeT(A.shape[0] - qp.n_eq)]
-        self.s = clarabel.DefaultSolver(sp.triu(sp.csc_matrix(qp.H), format="csc"), qp.g, sp.csc_matrix(A), b, cones,
-                                        settings)
+        self.s = clarabel.DefaultSolver(sp.csc_matrix(np.triu(qp.H)), qp.g, sp.csc_matrix(A), b, cones, settings)
 
     def solve(self):
         return self.s.solve()
