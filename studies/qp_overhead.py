@@ -12,10 +12,14 @@ timed in two ways, ours and native interleaved case by case:
   (quadprog, Clarabel and cvxpy have no update path in the adapter; their native side re-solves
   from scratch too, so the comparison is like for like).
 
-Reported: medians of ``Solution.solve_time`` (the solver's solve call) and ``setup_time``, of the
-wall time of the whole call (ours, native) and of the per-case difference ours - native, the
-adapter overhead. Goal: overhead <= max(2 us, 10 % of the solver's solve time).
-Native calls that need the solver's C-level output silenced (qpOASES' banner) are silenced like ours.
+Reported: medians of ``Solution.solve_time`` (perf_counter around the solver's solve call) and
+``setup_time``, of the CPU time (``time.thread_time``) of the whole call, ours and native, and of
+the per-case difference ours - native: the adapter overhead. CPU time rather than wall time because
+on a shared machine the wall time of a call includes the time the process waited for a core (the
+wall times are kept in the records). Goal: overhead <= max(2 us, 10 % of the solver's solve time).
+The native sides use the adapter's documented default options and the same dense -> CSC
+conversions; qpOASES' licence banner is silenced on both sides. Default configuration: the issue's
+200 cases, except ``case_limits`` for the millisecond solvers, so that it runs in ~1-2 minutes.
 """
 
 from __future__ import annotations
