@@ -430,6 +430,10 @@ class _QPOASESSession(_NativeSession):
                       "lbx": qp.lb.copy(), "ubx": qp.ub.copy(), "x0": np.zeros(n) if warm_start is None else
                       warm_start.copy(), "lam_x0": np.zeros(n), "lam_a0": np.zeros(nc), "q": np.zeros(0),
                       "p": np.zeros(0)}
+        # views of the blocks that updates overwrite (no index arithmetic on the hot path)
+        self._g, self._lbx, self._ubx = self._args["g"], self._args["lbx"], self._args["ubx"]
+        self._a_eq, self._a_in = self._a[:, :ne], self._a[:, ne:ne + ni]
+        self._lba_eq, self._uba_eq, self._uba_in = self._lba[:ne], self._uba[:ne], self._uba[ne:ne + ni]
         self._write(qp, frozenset(("H", "A_eq", "A_in", "b_eq", "b_in")))
         self._x = np.zeros(n)
         # the buffers write into these arrays: they must live as long as the session
@@ -441,24 +445,22 @@ class _QPOASESSession(_NativeSession):
             self._buffer.set_res(i, memoryview(results[name]))
 
     def _write(self, qp, changed):
-        ne, ni = qp.n_eq, qp.n_in
-        args = self._args
         if "H" in changed:
-            self._h[:] = qp.H.ravel()  # symmetric: row- and column-major agree
+            self._h[...] = qp.H.ravel()  # symmetric: row- and column-major agree
         if "g" in changed:
-            args["g"][:] = qp.g
+            self._g[...] = qp.g
         if "A_eq" in changed:
-            self._a[:, :ne] = qp.A_eq.T
+            self._a_eq[...] = qp.A_eq.T
         if "A_in" in changed:
-            self._a[:, ne:ne + ni] = qp.A_in.T
+            self._a_in[...] = qp.A_in.T
         if "b_eq" in changed:
-            self._lba[:ne] = self._uba[:ne] = qp.b_eq
+            self._lba_eq[...] = self._uba_eq[...] = qp.b_eq
         if "b_in" in changed:
-            self._uba[ne:ne + ni] = qp.b_in
+            self._uba_in[...] = qp.b_in
         if "lb" in changed:
-            args["lbx"][:] = qp.lb
+            self._lbx[...] = qp.lb
         if "ub" in changed:
-            args["ubx"][:] = qp.ub
+            self._ubx[...] = qp.ub
 
     def _run(self):
         start = perf_counter()
@@ -562,6 +564,12 @@ class _DAQPSession(_NativeSession):
         import daqp
 
         self._A, self._bu, self._bl, sense = _daqp_arrays(qp, 1)
+        n, ne, ni = qp.n, qp.n_eq, qp.n_in
+        # views of the blocks that updates overwrite (no index arithmetic on the hot path)
+        self._bu_x, self._bl_x = self._bu[:n], self._bl[:n]
+        self._bu_eq, self._bl_eq = self._bu[n:n + ne], self._bl[n:n + ne]
+        self._bu_in = self._bu[n + ne:n + ne + ni]
+        self._A_eq, self._A_in = self._A[:ne], self._A[ne:ne + ni]
         self.model = daqp.Model()
         if options:
             self.model.settings = options
@@ -570,26 +578,27 @@ class _DAQPSession(_NativeSession):
         self._setup_flag = exitflag  # < 0: setup failed (e.g. H not positive definite)
 
     def _write(self, qp, changed):
-        n, ne, ni = qp.n, qp.n_eq, qp.n_in
         data = {}
         if "H" in changed:
             data["H"] = qp.H
         if "g" in changed:
             data["f"] = qp.g
         if not changed.isdisjoint(_MATRICES):
-            self._A[:ne], self._A[ne:ne + ni] = qp.A_eq, qp.A_in
+            self._A_eq[...], self._A_in[...] = qp.A_eq, qp.A_in
             data["A"] = self._A
         if not changed.isdisjoint(_RHS):
             if "b_eq" in changed:
-                self._bu[n:n + ne] = self._bl[n:n + ne] = qp.b_eq
+                self._bu_eq[...] = self._bl_eq[...] = qp.b_eq
             if "b_in" in changed:
-                self._bu[n + ne:n + ne + ni] = qp.b_in
+                self._bu_in[...] = qp.b_in
             if "ub" in changed:
-                self._bu[:n] = qp.ub
+                self._bu_x[...] = qp.ub
             if "lb" in changed:
-                self._bl[:n] = qp.lb
+                self._bl_x[...] = qp.lb
             data["bupper"], data["blower"] = self._bu, self._bl
-        self._setup_flag = min(self._setup_flag, self.model.update(**data))
+        flag = self.model.update(**data)
+        if flag < 0:
+            self._setup_flag = flag
 
     def _run(self):
         if self._setup_flag < 0:

@@ -58,6 +58,7 @@ PSD_TOL = 1e-10
 _FIELDS = ("H", "g", "A_eq", "b_eq", "A_in", "b_in", "lb", "ub")
 _FIELD_SET = frozenset(_FIELDS)
 _FINITE_FIELDS = frozenset(("H", "g", "A_eq", "b_eq", "A_in"))
+_FLOAT64 = np.dtype(np.float64)
 
 
 class Status(str, enum.Enum):
@@ -99,7 +100,7 @@ def _check_finite(name: str, arr: np.ndarray) -> None:
 def _all_finite(arr: np.ndarray) -> bool:
     """True if every entry is finite: one reduction (the sum, ~0.5 us: NaN and inf propagate into
     it), the exact test only if the sum is not finite (NaN/inf entries, or a sum beyond 1.8e308)."""
-    return math.isfinite(np.add.reduce(arr.ravel())) or bool(np.isfinite(arr).all())
+    return math.isfinite(np.add.reduce(arr, axis=None)) or bool(np.isfinite(arr).all())
 
 
 def _check_no_nan(name: str, arr: np.ndarray) -> None:
@@ -244,7 +245,7 @@ class QP:
                 unknown = sorted(set(fields) - _FIELD_SET)
                 raise TypeError(f"QP.replace: unknown field(s) {unknown}; expected some of {_FIELDS}")
             old = getattr(self, name)
-            if type(value) is np.ndarray and value.dtype == np.float64:
+            if type(value) is np.ndarray and value.dtype is _FLOAT64:
                 arr = value
             else:
                 arr = _as_float_array(name, value, old.ndim)
