@@ -709,16 +709,18 @@ _PROXQP_STATUS = {
 class ProxQPBackend(_Backend):
     """ProxQP (proximal augmented Lagrangian), ``proxsuite.proxqp.dense.QP`` with box constraints.
 
-    Defaults: ``eps_abs = 1e-9`` (proxsuite's 1e-5 is loose), ``eps_rel = 0``, ``check_duality_gap =
-    True`` (without it a warm start whose constraints were relaxed stops at once with the old,
-    now suboptimal x: primal and dual residuals alone do not see the stale multipliers),
-    ``verbose = False``, ``max_iter = 100000``. Options: the attributes of ``proxsuite.proxqp.Settings``.
+    Defaults: ``eps_abs = 1e-7`` (proxsuite's 1e-5 is loose; x then agrees with an exact
+    active-set solution to ~5e-8, also on (6.1) with gamma = 1e6, where 1e-8 is out of reach and
+    runs into max_iter), ``eps_rel = 0``, ``check_duality_gap = True`` (without it a warm start
+    whose constraints were relaxed stops at once with the old, now suboptimal x: primal and dual
+    residuals alone do not see the stale multipliers), ``verbose = False``, ``max_iter = 10000``.
+    Options: the attributes of ``proxsuite.proxqp.Settings``.
     """
 
     name, module, distribution = "proxqp", "proxsuite", "proxsuite"
     capabilities = Capabilities(dense=True, sparse=False, warm_start=True, hot_start=False, data_update=True,
                                 infeasibility_detection=True)
-    defaults = {"eps_abs": 1e-9, "eps_rel": 0.0, "check_duality_gap": True, "verbose": False, "max_iter": 100000}
+    defaults = {"eps_abs": 1e-7, "eps_rel": 0.0, "check_duality_gap": True, "verbose": False, "max_iter": 10000}
     _session_class = _ProxQPSession
 
     def _known_options(self):
@@ -870,7 +872,7 @@ CVXPY_DEFAULTS: dict[str, dict[str, Any]] = {
     "OSQP": {"eps_abs": 1e-8, "eps_rel": 1e-8, "polishing": True, "max_iter": 200000},
     "CLARABEL": {"tol_gap_abs": 1e-12, "tol_gap_rel": 1e-12, "tol_feas": 1e-10},
     "PIQP": {"eps_abs": 1e-10, "eps_rel": 1e-12, "eps_duality_gap_abs": 1e-10, "eps_duality_gap_rel": 1e-12},
-    "PROXQP": {"eps_abs": 1e-9, "eps_rel": 0.0, "check_duality_gap": True},
+    "PROXQP": {"eps_abs": 1e-7, "eps_rel": 0.0, "check_duality_gap": True},
     "SCS": {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iters": 200000},
 }
 

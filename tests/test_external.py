@@ -8,7 +8,7 @@ import cvxpy as cp
 import numpy as np
 import pytest
 
-from problems.ca_sets import random_allocation_problem
+from problems.ca_sets import random_allocation_problem, random_cases
 from solvers import external
 from workbench.errors import DimensionError, SolverUnavailableError, UnknownOptionError
 from workbench.qp import QP, Capabilities, QPSolver, ResolveSession, Status, get_backend, solve_qp
@@ -303,3 +303,19 @@ def test_backends_are_the_registered_entry_points():
                         ("proxqp", external.ProxQPBackend), ("quadprog", external.QuadprogBackend),
                         ("clarabel", external.ClarabelBackend), ("cvxpy", external.CvxpyBackend)]:
         assert type(get_backend(solver)) is cls
+
+
+def test_qcat_weighted_least_squares_6_1_is_solved_by_every_backend():
+    """(6.1) at QCAT's gamma = 1e6 (cond(H) ~ 1e7): every backend ends "solved" with its defaults
+    (none runs into its iteration limit); DAQP, qpOASES (active set) and proxqp agree with quadprog
+    to 1e-6.
+    Measured, not asserted: OSQP (and cvxpy's default, OSQP) is off by up to ~0.3 and PIQP /
+    Clarabel by ~1e-4 there; compare first-order and interior-point solvers on (6.2) instead."""
+    for case in random_cases(1, 10, 5, 3):
+        qp = case.problem.to_qp(case.v, form="wls")
+        x_ref = solve_qp(qp, solver="quadprog").x
+        for solver in SOLVERS:
+            sol = solve_qp(qp, solver=solver)
+            assert sol.status is Status.SOLVED, (solver, sol)
+            if solver in ("daqp", "qpoases", "proxqp"):
+                assert np.abs(sol.x - x_ref).max() <= TOL, solver
