@@ -288,6 +288,11 @@ class OSQPBackend(_Backend):
     Defaults: ``eps_abs = eps_rel = 1e-7``, ``polishing = True``, ``max_iter = 100000``,
     ``verbose = False`` (OSQP's own eps 1e-3 leaves residuals up to 1e-2). Options: OSQP's settings,
     plus ``algebra`` (default "builtin": ~5 us to construct instead of ~85 us).
+
+    Measured limitation: on (6.1) at QCAT's gamma = 1e6 (cond(H) ~ 1e7) these defaults stop
+    "solved" up to 0.3 away from the minimiser (the relative criterion scales with |g| ~ 1e6, and
+    polishing is skipped when no bound is active); ``eps_rel=0, eps_abs=1e-6`` reaches 5e-7 at
+    ~50 000 iterations.
     """
 
     name, module, distribution = "osqp", "osqp", "osqp"
