@@ -385,7 +385,9 @@ def traditional(prob: AllocationProblem, v, *, extra_rows=None, extra_v=None) ->
 
     With k < m the designer adds m - k rows C (``extra_rows``) and their demands w (``extra_v``), as
     the quadrotor's total-thrust row kf [1 1 1 1] and F in (8.50). A square B (k = m) needs none.
-    RankError when the stacked matrix is singular.
+    Choice: when k < m and neither is given, C = N' (orthonormal basis of the nullspace of B) and
+    w = N' up, i.e. the nullspace component of u is that of up (with up = 0: the pseudo-inverse
+    solution, saturated). RankError when the stacked matrix is singular.
     """
     if not isinstance(prob, AllocationProblem):
         raise TypeError("traditional: prob must be a workbench.allocation.AllocationProblem, "
@@ -393,9 +395,14 @@ def traditional(prob: AllocationProblem, v, *, extra_rows=None, extra_v=None) ->
     v = prob.check_v(v)
     k, m = prob.k, prob.m
     if k < m:
-        if extra_rows is None or extra_v is None:
-            raise TypeError(f"traditional: B is {k} x {m}; (8.50) needs extra_rows ({m - k} x {m}) and extra_v "
-                            f"({m - k},) to make the system square")
+        if extra_rows is None and extra_v is None:
+            N = null_space(prob.B)
+            if N.shape[1] != m - k:
+                raise RankError(f"traditional: B must have full row rank {k}, got rank {m - N.shape[1]}")
+            extra_rows, extra_v = N.T, N.T @ prob.up
+        elif extra_rows is None or extra_v is None:
+            raise TypeError(f"traditional: B is {k} x {m}; give both extra_rows ({m - k} x {m}) and extra_v "
+                            f"({m - k},), or neither (nullspace default)")
         C = np.asarray(extra_rows, dtype=float).reshape(-1, m) if np.size(extra_rows) % m == 0 else None
         w = np.atleast_1d(np.asarray(extra_v, dtype=float))
         if C is None or C.shape != (m - k, m) or w.shape != (m - k,):

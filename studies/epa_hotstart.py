@@ -38,9 +38,8 @@ def tasks(config: Config) -> Iterable[dict]:
 
 def _wls_allocator(prob):
     try:
-        from solvers.wls import wls  # noqa: F401  (the WLS helper's module)
-
         from solvers import allocate
+        from solvers.wls import wls  # noqa: F401  (the WLS helper's module)
 
         return lambda v: allocate(prob, v, method="wls").u
     except ImportError:

@@ -259,7 +259,18 @@ def test_quad_x_traditional_8_50():
     res = traditional(prob, np.array([3.0, 0.0, 0.0]), extra_rows=THRUST[None, :], extra_v=[0.5])
     assert prob.box_violation(res.u) == 0.0 and res.status == "infeasible"
     with pytest.raises(TypeError, match="extra_rows"):
-        traditional(prob, v)
+        traditional(prob, v, extra_rows=THRUST[None, :])
+
+
+def test_traditional_default_completes_b_by_its_nullspace():
+    """Without extra rows (8.50) is completed by N' u = N' up: the pseudo-inverse about up."""
+    B = np.vstack([ROLL, PITCH, YAW])
+    up = np.full(4, 0.5)
+    prob = AllocationProblem(B, np.zeros(4), np.ones(4), up=up)
+    v = np.array([0.2, -0.1, 0.05])
+    res = traditional(prob, v)
+    assert np.allclose(res.u, up + np.linalg.pinv(B) @ (v - B @ up))
+    assert res.status == "solved"
     with pytest.raises(RankError, match=r"traditional.*rank 3"):
         traditional(prob, v, extra_rows=ROLL[None, :], extra_v=[0.0])
 
