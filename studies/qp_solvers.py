@@ -1,0 +1,454 @@
+"""QP solver comparison on random allocation problems: the randomized protocol of thesis section 6.5.
+
+Reproduces the layout of Tables 6.4-6.6 (sizes (m, k) = (10, 5), (50, 25), (100, 50)), the Table 6.7
+cell (m = 500, k = 0, 500 general inequalities (6.65), c_u != 0; off by default) and Fig. 6.6 (time
+against m at fixed nullspace dimension m - k = 25) for every solver of ``workbench.qp`` that is
+available here (a solver registered later, EPA included, takes part without changes).
+
+Cells, per size: v feasible, solved in the equality form (6.2) (``to_qp(v, "equality")``); v
+infeasible with Wv = I and with a random dense Wv, solved in the weighted least-squares form (6.1)
+(``to_qp(v, "wls")``, gamma = ``gamma``); each with Wu identity, diagonal and dense; up = 0 except for
+the sizes in ``random_up`` (random, as in Table 6.6). The random problems are those of
+:mod:`problems.ca_sets` (its docstring gives the generator); case i of a cell depends only on
+(seed, cell, i).
+
+Correctness (section 6.5.1), against the best solution found among the solvers for the same case,
+with ``tolerance`` = 1e-4 for "0.01 %". Our scaling of "0.01 %" (the thesis does not give one):
+
+* box violation (6.2c): ``max_i max(umin_i - u_i, u_i - umax_i, 0) / (umax_i - umin_i)``;
+* equality violation (6.2b): ``max |B u - v| / max(1, max |v|)``;
+* general inequalities (6.65): ``max_j (A u - b)_j / max(1, |b_j|)``;
+* feasible v: the violations at most ``tolerance`` and the cost (6.2a) ``||Wu (u - up)||^2``
+  (with its constant, so it is >= 0) at most ``best * (1 + tolerance)``, best = the least cost among
+  the solutions that meet the violation bound;
+* infeasible v: the box violation at most ``tolerance`` and the virtual-control error (6.3)
+  ``||Wv (B u - v)||^2`` at most ``best * (1 + tolerance)``;
+* Table 6.7: the violations at most ``tolerance`` and ``1/2 u'Hu + g'u <= best + tolerance |best|``.
+
+The solver's status is recorded but not used: like the thesis, a result counts by the criterion.
+
+Timing, per solver and case (all under ``record["timing"]``): ``wall``, ``time.perf_counter()``
+around the whole ``solve_qp`` call (the QP is built before), and the solver-reported ``solve`` and
+``setup`` times. Each task first solves its first case once with every solver, untimed, so that
+imports and first-call costs stay out of the numbers. The tables report the median wall time and the
+mean iterations over the correctly solved cases, the solved count, each solver's ratio of median
+time to the fastest solver's in the cell, and the shifted geometric mean
+``exp(mean(log(t + s))) - s`` (shift ``sgm_shift`` seconds) of the wall times of the correctly
+solved cases of a size (shown beside the solved count).
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from problems.ca_sets import WEIGHT_KINDS, random_allocation_problem, random_inequality_qp
+from workbench.qp import available_solvers, solve_qp
+
+NAME = "qp-solvers"
+
+#: Solvers left out by default: cvxpy costs >= 1 ms per solve (modelling layer), see SOLVER-NOTES.
+SLOW_SOLVERS = ("cvxpy",)
+#: The groups of rows of Tables 6.4-6.6: (label, v feasible, Wv kind).
+GROUPS = (("feasible", True, "identity"), ("infeasible-wv_identity", False, "identity"),
+          ("infeasible-wv_dense", False, "dense"))
+NULLSPACE_DIMENSION = 25
+
+
+@dataclass
+class Config:
+    sizes: list[tuple[int, int]] = field(default_factory=lambda: [(10, 5), (50, 25), (100, 50)])
+    #: problems per cell: one number, or one per size
+    cases: int | list[int] = 10
+    cases_per_task: int = 50
+    #: solver names; empty = every available solver except SLOW_SOLVERS
+    solvers: list[str] = field(default_factory=list)
+    #: keyword options per solver, passed to solve_qp
+    solver_options: dict[str, dict[str, Any]] = field(default_factory=dict)
+    wu: list[str] = field(default_factory=lambda: list(WEIGHT_KINDS))
+    random_up: list[tuple[int, int]] = field(default_factory=lambda: [(100, 50)])
+    gamma: float = 1e6
+    #: Table 6.7 cell: problems per Wu kind (0 = off)
+    inequality_cases: int = 0
+    inequality_m: int = 500
+    inequality_rows: int = 500
+    #: Fig. 6.6: m values (k = m - 25) and problems per m (0 = off)
+    nullspace_m: list[int] = field(default_factory=lambda: [30, 50, 100])
+    nullspace_cases: int = 5
+    tolerance: float = 1e-4
+    sgm_shift: float = 1e-5
+    seed: int = 0
+
+
+# ---------------------------------------------------------------------------------------------
+# Tasks
+# ---------------------------------------------------------------------------------------------
+
+
+def _solvers(config: Config) -> list[str]:
+    available = available_solvers()
+    if not config.solvers:
+        chosen = [s for s in available if s not in SLOW_SOLVERS]
+        if not chosen:
+            raise ValueError("solvers: no QP solver is available here (see `workbench solvers`)")
+        return chosen
+    missing = [s for s in config.solvers if s not in available]
+    if missing:
+        raise ValueError(f"solvers: {missing} not available here; available: {', '.join(available) or 'none'}")
+    return list(config.solvers)
+
+
+def _cases_per_size(config: Config) -> list[int]:
+    if isinstance(config.cases, int):
+        return [config.cases] * len(config.sizes)
+    if len(config.cases) != len(config.sizes):
+        raise ValueError(f"cases: expected one number or {len(config.sizes)} (one per size), got {config.cases}")
+    return list(config.cases)
+
+
+def _chunks(count: int, per_task: int):
+    for first in range(0, count, per_task):
+        yield first, min(per_task, count - first)
+
+
+def _allocation_cells(config: Config):
+    """(figure or table, m, k, feasible, wu, wv, up, form, count) of every allocation cell."""
+    for (m, k), count in zip(config.sizes, _cases_per_size(config)):
+        up = "random" if [m, k] in [list(s) for s in config.random_up] else "zero"
+        for group, feasible, wv in GROUPS:
+            for wu in config.wu:
+                yield "table", group, m, k, feasible, wu, wv, up, count
+    if config.nullspace_cases:
+        for m in config.nullspace_m:
+            yield "fig6.6", "feasible", m, m - NULLSPACE_DIMENSION, True, "identity", "identity", "random", \
+                config.nullspace_cases
+
+
+def tasks(config: Config):
+    if config.cases_per_task < 1:
+        raise ValueError(f"cases_per_task: expected >= 1, got {config.cases_per_task}")
+    common = {"seed": config.seed, "solvers": _solvers(config), "options": config.solver_options,
+              "tolerance": config.tolerance}
+    for part, group, m, k, feasible, wu, wv, up, count in _allocation_cells(config):
+        if not 0 < k < m:
+            raise ValueError(f"sizes / nullspace_m: expected 0 < k < m, got m = {m}, k = {k}")
+        cell = {"kind": "allocation", "part": part, "group": group, "m": m, "k": k, "feasible": feasible,
+                "wu": wu, "wv": wv, "up": up, "gamma": config.gamma}
+        for first, n in _chunks(count, config.cases_per_task):
+            yield {"id": f"{part}/{group}/m{m}-k{k}/wu_{wu}-up_{up}/{first:05d}", **cell, **common,
+                   "first": first, "count": n}
+    for wu in config.wu if config.inequality_cases else ():
+        cell = {"kind": "inequality", "part": "table6.7", "group": "inequality", "m": config.inequality_m, "k": 0,
+                "rows": config.inequality_rows, "wu": wu}
+        for first, n in _chunks(config.inequality_cases, config.cases_per_task):
+            yield {"id": f"table6.7/m{config.inequality_m}-i{config.inequality_rows}/wu_{wu}/{first:05d}", **cell,
+                   **common, "first": first, "count": n}
+
+
+# ---------------------------------------------------------------------------------------------
+# Cases and the correctness criterion of 6.5.1
+# ---------------------------------------------------------------------------------------------
+
+
+def allocation_case(spec: dict, index: int):
+    """Case ``index`` of an allocation cell: (problem, v). Seeded as :func:`problems.ca_sets.random_cases`
+    does (same rng per (seed, cell, index), so any case can be built alone); a test checks the match."""
+    cell = (spec["m"], spec["k"], int(spec["feasible"]), WEIGHT_KINDS.index(spec["wu"]),
+            WEIGHT_KINDS.index(spec["wv"]), ("zero", "random").index(spec["up"]))
+    rng = np.random.default_rng((spec["seed"], *cell, index))
+    return random_allocation_problem(rng, spec["m"], spec["k"], feasible=spec["feasible"], wu=spec["wu"],
+                                     wv=spec["wv"], up=spec["up"], gamma=spec["gamma"])
+
+
+def inequality_case(spec: dict, index: int):
+    """Case ``index`` of the Table 6.7 cell (a QP from :func:`problems.ca_sets.random_inequality_qp`)."""
+    rng = np.random.default_rng((spec["seed"], 607, spec["m"], spec["rows"], WEIGHT_KINDS.index(spec["wu"]), index))
+    return random_inequality_qp(rng, spec["m"], spec["rows"], spec["wu"])
+
+
+def _box_violation(x, lb, ub) -> float:
+    return float((np.maximum(np.maximum(lb - x, x - ub), 0.0) / (ub - lb)).max())
+
+
+def allocation_measures(prob, v, x, *, feasible: bool) -> tuple[float, float]:
+    """(violation, merit) of a solution x: merit = cost (6.2a) if v is feasible, else d(u, v) (6.3)."""
+    violation = _box_violation(x, prob.umin, prob.umax)
+    if feasible:
+        violation = max(violation, float(np.abs(prob.B @ x - v).max()) / max(1.0, float(np.abs(v).max())))
+        r = prob.Wu @ (x - prob.up)
+        return violation, float(r @ r)
+    return violation, prob.virtual_error(x, v)
+
+
+def inequality_measures(qp, x) -> tuple[float, float]:
+    """(violation, objective) of a solution of a Table 6.7 QP."""
+    rows = float(((qp.A_in @ x - qp.b_in) / np.maximum(1.0, np.abs(qp.b_in))).max(initial=0.0))
+    return max(rows, _box_violation(x, qp.lb, qp.ub)), qp.objective(x)
+
+
+def judge(measures: dict[str, tuple[float, float] | None], tolerance: float) -> dict[str, bool]:
+    """Correct by 6.5.1: violation <= tolerance and merit within ``tolerance`` (relative) of the best
+    merit among the solutions that meet the violation bound."""
+    admissible = [merit for m in measures.values() if m is not None for violation, merit in [m]
+                  if violation <= tolerance and math.isfinite(merit)]
+    if not admissible:
+        return {name: False for name in measures}
+    best = min(admissible)
+    bound = best + tolerance * max(abs(best), 1e-12)
+    return {name: m is not None and m[0] <= tolerance and m[1] <= bound for name, m in measures.items()}
+
+
+def _solve(qp, solver: str, options: dict):
+    """(solution or None, wall seconds, error message or None)."""
+    start = time.perf_counter()
+    try:
+        solution = solve_qp(qp, solver=solver, **options)
+    except Exception as exc:  # a solver that crashes on one case is recorded, not fatal to the study
+        return None, time.perf_counter() - start, f"{type(exc).__name__}: {exc}"
+    return solution, time.perf_counter() - start, None
+
+
+def _round(value: float) -> float | None:
+    """6 significant digits (records stay equal across executors despite last-bit BLAS differences);
+    None for NaN (JSON has no NaN, and NaN != NaN would make equal records look different)."""
+    if math.isnan(value):
+        return None
+    return float(f"{value:.6g}") if math.isfinite(value) else value
+
+
+def _case(spec: dict, index: int):
+    """(QP, function x -> (violation, merit)) of case ``index`` of the task's cell."""
+    if spec["kind"] == "allocation":
+        prob, v = allocation_case(spec, index)
+        qp = prob.to_qp(v, "equality" if spec["feasible"] else "wls")
+        return qp, functools.partial(allocation_measures, prob, v, feasible=spec["feasible"])
+    qp = inequality_case(spec, index)
+    return qp, functools.partial(inequality_measures, qp)
+
+
+def run_task(spec: dict) -> dict:
+    solvers, options = spec["solvers"], spec["options"]
+    record: dict[str, Any] = {k: spec[k] for k in ("kind", "part", "group", "m", "k", "wu", "first", "count")}
+    record.update({"wv": spec.get("wv", "identity"), "up": spec.get("up", "random"), "feasible": spec.get("feasible")})
+    per = {key: {s: [] for s in solvers} for key in ("status", "iterations", "correct", "violation", "merit")}
+    timing = {key: {s: [] for s in solvers} for key in ("wall", "solve", "setup")}
+    errors: dict[str, str] = {}
+    for index in range(spec["first"], spec["first"] + spec["count"]):
+        qp, measure = _case(spec, index)
+        if index == spec["first"]:
+            for solver in solvers:  # warm-up, untimed: imports and first-call costs
+                _solve(qp, solver, options.get(solver, {}))
+        measures = {}
+        for solver in solvers:
+            solution, wall, error = _solve(qp, solver, options.get(solver, {}))
+            timing["wall"][solver].append(wall)
+            timing["solve"][solver].append(solution.solve_time if solution else math.nan)
+            timing["setup"][solver].append(solution.setup_time if solution else math.nan)
+            if solution is None or solution.x is None:
+                errors.setdefault(solver, error or "no solution returned")
+                per["status"][solver].append("error" if error else str(solution.status))
+                per["iterations"][solver].append(-1)
+                measures[solver] = None
+                continue
+            per["status"][solver].append(str(solution.status))
+            per["iterations"][solver].append(int(solution.iterations))
+            measures[solver] = measure(np.asarray(solution.x, dtype=float))
+        verdict = judge(measures, spec["tolerance"])
+        for solver in solvers:
+            violation, merit = measures[solver] or (math.inf, math.inf)
+            per["correct"][solver].append(bool(verdict[solver]))
+            per["violation"][solver].append(_round(violation))
+            per["merit"][solver].append(_round(merit))
+    record.update(per, solvers=solvers, errors=errors, timing=timing)
+    return record
+
+
+# ---------------------------------------------------------------------------------------------
+# Summary
+# ---------------------------------------------------------------------------------------------
+
+
+def shifted_geometric_mean(times, shift: float) -> float:
+    """exp(mean(log(t + shift))) - shift."""
+    t = np.asarray(times, dtype=float)
+    t = t[np.isfinite(t)]
+    return float(np.exp(np.log(t + shift).mean()) - shift) if t.size else math.nan
+
+
+def _pool(records: list[dict]) -> dict[tuple, dict[str, dict[str, list]]]:
+    """(part, group, m, k, wu) -> solver -> {"wall", "iterations", "correct", "solve", "setup"} lists."""
+    cells: dict[tuple, dict[str, dict[str, list]]] = {}
+    for rec in records:
+        key = (rec["part"], rec["group"], rec["m"], rec["k"], rec["wu"])
+        cell = cells.setdefault(key, {})
+        for s in rec["solvers"]:
+            data = cell.setdefault(s, {"wall": [], "iterations": [], "correct": [], "solve": [], "setup": []})
+            data["wall"] += rec["timing"]["wall"][s]
+            data["solve"] += rec["timing"]["solve"][s]
+            data["setup"] += rec["timing"]["setup"][s]
+            data["iterations"] += rec["iterations"][s]
+            data["correct"] += rec["correct"][s]
+    return cells
+
+
+def _cell_stats(data: dict[str, list]) -> dict[str, float | int | None]:
+    ok = np.asarray(data["correct"], dtype=bool)
+    wall = np.asarray(data["wall"], dtype=float)[ok]
+    iters = np.asarray(data["iterations"], dtype=float)[ok]
+    return {"time_ms": float(np.median(wall) * 1e3) if ok.any() else None,
+            "iterations": float(iters.mean()) if ok.any() else None, "solved": int(ok.sum()), "cases": int(ok.size)}
+
+
+def _cell_columns(cell: dict[str, dict[str, list]], solvers: list[str], prefix: str) -> dict[str, dict]:
+    """Per solver: the Table 6.4 columns of one cell (time, iterations, solved, ratio to the fastest)."""
+    stats = {s: _cell_stats(cell[s]) for s in solvers if s in cell}
+    times = [st["time_ms"] for st in stats.values() if st["time_ms"] is not None]
+    fastest = min(times) if times else None
+    out = {}
+    for s, st in stats.items():
+        ratio = st["time_ms"] / fastest if st["time_ms"] is not None and fastest else None
+        out[s] = {f"{prefix} t [ms]": st["time_ms"], f"{prefix} iter": st["iterations"],
+                  f"{prefix} solved": st["solved"], f"{prefix} ratio": ratio}
+    return out
+
+
+def _solver_order(records: list[dict]) -> list[str]:
+    order: dict[str, None] = {}
+    for rec in records:
+        order.update(dict.fromkeys(rec["solvers"]))
+    return list(order)
+
+
+def _size_tables(cells, solvers, config: Config) -> dict[str, list[dict]]:
+    tables = {}
+    for m, k in config.sizes:
+        rows = []
+        for group, _, _ in GROUPS:
+            columns: dict[str, dict] = {s: {} for s in solvers}
+            for wu in config.wu:
+                cell = cells.get(("table", group, m, k, wu))
+                if cell:
+                    for s, values in _cell_columns(cell, solvers, f"Wu {wu}").items():
+                        columns[s].update(values)
+            rows += [{"v": group, "solver": s, **columns[s]} for s in solvers if columns[s]]
+        if rows:
+            counts = sorted({len(d["correct"]) for key, cell in cells.items() if key[0] == "table"
+                             and key[2:4] == (m, k) for d in cell.values()})
+            tables[f"m = {m}, k = {k}: median wall time, mean iterations, solved of {counts} cases per cell"] = rows
+    return tables
+
+
+def _sgm_table(cells, solvers, config: Config) -> list[dict]:
+    """Per solver and size: shifted geometric mean of the wall times of its correctly solved cases
+    (beside the solved count, so a solver that solves only the easy cases is seen), ratio to the best."""
+    table_cells = {key: cell for key, cell in cells.items() if key[0] == "table"}
+    rows = {s: {"solver": s} for s in solvers}
+    for m, k in config.sizes:
+        sgm, solved = {}, {}
+        for s in solvers:
+            data = [cell[s] for key, cell in table_cells.items() if key[2:4] == (m, k) and s in cell]
+            times = [t for d in data for t, ok in zip(d["wall"], d["correct"]) if ok]
+            sgm[s], solved[s] = shifted_geometric_mean(times, config.sgm_shift), len(times)
+        finite = [v for v in sgm.values() if math.isfinite(v)]
+        for s in solvers:
+            good = math.isfinite(sgm[s])
+            rows[s].update({f"({m},{k}) sgm [ms]": sgm[s] * 1e3 if good else None,
+                            f"({m},{k}) ratio": sgm[s] / min(finite) if good else None,
+                            f"({m},{k}) solved": solved[s]})
+    return list(rows.values())
+
+
+def _median_ms(times: list[float]) -> float | None:
+    t = np.asarray([x for x in times if x is not None], dtype=float)
+    t = t[np.isfinite(t)]
+    return float(np.median(t) * 1e3) if t.size else None
+
+
+def _timing_table(cells, solvers, config: Config) -> list[dict]:
+    rows = []
+    for m, k in config.sizes:
+        for s in solvers:
+            data = [cell[s] for key, cell in cells.items() if key[0] == "table" and key[2:4] == (m, k) and s in cell]
+            if not data:
+                continue
+            wall, solve, setup = (_median_ms([t for d in data for t in d[name]]) for name in ("wall", "solve", "setup"))
+            rows.append({"size": f"({m},{k})", "solver": s, "wall [ms]": wall, "solver solve_time [ms]": solve,
+                         "solver setup_time [ms]": setup})
+    return rows
+
+
+def _inequality_table(cells, solvers, config: Config) -> list[dict]:
+    columns: dict[str, dict] = {s: {} for s in solvers}
+    for wu in config.wu:
+        cell = cells.get(("table6.7", "inequality", config.inequality_m, 0, wu))
+        if cell:
+            for s, values in _cell_columns(cell, solvers, f"Wu {wu}").items():
+                columns[s].update(values)
+    return [{"solver": s, **columns[s]} for s in solvers if columns[s]]
+
+
+def _nullspace_figure(cells, solvers, config: Config):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = []
+    for m in config.nullspace_m:
+        cell = cells.get(("fig6.6", "feasible", m, m - NULLSPACE_DIMENSION, "identity"), {})
+        for s in solvers:
+            if s in cell:
+                st = _cell_stats(cell[s])
+                ok = np.asarray(cell[s]["correct"], dtype=bool)
+                mean = float(np.mean(np.asarray(cell[s]["wall"])[ok]) * 1e3) if ok.any() else None
+                rows.append({"solver": s, "m": m, "k": m - NULLSPACE_DIMENSION, "mean_ms": mean,
+                             "median_ms": st["time_ms"], "solved": st["solved"], "cases": st["cases"]})
+    figure, axes = plt.subplots(figsize=(6, 4))
+    for s in solvers:
+        points = [(r["m"], r["mean_ms"]) for r in rows if r["solver"] == s and r["mean_ms"] is not None]
+        if points:
+            axes.semilogy(*zip(*points), marker="o", label=s)
+    axes.set_xlabel("m (k = m - 25)")
+    axes.set_ylabel("mean wall time of solved cases [ms]")
+    axes.set_title("Fig. 6.6: feasible v, W = I, random up, m - k = 25")
+    axes.grid(True, which="both", alpha=0.3)
+    if rows:
+        axes.legend(fontsize=8)
+    return figure, rows
+
+
+def summarize(records: list[dict], config: Config) -> dict:
+    cells = _pool(records)
+    solvers = _solver_order(records)
+    tables = _size_tables(cells, solvers, config)
+    tables["Shifted geometric mean of wall times over the solved cases of a size, ratio to the best"] = \
+        _sgm_table(cells, solvers, config)
+    tables["Median wall time vs the solver-reported times (all cases)"] = _timing_table(cells, solvers, config)
+    if config.inequality_cases:
+        tables[f"Table 6.7: m = {config.inequality_m}, k = 0, {config.inequality_rows} inequalities"] = \
+            _inequality_table(cells, solvers, config)
+    figures = {"fig6.6-nullspace": _nullspace_figure(cells, solvers, config)} if config.nullspace_cases else {}
+    errors = sorted({(s, msg) for rec in records for s, msg in rec["errors"].items()})
+    notes = [
+        "Time = median wall time of the whole `solve_qp` call over the correctly solved cases (QP built "
+        "before timing); iter = mean solver-reported iterations over those cases; solved = count correct by "
+        f"the criterion of 6.5.1 with tolerance {config.tolerance:g} (scaling: see the study docstring); "
+        "ratio = median time / the fastest solver's median time in the cell.",
+        f"Shifted geometric mean with shift {config.sgm_shift:g} s over each solver's correctly solved cases of "
+        "the nine cells of a size.",
+        "Rows 'infeasible-*' solve the weighted least-squares form (6.1) with gamma "
+        f"{config.gamma:g}; 'feasible' rows the equality form (6.2). up random for sizes {config.random_up}.",
+    ]
+    notes += [f"First error of `{s}`: {msg}" for s, msg in errors[:20]]
+    return {"tables": tables, "figures": figures, "notes": notes}
+
+
+if __name__ == "__main__":
+    config = Config(sizes=[(10, 5)], cases=5, nullspace_cases=0)
+    for title, rows in summarize([run_task(s) for s in tasks(config)], config)["tables"].items():
+        print(title, *rows, sep="\n")

@@ -1,0 +1,73 @@
+"""Toy study, the runner's demo: a Monte-Carlo estimate of pi from independent seeded tasks.
+
+Each task draws ``samples`` points uniformly in the unit square and counts those inside the quarter
+circle; the summary combines the counts into pi ~ 4 hits / draws. It exercises every part of the
+runner (TOML config, ``--set``, parallel executors, resume, report with a table and a figure) in
+seconds: ``workbench run toy --set tasks=200``. With ``samples = 0`` the tasks do nothing, which
+measures the runner's own overhead per task; ``sleep`` makes tasks slow (to try Ctrl-C and
+``--resume``); ``fail`` lists task indices that raise (to see failure handling).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+NAME = "toy"
+
+
+@dataclass
+class Config:
+    tasks: int = 20
+    samples: int = 10_000
+    seed: int = 0
+    sleep: float = 0.0
+    fail: list[int] = field(default_factory=list)
+
+
+def tasks(config: Config):
+    for index in range(config.tasks):
+        yield {"id": f"toy-{index:05d}", "index": index, "seed": config.seed, "samples": config.samples,
+               "sleep": config.sleep, "fail": index in config.fail}
+
+
+def run_task(spec: dict) -> dict:
+    start = time.perf_counter()
+    if spec["fail"]:
+        raise RuntimeError(f"task {spec['index']} fails on purpose (config 'fail')")
+    if spec["sleep"]:
+        time.sleep(spec["sleep"])
+    rng = np.random.default_rng((spec["seed"], spec["index"]))
+    points = rng.random((spec["samples"], 2))
+    hits = int((np.einsum("ij,ij->i", points, points) <= 1.0).sum())
+    return {"index": spec["index"], "samples": spec["samples"], "hits": hits,
+            "timing": {"seconds": time.perf_counter() - start}}
+
+
+def summarize(records: list[dict], config: Config) -> dict:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    records = sorted(records, key=lambda r: r["index"])
+    draws = np.cumsum([r["samples"] for r in records])
+    hits = np.cumsum([r["hits"] for r in records])
+    estimate = 4.0 * hits / np.maximum(draws, 1)
+    rows = [{"tasks": i + 1, "draws": int(d), "estimate": float(e), "error": float(e - np.pi)}
+            for i, (d, e) in enumerate(zip(draws, estimate))]
+    figure, axes = plt.subplots(figsize=(5, 3))
+    axes.semilogx(draws, estimate, marker=".")
+    axes.axhline(np.pi, color="k", lw=0.8)
+    axes.set_xlabel("draws")
+    axes.set_ylabel("estimate of pi")
+    final = rows[-1] if rows else {"tasks": 0, "draws": 0, "estimate": float("nan"), "error": float("nan")}
+    return {"tables": {"Estimate of pi": [final]}, "figures": {"convergence": (figure, rows)},
+            "notes": [f"{len(records)} tasks of {config.samples} draws each (seed {config.seed})."]}
+
+
+if __name__ == "__main__":
+    config = Config()
+    print(summarize([run_task(s) for s in tasks(config)], config)["tables"])
