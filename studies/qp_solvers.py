@@ -23,7 +23,8 @@ with ``tolerance`` = 1e-4 for "0.01 %". Our scaling of "0.01 %" (the thesis does
   the solutions that meet the violation bound;
 * infeasible v: the box violation at most ``tolerance`` and the virtual-control error (6.3)
   ``||Wv (B u - v)||^2`` at most ``best * (1 + tolerance)``;
-* Table 6.7: the violations at most ``tolerance`` and ``1/2 u'Hu + g'u <= best + tolerance |best|``.
+* Table 6.7: the violations at most ``tolerance`` and ``1/2 u'Hu + g'u <= best + tolerance |best|``
+  (each merit bound has an absolute slack of 1e-12 for rounding when the best merit is 0).
 
 The solver's status is recorded but not used: like the thesis, a result counts by the criterion.
 
@@ -193,13 +194,13 @@ def inequality_measures(qp, x) -> tuple[float, float]:
 
 def judge(measures: dict[str, tuple[float, float] | None], tolerance: float) -> dict[str, bool]:
     """Correct by 6.5.1: violation <= tolerance and merit within ``tolerance`` (relative) of the best
-    merit among the solutions that meet the violation bound."""
+    merit among the solutions that meet the violation bound (plus 1e-12 absolute, for a best merit of 0)."""
     admissible = [merit for m in measures.values() if m is not None for violation, merit in [m]
                   if violation <= tolerance and math.isfinite(merit)]
     if not admissible:
         return {name: False for name in measures}
     best = min(admissible)
-    bound = best + tolerance * max(abs(best), 1e-12)
+    bound = best + tolerance * abs(best) + 1e-12  # the absolute 1e-12: rounding when the best merit is 0
     return {name: m is not None and m[0] <= tolerance and m[1] <= bound for name, m in measures.items()}
 
 

@@ -82,6 +82,8 @@ __all__ = [
 ]
 
 ENTRY_POINT_GROUP = "workbench.studies"
+#: Seconds to wait for a Dask scheduler (``--scheduler tcp://...``) before calling it unreachable.
+SCHEDULER_TIMEOUT = 10.0
 _REQUIRED = ("NAME", "Config", "tasks", "run_task", "summarize")
 
 
@@ -315,12 +317,12 @@ def _dask_client(scheduler: str):
         if not count.isdigit() or int(count) < 1:
             raise RunnerError(f"--scheduler {scheduler!r}: expected local:N with N >= 1 workers")
         cluster = LocalCluster(n_workers=int(count), threads_per_worker=1, processes=True,
-                               dashboard_address=None, silence_logs=40)
+                               dashboard_address=":0", silence_logs=40)
         return Client(cluster), cluster
     if not scheduler.startswith(("tcp://", "tls://", "ucx://", "inproc://")):
         raise RunnerError(f"--scheduler {scheduler!r}: expected tcp://HOST:PORT or local:N")
     try:
-        return Client(scheduler, timeout=10), None
+        return Client(scheduler, timeout=SCHEDULER_TIMEOUT), None
     except (OSError, TimeoutError) as exc:
         raise RunnerError(f"--scheduler {scheduler}: unreachable ({str(exc).splitlines()[0]})") from None
 
