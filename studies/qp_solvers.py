@@ -59,6 +59,11 @@ SLOW_SOLVERS = ("cvxpy",)
 GROUPS = (("feasible", True, "identity"), ("infeasible-wv_identity", False, "identity"),
           ("infeasible-wv_dense", False, "dense"))
 NULLSPACE_DIMENSION = 25
+#: proxsuite with an absolute tolerance alone (the adapter's eps_abs = 1e-9, eps_rel = 0) does not
+#: converge on (6.1) with gamma = 1e6, whose gradients are ~1e6: it stops at max_iter = 100000 after
+#: 5-8 s per case (measured at (100, 50)). A relative tolerance lets it stop at ~25 iterations with
+#: the objective within 1e-12 of PIQP's.
+PROXQP_OPTIONS = {"eps_rel": 1e-9}
 
 
 @dataclass
@@ -69,8 +74,8 @@ class Config:
     cases_per_task: int = 50
     #: solver names; empty = every available solver except SLOW_SOLVERS
     solvers: list[str] = field(default_factory=list)
-    #: keyword options per solver, passed to solve_qp
-    solver_options: dict[str, dict[str, Any]] = field(default_factory=dict)
+    #: keyword options per solver, passed to solve_qp (see PROXQP_OPTIONS)
+    solver_options: dict[str, dict[str, Any]] = field(default_factory=lambda: {"proxqp": dict(PROXQP_OPTIONS)})
     wu: list[str] = field(default_factory=lambda: list(WEIGHT_KINDS))
     random_up: list[tuple[int, int]] = field(default_factory=lambda: [(100, 50)])
     gamma: float = 1e6
@@ -214,12 +219,17 @@ def _solve(qp, solver: str, options: dict):
     return solution, time.perf_counter() - start, None
 
 
-def _round(value: float) -> float | None:
-    """6 significant digits (records stay equal across executors despite last-bit BLAS differences);
-    None for NaN (JSON has no NaN, and NaN != NaN would make equal records look different)."""
+#: Violations below this are recorded as 0: some solvers (proxsuite) differ from run to run at the
+#: 1e-13 level (memory alignment changes their summation order), far below any tolerance.
+VIOLATION_FLOOR = 1e-10
+
+
+def _round(value: float, digits: int = 6) -> float | None:
+    """``digits`` significant digits, so that records stay equal across executors and runs despite
+    last-bit differences; None for NaN (NaN != NaN would make equal records look different)."""
     if math.isnan(value):
         return None
-    return float(f"{value:.6g}") if math.isfinite(value) else value
+    return float(f"{value:.{digits}g}") if math.isfinite(value) else value
 
 
 def _case(spec: dict, index: int):
@@ -263,7 +273,7 @@ def run_task(spec: dict) -> dict:
         for solver in solvers:
             violation, merit = measures[solver] or (math.inf, math.inf)
             per["correct"][solver].append(bool(verdict[solver]))
-            per["violation"][solver].append(_round(violation))
+            per["violation"][solver].append(0.0 if violation < VIOLATION_FLOOR else _round(violation, 3))
             per["merit"][solver].append(_round(merit))
     record.update(per, solvers=solvers, errors=errors, timing=timing)
     return record

@@ -73,7 +73,8 @@ def test_bad_input_gives_one_line_and_exit_status_2(tmp_path, capsys, monkeypatc
         assert err.count("\n") == 1 and err.startswith("workbench: error: ") and message in err, (case, err)
 
 
-@pytest.mark.parametrize("argv", [["run", "nope"], ["run", "toy", "--set", "tasks=x"]])
+@pytest.mark.parametrize("argv", [["run", "nope"], ["run", "toy", "--set", "tasks=x"], ["run", "toy", "--workers", "x"],
+                                  ["run"], ["report"]])
 def test_bad_input_from_the_shell_has_no_traceback(argv):
     code, _, err = _run(*argv)
     assert code == 2 and "Traceback" not in err and err.count("\n") == 1

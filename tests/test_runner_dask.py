@@ -4,7 +4,7 @@ import pytest
 
 pytest.importorskip("distributed")
 
-from test_runner_qp_solvers import TINY, registered_everywhere, without_timing  # noqa: E402
+from test_runner_qp_solvers import REAL, TINY, registered_everywhere, without_timing  # noqa: E402
 
 from workbench.cli import main  # noqa: E402
 from workbench.runner import build_config, load_study, run_study  # noqa: E402
@@ -28,7 +28,14 @@ def _records(directory):
         return without_timing(store.records())
 
 
-@pytest.mark.parametrize("name, overrides", [("toy", ["tasks=9", "samples=300"]), ("qp-solvers", TINY)])
+REAL_TINY = ["sizes=[[10, 5]]", "cases=4", "cases_per_task=2", "nullspace_cases=0", f"solvers={REAL}"]
+
+
+@pytest.mark.parametrize("name, overrides", [
+    ("toy", ["tasks=9", "samples=300"]),
+    ("qp-solvers", TINY),
+    pytest.param("qp-solvers", REAL_TINY, marks=pytest.mark.skipif(not REAL, reason="no QP adapter installed")),
+])
 def test_dask_gives_the_serial_records(scheduler, tmp_path, name, overrides):
     study = load_study(name)
     config = build_config(study, overrides=overrides)

@@ -8,6 +8,7 @@ through a ``sitecustomize`` module on PYTHONPATH (:func:`registered_everywhere`)
 
 import contextlib
 import math
+import os
 import time
 from pathlib import Path
 
@@ -70,7 +71,7 @@ def registered_everywhere(folder: Path):
         f"import sys\nsys.path.insert(0, {str(Path(__file__).parent)!r})\n"
         "from test_runner_qp_solvers import register_test_solvers\nregister_test_solvers()\n")
     with pytest.MonkeyPatch.context() as patch:
-        patch.setenv("PYTHONPATH", str(folder))
+        patch.setenv("PYTHONPATH", os.pathsep.join(filter(None, [str(folder), os.environ.get("PYTHONPATH")])))
         yield
 
 

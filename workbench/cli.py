@@ -28,6 +28,14 @@ class CLIError(WorkbenchError):
     """A user-facing error: printed as one line, exit status 2."""
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with the workbench's one-line errors (argparse prints the usage too)."""
+
+    def error(self, message: str):
+        print(f"workbench: error: {message} (see {self.prog} --help)", file=sys.stderr)
+        sys.exit(EXIT_USAGE)
+
+
 def _cmd_solvers(args: argparse.Namespace) -> int:
     from workbench.qp import solver_info
 
@@ -50,7 +58,7 @@ def _delegate(module: str, function: str):
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="workbench",
         description="Optimisation-modelling workbench for over-actuated systems (control allocation, "
         "QP solvers, MPC, identification) on CasADi.",
