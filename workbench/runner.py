@@ -331,18 +331,18 @@ def _dask(module_name: str, specs: list[dict], client) -> Iterator[tuple]:
     from distributed import as_completed
 
     token = uuid.uuid4().hex[:8]
-    futures = {}
+    futures = client.map(execute_task, [module_name] * len(specs), specs,
+                         key=[f"{spec['id']}-{token}" for spec in specs], pure=False)
+    task_of = {future.key: spec["id"] for future, spec in zip(futures, specs)}
     try:
-        for spec in specs:
-            key = f"{spec['id']}-{token}"
-            futures[client.submit(execute_task, module_name, spec, key=key, pure=False)] = spec["id"]
-        for future in as_completed(futures):
-            try:
-                yield future.result()
-            except Exception as exc:  # a lost worker (KilledWorker) fails only its tasks
-                yield futures[future], None, f"{type(exc).__name__}: {exc}"
+        # results come back in the background; a lost worker (KilledWorker) fails only its tasks
+        for future, result in as_completed(futures, with_results=True, raise_errors=False):
+            if isinstance(result, BaseException):
+                yield task_of[future.key], None, f"{type(result).__name__}: {result}"
+            else:
+                yield result
     finally:
-        client.cancel(list(futures))
+        client.cancel(futures)
 
 
 def _close_dask(dask: tuple | None) -> None:
