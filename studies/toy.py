@@ -5,11 +5,14 @@ circle; the summary combines the counts into pi ~ 4 hits / draws. It exercises e
 runner (TOML config, ``--set``, parallel executors, resume, report with a table and a figure) in
 seconds: ``workbench run toy --set tasks=200``. With ``samples = 0`` the tasks do nothing, which
 measures the runner's own overhead per task; ``sleep`` makes tasks slow (to try Ctrl-C and
-``--resume``); ``fail`` lists task indices that raise (to see failure handling).
+``--resume``); ``fail`` lists task indices that raise (to see failure handling); ``crash`` lists
+task indices whose process dies at once (``os._exit``: a crashing solver; with ``--workers 1`` that
+ends the run itself).
 """
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass, field
 
@@ -25,16 +28,19 @@ class Config:
     seed: int = 0
     sleep: float = 0.0
     fail: list[int] = field(default_factory=list)
+    crash: list[int] = field(default_factory=list)
 
 
 def tasks(config: Config):
     for index in range(config.tasks):
         yield {"id": f"toy-{index:05d}", "index": index, "seed": config.seed, "samples": config.samples,
-               "sleep": config.sleep, "fail": index in config.fail}
+               "sleep": config.sleep, "fail": index in config.fail, "crash": index in config.crash}
 
 
 def run_task(spec: dict) -> dict:
     start = time.perf_counter()
+    if spec["crash"]:
+        os._exit(70)
     if spec["fail"]:
         raise RuntimeError(f"task {spec['index']} fails on purpose (config 'fail')")
     if spec["sleep"]:

@@ -148,6 +148,14 @@ def test_failed_tasks_are_reported_and_retried_on_resume(tmp_path, toy):
     assert (again.skipped, again.finished, len(again.failures)) == (3, 0, 1)
 
 
+def test_a_dying_worker_stops_the_run_without_hanging_and_keeps_the_finished_tasks(tmp_path, toy):
+    config = build_config(toy, overrides=["tasks=6", "samples=10", "crash=[5]"])
+    with pytest.raises(RunnerError, match="a worker process died"):
+        run_study(toy, config, tmp_path, workers=2, progress=False)
+    with Store.open(tmp_path) as store:
+        assert store.runs()[-1]["outcome"] == "failed" and "toy-00005" not in store.finished_ids()
+
+
 def test_duplicate_task_ids_are_a_study_error(tmp_path, monkeypatch, toy):
     monkeypatch.setattr(toy.module, "tasks", lambda config: [{"id": "x"}, {"id": "x"}])
     with pytest.raises(RunnerError, match="task id 'x' occurs twice"):

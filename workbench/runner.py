@@ -53,6 +53,8 @@ import types
 import typing
 import uuid
 from collections.abc import Iterable, Iterator
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from importlib.metadata import entry_points
 from pathlib import Path
@@ -296,15 +298,32 @@ def _ignore_sigint() -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the main process's business
 
 
-def _pool_task(job: tuple[str, dict]) -> tuple:
-    return execute_task(*job)
-
-
 def _pool(module_name: str, specs: list[dict], workers: int) -> Iterator[tuple]:
-    # "spawn": fresh interpreters, as on a cluster; leaving the block terminates the workers
-    context = multiprocessing.get_context("spawn")
-    with context.Pool(workers, initializer=_ignore_sigint) as pool:
-        yield from pool.imap_unordered(_pool_task, [(module_name, s) for s in specs], chunksize=1)
+    """A process pool ("spawn": fresh interpreters, as on a cluster). A worker that dies (a solver's
+    segfault, the OOM killer) breaks the pool: the run stops with a RunnerError instead of hanging."""
+    executor = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
+                                   initializer=_ignore_sigint)
+    try:
+        futures = {executor.submit(execute_task, module_name, spec): spec["id"] for spec in specs}
+        for future in as_completed(futures):
+            try:
+                yield future.result()
+            except BrokenProcessPool:
+                raise RunnerError(f"a worker process died while running task {futures[future]!r} or another; "
+                                  "the finished tasks are stored, continue with --resume") from None
+    finally:
+        executor.shutdown(wait=False, cancel_futures=True)
+        _terminate_workers(executor)
+
+
+def _terminate_workers(executor: ProcessPoolExecutor) -> None:
+    """Stop the tasks still running (Ctrl-C): Python >= 3.14 has the method, before that the
+    processes are reached through the executor's attribute."""
+    if hasattr(executor, "terminate_workers"):
+        executor.terminate_workers()
+        return
+    for process in list((getattr(executor, "_processes", None) or {}).values()):
+        process.terminate()
 
 
 def _dask_client(scheduler: str):
@@ -328,7 +347,7 @@ def _dask_client(scheduler: str):
 
 
 def _dask(module_name: str, specs: list[dict], client) -> Iterator[tuple]:
-    from distributed import as_completed
+    from distributed import as_completed as dask_as_completed
 
     token = uuid.uuid4().hex[:8]
     futures = client.map(execute_task, [module_name] * len(specs), specs,
@@ -336,7 +355,7 @@ def _dask(module_name: str, specs: list[dict], client) -> Iterator[tuple]:
     task_of = {future.key: spec["id"] for future, spec in zip(futures, specs)}
     try:
         # results come back in the background; a lost worker (KilledWorker) fails only its tasks
-        for future, result in as_completed(futures, with_results=True, raise_errors=False):
+        for future, result in dask_as_completed(futures, with_results=True, raise_errors=False):
             if isinstance(result, BaseException):
                 yield task_of[future.key], None, f"{type(result).__name__}: {result}"
             else:
@@ -445,7 +464,7 @@ def _run_tasks(study: Study, store: Store, todo: list[dict], workers: int | None
     spec_of = {spec["id"]: spec for spec in todo}
     failures: list[tuple[str, str]] = []
     finished = 0
-    outcome = "interrupted"
+    outcome = "failed"  # unless the loop ends or Ctrl-C says otherwise
     results = _execute(study.module_name, todo, workers, dask)
     disable = None if progress is None else not progress  # None: a bar only on a terminal
     try:
@@ -460,6 +479,9 @@ def _run_tasks(study: Study, store: Store, todo: list[dict], workers: int | None
                     bar.write(f"workbench: task {task_id} failed: {error}", file=sys.stderr)
                 bar.update(1)
         outcome = "failed" if failures else "finished"
+    except KeyboardInterrupt:
+        outcome = "interrupted"
+        raise
     finally:
         results.close()  # stops the pool's or the cluster's remaining work
         store.end_run(outcome)
