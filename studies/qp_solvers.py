@@ -460,6 +460,8 @@ def summarize(records: list[dict], config: Config) -> dict:
 
 
 if __name__ == "__main__":
+    from workbench.report import markdown_table
+
     config = Config(sizes=[(10, 5)], cases=5, nullspace_cases=0)
     for title, rows in summarize([run_task(s) for s in tasks(config)], config)["tables"].items():
-        print(title, *rows, sep="\n")
+        print(f"## {title}\n\n{markdown_table(rows)}")

@@ -261,14 +261,10 @@ def config_from_dict(study: Study, values: dict) -> Any:
 # Tasks and executors
 # ---------------------------------------------------------------------------------------------
 
-_MODULES: dict[str, types.ModuleType] = {}
-
-
 def execute_task(module_name: str, spec: dict) -> tuple[str, dict | None, str | None]:
     """Run one task (in any process): (id, record, None) or (id, None, one-line error)."""
     try:
-        module = _MODULES.get(module_name) or _MODULES.setdefault(module_name, importlib.import_module(module_name))
-        record = module.run_task(spec)
+        record = importlib.import_module(module_name).run_task(spec)  # sys.modules caches the import
         json.dumps(record, allow_nan=True)  # fail here, in the worker, with the task named
         return spec["id"], record, None
     except Exception as exc:  # a failing task is reported, not fatal to the run
@@ -504,6 +500,8 @@ def run_study(
     ``config=None`` means the defaults, or on resume the stored config. ``workers`` (default: the
     number of cores; 1 = serial) selects the local pool, ``scheduler`` Dask. ``progress=None`` shows
     the bar only on a terminal. The report is rendered when the loop ends (not on Ctrl-C).
+    Pool workers are spawned, so a script that calls this with ``workers > 1`` needs the usual
+    ``if __name__ == "__main__":`` guard.
     """
     study = load_study(study) if isinstance(study, str) else study
     if workers is not None and workers < 1:
