@@ -61,3 +61,12 @@ def test_atomic_write_replaces_and_leaves_no_temporary_files(tmp_path):
     write_atomic(target, b"one")
     write_atomic(target, b"two")
     assert target.read_bytes() == b"two" and [p.name for p in tmp_path.iterdir()] == ["f.txt"]
+
+
+def test_rendering_does_not_regenerate_the_tasks(toy_run, monkeypatch):
+    """A head node without the study's solvers can render: tasks() is not called."""
+    before = (toy_run / "report.md").read_bytes()
+    toy = load_study("toy")
+    monkeypatch.setattr(toy.module, "tasks", lambda config: (_ for _ in ()).throw(RuntimeError("no tasks here")))
+    render_report(toy_run)
+    assert (toy_run / "report.md").read_bytes() == before

@@ -10,14 +10,15 @@ from workbench.store import DB_NAME, Store, StoreError
 
 def test_records_round_trip_in_the_given_order(tmp_path):
     with Store.create(tmp_path) as store:
-        store.begin_run("toy", {"tasks": 3, "sizes": [[1, 2]]}, "serial")
-        for tid in ("b", "a", "c"):
-            store.add_record(tid, {"id": tid}, {"value": tid, "x": [1.5, float("inf")]})
+        store.begin_run("toy", {"tasks": 3, "sizes": [[1, 2]]}, "serial", 4)
+        for position, tid in ((1, "b"), (2, "a"), (0, "c")):
+            store.add_record(tid, position, {"id": tid}, {"value": tid, "x": [1.5, float("inf")]})
         store.end_run("finished")
     with Store.open(tmp_path) as store:
         assert store.finished_ids() == {"a", "b", "c"}
-        assert [tid for tid, _ in store.records(["c", "a", "zz"])] == ["c", "a", "b"]
-        assert store.records()[0] == ("a", {"value": "a", "x": [1.5, float("inf")]})
+        assert [tid for tid, _ in store.records()] == ["c", "b", "a"]  # task-list order, not finish order
+        assert store.records()[2] == ("a", {"value": "a", "x": [1.5, float("inf")]})
+        assert store.total_tasks() == 4
         assert store.study_and_config() == ("toy", {"tasks": 3, "sizes": [[1, 2]]})
         (run,) = store.runs()
         assert (run["study"], run["executor"], run["outcome"]) == ("toy", "serial", "finished")
@@ -32,10 +33,10 @@ def test_database_is_in_wal_mode(tmp_path):
 
 def test_a_task_id_is_stored_once(tmp_path):
     with Store.create(tmp_path) as store:
-        store.begin_run("toy", {}, "serial")
-        store.add_record("a", {"id": "a"}, {})
+        store.begin_run("toy", {}, "serial", 1)
+        store.add_record("a", 0, {"id": "a"}, {})
         with pytest.raises(sqlite3.IntegrityError):
-            store.add_record("a", {"id": "a"}, {})
+            store.add_record("a", 0, {"id": "a"}, {})
         assert store.count() == 1
 
 

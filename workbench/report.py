@@ -2,8 +2,9 @@
 
 Everything is rendered from the run's results database (:mod:`workbench.store`) through the study's
 ``summarize(records, config)``, so ``workbench report DIR`` reproduces the report of a finished run
-without re-running anything (and renders a partial report of an unfinished one). Records are passed
-in the order of the study's ``tasks(config)``. Every file is written atomically (temporary file in
+without re-running anything, and without calling the study's ``tasks`` (the machine that renders
+needs the study's summary code, not its solvers); an unfinished run gives a partial report. Records
+are passed in the order of the study's task list. Every file is written atomically (temporary file in
 the same folder, then ``os.replace``).
 """
 
@@ -104,16 +105,15 @@ def render_report(directory: Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from workbench.runner import config_from_dict, load_study, study_tasks
+    from workbench.runner import config_from_dict, load_study
 
     directory = Path(directory)
     with Store.open(directory) as store:
         name, stored_config = store.study_and_config()
         study = load_study(name)
         config = config_from_dict(study, stored_config)
-        order = [spec["id"] for spec in study_tasks(study, config)]
-        records = [record for _, record in store.records(order)]
-        header = _run_lines(store, len(records), len(order))
+        records = [record for _, record in store.records()]
+        header = _run_lines(store, len(records), store.total_tasks())
     summary = study.module.summarize(records, config)
 
     lines = [f"# {study.name}: report", "", (study.summary + "\n") if study.summary else "", *header, ""]

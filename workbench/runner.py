@@ -452,23 +452,24 @@ def _open_store(study: Study, config: Any | None, directory: Path, resume: bool)
     return Store.create(directory), config
 
 
-def _run_tasks(study: Study, store: Store, todo: list[dict], workers: int | None, dask: tuple | None,
+def _run_tasks(study: Study, store: Store, todo: list[tuple[int, dict]], workers: int | None, dask: tuple | None,
                progress: bool | None) -> tuple[int, list[tuple[str, str]]]:
-    """Execute ``todo``, committing each record as it arrives; the run's outcome goes to the store."""
+    """Execute ``todo`` ((position, spec) pairs), committing each record as it arrives; the run's
+    outcome goes to the store."""
     from tqdm import tqdm
 
-    spec_of = {spec["id"]: spec for spec in todo}
+    spec_of = {spec["id"]: (position, spec) for position, spec in todo}
     failures: list[tuple[str, str]] = []
     finished = 0
     outcome = "failed"  # unless the loop ends or Ctrl-C says otherwise
-    results = _execute(study.module_name, todo, workers, dask)
+    results = _execute(study.module_name, [spec for _, spec in todo], workers, dask)
     disable = None if progress is None else not progress  # None: a bar only on a terminal
     try:
         with tqdm(total=len(todo), desc=study.name, unit="task", disable=disable, file=sys.stderr,
                   dynamic_ncols=True, smoothing=0.05) as bar:
             for task_id, record, error in results:
                 if error is None:
-                    store.add_record(task_id, spec_of[task_id], record)
+                    store.add_record(task_id, *spec_of[task_id], record)
                     finished += 1
                 else:
                     failures.append((task_id, error))
@@ -514,8 +515,8 @@ def run_study(
         with store:
             specs = study_tasks(study, config)
             done = store.finished_ids()
-            todo = [s for s in specs if s["id"] not in done]
-            store.begin_run(study.name, config_to_dict(config), executor_label(workers, scheduler))
+            todo = [(position, s) for position, s in enumerate(specs) if s["id"] not in done]
+            store.begin_run(study.name, config_to_dict(config), executor_label(workers, scheduler), len(specs))
             try:
                 finished, failures = _run_tasks(study, store, todo, workers, dask, progress)
             except KeyboardInterrupt:

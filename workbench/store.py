@@ -5,10 +5,11 @@ Tables
 ``meta``     key/value: ``format = workbench-results``, ``schema = 1`` (identifies our files).
 ``runs``     one row per invocation (the first run and every ``--resume``): study, config JSON,
              package version, git revision (when the package is in a git checkout), start and finish
-             times (UTC ISO 8601), host, executor, outcome ("running", "finished", "interrupted",
-             "failed").
-``records``  one row per finished task: task id (unique), the task spec and the record as JSON, the
-             finish time and the run row that produced it.
+             times (UTC ISO 8601), host, executor, the number of tasks of the study's task list,
+             outcome ("running", "finished", "interrupted", "failed").
+``records``  one row per finished task: task id (unique), its position in the study's task list
+             (records are read back in that order, whatever order they finished in), the task spec
+             and the record as JSON, the finish time and the run row that produced it.
 
 One writer (the runner's main process) commits each record in its own transaction as its task
 finishes, in WAL mode, so a run killed at any instant keeps every record committed before the kill
@@ -23,7 +24,6 @@ import socket
 import sqlite3
 import subprocess
 import time
-from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
@@ -48,10 +48,12 @@ CREATE TABLE runs (
     finished TEXT,
     host TEXT NOT NULL,
     executor TEXT NOT NULL,
+    tasks INTEGER NOT NULL,
     outcome TEXT NOT NULL
 );
 CREATE TABLE records (
     task_id TEXT PRIMARY KEY,
+    position INTEGER NOT NULL,
     spec TEXT NOT NULL,
     record TEXT NOT NULL,
     finished TEXT NOT NULL,
@@ -149,13 +151,14 @@ class Store:
         self.close()
 
     # -- runs ----------------------------------------------------------------------------------
-    def begin_run(self, study: str, config: dict, executor: str) -> int:
-        """Insert a ``runs`` row for this invocation and remember its id."""
+    def begin_run(self, study: str, config: dict, executor: str, tasks: int) -> int:
+        """Insert a ``runs`` row for this invocation (``tasks``: the length of its task list)."""
         with self._db:
             cur = self._db.execute(
-                "INSERT INTO runs (study, config, package_version, git_revision, started, host, executor, outcome)"
-                " VALUES (?, ?, ?, ?, ?, ?, ?, 'running')",
-                (study, canonical_json(config), __version__, git_revision(), _now(), socket.gethostname(), executor),
+                "INSERT INTO runs (study, config, package_version, git_revision, started, host, executor, tasks,"
+                " outcome) VALUES (?, ?, ?, ?, ?, ?, ?, ?, 'running')",
+                (study, canonical_json(config), __version__, git_revision(), _now(), socket.gethostname(), executor,
+                 tasks),
             )
         self.run_id = int(cur.lastrowid)
         return self.run_id
@@ -171,6 +174,11 @@ class Store:
         names = [c[0] for c in cur.description]
         return [dict(zip(names, row)) for row in cur.fetchall()]
 
+    def total_tasks(self) -> int:
+        """The length of the task list of the latest run row (0 if there is none)."""
+        row = self._db.execute("SELECT tasks FROM runs ORDER BY id DESC LIMIT 1").fetchone()
+        return int(row[0]) if row else 0
+
     def study_and_config(self) -> tuple[str, dict]:
         """The study name and config of the run (from its first ``runs`` row)."""
         row = self._db.execute("SELECT study, config FROM runs ORDER BY id LIMIT 1").fetchone()
@@ -179,23 +187,20 @@ class Store:
         return row[0], json.loads(row[1])
 
     # -- records -------------------------------------------------------------------------------
-    def add_record(self, task_id: str, spec: dict, record: dict) -> None:
+    def add_record(self, task_id: str, position: int, spec: dict, record: dict) -> None:
         """Commit one finished task (its own transaction)."""
         with self._db:
-            self._db.execute("INSERT INTO records VALUES (?, ?, ?, ?, ?)",
-                             (task_id, canonical_json(spec), json.dumps(record, allow_nan=True), _now(), self.run_id))
+            self._db.execute("INSERT INTO records VALUES (?, ?, ?, ?, ?, ?)",
+                             (task_id, position, canonical_json(spec), json.dumps(record, allow_nan=True), _now(),
+                              self.run_id))
 
     def finished_ids(self) -> set[str]:
         return {row[0] for row in self._db.execute("SELECT task_id FROM records")}
 
-    def records(self, order: Iterable[str] | None = None) -> list[tuple[str, dict]]:
-        """(task id, record) pairs, in the given id order (ids missing from the store are skipped,
-        stored ids not in ``order`` come last by id), else by id."""
-        stored = {tid: rec for tid, rec in self._db.execute("SELECT task_id, record FROM records")}
-        ids = [] if order is None else [tid for tid in order if tid in stored]
-        seen = set(ids)
-        ids += sorted(tid for tid in stored if tid not in seen)
-        return [(tid, json.loads(stored[tid])) for tid in ids]
+    def records(self) -> list[tuple[str, dict]]:
+        """(task id, record) pairs in task-list order."""
+        rows = self._db.execute("SELECT task_id, record FROM records ORDER BY position, task_id")
+        return [(task_id, json.loads(record)) for task_id, record in rows]
 
     def count(self) -> int:
         return int(self._db.execute("SELECT COUNT(*) FROM records").fetchone()[0])
