@@ -59,10 +59,10 @@ SLOW_SOLVERS = ("cvxpy",)
 GROUPS = (("feasible", True, "identity"), ("infeasible-wv_identity", False, "identity"),
           ("infeasible-wv_dense", False, "dense"))
 NULLSPACE_DIMENSION = 25
-#: proxsuite with an absolute tolerance alone (the adapter's eps_abs = 1e-9, eps_rel = 0) does not
-#: converge on (6.1) with gamma = 1e6, whose gradients are ~1e6: it stops at max_iter = 100000 after
-#: 5-8 s per case (measured at (100, 50)). A relative tolerance lets it stop at ~25 iterations with
-#: the objective within 1e-12 of PIQP's.
+#: proxsuite with an absolute tolerance alone does not converge on (6.1) with gamma = 1e6, whose
+#: gradients are ~1e6: with the adapter's eps_abs = 1e-7, max_iter = 10000 it stops at max_iter after
+#: ~0.4 s per case at (100, 50), Wu and Wv dense (with the earlier 1e-9 / 100000: 5-8 s). A relative
+#: tolerance lets it stop at ~22 iterations with the same answer (merit within 1e-12 of PIQP's).
 PROXQP_OPTIONS = {"eps_rel": 1e-9}
 
 

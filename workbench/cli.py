@@ -28,14 +28,6 @@ class CLIError(WorkbenchError):
     """A user-facing error: printed as one line, exit status 2."""
 
 
-class _Parser(argparse.ArgumentParser):
-    """argparse with the workbench's one-line errors (argparse prints the usage too)."""
-
-    def error(self, message: str):
-        print(f"workbench: error: {message} (see {self.prog} --help)", file=sys.stderr)
-        sys.exit(EXIT_USAGE)
-
-
 def _cmd_solvers(args: argparse.Namespace) -> int:
     from workbench.qp import solver_info
 
@@ -55,6 +47,14 @@ def _delegate(module: str, function: str):
         return getattr(importlib.import_module(module), function)(args)
 
     return run
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with the workbench's one-line errors (argparse prints the usage too)."""
+
+    def error(self, message: str):
+        print(f"workbench: error: {message} (see {self.prog} --help)", file=sys.stderr)
+        sys.exit(EXIT_USAGE)
 
 
 def build_parser() -> argparse.ArgumentParser:
