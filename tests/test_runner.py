@@ -159,7 +159,8 @@ def test_a_dying_worker_stops_the_run_without_hanging_and_keeps_the_finished_tas
 def test_duplicate_task_ids_are_a_study_error(tmp_path, monkeypatch, toy):
     monkeypatch.setattr(toy.module, "tasks", lambda config: [{"id": "x"}, {"id": "x"}])
     with pytest.raises(RunnerError, match="task id 'x' occurs twice"):
-        run_study(toy, None, tmp_path, workers=1, progress=False)
+        run_study(toy, None, tmp_path / "run", workers=1, progress=False)
+    assert not (tmp_path / "run").exists()  # nothing left behind: a corrected study can use the folder
 
 
 # --- resume -------------------------------------------------------------------------------------------

@@ -439,17 +439,25 @@ def _open_for_resume(directory: Path, study: Study, config: Any | None) -> tuple
     return store, config
 
 
-def _open_store(study: Study, config: Any | None, directory: Path, resume: bool) -> tuple[Store, Any]:
+def _open_store(study: Study, config: Any | None, directory: Path, resume: bool) -> tuple[Store, Any, list[dict]]:
+    """The run's store, config and task list; a new run's tasks are made before its folder is touched
+    (a study that refuses its config leaves nothing behind)."""
     if resume:
         if not (directory / DB_NAME).exists():
             raise RunnerError(f"--resume: {directory} holds no run to resume (no {DB_NAME})")
-        return _open_for_resume(directory, study, config)
+        store, config = _open_for_resume(directory, study, config)
+        try:
+            return store, config, study_tasks(study, config)
+        except BaseException:
+            store.close()
+            raise
     config = study.module.Config() if config is None else config
     if (directory / DB_NAME).exists():
         raise RunnerError(f"--out {directory}: holds a run already; pass --resume to continue it, "
                           "or choose another --out")
+    specs = study_tasks(study, config)
     _prepare_directory(directory)
-    return Store.create(directory), config
+    return Store.create(directory), config, specs
 
 
 def _run_tasks(study: Study, store: Store, todo: list[tuple[int, dict]], workers: int | None, dask: tuple | None,
@@ -511,9 +519,8 @@ def run_study(
     dask = _dask_client(scheduler) if scheduler else None  # unreachable: fail before touching the folder
     started = time.perf_counter()
     try:
-        store, config = _open_store(study, config, directory, resume)
+        store, config, specs = _open_store(study, config, directory, resume)
         with store:
-            specs = study_tasks(study, config)
             done = store.finished_ids()
             todo = [(position, s) for position, s in enumerate(specs) if s["id"] not in done]
             store.begin_run(study.name, config_to_dict(config), executor_label(workers, scheduler), len(specs))
