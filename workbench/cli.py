@@ -55,8 +55,16 @@ def _delegate(module: str, function: str):
     return run
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse with the workbench's one-line errors (argparse prints the usage too)."""
+
+    def error(self, message: str):
+        print(f"workbench: error: {message} (see {self.prog} --help)", file=sys.stderr)
+        sys.exit(EXIT_USAGE)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="workbench",
         description="Optimisation-modelling workbench for over-actuated systems (control allocation, "
         "QP solvers, MPC, identification) on CasADi.",
