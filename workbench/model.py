@@ -130,7 +130,7 @@ def check_vector(name: str, value: Any, size: int) -> np.ndarray:
     return arr
 
 
-def _check_time(name: str, value: Any) -> float:
+def check_positive(name: str, value: Any) -> float:
     try:
         val = float(value)
     except (TypeError, ValueError) as exc:
@@ -508,7 +508,7 @@ class Model:
         (8.69) and (8.74) with ``order`` = n_d terms beyond the identity (n_d = 4 in the thesis).
         ``x`` and ``u`` default to zero (the natural point for a linear model).
         """
-        Ts = _check_time("Ts", Ts)
+        Ts = check_positive("Ts", Ts)
         x = np.zeros(self.nx) if x is None else x
         u = np.zeros(self.nu) if u is None else u
         x, u, p = self._xup(x, u, p)
@@ -565,7 +565,7 @@ class Model:
 
     def _build_rk4(self, dt: float = 1e-3, substeps: int = 1) -> ca.Function:
         """Classical fourth-order Runge-Kutta over dt with the input held constant."""
-        dt = _check_time("dt", dt)
+        dt = check_positive("dt", dt)
         substeps = int(substeps)
         if substeps < 1:
             raise ValueError(f"substeps: expected a positive integer, got {substeps}")
@@ -582,7 +582,7 @@ class Model:
 
     def _build_cvodes(self, dt: float = 1e-3, abstol: float = 1e-10, reltol: float = 1e-10) -> ca.Function:
         """CasADi's CVODES integrator over dt with u and p held constant."""
-        dt = _check_time("dt", dt)
+        dt = check_positive("dt", dt)
         up = ca.vertcat(self.u, self.p)
         dae = {"x": self.x, "p": up, "ode": self.rhs}
         integ = ca.integrator(f"{self.name}_cvodes_int", "cvodes", dae, 0.0, dt,

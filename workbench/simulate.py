@@ -45,7 +45,7 @@ import casadi as ca
 import numpy as np
 
 from workbench.errors import DimensionError, NonFiniteError, UnknownNameError
-from workbench.model import Model, check_vector
+from workbench.model import Model, check_positive, check_vector
 
 __all__ = ["SimulationResult", "simulate", "Rollout", "STEP_METHODS"]
 
@@ -86,16 +86,6 @@ def _steps(name: str, total: float, dt: float) -> int:
     return n
 
 
-def _positive(name: str, value) -> float:
-    try:
-        val = float(value)
-    except (TypeError, ValueError) as exc:
-        raise TypeError(f"{name}: expected a positive number, got {value!r}") from exc
-    if not math.isfinite(val) or val <= 0:
-        raise ValueError(f"{name}: expected a positive finite number, got {value!r}")
-    return val
-
-
 def _plants(plant, mode) -> tuple[dict[Any, Model], Any]:
     if isinstance(plant, Model):
         return {None: plant}, None
@@ -127,9 +117,9 @@ def simulate(plant, x0, t_end: float, dt: float, *, controller: Callable | None 
     """
     models, mode = _plants(plant, mode)
     first = next(iter(models.values()))
-    dt = _positive("dt", dt)
-    n_steps = _steps("t_end", _positive("t_end", t_end), dt)
-    ratio = 1 if controller_dt is None else _steps("controller_dt", _positive("controller_dt", controller_dt), dt)
+    dt = check_positive("dt", dt)
+    n_steps = _steps("t_end", check_positive("t_end", t_end), dt)
+    ratio = 1 if controller_dt is None else _steps("controller_dt", check_positive("controller_dt", controller_dt), dt)
     if method not in STEP_METHODS:
         raise ValueError(f"method: expected one of {STEP_METHODS}, got {method!r}")
     if controller is not None and not callable(controller):
@@ -242,7 +232,7 @@ class Rollout:
 
     def __init__(self, model: Model, dt: float, n_samples: int, controller: ca.Function | None = None,
                  substeps: int = 1, compiled: bool = False):
-        dt = _positive("dt", dt)
+        dt = check_positive("dt", dt)
         if int(n_samples) < 1:
             raise ValueError(f"n_samples: expected a positive integer, got {n_samples}")
         self.model, self.n_samples = model, int(n_samples)
