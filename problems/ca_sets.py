@@ -166,4 +166,18 @@ def random_inequality_qp(rng: np.random.Generator, n: int = 500, n_in: int = 500
 # --- section 4.5: NINV examples 1 and 2 (ninv helper) --------------------------------------------------
 
 
+def ninv_example_1() -> tuple[np.ndarray, np.ndarray]:
+    """Example 1 of section 4.5: Bu (2 x 3) of rank 1 and umax = [5, 8, 8] (symmetric bounds).
+
+    By (4.9) the NINV is Pn' = [5, -8, 8] with Bv,n' = [113, -339] and Bn = [5, -7, 4] / 113.
+    """
+    return np.array([[5.0, -7.0, 4.0], [-15.0, 21.0, -12.0]]), np.array([5.0, 8.0, 8.0])
+
+
+def ninv_example_2() -> tuple[np.ndarray, np.ndarray]:
+    """Example 2 of section 4.5: Bu (2 x 6) of rank 2 and umax = [8, 8, 5, 8, 8, 7] (Fig. 4.11)."""
+    Bu = np.array([[-1.0, -1.0, 3.0, -2.0, 5.0, 2.0], [3.0, 4.0, -1.0, 3.0, -1.0, 0.0]])
+    return Bu, np.array([8.0, 8.0, 5.0, 8.0, 8.0, 7.0])
+
+
 # --- (6.66)-(6.67): the closed-loop example of section 6.5.3 (EPA helper) ------------------------------

@@ -1,0 +1,521 @@
+"""Normalized generalized inverse NINV (thesis chapter 4) and the tailored generalized inverse TINV (4.2).
+
+A generalized inverse P of B (B P = I) maps v to u = P v; it is feasible for v in the subset
+Pi(P) = B Theta(P), Theta(P) = R(P) cap Omega (3.31)-(3.32), of the attainable moment set Phi. Its
+quality measure is the volume ratio p = V(Pi) / V(Phi) (4.1), invariant under factorisation (3.36)-(3.37).
+
+NINV (sections 4.2-4.4) builds P from vertices of the box Omega = [-umax, umax] (4.15) and then the
+factorisation (4.3) for which that P is a right-inverse. In the candidate's own factorisation
+Pi is the normalised polytope {v : |S v|_inf <= 1} with S = diag(umax)^-1 Pn a sign matrix, so its
+volume depends only on which rows of S occur (Theorem 4.4.1, Corollaries 4.4.1-4.4.2: 2 for k = 2;
+4/3 (cross-polytope (4.17)) or 2 (parallelepiped (4.29)) for k = 3), and (4.51)-(4.52) give
+
+    p(Pn) = V_norm(S) |det(B0 Pn)| / V(Phi0),      Phi0 = B0 Omega,
+
+with B0 any full-row-rank factor of Bu. V(Phi0) is the volume of a zonotope, computed exactly as
+2^k sum_I |det(B0 D)_I| over the k-column subsets I (D = diag(umax)); the thesis uses a convex hull.
+
+The offline part (depends on (m, k) only, cached): the 2^(m-1) vertex sign vectors of Omega up to
+reflection, and either the candidate table of the thesis (k-subsets of them filtered by (4.48), with
+V_norm per candidate), or for k = 2, 3 the pair tables of the exact fast selection below.
+The online part (Bu and umax, vectorised NumPy): the vertex images B0 D sigma and the scores.
+
+Fast exact selection for k = 2, 3 (our addition, equal to the best of all vertex k-tuples): the
+score is |det| times a constant per shape, and det(B0 D [a b c]) = sum_i a_i w_i with
+w = (B0 D)' ((B0 D b) x (B0 D c)) is linear in the free column a. For each pair (b, c) the best a is
+a = sign(w) (cross-polytope, V = 4/3) or, for a parallelepiped (the rows of [a b c] miss one of the
+four sign classes), a forced to -+b on the rows where b_i c_i equals the missing class' product and
+sign(w) elsewhere (V = 2). A pair set in which every triple has a pair (pairs within each half of
+the vertex list) makes the maximum over all triples exact at O(4^(m-1) m / 4) work. For k = 2,
+V = 2 and the best partner of b is sign(w) with w_i = det[m_i, B0 D b].
+
+Only candidates better than the weighted pseudoinverse with W = diag(1/umax) are accepted
+(section 4.4.3); if none is, that pseudoinverse is returned (``method="wpinv"``).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import time
+from dataclasses import dataclass, field
+from functools import cache
+
+import numpy as np
+from scipy.linalg import qr
+from scipy.optimize import minimize
+from scipy.spatial import ConvexHull, HalfspaceIntersection, QhullError
+
+from workbench.allocation import AllocationProblem, AllocationResult
+from workbench.errors import BoundsError, DimensionError, NonFiniteError, RankError, UnknownOptionError
+from workbench.qp import Status
+
+__all__ = [
+    "GeneralizedInverse",
+    "normalized_inverse",
+    "tailored_inverse",
+    "ninv_allocate",
+    "tinv_allocate",
+    "normalized_volume",
+    "zonotope_volume",
+]
+
+#: Offline tables larger than this many rows are refused (memory and time of the online part).
+MAX_TABLE_ROWS = 1 << 23
+
+
+@dataclass(frozen=True)
+class GeneralizedInverse:
+    """A generalized inverse with its factorisation Bu = Bv B (4.3) and volume ratio (4.1).
+
+    Attributes
+    ----------
+    P : (m, k) right-inverse of B (B P = I). For NINV the columns are vertices of Omega (4.15).
+    Bv : (n, k) = Bu P (4.3b).
+    B : (k, m) = (Bv'Bv)^-1 Bv' Bu (4.3c).
+    volume_ratio : V(Pi) / V(Phi) (4.1).
+    method : "closed_form" (4.9), "fast" or "candidates" (k > 1 search), "wpinv" (baseline won), "tinv".
+    saturation_number : csat of the (k-1)-D object spanned by P's columns (Definition 4.4.4); the
+        representation with the smallest csat >= 1 is returned; 0 when P is not a vertex matrix.
+    shape : shape of the normalised Pi ("interval", "square", "cross-polytope", "parallelepiped", ...).
+    candidates : number of candidates (or pairs, for the fast selection) scored online.
+    online_time : seconds of the online selection (perf_counter), setup and offline part excluded.
+    """
+
+    P: np.ndarray
+    Bv: np.ndarray
+    B: np.ndarray
+    volume_ratio: float
+    method: str
+    saturation_number: int = 0
+    shape: str = ""
+    candidates: int = 0
+    online_time: float = 0.0
+    info: dict = field(default_factory=dict)
+
+    @property
+    def allocation_matrix(self) -> np.ndarray:
+        """G = P (Bv'Bv)^-1 Bv' (4.6): u = G v for v in the range of Bu (Bu G Bu = Bu)."""
+        return self.P @ np.linalg.solve(self.Bv.T @ self.Bv, self.Bv.T)
+
+
+# --- input checks and the initial factorisation ----------------------------------------------------
+
+
+def _check_data(Bu, umax, method: str, k: int | None) -> tuple[np.ndarray, np.ndarray, int]:
+    Bu = np.asarray(Bu, dtype=float)
+    if Bu.ndim == 1:
+        Bu = Bu.reshape(1, -1)
+    if Bu.ndim != 2 or Bu.size == 0:
+        raise DimensionError(f"Bu: expected a non-empty (n, m) matrix, got shape {Bu.shape}")
+    if not np.isfinite(Bu).all():
+        raise NonFiniteError("Bu: expected finite entries, found NaN or inf")
+    m = Bu.shape[1]
+    umax = np.asarray(umax, dtype=float)
+    if umax.ndim == 0:
+        umax = np.full(m, float(umax))
+    if umax.shape != (m,):
+        raise DimensionError(f"umax: expected shape ({m},), got {umax.shape}")
+    if not np.isfinite(umax).all():
+        raise NonFiniteError("umax: expected finite entries, found NaN or inf")
+    if (umax <= 0).any():
+        i = int(np.flatnonzero(umax <= 0)[0])
+        raise BoundsError(f"umax: {method} needs symmetric bounds -umax..umax with umax > 0, got umax[{i}] = {umax[i]}")
+    sv = np.linalg.svd(Bu, compute_uv=False)
+    rank = int((sv > max(Bu.shape) * np.finfo(float).eps * sv[0]).sum()) if sv[0] > 0 else 0
+    if rank == 0:
+        raise RankError(f"Bu: {method} needs rank(Bu) >= 1, got the zero matrix")
+    if k is not None and rank != k:
+        raise RankError(f"Bu: {method} needs full row rank k = {k}, got rank {rank}")
+    if rank >= m:
+        raise DimensionError(f"Bu: {method} needs k = rank(Bu) < m (redundant actuators), got k = {rank}, m = {m}")
+    return Bu, umax, rank
+
+
+def _initial_factor(Bu: np.ndarray, k: int) -> np.ndarray:
+    """B0 of an initial factorisation Bu = Bv0 B0: Bu itself at full row rank, else V_k' of (3.7)."""
+    if Bu.shape[0] == k:
+        return Bu
+    return np.linalg.svd(Bu)[2][:k]
+
+
+def _factorization(Bu: np.ndarray, P: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(Bv, B) of (4.3b)-(4.3c) for the generalized inverse P."""
+    Bv = Bu @ P
+    return Bv, np.linalg.solve(Bv.T @ Bv, Bv.T @ Bu)
+
+
+# --- volumes ---------------------------------------------------------------------------------------
+
+
+@cache
+def _subsets(m: int, k: int) -> np.ndarray:
+    return _frozen(np.array(list(itertools.combinations(range(m), k)), dtype=np.intp).reshape(-1, k))[0]
+
+
+def zonotope_volume(M: np.ndarray) -> float:
+    """Volume of the AMS M [-1, 1]^m (a zonotope): 2^k sum over k-column subsets of |det| (exact)."""
+    k, m = M.shape
+    if k == 1:
+        return float(2.0 * np.abs(M).sum())
+    minors = np.linalg.det(M[:, _subsets(m, k)].transpose(1, 0, 2))
+    return float(2.0**k * np.abs(minors).sum())
+
+
+def _box_section_volume(A: np.ndarray) -> float:
+    """Volume of {v : |A v|_inf <= 1} (A (m, k) of rank k) by halfspace intersection and Quickhull."""
+    k = A.shape[1]
+    if k == 1:
+        return float(2.0 / np.abs(A).max())
+    halfspaces = np.vstack([np.hstack([A, -np.ones((len(A), 1))]), np.hstack([-A, -np.ones((len(A), 1))])])
+    try:
+        vertices = HalfspaceIntersection(halfspaces, np.zeros(k)).intersections
+        return float(ConvexHull(vertices).volume)
+    except QhullError:
+        return 0.0
+
+
+def _pi_ratio(B0: np.ndarray, P: np.ndarray, umax: np.ndarray, phi_volume: float) -> float:
+    """V(Pi(P)) / V(Phi) in the factorisation B0 (B0 P = I): Pi = {v : |P v / umax|_inf <= 1}."""
+    return _box_section_volume(P / umax[:, None]) / phi_volume
+
+
+@cache
+def normalized_volume(k: int, classes: frozenset) -> float:
+    """V_norm: the volume of {v in R^k : |t' v| <= 1 for the row classes t} (Theorem 4.4.1).
+
+    A class is an integer c < 2^(k-1) whose bits are the relative signs of columns 2..k to column 1
+    (bit j set: column j+1 has the opposite sign). 0 when the classes do not span R^k.
+    """
+    rows = np.array([[1.0] + [-1.0 if (c >> j) & 1 else 1.0 for j in range(k - 1)] for c in sorted(classes)])
+    if np.linalg.matrix_rank(rows) < k:
+        return 0.0
+    return _box_section_volume(rows)
+
+
+# --- offline tables --------------------------------------------------------------------------------
+
+
+@cache
+def _sign_vectors(m: int) -> np.ndarray:
+    """The 2^(m-1) vertices of [-1, 1]^m with first entry +1 (one of each pair +-sigma)."""
+    bits = (np.arange(2 ** (m - 1))[:, None] >> np.arange(m - 2, -1, -1)) & 1
+    return _frozen(np.hstack([np.ones((len(bits), 1)), 1.0 - 2.0 * bits]))[0]
+
+
+def _frozen(*arrays: np.ndarray) -> tuple[np.ndarray, ...]:
+    """Cached tables are shared between calls: make them read-only."""
+    for a in arrays:
+        a.setflags(write=False)
+    return arrays
+
+
+def _check_table_size(rows: int, m: int, k: int, what: str) -> None:
+    if rows > MAX_TABLE_ROWS:
+        raise DimensionError(f"Bu: the NINV {what} for m = {m}, k = {k} would have {rows} rows "
+                             f"(limit {MAX_TABLE_ROWS}); the search grows like 2^((m-1)k)")
+
+
+@cache
+def _half_tables(m: int) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray], ...]:
+    """Offline part of the fast k = 3 selection, per half of the vertex list (every triple of vertex
+    pairs has two members in one half): the half's sign vectors Vh (h, m), Vh' and the products
+    b_l c_l arranged as (l, b, c)."""
+    V = _sign_vectors(m)
+    h = len(V) // 2
+    _check_table_size(h * h * m, m, 3, "pair table")
+    tables = []
+    for Vh in (V[:h], V[h:]):
+        VhT = np.ascontiguousarray(Vh.T)
+        tables.append(_frozen(Vh, VhT, np.ascontiguousarray(VhT[:, :, None] * VhT[:, None, :])))
+    return tuple(tables)
+
+
+def _row_classes(S: np.ndarray) -> np.ndarray:
+    """Class of each row of sign matrices S (..., m, k): bits of the sign changes against column 1."""
+    k = S.shape[-1]
+    rel = (S[..., 1:] * S[..., :1]) < 0
+    return (rel * (1 << np.arange(k - 1))).sum(-1)
+
+
+@cache
+def _candidate_table(m: int, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """Offline part of the thesis' search (4.15)-(4.48): k-subsets of vertex pairs whose spanned
+    (k-1)-D object, for some choice of column signs, has saturation number 1 <= csat <= floor(m/k)
+    (4.48) and whose sign rows span R^k (Remark 4.4.1); returns (indices (N, k), V_norm (N,))."""
+    V = _sign_vectors(m)
+    count = math.comb(len(V), k)
+    _check_table_size(count, m, k, "candidate table")
+    idx = np.array(list(itertools.combinations(range(len(V)), k)), dtype=np.intp).reshape(-1, k)
+    classes = _row_classes(V[idx].transpose(0, 2, 1))          # (N, m)
+    counts = np.stack([(classes == c).sum(1) for c in range(2 ** (k - 1))], axis=1)
+    present = counts > 0
+    # a class present in c rows is the set of fixed rows of one sign choice: csat = c (Definition 4.4.7)
+    admissible = (present & (counts <= m // k)).any(1)
+    masks = (present * (1 << np.arange(2 ** (k - 1)))).sum(1)
+    volume_of = {int(mask): normalized_volume(k, frozenset(c for c in range(2 ** (k - 1)) if (mask >> c) & 1))
+                 for mask in np.unique(masks)}
+    vnorm = np.array([volume_of[int(x)] for x in masks])
+    keep = admissible & (vnorm > 0)
+    return _frozen(idx[keep], vnorm[keep])
+
+
+# --- online selection ------------------------------------------------------------------------------
+
+
+def _sign(x: np.ndarray) -> np.ndarray:
+    return np.where(x < 0, -1.0, 1.0)
+
+
+def _select_fast_2(M: np.ndarray) -> tuple[np.ndarray, float, int]:
+    V = _sign_vectors(M.shape[1])
+    Y = V @ M.T
+    w = Y[:, 1:2] * M[0] - Y[:, 0:1] * M[1]                       # w_i = det[m_i, M b]
+    D = np.abs(w).sum(1)
+    j = int(np.argmax(D))
+    return np.column_stack([_sign(w[j]), V[j]]), 2.0 * float(D[j]), len(V)
+
+
+def _fast_3_score(M: np.ndarray, b: np.ndarray, c: np.ndarray) -> tuple[float, np.ndarray]:
+    """Best score over a for the pair (b, c) and its a, in float64 (see the module docstring)."""
+    w = np.cross(M @ b, M @ c) @ M                      # det[M a, M b, M c] = a'w
+    aw = np.abs(w)
+    a_all, x = aw.sum(), float(aw @ (b * c))            # x = a_E - a_N over E = {b_l = c_l}
+    a = _sign(w)
+    if abs(x) >= a_all / 3.0:                           # parallelepiped: a free on E (x > 0) or off E,
+        forced = (b * c > 0) != (x >= 0)                # forced to b elsewhere (contributes 0 to det)
+        a[forced] = b[forced]
+        return a_all + abs(x), a
+    return (4.0 / 3.0) * a_all, a
+
+
+def _select_fast_3(M: np.ndarray) -> tuple[np.ndarray, float, int]:
+    """Exact k = 3 selection. With w = W[b, :, c], a_all = sum |w| and x = sum b_l c_l |w_l|, the
+    best cross-polytope triple through (b, c) scores 4/3 a_all and the best parallelepiped
+    2 max(a_E, a_N) = a_all + |x| (the forced rows add nothing: sum_l b_l w_l = det[Mb, Mb, Mc] = 0)."""
+    m = M.shape[1]
+    Mt = M.T
+    # G[i, (l, j)] = det[m_l, m_i, m_j], so W[l, b, c] = b' G_l c = det[m_l, M b, M c]
+    G = np.einsum("la,ija->ilj", Mt, np.cross(Mt[:, None, :], Mt[None, :, :])).reshape(m, m * m)
+    best, pairs = (-1.0, None, None), 0
+    for Vh, VhT, products in _half_tables(m):
+        h = len(Vh)
+        W = ((Vh @ G).reshape(h, m, m).transpose(1, 0, 2).reshape(m * h, m) @ VhT).reshape(m, h, h)
+        np.abs(W, out=W)
+        a_all = W.sum(0)
+        W *= products
+        score = np.abs(W.sum(0))
+        np.maximum(score, a_all / 3.0, out=score)
+        score += a_all
+        j = int(np.argmax(score))
+        if score.flat[j] > best[0]:
+            best = (float(score.flat[j]), Vh[j // h], Vh[j % h])
+        pairs += h * (h - 1) // 2
+    score, a = _fast_3_score(M, best[1], best[2])
+    return np.column_stack([a, best[1], best[2]]), score, pairs
+
+
+def _select_candidates(M: np.ndarray) -> tuple[np.ndarray, float, int]:
+    k, m = M.shape
+    idx, vnorm = _candidate_table(m, k)
+    V = _sign_vectors(m)
+    Y = V @ M.T
+    scores = vnorm * np.abs(np.linalg.det(Y[idx]))
+    j = int(np.argmax(scores))
+    return V[idx[j]].T, float(scores[j]), len(idx)
+
+
+def _best_representation(S: np.ndarray) -> tuple[np.ndarray, int]:
+    """Canonical vertex matrix for the subspace of S and its saturation number.
+
+    Columns are first scaled to a positive first entry and sorted (descending, lexicographically);
+    then the signs of columns 2..k are chosen for the smallest saturation number csat >= 1 (the
+    representation admitted by (4.48)), the first such sign pattern in product order on ties.
+    """
+    k = S.shape[1]
+    S = S * S[0]
+    S = S[:, sorted(range(k), key=lambda j: tuple(-S[:, j]))]
+    best = (S, 0)
+    for flips in itertools.product((1.0, -1.0), repeat=k - 1):
+        T = S * np.array((1.0, *flips))
+        csat = int((np.abs(T.sum(1)) == k).sum())
+        if csat >= 1 and (best[1] == 0 or csat < best[1]):
+            best = (T, csat)
+    return best
+
+
+def _shape_name(S: np.ndarray) -> str:
+    k = S.shape[1]
+    n_classes = len(np.unique(_row_classes(S)))
+    if k == 1:
+        return "interval"
+    if k == 2:
+        return "square"
+    if k == 3:
+        return "cross-polytope" if n_classes == 4 else "parallelepiped"
+    return "cross-polytope" if n_classes == 2 ** (k - 1) else f"{n_classes}-class polytope"
+
+
+_SELECTORS = {"fast": {2: _select_fast_2, 3: _select_fast_3}}
+
+
+def normalized_inverse(Bu, umax, *, search: str = "auto", baseline: bool = True,
+                       k: int | None = None) -> GeneralizedInverse:
+    """Normalized generalized inverse NINV (chapter 4) of Bu for the box -umax <= u <= umax.
+
+    Parameters
+    ----------
+    Bu : (n, m) input matrix of rank k < m (n > k allowed, as in example 1 of section 4.5).
+    umax : (m,) positive bounds (scalar broadcast); asymmetric boxes are shifted first (8.47)-(8.49).
+    search : "fast" (exact selection for k = 2, 3, see the module docstring; (4.9) for k = 1),
+        "candidates" (the thesis' candidate table filtered by (4.48), also for k = 1), or "auto"
+        ((4.9) for k = 1, fast for k = 2, 3, candidates for k >= 4).
+    baseline : accept a candidate only when it beats the weighted pseudoinverse with W = diag(1/umax)
+        (section 4.4.3); otherwise that pseudoinverse is returned.
+    k : the rank Bu must have (RankError otherwise); None accepts the numerical rank.
+
+    Returns
+    -------
+    GeneralizedInverse with P = Pn, Bv = Bv,n, B = Bn of (4.3) and the volume ratio (4.1), computed
+    by (4.51)-(4.52) for the candidates.
+
+    Notes
+    -----
+    k = 1 uses (4.9) with the signs of the first non-zero row of Bu ((4.8): every non-zero row has
+    the same signs up to a factor) and sign(0) = +1; its volume ratio is 1. Among equally good candidates
+    the first in the table order wins; the columns' signs are chosen for the smallest saturation
+    number >= 1 (the representation (4.48) admits), the column order is that of the selection.
+    """
+    if search not in ("auto", "fast", "candidates"):
+        raise ValueError(f"search: expected 'auto', 'fast' or 'candidates', got {search!r}")
+    Bu, umax, rank = _check_data(Bu, umax, "ninv", k)
+    if rank == 1 and search != "candidates":
+        row = Bu[np.flatnonzero(np.abs(Bu).sum(1) > 0)[0]]
+        P = (_sign(row) * umax)[:, None]
+        Bv, B = _factorization(Bu, P)
+        return GeneralizedInverse(P, Bv, B, 1.0, "closed_form", Bu.shape[1], "interval", 1, 0.0)
+    B0 = _initial_factor(Bu, rank)
+    M = B0 * umax
+    method = search
+    if search == "auto":
+        method = "fast" if rank in _SELECTORS["fast"] else "candidates"
+    if method == "fast" and rank not in _SELECTORS["fast"]:
+        raise ValueError(f"search: 'fast' is available for k = 2, 3, got k = {rank}; use 'candidates'")
+    start = time.perf_counter()
+    phi_volume = zonotope_volume(M)
+    S, score, n_candidates = (_SELECTORS["fast"][rank] if method == "fast" else _select_candidates)(M)
+    ratio = score / phi_volume
+    online_time = time.perf_counter() - start
+    if baseline:
+        P0 = _wpinv(B0, umax)
+        ratio0 = _pi_ratio(B0, P0, umax, phi_volume)
+        if ratio0 > ratio * (1.0 + 1e-9):
+            Bv, B = _factorization(Bu, P0)
+            return GeneralizedInverse(P0, Bv, B, ratio0, "wpinv", 0, "", n_candidates, online_time,
+                                      {"candidate_ratio": ratio})
+    S, csat = _best_representation(S)
+    P = S * umax[:, None]
+    Bv, B = _factorization(Bu, P)
+    return GeneralizedInverse(P, Bv, B, ratio, method, csat, _shape_name(S), n_candidates, online_time)
+
+
+def _wpinv(B0: np.ndarray, umax: np.ndarray) -> np.ndarray:
+    """Weighted pseudoinverse (2.8b) with W = diag(1/umax): diag(umax) B0' (B0 diag(umax) B0')^-1."""
+    DBt = B0.T * umax[:, None]
+    return DBt @ np.linalg.inv(B0 @ DBt)
+
+
+# --- TINV ------------------------------------------------------------------------------------------
+
+
+def tailored_inverse(Bu, umax, *, maxiter: int = 200, k: int | None = None) -> GeneralizedInverse:
+    """Tailored generalized inverse TINV (4.2), the baseline of section 4.5 ([3], [4]).
+
+    B0 (a full-row-rank factor of Bu) is split into an invertible Ba (the k columns chosen by QR
+    with column pivoting) and Bb; P_tail = [Ba^-1 (I - Bb Pb); Pb] is a right-inverse for every
+    Pb ((m-k) x k), and the volume ratio of Pi(P_tail), by halfspace intersection and Quickhull at
+    each evaluation, is maximised over Pb by BFGS with finite-difference gradients (the thesis used
+    Matlab's quasi-Newton fminunc), started from the entries of (2.8b) with W = diag(1/umax). The
+    best point evaluated is returned (the objective is only piecewise smooth).
+    """
+    Bu, umax, rank = _check_data(Bu, umax, "tinv", k)
+    m = Bu.shape[1]
+    B0 = _initial_factor(Bu, rank)
+    order = qr(B0, pivoting=True, mode="r")[1]
+    a, b = np.sort(order[:rank]), np.sort(order[rank:])
+    Ba_inv, Bb = np.linalg.inv(B0[:, a]), B0[:, b]
+    phi_volume = zonotope_volume(B0 * umax)
+    P = np.empty((m, rank))
+
+    def tail(x: np.ndarray) -> np.ndarray:
+        Pb = x.reshape(m - rank, rank)
+        P[a] = Ba_inv @ (np.eye(rank) - Bb @ Pb)
+        P[b] = Pb
+        return P
+
+    best = {"ratio": -1.0, "x": None, "evaluations": 0}
+
+    def negative_ratio(x: np.ndarray) -> float:
+        ratio = _pi_ratio(B0, tail(x), umax, phi_volume)
+        best["evaluations"] += 1
+        if ratio > best["ratio"]:
+            best["ratio"], best["x"] = ratio, x.copy()
+        return -ratio
+
+    x0 = _wpinv(B0, umax)[b].ravel()
+    start = time.perf_counter()
+    opt = minimize(negative_ratio, x0, method="BFGS", options={"maxiter": maxiter, "gtol": 1e-7})
+    elapsed = time.perf_counter() - start
+    P = tail(best["x"]).copy()
+    Bv, B = _factorization(Bu, P)
+    return GeneralizedInverse(P, Bv, B, best["ratio"], "tinv", 0, "", best["evaluations"], elapsed,
+                              {"iterations": int(opt.nit), "optimizer_message": str(opt.message)})
+
+
+# --- allocation ------------------------------------------------------------------------------------
+
+
+def _allocate(prob: AllocationProblem, v, method: str, inverse_fn, options: dict) -> AllocationResult:
+    """u = G v' on the shifted box (8.47)-(8.49), saturated into [umin, umax]."""
+    inverse = options.pop("inverse", None)
+    tol = float(options.pop("tol", 1e-9))
+    allowed = {"search", "baseline"} if method == "ninv" else {"maxiter"}
+    unknown = sorted(set(options) - allowed)
+    if unknown:
+        raise UnknownOptionError(f"{method}: unknown option(s) {', '.join(unknown)}; "
+                                 f"known: {', '.join(sorted(allowed | {'inverse', 'tol'}))}")
+    v = prob.check_v(v)
+    half = 0.5 * (prob.umax - prob.umin)
+    if (half <= 0).any():
+        i = int(np.flatnonzero(half <= 0)[0])
+        raise BoundsError(f"umin, umax: {method} needs umin < umax for every actuator, got umin[{i}] = umax[{i}]")
+    shift = -0.5 * (prob.umax + prob.umin)                       # (8.48)
+    start = time.perf_counter()
+    if inverse is None:
+        inverse = inverse_fn(prob.B, half, k=prob.k, **options)
+    u_shifted = np.clip(inverse.allocation_matrix @ (v + prob.B @ shift), -half, half)   # (8.49)
+    u = np.clip(u_shifted - shift, prob.umin, prob.umax)
+    elapsed = time.perf_counter() - start
+    residual = np.linalg.norm(prob.B @ u - v)
+    status = Status.SOLVED if residual <= tol * (1.0 + np.linalg.norm(v)) else Status.INFEASIBLE
+    return AllocationResult.build(prob, v, u, method=method, status=status, solve_time=elapsed,
+                                  info={"volume_ratio": inverse.volume_ratio, "inverse": inverse})
+
+
+def ninv_allocate(prob: AllocationProblem, v, **options) -> AllocationResult:
+    """Allocation u = Pn (Bv'Bv)^-1 Bv' v' with NINV (chapter 4, applied as in section 8.3.3.2).
+
+    Asymmetric bounds are shifted to symmetric ones (8.47)-(8.49); u is saturated into the box and the
+    status is "infeasible" when B u != v (v outside Pi). Wu, Wv, up are not used (NINV has no weights).
+
+    Options: ``search``, ``baseline`` (see :func:`normalized_inverse`), ``inverse`` (a precomputed
+    GeneralizedInverse of B for the half-widths (umax - umin)/2, to skip its computation),
+    ``tol`` (relative tolerance of B u = v, default 1e-9).
+    """
+    return _allocate(prob, v, "ninv", normalized_inverse, dict(options))
+
+
+def tinv_allocate(prob: AllocationProblem, v, **options) -> AllocationResult:
+    """Allocation with TINV (4.2), otherwise as :func:`ninv_allocate`; options ``maxiter``,
+    ``inverse``, ``tol``."""
+    return _allocate(prob, v, "tinv", tailored_inverse, dict(options))
