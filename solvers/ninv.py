@@ -58,6 +58,8 @@ __all__ = [
     "tinv_allocate",
     "normalized_volume",
     "zonotope_volume",
+    "offline_tables",
+    "inverse_volume_ratio",
 ]
 
 #: Offline tables larger than this many rows are refused (memory and time of the online part).
@@ -180,6 +182,15 @@ def _pi_ratio(B0: np.ndarray, P: np.ndarray, umax: np.ndarray, phi_volume: float
     return _box_section_volume(P / umax[:, None]) / phi_volume
 
 
+def inverse_volume_ratio(Bu, P, umax) -> float:
+    """Volume ratio (4.1) of any generalized inverse P (m x k, rank(Bu P) = k) of Bu on the box
+    -umax..umax, by halfspace intersection and Quickhull (zonotope formula for V(Phi))."""
+    Bu, umax, rank = _check_data(Bu, umax, "inverse_volume_ratio", None)
+    B0 = _initial_factor(Bu, rank)
+    P = np.asarray(P, dtype=float).reshape(Bu.shape[1], rank)
+    return _pi_ratio(B0, P @ np.linalg.inv(B0 @ P), umax, zonotope_volume(B0 * umax))
+
+
 @cache
 def normalized_volume(k: int, classes: frozenset) -> float:
     """V_norm: the volume of {v in R^k : |t' v| <= 1 for the row classes t} (Theorem 4.4.1).
@@ -220,8 +231,8 @@ def _check_table_size(rows: int, m: int, k: int, what: str) -> None:
 def _half_tables(m: int) -> tuple[tuple[np.ndarray, np.ndarray, np.ndarray], ...]:
     """Offline part of the fast k = 3 selection, per half of the vertex list (every triple of vertex
     pairs has two members in one half): the half's sign vectors Vh (h, m), Vh' and the products
-    b_l c_l arranged as (l, b, c)."""
-    V = _sign_vectors(m)
+    b_l c_l arranged as (l, b, c), in float32 (exact for +-1)."""
+    V = _sign_vectors(m).astype(np.float32)
     h = len(V) // 2
     _check_table_size(h * h * m, m, 3, "pair table")
     tables = []
@@ -289,30 +300,41 @@ def _fast_3_score(M: np.ndarray, b: np.ndarray, c: np.ndarray) -> tuple[float, n
     return (4.0 / 3.0) * a_all, a
 
 
-def _select_fast_3(M: np.ndarray) -> tuple[np.ndarray, float, int]:
+def _select_fast_3(M: np.ndarray, shortlist: int = 8) -> tuple[np.ndarray, float, int]:
     """Exact k = 3 selection. With w = W[b, :, c], a_all = sum |w| and x = sum b_l c_l |w_l|, the
     best cross-polytope triple through (b, c) scores 4/3 a_all and the best parallelepiped
-    2 max(a_E, a_N) = a_all + |x| (the forced rows add nothing: sum_l b_l w_l = det[Mb, Mb, Mc] = 0)."""
+    2 max(a_E, a_N) = a_all + |x| (the forced rows add nothing: sum_l b_l w_l = det[Mb, Mb, Mc] = 0).
+    The pairs are scored in float32 (4x faster than float64 here); the ``shortlist`` best of each
+    half are re-scored in float64."""
     m = M.shape[1]
     Mt = M.T
     # G[i, (l, j)] = det[m_l, m_i, m_j], so W[l, b, c] = b' G_l c = det[m_l, M b, M c]
     G = np.einsum("la,ija->ilj", Mt, np.cross(Mt[:, None, :], Mt[None, :, :])).reshape(m, m * m)
-    best, pairs = (-1.0, None, None), 0
+    G = G.astype(np.float32)
+    short_b, short_c, pairs = [], [], 0
     for Vh, VhT, products in _half_tables(m):
         h = len(Vh)
-        W = ((Vh @ G).reshape(h, m, m).transpose(1, 0, 2).reshape(m * h, m) @ VhT).reshape(m, h, h)
-        np.abs(W, out=W)
-        a_all = W.sum(0)
-        W *= products
-        score = np.abs(W.sum(0))
+        X = (Vh @ G).reshape(h, m, m).transpose(1, 0, 2)          # X[l] @ Vh' = W[l]
+        a_all, x, W = np.zeros((h, h), np.float32), np.zeros((h, h), np.float32), np.empty((h, h), np.float32)
+        for l in range(m):                                        # one l at a time: cache-sized, no
+            np.matmul(X[l], VhT, out=W)                           # threaded gemm, no large allocation
+            np.abs(W, out=W)
+            a_all += W
+            W *= products[l]
+            x += W
+        score = np.abs(x, out=x)
         np.maximum(score, a_all / 3.0, out=score)
         score += a_all
-        j = int(np.argmax(score))
-        if score.flat[j] > best[0]:
-            best = (float(score.flat[j]), Vh[j // h], Vh[j % h])
+        top = np.argpartition(score.ravel(), -min(shortlist, score.size))[-shortlist:]
+        short_b.append(Vh[top // h])
+        short_c.append(Vh[top % h])
         pairs += h * (h - 1) // 2
-    score, a = _fast_3_score(M, best[1], best[2])
-    return np.column_stack([a, best[1], best[2]]), score, pairs
+    b, c = np.vstack(short_b).astype(float), np.vstack(short_c).astype(float)
+    aw = np.abs(np.cross(b @ Mt, c @ Mt) @ M)
+    a_all = aw.sum(1)
+    j = int(np.argmax(a_all + np.maximum(np.abs((aw * b * c).sum(1)), a_all / 3.0)))
+    score, a = _fast_3_score(M, b[j], c[j])
+    return np.column_stack([a, b[j], c[j]]), score, pairs
 
 
 def _select_candidates(M: np.ndarray) -> tuple[np.ndarray, float, int]:
@@ -357,6 +379,26 @@ def _shape_name(S: np.ndarray) -> str:
 
 
 _SELECTORS = {"fast": {2: _select_fast_2, 3: _select_fast_3}}
+
+
+def offline_tables(m: int, k: int, search: str = "auto", cached: bool = True) -> tuple:
+    """The offline part of NINV for (m, k) (Remark 4.4.2): the tables the online selection reads.
+
+    Built once per process and (m, k) when ``cached``; ``cached=False`` builds them anew (to time
+    the offline part). ``search`` as in :func:`normalized_inverse`; k = 1 needs none.
+    """
+    if k == 1 and search != "candidates":
+        return ()
+    if search == "candidates" or (search == "auto" and k not in _SELECTORS["fast"]):
+        builder, args = _candidate_table, (m, k)
+    elif k == 2:
+        builder, args = _sign_vectors, (m,)
+    elif k == 3:
+        builder, args = _half_tables, (m,)
+    else:
+        raise ValueError(f"search: 'fast' is available for k = 2, 3, got k = {k}; use 'candidates'")
+    result = builder(*args) if cached else builder.__wrapped__(*args)
+    return result if isinstance(result, tuple) else (result,)
 
 
 def normalized_inverse(Bu, umax, *, search: str = "auto", baseline: bool = True,
@@ -412,11 +454,12 @@ def normalized_inverse(Bu, umax, *, search: str = "auto", baseline: bool = True,
         if ratio0 > ratio * (1.0 + 1e-9):
             Bv, B = _factorization(Bu, P0)
             return GeneralizedInverse(P0, Bv, B, ratio0, "wpinv", 0, "", n_candidates, online_time,
-                                      {"candidate_ratio": ratio})
+                                      {"candidate_ratio": ratio, "wpinv_ratio": ratio0})
     S, csat = _best_representation(S)
     P = S * umax[:, None]
     Bv, B = _factorization(Bu, P)
-    return GeneralizedInverse(P, Bv, B, ratio, method, csat, _shape_name(S), n_candidates, online_time)
+    info = {"wpinv_ratio": ratio0} if baseline else {}
+    return GeneralizedInverse(P, Bv, B, ratio, method, csat, _shape_name(S), n_candidates, online_time, info)
 
 
 def _wpinv(B0: np.ndarray, umax: np.ndarray) -> np.ndarray:
