@@ -87,8 +87,8 @@ def _run_random(spec: dict) -> dict:
     tinv_time = time.perf_counter() - start
     record = {"k": k, "m": m, "index": spec["index"], "ratio_ninv": inv.volume_ratio,
               "ratio_tinv": tinv.volume_ratio, "ratio_wpinv": inv.info["wpinv_ratio"], "ninv_method": inv.method,
-              "shape": inv.shape, "saturation_number": inv.saturation_number, "tinv_evaluations": tinv.candidates, "timing": {"ninv_offline": offline, "ninv_online": online, "ninv_total": total,
-                                               "tinv": tinv_time}}
+              "shape": inv.shape, "saturation_number": inv.saturation_number, "tinv_evaluations": tinv.candidates,
+              "timing": {"ninv_offline": offline, "ninv_online": online, "ninv_total": total, "tinv": tinv_time}}
     if spec["candidates"]:
         cand, cand_online, cand_total = _timed_ninv(B, umax, 1, search="candidates")
         record["ratio_candidates"] = cand.volume_ratio
@@ -129,7 +129,7 @@ def _cell_rows(records: list[dict], k: int, tol: float) -> list[dict]:
         cell = [r for r in records if r["k"] == k and r["m"] == m]
         diff = np.array([r["ratio_ninv"] - r["ratio_tinv"] for r in cell])
         equal, better = np.abs(diff) <= tol, diff > tol
-        worse = ~(equal | better)
+        worse = diff < -tol
         timing = [r["timing"] for r in cell]
         thesis = THESIS.get(k, {}).get(m, (float("nan"),) * 5)
         row = {"m": m, "tests": len(cell),
@@ -190,6 +190,7 @@ def _figure_4_10(record: dict):
     null = np.linalg.svd(np.array(record["Bu"]))[2][1:]
     for direction in null:
         axes.plot(*np.outer([-0.5, 0.5], direction * umax.max()).T, color="gold", lw=1.2)
+    axes.view_init(elev=20, azim=35)            # the default view looks along R(Pn)
     axes.set_xlabel("u1")
     axes.set_ylabel("u2")
     axes.set_zlabel("u3")
@@ -200,11 +201,15 @@ def _figure_4_10(record: dict):
 
 
 def _figure_4_11(record: dict):
+    """Phi, Pi1 (NINV) and Pi2 (WPINV) in the NINV factorisation's coordinates v_n = Bv,n^-1 v,
+    where Pi1 is the normalised square |v1| + |v2| <= 1 of Fig. 4.3."""
     import matplotlib.pyplot as plt
 
-    Bu, umax = np.array(record["Bu"]), np.array(record["umax"])
-    polygons = {"Phi": _phi_vertices(Bu, umax), "Pi1 (NINV)": _pi_vertices(Bu, np.array(record["P"]), umax),
-                "Pi2 (WPINV)": _pi_vertices(Bu, np.array(record["P_wpinv"]), umax)}
+    Bu, umax, Bv = np.array(record["Bu"]), np.array(record["umax"]), np.array(record["Bv"])
+    to_n = np.linalg.inv(Bv).T
+    polygons = {"Phi": _phi_vertices(Bu, umax) @ to_n,
+                "Pi1 (NINV)": _pi_vertices(Bu, np.array(record["P"]), umax) @ to_n,
+                "Pi2 (WPINV)": _pi_vertices(Bu, np.array(record["P_wpinv"]), umax) @ to_n}
     figure, axes = plt.subplots(figsize=(5.5, 4.5))
     styles = {"Phi": ("tab:red", 0.15), "Pi1 (NINV)": ("tab:green", 0.35), "Pi2 (WPINV)": ("tab:blue", 0.35)}
     rows = []
@@ -214,8 +219,9 @@ def _figure_4_11(record: dict):
         axes.fill(closed[:, 0], closed[:, 1], color=color, alpha=alpha, label=name)
         axes.plot(closed[:, 0], closed[:, 1], color=color, lw=1)
         rows += [{"set": name, "v1": float(x), "v2": float(y)} for x, y in vertices]
-    axes.set_xlabel("v1")
-    axes.set_ylabel("v2")
+    axes.set_aspect("equal")
+    axes.set_xlabel("v1 (NINV factorisation)")
+    axes.set_ylabel("v2 (NINV factorisation)")
     axes.set_title(f"Example 2: p(NINV) = {record['ratio_ninv']:.4f}, p(WPINV) = {record['ratio_wpinv']:.4f}")
     axes.legend(fontsize=8)
     return figure, rows
@@ -247,7 +253,9 @@ def summarize(records: list[dict], config: Config) -> dict:
     if random:
         at_least = np.mean([r["ratio_ninv"] >= r["ratio_tinv"] - config.equal_tol for r in random])
         notes.append(f"NINV ratio >= TINV ratio (within {config.equal_tol:g}) in {100 * at_least:.1f} % of "
-                     f"{len(random)} cases (goal: >= 95 %).")
+                     f"{len(random)} cases (goal: >= 95 %); within 0.1 / 1 percentage point: "
+                     + " / ".join(f"{100 * np.mean([r['ratio_ninv'] >= r['ratio_tinv'] - tol for r in random]):.1f} %"
+                                  for tol in (1e-3, 1e-2)) + ".")
         goal = [r["timing"]["ninv_online"] for r in random if r["k"] == 3 and r["m"] == 9]
         if goal:
             notes.append(f"NINV online selection at k = 3, m = 9: median {1e3 * np.median(goal):.3f} ms, "
