@@ -20,14 +20,17 @@ reflection, and either the candidate table of the thesis (k-subsets of them filt
 V_norm per candidate), or for k = 2, 3 the pair tables of the exact fast selection below.
 The online part (Bu and umax, vectorised NumPy): the vertex images B0 D sigma and the scores.
 
-Fast exact selection for k = 2, 3 (our addition, equal to the best of all vertex k-tuples): the
-score is |det| times a constant per shape, and det(B0 D [a b c]) = sum_i a_i w_i with
-w = (B0 D)' ((B0 D b) x (B0 D c)) is linear in the free column a. For each pair (b, c) the best a is
-a = sign(w) (cross-polytope, V = 4/3) or, for a parallelepiped (the rows of [a b c] miss one of the
-four sign classes), a forced to -+b on the rows where b_i c_i equals the missing class' product and
-sign(w) elsewhere (V = 2). A pair set in which every triple has a pair (pairs within each half of
-the vertex list) makes the maximum over all triples exact at O(4^(m-1) m / 4) work. For k = 2,
-V = 2 and the best partner of b is sign(w) with w_i = det[m_i, B0 D b].
+Fast exact selection for k = 2, 3 (our addition; it equals the best of all vertex k-tuples, a
+superset of the table filtered by (4.48), and replaces the thesis' O(2^((m-1)k) / k!) scan):
+det(B0 D [a b c]) = sum_l a_l w_l with w_l = det[m_l, M b, M c] (M = B0 D, m_l its columns) is linear
+in the free column a. For each pair (b, c) the best a is sign(w) (a cross-polytope, V = 4/3, score
+4/3 sum|w|) or, for a parallelepiped (the rows of [a b c] miss one of the four sign classes, V = 2),
+a = sign(w) on the rows where b_l c_l = +1 (or -1) and a = b elsewhere; those forced rows add
+nothing to the determinant (sum_l b_l w_l = det[Mb, Mb, Mc] = 0), so the score is
+2 max(sum_{b_l = c_l} |w_l|, sum_{b_l != c_l} |w_l|). Every triple has two members in the same half
+of the vertex list, so the pairs within each half suffice: 2^(2m-3) m products, scored in float32
+one actuator l at a time and the best re-scored in float64. For k = 2, V = 2 and the best partner
+of b is sign(w) with w_l = det[m_l, M b]: 2^(m-1) m products.
 
 Only candidates better than the weighted pseudoinverse with W = diag(1/umax) are accepted
 (section 4.4.3); if none is, that pseudoinverse is returned (``method="wpinv"``).
