@@ -260,18 +260,26 @@ def _candidate_table(m: int, k: int) -> tuple[np.ndarray, np.ndarray]:
     V = _sign_vectors(m)
     count = math.comb(len(V), k)
     _check_table_size(count, m, k, "candidate table")
-    idx = np.array(list(itertools.combinations(range(len(V)), k)), dtype=np.intp).reshape(-1, k)
-    classes = _row_classes(V[idx].transpose(0, 2, 1))          # (N, m)
-    counts = np.stack([(classes == c).sum(1) for c in range(2 ** (k - 1))], axis=1)
-    present = counts > 0
-    # a class present in c rows is the set of fixed rows of one sign choice: csat = c (Definition 4.4.7)
-    admissible = (present & (counts <= m // k)).any(1)
-    masks = (present * (1 << np.arange(2 ** (k - 1)))).sum(1)
-    volume_of = {int(mask): normalized_volume(k, frozenset(c for c in range(2 ** (k - 1)) if (mask >> c) & 1))
+    idx = np.fromiter(itertools.chain.from_iterable(itertools.combinations(range(len(V)), k)), dtype=np.intp,
+                      count=count * k).reshape(-1, k)
+    n_classes = 2 ** (k - 1)
+    masks, admissible = np.empty(count, dtype=np.int64), np.empty(count, dtype=bool)
+    for rows in _chunks(count):                                # bounded memory for large tables
+        classes = _row_classes(V[idx[rows]].transpose(0, 2, 1))  # (chunk, m)
+        counts = np.stack([(classes == c).sum(1) for c in range(n_classes)], axis=1)
+        present = counts > 0
+        # a class present in c rows is the set of fixed rows of one sign choice: csat = c (Def. 4.4.7)
+        admissible[rows] = (present & (counts <= m // k)).any(1)
+        masks[rows] = (present * (1 << np.arange(n_classes))).sum(1)
+    volume_of = {int(mask): normalized_volume(k, frozenset(c for c in range(n_classes) if (mask >> c) & 1))
                  for mask in np.unique(masks)}
     vnorm = np.array([volume_of[int(x)] for x in masks])
     keep = admissible & (vnorm > 0)
     return _frozen(idx[keep], vnorm[keep])
+
+
+def _chunks(count: int, size: int = 1 << 17) -> list[slice]:
+    return [slice(start, min(start + size, count)) for start in range(0, count, size)]
 
 
 # --- online selection ------------------------------------------------------------------------------
@@ -345,7 +353,7 @@ def _select_candidates(M: np.ndarray) -> tuple[np.ndarray, float, int]:
     idx, vnorm = _candidate_table(m, k)
     V = _sign_vectors(m)
     Y = V @ M.T
-    scores = vnorm * np.abs(np.linalg.det(Y[idx]))
+    scores = np.concatenate([vnorm[rows] * np.abs(np.linalg.det(Y[idx[rows]])) for rows in _chunks(len(idx))])
     j = int(np.argmax(scores))
     return V[idx[j]].T, float(scores[j]), len(idx)
 
