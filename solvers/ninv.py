@@ -69,7 +69,7 @@ __all__ = [
 MAX_TABLE_ROWS = 1 << 23
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class GeneralizedInverse:
     """A generalized inverse with its factorisation Bu = Bv B (4.3) and volume ratio (4.1).
 
@@ -84,7 +84,8 @@ class GeneralizedInverse:
         representation with the smallest csat >= 1 is returned; 0 when P is not a vertex matrix.
     shape : shape of the normalised Pi ("interval", "square", "cross-polytope", "parallelepiped", ...).
     candidates : number of candidates (or pairs, for the fast selection) scored online.
-    online_time : seconds of the online selection (perf_counter), setup and offline part excluded.
+    online_time : seconds of the online selection (perf_counter; setup, offline part and the WPINV
+        baseline excluded); for TINV the seconds of its search.
     """
 
     P: np.ndarray
@@ -436,8 +437,9 @@ def normalized_inverse(Bu, umax, *, search: str = "auto", baseline: bool = True,
     -----
     k = 1 uses (4.9) with the signs of the first non-zero row of Bu ((4.8): every non-zero row has
     the same signs up to a factor) and sign(0) = +1; its volume ratio is 1. Among equally good candidates
-    the first in the table order wins; the columns' signs are chosen for the smallest saturation
-    number >= 1 (the representation (4.48) admits), the column order is that of the selection.
+    the first in the table order wins. P is returned in a canonical form: columns with a positive
+    first entry, sorted descending, then the signs of columns 2..k chosen for the smallest
+    saturation number >= 1 (the representation (4.48) admits).
     """
     if search not in ("auto", "fast", "candidates"):
         raise ValueError(f"search: expected 'auto', 'fast' or 'candidates', got {search!r}")
@@ -547,6 +549,9 @@ def _allocate(prob: AllocationProblem, v, method: str, inverse_fn, options: dict
     start = time.perf_counter()
     if inverse is None:
         inverse = inverse_fn(prob.B, half, k=prob.k, **options)
+    elif not isinstance(inverse, GeneralizedInverse) or inverse.P.shape != (prob.m, prob.k):
+        raise DimensionError(f"inverse: expected a GeneralizedInverse with P of shape ({prob.m}, {prob.k}) "
+                             f"for this problem, got {type(inverse).__name__}")
     u_shifted = np.clip(inverse.allocation_matrix @ (v + prob.B @ shift), -half, half)   # (8.49)
     u = np.clip(u_shifted - shift, prob.umin, prob.umax)
     elapsed = time.perf_counter() - start

@@ -8,7 +8,7 @@ from hypothesis import strategies as st
 from solvers import allocate, make_allocator
 from solvers.ninv import normalized_inverse
 from workbench.allocation import AllocationProblem
-from workbench.errors import BoundsError, RankError, UnknownOptionError
+from workbench.errors import BoundsError, DimensionError, RankError, UnknownOptionError
 
 
 def random_problem(seed, k=3, m=6):
@@ -85,6 +85,9 @@ def test_allocation_bad_input():
     deficient = AllocationProblem(np.vstack([prob.B[:2], prob.B[0] + prob.B[1]]), prob.umin, prob.umax)
     with pytest.raises(RankError, match="ninv.*rank 2"):
         allocate(deficient, np.zeros(3), method="ninv")
+    other = normalized_inverse(np.random.default_rng(0).standard_normal((2, 6)), np.ones(6))
+    with pytest.raises(DimensionError, match="inverse"):
+        allocate(prob, np.zeros(3), method="ninv", inverse=other)
     fixed = AllocationProblem(prob.B, prob.umin, np.where(np.arange(6) == 2, prob.umin, prob.umax))
     with pytest.raises(BoundsError, match="umin < umax"):
         allocate(fixed, np.zeros(3), method="ninv")
