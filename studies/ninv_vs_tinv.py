@@ -39,9 +39,9 @@ THESIS = {
 
 @dataclass
 class Config:
-    tests: int = 3
+    tests: int = 2
     k_values: tuple[int, ...] = (2, 3)
-    m_max: int = 9
+    m_max: int = 6
     seed: int = 0
     repeats: int = 5
     tinv_maxiter: int = 200
@@ -137,8 +137,8 @@ def _cell_rows(records: list[dict], k: int, tol: float) -> list[dict]:
                "NINV avg time [ms]": 1e3 * float(np.mean([t["ninv_total"] for t in timing])),
                "NINV online median [ms]": 1e3 * float(np.median([t["ninv_online"] for t in timing])),
                "NINV offline [ms]": 1e3 * float(np.median([t["ninv_offline"] for t in timing])),
-               "equal [%]": 100.0 * equal.mean(), "NINV better [%]": 100.0 * better.mean(),
-               "TINV better [%]": 100.0 * worse.mean(),
+               "equal [%]": 100.0 * float(equal.mean()), "NINV better [%]": 100.0 * float(better.mean()),
+               "TINV better [%]": 100.0 * float(worse.mean()),
                "avg diff where TINV better [pp]": 100.0 * float(-diff[worse].mean()) if worse.any() else 0.0,
                "WPINV kept [%]": 100.0 * float(np.mean([r["ninv_method"] == "wpinv" for r in cell])),
                "thesis TINV [s]": thesis[0], "thesis NINV [s]": thesis[1], "thesis equal [%]": thesis[2],
