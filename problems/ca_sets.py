@@ -37,6 +37,8 @@ __all__ = [
     "thesis_example_521",
     "ClosedLoopExample",
     "closed_loop_example_666",
+    "ninv_example_1",
+    "ninv_example_2",
 ]
 
 WEIGHT_KINDS = ("identity", "diagonal", "dense")
