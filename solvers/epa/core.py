@@ -18,10 +18,20 @@ H_P = 2 (A'VA + alpha I), grad P = 2 A'V(Ax - b) + 2 alpha x and f(x) = x'x + c0
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, types
+from numba.np.linalg import _LAPACK
 
 #: Nullspace dimension from which Hessian products and Cholesky factorisations go through BLAS/LAPACK.
 BLAS_FROM = 48
+#: Number of variables m from which the QR factorisation (6.37) and Qbar go through LAPACK
+#: (dgeqrf + dorgqr, blocked); measured (QR + Qbar): 23 us instead of 56 at m = 50, 135 instead of 443
+#: at m = 100, break-even near m = 18.
+QR_LAPACK_FROM = 20
+
+# numba's own LAPACK bindings (the ones behind np.linalg.qr): linked by symbol, so cache=True works
+_KIND = np.int8(ord("d"))
+_geqrf = _LAPACK().numba_ez_geqrf(types.float64)
+_orgqr = _LAPACK().numba_ez_xxgqr(types.float64)
 
 
 def workspace_size(m: int, k: int, p: int, window: int) -> int:
@@ -108,36 +118,10 @@ def _factor_plain(H, n, L):
 
 
 @njit(cache=True)
-def _factor_problem(H, wscale, Aeq, L, BWT, tau, Qf, N, rank_tol, w):
-    """Cholesky of W = wscale H, Householder QR of B_W' (6.37) in LAPACK's convention and
-    N = What^-1 Qbar (6.38); w is scratch of length m. Returns 0, or 10 (W not positive definite),
-    11 (B rank deficient)."""
-    m = H.shape[0]
-    k = Aeq.shape[0]
-    nk = m - k
-    for i in range(m):
-        for j in range(m):
-            Qf[i, j] = wscale * H[i, j]  # W, temporarily
-    if not _factor_plain(Qf, m, L):
-        return 10
-    dmax, dmin = 0.0, np.inf
-    for i in range(m):
-        dmax = max(dmax, L[i, i])
-        dmin = min(dmin, L[i, i])
-    if (dmin / dmax) ** 2 <= rank_tol:  # numerically singular: positive semidefinite only
-        return 10
-    # B_W' = L^-1 B' (6.35), by rows (inner loops run along contiguous rows)
-    for i in range(m):
-        for c in range(k):
-            BWT[i, c] = Aeq[c, i]
-        for q in range(i):
-            a = L[i, q]
-            if a != 0.0:
-                for c in range(k):
-                    BWT[i, c] -= a * BWT[q, c]
-        d = 1.0 / L[i, i]
-        for c in range(k):
-            BWT[i, c] *= d
+def _qr_loops(BWT, tau, Qf, rank_tol, w):
+    """Householder QR of B_W' (6.37) in place (R above, reflectors below the diagonal) and Qbar in
+    Qf[:, k:]; False if B_W' is rank deficient. For small m, where a LAPACK call costs more than it saves."""
+    m, k = BWT.shape
     # Householder QR, H_j = I - tau_j v_j v_j' with v_j[j] = 1 (dgeqrf / dlarfg)
     rmax, rmin = 0.0, np.inf
     for j in range(k):
@@ -172,7 +156,7 @@ def _factor_problem(H, wscale, Aeq, L, BWT, tau, Qf, N, rank_tol, w):
         rmax = max(rmax, abs(beta))
         rmin = min(rmin, abs(beta))
     if k > 0 and rmin <= rank_tol * max(rmax, 1e-300):
-        return 11
+        return False
     # Qbar = H_0 H_1 ... H_{k-1} [0; I] (the last m - k columns of dorgqr's Q), row-oriented; Qhat is
     # never formed: Qhat y is applied with the reflectors in _initial_solution
     for i in range(m):
@@ -193,6 +177,74 @@ def _factor_problem(H, wscale, Aeq, L, BWT, tau, Qf, N, rank_tol, w):
             f = tau[j] * BWT[i, j]
             for c in range(k, m):
                 Qf[i, c] -= f * w[c]
+    return True
+
+
+@njit(cache=True)
+def _qr_lapack(BWT, tau, Qf, rank_tol):
+    """As _qr_loops, through LAPACK: Qf's memory holds B_W' in Fortran order for dgeqrf, then the full
+    Q of dorgqr (its last m - k columns are Qbar), transposed back to row order."""
+    m, k = BWT.shape
+    if k > 0:
+        for c in range(k):
+            for i in range(m):
+                Qf[c, i] = BWT[i, c]
+        _geqrf(_KIND, m, k, Qf.ctypes, m, tau.ctypes)
+        rmax, rmin = 0.0, np.inf
+        for c in range(k):
+            for i in range(m):
+                BWT[i, c] = Qf[c, i]
+            rmax = max(rmax, abs(Qf[c, c]))
+            rmin = min(rmin, abs(Qf[c, c]))
+        if rmin <= rank_tol * max(rmax, 1e-300):
+            return False
+        _orgqr(_KIND, m, m, k, Qf.ctypes, m, tau.ctypes)
+        for i in range(m):
+            for j in range(i):
+                Qf[i, j], Qf[j, i] = Qf[j, i], Qf[i, j]
+    else:
+        for i in range(m):
+            for j in range(m):
+                Qf[i, j] = 1.0 if i == j else 0.0
+    return True
+
+
+@njit(cache=True)
+def _factor_problem(H, wscale, Aeq, L, BWT, tau, Qf, N, rank_tol, w):
+    """Cholesky of W = wscale H, Householder QR of B_W' (6.37) in LAPACK's convention and
+    N = What^-1 Qbar (6.38); w is scratch of length m. Returns 0, or 10 (W not positive definite),
+    11 (B rank deficient)."""
+    m = H.shape[0]
+    k = Aeq.shape[0]
+    nk = m - k
+    for i in range(m):
+        for j in range(m):
+            Qf[i, j] = wscale * H[i, j]  # W, temporarily
+    if not _factor_plain(Qf, m, L):
+        return 10
+    dmax, dmin = 0.0, np.inf
+    for i in range(m):
+        dmax = max(dmax, L[i, i])
+        dmin = min(dmin, L[i, i])
+    if (dmin / dmax) ** 2 <= rank_tol:  # numerically singular: positive semidefinite only
+        return 10
+    # B_W' = L^-1 B' (6.35), by rows (inner loops run along contiguous rows)
+    for i in range(m):
+        for c in range(k):
+            BWT[i, c] = Aeq[c, i]
+        for q in range(i):
+            a = L[i, q]
+            if a != 0.0:
+                for c in range(k):
+                    BWT[i, c] -= a * BWT[q, c]
+        d = 1.0 / L[i, i]
+        for c in range(k):
+            BWT[i, c] *= d
+    if m >= QR_LAPACK_FROM:
+        if not _qr_lapack(BWT, tau, Qf, rank_tol):
+            return 11
+    elif not _qr_loops(BWT, tau, Qf, rank_tol, w):
+        return 11
     # N = L'^-1 Qbar: back substitution by rows
     for i in range(m - 1, -1, -1):
         for c in range(nk):
