@@ -39,7 +39,7 @@ def workspace_size(m: int, k: int, p: int, window: int) -> int:
     nk = m - k
     rows = 2 * m + p
     return (4 * m * m + max(m * m, (m + p) * nk) + m * k + 2 * k + m * nk + p * nk + 13 * m + p + rows + 4 * nk
-            + 2 * nk * nk + (window + 1) * nk)
+            + 3 * nk * nk + (window + 1) * nk + rows)
 
 
 @njit(cache=True)
@@ -394,6 +394,29 @@ def _hessian(alpha, N, AinN, r, Hp, gather):
             Hp[a, b] = Hp[b, a]
 
 
+@njit(cache=True)
+def _same_violated_set(r, violated, valid):
+    """True if the rows with r > 0 are those marked in ``violated`` (and ``valid``); else marks them.
+    A'VA depends on x only through this set, so it is formed again only when the set changes."""
+    same = valid
+    for i in range(r.shape[0]):
+        flag = 1.0 if r[i] > 0.0 else 0.0
+        if violated[i] != flag:
+            violated[i] = flag
+            same = False
+    return same
+
+
+@njit(cache=True)
+def _shifted(S, alpha, Hp):
+    """H_P = 2 A'VA + 2 alpha I (6.60) from S = 2 A'VA."""
+    nk = S.shape[0]
+    for a in range(nk):
+        for b in range(nk):
+            Hp[a, b] = S[a, b]
+        Hp[a, a] += 2.0 * alpha
+
+
 # --- 6.3.6: gradient projection -------------------------------------------------------------------------
 
 
@@ -608,6 +631,10 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
     o += nk * nk
     hist = ws[o:o + (window + 1) * nk]  # ring buffer of the last window + 1 iterates, row-major
     o += (window + 1) * nk
+    S = ws[o:o + nk * nk].reshape(nk, nk)  # 2 A'VA for the violated set marked in `violated` (1.0)
+    o += nk * nk
+    violated = ws[o:o + rows]
+    o += rows
     # (reshaping costs ~35 ns per view: the BLAS buffer and the GP matrices are carved only when used)
     o_gather = o  # violated rows for the BLAS path; G of (6.33) after the exterior stage
     gather = ws[o:o + (m + p) * nk].reshape(m + p, nk) if nk >= BLAS_FROM else Hp
@@ -703,6 +730,7 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
     n_hist = 1
 
     newton_total = 0
+    s_valid = False
     converged = False
     it = 0
     for it in range(1, max_iter + 1):
@@ -714,7 +742,10 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
             pen = _residuals(xn, u0, N, lb, ub, AinN, bnull, u, r)
         for _s in range(newton_steps):
             _gradient(xn, alpha, N, AinN, r, grad)
-            _hessian(alpha, N, AinN, r, Hp, gather)
+            if not _same_violated_set(r, violated, s_valid):
+                _hessian(0.0, N, AinN, r, S, gather)
+                s_valid = True
+            _shifted(S, alpha, Hp)
             newton_total += 1
             if not _factor(Hp, nk, Lh, kappa_max):
                 break
