@@ -351,9 +351,10 @@ def _gradient(x, alpha, N, AinN, r, grad):
 
 
 @njit(cache=True)
-def _add_outer(Hp, row, nk):
+def _add_outer(Hp, row, nk, scale):
+    """Upper triangle of Hp += scale row row'."""
     for a in range(nk):
-        ra = 2.0 * row[a]
+        ra = scale * row[a]
         if ra != 0.0:
             for b in range(a, nk):
                 Hp[a, b] += ra * row[b]
@@ -385,26 +386,59 @@ def _hessian(alpha, N, AinN, r, Hp, gather):
         Hp[a, a] = 2.0 * alpha
     for i in range(m):
         if r[i] > 0.0 or r[m + i] > 0.0:
-            _add_outer(Hp, N[i], nk)
+            _add_outer(Hp, N[i], nk, 2.0)
     for q in range(p):
         if r[2 * m + q] > 0.0:
-            _add_outer(Hp, AinN[q], nk)
+            _add_outer(Hp, AinN[q], nk, 2.0)
     for a in range(nk):
         for b in range(a):
             Hp[a, b] = Hp[b, a]
 
 
 @njit(cache=True)
-def _same_violated_set(r, violated, valid):
-    """True if the rows with r > 0 are those marked in ``violated`` (and ``valid``); else marks them.
-    A'VA depends on x only through this set, so it is formed again only when the set changes."""
-    same = valid
-    for i in range(r.shape[0]):
-        flag = 1.0 if r[i] > 0.0 else 0.0
-        if violated[i] != flag:
-            violated[i] = flag
-            same = False
-    return same
+def _penalty_curvature(N, AinN, r, violated, valid, S, gather):
+    """S = 2 A'VA for the rows violated at r (r > 0), kept up to date across Newton steps.
+
+    A'VA depends on x only through the violated set, marked in ``violated`` (1.0) for the S held
+    when ``valid``. Unchanged set: S is reused; a few changed rows (fewer than half the violated
+    ones): S += 2 (sum over new rows a a' - sum over dropped rows a a'); else S is formed anew."""
+    m, nk = N.shape
+    rows = r.shape[0]
+    changed, nviol = 0, 0
+    for i in range(rows):
+        now = r[i] > 0.0
+        if now:
+            nviol += 1
+        if now != (violated[i] > 0.0):
+            changed += 1
+    if valid and changed == 0:
+        return
+    if not valid or 2 * changed >= nviol:
+        for i in range(rows):
+            violated[i] = 1.0 if r[i] > 0.0 else 0.0
+        _hessian(0.0, N, AinN, r, S, gather)
+        return
+    blas = nk >= BLAS_FROM
+    c = 0
+    for i in range(rows):
+        now = r[i] > 0.0
+        if now == (violated[i] > 0.0):
+            continue
+        violated[i] = 1.0 if now else 0.0
+        row = N[i % m] if i < 2 * m else AinN[i - 2 * m]
+        sign = 1.0 if now else -1.0
+        if blas:  # Y = changed rows in gather[:changed], Z = signed rows below them: S += 2 Z'Y
+            gather[c, :nk] = row
+            gather[changed + c, :nk] = sign * row
+            c += 1
+        else:
+            _add_outer(S, row, nk, 2.0 * sign)
+    if blas:
+        S[:, :] += 2.0 * np.dot(gather[changed:2 * changed].T, gather[:changed])
+    else:
+        for a in range(nk):
+            for b in range(a):
+                S[a, b] = S[b, a]
 
 
 @njit(cache=True)
@@ -742,9 +776,8 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
             pen = _residuals(xn, u0, N, lb, ub, AinN, bnull, u, r)
         for _s in range(newton_steps):
             _gradient(xn, alpha, N, AinN, r, grad)
-            if not _same_violated_set(r, violated, s_valid):
-                _hessian(0.0, N, AinN, r, S, gather)
-                s_valid = True
+            _penalty_curvature(N, AinN, r, violated, s_valid, S, gather)
+            s_valid = True
             _shifted(S, alpha, Hp)
             newton_total += 1
             if not _factor(Hp, nk, Lh, kappa_max):
