@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 from numba import njit, types
-from numba.np.linalg import _LAPACK
+from numba.np.linalg import _BLAS, _LAPACK
 
 #: Nullspace dimension from which Hessian products and Cholesky factorisations go through BLAS/LAPACK.
 BLAS_FROM = 48
@@ -32,6 +32,11 @@ QR_LAPACK_FROM = 20
 _KIND = np.int8(ord("d"))
 _geqrf = _LAPACK().numba_ez_geqrf(types.float64)
 _orgqr = _LAPACK().numba_ez_xxgqr(types.float64)
+_potrf = _LAPACK().numba_xxpotrf(types.float64)
+_gemm = _BLAS().numba_xxgemm(types.float64)
+_UPPER, _NOTRANS, _TRANS = np.int8(ord("U")), np.int8(ord("N")), np.int8(ord("T"))
+#: Column block of the symmetric products G'G: only the blocks on and above the diagonal are formed.
+GRAM_BLOCK = 64
 
 
 def workspace_size(m: int, k: int, p: int, window: int) -> int:
@@ -107,11 +112,35 @@ def _factor(H, n, L, kappa_max):
 def _factor_plain(H, n, L):
     if n < BLAS_FROM:
         return _cholesky(H, L, n)
-    try:
-        L[:n, :n] = np.linalg.cholesky(np.ascontiguousarray(H[:n, :n]))
-    except Exception:  # numba raises a generic LinAlgError here  # noqa: BLE001
+    # LAPACK dpotrf in place: the row-major lower triangle is the column-major upper one ("U")
+    for i in range(n):
+        for j in range(i + 1):
+            L[i, j] = H[i, j]
+        for j in range(i + 1, n):
+            L[i, j] = 0.0
+    if _potrf(_KIND, _UPPER, n, L.ctypes, L.shape[1]) != 0:
         return False
+    for i in range(n):
+        if not np.isfinite(L[i, i]):
+            return False
     return True
+
+
+@njit(cache=True)
+def _gram(Y, Z, rows, nk, scale, beta, S):
+    """S = beta S + scale Z'Y for the first ``rows`` rows of Y and Z (row-major, nk columns; Z'Y
+    symmetric), through BLAS dgemm on the column blocks on and above the diagonal, then mirrored."""
+    coef = np.empty(2)
+    coef[0], coef[1] = scale, beta
+    y, z, sf = Y.reshape(Y.size), Z.reshape(Z.size), S.reshape(S.size)
+    for a0 in range(0, nk, GRAM_BLOCK):
+        a1 = min(a0 + GRAM_BLOCK, nk)
+        # column-major: S[a0:a1, a0:] is the (nk - a0) x (a1 - a0) block Y[:, a0:]' Z[:, a0:a1]
+        _gemm(_KIND, _NOTRANS, _TRANS, nk - a0, a1 - a0, rows, coef[0:].ctypes, y[a0:].ctypes, nk, z[a0:].ctypes,
+              nk, coef[1:].ctypes, sf[a0 * nk + a0:].ctypes, nk)
+    for a in range(nk):
+        for b in range(a):
+            S[a, b] = S[b, a]
 
 
 # --- 6.3.2: initial solution and nullspace matrix --------------------------------------------------------
@@ -375,8 +404,7 @@ def _hessian(alpha, N, AinN, r, Hp, gather):
             if r[2 * m + q] > 0.0:
                 gather[nv, :nk] = AinN[q]
                 nv += 1
-        G = gather[:nv]
-        Hp[:nk, :nk] = 2.0 * np.dot(G.T, G)
+        _gram(gather, gather, nv, nk, 2.0, 0.0, Hp)
         for a in range(nk):
             Hp[a, a] += 2.0 * alpha
         return
@@ -434,7 +462,7 @@ def _penalty_curvature(N, AinN, r, violated, valid, S, gather):
         else:
             _add_outer(S, row, nk, 2.0 * sign)
     if blas:
-        S[:, :] += 2.0 * np.dot(gather[changed:2 * changed].T, gather[:changed])
+        _gram(gather[:changed], gather[changed:2 * changed], changed, nk, 2.0, 1.0, S)
     else:
         for a in range(nk):
             for b in range(a):
