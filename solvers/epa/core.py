@@ -8,8 +8,10 @@ new (10, 5) problem is about 8-9 us, within the 10 us goal, so a C core (whose c
 would also cost about a microsecond) was not needed; it was not built or measured.
 
 Memory: one flat float64 workspace per problem size holds every matrix and vector (views are
-sliced inside the compiled function); the hot path allocates nothing for nullspace dimensions below
-``BLAS_FROM`` (larger problems use BLAS/LAPACK through NumPy calls, which allocate their results).
+sliced inside the compiled function). From ``BLAS_FROM`` / ``QR_LAPACK_FROM`` on, dgemm, dpotrf,
+dgeqrf and dorgqr (numba's bindings) work in that workspace; the only allocations left are the
+LAPACK work arrays of dgeqrf/dorgqr (once per factorisation) and a 2-element coefficient array per
+dgemm product.
 
 Exploited structure: with N from (6.38), Q = N'WN = I and c = 0 in (6.9) (see the reference), so
 H_P = 2 (A'VA + alpha I), grad P = 2 A'V(Ax - b) + 2 alpha x and f(x) = x'x + c0.
@@ -21,8 +23,9 @@ import numpy as np
 from numba import njit, types
 from numba.np.linalg import _BLAS, _LAPACK
 
-#: Nullspace dimension from which Hessian products and Cholesky factorisations go through BLAS/LAPACK.
-BLAS_FROM = 48
+#: Nullspace dimension from which Hessian products and Cholesky factorisations go through BLAS/LAPACK
+#: (measured at (50, 25) infeasible: 268, 261 us with 24 against 287, 310 us with 48).
+BLAS_FROM = 24
 #: Number of variables m from which the QR factorisation (6.37) and Qbar go through LAPACK
 #: (dgeqrf + dorgqr, blocked); measured (QR + Qbar): 23 us instead of 56 at m = 50, 135 instead of 443
 #: at m = 100, break-even near m = 18.
