@@ -8,8 +8,10 @@ new (10, 5) problem is about 8-9 us, within the 10 us goal, so a C core (whose c
 would also cost about a microsecond) was not needed; it was not built or measured.
 
 Memory: one flat float64 workspace per problem size holds every matrix and vector (views are
-sliced inside the compiled function); the hot path allocates nothing for nullspace dimensions below
-``BLAS_FROM`` (larger problems use BLAS/LAPACK through NumPy calls, which allocate their results).
+sliced inside the compiled function). From ``BLAS_FROM`` / ``QR_LAPACK_FROM`` on, dgemm, dpotrf,
+dgeqrf and dorgqr (numba's bindings) work in that workspace; the only allocations left are the
+LAPACK work arrays of dgeqrf/dorgqr (once per factorisation) and a 2-element coefficient array per
+dgemm product.
 
 Exploited structure: with N from (6.38), Q = N'WN = I and c = 0 in (6.9) (see the reference), so
 H_P = 2 (A'VA + alpha I), grad P = 2 A'V(Ax - b) + 2 alpha x and f(x) = x'x + c0.
@@ -18,10 +20,26 @@ H_P = 2 (A'VA + alpha I), grad P = 2 A'V(Ax - b) + 2 alpha x and f(x) = x'x + c0
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
+from numba import njit, types
+from numba.np.linalg import _BLAS, _LAPACK
 
-#: Nullspace dimension from which Hessian products and Cholesky factorisations go through BLAS/LAPACK.
-BLAS_FROM = 48
+#: Nullspace dimension from which Hessian products and Cholesky factorisations go through BLAS/LAPACK
+#: (measured at (50, 25) infeasible: 268, 261 us with 24 against 287, 310 us with 48).
+BLAS_FROM = 24
+#: Number of variables m from which the QR factorisation (6.37) and Qbar go through LAPACK
+#: (dgeqrf + dorgqr, blocked); measured (QR + Qbar): 23 us instead of 56 at m = 50, 135 instead of 443
+#: at m = 100, break-even near m = 18.
+QR_LAPACK_FROM = 20
+
+# numba's own LAPACK bindings (the ones behind np.linalg.qr): linked by symbol, so cache=True works
+_KIND = np.int8(ord("d"))
+_geqrf = _LAPACK().numba_ez_geqrf(types.float64)
+_orgqr = _LAPACK().numba_ez_xxgqr(types.float64)
+_potrf = _LAPACK().numba_xxpotrf(types.float64)
+_gemm = _BLAS().numba_xxgemm(types.float64)
+_UPPER, _NOTRANS, _TRANS = np.int8(ord("U")), np.int8(ord("N")), np.int8(ord("T"))
+#: Column block of the symmetric products G'G: only the blocks on and above the diagonal are formed.
+GRAM_BLOCK = 64
 
 
 def workspace_size(m: int, k: int, p: int, window: int) -> int:
@@ -29,7 +47,7 @@ def workspace_size(m: int, k: int, p: int, window: int) -> int:
     nk = m - k
     rows = 2 * m + p
     return (4 * m * m + max(m * m, (m + p) * nk) + m * k + 2 * k + m * nk + p * nk + 13 * m + p + rows + 4 * nk
-            + 2 * nk * nk + (window + 1) * nk)
+            + 3 * nk * nk + (window + 1) * nk + rows)
 
 
 @njit(cache=True)
@@ -97,47 +115,45 @@ def _factor(H, n, L, kappa_max):
 def _factor_plain(H, n, L):
     if n < BLAS_FROM:
         return _cholesky(H, L, n)
-    try:
-        L[:n, :n] = np.linalg.cholesky(np.ascontiguousarray(H[:n, :n]))
-    except Exception:  # numba raises a generic LinAlgError here  # noqa: BLE001
+    # LAPACK dpotrf in place: the row-major lower triangle is the column-major upper one ("U")
+    for i in range(n):
+        for j in range(i + 1):
+            L[i, j] = H[i, j]
+        for j in range(i + 1, n):
+            L[i, j] = 0.0
+    if _potrf(_KIND, _UPPER, n, L.ctypes, L.shape[1]) != 0:
         return False
+    for i in range(n):
+        if not np.isfinite(L[i, i]):
+            return False
     return True
+
+
+@njit(cache=True)
+def _gram(Y, Z, rows, nk, scale, beta, S):
+    """S = beta S + scale Z'Y for the first ``rows`` rows of Y and Z (row-major, nk columns; Z'Y
+    symmetric), through BLAS dgemm on the column blocks on and above the diagonal, then mirrored."""
+    coef = np.empty(2)
+    coef[0], coef[1] = scale, beta
+    y, z, sf = Y.reshape(Y.size), Z.reshape(Z.size), S.reshape(S.size)
+    for a0 in range(0, nk, GRAM_BLOCK):
+        a1 = min(a0 + GRAM_BLOCK, nk)
+        # column-major: S[a0:a1, a0:] is the (nk - a0) x (a1 - a0) block Y[:, a0:]' Z[:, a0:a1]
+        _gemm(_KIND, _NOTRANS, _TRANS, nk - a0, a1 - a0, rows, coef[0:].ctypes, y[a0:].ctypes, nk, z[a0:].ctypes,
+              nk, coef[1:].ctypes, sf[a0 * nk + a0:].ctypes, nk)
+    for a in range(nk):
+        for b in range(a):
+            S[a, b] = S[b, a]
 
 
 # --- 6.3.2: initial solution and nullspace matrix --------------------------------------------------------
 
 
 @njit(cache=True)
-def _factor_problem(H, wscale, Aeq, L, BWT, tau, Qf, N, rank_tol, w):
-    """Cholesky of W = wscale H, Householder QR of B_W' (6.37) in LAPACK's convention and
-    N = What^-1 Qbar (6.38); w is scratch of length m. Returns 0, or 10 (W not positive definite),
-    11 (B rank deficient)."""
-    m = H.shape[0]
-    k = Aeq.shape[0]
-    nk = m - k
-    for i in range(m):
-        for j in range(m):
-            Qf[i, j] = wscale * H[i, j]  # W, temporarily
-    if not _factor_plain(Qf, m, L):
-        return 10
-    dmax, dmin = 0.0, np.inf
-    for i in range(m):
-        dmax = max(dmax, L[i, i])
-        dmin = min(dmin, L[i, i])
-    if (dmin / dmax) ** 2 <= rank_tol:  # numerically singular: positive semidefinite only
-        return 10
-    # B_W' = L^-1 B' (6.35), by rows (inner loops run along contiguous rows)
-    for i in range(m):
-        for c in range(k):
-            BWT[i, c] = Aeq[c, i]
-        for q in range(i):
-            a = L[i, q]
-            if a != 0.0:
-                for c in range(k):
-                    BWT[i, c] -= a * BWT[q, c]
-        d = 1.0 / L[i, i]
-        for c in range(k):
-            BWT[i, c] *= d
+def _qr_loops(BWT, tau, Qf, rank_tol, w):
+    """Householder QR of B_W' (6.37) in place (R above, reflectors below the diagonal) and Qbar in
+    Qf[:, k:]; False if B_W' is rank deficient. For small m, where a LAPACK call costs more than it saves."""
+    m, k = BWT.shape
     # Householder QR, H_j = I - tau_j v_j v_j' with v_j[j] = 1 (dgeqrf / dlarfg)
     rmax, rmin = 0.0, np.inf
     for j in range(k):
@@ -172,7 +188,7 @@ def _factor_problem(H, wscale, Aeq, L, BWT, tau, Qf, N, rank_tol, w):
         rmax = max(rmax, abs(beta))
         rmin = min(rmin, abs(beta))
     if k > 0 and rmin <= rank_tol * max(rmax, 1e-300):
-        return 11
+        return False
     # Qbar = H_0 H_1 ... H_{k-1} [0; I] (the last m - k columns of dorgqr's Q), row-oriented; Qhat is
     # never formed: Qhat y is applied with the reflectors in _initial_solution
     for i in range(m):
@@ -193,6 +209,74 @@ def _factor_problem(H, wscale, Aeq, L, BWT, tau, Qf, N, rank_tol, w):
             f = tau[j] * BWT[i, j]
             for c in range(k, m):
                 Qf[i, c] -= f * w[c]
+    return True
+
+
+@njit(cache=True)
+def _qr_lapack(BWT, tau, Qf, rank_tol):
+    """As _qr_loops, through LAPACK: Qf's memory holds B_W' in Fortran order for dgeqrf, then the full
+    Q of dorgqr (its last m - k columns are Qbar), transposed back to row order."""
+    m, k = BWT.shape
+    if k > 0:
+        for c in range(k):
+            for i in range(m):
+                Qf[c, i] = BWT[i, c]
+        _geqrf(_KIND, m, k, Qf.ctypes, m, tau.ctypes)
+        rmax, rmin = 0.0, np.inf
+        for c in range(k):
+            for i in range(m):
+                BWT[i, c] = Qf[c, i]
+            rmax = max(rmax, abs(Qf[c, c]))
+            rmin = min(rmin, abs(Qf[c, c]))
+        if rmin <= rank_tol * max(rmax, 1e-300):
+            return False
+        _orgqr(_KIND, m, m, k, Qf.ctypes, m, tau.ctypes)
+        for i in range(m):
+            for j in range(i):
+                Qf[i, j], Qf[j, i] = Qf[j, i], Qf[i, j]
+    else:
+        for i in range(m):
+            for j in range(m):
+                Qf[i, j] = 1.0 if i == j else 0.0
+    return True
+
+
+@njit(cache=True)
+def _factor_problem(H, wscale, Aeq, L, BWT, tau, Qf, N, rank_tol, w):
+    """Cholesky of W = wscale H, Householder QR of B_W' (6.37) in LAPACK's convention and
+    N = What^-1 Qbar (6.38); w is scratch of length m. Returns 0, or 10 (W not positive definite),
+    11 (B rank deficient)."""
+    m = H.shape[0]
+    k = Aeq.shape[0]
+    nk = m - k
+    for i in range(m):
+        for j in range(m):
+            Qf[i, j] = wscale * H[i, j]  # W, temporarily
+    if not _factor_plain(Qf, m, L):
+        return 10
+    dmax, dmin = 0.0, np.inf
+    for i in range(m):
+        dmax = max(dmax, L[i, i])
+        dmin = min(dmin, L[i, i])
+    if (dmin / dmax) ** 2 <= rank_tol:  # numerically singular: positive semidefinite only
+        return 10
+    # B_W' = L^-1 B' (6.35), by rows (inner loops run along contiguous rows)
+    for i in range(m):
+        for c in range(k):
+            BWT[i, c] = Aeq[c, i]
+        for q in range(i):
+            a = L[i, q]
+            if a != 0.0:
+                for c in range(k):
+                    BWT[i, c] -= a * BWT[q, c]
+        d = 1.0 / L[i, i]
+        for c in range(k):
+            BWT[i, c] *= d
+    if m >= QR_LAPACK_FROM:
+        if not _qr_lapack(BWT, tau, Qf, rank_tol):
+            return 11
+    elif not _qr_loops(BWT, tau, Qf, rank_tol, w):
+        return 11
     # N = L'^-1 Qbar: back substitution by rows
     for i in range(m - 1, -1, -1):
         for c in range(nk):
@@ -299,9 +383,10 @@ def _gradient(x, alpha, N, AinN, r, grad):
 
 
 @njit(cache=True)
-def _add_outer(Hp, row, nk):
+def _add_outer(Hp, row, nk, scale):
+    """Upper triangle of Hp += scale row row'."""
     for a in range(nk):
-        ra = 2.0 * row[a]
+        ra = scale * row[a]
         if ra != 0.0:
             for b in range(a, nk):
                 Hp[a, b] += ra * row[b]
@@ -322,8 +407,7 @@ def _hessian(alpha, N, AinN, r, Hp, gather):
             if r[2 * m + q] > 0.0:
                 gather[nv, :nk] = AinN[q]
                 nv += 1
-        G = gather[:nv]
-        Hp[:nk, :nk] = 2.0 * np.dot(G.T, G)
+        _gram(gather, gather, nv, nk, 2.0, 0.0, Hp)
         for a in range(nk):
             Hp[a, a] += 2.0 * alpha
         return
@@ -333,13 +417,69 @@ def _hessian(alpha, N, AinN, r, Hp, gather):
         Hp[a, a] = 2.0 * alpha
     for i in range(m):
         if r[i] > 0.0 or r[m + i] > 0.0:
-            _add_outer(Hp, N[i], nk)
+            _add_outer(Hp, N[i], nk, 2.0)
     for q in range(p):
         if r[2 * m + q] > 0.0:
-            _add_outer(Hp, AinN[q], nk)
+            _add_outer(Hp, AinN[q], nk, 2.0)
     for a in range(nk):
         for b in range(a):
             Hp[a, b] = Hp[b, a]
+
+
+@njit(cache=True)
+def _penalty_curvature(N, AinN, r, violated, valid, S, gather):
+    """S = 2 A'VA for the rows violated at r (r > 0), kept up to date across Newton steps.
+
+    A'VA depends on x only through the violated set, marked in ``violated`` (1.0) for the S held
+    when ``valid``. Unchanged set: S is reused; a few changed rows (fewer than half the violated
+    ones): S += 2 (sum over new rows a a' - sum over dropped rows a a'); else S is formed anew."""
+    m, nk = N.shape
+    rows = r.shape[0]
+    changed, nviol = 0, 0
+    for i in range(rows):
+        now = r[i] > 0.0
+        if now:
+            nviol += 1
+        if now != (violated[i] > 0.0):
+            changed += 1
+    if valid and changed == 0:
+        return
+    if not valid or 2 * changed >= nviol:
+        for i in range(rows):
+            violated[i] = 1.0 if r[i] > 0.0 else 0.0
+        _hessian(0.0, N, AinN, r, S, gather)
+        return
+    blas = nk >= BLAS_FROM
+    c = 0
+    for i in range(rows):
+        now = r[i] > 0.0
+        if now == (violated[i] > 0.0):
+            continue
+        violated[i] = 1.0 if now else 0.0
+        row = N[i % m] if i < 2 * m else AinN[i - 2 * m]
+        sign = 1.0 if now else -1.0
+        if blas:  # Y = changed rows in gather[:changed], Z = signed rows below them: S += 2 Z'Y
+            gather[c, :nk] = row
+            gather[changed + c, :nk] = sign * row
+            c += 1
+        else:
+            _add_outer(S, row, nk, 2.0 * sign)
+    if blas:
+        _gram(gather[:changed], gather[changed:2 * changed], changed, nk, 2.0, 1.0, S)
+    else:
+        for a in range(nk):
+            for b in range(a):
+                S[a, b] = S[b, a]
+
+
+@njit(cache=True)
+def _shifted(S, alpha, Hp):
+    """H_P = 2 A'VA + 2 alpha I (6.60) from S = 2 A'VA."""
+    nk = S.shape[0]
+    for a in range(nk):
+        for b in range(nk):
+            Hp[a, b] = S[a, b]
+        Hp[a, a] += 2.0 * alpha
 
 
 # --- 6.3.6: gradient projection -------------------------------------------------------------------------
@@ -556,6 +696,10 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
     o += nk * nk
     hist = ws[o:o + (window + 1) * nk]  # ring buffer of the last window + 1 iterates, row-major
     o += (window + 1) * nk
+    S = ws[o:o + nk * nk].reshape(nk, nk)  # 2 A'VA for the violated set marked in `violated` (1.0)
+    o += nk * nk
+    violated = ws[o:o + rows]
+    o += rows
     # (reshaping costs ~35 ns per view: the BLAS buffer and the GP matrices are carved only when used)
     o_gather = o  # violated rows for the BLAS path; G of (6.33) after the exterior stage
     gather = ws[o:o + (m + p) * nk].reshape(m + p, nk) if nk >= BLAS_FROM else Hp
@@ -651,6 +795,7 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
     n_hist = 1
 
     newton_total = 0
+    s_valid = False
     converged = False
     it = 0
     for it in range(1, max_iter + 1):
@@ -662,7 +807,9 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
             pen = _residuals(xn, u0, N, lb, ub, AinN, bnull, u, r)
         for _s in range(newton_steps):
             _gradient(xn, alpha, N, AinN, r, grad)
-            _hessian(alpha, N, AinN, r, Hp, gather)
+            _penalty_curvature(N, AinN, r, violated, s_valid, S, gather)
+            s_valid = True
+            _shifted(S, alpha, Hp)
             newton_total += 1
             if not _factor(Hp, nk, Lh, kappa_max):
                 break
