@@ -258,11 +258,20 @@ def _low_rank(C: np.ndarray, rank_tol: float) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _interpolant_tables(name: str, x, y, values):
-    """The stacked tables as ``casadi.interpolant(name, "bspline", ...)`` with one output per table."""
+    """The stacked tables as ``casadi.interpolant(name, "bspline", ...)`` with one output per table.
+
+    Arguments are clamped to the grid as in :class:`SplineTable`: CasADi's B-spline returns NaN a
+    little outside its grid, which an RK4 stage near a stop reaches."""
     values = np.asarray(values, dtype=float)
     flat = np.stack([v.ravel(order="F") for v in values], axis=1).ravel()  # outputs fastest
     table = ca.interpolant(name, "bspline", [x, y], flat)
-    return lambda a, b: table(ca.vertcat(a, b))
+
+    def lookup(a, b):
+        a = ca.fmin(ca.fmax(a, float(x[0])), float(x[-1]))
+        b = ca.fmin(ca.fmax(b, float(y[0])), float(y[-1]))
+        return table(ca.vertcat(a, b))
+
+    return lookup
 
 
 def _uniform_grid(name: str, grid) -> tuple[np.ndarray, float]:
