@@ -23,6 +23,7 @@ and result included) and the method's own ``solve_time``.
 from __future__ import annotations
 
 import importlib
+import sys
 import time
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -226,10 +227,6 @@ def _thesis_iterations(records: list[dict]) -> list[dict]:
 
 
 if __name__ == "__main__":
-    cfg = Config()
-    summary = summarize([run_task(t) for t in tasks(cfg)], cfg)
-    for title, table in summary["tables"].items():
-        print(title)
-        for row in table:
-            print("  ", row)
-    print("\n".join(summary["notes"]))
+    from workbench.runner import print_serial_run
+
+    print_serial_run(sys.modules[__name__], Config())

@@ -12,6 +12,7 @@ solvers. DAQP's native API is timed as an extra row "daqp-native" (``daqp.solve`
 
 from __future__ import annotations
 
+import sys
 import time
 from collections.abc import Iterable
 from dataclasses import dataclass, field
@@ -209,8 +210,6 @@ def summarize(records: list[dict], config: Config) -> dict:
 
 
 if __name__ == "__main__":
-    cfg = Config()
-    out = summarize([run_task(s) for s in tasks(cfg)], cfg)
-    for row in out["tables"]["solve_qp wall time per cell (Tables 6.4-6.7)"]:
-        print(row)
-    print(*out["notes"], sep="\n")
+    from workbench.runner import print_serial_run
+
+    print_serial_run(sys.modules[__name__], Config())

@@ -3,6 +3,7 @@ exterior path with cost / penalty contours in the 2-D nullspace (Figs 6.1-6.5)."
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Iterable
 from dataclasses import dataclass
 
@@ -85,7 +86,6 @@ def summarize(records: list[dict], config: Config) -> dict:
 
 
 if __name__ == "__main__":
-    cfg = Config(grid=41)
-    out = summarize([run_task(s) for s in tasks(cfg)], cfg)
-    for row in out["tables"]["Tables 6.1-6.3: problem (6.64)"]:
-        print(row)
+    from workbench.runner import print_serial_run
+
+    print_serial_run(sys.modules[__name__], Config(grid=41))

@@ -8,6 +8,7 @@ solved exactly as a bounded least-squares problem (scipy's BVLS active-set metho
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Iterable
 from dataclasses import dataclass
 
@@ -128,7 +129,6 @@ def summarize(records: list[dict], config: Config) -> dict:
 
 
 if __name__ == "__main__":
-    cfg = Config()
-    out = summarize([run_task(s) for s in tasks(cfg)], cfg)
-    for row in out["tables"]["(6.66) closed loop: EPA and EPA-HS vs WLS"]:
-        print(row)
+    from workbench.runner import print_serial_run
+
+    print_serial_run(sys.modules[__name__], Config())

@@ -16,6 +16,7 @@ Simulation: fixed step RK4 with the allocator evaluated once per step (zero-orde
 
 from __future__ import annotations
 
+import sys
 import time
 from collections.abc import Iterable
 from dataclasses import dataclass, field
@@ -166,8 +167,6 @@ def summarize(records: list[dict], config: Config) -> dict:
 
 
 if __name__ == "__main__":
-    cfg = Config()
-    out = summarize([run_task(s) for s in tasks(cfg)], cfg)
-    for title, rows in out["tables"].items():
-        print(title, *rows, sep="\n")
-    print(*out["notes"], sep="\n")
+    from workbench.runner import print_serial_run
+
+    print_serial_run(sys.modules[__name__], Config())

@@ -11,6 +11,7 @@ The reference amplitudes are our choice (the thesis gives them only as plots).
 
 from __future__ import annotations
 
+import sys
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
@@ -182,8 +183,6 @@ def summarize(records: list[dict], config: Config) -> dict:
 
 
 if __name__ == "__main__":
-    _cfg = Config()
-    for _title, _rows in summarize([run_task(s) for s in tasks(_cfg)], _cfg)["tables"].items():
-        print(_title)
-        for _row in _rows:
-            print(_row)
+    from workbench.runner import print_serial_run
+
+    print_serial_run(sys.modules[__name__], Config())

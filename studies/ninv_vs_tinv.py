@@ -17,6 +17,7 @@ control space of example 1 with R(Pn)) and Fig 4.11 (Phi, Pi of NINV and of WPIN
 from __future__ import annotations
 
 import statistics
+import sys
 import time
 from dataclasses import dataclass
 
@@ -267,6 +268,6 @@ def summarize(records: list[dict], config: Config) -> dict:
 
 
 if __name__ == "__main__":
-    _config = Config()
-    for _title, _rows in summarize([run_task(s) for s in tasks(_config)], _config)["tables"].items():
-        print(_title, *_rows, sep="\n")
+    from workbench.runner import print_serial_run
+
+    print_serial_run(sys.modules[__name__], Config())

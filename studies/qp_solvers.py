@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import functools
 import math
+import sys
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -460,8 +461,6 @@ def summarize(records: list[dict], config: Config) -> dict:
 
 
 if __name__ == "__main__":
-    from workbench.report import markdown_table
+    from workbench.runner import print_serial_run
 
-    config = Config(sizes=[(10, 5)], cases=5, nullspace_cases=0)
-    for title, rows in summarize([run_task(s) for s in tasks(config)], config)["tables"].items():
-        print(f"## {title}\n\n{markdown_table(rows)}")
+    print_serial_run(sys.modules[__name__], Config(sizes=[(10, 5)], cases=5, nullspace_cases=0))

@@ -13,6 +13,7 @@ ends the run itself).
 from __future__ import annotations
 
 import os
+import sys
 import time
 from dataclasses import dataclass, field
 
@@ -75,5 +76,6 @@ def summarize(records: list[dict], config: Config) -> dict:
 
 
 if __name__ == "__main__":
-    config = Config()
-    print(summarize([run_task(s) for s in tasks(config)], config)["tables"])
+    from workbench.runner import print_serial_run
+
+    print_serial_run(sys.modules[__name__], Config())

@@ -539,6 +539,19 @@ def run_study(
     return RunResult(directory, len(specs), len(done), finished, failures, time.perf_counter() - started)
 
 
+def print_serial_run(module: types.ModuleType, config: Any = None) -> None:
+    """Run a study module's tasks serially in this process (default config unless given) and print
+    its tables and notes as markdown: the quick check behind ``python -m studies.NAME``."""
+    from workbench.report import markdown_table
+
+    config = module.Config() if config is None else config
+    summary = module.summarize([module.run_task(spec) for spec in module.tasks(config)], config)
+    for title, rows in summary.get("tables", {}).items():
+        print(f"## {title}\n\n{markdown_table(rows)}\n")
+    for note in summary.get("notes", []):
+        print(note)
+
+
 # ---------------------------------------------------------------------------------------------
 # CLI entry points (see workbench.cli)
 # ---------------------------------------------------------------------------------------------
