@@ -553,11 +553,30 @@ def _daqp_arrays(qp: QP, min_rows: int):
     return A, bu, bl, sense
 
 
+_DAQP_SENSE: dict[tuple[int, int, int], np.ndarray] = {}  # (n, n_eq, n_in) -> sense flags
+
+
+def _daqp_oneshot_arrays(qp: QP):
+    """:func:`_daqp_arrays` without padding, built by concatenation (the one-shot hot path: ~1.5 us
+    instead of ~4 at n = 10); A is ``qp.A_eq`` or ``qp.A_in`` itself when the other is empty
+    (``daqp.solve`` does not write its inputs)."""
+    n, ne, ni = qp.n, qp.A_eq.shape[0], qp.A_in.shape[0]
+    sense = _DAQP_SENSE.get((n, ne, ni))
+    if sense is None:
+        sense = _DAQP_SENSE[(n, ne, ni)] = np.zeros(n + ne + ni, dtype=np.int32)
+        sense[n:n + ne] = _DAQP_EQUALITY
+    if not ni:
+        return qp.A_eq, np.concatenate((qp.ub, qp.b_eq)), np.concatenate((qp.lb, qp.b_eq)), sense.copy()
+    A = qp.A_in if not ne else np.concatenate((qp.A_eq, qp.A_in))
+    bl = np.concatenate((qp.lb, qp.b_eq, np.full(ni, -np.inf)))
+    return A, np.concatenate((qp.ub, qp.b_eq, qp.b_in)), bl, sense.copy()
+
+
 def _daqp_solution(name, qp, x, exitflag, info, solve_time) -> Solution:
-    status, extra = _DAQP_STATUS.get(exitflag, (NUMERICAL_ERROR, None))
-    if exitflag > 0:
-        status = SOLVED
     info["exitflag"] = exitflag
+    if exitflag > 0:  # the hot path: x as returned, no status lookup
+        return Solution(x, SOLVED, info["iterations"], solve_time, 0.0, name, info, None, None, qp)
+    status, extra = _DAQP_STATUS.get(exitflag, (NUMERICAL_ERROR, None))
     return Solution(_solution_x(x, status), status, info["iterations"], solve_time, 0.0, name, info, extra, qp=qp)
 
 
@@ -583,14 +602,12 @@ class _DAQPSession(_NativeSession):
         self._setup_flag = exitflag  # < 0: setup failed (e.g. H not positive definite)
 
     def _write(self, qp, changed):
-        data = {}
-        if "H" in changed:
-            data["H"] = qp.H
-        if "g" in changed:
-            data["f"] = qp.g
+        H = qp.H if "H" in changed else None
+        f = qp.g if "g" in changed else None
+        A = bupper = blower = None
         if not changed.isdisjoint(_MATRICES):
             self._A_eq[...], self._A_in[...] = qp.A_eq, qp.A_in
-            data["A"] = self._A
+            A = self._A
         if not changed.isdisjoint(_RHS):
             if "b_eq" in changed:
                 self._bu_eq[...] = self._bl_eq[...] = qp.b_eq
@@ -600,8 +617,8 @@ class _DAQPSession(_NativeSession):
                 self._bu_x[...] = qp.ub
             if "lb" in changed:
                 self._bl_x[...] = qp.lb
-            data["bupper"], data["blower"] = self._bu, self._bl
-        flag = self.model.update(**data)
+            bupper, blower = self._bu, self._bl
+        flag = self.model.update(H, f, A, bupper, blower)  # positional: cheaper than **kwargs
         if flag < 0:
             self._setup_flag = flag
 
@@ -637,7 +654,7 @@ class DAQPBackend(_Backend):
 
         settings = self._options(options)
         start = perf_counter()
-        A, bu, bl, sense = _daqp_arrays(qp, 0)
+        A, bu, bl, sense = _daqp_oneshot_arrays(qp)
         setup_time = perf_counter() - start
         start = perf_counter()
         x, _, exitflag, info = daqp.solve(qp.H, qp.g, A, bu, bl, sense, primal_start=warm_start, **settings)

@@ -59,6 +59,7 @@ _FIELDS = ("H", "g", "A_eq", "b_eq", "A_in", "b_in", "lb", "ub")
 _FIELD_SET = frozenset(_FIELDS)
 _FINITE_FIELDS = frozenset(("H", "g", "A_eq", "b_eq", "A_in"))
 _FLOAT64 = np.dtype(np.float64)
+_VECTOR_FIELDS = frozenset(("g", "b_eq"))  # checked for finiteness only (no bound order, no PSD)
 
 
 class Status(str, enum.Enum):
@@ -98,9 +99,11 @@ def _check_finite(name: str, arr: np.ndarray) -> None:
 
 
 def _all_finite(arr: np.ndarray) -> bool:
-    """True if every entry is finite: one reduction (the sum, ~0.5 us: NaN and inf propagate into
-    it), the exact test only if the sum is not finite (NaN/inf entries, or a sum beyond 1.8e308)."""
-    return math.isfinite(np.add.reduce(arr, axis=None)) or bool(np.isfinite(arr).all())
+    """True if every entry is finite: one BLAS reduction, the sum of squares (~0.3 us at n = 10, half
+    of ``np.add.reduce``: NaN and inf propagate into it), the exact test only if that is not finite
+    (NaN/inf entries, or entries beyond ~1e154 whose squares overflow)."""
+    flat = arr if arr.ndim == 1 else arr.reshape(-1)
+    return math.isfinite(flat.dot(flat)) or bool(np.isfinite(arr).all())
 
 
 def _check_no_nan(name: str, arr: np.ndarray) -> None:
@@ -236,7 +239,12 @@ class QP:
 
     def replace(self, **fields) -> QP:
         """A new QP with some fields changed (same shapes); checks only the changed fields, the
-        PSD test only if H changed."""
+        PSD test only if H changed. The hot path of ``QPSolver.update``: a float64 array of the
+        right shape is taken as it is (no copy) and checked by one reduction."""
+        return self._replaced(fields)
+
+    def _replaced(self, fields: dict) -> QP:
+        """:meth:`replace` with the fields as a dict (saves re-packing keyword arguments)."""
         new = object.__new__(QP)
         new.H, new.g, new.A_eq, new.b_eq = self.H, self.g, self.A_eq, self.b_eq
         new.A_in, new.b_in, new.lb, new.ub, new.n = self.A_in, self.b_in, self.lb, self.ub, self.n
@@ -252,7 +260,13 @@ class QP:
             if arr.shape != old.shape:
                 raise DimensionError(f"{name}: expected shape {old.shape} (the structure is fixed), got {arr.shape}")
             setattr(new, name, arr)
-        new._check_values(fields)
+        if _VECTOR_FIELDS.issuperset(fields):  # the closed-loop case: finiteness is all to check
+            for name in fields:
+                arr = getattr(new, name)
+                if not _all_finite(arr):
+                    _check_finite(name, arr)
+        else:
+            new._check_values(fields)
         return new
 
     def objective(self, x: np.ndarray) -> float:
@@ -562,7 +576,7 @@ class QPSolver:
         """Change some of H, g, A_eq, b_eq, A_in, b_in, lb, ub (same shapes as before)."""
         if not fields:
             return
-        self.qp = self.qp.replace(**fields)  # validates the changed fields and keeps the shapes
+        self.qp = self.qp._replaced(fields)  # validates the changed fields and keeps the shapes
         self._session.update(self.qp, frozenset(fields))
 
     def solve(self) -> Solution:
