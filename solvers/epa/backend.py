@@ -87,7 +87,7 @@ def _solution(out, qp: QP, solve_time: float, setup_time: float) -> Solution:
     info = {"exterior_iterations": out.exterior_iterations, "gp_iterations": out.gp_iterations,
             "newton_steps": out.newton_steps, "alpha": out.alpha}
     return Solution(out.u, out.status, out.exterior_iterations + out.gp_iterations, solve_time, setup_time, "epa",
-                    raw=out, info=info, qp=qp)
+                    out, info, None, qp)
 
 
 class EPASession:
@@ -98,18 +98,21 @@ class EPASession:
         opts, infeasible = _split_options(options)
         self.qp = qp
         self.engine = EPAEngine(qp.n, qp.A_eq.shape[0], qp.A_in.shape[0], opts, infeasible, hot_start=hot_start)
-        self._changed: frozenset | None = None
+        self._changed: frozenset[str] = frozenset()  # engine names ("W", "B", "A_in") since the last solve
 
     def update(self, qp: QP, changed: frozenset[str]) -> None:
         self.qp = qp
-        names = set() if self._changed is None else set(self._changed)
-        names |= {"W" if c == "H" else ("B" if c == "A_eq" else c) for c in changed}
-        self._changed = frozenset(names)
+        if not changed.isdisjoint(_ENGINE_NAMES):  # vectors (g, b_eq, bounds) need no refactorisation
+            self._changed = self._changed.union(_ENGINE_NAMES[c] for c in changed if c in _ENGINE_NAMES)
 
     def solve(self) -> Solution:
         qp = self.qp
         start = time.perf_counter()
         out = self.engine.solve(qp.H, 0.5, qp.g, qp.A_eq, qp.b_eq, qp.lb, qp.ub, qp.A_in, qp.b_in, qp.A_eq,
-                                qp.b_eq, changed=self._changed if self._changed is not None else frozenset())
+                                qp.b_eq, self._changed)
         self._changed = frozenset()
         return _solution(out, qp, time.perf_counter() - start, 0.0)
+
+
+#: QP fields whose change the engine must know about (to refactorise), by its names for them.
+_ENGINE_NAMES = {"H": "W", "A_eq": "B", "A_in": "A_in"}

@@ -14,14 +14,16 @@ from dataclasses import dataclass, fields
 import numpy as np
 
 from workbench.errors import UnknownOptionError
+from workbench.qp import Status
 
 __all__ = ["EPAOptions", "INFEASIBLE_MODES", "STATUS_NAMES"]
 
 #: Infeasibility handlings of 6.2.4: projection onto the box (6.15) or gradient projection (6.33).
 INFEASIBLE_MODES = ("projection", "gradient_projection")
 
-#: Core status codes -> workbench.qp.Status values (codes >= 10 are input errors raised in Python).
-STATUS_NAMES = {0: "solved", 1: "infeasible", 2: "max_iter", 3: "numerical_error"}
+#: Core status codes -> workbench.qp.Status members (str-valued; members, not strings, so that
+#: building a Solution needs no enum lookup). Codes >= 10 are input errors raised in Python.
+STATUS_NAMES = {0: Status.SOLVED, 1: Status.INFEASIBLE, 2: Status.MAX_ITER, 3: Status.NUMERICAL_ERROR}
 SOLVED, INFEASIBLE, MAX_ITER, NUMERICAL_ERROR = 0, 1, 2, 3
 NOT_POSITIVE_DEFINITE, RANK_DEFICIENT = 10, 11
 
