@@ -275,6 +275,34 @@ def test_qp_session_hot_start_matches_fresh_solves():
             assert set(a.info) >= {"exterior_iterations", "gp_iterations", "alpha"}
 
 
+@pytest.mark.parametrize("fields", [("H",), ("A_eq",), ("A_in",), ("H", "g"), ("A_eq", "b_eq", "lb")])
+def test_qp_session_structural_updates_refactorise(fields):
+    """A session update of H, A_eq or A_in (alone, with vectors, or spread over two update calls before
+    one solve) gives the fresh solve of the new problem: the factorisations are redone."""
+    rng = np.random.default_rng(7)
+    n, k, p = 8, 3, 4
+
+    def random_qp():  # x0 is feasible, with the inequalities nearly active there
+        M, A_eq, A_in = rng.standard_normal((n, n)), rng.standard_normal((k, n)), rng.standard_normal((p, n))
+        x0 = rng.uniform(-0.3, 0.3, n)
+        return QP(M @ M.T + n * np.eye(n), 10 * rng.standard_normal(n), A_eq=A_eq, b_eq=A_eq @ x0, A_in=A_in,
+                  b_in=A_in @ x0 + rng.uniform(0.0, 0.05, p), lb=-np.ones(n), ub=np.ones(n))
+
+    first, second = random_qp(), random_qp()
+    session = QPSolver("epa", first)
+    session.solve()
+    structural = [f for f in fields if f in ("H", "A_eq", "A_in")]
+    vectors = [f for f in fields if f not in structural]
+    session.update(**{f: getattr(second, f) for f in structural})
+    if vectors:
+        session.update(**{f: getattr(second, f) for f in vectors})
+    target = first.replace(**{f: getattr(second, f) for f in fields})
+    a, b = session.solve(), solve_qp(target, solver="epa")
+    assert a.status == b.status == "solved"
+    np.testing.assert_allclose(a.x, b.x, atol=1e-8)
+    np.testing.assert_allclose(a.x, clarabel(target), atol=1e-6)
+
+
 def test_backend_declares_its_capabilities():
     from solvers.epa.backend import EPABackend
 
