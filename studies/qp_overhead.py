@@ -3,7 +3,8 @@
 For ``cases`` random allocation problems of section 6.5.1 at each (m, k) (B standard normal, box
 [-U(0.5,2), U(0.5,2)], W = I, feasible v; :func:`problems.ca_sets.random_cases`) in the form (6.2)
 (``form="equality"``: H = 2W, A_eq = B, b_eq = v, box; or (6.1) with ``form="wls"``), each solver is
-timed in two ways, ours and native interleaved case by case:
+timed in two ways, ours and native interleaved case by case (which of the two runs first alternates
+from call to call, so that neither side always meets the caches the other has warmed):
 
 * one-shot: ``solve_qp(qp, solver)`` vs the native API building and solving the same problem
   (the same options: the adapter's documented defaults);
@@ -338,6 +339,15 @@ def _timed(call, *args, **kwargs):
     return wall, cpu, result
 
 
+def _pair(ours: tuple, native: tuple, ours_first: bool, **ours_kwargs) -> tuple[tuple, tuple]:
+    """(_timed of ours, _timed of native), each given as (callable, *args), run in the given order."""
+    if ours_first:
+        mine = _timed(*ours, **ours_kwargs)
+        return mine, _timed(*native)
+    base = _timed(*native)
+    return _timed(*ours, **ours_kwargs), base
+
+
 def _record(t: dict, prefix: str, sol, ours: tuple, base: tuple) -> None:
     t[prefix + "solve"].append(sol.solve_time)
     t[prefix + "setup"].append(sol.setup_time)
@@ -362,12 +372,13 @@ def run_task(spec: dict) -> dict:
                                                      "diff")}
     solved = 0
     s_iterations = []
+    ours_first = True
     for case in random_cases(spec["seed"], m, k, spec["cases"]):
         qp = case.problem.to_qp(case.v, form=form)
         sequence = _sequence(case, qp, form, steps, rng)
         # one-shot
-        ours = _timed(solve_qp, qp, solver=solver)
-        base = _timed(native.oneshot, qp)
+        ours_first = not ours_first
+        ours, base = _pair((solve_qp, qp), (native.oneshot, qp), ours_first, solver=solver)
         sol = ours[2]
         _record(t, "", sol, ours, base)
         solved += sol.status == "solved"
@@ -377,8 +388,8 @@ def run_task(spec: dict) -> dict:
         native.start(qp)
         native.solve()
         for changed, new_qp, fields in sequence:
-            ours = _timed(_update_and_solve, session, fields)
-            base = _timed(native.step, new_qp, changed)
+            ours_first = not ours_first
+            ours, base = _pair((_update_and_solve, session, fields), (native.step, new_qp, changed), ours_first)
             _record(t, "s_", ours[2], ours, base)
             s_iterations.append(ours[2].iterations)
     timing = {key: float(np.median(values)) for key, values in t.items()}
