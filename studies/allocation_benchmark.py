@@ -52,6 +52,9 @@ class Config:
     seed: int = 0
     methods: tuple = ()  # empty: every method in solvers.ALLOCATORS
     sets: tuple = SETS
+    #: seconds per (set, method) task; a slower method (TINV at k = 5 takes ~30 s per call, it is an
+    #: offline design method) stops after the case that exceeds it and is timed on one call per case
+    budget_s: float = 5.0
 
 
 def hover_input_matrix() -> tuple[np.ndarray, str]:
@@ -105,7 +108,7 @@ def tasks(config: Config) -> Iterable[dict]:
     for set_name in config.sets:
         for method in methods:
             yield {"id": f"{set_name}/{method}", "set": set_name, "method": method, "cases": config.cases,
-                   "repeats": config.repeats, "seed": config.seed}
+                   "repeats": config.repeats, "seed": config.seed, "budget_s": config.budget_s}
 
 
 def _import_error(method: str) -> str | None:
@@ -124,14 +127,21 @@ def run_task(spec: dict) -> dict:
               "skipped": _import_error(method), "cases": [], "timing": {"call_us": [], "solve_us": []}}
     if record["skipped"]:
         return record
+    budget = spec.get("budget_s", float("inf"))
+    started = time.perf_counter()
     for index, (prob, v, attainable) in enumerate(problems):
+        if time.perf_counter() - started > budget:
+            record["truncated"] = f"stopped after {index} of {len(problems)} cases (budget {budget:g} s)"
+            break
         try:
+            t0 = time.perf_counter()
             res = allocate(prob, v, method=method)
+            first_call = time.perf_counter() - t0
         except Exception as exc:  # noqa: BLE001 - a benchmark records any method's failure and goes on
             record["cases"].append({"index": index, "attainable": attainable, "error": f"{type(exc).__name__}: {exc}"})
             continue
-        calls, solves = [], []
-        for _ in range(spec["repeats"]):
+        calls, solves = [first_call], [res.solve_time]
+        for _ in range(spec["repeats"] if first_call * spec["repeats"] < budget else 0):
             t0 = time.perf_counter()
             r = allocate(prob, v, method=method)
             calls.append(time.perf_counter() - t0)
@@ -163,6 +173,8 @@ def summarize(records: list[dict], config: Config) -> dict:
         if rec["skipped"]:
             skipped.append(f"- `{rec['method']}` ({rec['set']}): {rec['skipped']}")
             continue
+        if rec.get("truncated"):
+            skipped.append(f"- `{rec['method']}` ({rec['set']}): {rec['truncated']}")
         ok = [c for c in rec["cases"] if "allocation_error" in c]
         failures += [f"- `{rec['method']}` ({rec['set']}, case {c['index']}): {c['error']}"
                      for c in rec["cases"] if "error" in c]
@@ -206,7 +218,7 @@ def summarize(records: list[dict], config: Config) -> dict:
                  "`solvers.allocate`, median); default options of each method (FXP: 100 iterations, the "
                  "thesis ran 200).")
     if skipped:
-        notes.append("Skipped (not importable here):\n" + "\n".join(skipped))
+        notes.append("Skipped (not importable here) or stopped by the time budget:\n" + "\n".join(skipped))
     if failures:
         notes.append("Calls that raised:\n" + "\n".join(failures))
     return {"tables": tables, "figures": {"allocation_time": (fig, plotted)}, "notes": notes}
