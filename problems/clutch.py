@@ -45,15 +45,15 @@ the two differ by ``k2 (x1 - s2_max)``, below 3 N here).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, fields
 from functools import cached_property
 
 import casadi as ca
 import numpy as np
 import scipy.optimize
 
-from workbench.errors import DimensionError, NonFiniteError, UnknownNameError
-from workbench.model import Model, ModelBuilder, check_vector
+from workbench.errors import DimensionError, NonFiniteError
+from workbench.model import Model, ModelBuilder, check_vector, parameter_set
 from workbench.simulate import SimulationResult, simulate
 
 __all__ = ["ClutchParams", "ClutchActuator", "SplineTable", "clutch_model", "MU0", "LUT_KINDS"]
@@ -144,17 +144,7 @@ class ClutchParams:
 
 
 def _params(params) -> ClutchParams:
-    if params is None:
-        return ClutchParams()
-    if isinstance(params, ClutchParams):
-        return params
-    if isinstance(params, dict):
-        known = {f.name for f in fields(ClutchParams)}
-        unknown = sorted(set(params) - known)
-        if unknown:
-            raise UnknownNameError(f"params: unknown clutch parameter(s) {unknown}; known: {sorted(known)}")
-        return replace(ClutchParams(), **params)
-    raise TypeError(f"params: expected None, a dict or ClutchParams, got {type(params).__name__}")
+    return parameter_set(ClutchParams, params, "clutch")
 
 
 # --- the synthetic magnetic circuit (closed forms sampled into the tables) ----------------------------

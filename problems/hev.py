@@ -34,14 +34,14 @@ Choices where the thesis is terse (each tested):
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
 import scipy.linalg
 
 from workbench.errors import BoundsError, NonFiniteError, UnknownNameError
-from workbench.model import Model, ModelBuilder, check_vector
+from workbench.model import Model, ModelBuilder, check_vector, parameter_set
 from workbench.simulate import SimulationResult, simulate
 
 __all__ = [
@@ -124,17 +124,7 @@ class HEVParams:
 
 
 def _params(params) -> HEVParams:
-    if params is None:
-        return HEVParams()
-    if isinstance(params, HEVParams):
-        return params
-    if isinstance(params, dict):
-        known = {f.name for f in fields(HEVParams)}
-        unknown = sorted(set(params) - known)
-        if unknown:
-            raise UnknownNameError(f"params: unknown HEV parameter(s) {unknown}; known: {sorted(known)}")
-        return replace(HEVParams(), **params)
-    raise TypeError(f"params: expected None, a dict or HEVParams, got {type(params).__name__}")
+    return parameter_set(HEVParams, params, "HEV")
 
 
 def _sign(value: float) -> float:

@@ -57,6 +57,7 @@ Names: states, inputs, outputs and parameters are :class:`Signal` / :class:`Para
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -128,6 +129,22 @@ def check_vector(name: str, value: Any, size: int) -> np.ndarray:
     if not math.isfinite(arr.sum()) and not np.all(np.isfinite(arr)):
         raise NonFiniteError(f"{name}: entries must be finite, got {arr}")
     return arr
+
+
+def parameter_set(cls: type, params: Any, label: str):
+    """A plant's parameter dataclass from None (defaults), an instance, or a dict of overrides
+    (unknown names rejected, naming them); the dataclass validates the values itself."""
+    if params is None:
+        return cls()
+    if isinstance(params, cls):
+        return params
+    if isinstance(params, dict):
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(params) - known)
+        if unknown:
+            raise UnknownNameError(f"params: unknown {label} parameter(s) {unknown}; known: {sorted(known)}")
+        return dataclasses.replace(cls(), **params)
+    raise TypeError(f"params: expected None, a dict or {cls.__name__}, got {type(params).__name__}")
 
 
 def check_positive(name: str, value: Any) -> float:
