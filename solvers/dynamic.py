@@ -36,17 +36,15 @@ import time
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve, expm, null_space
 
-from solvers.wls import (
-    active_set_lsq,
+from solvers._common import (
     certified_unattainable,
     check_problem,
     iteration_limit,
-    min_norm_lsq,
     positive_number,
-    sls_phase2,
     start_point,
     take_options,
 )
+from solvers.wls import active_set_lsq, min_norm_lsq, sls_phase2
 from workbench.allocation import AllocationProblem, AllocationResult
 from workbench.errors import DimensionError, NonFiniteError, NotConvexError
 from workbench.qp import Status

@@ -30,7 +30,7 @@ import time
 
 import numpy as np
 
-from solvers.wls import (
+from solvers._common import (
     certified_unattainable,
     check_problem,
     iteration_limit,

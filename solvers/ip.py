@@ -37,7 +37,7 @@ import time
 import numpy as np
 from scipy.linalg import get_lapack_funcs
 
-from solvers.wls import (
+from solvers._common import (
     certified_unattainable,
     check_problem,
     iteration_limit,
