@@ -54,7 +54,7 @@ import scipy.optimize
 
 from workbench.errors import DimensionError, NonFiniteError
 from workbench.model import Model, ModelBuilder, check_vector, parameter_set
-from workbench.simulate import SimulationResult, simulate
+from workbench.simulate import SimulationResult, saturate_commands, simulate
 
 __all__ = ["ClutchParams", "ClutchActuator", "SplineTable", "clutch_model", "MU0", "LUT_KINDS"]
 
@@ -420,14 +420,7 @@ class ClutchActuator:
         with the default tables the one-off compilation takes a while, the steps are then fast).
         """
         saturate = lambda u: np.clip(check_vector("u", u, 1), -self.params.u_max, self.params.u_max)
-        if controller is not None:
-            inner = controller
-            controller = lambda t, x: _saturated(inner(t, x), saturate)
-        if callable(u0):
-            inner_u0 = u0
-            u0 = lambda t: saturate(inner_u0(t))
-        elif u0 is not None:
-            u0 = saturate(u0)
+        controller, u0 = saturate_commands(saturate, controller, u0)
         contact, x0 = self.apply_stops(x0)
         plant = {name: self.model for name in ("free", "stop1", "stop2")}
         return simulate(plant, x0, t_end, dt, controller=controller, controller_dt=controller_dt, u0=u0, p=p,
@@ -448,12 +441,6 @@ class ClutchActuator:
             raise ValueError(f"s1={s1}: the magnet cannot hold this position within {self.params.i_table} A")
         i = scipy.optimize.brentq(residual, 0.0, self.params.i_table, xtol=1e-12, rtol=1e-12)
         return i, self.resistance * i
-
-
-def _saturated(out, saturate):
-    if isinstance(out, tuple):
-        return saturate(out[0]), out[1]
-    return saturate(out)
 
 
 #: Model parameters of (C.13) (defaults from ClutchParams); the magnetic tables are fixed data.

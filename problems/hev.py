@@ -42,7 +42,7 @@ import scipy.linalg
 
 from workbench.errors import BoundsError, NonFiniteError, UnknownNameError
 from workbench.model import Model, ModelBuilder, check_vector, parameter_set
-from workbench.simulate import SimulationResult, simulate
+from workbench.simulate import SimulationResult, saturate_commands, simulate
 
 __all__ = [
     "HEVParams",
@@ -261,24 +261,11 @@ class HEVDriveline:
         if mode is None:
             mode = "slip-" if x0[3] < x0[4] else "slip+"
         saturate = lambda u: np.clip(check_vector("u", u, 3), self.umin, self.umax)
-        if controller is not None:
-            inner = controller
-            controller = lambda t, x: _map_command(inner(t, x), saturate)
-        if callable(u0):
-            inner_u0 = u0
-            u0 = lambda t: saturate(inner_u0(t))
-        elif u0 is not None:
-            u0 = saturate(u0)
+        controller, u0 = saturate_commands(saturate, controller, u0)
         logic = ClutchModeLogic(self, tol=tol, Tload=Tload)
         return simulate(self.hybrid_plant(), x0, t_end, dt, controller=controller, controller_dt=controller_dt,
                         u0=u0, p={"Tload": float(Tload)}, method=method, substeps=substeps, mode=mode,
                         switch=logic, compiled=compiled)
-
-
-def _map_command(out, saturate):
-    if isinstance(out, tuple):
-        return saturate(out[0]), out[1]
-    return saturate(out)
 
 
 def mode_changes(modes) -> int:

@@ -47,7 +47,7 @@ import numpy as np
 from workbench.errors import DimensionError, NonFiniteError, UnknownNameError
 from workbench.model import Model, check_positive, check_vector
 
-__all__ = ["SimulationResult", "simulate", "Rollout", "STEP_METHODS"]
+__all__ = ["SimulationResult", "simulate", "saturate_commands", "Rollout", "STEP_METHODS"]
 
 STEP_METHODS = ("rk4", "cvodes")
 
@@ -102,6 +102,25 @@ def _plants(plant, mode) -> tuple[dict[Any, Model], Any]:
     if mode not in models:
         raise UnknownNameError(f"mode: initial mode {mode!r} is not one of {list(models)}")
     return models, mode
+
+
+def saturate_commands(saturate: Callable, controller: Callable | None = None, u0=None):
+    """``(controller, u0)`` for :func:`simulate` with every command passed through ``saturate``
+    (a plant's actuator limits): the controller's u (or the u of its ``(u, log)`` pair), and u0
+    whether it is a constant or a function of time."""
+    if controller is not None:
+        inner = controller
+
+        def controller(t, x):
+            out = inner(t, x)
+            return (saturate(out[0]), out[1]) if isinstance(out, tuple) else saturate(out)
+
+    if callable(u0):
+        inner_u0 = u0
+        u0 = lambda t: saturate(inner_u0(t))
+    elif u0 is not None:
+        u0 = saturate(u0)
+    return controller, u0
 
 
 def simulate(plant, x0, t_end: float, dt: float, *, controller: Callable | None = None,
