@@ -23,9 +23,14 @@ Sessions
 ``update(qp, changed)`` writes only the changed fields through the solver's own update path and
 ``solve()`` warm/hot-starts from the previous solve: OSQP (update + warm start, factorisation kept
 while H and A stay), PIQP (data update), qpOASES (hot start of its active set), DAQP (update, working
-set kept), proxsuite (update, warm start from the previous result). quadprog, Clarabel and cvxpy
-re-solve (:class:`workbench.qp.ResolveSession`). ``Solution.setup_time`` of a session solve is the
-time of the updates since the previous solve; ``solve_time`` is always the solver's solve call alone.
+set kept), proxsuite (update, warm start from the previous result). quadprog re-solves from
+scratch with its inputs kept built (only the changed block rewritten); Clarabel and cvxpy re-solve
+(:class:`workbench.qp.ResolveSession`). An update of b_eq or g alone (the closed loop) takes a path
+without set algebra, and every solver call is positional where keywords cost more. ``solve_time``
+is always the solver's solve call alone; ``setup_time`` is that of the setup in a one-shot solve and
+0.0 in a session solve (the session was set up once, ``QPSolver.setup_time``; updates are not
+timed: two clock reads would cost ~10 % of a DAQP update + solve, and the qp-overhead study
+measures them from outside).
 """
 
 from __future__ import annotations
@@ -41,7 +46,7 @@ from typing import Any
 import numpy as np
 
 from workbench.errors import UnknownOptionError
-from workbench.qp import QP, Capabilities, ResolveSession, Solution, Status
+from workbench.qp import CHANGED_ONE, QP, Capabilities, ResolveSession, Solution, Status
 
 __all__ = [
     "OSQPBackend",
@@ -57,8 +62,10 @@ __all__ = [
 SOLVED, INFEASIBLE, MAX_ITER = Status.SOLVED, Status.INFEASIBLE, Status.MAX_ITER
 NUMERICAL_ERROR = Status.NUMERICAL_ERROR
 _DUAL = {"infeasibility": "dual"}
+_FAILED = (NUMERICAL_ERROR, None)  # (status, info) of a status code a map does not know
 _RHS = frozenset(("b_eq", "b_in", "lb", "ub"))
 _MATRICES = frozenset(("A_eq", "A_in"))
+_ONLY_B_EQ, _ONLY_G = CHANGED_ONE["b_eq"], CHANGED_ONE["g"]
 
 
 # ---------------------------------------------------------------------------------------------
@@ -134,25 +141,25 @@ class _Backend:
 
 class _NativeSession:
     """A solver workspace for one problem structure: ``_build`` once, ``_write`` changed fields,
-    ``_run`` the solver. Subclasses implement those three."""
+    ``solve`` (the solver's solve call). Subclasses implement those three, and may implement
+    ``_write_b_eq(qp)`` / ``_write_g(qp)``: the update of b_eq or g alone (the closed-loop case),
+    which ``update`` dispatches to by identity when ``changed`` is the very set of
+    :data:`workbench.qp.CHANGED_ONE` (as QPSolver passes it); any other set takes ``_write``."""
 
     def __init__(self, backend: _Backend, qp: QP, options: dict, warm_start: np.ndarray | None) -> None:
         self.name = backend.name
         self.qp = qp
         self.options = options
-        self.update_time = 0.0
         self._build(qp, options, warm_start)
 
     def update(self, qp: QP, changed: frozenset[str]) -> None:
-        start = perf_counter()
-        self._write(qp, changed)
+        if changed is _ONLY_B_EQ:
+            self._write_b_eq(qp)
+        elif changed is _ONLY_G:
+            self._write_g(qp)
+        else:
+            self._write(qp, changed)
         self.qp = qp
-        self.update_time += perf_counter() - start
-
-    def solve(self) -> Solution:
-        sol = self._run()
-        sol.setup_time, self.update_time = self.update_time, 0.0
-        return sol
 
     def _build(self, qp: QP, options: dict, warm_start) -> None:
         raise NotImplementedError
@@ -160,7 +167,13 @@ class _NativeSession:
     def _write(self, qp: QP, changed: frozenset[str]) -> None:
         raise NotImplementedError
 
-    def _run(self) -> Solution:
+    def _write_b_eq(self, qp: QP) -> None:
+        self._write(qp, _ONLY_B_EQ)
+
+    def _write_g(self, qp: QP) -> None:
+        self._write(qp, _ONLY_G)
+
+    def solve(self) -> Solution:
         raise NotImplementedError
 
 
@@ -212,6 +225,10 @@ class _OSQPSession(_NativeSession):
         self._settings = settings
         self._l = np.concatenate([qp.b_eq, np.full(qp.n_in, -np.inf), qp.lb])
         self._u = np.concatenate([qp.b_eq, qp.b_in, qp.ub])
+        ne, ni = qp.n_eq, qp.n_in
+        # views of the blocks that updates overwrite (no index arithmetic on the hot path)
+        self._l_eq, self._u_eq, self._u_in = self._l[:ne], self._u[:ne], self._u[ne:ne + ni]
+        self._l_x, self._u_x = self._l[ne + ni:], self._u[ne + ni:]
         self._status_map = _osqp_status_map()
         self._x_last = None
         self._setup(qp, warm_start)
@@ -236,15 +253,22 @@ class _OSQPSession(_NativeSession):
         values = dense[index]
         return values if np.count_nonzero(values) == np.count_nonzero(dense) else None
 
+    def _write_b_eq(self, qp):
+        self._l_eq[...] = qp.b_eq
+        self._u_eq[...] = qp.b_eq
+        self.solver.update(l=self._l, u=self._u)
+
+    def _write_g(self, qp):
+        self.solver.update(q=qp.g)
+
     def _write(self, qp, changed):
-        ne, ni = qp.n_eq, qp.n_in
         data = {}
         if "g" in changed:
             data["q"] = qp.g
         if not changed.isdisjoint(_RHS):
-            self._l[:ne] = self._u[:ne] = qp.b_eq
-            self._u[ne:ne + ni] = qp.b_in
-            self._l[ne + ni:], self._u[ne + ni:] = qp.lb, qp.ub
+            self._l_eq[...] = self._u_eq[...] = qp.b_eq
+            self._u_in[...] = qp.b_in
+            self._l_x[...], self._u_x[...] = qp.lb, qp.ub
             data["l"], data["u"] = self._l, self._u
         if "H" in changed:
             data["Px"] = self._in_pattern(np.triu(qp.H), self._P_index)
@@ -255,14 +279,17 @@ class _OSQPSession(_NativeSession):
             return
         self.solver.update(**data)
 
-    def _run(self):
+    def solve(self):
         start = perf_counter()
         res = self.solver.solve(raise_error=False)
         solve_time = perf_counter() - start
-        status, info = self._status_map.get(res.info.status_val, (NUMERICAL_ERROR, None))
-        self._x_last = res.x if status is SOLVED else None
-        return Solution(_solution_x(res.x, status), status, res.info.iter, solve_time, 0.0, self.name, res, info,
-                        qp=self.qp)
+        info = res.info
+        status, extra = self._status_map.get(info.status_val, _FAILED)
+        if status is SOLVED:  # res.x is a fresh array per solve
+            self._x_last = x = res.x
+        else:
+            self._x_last, x = None, _solution_x(res.x, status)
+        return Solution(x, status, info.iter, solve_time, 0.0, self.name, res, extra, None, self.qp)
 
 
 @functools.cache
@@ -334,38 +361,41 @@ class _PIQPSession(_NativeSession):
         A = np.asfortranarray(qp.A_eq) if qp.n_eq else None
         b = qp.b_eq if qp.n_eq else None
         self.solver.setup(qp.H.T, qp.g, A, b, G, None, h, qp.lb, qp.ub)
+        self._has_eq, self._has_in = b is not None, h is not None
+
+    # PIQP's update(P, c, A, b, G, h_l, h_u, x_l, x_u), positional (keywords cost ~0.7 us more); None = unchanged
+    def _write_b_eq(self, qp):
+        if self._has_eq:
+            self.solver.update(None, None, None, qp.b_eq)
+
+    def _write_g(self, qp):
+        self.solver.update(None, qp.g)
 
     def _write(self, qp, changed):
         if "b_in" in changed and not np.array_equal(np.isfinite(qp.b_in), self._keep):
             self._setup(qp)
             return
-        data = {}
-        if "H" in changed:
-            data["P"] = qp.H.T  # symmetric: H' is the F-contiguous view PIQP wants
-        if "g" in changed:
-            data["c"] = qp.g
-        if "A_eq" in changed and qp.n_eq:
-            data["A"] = np.asfortranarray(qp.A_eq)
-        if "b_eq" in changed and qp.n_eq:
-            data["b"] = qp.b_eq
-        if "A_in" in changed and self._keep.any():
-            data["G"] = np.asfortranarray(qp.A_in[self._keep])
-        if "b_in" in changed and self._keep.any():
-            data["h_u"] = qp.b_in[self._keep]
-        if "lb" in changed:
-            data["x_l"] = qp.lb
-        if "ub" in changed:
-            data["x_u"] = qp.ub
-        self.solver.update(**data)
+        has_eq, has_in = self._has_eq, self._has_in
+        self.solver.update(
+            qp.H.T if "H" in changed else None,  # symmetric: H' is the F-contiguous view PIQP wants
+            qp.g if "g" in changed else None,
+            np.asfortranarray(qp.A_eq) if has_eq and "A_eq" in changed else None,
+            qp.b_eq if has_eq and "b_eq" in changed else None,
+            np.asfortranarray(qp.A_in[self._keep]) if has_in and "A_in" in changed else None,
+            None,
+            qp.b_in[self._keep] if has_in and "b_in" in changed else None,
+            qp.lb if "lb" in changed else None,
+            qp.ub if "ub" in changed else None)
 
-    def _run(self):
+    def solve(self):
         start = perf_counter()
         code = self.solver.solve()
         solve_time = perf_counter() - start
         result = self.solver.result
-        status, info = self._status_map.get(code, (NUMERICAL_ERROR, None))
-        x = _solution_x(result.x, status, copy=True)  # result.x is PIQP's own memory
-        return Solution(x, status, result.info.iter, solve_time, 0.0, self.name, result, info, qp=self.qp)
+        status, extra = self._status_map.get(code, _FAILED)
+        # result.x is PIQP's own memory, overwritten by the next solve
+        x = result.x.copy() if status is SOLVED else _solution_x(result.x, status)
+        return Solution(x, status, result.info.iter, solve_time, 0.0, self.name, result, extra, None, self.qp)
 
 
 _PIQP_STATUS = {
@@ -467,14 +497,14 @@ class _QPOASESSession(_NativeSession):
         if "ub" in changed:
             self._ubx[...] = qp.ub
 
-    def _run(self):
+    def solve(self):
         start = perf_counter()
         self._evaluate()
         solve_time = perf_counter() - start
         stats = self._buffer.stats()
         status = self._status(stats["return_status"])
-        return Solution(self._x.copy(), status, stats.get("iter_count", -1), solve_time, 0.0, self.name, stats,
-                        qp=self.qp)
+        return Solution(self._x.copy(), status, stats.get("iter_count", -1), solve_time, 0.0, self.name,
+                        stats, qp=self.qp)
 
     def _status(self, message: str) -> Status:
         """From qpOASES' own return message, never CasADi's unified status (UNKNOWN on infeasible
@@ -572,12 +602,11 @@ def _daqp_oneshot_arrays(qp: QP):
     return A, np.concatenate((qp.ub, qp.b_eq, qp.b_in)), bl, sense.copy()
 
 
-def _daqp_solution(name, qp, x, exitflag, info, solve_time) -> Solution:
-    info["exitflag"] = exitflag
-    if exitflag > 0:  # the hot path: x as returned, no status lookup
-        return Solution(x, SOLVED, info["iterations"], solve_time, 0.0, name, info, None, None, qp)
-    status, extra = _DAQP_STATUS.get(exitflag, (NUMERICAL_ERROR, None))
-    return Solution(_solution_x(x, status), status, info["iterations"], solve_time, 0.0, name, info, extra, qp=qp)
+def _daqp_failure(name, qp, x, exitflag, info, solve_time, setup_time) -> Solution:
+    """The Solution of a DAQP solve with exitflag <= 0 (the solved case is built inline)."""
+    status, extra = _DAQP_STATUS.get(exitflag, _FAILED)
+    return Solution(_solution_x(x, status), status, info["iterations"], solve_time, setup_time, name, info, extra,
+                    qp=qp)
 
 
 class _DAQPSession(_NativeSession):
@@ -601,6 +630,22 @@ class _DAQPSession(_NativeSession):
                                     **({} if warm_start is None else {"primal_start": warm_start}))[0]
         self._setup_flag = exitflag  # < 0: setup failed (e.g. H not positive definite)
 
+    def update(self, qp, changed):
+        """:meth:`_NativeSession.update` with the b_eq and g cases inlined (DAQP's update + solve
+        takes ~2 us at n = 10: every Python call counts)."""
+        # Model.update(H, f, A, bupper, blower), positional: cheaper than keywords; None = unchanged
+        if changed is _ONLY_B_EQ:
+            self._bu_eq[...] = qp.b_eq
+            self._bl_eq[...] = qp.b_eq
+            flag = self.model.update(None, None, None, self._bu, self._bl)
+        elif changed is _ONLY_G:
+            flag = self.model.update(None, qp.g, None, None, None)
+        else:
+            flag = self._write(qp, changed)
+        if flag < 0:
+            self._setup_flag = flag
+        self.qp = qp
+
     def _write(self, qp, changed):
         H = qp.H if "H" in changed else None
         f = qp.g if "g" in changed else None
@@ -618,17 +663,20 @@ class _DAQPSession(_NativeSession):
             if "lb" in changed:
                 self._bl_x[...] = qp.lb
             bupper, blower = self._bu, self._bl
-        flag = self.model.update(H, f, A, bupper, blower)  # positional: cheaper than **kwargs
-        if flag < 0:
-            self._setup_flag = flag
+        return self.model.update(H, f, A, bupper, blower)
 
-    def _run(self):
+    def solve(self):
         if self._setup_flag < 0:
-            return Solution(None, NUMERICAL_ERROR, 0, 0.0, 0.0, self.name, {"exitflag": self._setup_flag}, qp=self.qp)
+            return Solution(None, NUMERICAL_ERROR, 0, 0.0, 0.0, self.name, {"exitflag": self._setup_flag},
+                            qp=self.qp)
         start = perf_counter()
         x, _, exitflag, info = self.model.solve()
         solve_time = perf_counter() - start
-        return _daqp_solution(self.name, self.qp, x, exitflag, info, solve_time)
+        info["exitflag"] = exitflag
+        if exitflag > 0:  # the hot path: x as returned (a new array per solve), no status lookup
+            return Solution(x, SOLVED, info["iterations"], solve_time, 0.0, self.name, info, None, None,
+                            self.qp)
+        return _daqp_failure(self.name, self.qp, x, exitflag, info, solve_time, 0.0)
 
 
 _DAQP_STATUS = {-1: (INFEASIBLE, None), -3: (INFEASIBLE, _DUAL), -4: (MAX_ITER, None)}
@@ -658,9 +706,11 @@ class DAQPBackend(_Backend):
         setup_time = perf_counter() - start
         start = perf_counter()
         x, _, exitflag, info = daqp.solve(qp.H, qp.g, A, bu, bl, sense, primal_start=warm_start, **settings)
-        sol = _daqp_solution(self.name, qp, x, exitflag, info, perf_counter() - start)
-        sol.setup_time = setup_time
-        return sol
+        solve_time = perf_counter() - start
+        info["exitflag"] = exitflag
+        if exitflag > 0:
+            return Solution(x, SOLVED, info["iterations"], solve_time, setup_time, self.name, info, None, None, qp)
+        return _daqp_failure(self.name, qp, x, exitflag, info, solve_time, setup_time)
 
     def _known_options(self):
         import daqp
@@ -694,16 +744,45 @@ class _ProxQPSession(_NativeSession):
         self._previous = None if "initial_guess" in options else proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
         if warm_start is not None:
             settings.initial_guess = proxqp.InitialGuess.WARM_START
+        self._first = True
+
+    # update(H, g, A, b, C, l, u, l_box, u_box), positional (keywords cost ~0.8 us more); None = unchanged
+    def _write_b_eq(self, qp):
+        self.solver.update(None, None, None, qp.b_eq)
+
+    def _write_g(self, qp):
+        self.solver.update(None, qp.g)
 
     def _write(self, qp, changed):
-        data = {_PROXQP_KEYS[field]: getattr(qp, field) for field in changed}
-        if "l_box" in data or "u_box" in data:  # proxsuite's update needs both box sides together
-            data["l_box"], data["u_box"] = qp.lb, qp.ub
-        if "u" in data:
-            data["l"] = self._l_in
-        self.solver.update(**data)
+        box = "lb" in changed or "ub" in changed  # proxsuite's update needs both box sides together
+        b_in = "b_in" in changed
+        self.solver.update(
+            qp.H if "H" in changed else None,
+            qp.g if "g" in changed else None,
+            qp.A_eq if "A_eq" in changed else None,
+            qp.b_eq if "b_eq" in changed else None,
+            qp.A_in if "A_in" in changed else None,
+            self._l_in if b_in else None,
+            qp.b_in if b_in else None,
+            qp.lb if box else None,
+            qp.ub if box else None)
 
-    def _run(self):
+    def solve(self):
+        if self._first:
+            solve_time = self._first_solve()
+        else:
+            start = perf_counter()
+            self.solver.solve()
+            solve_time = perf_counter() - start
+        results = self.solver.results
+        info = results.info
+        status, extra = self._status_map.get(info.status, _FAILED)
+        # results.x is proxsuite's own memory, overwritten by the next solve
+        x = results.x.copy() if status is SOLVED else _solution_x(results.x, status)
+        return Solution(x, status, info.iter, solve_time, 0.0, self.name, results, extra, None, self.qp)
+
+    def _first_solve(self) -> float:
+        """The first solve (from the caller's warm start, if any); then warm starts from the previous result."""
         start = perf_counter()
         if self._warm_start is not None:
             self.solver.solve(self._warm_start, None, None)
@@ -711,14 +790,10 @@ class _ProxQPSession(_NativeSession):
             self.solver.solve()
         solve_time = perf_counter() - start
         if self._previous is not None:
-            self.solver.settings.initial_guess, self._previous, self._warm_start = self._previous, None, None
-        results = self.solver.results
-        status, info = self._status_map.get(results.info.status, (NUMERICAL_ERROR, None))
-        x = _solution_x(results.x, status, copy=True)  # results.x is proxsuite's own memory
-        return Solution(x, status, results.info.iter, solve_time, 0.0, self.name, results, info, qp=self.qp)
+            self.solver.settings.initial_guess = self._previous
+        self._first, self._warm_start = False, None
+        return solve_time
 
-
-_PROXQP_KEYS = {"H": "H", "g": "g", "A_eq": "A", "b_eq": "b", "A_in": "C", "b_in": "u", "lb": "l_box", "ub": "u_box"}
 _PROXQP_STATUS = {
     "PROXQP_SOLVED": (SOLVED, None),
     "PROXQP_PRIMAL_INFEASIBLE": (INFEASIBLE, None),
@@ -757,34 +832,49 @@ class ProxQPBackend(_Backend):
 
 
 class _QuadprogSession(_NativeSession):
-    """quadprog (Goldfarb-Idnani dual active set): ``min 1/2 x'Gx - a'x s.t. C'x >= b``, the first
-    ``meq`` rows equalities. Infinite rows are left out. Stateless: a new problem each solve."""
+    """quadprog (Goldfarb-Idnani dual active set): ``min 1/2 x'Gx - a'x s.t. C'x >= b`` with
+    ``C = [A_eq; -A_in; -I; I]'`` and ``b = [b_eq; -b_in; -ub; lb]``, the first ``meq`` rows
+    equalities; rows with an infinite right-hand side are left out. quadprog keeps no state
+    between calls (each solve starts from scratch), so a session only keeps C, b and -g built:
+    an update of b_eq or g writes that block alone, any other rebuilds them (~10 us at n = 10)."""
 
     def _build(self, qp, options, warm_start):
         import quadprog
 
         self._solve_qp = quadprog.solve_qp
         self._factorized = options.get("factorized", False)
-        self._write(qp, frozenset())
+        self._meq = qp.n_eq
+        self._assemble(qp)
 
-    def _write(self, qp, changed):
+    def _assemble(self, qp):
         fin_in, fin_ub, fin_lb = np.isfinite(qp.b_in), np.isfinite(qp.ub), np.isfinite(qp.lb)
         eye = np.eye(qp.n)
         self._C = np.vstack([qp.A_eq, -qp.A_in[fin_in], -eye[fin_ub], eye[fin_lb]]).T
         self._b = np.concatenate([qp.b_eq, -qp.b_in[fin_in], -qp.ub[fin_ub], qp.lb[fin_lb]])
+        self._b_eq = self._b[:qp.n_eq]  # the view that b_eq updates overwrite
         self._neg_g = -qp.g
 
-    def _run(self):
+    def _write_b_eq(self, qp):
+        self._b_eq[...] = qp.b_eq
+
+    def _write_g(self, qp):
+        self._neg_g = -qp.g
+
+    def _write(self, qp, changed):
+        self._assemble(qp)
+
+    def solve(self):
         qp = self.qp
         start = perf_counter()
         try:
-            x, _, _, iterations, _, _ = self._solve_qp(qp.H, self._neg_g, self._C, self._b, qp.n_eq, self._factorized)
+            x, _, _, iterations, _, _ = self._solve_qp(qp.H, self._neg_g, self._C, self._b, self._meq,
+                                                       self._factorized)
         except ValueError as exc:  # quadprog reports failures only by raising
             solve_time = perf_counter() - start
             status = INFEASIBLE if "inconsistent" in str(exc) else NUMERICAL_ERROR
             return Solution(None, status, -1, solve_time, 0.0, self.name, str(exc), qp=qp)
         solve_time = perf_counter() - start
-        return Solution(x, SOLVED, iterations[0], solve_time, 0.0, self.name, None, qp=qp)
+        return Solution(x, SOLVED, iterations[0], solve_time, 0.0, self.name, None, None, None, qp)
 
 
 class QuadprogBackend(_Backend):
@@ -799,7 +889,6 @@ class QuadprogBackend(_Backend):
                                 infeasibility_detection=True)
     defaults: dict[str, Any] = {}
     _session_class = _QuadprogSession
-    native_session = False
 
     def _known_options(self):
         return frozenset({"factorized"})
@@ -840,11 +929,11 @@ class _ClarabelSession(_NativeSession):
         P = sp.csc_matrix(np.triu(qp.H))  # dense -> CSC directly (scipy's sparse triu costs ~50 us)
         self.solver = clarabel.DefaultSolver(P, qp.g, sp.csc_matrix(A), b, cones, self._settings)
 
-    def _run(self):
+    def solve(self):
         start = perf_counter()
         sol = self.solver.solve()
         solve_time = perf_counter() - start
-        status, info = self._status_map.get(sol.status, (NUMERICAL_ERROR, None))
+        status, info = self._status_map.get(sol.status, _FAILED)
         x = _solution_x(sol.x, status, copy=True)
         return Solution(x, status, sol.iterations, solve_time, 0.0, self.name, sol, info, qp=self.qp)
 
@@ -925,7 +1014,7 @@ class _CvxpySession(_NativeSession):
         objective = cp.Minimize(0.5 * cp.quad_form(x, cp.psd_wrap(qp.H)) + qp.g @ x)
         self.problem = cp.Problem(objective, constraints)
 
-    def _run(self):
+    def solve(self):
         cp = self._cp
         start = perf_counter()
         try:

@@ -10,12 +10,16 @@ from call to call, so that neither side always meets the caches the other has wa
   (the same options: the adapter's documented defaults);
 * session: ``QPSolver(solver, qp)`` then ``steps`` updates of v (``update(b_eq=v)`` or
   ``update(g=...)``) each followed by ``solve()``, vs the native update + solve on the same data
-  (quadprog, Clarabel and cvxpy have no update path in the adapter; their native side re-solves
-  from scratch too, so the comparison is like for like).
+  with the same solver calls (positional where the adapter calls positionally: PIQP's and
+  proxsuite's keyword arguments cost ~0.7 us more, which would flatter the adapter). quadprog
+  keeps no state: both sides keep its constraint matrix built and rewrite the changed block of its
+  right-hand side (or linear term) before a new solve; Clarabel and cvxpy re-solve from scratch on
+  both sides.
 
 Reported: medians of ``Solution.solve_time`` (perf_counter around the solver's solve call) and
-``setup_time``, of the CPU time (``time.thread_time``) of the whole call, ours and native, and of
-the per-case difference ours - native: the adapter overhead. CPU time rather than wall time because
+``setup_time`` (one-shot only: a session solve reports 0), of the CPU time (``time.thread_time``)
+of the whole call, ours and native, and of the per-case difference ours - native: the adapter
+overhead. CPU time rather than wall time because
 on a shared machine the wall time of a call includes the time the process waited for a core (the
 wall times are kept in the records). Goal: overhead <= max(2 us, 10 % of the solver's solve time).
 The native sides use the adapter's documented default options and the same dense -> CSC
@@ -132,9 +136,9 @@ class _NativePIQP(_Native):
 
     def step(self, qp, changed):
         if changed == "g":
-            self.s.update(c=qp.g)
+            self.s.update(None, qp.g)  # positional, as the adapter (keywords cost ~0.7 us more)
         else:
-            self.s.update(b=qp.b_eq)
+            self.s.update(None, None, None, qp.b_eq)
         return self.solve()
 
 
@@ -174,11 +178,11 @@ class _NativeDAQP(_Native):
 
     def step(self, qp, changed):
         if changed == "g":
-            self.model.update(f=qp.g)
+            self.model.update(None, qp.g, None, None, None)
         else:
             n, k = qp.n, qp.n_eq
             self.bu[n:n + k] = self.bl[n:n + k] = qp.b_eq
-            self.model.update(bupper=self.bu, blower=self.bl)
+            self.model.update(None, None, None, self.bu, self.bl)
         return self.solve()
 
 
@@ -203,9 +207,9 @@ class _NativeProxQP(_Native):
 
     def step(self, qp, changed):
         if changed == "g":
-            self.s.update(g=qp.g)
+            self.s.update(None, qp.g)  # positional, as the adapter (keywords cost ~0.8 us more)
         else:
-            self.s.update(b=qp.b_eq)
+            self.s.update(None, None, None, qp.b_eq)
         return self.solve()
 
 
@@ -218,13 +222,21 @@ class _NativeQuadprog(_Native):
         eye = np.eye(qp.n)
         self.C = np.vstack([qp.A_eq, -qp.A_in[fin_in], -eye[fin_ub], eye[fin_lb]]).T
         self.b = np.concatenate([qp.b_eq, -qp.b_in[fin_in], -qp.ub[fin_ub], qp.lb[fin_lb]])
-        self.qp = qp
+        self.H, self.a, self.meq = qp.H, -qp.g, qp.n_eq
 
     def solve(self):
         try:
-            return self._solve(self.qp.H, -self.qp.g, self.C, self.b, self.qp.n_eq)
+            return self._solve(self.H, self.a, self.C, self.b, self.meq)
         except ValueError:
             return None
+
+    def step(self, qp, changed):
+        """quadprog keeps no state: a new solve with C kept and the changed block of b (or a) rewritten."""
+        if changed == "g":
+            self.a = -qp.g
+        else:
+            self.b[:qp.n_eq] = qp.b_eq
+        return self.solve()
 
     @staticmethod
     def x_of(result):
@@ -350,7 +362,8 @@ def _pair(ours: tuple, native: tuple, ours_first: bool, **ours_kwargs) -> tuple[
 
 def _record(t: dict, prefix: str, sol, ours: tuple, base: tuple) -> None:
     t[prefix + "solve"].append(sol.solve_time)
-    t[prefix + "setup"].append(sol.setup_time)
+    if prefix + "setup" in t:
+        t[prefix + "setup"].append(sol.setup_time)
     t[prefix + "ours_wall"].append(ours[0])
     t[prefix + "native_wall"].append(base[0])
     t[prefix + "ours"].append(ours[1])
@@ -369,7 +382,7 @@ def run_task(spec: dict) -> dict:
     native = NATIVE[solver](backend.defaults)
     rng = np.random.default_rng((spec["seed"], m, k, SOLVERS.index(solver) if solver in SOLVERS else 99))
     t = {p + key: [] for p in ("", "s_") for key in ("solve", "setup", "ours_wall", "native_wall", "ours", "native",
-                                                     "diff")}
+                                                     "diff") if p + key != "s_setup"}
     solved = 0
     s_iterations = []
     ours_first = True
@@ -402,8 +415,13 @@ def run_task(spec: dict) -> dict:
 # ---------------------------------------------------------------------------------------------
 
 
+def _limit(solve: float) -> float:
+    """The issue's goal for the overhead: 2 us or 10 % of the solver's solve time, whichever is larger."""
+    return max(2e-6, 0.1 * solve)
+
+
 def _goal(overhead: float, solve: float) -> str:
-    return "yes" if overhead <= max(2e-6, 0.1 * solve) else "no"
+    return "yes" if overhead <= _limit(solve) else "no"
 
 
 def _us(x: float) -> float:
@@ -418,12 +436,12 @@ def summarize(records: list[dict], config: Config) -> dict:
         rows.append({"m": r["m"], "k": r["k"], "solver": r["solver"], "solved": f"{r['solved']}/{r['cases']}",
                      "solve_us": _us(t["solve"]), "setup_us": _us(t["setup"]), "ours_us": _us(t["ours"]),
                      "native_us": _us(t["native"]), "overhead_us": _us(t["diff"]),
-                     "goal": _goal(t["diff"], t["solve"])})
+                     "limit_us": _us(_limit(t["solve"])), "goal": _goal(t["diff"], t["solve"])})
         session_rows.append({"m": r["m"], "k": r["k"], "solver": r["solver"],
                              "iterations": round(r["session_mean_iterations"], 1), "solve_us": _us(t["s_solve"]),
-                             "update_us": _us(t["s_setup"]), "ours_us": _us(t["s_ours"]),
+                             "ours_us": _us(t["s_ours"]),
                              "native_us": _us(t["s_native"]), "overhead_us": _us(t["s_diff"]),
-                             "goal": _goal(t["s_diff"], t["s_solve"])})
+                             "limit_us": _us(_limit(t["s_solve"])), "goal": _goal(t["s_diff"], t["s_solve"])})
     notes = [
         f"{config.cases} random allocation QPs per size (fewer for {config.case_limits}: see 'solved'), "
         f"form {config.form!r}, seed {config.seed}; medians. "
@@ -431,11 +449,11 @@ def summarize(records: list[dict], config: Config) -> dict:
         "conversion and setup); ours/native = CPU time (time.thread_time) of the whole call, which a "
         "busy machine does not inflate (wall times are in the records); overhead = median over cases of "
         "ours - native. "
-        "Goal: overhead <= max(2 us, 10 % of solve).",
+        "Goal: overhead <= limit = max(2 us, 10 % of solve).",
         f"Session: QPSolver built once per case, then {config.steps} updates of v (b_eq in (6.2), g in (6.1)), each "
-        "update + solve; native = the solver's own update + solve on the same data. update_us is "
-        "Solution.setup_time (the adapter's writes into the solver). quadprog, clarabel and cvxpy "
-        "re-solve from scratch on both sides. qpoases native = a CasADi conic Function called with "
+        "update + solve; native = the solver's own update + solve on the same data, with the same solver "
+        "calls. quadprog: both sides keep C built and rewrite the changed block of b (or a); clarabel "
+        "and cvxpy re-solve from scratch on both sides. qpoases native = a CasADi conic Function called with "
         "NumPy arrays; the adapter uses Function.buffer(), hence negative overheads.",
     ]
     return {"tables": {"solve_qp: one-shot": rows, "QPSolver: update + solve": session_rows},

@@ -150,8 +150,11 @@ def test_capabilities_are_declared_as_data(solver):
     assert backend.capabilities == Capabilities(dense=True, general_inequalities=True,
                                                 **EXPECTED_CAPABILITIES[solver])
     session = backend.session(random_qp(np.random.default_rng(0), 4, 1, 1))
-    # data_update <=> the session drives the solver's own update path, not a re-solve
-    assert isinstance(session, ResolveSession) != backend.capabilities.data_update
+    # data_update <=> the session drives the solver's own update path; the others re-solve from
+    # scratch, through ResolveSession or (quadprog: no solver state to keep) a session that keeps
+    # only the solver's input arrays built
+    resolves = isinstance(session, ResolveSession) or type(session).__name__ == "_QuadprogSession"
+    assert resolves != backend.capabilities.data_update
     assert backend.available() == (True, "")
     assert backend.version()
 

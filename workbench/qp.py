@@ -60,6 +60,11 @@ _FIELD_SET = frozenset(_FIELDS)
 _FINITE_FIELDS = frozenset(("H", "g", "A_eq", "b_eq", "A_in"))
 _FLOAT64 = np.dtype(np.float64)
 _VECTOR_FIELDS = frozenset(("g", "b_eq"))  # checked for finiteness only (no bound order, no PSD)
+#: The ``changed`` set of a one-field update, built once (QPSolver.update passes these very objects,
+#: so sessions can dispatch on them by identity or as cheap dict keys: a frozenset caches its hash).
+CHANGED_ONE = {name: frozenset((name,)) for name in _FIELDS}
+_ONLY_G, _ONLY_B_EQ = CHANGED_ONE["g"], CHANGED_ONE["b_eq"]
+_KEEP: Any = object()  # "not given" of QPSolver.update (None would be taken for a value)
 
 
 class Status(str, enum.Enum):
@@ -243,11 +248,34 @@ class QP:
         right shape is taken as it is (no copy) and checked by one reduction."""
         return self._replaced(fields)
 
-    def _replaced(self, fields: dict) -> QP:
-        """:meth:`replace` with the fields as a dict (saves re-packing keyword arguments)."""
+    def _copy(self) -> QP:
+        """A shallow copy (the arrays shared): the snapshot that a replace then changes."""
         new = object.__new__(QP)
         new.H, new.g, new.A_eq, new.b_eq = self.H, self.g, self.A_eq, self.b_eq
         new.A_in, new.b_in, new.lb, new.ub, new.n = self.A_in, self.b_in, self.lb, self.ub, self.n
+        return new
+
+    def _with_vector(self, name: str, value) -> QP:
+        """:meth:`replace` of g or b_eq alone (the closed-loop hot path, ~0.6 us at n = 10): the
+        checks of :meth:`_replaced` for these fields (shape, finiteness), without its loop."""
+        old = getattr(self, name)
+        arr = value if type(value) is np.ndarray and value.dtype is _FLOAT64 else _as_float_array(name, value, 1)
+        if arr.shape != old.shape:
+            raise DimensionError(f"{name}: expected shape {old.shape} (the structure is fixed), got {arr.shape}")
+        # as _all_finite, but up to 64 entries a plain sum is cheaper than the BLAS call (measured
+        # after a solve: 0.3 vs 0.45 us at n = 5, 0.7 vs 1.5 us at 50); NaN and inf propagate into
+        # both, an overflow falls back to the exact test
+        if not math.isfinite(sum(arr.tolist()) if len(arr) <= 64 else arr.dot(arr)) and not np.isfinite(arr).all():
+            _check_finite(name, arr)
+        new = object.__new__(QP)  # self._copy(), inlined
+        new.H, new.g, new.A_eq, new.b_eq = self.H, self.g, self.A_eq, self.b_eq
+        new.A_in, new.b_in, new.lb, new.ub, new.n = self.A_in, self.b_in, self.lb, self.ub, self.n
+        setattr(new, name, arr)
+        return new
+
+    def _replaced(self, fields: dict) -> QP:
+        """:meth:`replace` with the fields as a dict (saves re-packing keyword arguments)."""
+        new = self._copy()
         for name, value in fields.items():
             if name not in _FIELD_SET:
                 unknown = sorted(set(fields) - _FIELD_SET)
@@ -566,20 +594,42 @@ class QPSolver:
         start = time.perf_counter()
         self._session = self.backend.session(qp, **options)
         self.setup_time = time.perf_counter() - start
+        self._session_update, self._session_solve = self._session.update, self._session.solve  # bound once
         self.last: Solution | None = None
 
     @property
     def capabilities(self) -> Capabilities:
         return self.backend.capabilities
 
-    def update(self, **fields) -> None:
-        """Change some of H, g, A_eq, b_eq, A_in, b_in, lb, ub (same shapes as before)."""
+    def update(self, *, g=_KEEP, b_eq=_KEEP, **fields) -> None:
+        """Change some of H, g, A_eq, b_eq, A_in, b_in, lb, ub (keywords; same shapes as before).
+
+        The new data is validated into a new :class:`QP` (the arrays of the unchanged fields
+        shared), so a Solution returned earlier keeps the data it was solved with. A float64 array
+        of the right shape is taken as it is, not copied: do not change it in place afterwards.
+        g and b_eq are named parameters only to make the closed-loop updates (v enters (6.1)
+        through g, (6.2) through b_eq) cheap: no keyword dict, no set algebra."""
         if not fields:
-            return
-        self.qp = self.qp._replaced(fields)  # validates the changed fields and keeps the shapes
-        self._session.update(self.qp, frozenset(fields))
+            if g is _KEEP:
+                if b_eq is _KEEP:
+                    return
+                qp = self.qp._with_vector("b_eq", b_eq)
+                self._session_update(qp, _ONLY_B_EQ)
+                self.qp = qp
+                return
+            if b_eq is _KEEP:
+                qp = self.qp._with_vector("g", g)
+                self._session_update(qp, _ONLY_G)
+                self.qp = qp
+                return
+        if g is not _KEEP:
+            fields["g"] = g
+        if b_eq is not _KEEP:
+            fields["b_eq"] = b_eq
+        qp = self.qp._replaced(fields)  # validates the changed fields and keeps the shapes
+        self._session_update(qp, CHANGED_ONE[next(iter(fields))] if len(fields) == 1 else frozenset(fields))
+        self.qp = qp
 
     def solve(self) -> Solution:
-        sol = self._session.solve()
-        self.last = sol
+        sol = self.last = self._session_solve()
         return sol

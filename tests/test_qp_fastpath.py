@@ -1,0 +1,193 @@
+"""The fast path of ``QPSolver.update(b_eq=...)`` / ``update(g=...)`` and of the sessions' solves.
+
+The closed-loop update of one vector skips the general validation loop, the set algebra and (in the
+external sessions) the general write; these tests show it validates and solves exactly like the
+general path and a fresh one-shot solve, and that earlier Solutions keep the data they were solved
+with.
+"""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from problems.ca_sets import random_cases
+from workbench.errors import DimensionError, NonFiniteError
+from workbench.qp import CHANGED_ONE, QP, QPSolver, Status, get_backend, solve_qp
+
+SESSION_SOLVERS = ["daqp", "quadprog", "piqp", "proxqp", "osqp", "qpoases", "clarabel", "epa"]
+TOL = 1e-6
+
+
+def _allocation_qp(form: str, seed: int = 0, m: int = 10, k: int = 5):
+    case = next(random_cases(seed, m, k, 1))
+    return case, case.problem.to_qp(case.v, form=form)
+
+
+def _moves(case, form: str, steps: int = 4):
+    """(field, value) of small moves of v: b_eq in (6.2), g in (6.1)."""
+    rng = np.random.default_rng(1)
+    field = "b_eq" if form == "equality" else "g"
+    v, out = case.v, []
+    for _ in range(steps):
+        v = v + 0.05 * np.linalg.norm(v) / np.sqrt(v.size) * rng.standard_normal(v.size)
+        out.append((field, getattr(case.problem.to_qp(v, form=form), field)))
+    return out
+
+
+@pytest.mark.parametrize("solver", SESSION_SOLVERS)
+@pytest.mark.parametrize("form", ["equality", "wls"])
+def test_fast_updates_give_the_one_shot_solution(solver, form):
+    if solver == "epa" and "epa" not in _usable():
+        pytest.skip("epa not registered here")
+    case, qp = _allocation_qp(form)
+    session = QPSolver(solver, qp)
+    session.solve()
+    for field, value in _moves(case, form):
+        session.update(**{field: value})
+        assert session.qp.__getattribute__(field) is value  # taken as it is, not copied
+        sol = session.solve()
+        ref = solve_qp(qp.replace(**{field: value}), solver="daqp")
+        assert sol.status is Status.SOLVED and ref.status is Status.SOLVED
+        tol = 1e-4 if solver in ("osqp",) and form == "wls" else TOL  # OSQP at gamma = 1e6: see test_external
+        scale = max(1.0, float(np.abs(ref.x).max()))
+        if form == "equality" or solver in ("daqp", "quadprog", "qpoases", "proxqp"):
+            assert np.abs(sol.x - ref.x).max() <= tol * scale, (solver, form)
+
+
+def _usable():
+    from workbench.qp import available_solvers
+
+    return available_solvers()
+
+
+@pytest.mark.parametrize("solver", SESSION_SOLVERS)
+def test_earlier_solutions_keep_their_data(solver):
+    """Later updates and solves change neither an earlier Solution's x nor the QP its lazy
+    objective and primal residual are computed from."""
+    if solver == "epa" and "epa" not in _usable():
+        pytest.skip("epa not registered here")
+    case, qp = _allocation_qp("equality")
+    session = QPSolver(solver, qp)
+    first = session.solve()
+    x_first = first.x.copy()
+    moves = _moves(case, "equality", 3)
+    for field, value in moves:
+        session.update(**{field: value})
+        session.solve()
+    session.update(g=qp.g + 1.0)
+    last = session.solve()
+    assert np.array_equal(first.x, x_first)  # the solver did not reuse the memory it returned
+    assert first.primal_residual == pytest.approx(qp.primal_residual(x_first), abs=1e-12)
+    assert first.primal_residual <= 1e-6  # residual against the b_eq it was solved with ...
+    assert qp.replace(b_eq=moves[-1][1]).primal_residual(x_first) > 1e-3  # ... not the last one
+    assert first.objective == pytest.approx(qp.objective(x_first))
+    assert last.objective == pytest.approx(session.qp.objective(last.x))
+
+
+BAD_VECTORS = [
+    ("shape", lambda v: np.zeros(v.size + 1), DimensionError),
+    ("2-D", lambda v: v.reshape(1, -1), DimensionError),
+    ("nan", lambda v: np.where(np.arange(v.size) == v.size - 1, np.nan, v), NonFiniteError),
+    ("inf", lambda v: np.where(np.arange(v.size) == 0, np.inf, v), NonFiniteError),
+    ("-inf", lambda v: np.where(np.arange(v.size) == 1, -np.inf, v), NonFiniteError),
+    ("None", lambda v: None, (DimensionError, NonFiniteError)),
+    ("text", lambda v: ["a"] * v.size, DimensionError),
+]
+
+
+@pytest.mark.parametrize("solver", ["daqp", "quadprog", "piqp", "proxqp", "osqp", "qpoases", "clarabel"])
+@pytest.mark.parametrize("field", ["g", "b_eq"])
+@pytest.mark.parametrize("name, spoil, error", BAD_VECTORS, ids=[b[0] for b in BAD_VECTORS])
+def test_fast_update_validates_and_a_rejected_update_changes_nothing(solver, field, name, spoil, error):
+    case, qp = _allocation_qp("equality", m=8, k=4)
+    session = QPSolver(solver, qp)
+    before = session.solve().x
+    with pytest.raises(error, match=field):
+        session.update(**{field: spoil(getattr(qp, field))})
+    assert session.qp is qp
+    assert np.abs(session.solve().x - before).max() <= TOL
+
+
+def test_fast_update_accepts_lists_ints_and_huge_finite_entries():
+    qp = QP(np.eye(3), np.zeros(3), A_eq=np.ones((1, 3)), b_eq=[1.0], lb=-np.ones(3) * 1e301, ub=np.ones(3) * 1e301)
+    session = QPSolver("daqp", qp)
+    session.update(g=[1, 2, 3])
+    assert session.qp.g.dtype == np.float64 and np.array_equal(session.qp.g, [1.0, 2.0, 3.0])
+    session.update(b_eq=np.array([2]))
+    assert session.qp.b_eq.dtype == np.float64
+    with np.errstate(over="ignore"):
+        session.update(g=[1.5e308, 1.5e308, 0.0])  # the cheap sum overflows; the exact test accepts
+    assert session.qp.g[0] == 1.5e308
+
+
+@settings(max_examples=200, deadline=None)
+@given(n=st.integers(1, 90), bad=st.sampled_from([None, np.nan, np.inf, -np.inf]), where=st.integers(0, 10**6),
+       scale=st.sampled_from([1.0, 1e150, 1e300]))
+def test_fast_vector_check_agrees_with_the_exact_test(n, bad, where, scale):
+    """Either side of the 64-entry switch between the plain sum and the BLAS reduction, and with
+    entries whose sum or squares overflow: rejected exactly when an entry is NaN or infinite."""
+    rng = np.random.default_rng(n)
+    qp = QP(np.eye(n), np.zeros(n), A_eq=np.ones((n, n)) + np.eye(n), b_eq=np.zeros(n))
+    value = scale * rng.standard_normal(n)
+    if bad is not None:
+        value[where % n] = bad
+    for name in ("g", "b_eq"):
+        if bad is None:
+            with np.errstate(over="ignore"):
+                assert np.array_equal(getattr(qp._with_vector(name, value), name), value)
+        else:
+            with pytest.raises(NonFiniteError, match=name), np.errstate(over="ignore", invalid="ignore"):
+                qp._with_vector(name, value)
+
+
+def test_named_and_other_fields_together_take_the_general_path():
+    case, qp = _allocation_qp("equality")
+    session = QPSolver("daqp", qp)
+    session.solve()
+    g, b_eq, ub = qp.g + 0.1, qp.b_eq * 0.9, qp.ub * 0.95
+    session.update(g=g, b_eq=b_eq, ub=ub)
+    assert session.qp.g is g and session.qp.b_eq is b_eq and session.qp.ub is ub
+    ref = solve_qp(qp.replace(g=g, b_eq=b_eq, ub=ub), solver="quadprog")
+    assert np.abs(session.solve().x - ref.x).max() <= TOL
+    session.update(g=qp.g, b_eq=qp.b_eq)  # two named fields: the general path too
+    assert np.abs(session.solve().x - solve_qp(qp, solver="quadprog").x).max() <= TOL
+    session.update()  # nothing: no change
+    with pytest.raises(TypeError, match="bogus"):
+        session.update(g=qp.g, bogus=1.0)
+    with pytest.raises(TypeError):
+        session.update(qp.g)  # keywords only
+
+
+@pytest.mark.parametrize("solver", ["daqp", "quadprog", "piqp", "proxqp", "osqp", "qpoases"])
+def test_a_session_given_an_equal_set_takes_the_general_write(solver):
+    """Sessions dispatch to their b_eq / g writes on the identity of CHANGED_ONE's sets; any other
+    set (a backend's own caller) takes the general write, with the same result."""
+    case, qp = _allocation_qp("equality")
+    backend = get_backend(solver)
+    fast, general = backend.session(qp), backend.session(qp)
+    fast.solve(), general.solve()
+    new = qp
+    for field, value in _moves(case, "equality", 2) + [("g", qp.g + 0.2)]:
+        new = new.replace(**{field: value})
+        fast.update(new, CHANGED_ONE[field])
+        general.update(new, frozenset([field]))
+        assert frozenset([field]) is not CHANGED_ONE[field]
+        x_fast, x_general = fast.solve().x, general.solve().x
+        assert np.abs(x_fast - x_general).max() <= TOL, (solver, field)
+        assert np.abs(x_fast - solve_qp(new, solver="daqp").x).max() <= TOL
+
+
+@pytest.mark.parametrize("solver", ["daqp", "quadprog", "piqp", "proxqp", "osqp", "qpoases", "clarabel"])
+def test_setup_time_is_the_one_shot_setup_and_zero_in_a_session(solver):
+    _, qp = _allocation_qp("equality")
+    assert solve_qp(qp, solver=solver).setup_time > 0.0
+    session = QPSolver(solver, qp)
+    assert session.setup_time > 0.0
+    session.update(b_eq=qp.b_eq * 0.9)
+    sol = session.solve()
+    assert sol.solve_time > 0.0 and math.isfinite(sol.solve_time)
+    if solver != "clarabel":  # re-solves through ResolveSession: a one-shot solve each time
+        assert sol.setup_time == 0.0
