@@ -141,10 +141,11 @@ class _Backend:
 
 class _NativeSession:
     """A solver workspace for one problem structure: ``_build`` once, ``_write`` changed fields,
-    ``solve`` (the solver's solve call). Subclasses implement those three, and may implement
-    ``_write_b_eq(qp)`` / ``_write_g(qp)``: the update of b_eq or g alone (the closed-loop case),
-    which ``update`` dispatches to by identity when ``changed`` is the very set of
-    :data:`workbench.qp.CHANGED_ONE` (as QPSolver passes it); any other set takes ``_write``."""
+    ``solve`` (the solver's solve call). Subclasses implement those three. The sessions of the fast
+    solvers also override ``update`` with the update of b_eq or g alone (the closed-loop case)
+    written out, taken when ``changed`` is the very set of :data:`workbench.qp.CHANGED_ONE` (as
+    QPSolver passes it: an identity test; any other set takes ``_write``): at an update + solve of
+    ~3-15 us at n = 10 even one Python call more is measurable."""
 
     def __init__(self, backend: _Backend, qp: QP, options: dict, warm_start: np.ndarray | None) -> None:
         self.name = backend.name
@@ -153,12 +154,7 @@ class _NativeSession:
         self._build(qp, options, warm_start)
 
     def update(self, qp: QP, changed: frozenset[str]) -> None:
-        if changed is _ONLY_B_EQ:
-            self._write_b_eq(qp)
-        elif changed is _ONLY_G:
-            self._write_g(qp)
-        else:
-            self._write(qp, changed)
+        self._write(qp, changed)
         self.qp = qp
 
     def _build(self, qp: QP, options: dict, warm_start) -> None:
@@ -166,12 +162,6 @@ class _NativeSession:
 
     def _write(self, qp: QP, changed: frozenset[str]) -> None:
         raise NotImplementedError
-
-    def _write_b_eq(self, qp: QP) -> None:
-        self._write(qp, _ONLY_B_EQ)
-
-    def _write_g(self, qp: QP) -> None:
-        self._write(qp, _ONLY_G)
 
     def solve(self) -> Solution:
         raise NotImplementedError
@@ -223,8 +213,10 @@ class _OSQPSession(_NativeSession):
         settings = dict(options)
         self._algebra = settings.pop("algebra", "builtin")
         self._settings = settings
-        self._l = np.concatenate([qp.b_eq, np.full(qp.n_in, -np.inf), qp.lb])
-        self._u = np.concatenate([qp.b_eq, qp.b_in, qp.ub])
+        # infinite bounds as OSQP's +-OSQP_INFTY (its wrapper clips them; its C extension needs them clipped)
+        self._inf = osqp.constant("OSQP_INFTY", algebra=self._algebra)
+        self._l = np.maximum(np.concatenate([qp.b_eq, np.full(qp.n_in, -np.inf), qp.lb]), -self._inf)
+        self._u = np.minimum(np.concatenate([qp.b_eq, qp.b_in, qp.ub]), self._inf)
         ne, ni = qp.n_eq, qp.n_in
         # views of the blocks that updates overwrite (no index arithmetic on the hot path)
         self._l_eq, self._u_eq, self._u_in = self._l[:ne], self._u[:ne], self._u[ne:ne + ni]
@@ -246,6 +238,7 @@ class _OSQPSession(_NativeSession):
         self.solver.setup(P, qp.g, A, self._l, self._u, **self._settings)
         if warm_start is not None:
             self.solver.warm_start(x=warm_start)
+        self._ext = _osqp_extension(self.solver)
 
     @staticmethod
     def _in_pattern(dense: np.ndarray, index) -> np.ndarray | None:
@@ -253,13 +246,23 @@ class _OSQPSession(_NativeSession):
         values = dense[index]
         return values if np.count_nonzero(values) == np.count_nonzero(dense) else None
 
-    def _write_b_eq(self, qp):
-        self._l_eq[...] = qp.b_eq
-        self._u_eq[...] = qp.b_eq
-        self.solver.update(l=self._l, u=self._u)
-
-    def _write_g(self, qp):
-        self.solver.update(q=qp.g)
+    def update(self, qp, changed):
+        ext = self._ext
+        if changed is _ONLY_B_EQ:  # finite (validated): _l, _u stay clipped
+            self._l_eq[...] = qp.b_eq
+            self._u_eq[...] = qp.b_eq
+            if ext is not None:
+                ext.update_data_vec(None, self._l, self._u)
+            else:
+                self.solver.update(l=self._l, u=self._u)
+        elif changed is _ONLY_G:
+            if ext is not None:
+                ext.update_data_vec(qp.g, None, None)
+            else:
+                self.solver.update(q=qp.g)
+        else:
+            self._write(qp, changed)
+        self.qp = qp
 
     def _write(self, qp, changed):
         data = {}
@@ -269,6 +272,8 @@ class _OSQPSession(_NativeSession):
             self._l_eq[...] = self._u_eq[...] = qp.b_eq
             self._u_in[...] = qp.b_in
             self._l_x[...], self._u_x[...] = qp.lb, qp.ub
+            np.maximum(self._l, -self._inf, out=self._l)
+            np.minimum(self._u, self._inf, out=self._u)
             data["l"], data["u"] = self._l, self._u
         if "H" in changed:
             data["Px"] = self._in_pattern(np.triu(qp.H), self._P_index)
@@ -280,16 +285,34 @@ class _OSQPSession(_NativeSession):
         self.solver.update(**data)
 
     def solve(self):
+        ext = self._ext
         start = perf_counter()
-        res = self.solver.solve(raise_error=False)
-        solve_time = perf_counter() - start
-        info = res.info
-        status, extra = self._status_map.get(info.status_val, _FAILED)
-        if status is SOLVED:  # res.x is a fresh array per solve
-            self._x_last = x = res.x
+        if ext is not None:
+            ext.solve()
+            solve_time = perf_counter() - start
+            info, x = ext.info, ext.solution.x  # solution.x: a new array at every access
         else:
-            self._x_last, x = None, _solution_x(res.x, status)
-        return Solution(x, status, info.iter, solve_time, 0.0, self.name, res, extra, None, self.qp)
+            res = self.solver.solve(raise_error=False)
+            solve_time = perf_counter() - start
+            info, x = res.info, res.x
+        status, extra = self._status_map.get(info.status_val, _FAILED)
+        if status is SOLVED:
+            self._x_last = x
+            return Solution.solved(x, info.iter, solve_time, self.name, info, self.qp)
+        self._x_last = None
+        return Solution(_solution_x(x, status), status, info.iter, solve_time, 0.0, self.name, info, extra, None,
+                        self.qp)
+
+
+def _osqp_extension(solver):
+    """OSQP's C extension object behind ``solver`` (the ``osqp.OSQP`` wrapper), or None if this
+    OSQP version has none with the methods used. Sessions call it directly: per solve the wrapper
+    copies its ~25 info fields into a new SimpleNamespace and per update it clips l and u again,
+    ~10 us of Python at n = 10 (more than the adapter's own overhead). Private in OSQP 1.x, hence
+    the check and the fallback to the wrapper."""
+    ext = getattr(solver, "_solver", None)
+    needed = ("update_data_vec", "solve", "info", "solution")
+    return ext if ext is not None and all(hasattr(ext, name) for name in needed) else None
 
 
 @functools.cache
@@ -314,7 +337,10 @@ class OSQPBackend(_Backend):
 
     Defaults: ``eps_abs = eps_rel = 1e-7``, ``polishing = True``, ``max_iter = 100000``,
     ``verbose = False`` (OSQP's own eps 1e-3 leaves residuals up to 1e-2). Options: OSQP's settings,
-    plus ``algebra`` (default "builtin": ~5 us to construct instead of ~85 us).
+    plus ``algebra`` (default "builtin": ~5 us to construct instead of ~85 us). Sessions (and the
+    one-shot solve) drive OSQP's C extension object directly where this OSQP version has it (see
+    :func:`_osqp_extension`: ~2x faster than the ``osqp.OSQP`` wrapper at n = 10); ``Solution.raw``
+    is OSQP's info object (status, iter, obj_val, residuals).
 
     Measured limitation: on (6.1) at QCAT's gamma = 1e6 (cond(H) ~ 1e7) these defaults stop
     "solved" up to 0.3 away from the minimiser (the relative criterion scales with |g| ~ 1e6, and
@@ -348,7 +374,8 @@ class _PIQPSession(_NativeSession):
     def _build(self, qp, options, warm_start):
         import piqp
 
-        self._status_map = _enum_map(piqp.Status, _PIQP_STATUS)
+        # keyed by the members' int values: hashing a pybind11 enum member costs 0.15 us, .value 0.07
+        self._status_map = {member.value: mapped for member, mapped in _enum_map(piqp.Status, _PIQP_STATUS).items()}
         self.solver = piqp.DenseSolver()
         for key, value in options.items():
             setattr(self.solver.settings, key, value)
@@ -364,12 +391,15 @@ class _PIQPSession(_NativeSession):
         self._has_eq, self._has_in = b is not None, h is not None
 
     # PIQP's update(P, c, A, b, G, h_l, h_u, x_l, x_u), positional (keywords cost ~0.7 us more); None = unchanged
-    def _write_b_eq(self, qp):
-        if self._has_eq:
-            self.solver.update(None, None, None, qp.b_eq)
-
-    def _write_g(self, qp):
-        self.solver.update(None, qp.g)
+    def update(self, qp, changed):
+        if changed is _ONLY_B_EQ:
+            if self._has_eq:
+                self.solver.update(None, None, None, qp.b_eq)
+        elif changed is _ONLY_G:
+            self.solver.update(None, qp.g)
+        else:
+            self._write(qp, changed)
+        self.qp = qp
 
     def _write(self, qp, changed):
         if "b_in" in changed and not np.array_equal(np.isfinite(qp.b_in), self._keep):
@@ -392,10 +422,11 @@ class _PIQPSession(_NativeSession):
         code = self.solver.solve()
         solve_time = perf_counter() - start
         result = self.solver.result
-        status, extra = self._status_map.get(code, _FAILED)
-        # result.x is PIQP's own memory, overwritten by the next solve
-        x = result.x.copy() if status is SOLVED else _solution_x(result.x, status)
-        return Solution(x, status, result.info.iter, solve_time, 0.0, self.name, result, extra, None, self.qp)
+        status, extra = self._status_map.get(code.value, _FAILED)
+        if status is SOLVED:  # result.x is PIQP's own memory, overwritten by the next solve
+            return Solution.solved(result.x.copy(), result.info.iter, solve_time, self.name, result, self.qp)
+        return Solution(_solution_x(result.x, status), status, result.info.iter, solve_time, 0.0, self.name, result,
+                        extra, None, self.qp)
 
 
 _PIQP_STATUS = {
@@ -631,8 +662,6 @@ class _DAQPSession(_NativeSession):
         self._setup_flag = exitflag  # < 0: setup failed (e.g. H not positive definite)
 
     def update(self, qp, changed):
-        """:meth:`_NativeSession.update` with the b_eq and g cases inlined (DAQP's update + solve
-        takes ~2 us at n = 10: every Python call counts)."""
         # Model.update(H, f, A, bupper, blower), positional: cheaper than keywords; None = unchanged
         if changed is _ONLY_B_EQ:
             self._bu_eq[...] = qp.b_eq
@@ -674,8 +703,7 @@ class _DAQPSession(_NativeSession):
         solve_time = perf_counter() - start
         info["exitflag"] = exitflag
         if exitflag > 0:  # the hot path: x as returned (a new array per solve), no status lookup
-            return Solution(x, SOLVED, info["iterations"], solve_time, 0.0, self.name, info, None, None,
-                            self.qp)
+            return Solution.solved(x, info["iterations"], solve_time, self.name, info, self.qp)
         return _daqp_failure(self.name, self.qp, x, exitflag, info, solve_time, 0.0)
 
 
@@ -709,7 +737,9 @@ class DAQPBackend(_Backend):
         solve_time = perf_counter() - start
         info["exitflag"] = exitflag
         if exitflag > 0:
-            return Solution(x, SOLVED, info["iterations"], solve_time, setup_time, self.name, info, None, None, qp)
+            sol = Solution.solved(x, info["iterations"], solve_time, self.name, info, qp)
+            sol.setup_time = setup_time
+            return sol
         return _daqp_failure(self.name, qp, x, exitflag, info, solve_time, setup_time)
 
     def _known_options(self):
@@ -732,6 +762,7 @@ class _ProxQPSession(_NativeSession):
 
         proxqp = proxsuite.proxqp
         self._status_map = _enum_map(proxqp.QPSolverOutput, _PROXQP_STATUS)
+        self._solved = proxqp.QPSolverOutput.PROXQP_SOLVED
         self.solver = proxqp.dense.QP(qp.n, qp.n_eq, qp.n_in, True)
         settings = self.solver.settings
         for key, value in options.items():
@@ -747,11 +778,14 @@ class _ProxQPSession(_NativeSession):
         self._first = True
 
     # update(H, g, A, b, C, l, u, l_box, u_box), positional (keywords cost ~0.8 us more); None = unchanged
-    def _write_b_eq(self, qp):
-        self.solver.update(None, None, None, qp.b_eq)
-
-    def _write_g(self, qp):
-        self.solver.update(None, qp.g)
+    def update(self, qp, changed):
+        if changed is _ONLY_B_EQ:
+            self.solver.update(None, None, None, qp.b_eq)
+        elif changed is _ONLY_G:
+            self.solver.update(None, qp.g)
+        else:
+            self._write(qp, changed)
+        self.qp = qp
 
     def _write(self, qp, changed):
         box = "lb" in changed or "ub" in changed  # proxsuite's update needs both box sides together
@@ -776,10 +810,12 @@ class _ProxQPSession(_NativeSession):
             solve_time = perf_counter() - start
         results = self.solver.results
         info = results.info
+        if info.status is self._solved:  # an enum.Enum member (hashing one runs Python code: ~0.2 us)
+            # results.x is proxsuite's own memory, overwritten by the next solve
+            return Solution.solved(results.x.copy(), info.iter, solve_time, self.name, results, self.qp)
         status, extra = self._status_map.get(info.status, _FAILED)
-        # results.x is proxsuite's own memory, overwritten by the next solve
-        x = results.x.copy() if status is SOLVED else _solution_x(results.x, status)
-        return Solution(x, status, info.iter, solve_time, 0.0, self.name, results, extra, None, self.qp)
+        return Solution(_solution_x(results.x, status), status, info.iter, solve_time, 0.0, self.name, results, extra,
+                        None, self.qp)
 
     def _first_solve(self) -> float:
         """The first solve (from the caller's warm start, if any); then warm starts from the previous result."""
@@ -854,11 +890,14 @@ class _QuadprogSession(_NativeSession):
         self._b_eq = self._b[:qp.n_eq]  # the view that b_eq updates overwrite
         self._neg_g = -qp.g
 
-    def _write_b_eq(self, qp):
-        self._b_eq[...] = qp.b_eq
-
-    def _write_g(self, qp):
-        self._neg_g = -qp.g
+    def update(self, qp, changed):
+        if changed is _ONLY_B_EQ:
+            self._b_eq[...] = qp.b_eq
+        elif changed is _ONLY_G:
+            self._neg_g = -qp.g
+        else:
+            self._assemble(qp)
+        self.qp = qp
 
     def _write(self, qp, changed):
         self._assemble(qp)
@@ -874,7 +913,7 @@ class _QuadprogSession(_NativeSession):
             status = INFEASIBLE if "inconsistent" in str(exc) else NUMERICAL_ERROR
             return Solution(None, status, -1, solve_time, 0.0, self.name, str(exc), qp=qp)
         solve_time = perf_counter() - start
-        return Solution(x, SOLVED, iterations[0], solve_time, 0.0, self.name, None, None, None, qp)
+        return Solution.solved(x, int(iterations[0]), solve_time, self.name, None, qp)
 
 
 class QuadprogBackend(_Backend):

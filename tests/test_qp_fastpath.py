@@ -191,3 +191,26 @@ def test_setup_time_is_the_one_shot_setup_and_zero_in_a_session(solver):
     assert sol.solve_time > 0.0 and math.isfinite(sol.solve_time)
     if solver != "clarabel":  # re-solves through ResolveSession: a one-shot solve each time
         assert sol.setup_time == 0.0
+
+
+def test_osqp_sessions_agree_with_and_without_the_c_extension_shortcut(monkeypatch):
+    """OSQP sessions call the wrapper's C extension object directly when it is there; the fallback
+    through the public wrapper (another OSQP version) must give the same solves, with infinite
+    bounds clipped to OSQP_INFTY either way."""
+    from solvers import external
+
+    case, qp = _allocation_qp("equality")
+    qp = qp.replace(ub=np.where(np.arange(qp.n) % 3 == 0, np.inf, qp.ub))  # some infinite bounds
+    direct = QPSolver("osqp", qp)
+    assert direct._session._ext is not None
+    monkeypatch.setattr(external, "_osqp_extension", lambda solver: None)
+    wrapped = QPSolver("osqp", qp)
+    assert wrapped._session._ext is None
+    for field, value in _moves(case, "equality", 2) + [("g", qp.g + 0.3), ("lb", qp.lb * 1.1)]:
+        direct.update(**{field: value})
+        wrapped.update(**{field: value})
+        a, b = direct.solve(), wrapped.solve()
+        ref = solve_qp(direct.qp, solver="daqp")
+        assert a.status is b.status is Status.SOLVED
+        assert np.abs(a.x - b.x).max() <= TOL and np.abs(a.x - ref.x).max() <= TOL, field
+        assert a.iterations == b.iterations

@@ -320,6 +320,10 @@ class QP:
 # ---------------------------------------------------------------------------------------------
 
 
+_new_object = object.__new__
+_SOLVED = Status.SOLVED
+
+
 class Solution:
     """Result of a solve.
 
@@ -360,6 +364,16 @@ class Solution:
         self._qp = qp
         self._objective = objective
         self._residual = None
+
+    @staticmethod
+    def solved(x, iterations: int, solve_time: float, solver: str, raw, qp: QP) -> Solution:
+        """``Solution(x, "solved", iterations, solve_time, 0.0, solver, raw, qp=qp)`` without the
+        argument normalisation of ``__init__`` (the adapters' hot path: ~0.15 us instead of 0.3);
+        ``iterations`` must be an int."""
+        sol = _new_object(Solution)
+        sol.x, sol.status, sol.iterations, sol.solve_time, sol.setup_time = x, _SOLVED, iterations, solve_time, 0.0
+        sol.solver, sol.raw, sol.info, sol._qp, sol._objective, sol._residual = solver, raw, {}, qp, None, None
+        return sol
 
     @property
     def objective(self) -> float:
