@@ -23,14 +23,14 @@ Sessions
 ``update(qp, changed)`` writes only the changed fields through the solver's own update path and
 ``solve()`` warm/hot-starts from the previous solve: OSQP (update + warm start, factorisation kept
 while H and A stay), PIQP (data update), qpOASES (hot start of its active set), DAQP (update, working
-set kept), proxsuite (update, warm start from the previous result). quadprog re-solves from
-scratch with its inputs kept built (only the changed block rewritten); Clarabel and cvxpy re-solve
-(:class:`workbench.qp.ResolveSession`). An update of b_eq or g alone (the closed loop) takes a path
-without set algebra, and every solver call is positional where keywords cost more. ``solve_time``
-is always the solver's solve call alone; ``setup_time`` is that of the setup in a one-shot solve and
-0.0 in a session solve (the session was set up once, ``QPSolver.setup_time``; updates are not
-timed: two clock reads would cost ~10 % of a DAQP update + solve, and the qp-overhead study
-measures them from outside).
+set kept), proxsuite (update, warm start from the previous result), Clarabel (data update of b or q;
+any other change builds a new solver). quadprog re-solves from scratch with its inputs kept built
+(only the changed block rewritten); cvxpy re-solves (:class:`workbench.qp.ResolveSession`). An
+update of b_eq or g alone (the closed loop) takes a path without set algebra, and every solver call
+is positional where keywords cost more. ``solve_time`` is always the solver's solve call alone;
+``setup_time`` is that of the setup in a one-shot solve and 0.0 in a session solve (the session was
+set up once, ``QPSolver.setup_time``; updates are not timed: two clock reads would cost ~10 % of a
+DAQP update + solve, and the qp-overhead study measures them from outside).
 """
 
 from __future__ import annotations
@@ -374,8 +374,7 @@ class _PIQPSession(_NativeSession):
     def _build(self, qp, options, warm_start):
         import piqp
 
-        # keyed by the members' int values: hashing a pybind11 enum member costs 0.15 us, .value 0.07
-        self._status_map = {member.value: mapped for member, mapped in _enum_map(piqp.Status, _PIQP_STATUS).items()}
+        self._status_map = _piqp_status_map()
         self.solver = piqp.DenseSolver()
         for key, value in options.items():
             setattr(self.solver.settings, key, value)
@@ -427,6 +426,15 @@ class _PIQPSession(_NativeSession):
             return Solution.solved(result.x.copy(), result.info.iter, solve_time, self.name, result, self.qp)
         return Solution(_solution_x(result.x, status), status, result.info.iter, solve_time, 0.0, self.name, result,
                         extra, None, self.qp)
+
+
+@functools.cache
+def _piqp_status_map() -> dict[int, tuple[Status, dict | None]]:
+    """:data:`_PIQP_STATUS` keyed by the int values of PIQP's status members (hashing a pybind11
+    enum member costs 0.15 us, its ``.value`` 0.07); built once (a one-shot solve builds a session)."""
+    import piqp
+
+    return {getattr(piqp.Status, name).value: mapped for name, mapped in _PIQP_STATUS.items()}
 
 
 _PIQP_STATUS = {
@@ -941,7 +949,10 @@ class QuadprogBackend(_Backend):
 
 class _ClarabelSession(_NativeSession):
     """Clarabel's ``DefaultSolver`` on ``[A_eq; A_in; I; -I] x + s = [b_eq; b_in; ub; -lb]``,
-    s in {0} x R+ (rows with infinite right-hand side left out). Stateless: a new solver each solve."""
+    s in {0} x R+ (rows with infinite right-hand side left out). An update of b_eq or g alone goes
+    through Clarabel's data update (``solver.update(b=...)`` / ``update(q=...)``, ~2 us instead of
+    ~140 us for a new solver at n = 10) when Clarabel allows one (not with presolve on); any other
+    update builds a new solver. An interior-point method: every solve starts cold."""
 
     def _build(self, qp, options, warm_start):
         import clarabel
@@ -953,6 +964,16 @@ class _ClarabelSession(_NativeSession):
         for key, value in options.items():
             setattr(self._settings, key, value)
         self._write(qp, frozenset())
+
+    def update(self, qp, changed):
+        if changed is _ONLY_B_EQ and self._updatable:
+            self._b_eq[...] = qp.b_eq
+            self.solver.update(b=self._b)
+        elif changed is _ONLY_G and self._updatable:
+            self.solver.update(q=qp.g)
+        else:
+            self._write(qp, changed)
+        self.qp = qp
 
     def _write(self, qp, changed):
         sp, clarabel = self._sp, self._clarabel
@@ -967,6 +988,8 @@ class _ClarabelSession(_NativeSession):
             cones.append(clarabel.NonnegativeConeT(A.shape[0] - qp.n_eq))
         P = sp.csc_matrix(np.triu(qp.H))  # dense -> CSC directly (scipy's sparse triu costs ~50 us)
         self.solver = clarabel.DefaultSolver(P, qp.g, sp.csc_matrix(A), b, cones, self._settings)
+        self._b, self._b_eq = b, b[:qp.n_eq]  # the view that b_eq updates overwrite
+        self._updatable = self.solver.is_data_update_allowed()
 
     def solve(self):
         start = perf_counter()
@@ -993,17 +1016,18 @@ class ClarabelBackend(_Backend):
 
     Defaults: ``tol_gap_abs = tol_gap_rel = 1e-12``, ``tol_feas = 1e-10`` (the default gaps 1e-8 leave
     errors of ~1e-6 in x on (6.1) with cond(H) ~ 1e3), ``direct_solve_method = "qdldl"``
-    (the automatic choice can be 4x slower), ``verbose = False``. "AlmostSolved" (only the reduced
+    (the automatic choice can be 4x slower), ``presolve_enable = False`` (Clarabel's presolve only
+    drops rows with infinite right-hand side, which the adapter leaves out anyway, and with it on
+    Clarabel refuses data updates), ``verbose = False``. "AlmostSolved" (only the reduced
     tolerances met) -> numerical_error. Options: the attributes of ``clarabel.DefaultSettings``.
     """
 
     name, module, distribution = "clarabel", "clarabel", "clarabel"
-    capabilities = Capabilities(dense=True, sparse=True, warm_start=False, hot_start=False, data_update=False,
+    capabilities = Capabilities(dense=True, sparse=True, warm_start=False, hot_start=False, data_update=True,
                                 infeasibility_detection=True)
     defaults = {"tol_gap_abs": 1e-12, "tol_gap_rel": 1e-12, "tol_feas": 1e-10, "direct_solve_method": "qdldl",
-                "verbose": False}
+                "presolve_enable": False, "verbose": False}
     _session_class = _ClarabelSession
-    native_session = False
 
     def _known_options(self):
         import clarabel

@@ -13,8 +13,10 @@ from call to call, so that neither side always meets the caches the other has wa
   with the same solver calls (positional where the adapter calls positionally: PIQP's and
   proxsuite's keyword arguments cost ~0.7 us more, which would flatter the adapter). quadprog
   keeps no state: both sides keep its constraint matrix built and rewrite the changed block of its
-  right-hand side (or linear term) before a new solve; Clarabel and cvxpy re-solve from scratch on
-  both sides.
+  right-hand side (or linear term) before a new solve; Clarabel: its data update of b or q on both
+  sides; cvxpy re-solves from scratch on both sides. OSQP and qpOASES: the native side is the
+  public API (``osqp.OSQP``, a CasADi conic Function called with arrays); the adapter calls OSQP's
+  C extension object and CasADi's ``Function.buffer()``, hence negative overheads there.
 
 Reported: medians of ``Solution.solve_time`` (perf_counter around the solver's solve call) and
 ``setup_time`` (one-shot only: a session solve reports 0), of the CPU time (``time.thread_time``)
@@ -257,6 +259,15 @@ class _NativeClarabel(_Native):
         b = np.concatenate([qp.b_eq, qp.b_in[fin_in], qp.ub[fin_ub], -qp.lb[fin_lb]])
         cones = ([clarabel.ZeroConeT(qp.n_eq)] if qp.n_eq else []) + [clarabel.NonnegativeConeT(A.shape[0] - qp.n_eq)]
         self.s = clarabel.DefaultSolver(sp.csc_matrix(np.triu(qp.H)), qp.g, sp.csc_matrix(A), b, cones, settings)
+        self.b = b
+
+    def step(self, qp, changed):
+        if changed == "g":
+            self.s.update(q=qp.g)
+        else:
+            self.b[:qp.n_eq] = qp.b_eq
+            self.s.update(b=self.b)
+        return self.solve()
 
     def solve(self):
         return self.s.solve()
@@ -452,8 +463,10 @@ def summarize(records: list[dict], config: Config) -> dict:
         "Goal: overhead <= limit = max(2 us, 10 % of solve).",
         f"Session: QPSolver built once per case, then {config.steps} updates of v (b_eq in (6.2), g in (6.1)), each "
         "update + solve; native = the solver's own update + solve on the same data, with the same solver "
-        "calls. quadprog: both sides keep C built and rewrite the changed block of b (or a); clarabel "
-        "and cvxpy re-solve from scratch on both sides. qpoases native = a CasADi conic Function called with "
+        "calls. quadprog: both sides keep C built and rewrite the changed block of b (or a); clarabel: its "
+        "data update of b or q on both sides; cvxpy re-solves from scratch on both sides. osqp native = the "
+        "osqp.OSQP wrapper; the adapter calls its C extension object (the wrapper builds a namespace of "
+        "~25 info fields per solve), hence negative overheads. qpoases native = a CasADi conic Function called with "
         "NumPy arrays; the adapter uses Function.buffer(), hence negative overheads.",
     ]
     return {"tables": {"solve_qp: one-shot": rows, "QPSolver: update + solve": session_rows},

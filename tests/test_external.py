@@ -25,7 +25,7 @@ EXPECTED_CAPABILITIES = {
     "proxqp": dict(sparse=False, warm_start=True, hot_start=False, data_update=True, infeasibility_detection=True),
     "quadprog": dict(sparse=False, warm_start=False, hot_start=False, data_update=False,
                      infeasibility_detection=True),
-    "clarabel": dict(sparse=True, warm_start=False, hot_start=False, data_update=False,
+    "clarabel": dict(sparse=True, warm_start=False, hot_start=False, data_update=True,
                      infeasibility_detection=True),
     "cvxpy": dict(sparse=True, warm_start=False, hot_start=False, data_update=False, infeasibility_detection=True),
 }

@@ -161,7 +161,7 @@ def test_named_and_other_fields_together_take_the_general_path():
         session.update(qp.g)  # keywords only
 
 
-@pytest.mark.parametrize("solver", ["daqp", "quadprog", "piqp", "proxqp", "osqp", "qpoases"])
+@pytest.mark.parametrize("solver", ["daqp", "quadprog", "piqp", "proxqp", "osqp", "qpoases", "clarabel"])
 def test_a_session_given_an_equal_set_takes_the_general_write(solver):
     """Sessions dispatch to their b_eq / g writes on the identity of CHANGED_ONE's sets; any other
     set (a backend's own caller) takes the general write, with the same result."""
@@ -189,8 +189,7 @@ def test_setup_time_is_the_one_shot_setup_and_zero_in_a_session(solver):
     session.update(b_eq=qp.b_eq * 0.9)
     sol = session.solve()
     assert sol.solve_time > 0.0 and math.isfinite(sol.solve_time)
-    if solver != "clarabel":  # re-solves through ResolveSession: a one-shot solve each time
-        assert sol.setup_time == 0.0
+    assert sol.setup_time == 0.0
 
 
 def test_osqp_sessions_agree_with_and_without_the_c_extension_shortcut(monkeypatch):
@@ -214,3 +213,15 @@ def test_osqp_sessions_agree_with_and_without_the_c_extension_shortcut(monkeypat
         assert a.status is b.status is Status.SOLVED
         assert np.abs(a.x - b.x).max() <= TOL and np.abs(a.x - ref.x).max() <= TOL, field
         assert a.iterations == b.iterations
+
+
+def test_clarabel_sessions_use_its_data_update_unless_presolve_forbids_it():
+    case, qp = _allocation_qp("equality")
+    updating, rebuilding = QPSolver("clarabel", qp), QPSolver("clarabel", qp, presolve_enable=True)
+    assert updating._session._updatable and not rebuilding._session._updatable
+    for field, value in _moves(case, "equality", 2) + [("g", qp.g - 0.2)]:
+        updating.update(**{field: value})
+        rebuilding.update(**{field: value})
+        ref = solve_qp(updating.qp, solver="daqp").x
+        assert np.abs(updating.solve().x - ref).max() <= TOL
+        assert np.abs(rebuilding.solve().x - ref).max() <= TOL

@@ -415,7 +415,11 @@ class Capabilities:
 
 
 class Session(Protocol):
-    """A backend's persistent workspace for one problem structure."""
+    """A backend's persistent workspace for one problem structure.
+
+    ``update`` gets the new (validated) QP and the names of the fields that changed. QPSolver
+    passes a one-field change as the very set ``CHANGED_ONE[name]``, so that a session may take a
+    fast path by identity (``changed is CHANGED_ONE["b_eq"]``); any equal set must work as well."""
 
     def update(self, qp: QP, changed: frozenset[str]) -> None: ...
 
