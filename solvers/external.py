@@ -951,8 +951,9 @@ class _ClarabelSession(_NativeSession):
     """Clarabel's ``DefaultSolver`` on ``[A_eq; A_in; I; -I] x + s = [b_eq; b_in; ub; -lb]``,
     s in {0} x R+ (rows with infinite right-hand side left out). An update of b_eq or g alone goes
     through Clarabel's data update (``solver.update(b=...)`` / ``update(q=...)``, ~2 us instead of
-    ~140 us for a new solver at n = 10) when Clarabel allows one (not with presolve on); any other
-    update builds a new solver. An interior-point method: every solve starts cold."""
+    ~140 us for a new solver at n = 10) when Clarabel allows one (not after its presolve removed
+    rows: those with |b| >= ``presolve_infbound``, 1e20); any other update builds a new solver. An
+    interior-point method: every solve starts cold."""
 
     def _build(self, qp, options, warm_start):
         import clarabel
@@ -1016,9 +1017,7 @@ class ClarabelBackend(_Backend):
 
     Defaults: ``tol_gap_abs = tol_gap_rel = 1e-12``, ``tol_feas = 1e-10`` (the default gaps 1e-8 leave
     errors of ~1e-6 in x on (6.1) with cond(H) ~ 1e3), ``direct_solve_method = "qdldl"``
-    (the automatic choice can be 4x slower), ``presolve_enable = False`` (Clarabel's presolve only
-    drops rows with infinite right-hand side, which the adapter leaves out anyway, and with it on
-    Clarabel refuses data updates), ``verbose = False``. "AlmostSolved" (only the reduced
+    (the automatic choice can be 4x slower), ``verbose = False``. "AlmostSolved" (only the reduced
     tolerances met) -> numerical_error. Options: the attributes of ``clarabel.DefaultSettings``.
     """
 
@@ -1026,7 +1025,7 @@ class ClarabelBackend(_Backend):
     capabilities = Capabilities(dense=True, sparse=True, warm_start=False, hot_start=False, data_update=True,
                                 infeasibility_detection=True)
     defaults = {"tol_gap_abs": 1e-12, "tol_gap_rel": 1e-12, "tol_feas": 1e-10, "direct_solve_method": "qdldl",
-                "presolve_enable": False, "verbose": False}
+                "verbose": False}
     _session_class = _ClarabelSession
 
     def _known_options(self):

@@ -216,12 +216,15 @@ def test_osqp_sessions_agree_with_and_without_the_c_extension_shortcut(monkeypat
 
 
 def test_clarabel_sessions_use_its_data_update_unless_presolve_forbids_it():
+    """Clarabel refuses data updates after its presolve removed rows (a bound beyond 1e20): such a
+    session builds a new solver at every update instead, with the same results."""
     case, qp = _allocation_qp("equality")
-    updating, rebuilding = QPSolver("clarabel", qp), QPSolver("clarabel", qp, presolve_enable=True)
+    updating = QPSolver("clarabel", qp)
+    rebuilding = QPSolver("clarabel", qp.replace(ub=np.where(np.arange(qp.n) == 0, 1e25, qp.ub)))
     assert updating._session._updatable and not rebuilding._session._updatable
     for field, value in _moves(case, "equality", 2) + [("g", qp.g - 0.2)]:
         updating.update(**{field: value})
         rebuilding.update(**{field: value})
-        ref = solve_qp(updating.qp, solver="daqp").x
-        assert np.abs(updating.solve().x - ref).max() <= TOL
-        assert np.abs(rebuilding.solve().x - ref).max() <= TOL
+        assert not rebuilding._session._updatable
+        for session in (updating, rebuilding):
+            assert np.abs(session.solve().x - solve_qp(session.qp, solver="daqp").x).max() <= TOL
