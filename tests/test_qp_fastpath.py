@@ -228,3 +228,22 @@ def test_clarabel_sessions_use_its_data_update_unless_presolve_forbids_it():
         assert not rebuilding._session._updatable
         for session in (updating, rebuilding):
             assert np.abs(session.solve().x - solve_qp(session.qp, solver="daqp").x).max() <= TOL
+
+
+def test_snapshots_share_the_unchanged_part_and_never_write_into_it():
+    import copy
+    import pickle
+
+    _, qp = _allocation_qp("equality")
+    moved = qp.replace(b_eq=qp.b_eq + 1.0)
+    assert moved._rest is qp._rest and moved.H is qp.H  # a closed-loop snapshot shares the rest
+    lb = qp.lb.copy()
+    relaxed = moved.replace(lb=qp.lb - 1.0, g=qp.g + 1.0)
+    assert relaxed._rest is not qp._rest and np.array_equal(qp.lb, lb) and np.array_equal(moved.lb, lb)
+    assert relaxed.H is qp.H and np.array_equal(relaxed.lb, qp.lb - 1.0) and relaxed.b_eq is moved.b_eq
+    with pytest.raises(AttributeError):
+        qp.H = np.eye(qp.n)  # read-only: a QP is changed only through replace / QPSolver.update
+    for clone in (pickle.loads(pickle.dumps(relaxed)), copy.deepcopy(relaxed)):
+        for name in ("H", "g", "A_eq", "b_eq", "A_in", "b_in", "lb", "ub"):
+            assert np.array_equal(getattr(clone, name), getattr(relaxed, name))
+        assert clone.n == relaxed.n

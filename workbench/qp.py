@@ -22,6 +22,7 @@ import math
 import time
 from dataclasses import dataclass
 from importlib.metadata import entry_points
+from operator import attrgetter
 from typing import Any, Protocol
 
 import numpy as np
@@ -124,6 +125,18 @@ def _check_psd(H: np.ndarray) -> None:
         raise NotConvexError("H: expected a positive semidefinite matrix, found a negative eigenvalue")
 
 
+class _Rest:
+    """The fields of a QP other than g and b_eq, in one object that the snapshots of a closed loop
+    (which change only g or b_eq) share: such a snapshot then references 4 objects, not 9. That
+    matters on the hot path: every reference taken or dropped touches the referenced object, and
+    after a solve those are out of cache (measured: ~1 us of a DAQP update + solve at n = 10)."""
+
+    __slots__ = ("H", "A_eq", "A_in", "b_in", "lb", "ub")
+
+
+_REST_FIELDS = _Rest.__slots__
+
+
 class QP:
     """Dense convex QP ``min 1/2 x'Hx + g'x  s.t.  A_eq x = b_eq, A_in x <= b_in, lb <= x <= ub``.
 
@@ -140,7 +153,15 @@ class QP:
         the same H (a closed loop that only changes g) may skip it.
     """
 
-    __slots__ = _FIELDS + ("n",)
+    __slots__ = ("g", "b_eq", "n", "_rest")
+
+    # read-only views of the shared part (a property read costs ~0.04 us more than a slot)
+    H = property(attrgetter("_rest.H"), doc="Hessian (n, n).")
+    A_eq = property(attrgetter("_rest.A_eq"), doc="Equality constraint matrix (n_eq, n).")
+    A_in = property(attrgetter("_rest.A_in"), doc="Inequality constraint matrix (n_in, n).")
+    b_in = property(attrgetter("_rest.b_in"), doc="Inequality right-hand side (n_in,), +inf allowed.")
+    lb = property(attrgetter("_rest.lb"), doc="Lower bounds (n,), -inf allowed.")
+    ub = property(attrgetter("_rest.ub"), doc="Upper bounds (n,), +inf allowed.")
 
     def __init__(
         self,
@@ -162,11 +183,12 @@ class QP:
         g = _as_float_array("g", g, 1)
         if g.shape != (n,):
             raise DimensionError(f"g: expected shape ({n},) to match H, got {g.shape}")
-        self.A_eq, self.b_eq = self._constraint_pair("A_eq", "b_eq", A_eq, b_eq, n)
-        self.A_in, self.b_in = self._constraint_pair("A_in", "b_in", A_in, b_in, n)
-        self.lb = self._bound("lb", lb, n, -np.inf)
-        self.ub = self._bound("ub", ub, n, np.inf)
-        self.H, self.g, self.n = H, g, n
+        rest = self._rest = _Rest()
+        rest.A_eq, self.b_eq = self._constraint_pair("A_eq", "b_eq", A_eq, b_eq, n)
+        rest.A_in, rest.b_in = self._constraint_pair("A_in", "b_in", A_in, b_in, n)
+        rest.lb = self._bound("lb", lb, n, -np.inf)
+        rest.ub = self._bound("ub", ub, n, np.inf)
+        rest.H, self.g, self.n = H, g, n
         self._check_values(_FIELDS if check_convexity else tuple(f for f in _FIELDS if f != "H"))
         if not check_convexity:
             _check_finite("H", H)
@@ -249,10 +271,9 @@ class QP:
         return self._replaced(fields)
 
     def _copy(self) -> QP:
-        """A shallow copy (the arrays shared): the snapshot that a replace then changes."""
+        """A shallow copy (the arrays and the shared part shared): the snapshot a replace changes."""
         new = object.__new__(QP)
-        new.H, new.g, new.A_eq, new.b_eq = self.H, self.g, self.A_eq, self.b_eq
-        new.A_in, new.b_in, new.lb, new.ub, new.n = self.A_in, self.b_in, self.lb, self.ub, self.n
+        new.g, new.b_eq, new.n, new._rest = self.g, self.b_eq, self.n, self._rest
         return new
 
     def _with_vector(self, name: str, value) -> QP:
@@ -268,14 +289,17 @@ class QP:
         if not math.isfinite(sum(arr.tolist()) if len(arr) <= 64 else arr.dot(arr)) and not np.isfinite(arr).all():
             _check_finite(name, arr)
         new = object.__new__(QP)  # self._copy(), inlined
-        new.H, new.g, new.A_eq, new.b_eq = self.H, self.g, self.A_eq, self.b_eq
-        new.A_in, new.b_in, new.lb, new.ub, new.n = self.A_in, self.b_in, self.lb, self.ub, self.n
-        setattr(new, name, arr)
+        if name == "g":
+            new.g, new.b_eq = arr, self.b_eq
+        else:
+            new.g, new.b_eq = self.g, arr
+        new.n, new._rest = self.n, self._rest
         return new
 
     def _replaced(self, fields: dict) -> QP:
         """:meth:`replace` with the fields as a dict (saves re-packing keyword arguments)."""
         new = self._copy()
+        rest = None  # a new shared part, made when one of its fields changes
         for name, value in fields.items():
             if name not in _FIELD_SET:
                 unknown = sorted(set(fields) - _FIELD_SET)
@@ -287,7 +311,14 @@ class QP:
                 arr = _as_float_array(name, value, old.ndim)
             if arr.shape != old.shape:
                 raise DimensionError(f"{name}: expected shape {old.shape} (the structure is fixed), got {arr.shape}")
-            setattr(new, name, arr)
+            if name in _VECTOR_FIELDS:
+                setattr(new, name, arr)
+            else:
+                if rest is None:
+                    rest = new._rest = _Rest()
+                    for field in _REST_FIELDS:
+                        setattr(rest, field, getattr(self._rest, field))
+                setattr(rest, name, arr)
         if _VECTOR_FIELDS.issuperset(fields):  # the closed-loop case: finiteness is all to check
             for name in fields:
                 arr = getattr(new, name)
