@@ -4,7 +4,8 @@ For ``cases`` random allocation problems of section 6.5.1 at each (m, k) (B stan
 [-U(0.5,2), U(0.5,2)], W = I, feasible v; :func:`problems.ca_sets.random_cases`) in the form (6.2)
 (``form="equality"``: H = 2W, A_eq = B, b_eq = v, box; or (6.1) with ``form="wls"``), each solver is
 timed in two ways, ours and native interleaved case by case (which of the two runs first alternates
-from call to call, so that neither side always meets the caches the other has warmed):
+from call to call, so that neither side always meets the caches the other has warmed; each side's
+previous result is freed inside its next timed call, see :func:`_timed`):
 
 * one-shot: ``solve_qp(qp, solver)`` vs the native API building and solving the same problem
   (the same options: the adapter's documented defaults);
@@ -352,23 +353,28 @@ def _sequence(case, qp: QP, form: str, steps: int, rng) -> list[tuple[str, QP, d
     return out
 
 
-def _timed(call, *args, **kwargs):
-    """(wall seconds, CPU seconds of this thread, result) of ``call(*args, **kwargs)``. The CPU time
-    does not count the time the process waits for a core, so ours - native stays meaningful on a
-    busy machine."""
+def _timed(kept: list, call, *args, **kwargs) -> tuple[float, float]:
+    """(wall seconds, CPU seconds of this thread) of ``call(*args, **kwargs)``; the result replaces
+    ``kept[0]`` inside the timed window. The CPU time does not count the time the process waits for
+    a core, so ours - native stays meaningful on a busy machine. Keeping the result: each side
+    frees its previous result inside its own call, alike (QPSolver keeps its last Solution until
+    the next solve, and a loop that rebinds a native result frees the previous one just so);
+    dropping the native's outside the window would charge that cost to the adapter alone."""
     wall, cpu = perf_counter(), thread_time()
-    result = call(*args, **kwargs)
+    kept[0] = call(*args, **kwargs)
     cpu, wall = thread_time() - cpu, perf_counter() - wall
-    return wall, cpu, result
+    return wall, cpu
 
 
-def _pair(ours: tuple, native: tuple, ours_first: bool, **ours_kwargs) -> tuple[tuple, tuple]:
-    """(_timed of ours, _timed of native), each given as (callable, *args), run in the given order."""
+def _pair(ours: tuple, native: tuple, ours_first: bool, kept: tuple[list, list],
+          **ours_kwargs) -> tuple[tuple, tuple]:
+    """(_timed of ours, _timed of native), each given as (callable, *args), run in the given order;
+    the results land in ``kept`` = (ours, native)."""
     if ours_first:
-        mine = _timed(*ours, **ours_kwargs)
-        return mine, _timed(*native)
-    base = _timed(*native)
-    return _timed(*ours, **ours_kwargs), base
+        mine = _timed(kept[0], *ours, **ours_kwargs)
+        return mine, _timed(kept[1], *native)
+    base = _timed(kept[1], *native)
+    return _timed(kept[0], *ours, **ours_kwargs), base
 
 
 def _record(t: dict, prefix: str, sol, ours: tuple, base: tuple) -> None:
@@ -402,20 +408,20 @@ def run_task(spec: dict) -> dict:
         sequence = _sequence(case, qp, form, steps, rng)
         # one-shot
         ours_first = not ours_first
-        ours, base = _pair((solve_qp, qp), (native.oneshot, qp), ours_first, solver=solver)
-        sol = ours[2]
+        kept = ([None], [None])
+        ours, base = _pair((solve_qp, qp), (native.oneshot, qp), ours_first, kept, solver=solver)
+        sol = kept[0][0]
         _record(t, "", sol, ours, base)
         solved += sol.status == "solved"
         # session: build once, then the v sequence (the first solve is the cold start, not timed)
         session = QPSolver(solver, qp)
-        session.solve()
         native.start(qp)
-        native.solve()
+        kept = ([session.solve()], [native.solve()])
         for changed, new_qp, fields in sequence:
             ours_first = not ours_first
-            ours, base = _pair((_update_and_solve, session, fields), (native.step, new_qp, changed), ours_first)
-            _record(t, "s_", ours[2], ours, base)
-            s_iterations.append(ours[2].iterations)
+            ours, base = _pair((_update_and_solve, session, fields), (native.step, new_qp, changed), ours_first, kept)
+            _record(t, "s_", kept[0][0], ours, base)
+            s_iterations.append(kept[0][0].iterations)
     timing = {key: float(np.median(values)) for key, values in t.items()}
     return {"id": spec["id"], "solver": solver, "m": m, "k": k, "form": form, "cases": spec["cases"],
             "solved": int(solved), "session_mean_iterations": float(np.mean(s_iterations)), "timing": timing}
