@@ -144,7 +144,9 @@ class QP:
     infinite in the direction where that means "no constraint"), H is symmetric and positive
     semidefinite, ``lb <= ub``. Every violation raises a ``ValueError`` subclass naming the field.
     Missing parts are stored as empty arrays (0 rows) and infinite bounds, so that backends never
-    need to test for ``None``.
+    need to test for ``None``. A changed QP is a new one (:meth:`replace`, ``QPSolver.update``)
+    that shares the unchanged arrays with the old one, so do not assign to the fields (H, A_eq,
+    A_in, b_in, lb and ub are read-only properties; g, b_eq and n plain slots) nor write into them.
 
     Parameters
     ----------
