@@ -65,7 +65,18 @@ _VECTOR_FIELDS = frozenset(("g", "b_eq"))  # checked for finiteness only (no bou
 #: so sessions can dispatch on them by identity or as cheap dict keys: a frozenset caches its hash).
 CHANGED_ONE = {name: frozenset((name,)) for name in _FIELDS}
 _ONLY_G, _ONLY_B_EQ = CHANGED_ONE["g"], CHANGED_ONE["b_eq"]
-_KEEP: Any = object()  # "not given" of QPSolver.update (None would be taken for a value)
+
+
+class _Unchanged:
+    """The default of QPSolver.update's named fields: "not given" (None would be a value)."""
+
+    __slots__ = ()
+
+    def __repr__(self) -> str:
+        return "<unchanged>"
+
+
+_KEEP: Any = _Unchanged()
 
 
 class Status(str, enum.Enum):
