@@ -247,3 +247,16 @@ def test_snapshots_share_the_unchanged_part_and_never_write_into_it():
         for name in ("H", "g", "A_eq", "b_eq", "A_in", "b_in", "lb", "ub"):
             assert np.array_equal(getattr(clone, name), getattr(relaxed, name))
         assert clone.n == relaxed.n
+
+
+def test_solution_fast_constructor_matches_the_full_one():
+    from workbench.qp import Solution
+
+    _, qp = _allocation_qp("equality")
+    x = solve_qp(qp, solver="daqp").x
+    fast, full = Solution.solved(x, 3, 1e-6, "s", "raw", qp), Solution(x, "solved", 3, 1e-6, 0.0, "s", "raw", qp=qp)
+    for name in ("x", "status", "iterations", "solve_time", "setup_time", "solver", "raw", "info", "objective",
+                 "primal_residual"):
+        assert getattr(fast, name) == getattr(full, name) if name != "x" else getattr(fast, name) is x, name
+    fast.info["note"] = 1  # made on first access, then kept
+    assert fast.info == {"note": 1} and full.info == {}

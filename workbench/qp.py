@@ -389,10 +389,11 @@ class Solution:
     raw : Any
         The solver's own result object, for anything not mapped here.
     info : dict
-        Backend-specific extras (e.g. EPA's exterior and gradient-projection iteration counts).
+        Backend-specific extras (e.g. EPA's exterior and gradient-projection iteration counts);
+        an empty dict is made on first access (most solves have none to report).
     """
 
-    __slots__ = ("x", "status", "iterations", "solve_time", "setup_time", "solver", "raw", "info",
+    __slots__ = ("x", "status", "iterations", "solve_time", "setup_time", "solver", "raw", "_info",
                  "_qp", "_objective", "_residual")
 
     def __init__(self, x, status, iterations=-1, solve_time=0.0, setup_time=0.0, solver="", raw=None,
@@ -404,7 +405,7 @@ class Solution:
         self.setup_time = setup_time
         self.solver = solver
         self.raw = raw
-        self.info = {} if info is None else info
+        self._info = info
         self._qp = qp
         self._objective = objective
         self._residual = None
@@ -416,8 +417,18 @@ class Solution:
         ``iterations`` must be an int."""
         sol = _new_object(Solution)
         sol.x, sol.status, sol.iterations, sol.solve_time, sol.setup_time = x, _SOLVED, iterations, solve_time, 0.0
-        sol.solver, sol.raw, sol.info, sol._qp, sol._objective, sol._residual = solver, raw, {}, qp, None, None
+        sol.solver, sol.raw, sol._info, sol._qp, sol._objective, sol._residual = solver, raw, None, qp, None, None
         return sol
+
+    @property
+    def info(self) -> dict:
+        if self._info is None:
+            self._info = {}
+        return self._info
+
+    @info.setter
+    def info(self, value: dict) -> None:
+        self._info = value
 
     @property
     def objective(self) -> float:
