@@ -260,3 +260,30 @@ def test_solution_fast_constructor_matches_the_full_one():
         assert getattr(fast, name) == getattr(full, name) if name != "x" else getattr(fast, name) is x, name
     fast.info["note"] = 1  # made on first access, then kept
     assert fast.info == {"note": 1} and full.info == {}
+
+
+@pytest.mark.parametrize("solver", SESSION_SOLVERS)
+@pytest.mark.parametrize("n_eq", [0, 2])
+def test_fast_updates_with_inequalities_infinite_rows_and_no_equalities(solver, n_eq):
+    """The b_eq / g fast paths write the right block also when there are general inequalities
+    (some with b_in = +inf, left out by several adapters), infinite bounds, or no equality at all."""
+    if solver == "epa" and "epa" not in _usable():
+        pytest.skip("epa not registered here")
+    rng = np.random.default_rng(3)
+    n, n_in = 8, 4
+    M = rng.standard_normal((n, n))
+    H = M @ M.T / n + np.eye(n)
+    x0 = rng.uniform(-0.3, 0.3, n)
+    A_eq, A_in = rng.standard_normal((n_eq, n)), rng.standard_normal((n_in, n))
+    b_in = A_in @ x0 + np.array([0.0, 0.2, np.inf, 0.1])
+    ub = np.where(np.arange(n) == 2, np.inf, 1.0)
+    qp = QP(H, 3.0 * rng.standard_normal(n), A_eq, A_eq @ x0, A_in, b_in, -np.ones(n), ub)
+    session = QPSolver(solver, qp)
+    session.solve()
+    for field, value in [("g", qp.g + rng.standard_normal(n)), ("b_eq", qp.b_eq + 0.05 * rng.standard_normal(n_eq)),
+                         ("g", qp.g - 1.0), ("b_eq", qp.b_eq)]:
+        session.update(**{field: value})
+        sol = session.solve()
+        ref = solve_qp(session.qp, solver="quadprog")
+        assert sol.status is Status.SOLVED, (solver, field)
+        assert np.abs(sol.x - ref.x).max() <= 1e-5, (solver, field)
