@@ -287,3 +287,26 @@ def test_fast_updates_with_inequalities_infinite_rows_and_no_equalities(solver, 
         ref = solve_qp(session.qp, solver="quadprog")
         assert sol.status is Status.SOLVED, (solver, field)
         assert np.abs(sol.x - ref.x).max() <= 1e-5, (solver, field)
+
+
+@pytest.mark.parametrize("solver", SESSION_SOLVERS)
+def test_strided_and_fortran_ordered_inputs_are_made_contiguous(solver):
+    """A strided view passed to update (or a Fortran-ordered matrix to the constructor) is copied to
+    a C-contiguous array: some solvers' C code ignores strides (OSQP's update read such a g as the
+    first entries of its buffer and solved the wrong problem)."""
+    if solver == "epa" and "epa" not in _usable():
+        pytest.skip("epa not registered here")
+    _, qp = _allocation_qp("equality")
+    session = QPSolver(solver, QP(np.asfortranarray(qp.H), qp.g, np.asfortranarray(qp.A_eq), qp.b_eq, lb=qp.lb,
+                                  ub=qp.ub))
+    assert session.qp.H.flags.c_contiguous and session.qp.A_eq.flags.c_contiguous
+    session.solve()
+    g_buffer, b_buffer = np.zeros(2 * qp.n), np.zeros(2 * qp.n_eq)
+    g_buffer[::2], b_buffer[::2] = qp.g + 0.5, 0.9 * qp.b_eq
+    session.update(g=g_buffer[::2])
+    session.update(b_eq=b_buffer[::2])
+    assert session.qp.g.flags.c_contiguous and session.qp.b_eq.flags.c_contiguous
+    ref = solve_qp(qp.replace(g=qp.g + 0.5, b_eq=0.9 * qp.b_eq), solver="quadprog").x
+    assert np.abs(session.solve().x - ref).max() <= TOL
+    session.update(g=qp.g + 0.5, ub=np.ones(2 * qp.n)[::2])  # the general path too
+    assert session.qp.ub.flags.c_contiguous

@@ -97,8 +97,11 @@ class Status(str, enum.Enum):
 
 
 def _as_float_array(name: str, value: Any, ndim: int) -> np.ndarray:
+    """``value`` as a C-contiguous float64 array of ``ndim`` dimensions (a copy if it was not one):
+    backends hand the arrays to C code, some of which ignores strides (OSQP's update reads a
+    strided vector as if it were contiguous)."""
     try:
-        arr = np.asarray(value, dtype=float)
+        arr = np.ascontiguousarray(value, dtype=float)
     except (TypeError, ValueError) as exc:
         raise DimensionError(f"{name}: expected a real array, got {type(value).__name__} ({exc})") from None
     if ndim == 1 and arr.ndim == 0:
@@ -280,7 +283,7 @@ class QP:
     def replace(self, **fields) -> QP:
         """A new QP with some fields changed (same shapes); checks only the changed fields, the
         PSD test only if H changed. The hot path of ``QPSolver.update``: a float64 array of the
-        right shape is taken as it is (no copy) and checked by one reduction."""
+        right shape, C-contiguous, is taken as it is (no copy) and checked by one reduction."""
         return self._replaced(fields)
 
     def _copy(self) -> QP:
@@ -293,7 +296,10 @@ class QP:
         """:meth:`replace` of g or b_eq alone (the closed-loop hot path, ~0.6 us at n = 10): the
         checks of :meth:`_replaced` for these fields (shape, finiteness), without its loop."""
         old = getattr(self, name)
-        arr = value if type(value) is np.ndarray and value.dtype is _FLOAT64 else _as_float_array(name, value, 1)
+        if type(value) is np.ndarray and value.dtype is _FLOAT64 and value.flags.c_contiguous:
+            arr = value
+        else:
+            arr = _as_float_array(name, value, 1)
         if arr.shape != old.shape:
             raise DimensionError(f"{name}: expected shape {old.shape} (the structure is fixed), got {arr.shape}")
         # as _all_finite, but up to 64 entries a plain sum is cheaper than the BLAS call (measured
@@ -318,7 +324,7 @@ class QP:
                 unknown = sorted(set(fields) - _FIELD_SET)
                 raise TypeError(f"QP.replace: unknown field(s) {unknown}; expected some of {_FIELDS}")
             old = getattr(self, name)
-            if type(value) is np.ndarray and value.dtype is _FLOAT64:
+            if type(value) is np.ndarray and value.dtype is _FLOAT64 and value.flags.c_contiguous:
                 arr = value
             else:
                 arr = _as_float_array(name, value, old.ndim)
@@ -679,7 +685,7 @@ class QPSolver:
 
         The new data is validated into a new :class:`QP` (the arrays of the unchanged fields
         shared), so a Solution returned earlier keeps the data it was solved with. A float64 array
-        of the right shape is taken as it is, not copied: do not change it in place afterwards.
+        of the right shape is taken as it is (if C-contiguous), not copied: do not change it in place afterwards.
         g and b_eq are named parameters only to make the closed-loop updates (v enters (6.1)
         through g, (6.2) through b_eq) cheap: no keyword dict, no set algebra."""
         if not fields:
