@@ -118,12 +118,19 @@ def _check_finite(name: str, arr: np.ndarray) -> None:
         raise NonFiniteError(f"{name}: expected finite entries, found NaN or inf")
 
 
+_add_reduce = np.add.reduce
+_SHORT = 64  # up to this many entries a Python sum of the list beats NumPy's reduction
+
+
 def _all_finite(arr: np.ndarray) -> bool:
-    """True if every entry is finite: one BLAS reduction, the sum of squares (~0.3 us at n = 10, half
-    of ``np.add.reduce``: NaN and inf propagate into it), the exact test only if that is not finite
-    (NaN/inf entries, or entries beyond ~1e154 whose squares overflow)."""
+    """True if every entry is finite: one sum, into which NaN and inf propagate, then the exact test
+    only if that is not finite (NaN/inf entries, or finite ones whose sum overflows). The sum is
+    Python's of ``tolist()`` up to 64 entries, else ``np.add.reduce``: measured right after a
+    solve (cold caches, as in a closed loop) 0.3 us at n = 5 and 0.8 us at 50 against ~1 us for
+    ``np.add.reduce`` and 0.45 / 2 us for the BLAS ``dot``, whose larger kernels start slowly."""
     flat = arr if arr.ndim == 1 else arr.reshape(-1)
-    return math.isfinite(flat.dot(flat)) or bool(np.isfinite(arr).all())
+    return (math.isfinite(sum(flat.tolist()) if len(flat) <= _SHORT else _add_reduce(flat))
+            or bool(np.isfinite(arr).all()))
 
 
 def _check_no_nan(name: str, arr: np.ndarray) -> None:
@@ -302,10 +309,8 @@ class QP:
             arr = _as_float_array(name, value, 1)
         if arr.shape != old.shape:
             raise DimensionError(f"{name}: expected shape {old.shape} (the structure is fixed), got {arr.shape}")
-        # as _all_finite, but up to 64 entries a plain sum is cheaper than the BLAS call (measured
-        # after a solve: 0.3 vs 0.45 us at n = 5, 0.7 vs 1.5 us at 50); NaN and inf propagate into
-        # both, an overflow falls back to the exact test
-        if not math.isfinite(sum(arr.tolist()) if len(arr) <= 64 else arr.dot(arr)) and not np.isfinite(arr).all():
+        cheap = sum(arr.tolist()) if len(arr) <= _SHORT else _add_reduce(arr)  # _all_finite, inlined
+        if not math.isfinite(cheap) and not np.isfinite(arr).all():
             _check_finite(name, arr)
         new = object.__new__(QP)  # self._copy(), inlined
         if name == "g":
