@@ -73,6 +73,13 @@ def solved_infeasible(prob, v, u) -> bool:
 # --- the thesis example (6.64), Tables 6.1-6.3 -------------------------------------------------------------
 
 
+#: Exterior (gradient-projection) iterations the thesis reports: Tables 6.1-6.3 and the EPA rows of
+#: Table 6.4 (infeasible, Wv = I, per Wu kind). Our counts follow from our tolerances (EPAOptions):
+#: we require the (6.64) counts within +-1 and the random averages within [0.6, 1.1] x the thesis'.
+THESIS_664 = {"fea": (6, 0), "inf": (11, 0), "inf_wv": (11, 2)}
+THESIS_TABLE_64_INFEASIBLE = {"identity": 12.6, "diagonal": 12.7, "dense": 17.5}
+
+
 def test_664_feasible_matches_high_accuracy_qp():
     prob, v_fea, _ = thesis_example_664()
     res = allocate(prob, v_fea, method="epa")
@@ -80,26 +87,44 @@ def test_664_feasible_matches_high_accuracy_qp():
     assert res.status == "solved"
     np.testing.assert_allclose(res.u, u_ref, atol=1e-7)
     np.testing.assert_allclose(prob.B @ res.u, v_fea, atol=1e-9)
-    assert res.info["gp_iterations"] == 0 and 1 <= res.info["exterior_iterations"] <= 10
+    assert res.info["gp_iterations"] == 0
+    assert abs(res.info["exterior_iterations"] - THESIS_664["fea"][0]) <= 1
 
 
 def test_664_infeasible_projection_is_wls_optimal_because_singular_values_are_equal():
-    """Theorem 6.2.1: Wv = I and equal singular values of B, so proj(u*_E) minimises d(u, v)."""
+    """Theorem 6.2.1: Wv = I and equal singular values of B, so proj(u*_E) minimises d(u, v) and the
+    default ("auto") skips the gradient projection, as in Table 6.2."""
     prob, _, v_inf = thesis_example_664()
     assert np.ptp(np.linalg.svd(prob.B, compute_uv=False)) < 1e-3 * np.linalg.norm(prob.B, 2)
     res = allocate(prob, v_inf, method="epa")
     assert res.status == "infeasible" and res.info["gp_iterations"] == 0
+    assert abs(res.info["exterior_iterations"] - THESIS_664["inf"][0]) <= 1
     assert prob.virtual_error(res.u, v_inf) <= best_virtual_error(prob, v_inf) * (1 + 1e-6)
 
 
 def test_664_weighted_wv_needs_gradient_projection():
+    """Table 6.3: Wv = diag(100, 3, 52) makes the singular values of Wv B unequal, so "auto" runs the
+    gradient projection after the projection; it is what "gradient_projection" gives."""
     prob, _, v_inf = thesis_example_664(Wv=np.diag([100.0, 3.0, 52.0]))
-    projected = allocate(prob, v_inf, method="epa")
-    res = allocate(prob, v_inf, method="epa", infeasible="gradient_projection")
+    projected = allocate(prob, v_inf, method="epa", infeasible="projection")
+    res = allocate(prob, v_inf, method="epa")
+    forced = allocate(prob, v_inf, method="epa", infeasible="gradient_projection")
     best = best_virtual_error(prob, v_inf)
     assert res.status == "infeasible" and res.info["gp_iterations"] >= 1
+    assert abs(res.info["exterior_iterations"] - THESIS_664["inf_wv"][0]) <= 1
+    assert abs(res.info["gp_iterations"] - THESIS_664["inf_wv"][1]) <= 1
+    np.testing.assert_array_equal(res.u, forced.u)
     assert prob.virtual_error(res.u, v_inf) <= best * (1 + 1e-8)
     assert prob.virtual_error(projected.u, v_inf) > best * (1 + 1e-3)  # projection alone is not enough here
+
+
+@pytest.mark.parametrize("wu", ["identity", "diagonal", "dense"])
+def test_random_infeasible_iterations_near_table_64(wu):
+    """Mean exterior iterations of 40 random (10, 5) infeasible cells (Wv = I) against Table 6.4."""
+    its = [allocate(c.problem, c.v, method="epa").info["exterior_iterations"]
+           for c in random_cases(7, 10, 5, 40, feasible=False, wu=wu)]
+    thesis = THESIS_TABLE_64_INFEASIBLE[wu]
+    assert 0.6 * thesis <= np.mean(its) <= 1.1 * thesis, np.mean(its)
 
 
 # --- random sets of section 6.5 -------------------------------------------------------------------------
@@ -111,7 +136,7 @@ def test_664_weighted_wv_needs_gradient_projection():
 def test_random_sets_solved_by_the_651_criterion(m, k, count, wu, feasible):
     wv = "identity" if feasible else "diagonal"
     for case in random_cases(7, m, k, count, feasible=feasible, wu=wu, wv=wv):
-        res = allocate(case.problem, case.v, method="epa", infeasible="gradient_projection")
+        res = allocate(case.problem, case.v, method="epa")  # "auto": B's singular values differ, so (6.33) runs
         if feasible:
             assert res.status == "solved" and solved_feasible(case.problem, case.v, res.u), case.index
         else:
@@ -216,17 +241,29 @@ def test_hot_start_keeps_the_solution_and_saves_iterations_on_the_666_loop():
 
 
 def test_hot_start_along_the_666_closed_loop_equals_cold_solves():
-    """The loop of (6.66) with cold EPA; a hot-started allocator fed the same v sequence must agree."""
+    """The loop of (6.66) with cold EPA; a hot-started allocator fed the same v sequence must agree:
+    exactly (1e-7) where v is attainable; where it is not, hot and cold approach x* from different
+    alpha and stop by the progress criterion (options.progress_tol): they agree to the 0.01 % of
+    6.5.1 in d(u, v) and to 1e-2 in u (|u| <= 14 here; measured 3.5e-3 between them and up to 6.6e-3
+    from the fully converged u of progress_tol = 1e-12: the price of the thesis' iteration counts)."""
     from studies.epa_hotstart import run_task
 
     ex = closed_loop_example_666()
+    prob = ex.allocation_problem()
     cold = run_task({"id": "epa", "method": "epa", "duration": 0.4, "dt": 0.002})
-    hot = make_allocator("epa", ex.allocation_problem(), hot_start=True)
-    hot_its = 0
+    hot = make_allocator("epa", prob, hot_start=True)
+    hot_its, infeasible_steps = 0, 0
     for x, u in zip(cold["x"], cold["u"]):
-        res = hot(-ex.K @ np.array(x))
-        np.testing.assert_allclose(res.u, u, atol=1e-7)
+        v = -ex.K @ np.array(x)
+        res = hot(v)
+        if res.status == "infeasible":
+            infeasible_steps += 1
+            np.testing.assert_allclose(res.u, u, atol=1e-2)
+            assert abs(prob.virtual_error(res.u, v) - prob.virtual_error(u, v)) <= REL * prob.virtual_error(u, v)
+        else:
+            np.testing.assert_allclose(res.u, u, atol=1e-7)
         hot_its += res.iterations
+    assert 0 < infeasible_steps < len(cold["u"])
     assert hot_its < 0.7 * sum(cold["iterations"])
 
 

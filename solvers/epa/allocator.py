@@ -2,10 +2,11 @@
 
 The allocation problem (6.2) is solved with W = Wu'Wu, c_u = -2 W up (gamma plays no role: EPA
 treats B u = v as a hard constraint). When v is unattainable the status is "infeasible" and u is
-the compromise: the projection (6.15) of u*_E (``infeasible="projection"``, default) or the result
-of the gradient projection (6.33)-(6.54) minimising ||Wv (B u - v)||^2 over the box
-(``infeasible="gradient_projection"``). u is always inside [umin, umax]; "max_iter" when an
-iteration limit was reached (u is then the last iterate projected into the box).
+the compromise of 6.2.4: the projection (6.15) of u*_E, followed by the gradient projection
+(6.33)-(6.54) minimising ||Wv (B u - v)||^2 over the box when the singular values of Wv B are not all
+equal (``infeasible="auto"``, default: the thesis' path, Theorem 6.2.1 with (6.32)); or always only
+the projection (``"projection"``) or always both (``"gradient_projection"``). u is always inside
+[umin, umax]; "max_iter" when an iteration limit was reached (u is then the last iterate projected into the box).
 """
 
 from __future__ import annotations
@@ -41,11 +42,11 @@ class EPAAllocator:
     ----------
     prob : the allocation problem (weights, preferred u, initial B and bounds).
     hot_start : reuse x* and alpha of the last call (6.3.5).
-    infeasible : "projection" (6.15) or "gradient_projection" (6.33).
+    infeasible : "auto" (default), "projection" (6.15) or "gradient_projection" (6.33).
     **options : fields of :class:`solvers.epa.options.EPAOptions` (unknown names: TypeError).
     """
 
-    def __init__(self, prob: AllocationProblem, hot_start: bool = True, infeasible: str = "projection",
+    def __init__(self, prob: AllocationProblem, hot_start: bool = True, infeasible: str = "auto",
                  **options) -> None:
         if not isinstance(prob, AllocationProblem):
             raise TypeError(f"prob: expected a workbench.allocation.AllocationProblem, got {type(prob).__name__}")
@@ -88,6 +89,6 @@ class EPAAllocator:
                                       info=info)
 
 
-def epa_allocate(prob: AllocationProblem, v, *, infeasible: str = "projection", **options) -> AllocationResult:
+def epa_allocate(prob: AllocationProblem, v, *, infeasible: str = "auto", **options) -> AllocationResult:
     """Allocate v with EPA (Algorithm 1), one cold solve; see :class:`EPAAllocator` for the options."""
     return EPAAllocator(prob, hot_start=False, infeasible=infeasible, **options)(v)

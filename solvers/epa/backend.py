@@ -4,8 +4,11 @@ The QP ``min 1/2 x'Hx + g'x s.t. A_eq x = b_eq, A_in x <= b_in, lb <= x <= ub`` 
 (6.65) for W = H/2 and c_u = g. EPA needs H positive definite (a strictly convex QP) and A_eq of
 full row rank; otherwise it raises NotConvexError / RankError. Equalities + box + general
 inequalities are handled; when the constraints are inconsistent the status is "infeasible" and x is
-the compromise of 6.2.4 (with the option ``infeasible="gradient_projection"`` the box-feasible x
-minimising ||A_eq x - b_eq||^2, (6.33) with Wv = I; general inequalities may then be violated).
+the compromise of 6.2.4: x*_E projected onto the box (6.15), followed by the gradient projection
+(6.33) to the box-feasible x minimising ||A_eq x - b_eq||^2 (Wv = I) when the singular values of A_eq
+are not all equal (option ``infeasible="auto"``, default; ``"projection"``: only (6.15);
+``"gradient_projection"``: always both). The gradient projection ignores general inequalities,
+which may then be violated.
 
 Options: ``infeasible`` and every field of :class:`solvers.epa.options.EPAOptions`.
 ``Solution.info`` holds ``exterior_iterations``, ``gp_iterations``, ``newton_steps`` and ``alpha``.
@@ -28,9 +31,9 @@ _DEFAULT = EPAOptions()
 
 def _split_options(options: dict) -> tuple[EPAOptions, str]:
     if not options:
-        return _DEFAULT, "projection"
+        return _DEFAULT, "auto"
     options = dict(options)
-    infeasible = options.pop("infeasible", "projection")
+    infeasible = options.pop("infeasible", "auto")
     return (EPAOptions.build(**options) if options else _DEFAULT), infeasible
 
 

@@ -629,6 +629,27 @@ def _gradient_projection(GB, Gv, u, lb, ub, k, gp_max_iter, gp_tol, gp_shift, G,
     return gp_max_iter, False
 
 
+@njit(cache=True)
+def _equal_singular_values(GB, tol):
+    """True when GB GB' = s I up to tol * s (see reference.equal_singular_values)."""
+    kk, m = GB.shape
+    s = 0.0
+    for a in range(kk):
+        for i in range(m):
+            s += GB[a, i] * GB[a, i]
+    s /= kk
+    for a in range(kk):
+        for b in range(a, kk):
+            d = 0.0
+            for i in range(m):
+                d += GB[a, i] * GB[b, i]
+            if a == b:
+                d -= s
+            if abs(d) > tol * s:
+                return False
+    return True
+
+
 # --- Algorithm 1 -------------------------------------------------------------------------------------------
 
 
@@ -639,7 +660,8 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
     ws: float workspace of ``workspace_size``; iws: int64 workspace of length m.
 
     iopt = [max_iter, newton_steps, window, gp_max_iter, refactor, gp_mode], refactor: bit 1 W/Aeq
-    changed, bit 2 Ain changed. fopt = EPAOptions.pack()[1]. x_io: hot-start x in, final x out.
+    changed, bit 2 Ain changed; gp_mode 0 projection, 1 gradient projection, 2 auto.
+    fopt = EPAOptions.pack()[1]. x_io: hot-start x in, final x out.
     info[0]: alpha_start in (<= 0: cold), final alpha out; info[1..4] out: status, exterior
     iterations, gp iterations, Newton solves. Returns the status code.
     """
@@ -652,7 +674,7 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
         iopt[0], iopt[1], iopt[2], iopt[3], iopt[4], iopt[5])
     grad_tol, progress_tol, kappa_max, alpha_init, f_offset_opt = fopt[0], fopt[1], fopt[2], fopt[3], fopt[4]
     hot_shrink, hot_alpha, feas_tol, gp_tol, gp_shift, rank_tol = fopt[5], fopt[6], fopt[7], fopt[8], fopt[9], fopt[10]
-    hot_alpha_min, violation_tol = fopt[11], fopt[12]
+    hot_alpha_min, violation_tol, equal_sv_tol = fopt[11], fopt[12], fopt[13]
 
     # carve the workspace
     o = 0
@@ -868,7 +890,7 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
         status = 0 if converged else 2
     else:
         status = 1 if converged else 2
-        if gp_mode == 1 and k > 0:
+        if k > 0 and (gp_mode == 1 or (gp_mode == 2 and not _equal_singular_values(GB, equal_sv_tol))):
             G = ws[o_gather:o_gather + m * m].reshape(m, m)
             Gs = ws[o_gp:o_gp + m * m].reshape(m, m)
             Ls = ws[o_gp + m * m:o_gp + 2 * m * m].reshape(m, m)

@@ -11,7 +11,7 @@ import warnings
 
 import numpy as np
 
-from solvers.epa.options import NOT_POSITIVE_DEFINITE, RANK_DEFICIENT, STATUS_NAMES, EPAOptions, check_infeasible_mode
+from solvers.epa.options import NOT_POSITIVE_DEFINITE, RANK_DEFICIENT, STATUS_NAMES, EPAOptions, infeasible_code
 from workbench.errors import NotConvexError, RankError
 
 __all__ = ["EPAEngine", "core_available", "EPAOutcome"]
@@ -60,17 +60,18 @@ class EPAEngine:
     With ``hot_start`` the final x and alpha of the last solve initialise the next one (6.3.5).
     """
 
-    def __init__(self, m: int, k: int, p: int, options: EPAOptions, infeasible: str = "projection",
+    def __init__(self, m: int, k: int, p: int, options: EPAOptions, infeasible: str = "auto",
                  hot_start: bool = False, use_core: bool = True) -> None:
         self.m, self.k, self.p = m, k, p
         self.options = options
-        self.infeasible = check_infeasible_mode(infeasible)
+        mode = infeasible_code(infeasible)
+        self.infeasible = infeasible
         self.hot_start = hot_start
         self.core = _load_core() if use_core else None
         ints, self._fopt = options.pack()
         self._iopt = np.zeros(6, dtype=np.int64)
         self._iopt[:4] = ints
-        self._iopt[5] = 1 if infeasible == "gradient_projection" else 0
+        self._iopt[5] = mode
         self._x = np.zeros(m - k)
         self._info = np.zeros(5)
         self._alpha = 0.0

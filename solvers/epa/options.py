@@ -18,8 +18,11 @@ from workbench.qp import Status
 
 __all__ = ["EPAOptions", "INFEASIBLE_MODES", "STATUS_NAMES"]
 
-#: Infeasibility handlings of 6.2.4: projection onto the box (6.15) or gradient projection (6.33).
-INFEASIBLE_MODES = ("projection", "gradient_projection")
+#: Infeasibility handlings of 6.2.4: projection onto the box (6.15), gradient projection (6.33) after it,
+#: or "auto", the thesis' path: the projection, followed by gradient projection only when the
+#: singular values of Wv B are not all equal (the projection alone is then not the minimiser of (6.3):
+#: Theorem 6.2.1 with the factorisation (6.32), Remark 6.2.2).
+INFEASIBLE_MODES = ("auto", "projection", "gradient_projection")
 
 #: Core status codes -> workbench.qp.Status members (str-valued; members, not strings, so that
 #: building a Solution needs no enum lookup). Codes >= 10 are input errors raised in Python.
@@ -41,7 +44,15 @@ class EPAOptions:
         ||grad P_alpha(x)||_2 < grad_tol * scale.
     progress_tol, progress_window : the minimum-progress criterion of 6.3.1: stop after a
         successful iteration when ||x_i - x_{i-N}||_inf <= progress_tol * scale, N = progress_window
-        (iterations counted including failed ones, whose x is unchanged).
+        (iterations counted including failed ones, whose x is unchanged). This criterion is what ends
+        an unattainable v: v(x_alpha) stays positive, so (6.43) only halves alpha and x_alpha - x* =
+        O(alpha) converges linearly (x_i - x_{i-2} is about three times the remaining error). The
+        default 5e-4 is chosen to meet the thesis' iteration counts: (6.64) with v_inf takes 11
+        exterior iterations (Tables 6.2, 6.3: 11), the random (10, 5) infeasible cells 11-13 on average
+        (Table 6.4: 12.6-18.5); the remaining error of u*_E costs at most 5e-7 relative in d(u, v)
+        (6.3) after the projection (measured on 200 random (10, 5) cells with equal singular values,
+        2e-9 on (6.64)), far inside the 0.01 % of 6.5.1, and the gradient projection, when it follows,
+        removes it. Feasible v end earlier, by ``violation_tol`` (alpha falls superlinearly there).
     violation_tol : our additional stop: after a successful iteration whose x violates (6.9b) by at
         most violation_tol * scale, the exterior path has reached Psi (x = x*_Q to that accuracy).
     kappa_max : (6.42): Hessian modification when the condition number estimate
@@ -50,6 +61,12 @@ class EPAOptions:
     alpha_init : alpha_0 of 6.3.5 (cold start x = 0, alpha_0 = 2, then (6.43)).
     f_offset : f+(x) = f(x) + f_offset in (6.43) with f_offset = f_offset_option - c0, so that
         f+(x) = x'Qx + c'x + f_offset_option >= f_offset_option > 0 (min f = c0 at x = 0 since Q = I, c = 0).
+        Consequence on QPs whose objective dropped a large constant (the (6.1) form, gamma = 1e6):
+        alpha starts near 1 and (6.43) halves it about log2(gamma) times before v(x) carries weight,
+        about 30 exterior iterations on random (10, 5) cells. An offset of the cost's magnitude,
+        f+(0) = max(1, |c0|), cut that to 6 but then alpha_1 ~ 1e-9 and the absolute gradient test
+        accepted non-minimisers (13 of 200 feasible cells failed 6.5.1); a test tight enough for that
+        (1e-13) stalls at rounding level at m = 500, and a relative one stalls on feasible ends. Kept.
     hot_shrink, hot_alpha_factor : delta_1 in (0, 1) and delta_2 > 1 of the hot start 6.3.5.
     hot_alpha_min : lower limit of the hot-start alpha_1 = max(delta_2 alpha, hot_alpha_min) (our
         safeguard): the final alpha of a solve is often below 1e-15, and for such an alpha every point
@@ -62,12 +79,16 @@ class EPAOptions:
         |u_H^(j) - u_H^(j-1)| < gp_tol * (1 + max |u|).
     gp_shift : epsilon_H of (6.52), relative to max_i G_ii.
     rank_tol : A_eq B_W' is rank deficient when min |R_ii| <= rank_tol * max |R_ii| (6.37).
+    equal_sv_tol : ``infeasible="auto"`` skips the gradient projection when the singular values of
+        G_B = Wv B are equal: max |K - s I| <= equal_sv_tol * s for K = G_B G_B', s = trace(K) / k.
+        (6.64) has 1.5e-8 (its B is given with rounded fractions); the projection then misses the
+        minimum of (6.3) by O(equal_sv_tol) relative, far below 6.5.1's 0.01 %.
     """
 
     max_iter: int = 100
     newton_steps: int = 10
     grad_tol: float = 1e-10
-    progress_tol: float = 1e-10
+    progress_tol: float = 5e-4
     progress_window: int = 2
     violation_tol: float = 1e-12
     kappa_max: float = 1e12
@@ -81,6 +102,7 @@ class EPAOptions:
     gp_tol: float = 1e-10
     gp_shift: float = 1e-9
     rank_tol: float = 1e-12
+    equal_sv_tol: float = 1e-6
 
     @classmethod
     def build(cls, **options) -> EPAOptions:
@@ -99,7 +121,7 @@ class EPAOptions:
             if not isinstance(value, (int, np.integer)) or value < 1:
                 raise ValueError(f"{name}: expected a positive integer, got {value!r}")
         for name in ("grad_tol", "progress_tol", "kappa_max", "alpha_init", "f_offset", "hot_alpha_factor",
-                     "hot_alpha_min", "feas_tol", "gp_tol", "gp_shift", "rank_tol", "violation_tol"):
+                     "hot_alpha_min", "feas_tol", "gp_tol", "gp_shift", "rank_tol", "violation_tol", "equal_sv_tol"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"{name}: expected a finite positive number, got {value!r}")
@@ -115,11 +137,17 @@ class EPAOptions:
         ints = np.array([self.max_iter, self.newton_steps, self.progress_window, self.gp_max_iter], dtype=np.int64)
         floats = np.array([self.grad_tol, self.progress_tol, self.kappa_max, self.alpha_init, self.f_offset,
                            self.hot_shrink, self.hot_alpha_factor, self.feas_tol, self.gp_tol, self.gp_shift,
-                           self.rank_tol, self.hot_alpha_min, self.violation_tol])
+                           self.rank_tol, self.hot_alpha_min, self.violation_tol, self.equal_sv_tol])
         return ints, floats
 
 
 def check_infeasible_mode(infeasible: str) -> str:
+    """The mode, or a ValueError naming the known ones."""
     if infeasible not in INFEASIBLE_MODES:
         raise ValueError(f"infeasible: expected one of {INFEASIBLE_MODES}, got {infeasible!r}")
     return infeasible
+
+
+def infeasible_code(infeasible: str) -> int:
+    """The core's code of an infeasibility handling: 0 projection, 1 gradient projection, 2 auto."""
+    return ("projection", "gradient_projection", "auto").index(check_infeasible_mode(infeasible))

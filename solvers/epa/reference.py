@@ -34,7 +34,7 @@ from solvers.epa.options import EPAOptions, check_infeasible_mode
 from workbench.errors import NotConvexError, RankError
 
 __all__ = ["EPAResult", "NullspaceQP", "initial_solution", "nullspace_qp", "solve_reference",
-           "gradient_projection", "penalty", "penalty_gradient", "penalty_hessian"]
+           "gradient_projection", "equal_singular_values", "penalty", "penalty_gradient", "penalty_hessian"]
 
 
 @dataclass
@@ -243,11 +243,19 @@ def gradient_projection(G, cG, u_start, umin, umax, k: int, options: EPAOptions)
     return u, options.gp_max_iter, False
 
 
+def equal_singular_values(G_B, tol: float) -> bool:
+    """True when G_B G_B' = s I up to tol * s (all singular values of G_B = Wv B equal): then the
+    projection (6.15) already minimises d(u, v) (Theorem 6.2.1 in the factorisation (6.32))."""
+    K = G_B @ G_B.T
+    s = np.trace(K) / K.shape[0]
+    return bool(np.abs(K - s * np.eye(K.shape[0])).max() <= tol * s)
+
+
 # --- Algorithm 1 ---------------------------------------------------------------------------------------
 
 
 def solve_reference(
-    W, c_u, B, v, umin, umax, A_in=None, b_in=None, *, G_B=None, G_v=None, infeasible: str = "projection",
+    W, c_u, B, v, umin, umax, A_in=None, b_in=None, *, G_B=None, G_v=None, infeasible: str = "auto",
     x_start=None, alpha_start: float = 0.0, options: EPAOptions | None = None, record_path: bool = False,
 ) -> EPAResult:
     """EPA, Algorithm 1, for min u'Wu + c_u'u s.t. Bu = v, umin <= u <= umax, A_in u <= b_in.
@@ -256,7 +264,8 @@ def solve_reference(
     ----------
     G_B, G_v : the weighted data Wv B and Wv v of the gradient-projection cost (6.33)
         (G = G_B'G_B, c_G = -G_B'G_v); default B and v (Wv = I).
-    infeasible : "projection" (6.15) or "gradient_projection" (6.33)-(6.54).
+    infeasible : "projection" (6.15), "gradient_projection" (6.15) then (6.33)-(6.54), or "auto":
+        the gradient projection only when the singular values of G_B are not all equal (6.32).
     x_start, alpha_start : hot start (6.3.5) from the final x and alpha of a previous solve;
         x_1 = delta_1 x_start, alpha_1 = max(delta_2 alpha_start, hot_alpha_min). alpha_start <= 0 means a cold start.
     """
@@ -343,8 +352,9 @@ def _finish(qp, u0, N, x, alpha_ok, iterations, newton_total, converged, scale, 
         status = "solved" if converged else "max_iter"
     else:
         status = "infeasible" if converged else "max_iter"
-        if infeasible == "gradient_projection" and k > 0:
-            G_B = B if G_B is None else np.asarray(G_B, dtype=float)
+        G_B = B if G_B is None else np.asarray(G_B, dtype=float)
+        if k > 0 and (infeasible == "gradient_projection"
+                      or (infeasible == "auto" and not equal_singular_values(G_B, opts.equal_sv_tol))):
             G_v = v if G_v is None else np.asarray(G_v, dtype=float)
             u, gp_iterations, gp_converged = gradient_projection(G_B.T @ G_B, -G_B.T @ G_v, u, umin, umax, k, opts)
             if not gp_converged:
