@@ -242,6 +242,16 @@ def _qr_lapack(BWT, tau, Qf, rank_tol):
 
 
 @njit(cache=True)
+def _is_diagonal(H):
+    m = H.shape[0]
+    for i in range(m):
+        for j in range(m):
+            if i != j and H[i, j] != 0.0:
+                return False
+    return True
+
+
+@njit(cache=True)
 def _factor_problem(H, wscale, Aeq, L, BWT, tau, Qf, N, rank_tol, w):
     """Cholesky of W = wscale H, Householder QR of B_W' (6.37) in LAPACK's convention and
     N = What^-1 Qbar (6.38); w is scratch of length m. Returns 0, or 10 (W not positive definite),
@@ -249,11 +259,20 @@ def _factor_problem(H, wscale, Aeq, L, BWT, tau, Qf, N, rank_tol, w):
     m = H.shape[0]
     k = Aeq.shape[0]
     nk = m - k
-    for i in range(m):
-        for j in range(m):
-            Qf[i, j] = wscale * H[i, j]  # W, temporarily
-    if not _factor_plain(Qf, m, L):
-        return 10
+    if _is_diagonal(H):  # identity / diagonal weights: L = W^1/2 exactly what Cholesky gives, at O(m)
+        for i in range(m):
+            for j in range(m):
+                L[i, j] = 0.0
+            wii = wscale * H[i, i]
+            if not wii > 0.0:
+                return 10
+            L[i, i] = np.sqrt(wii)
+    else:
+        for i in range(m):
+            for j in range(m):
+                Qf[i, j] = wscale * H[i, j]  # W, temporarily
+        if not _factor_plain(Qf, m, L):
+            return 10
     dmax, dmin = 0.0, np.inf
     for i in range(m):
         dmax = max(dmax, L[i, i])
@@ -383,13 +402,13 @@ def _gradient(x, alpha, N, AinN, r, grad):
 
 
 @njit(cache=True)
-def _add_outer(Hp, row, nk, scale):
-    """Upper triangle of Hp += scale row row'."""
+def _add_outer(Hp, M, i, nk, scale):
+    """Upper triangle of Hp += scale M_i M_i' for row i of M (indexed in place: a row view costs ~20 ns)."""
     for a in range(nk):
-        ra = scale * row[a]
+        ra = scale * M[i, a]
         if ra != 0.0:
             for b in range(a, nk):
-                Hp[a, b] += ra * row[b]
+                Hp[a, b] += ra * M[i, b]
 
 
 @njit(cache=True)
@@ -401,11 +420,13 @@ def _hessian(alpha, N, AinN, r, Hp, gather):
         nv = 0
         for i in range(m):
             if r[i] > 0.0 or r[m + i] > 0.0:
-                gather[nv, :nk] = N[i]
+                for j in range(nk):
+                    gather[nv, j] = N[i, j]
                 nv += 1
         for q in range(p):
             if r[2 * m + q] > 0.0:
-                gather[nv, :nk] = AinN[q]
+                for j in range(nk):
+                    gather[nv, j] = AinN[q, j]
                 nv += 1
         _gram(gather, gather, nv, nk, 2.0, 0.0, Hp)
         for a in range(nk):
@@ -417,10 +438,10 @@ def _hessian(alpha, N, AinN, r, Hp, gather):
         Hp[a, a] = 2.0 * alpha
     for i in range(m):
         if r[i] > 0.0 or r[m + i] > 0.0:
-            _add_outer(Hp, N[i], nk, 2.0)
+            _add_outer(Hp, N, i, nk, 2.0)
     for q in range(p):
         if r[2 * m + q] > 0.0:
-            _add_outer(Hp, AinN[q], nk, 2.0)
+            _add_outer(Hp, AinN, q, nk, 2.0)
     for a in range(nk):
         for b in range(a):
             Hp[a, b] = Hp[b, a]
@@ -456,14 +477,15 @@ def _penalty_curvature(N, AinN, r, violated, valid, S, gather):
         if now == (violated[i] > 0.0):
             continue
         violated[i] = 1.0 if now else 0.0
-        row = N[i % m] if i < 2 * m else AinN[i - 2 * m]
+        M, row = (N, i % m) if i < 2 * m else (AinN, i - 2 * m)
         sign = 1.0 if now else -1.0
         if blas:  # Y = changed rows in gather[:changed], Z = signed rows below them: S += 2 Z'Y
-            gather[c, :nk] = row
-            gather[changed + c, :nk] = sign * row
+            for j in range(nk):
+                gather[c, j] = M[row, j]
+                gather[changed + c, j] = sign * M[row, j]
             c += 1
         else:
-            _add_outer(S, row, nk, 2.0 * sign)
+            _add_outer(S, M, row, nk, 2.0 * sign)
     if blas:
         _gram(gather[:changed], gather[changed:2 * changed], changed, nk, 2.0, 1.0, S)
     else:
@@ -706,46 +728,7 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
     o += rows
     x = ws[o:o + nk]
     o += nk
-    xn = ws[o:o + nk]
-    o += nk
-    grad = ws[o:o + nk]
-    o += nk
-    step = ws[o:o + nk]
-    o += nk
-    Hp = ws[o:o + nk * nk].reshape(nk, nk)
-    o += nk * nk
-    Lh = ws[o:o + nk * nk].reshape(nk, nk)
-    o += nk * nk
-    hist = ws[o:o + (window + 1) * nk]  # ring buffer of the last window + 1 iterates, row-major
-    o += (window + 1) * nk
-    S = ws[o:o + nk * nk].reshape(nk, nk)  # 2 A'VA for the violated set marked in `violated` (1.0)
-    o += nk * nk
-    violated = ws[o:o + rows]
-    o += rows
-    # (reshaping costs ~35 ns per view: the BLAS buffer and the GP matrices are carved only when used)
-    o_gather = o  # violated rows for the BLAS path; G of (6.33) after the exterior stage
-    gather = ws[o:o + (m + p) * nk].reshape(m + p, nk) if nk >= BLAS_FROM else Hp
-    o += max(m * m, (m + p) * nk)
-    o_gp = o
-    o += 2 * m * m
-    cG = ws[o:o + m]
-    o += m
-    uc = ws[o:o + m]
-    o += m
-    uH = ws[o:o + m]
-    o += m
-    g = ws[o:o + m]
-    o += m
-    gd = ws[o:o + m]
-    o += m
-    gt = ws[o:o + m]
-    o += m
-    gc = ws[o:o + m]
-    o += m
-    cs = ws[o:o + m]
-    o += m
-    ps = ws[o:o + m]
-    o += m
+    o_iter = o  # the views of the iterations and of (6.33) are carved only when used (~30 ns a view)
 
     # steps 1)-2): factorisations (only when W or Aeq changed) and u0
     if refactor & 1:
@@ -799,6 +782,26 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
         info[3] = 0.0
         info[4] = 0.0
         return 0
+    o = o_iter
+    xn = ws[o:o + nk]
+    o += nk
+    grad = ws[o:o + nk]
+    o += nk
+    step = ws[o:o + nk]
+    o += nk
+    Hp = ws[o:o + nk * nk].reshape(nk, nk)
+    o += nk * nk
+    Lh = ws[o:o + nk * nk].reshape(nk, nk)
+    o += nk * nk
+    hist = ws[o:o + (window + 1) * nk]  # ring buffer of the last window + 1 iterates, row-major
+    o += (window + 1) * nk
+    S = ws[o:o + nk * nk].reshape(nk, nk)  # 2 A'VA for the violated set marked in `violated` (1.0)
+    o += nk * nk
+    violated = ws[o:o + rows]
+    o += rows
+    o_gather = o  # violated rows for the BLAS path; G of (6.33) after the exterior stage
+    gather = ws[o:o + (m + p) * nk].reshape(m + p, nk) if nk >= BLAS_FROM else Hp
+    o += max(m * m, (m + p) * nk)
     f_offset = max(0.0, -c0) + f_offset_opt
 
     # step 3): initial values (6.3.5)
@@ -891,6 +894,26 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
     else:
         status = 1 if converged else 2
         if k > 0 and (gp_mode == 1 or (gp_mode == 2 and not _equal_singular_values(GB, equal_sv_tol))):
+            o_gp = o
+            o += 2 * m * m
+            cG = ws[o:o + m]
+            o += m
+            uc = ws[o:o + m]
+            o += m
+            uH = ws[o:o + m]
+            o += m
+            g = ws[o:o + m]
+            o += m
+            gd = ws[o:o + m]
+            o += m
+            gt = ws[o:o + m]
+            o += m
+            gc = ws[o:o + m]
+            o += m
+            cs = ws[o:o + m]
+            o += m
+            ps = ws[o:o + m]
+            o += m
             G = ws[o_gather:o_gather + m * m].reshape(m, m)
             Gs = ws[o_gp:o_gp + m * m].reshape(m, m)
             Ls = ws[o_gp + m * m:o_gp + 2 * m * m].reshape(m, m)
