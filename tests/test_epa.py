@@ -153,6 +153,17 @@ def test_general_inequalities_table_67_kind_against_clarabel(n):
     assert sol.objective <= qp.objective(x_ref) + REL * abs(qp.objective(x_ref))
 
 
+def test_progress_criterion_ignores_failed_iterations():
+    """Regression: with the progress window counting failed iterations (x unchanged), a success right
+    after a failure (alpha by (6.44) close to alpha_ok, a tiny step) stopped this feasible Table 6.7
+    problem as "infeasible" with newton_steps = 6."""
+    qp = random_inequality_qp(np.random.default_rng(1), n=500, n_in=500)
+    sol = solve_qp(qp, solver="epa", newton_steps=6)
+    assert sol.status == "solved" and sol.primal_residual <= 1e-8
+    best = solve_qp(qp, solver="daqp").objective
+    assert sol.objective <= best + REL * abs(best)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("w", ["identity", "diagonal", "dense"])
 def test_general_inequalities_m500(w):

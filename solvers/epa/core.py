@@ -856,12 +856,12 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
             alpha = max(min(0.5 * alpha, pen / (xx + c0 + f_offset)), 2.2250738585072014e-308)
         else:
             alpha = 0.5 * (alpha_ok + alpha)
-        slot = (n_hist % (window + 1)) * nk
-        for j in range(nk):
-            hist[slot + j] = x[j]
-        n_hist += 1
         # 4.3) stopping criteria (see reference._converged); r holds x's residuals after a success
         if success:
+            slot = (n_hist % (window + 1)) * nk  # ring buffer of the successful iterates
+            for j in range(nk):
+                hist[slot + j] = x[j]
+            n_hist += 1
             worst = 0.0
             for i in range(rows):
                 if r[i] > worst:

@@ -43,8 +43,10 @@ class EPAOptions:
     grad_tol : epsilon of step 4.2: a Newton point x is the minimiser of P_alpha when
         ||grad P_alpha(x)||_2 < grad_tol * scale.
     progress_tol, progress_window : the minimum-progress criterion of 6.3.1: stop after a
-        successful iteration when ||x_i - x_{i-N}||_inf <= progress_tol * scale, N = progress_window
-        (iterations counted including failed ones, whose x is unchanged). This criterion is what ends
+        successful iteration when ||x_i - x_{i-N}||_inf <= progress_tol * scale, N = progress_window,
+        over the last N successful iterations (our reading: counting the failed ones, whose x is
+        unchanged, let a success right after a failure, whose alpha (6.44) is close to alpha_ok, stop a
+        feasible m = 500 problem of Table 6.7 as "infeasible" with newton_steps = 6). This criterion is what ends
         an unattainable v: v(x_alpha) stays positive, so (6.43) only halves alpha and x_alpha - x* =
         O(alpha) converges linearly (x_i - x_{i-2} is about three times the remaining error). The
         default 5e-4 is chosen to meet the thesis' iteration counts: (6.64) with v_inf takes 11

@@ -320,8 +320,10 @@ def solve_reference(
             alpha = max(min(0.5 * alpha, penalty(qp, x) / f_plus(x)), np.finfo(float).tiny)
         else:  # 4.2) increase alpha towards the last successful value (6.44)
             alpha = 0.5 * (alpha_ok + alpha)
-        history.append(x)
-        # 4.3) stopping criteria: the exterior path has reached Psi, or minimum progress over N iterations
+        # 4.3) stopping criteria: the exterior path has reached Psi, or minimum progress over the last N
+        # successful iterations (a failed one leaves x unchanged and says nothing about progress)
+        if success:
+            history.append(x)
         if success and _converged(qp, x, history, opts, scale):
             converged = True
             break
