@@ -3,11 +3,18 @@
 What is timed is what a user pays: for a new problem the whole ``solve_qp`` call (conversion, setup
 and solve), for a closed-loop sequence ``QPSolver.update`` + ``solve``. Solvers are measured
 interleaved in one process on the same problems; each time is the median of ``repeats`` calls.
-Feasible cells solve the equality form (6.2) with every solver; infeasible cells give EPA the
-equality form with ``infeasible="gradient_projection"`` (Wv = I) and the other solvers the WLS form
-(6.1), as in the thesis. "solved" is the criterion of 6.5.1 against the best result of the cell's
-solvers. DAQP's native API is timed as an extra row "daqp-native" (``daqp.solve`` for a new problem,
-``daqp.Model.update`` + ``solve`` for the loop), the fastest peer measured before the project.
+Feasible cells solve the equality form (6.2) with every solver. Infeasible cells are timed both ways:
+
+* "epa": the thesis' way (6.5.1): EPA solves the allocation problem (6.2) in the equality form and
+  handles the unattainable v as in 6.2.4 (default ``infeasible="auto"``: the projection (6.15), then
+  the gradient projection (6.33) to the minimum of ||B u - v||^2 (Wv = I) since the random B has
+  unequal singular values), while the other solvers solve the WLS form (6.1) with gamma = 1e6;
+* "epa-wls": EPA on the very same (6.1) QP as the others (a box-only QP, k = 0, whose large
+  gamma costs EPA about log2(gamma) extra halvings of alpha: see EPAOptions.f_offset).
+
+"solved" is the criterion of 6.5.1 against the best result of the cell's solvers. DAQP's native API
+is timed as an extra row "daqp-native" (``daqp.solve`` for a new problem, ``daqp.Model.update`` +
+``solve`` for the loop), the fastest peer measured before the project.
 """
 
 from __future__ import annotations
@@ -103,18 +110,19 @@ def _quality(spec, prob, v, qp, x):
 
 def run_task(spec: dict) -> dict:
     names = list(spec["solvers"]) + ["daqp-native"]
+    if not spec["feasible"] and "epa" in names:
+        names.append("epa-wls")
     rows = {name: {"time": [], "loop_time": [], "iterations": [], "value": [], "violation": []} for name in names}
     for prob, v, eq_qp, peer_qp in _problems(spec):
         for name in names:
             qp = eq_qp if name == "epa" else peer_qp
-            opts = {"infeasible": "gradient_projection"} if (name == "epa" and not spec["feasible"]) else {}
+            solver = "epa" if name == "epa-wls" else name
             try:
                 if name == "daqp-native":
                     t, (x, _flag) = _median_time(_daqp_native(qp), spec["repeats"])
                     its = -1
                 else:
-                    t, sol = _median_time(lambda qp=qp, name=name, opts=opts: solve_qp(qp, solver=name, **opts),
-                                          spec["repeats"])
+                    t, sol = _median_time(lambda qp=qp, solver=solver: solve_qp(qp, solver=solver), spec["repeats"])
                     x, its = sol.x, sol.iterations
             except Exception as exc:  # a solver failing on a problem is a result, not a crash  # noqa: BLE001
                 t, x, its = np.nan, None, -1

@@ -681,8 +681,9 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
     Ain u <= bin_; gradient projection on 1/2 ||GB u - Gv||^2 (6.33) when unattainable.
     ws: float workspace of ``workspace_size``; iws: int64 workspace of length m.
 
-    iopt = [max_iter, newton_steps, window, gp_max_iter, refactor, gp_mode], refactor: bit 1 W/Aeq
-    changed, bit 2 Ain changed; gp_mode 0 projection, 1 gradient projection, 2 auto.
+    iopt = [max_iter, newton_steps, window, gp_max_iter, refactor, gp_mode, s_valid], refactor: bit 1
+    W/Aeq changed, bit 2 Ain changed; gp_mode 0 projection, 1 gradient projection, 2 auto; s_valid (in/out)
+    1 when the workspace holds S = 2 A'VA for the violated set it marks (set by the core).
     fopt = EPAOptions.pack()[1]. x_io: hot-start x in, final x out.
     info[0]: alpha_start in (<= 0: cold), final alpha out; info[1..4] out: status, exterior
     iterations, gp iterations, Newton solves. Returns the status code.
@@ -731,6 +732,8 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
     o_iter = o  # the views of the iterations and of (6.33) are carved only when used (~30 ns a view)
 
     # steps 1)-2): factorisations (only when W or Aeq changed) and u0
+    if refactor & 3:
+        iopt[6] = 0  # S belongs to the old N / A_in N
     if refactor & 1:
         code = _factor_problem(H, wscale, Aeq, L, BWT, tau, Qf, N, rank_tol, tmp)
         if code != 0:
@@ -820,7 +823,9 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
     n_hist = 1
 
     newton_total = 0
-    s_valid = False
+    # S = 2 A'VA of the marked violated set survives a call while N and A_in N stay (the next call of
+    # a closed loop then updates it by the rows whose violation changed instead of forming it anew)
+    s_valid = refactor == 0 and iopt[6] == 1
     converged = False
     it = 0
     for it in range(1, max_iter + 1):
@@ -834,6 +839,7 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
             _gradient(xn, alpha, N, AinN, r, grad)
             _penalty_curvature(N, AinN, r, violated, s_valid, S, gather)
             s_valid = True
+            iopt[6] = 1
             _shifted(S, alpha, Hp)
             newton_total += 1
             if not _factor(Hp, nk, Lh, kappa_max):
