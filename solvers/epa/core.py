@@ -40,6 +40,9 @@ _gemm = _BLAS().numba_xxgemm(types.float64)
 _UPPER, _NOTRANS, _TRANS = np.int8(ord("U")), np.int8(ord("N")), np.int8(ord("T"))
 #: Column block of the symmetric products G'G: only the blocks on and above the diagonal are formed.
 GRAM_BLOCK = 64
+#: Columns from which matrix-vector products go through BLAS (see _matvec); measured at m = 100:
+#: G u 8.4 us in loops.
+GEMV_FROM = 32
 
 
 def workspace_size(m: int, k: int, p: int, window: int) -> int:
@@ -144,6 +147,26 @@ def _gram(Y, Z, rows, nk, scale, beta, S):
     for a in range(nk):
         for b in range(a):
             S[a, b] = S[b, a]
+
+
+@njit(cache=True)
+def _matvec(A, x, y, y0):
+    """y = y0 + A x for a row-major A (y0 may be y itself). Plain loops are FP reductions that LLVM
+    does not vectorise (about 1 GFlop/s): from GEMV_FROM columns on, BLAS dgemm with one column."""
+    rows, cols = A.shape
+    if cols < GEMV_FROM or rows == 0:
+        for i in range(rows):
+            s = y0[i]
+            for j in range(cols):
+                s += A[i, j] * x[j]
+            y[i] = s
+        return
+    for i in range(rows):
+        y[i] = y0[i]
+    coef = np.ones(2)
+    # column-major, A is the cols x rows matrix A': y = (A')' x + 1 y
+    _gemm(_KIND, _TRANS, _NOTRANS, rows, 1, cols, coef[0:].ctypes, A.ctypes, cols, x.ctypes, cols, coef[1:].ctypes,
+          y.ctypes, rows)
 
 
 # --- 6.3.2: initial solution and nullspace matrix --------------------------------------------------------
@@ -352,11 +375,7 @@ def _residuals(x, u0, N, lb, ub, AinN, bnull, u, r):
     rows that do not exist); u = u0 + N x. Returns v(x) (6.10)."""
     m, nk = N.shape
     p = AinN.shape[0]
-    for i in range(m):
-        s = u0[i]
-        for j in range(nk):
-            s += N[i, j] * x[j]
-        u[i] = s
+    _matvec(N, x, u, u0)
     pen = 0.0
     for i in range(m):
         ri = u[i] - ub[i]
@@ -509,12 +528,8 @@ def _shifted(S, alpha, Hp):
 
 @njit(cache=True)
 def _gp_gradient(G, cG, u, g):
-    m = u.shape[0]
-    for i in range(m):
-        s = cG[i]
-        for j in range(m):
-            s += G[i, j] * u[j]
-        g[i] = s
+    """g = G u + cG (6.34)."""
+    _matvec(G, u, g, cG)
 
 
 @njit(cache=True)
@@ -536,11 +551,8 @@ def _cauchy_point(G, cG, u, lb, ub, uc, g, d, t, gc, Gd):
             t[i] = np.inf
         d[i] = -g[i] if t[i] > 0.0 else 0.0
     for i in range(m):
-        s = 0.0
-        for j in range(m):
-            if d[j] != 0.0:
-                s += G[i, j] * d[j]
-        Gd[i] = s
+        Gd[i] = 0.0
+    _matvec(G, d, Gd, Gd)
     t_prev = 0.0
     while True:
         t_next = np.inf  # the next breakpoint: smallest t_i > t_prev
@@ -579,8 +591,11 @@ def _cauchy_point(G, cG, u, lb, ub, uc, g, d, t, gc, Gd):
 
 
 @njit(cache=True)
-def _subspace_step(G, cG, uc, lb, ub, k, shift, uH, gc, free, Gs, Ls, cs, ps):
-    """(6.47)-(6.53): modified Newton step on the free variables, largest feasible length <= 1."""
+def _subspace_step(G, cG, uc, lb, ub, k, shift, uH, gc, free, Gs, Ls, cs, ps, prev, state):
+    """(6.47)-(6.53): modified Newton step on the free variables, largest feasible length <= 1.
+
+    prev[:state[1]] is the free set whose factor Ls holds when state[0] == 1: an unchanged free set
+    (the usual case once the active set has settled) reuses it, the same numbers as refactorising."""
     m = uc.shape[0]
     nf = 0
     for i in range(m):
@@ -593,16 +608,28 @@ def _subspace_step(G, cG, uc, lb, ub, k, shift, uH, gc, free, Gs, Ls, cs, ps):
     _gp_gradient(G, cG, uc, gc)
     for a in range(nf):
         cs[a] = gc[free[a]]
-        for b in range(nf):
-            Gs[a, b] = G[free[a], free[b]]
-    if nf > k:
+    same = state[0] == 1 and state[1] == nf
+    if same:
         for a in range(nf):
-            Gs[a, a] += shift  # (6.52)
-    if not _factor_plain(Gs, nf, Ls):
+            if prev[a] != free[a]:
+                same = False
+                break
+    if not same:
+        state[0] = 0
         for a in range(nf):
-            Gs[a, a] += shift
+            for b in range(nf):
+                Gs[a, b] = G[free[a], free[b]]
+        if nf > k:
+            for a in range(nf):
+                Gs[a, a] += shift  # (6.52)
         if not _factor_plain(Gs, nf, Ls):
-            return
+            for a in range(nf):
+                Gs[a, a] += shift
+            if not _factor_plain(Gs, nf, Ls):
+                return
+        for a in range(nf):
+            prev[a] = free[a]
+        state[0], state[1] = 1, nf
     _chol_solve(Ls, cs, ps, nf)
     lH = 1.0
     for a in range(nf):
@@ -620,9 +647,12 @@ def _subspace_step(G, cG, uc, lb, ub, k, shift, uH, gc, free, Gs, Ls, cs, ps):
 
 @njit(cache=True)
 def _gradient_projection(GB, Gv, u, lb, ub, k, gp_max_iter, gp_tol, gp_shift, G, cG, uc, uH, g, d, t, gc,
-                         free, Gs, Ls, cs, ps):
-    """min over the box of 1/2 u'Gu + cG'u (6.33); u in/out. Returns (iterations, converged)."""
+                         iws, Gs, Ls, cs, ps):
+    """min over the box of 1/2 u'Gu + cG'u (6.33); u in/out; iws: int scratch of 2 m + 2.
+    Returns (iterations, converged)."""
     m = u.shape[0]
+    free, prev, state = iws[:m], iws[m:2 * m], iws[2 * m:2 * m + 2]
+    state[0] = 0
     kk = GB.shape[0]
     gmax = 0.0
     for i in range(m):
@@ -640,7 +670,7 @@ def _gradient_projection(GB, Gv, u, lb, ub, k, gp_max_iter, gp_tol, gp_shift, G,
     shift = gp_shift * max(gmax, 1e-300)
     for it in range(1, gp_max_iter + 1):
         _cauchy_point(G, cG, u, lb, ub, uc, g, d, t, gc, cs)
-        _subspace_step(G, cG, uc, lb, ub, k, shift, uH, gc, free, Gs, Ls, cs, ps)
+        _subspace_step(G, cG, uc, lb, ub, k, shift, uH, gc, free, Gs, Ls, cs, ps, prev, state)
         dmax, umax_abs = 0.0, 0.0
         for i in range(m):
             dmax = max(dmax, abs(uH[i] - u[i]))
@@ -679,7 +709,7 @@ def _equal_singular_values(GB, tol):
 def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, fopt, x_io, u_out, info):
     """EPA (Algorithm 1) for min u'Wu + c_u'u, W = wscale H, s.t. Aeq u = beq, lb <= u <= ub,
     Ain u <= bin_; gradient projection on 1/2 ||GB u - Gv||^2 (6.33) when unattainable.
-    ws: float workspace of ``workspace_size``; iws: int64 workspace of length m.
+    ws: float workspace of ``workspace_size``; iws: int64 workspace of length 2 m + 2.
 
     iopt = [max_iter, newton_steps, window, gp_max_iter, refactor, gp_mode, s_valid], refactor: bit 1
     W/Aeq changed, bit 2 Ain changed; gp_mode 0 projection, 1 gradient projection, 2 auto; s_valid (in/out)

@@ -79,7 +79,7 @@ class EPAEngine:
         if self.core is not None:
             self._run = self.core.epa_core
             self._ws = np.zeros(self.core.workspace_size(m, k, p, options.progress_window))
-            self._iws = np.zeros(max(m, 1), dtype=np.int64)
+            self._iws = np.zeros(2 * m + 2, dtype=np.int64)
 
     def reset(self) -> None:
         """Forget the hot-start state."""
