@@ -222,6 +222,17 @@ def test_core_agrees_with_reference_thousands():
     _agreement(_mixed_cases(6, 400))
 
 
+def test_memory_layout_of_the_data_does_not_matter():
+    """The core passes some products to BLAS through raw pointers: Fortran-ordered H and A_eq must give
+    the same result as C-ordered ones (the gradient projection included)."""
+    for case in random_cases(7, 50, 25, 2, feasible=False):
+        qp = case.problem.to_qp(case.v, form="equality")
+        fortran = QP(np.asfortranarray(qp.H), qp.g, A_eq=np.asfortranarray(qp.A_eq), b_eq=qp.b_eq, lb=qp.lb, ub=qp.ub)
+        a, b = solve_qp(qp, solver="epa"), solve_qp(fortran, solver="epa")
+        assert a.info["gp_iterations"] > 0
+        np.testing.assert_allclose(b.x, a.x, atol=1e-12)
+
+
 def test_fallback_to_reference_gives_the_same_result():
     prob, v_fea, _ = thesis_example_664()
     args = (prob.W, 1.0, np.zeros(5), prob.B, v_fea, prob.umin, prob.umax, np.zeros((0, 5)), np.zeros(0), prob.B, v_fea)

@@ -26,6 +26,9 @@ from numba.np.linalg import _BLAS, _LAPACK
 #: Nullspace dimension from which Hessian products and Cholesky factorisations go through BLAS/LAPACK
 #: (measured at (50, 25) infeasible: 268, 261 us with 24 against 287, 310 us with 48).
 BLAS_FROM = 24
+#: Order from which Cholesky factorisations go through LAPACK dpotrf (measured: 1.8 us in loops
+#: against 2.2 us at n = 25, 14.6 against 13.7 at n = 50).
+CHOL_LAPACK_FROM = 40
 #: Number of variables m from which the QR factorisation (6.37) and Qbar go through LAPACK
 #: (dgeqrf + dorgqr, blocked); measured (QR + Qbar): 23 us instead of 56 at m = 50, 135 instead of 443
 #: at m = 100, break-even near m = 18.
@@ -122,7 +125,7 @@ def _factor(H, n, L, kappa_max):
 
 @njit(cache=True)
 def _factor_plain(H, n, L):
-    if n < BLAS_FROM:
+    if n < CHOL_LAPACK_FROM:
         return _cholesky(H, L, n)
     # LAPACK dpotrf in place: the row-major lower triangle is the column-major upper one ("U")
     for i in range(n):
@@ -656,18 +659,32 @@ def _gradient_projection(GB, Gv, u, lb, ub, k, gp_max_iter, gp_tol, gp_shift, G,
     free, prev, state = iws[:m], iws[m:2 * m], iws[2 * m:2 * m + 2]
     state[0] = 0
     kk = GB.shape[0]
+    # G = GB'GB and cG = -GB'Gv (6.33), by rows of GB (contiguous; G through BLAS from BLAS_FROM on)
+    for i in range(m):
+        cG[i] = 0.0
+    for q in range(kk):
+        for i in range(m):
+            cG[i] -= GB[q, i] * Gv[q]
+    if m >= BLAS_FROM:  # through a row-major copy in Gs's memory (GB is the caller's, of any layout)
+        GBc = Gs.reshape(Gs.size)[:kk * m].reshape(kk, m)
+        for q in range(kk):
+            for i in range(m):
+                GBc[q, i] = GB[q, i]
+        _gram(GBc, GBc, kk, m, 1.0, 0.0, G)
+    else:
+        for i in range(m):
+            for j in range(m):
+                G[i, j] = 0.0
+        for q in range(kk):
+            for i in range(m):
+                a = GB[q, i]
+                for j in range(i, m):
+                    G[i, j] += a * GB[q, j]
+        for i in range(m):
+            for j in range(i):
+                G[i, j] = G[j, i]
     gmax = 0.0
     for i in range(m):
-        s2 = 0.0
-        for q in range(kk):
-            s2 -= GB[q, i] * Gv[q]
-        cG[i] = s2
-        for j in range(i, m):
-            s = 0.0
-            for q in range(kk):
-                s += GB[q, i] * GB[q, j]
-            G[i, j] = s
-            G[j, i] = s
         gmax = max(gmax, G[i, i])
     shift = gp_shift * max(gmax, 1e-300)
     for it in range(1, gp_max_iter + 1):
@@ -786,12 +803,15 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
         for i in range(m):
             s -= Ain[q, i] * u0[i]
         bnull[q] = s
-    c0 = 0.0  # f_u(u0) = u0'W u0 + c_u'u0
+    for i in range(m):  # f_u(u0) = u0'W u0 + c_u'u0 = ||L'u0||^2 + c_u'u0; L'u0 by rows of L into u (scratch)
+        u[i] = 0.0
     for i in range(m):
-        s = 0.0
-        for j in range(m):
-            s += H[i, j] * u0[j]
-        c0 += (wscale * s + cu[i]) * u0[i]
+        a = u0[i]
+        for j in range(i + 1):
+            u[j] += L[i, j] * a
+    c0 = 0.0
+    for i in range(m):
+        c0 += u[i] * u[i] + cu[i] * u0[i]
     scale = 0.0
     for i in range(m):
         if np.isfinite(ub[i]):
