@@ -245,31 +245,57 @@ def _qr_loops(BWT, tau, Qf, rank_tol, w):
 
 
 @njit(cache=True)
-def _qr_lapack(BWT, tau, Qf, rank_tol):
-    """As _qr_loops, through LAPACK: Qf's memory holds B_W' in Fortran order for dgeqrf, then the full
-    Q of dorgqr (its last m - k columns are Qbar), transposed back to row order."""
+def _qr_lapack(BWT, tau, Qf, N, rank_tol, scratch):
+    """As _qr_loops, through LAPACK / BLAS, with Qbar written to N: dgeqrf on B_W' (in Fortran order in
+    Qf's memory), then Qbar = Q [0; I] from the compact WY form Q = I - V T V' (T upper triangular,
+    as LAPACK's dlarft builds it): Qbar = [0; I] - V (T V2'), V2 the last m - k rows of V, by two dgemm.
+    The same Q as dorgqr's, whose full m x m Q cost 1.2e6 flops at (100, 50) against 0.6e6 here.
+    scratch: at least 2 k^2 + k (m - k) floats."""
     m, k = BWT.shape
-    if k > 0:
-        for c in range(k):
-            for i in range(m):
-                Qf[c, i] = BWT[i, c]
-        _geqrf(_KIND, m, k, Qf.ctypes, m, tau.ctypes)
-        rmax, rmin = 0.0, np.inf
-        for c in range(k):
-            for i in range(m):
-                BWT[i, c] = Qf[c, i]
-            rmax = max(rmax, abs(Qf[c, c]))
-            rmin = min(rmin, abs(Qf[c, c]))
-        if rmin <= rank_tol * max(rmax, 1e-300):
-            return False
-        _orgqr(_KIND, m, m, k, Qf.ctypes, m, tau.ctypes)
+    nk = m - k
+    if k == 0:
         for i in range(m):
-            for j in range(i):
-                Qf[i, j], Qf[j, i] = Qf[j, i], Qf[i, j]
-    else:
+            for c in range(nk):
+                N[i, c] = 1.0 if i == c else 0.0
+        return True
+    mem = Qf.reshape(Qf.size)
+    for c in range(k):
         for i in range(m):
-            for j in range(m):
-                Qf[i, j] = 1.0 if i == j else 0.0
+            mem[c * m + i] = BWT[i, c]
+    _geqrf(_KIND, m, k, Qf.ctypes, m, tau.ctypes)
+    rmax, rmin = 0.0, np.inf
+    for c in range(k):
+        for i in range(m):
+            BWT[i, c] = mem[c * m + i]
+        rmax = max(rmax, abs(mem[c * m + c]))
+        rmin = min(rmin, abs(mem[c * m + c]))
+    if rmin <= rank_tol * max(rmax, 1e-300):
+        return False
+    for c in range(k):  # V: unit lower trapezoidal (column-major, ld m)
+        for i in range(c):
+            mem[c * m + i] = 0.0
+        mem[c * m + c] = 1.0
+    gram, T, W1 = scratch[:k * k], scratch[k * k:2 * k * k], scratch[2 * k * k:2 * k * k + k * nk]
+    coef = np.empty(3)
+    coef[0], coef[1], coef[2] = 1.0, 0.0, -1.0
+    _gemm(_KIND, _TRANS, _NOTRANS, k, k, m, coef[0:].ctypes, mem.ctypes, m, mem.ctypes, m, coef[1:].ctypes,
+          gram.ctypes, k)  # V'V
+    for j in range(k):  # T[:j, j] = -tau_j T[:j, :j] (V'V)[:j, j], T[j, j] = tau_j (column-major)
+        for i in range(j):
+            acc = 0.0
+            for q in range(i, j):
+                acc += T[q * k + i] * gram[j * k + q]
+            T[j * k + i] = -tau[j] * acc
+        T[j * k + j] = tau[j]
+        for i in range(j + 1, k):
+            T[j * k + i] = 0.0
+    _gemm(_KIND, _NOTRANS, _TRANS, k, nk, k, coef[0:].ctypes, T.ctypes, k, mem[k:].ctypes, m, coef[1:].ctypes,
+          W1.ctypes, k)  # W1 = T V2' (k x nk)
+    for i in range(m):  # N (row-major m x nk = column-major Qbar') = [0 I]' ...
+        for c in range(nk):
+            N[i, c] = 1.0 if i == k + c else 0.0
+    _gemm(_KIND, _TRANS, _TRANS, nk, m, k, coef[2:].ctypes, W1.ctypes, k, mem.ctypes, m, coef[0:].ctypes,
+          N.ctypes, nk)  # ... - W1' V'
     return True
 
 
@@ -284,10 +310,10 @@ def _is_diagonal(H):
 
 
 @njit(cache=True)
-def _factor_problem(H, wscale, Aeq, L, BWT, tau, Qf, N, rank_tol, w):
+def _factor_problem(H, wscale, Aeq, L, BWT, tau, Qf, N, rank_tol, w, scratch):
     """Cholesky of W = wscale H, Householder QR of B_W' (6.37) in LAPACK's convention and
-    N = What^-1 Qbar (6.38); w is scratch of length m. Returns 0, or 10 (W not positive definite),
-    11 (B rank deficient)."""
+    N = What^-1 Qbar (6.38); w is scratch of length m, scratch of 2 k^2 + k (m - k). Returns 0, or
+    10 (W not positive definite), 11 (B rank deficient)."""
     m = H.shape[0]
     k = Aeq.shape[0]
     nk = m - k
@@ -324,14 +350,16 @@ def _factor_problem(H, wscale, Aeq, L, BWT, tau, Qf, N, rank_tol, w):
         for c in range(k):
             BWT[i, c] *= d
     if m >= QR_LAPACK_FROM:
-        if not _qr_lapack(BWT, tau, Qf, rank_tol):
+        if not _qr_lapack(BWT, tau, Qf, N, rank_tol, scratch):
             return 11
-    elif not _qr_loops(BWT, tau, Qf, rank_tol, w):
-        return 11
-    # N = L'^-1 Qbar: back substitution by rows
+    else:
+        if not _qr_loops(BWT, tau, Qf, rank_tol, w):
+            return 11
+        for i in range(m):
+            for c in range(nk):
+                N[i, c] = Qf[i, k + c]
+    # N = L'^-1 Qbar in place: back substitution by rows
     for i in range(m - 1, -1, -1):
-        for c in range(nk):
-            N[i, c] = Qf[i, k + c]
         for q in range(i + 1, m):
             a = L[q, i]
             if a != 0.0:
@@ -784,7 +812,7 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
     if refactor & 3:
         iopt[6] = 0  # S belongs to the old N / A_in N
     if refactor & 1:
-        code = _factor_problem(H, wscale, Aeq, L, BWT, tau, Qf, N, rank_tol, tmp)
+        code = _factor_problem(H, wscale, Aeq, L, BWT, tau, Qf, N, rank_tol, tmp, ws[o_iter:])
         if code != 0:
             info[1] = code
             return code
