@@ -26,9 +26,10 @@ from numba.np.linalg import _BLAS, _LAPACK
 #: Nullspace dimension from which Hessian products and Cholesky factorisations go through BLAS/LAPACK
 #: (measured at (50, 25) infeasible: 268, 261 us with 24 against 287, 310 us with 48).
 BLAS_FROM = 24
-#: Order from which Cholesky factorisations go through LAPACK dpotrf (measured: 1.8 us in loops
-#: against 2.2 us at n = 25, 14.6 against 13.7 at n = 50).
-CHOL_LAPACK_FROM = 40
+#: Order from which Cholesky factorisations go through LAPACK dpotrf; below, the loops of _cholesky
+#: with vectorised dot products (REASSOC) are faster: measured 1.36 / 1.39 us at n = 25, 5.2 / 7.9 at
+#: n = 50, 28.5 / 30.8 at n = 100 (loops / copy + dpotrf, min of 15 medians).
+CHOL_LAPACK_FROM = 128
 #: Number of variables m from which the QR factorisation (6.37) and Qbar go through LAPACK
 #: (dgeqrf + dorgqr, blocked); measured (QR + Qbar): 23 us instead of 56 at m = 50, 135 instead of 443
 #: at m = 100, break-even near m = 18.
@@ -41,6 +42,9 @@ _orgqr = _LAPACK().numba_ez_xxgqr(types.float64)
 _potrf = _LAPACK().numba_xxpotrf(types.float64)
 _gemm = _BLAS().numba_xxgemm(types.float64)
 _UPPER, _NOTRANS, _TRANS = np.int8(ord("U")), np.int8(ord("N")), np.int8(ord("T"))
+#: Floating-point flags of the loops whose dot products may be reassociated (so that LLVM vectorises
+#: them; rounding changes only): without them a dot product runs at about 1 flop per cycle.
+REASSOC = {"reassoc", "contract"}
 #: Column block of the symmetric products G'G: only the blocks on and above the diagonal are formed.
 GRAM_BLOCK = 64
 #: Columns from which matrix-vector products go through BLAS (see _matvec); measured at m = 100:
@@ -56,7 +60,7 @@ def workspace_size(m: int, k: int, p: int, window: int) -> int:
             + 3 * nk * nk + (window + 1) * nk + rows)
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=REASSOC)
 def _cholesky(A, L, n):
     """L L' = A[:n, :n] (lower); False if a pivot is not positive."""
     for j in range(n):
@@ -77,7 +81,7 @@ def _cholesky(A, L, n):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=REASSOC)
 def _chol_solve(L, b, out, n):
     """out = (L L')^-1 b."""
     for i in range(n):
@@ -158,7 +162,7 @@ def _gram(Y, Z, rows, nk, scale, beta, S):
             S[a, b] = S[b, a]
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=REASSOC)
 def _matvec(A, x, y, y0):
     """y = y0 + A x for a row-major A (y0 may be y itself). Plain loops are FP reductions that LLVM
     does not vectorise (about 1 GFlop/s): from GEMV_FROM columns on, BLAS dgemm with one column."""
@@ -371,7 +375,7 @@ def _factor_problem(H, wscale, Aeq, L, BWT, tau, Qf, N, rank_tol, w, scratch):
     return 0
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=REASSOC)
 def _initial_solution(cu, Aeq, beq, L, BWT, tau, winvc, y, u0, tmp):
     """u0 from (6.39)-(6.40)."""
     m = L.shape[0]
