@@ -112,7 +112,8 @@ def run_task(spec: dict) -> dict:
     names = list(spec["solvers"]) + ["daqp-native"]
     if not spec["feasible"] and "epa" in names:
         names.append("epa-wls")
-    rows = {name: {"time": [], "loop_time": [], "iterations": [], "value": [], "violation": []} for name in names}
+    rows = {name: {"time": [], "loop_time": [], "iterations": [], "gp_iterations": [], "value": [], "violation": []}
+            for name in names}
     for prob, v, eq_qp, peer_qp in _problems(spec):
         for name in names:
             qp = eq_qp if name == "epa" else peer_qp
@@ -124,6 +125,7 @@ def run_task(spec: dict) -> dict:
                 else:
                     t, sol = _median_time(lambda qp=qp, solver=solver: solve_qp(qp, solver=solver), spec["repeats"])
                     x, its = sol.x, sol.iterations
+                    rows[name]["gp_iterations"].append(int(sol.info.get("gp_iterations", 0)))
             except Exception as exc:  # a solver failing on a problem is a result, not a crash  # noqa: BLE001
                 t, x, its = np.nan, None, -1
                 rows[name].setdefault("errors", []).append(f"{type(exc).__name__}: {exc}"[:200])
@@ -137,7 +139,8 @@ def run_task(spec: dict) -> dict:
             _loop(spec, prob, v, rows)
     return {"id": spec["id"], "spec": spec, "timing": {n: {"time": r["time"], "loop_time": r["loop_time"]}
                                                         for n, r in rows.items()},
-            "results": {n: {k: r[k] for k in ("iterations", "value", "violation")} | {"errors": r.get("errors", [])}
+            "results": {n: {k: r[k] for k in ("iterations", "gp_iterations", "value", "violation")}
+                        | {"errors": r.get("errors", [])}
                         for n, r in rows.items()}}
 
 
@@ -206,6 +209,8 @@ def summarize(records: list[dict], config: Config) -> dict:
             rows.append({"cell": rec["id"], "solver": name, "median_us": float(np.nanmedian(t) * 1e6) if
                          np.isfinite(t).any() else np.nan, "sgm_us": _sgm(t) * 1e6, "solved": solved,
                          "cases": len(t), "mean_iterations": float(np.mean(its)) if its else np.nan,
+                         "mean_gp_iterations": float(np.mean(res[name]["gp_iterations"])) if res[name]["gp_iterations"]
+                         else np.nan,
                          "loop_median_us": float(np.nanmedian(loop) * 1e6) if np.isfinite(loop).any() else np.nan})
     winners = {}
     for row in rows:
@@ -214,6 +219,9 @@ def summarize(records: list[dict], config: Config) -> dict:
                 winners[row["cell"]] = (row["solver"], row["median_us"])
     notes = ["Fastest solver that solved every case, per cell: "
              + ", ".join(f"{c}: {s} ({t:.1f} us)" for c, (s, t) in winners.items())]
+    notes.append("mean_iterations of EPA: exterior + gradient-projection iterations (the latter also as "
+                 "mean_gp_iterations). Times: median over the cell's cases of each case's median of `repeats` "
+                 f"calls; sgm = shifted geometric mean, shift {SHIFT * 1e6:g} us.")
     return {"tables": {"solve_qp wall time per cell (Tables 6.4-6.7)": rows}, "figures": {}, "notes": notes}
 
 
