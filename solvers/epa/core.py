@@ -162,18 +162,25 @@ def _gram(Y, Z, rows, nk, scale, beta, S):
             S[a, b] = S[b, a]
 
 
-@njit(cache=True, fastmath=REASSOC)
+@njit(cache=True)
 def _matvec(A, x, y, y0):
     """y = y0 + A x for a row-major A (y0 may be y itself). Plain loops are FP reductions that LLVM
     does not vectorise (about 1 GFlop/s): from GEMV_FROM columns on, BLAS dgemm with one column."""
     rows, cols = A.shape
-    if cols < GEMV_FROM or rows == 0:
-        for i in range(rows):
-            s = y0[i]
-            for j in range(cols):
-                s += A[i, j] * x[j]
-            y[i] = s
+    if cols >= GEMV_FROM and rows > 0:
+        _matvec_blas(A, x, y, y0)
         return
+    for i in range(rows):
+        s = y0[i]
+        for j in range(cols):
+            s += A[i, j] * x[j]
+        y[i] = s
+
+
+@njit(cache=True)
+def _matvec_blas(A, x, y, y0):
+    """y = y0 + A x through dgemm with one column (A row-major, in the workspace)."""
+    rows, cols = A.shape
     for i in range(rows):
         y[i] = y0[i]
     coef = np.ones(2)
@@ -409,10 +416,22 @@ def _initial_solution(cu, Aeq, beq, L, BWT, tau, winvc, y, u0, tmp):
 @njit(cache=True)
 def _residuals(x, u0, N, lb, ub, AinN, bnull, u, r):
     """r = A x - b for the rows of (6.9c) in the order [upper bounds, lower bounds, A_in] (-inf for
-    rows that do not exist); u = u0 + N x. Returns v(x) (6.10)."""
+    rows that do not exist); u = u0 + N x. Returns v(x) (6.10). Plain loops in one function (split
+    or with a BLAS call it cost the (10, 5) cells about 0.4 us a Newton step, measured): large
+    nullspaces call _residuals_blas instead."""
     m, nk = N.shape
-    p = AinN.shape[0]
-    _matvec(N, x, u, u0)
+    for i in range(m):
+        s = u0[i]
+        for j in range(nk):
+            s += N[i, j] * x[j]
+        u[i] = s
+    return _violations(x, u, lb, ub, AinN, bnull, r)
+
+
+@njit(cache=True, inline="always")
+def _violations(x, u, lb, ub, AinN, bnull, r):
+    m = u.shape[0]
+    p, nk = AinN.shape
     pen = 0.0
     for i in range(m):
         ri = u[i] - ub[i]
@@ -431,6 +450,13 @@ def _residuals(x, u0, N, lb, ub, AinN, bnull, u, r):
         if s > 0.0:
             pen += s * s
     return pen
+
+
+@njit(cache=True)
+def _residuals_blas(x, u0, N, lb, ub, AinN, bnull, u, r):
+    """_residuals with u0 + N x through BLAS (nk >= GEMV_FROM)."""
+    _matvec_blas(N, x, u, u0)
+    return _violations(x, u, lb, ub, AinN, bnull, r)
 
 
 @njit(cache=True)
@@ -810,6 +836,7 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
     o += rows
     x = ws[o:o + nk]
     o += nk
+    big = nk >= GEMV_FROM  # u0 + N x through BLAS (see _residuals)
     o_iter = o  # the views of the iterations and of (6.33) are carved only when used (~30 ns a view)
 
     # steps 1)-2): factorisations (only when W or Aeq changed) and u0
@@ -857,7 +884,10 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
 
     for j in range(nk):
         x[j] = 0.0
-    pen = _residuals(x, u0, N, lb, ub, AinN, bnull, u, r)
+    if big:
+        pen = _residuals_blas(x, u0, N, lb, ub, AinN, bnull, u, r)
+    else:
+        pen = _residuals(x, u0, N, lb, ub, AinN, bnull, u, r)
     if pen == 0.0:  # u0 feasible (6.2.1)
         for i in range(m):
             u_out[i] = min(max(u0[i], lb[i]), ub[i])
@@ -898,7 +928,10 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
             x[j] = hot_shrink * x_io[j]
         alpha = max(hot_alpha * alpha_start, hot_alpha_min)
         alpha_ok = max(alpha_init, 2.0 * alpha)
-        pen = _residuals(x, u0, N, lb, ub, AinN, bnull, u, r)
+        if big:
+            pen = _residuals_blas(x, u0, N, lb, ub, AinN, bnull, u, r)
+        else:
+            pen = _residuals(x, u0, N, lb, ub, AinN, bnull, u, r)
     else:
         alpha_ok = alpha_init
         alpha = min(0.5 * alpha_ok, pen / (c0 + f_offset))
@@ -918,7 +951,10 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
             xn[j] = x[j]
         success = False
         if it > 1:
-            pen = _residuals(xn, u0, N, lb, ub, AinN, bnull, u, r)
+            if big:
+                pen = _residuals_blas(xn, u0, N, lb, ub, AinN, bnull, u, r)
+            else:
+                pen = _residuals(xn, u0, N, lb, ub, AinN, bnull, u, r)
         for _s in range(newton_steps):
             _gradient(xn, alpha, N, AinN, r, grad)
             _penalty_curvature(N, AinN, r, violated, s_valid, S, gather)
@@ -931,7 +967,10 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
             _chol_solve(Lh, grad, step, nk)
             for j in range(nk):
                 xn[j] -= step[j]
-            pen = _residuals(xn, u0, N, lb, ub, AinN, bnull, u, r)
+            if big:
+                pen = _residuals_blas(xn, u0, N, lb, ub, AinN, bnull, u, r)
+            else:
+                pen = _residuals(xn, u0, N, lb, ub, AinN, bnull, u, r)
             if _gradient(xn, alpha, N, AinN, r, grad) < grad_tol * scale:
                 success = True
                 break
@@ -969,7 +1008,10 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
                     break
 
     # step 5): result and infeasibility handling
-    pen = _residuals(x, u0, N, lb, ub, AinN, bnull, u, r)
+    if big:
+        pen = _residuals_blas(x, u0, N, lb, ub, AinN, bnull, u, r)
+    else:
+        pen = _residuals(x, u0, N, lb, ub, AinN, bnull, u, r)
     worst = 0.0
     for i in range(rows):
         if r[i] > worst:
