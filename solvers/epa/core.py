@@ -8,10 +8,10 @@ new (10, 5) problem is about 8-9 us, within the 10 us goal, so a C core (whose c
 would also cost about a microsecond) was not needed; it was not built or measured.
 
 Memory: one flat float64 workspace per problem size holds every matrix and vector (views are
-sliced inside the compiled function). From ``BLAS_FROM`` / ``QR_LAPACK_FROM`` on, dgemm, dpotrf,
-dgeqrf and dorgqr (numba's bindings) work in that workspace; the only allocations left are the
-LAPACK work arrays of dgeqrf/dorgqr (once per factorisation) and a 2-element coefficient array per
-dgemm product.
+sliced inside the compiled function). From ``BLAS_FROM`` / ``QR_LAPACK_FROM`` / ``GEMV_FROM`` /
+``CHOL_LAPACK_FROM`` on, dgemm, dgeqrf and dpotrf (numba's bindings) work in that workspace; the only
+allocations left are dgeqrf's work array (once per factorisation) and a 2- or 3-element coefficient
+array per dgemm product.
 
 Exploited structure: with N from (6.38), Q = N'WN = I and c = 0 in (6.9) (see the reference), so
 H_P = 2 (A'VA + alpha I), grad P = 2 A'V(Ax - b) + 2 alpha x and f(x) = x'x + c0.
@@ -31,14 +31,13 @@ BLAS_FROM = 24
 #: n = 50, 28.5 / 30.8 at n = 100 (loops / copy + dpotrf, min of 15 medians).
 CHOL_LAPACK_FROM = 128
 #: Number of variables m from which the QR factorisation (6.37) and Qbar go through LAPACK
-#: (dgeqrf + dorgqr, blocked); measured (QR + Qbar): 23 us instead of 56 at m = 50, 135 instead of 443
-#: at m = 100, break-even near m = 18.
+#: (dgeqrf + compact WY, blocked); measured (QR + Qbar, then with dorgqr): 23 us instead of 56 at
+#: m = 50, 135 instead of 443 at m = 100, break-even near m = 18 (with the WY form now 17 and 98 us).
 QR_LAPACK_FROM = 20
 
 # numba's own LAPACK bindings (the ones behind np.linalg.qr): linked by symbol, so cache=True works
 _KIND = np.int8(ord("d"))
 _geqrf = _LAPACK().numba_ez_geqrf(types.float64)
-_orgqr = _LAPACK().numba_ez_xxgqr(types.float64)
 _potrf = _LAPACK().numba_xxpotrf(types.float64)
 _gemm = _BLAS().numba_xxgemm(types.float64)
 _UPPER, _NOTRANS, _TRANS = np.int8(ord("U")), np.int8(ord("N")), np.int8(ord("T"))
