@@ -125,7 +125,9 @@ def summarize(records: list[dict], config: Config) -> dict:
     figures["iterations"] = (fig2, fig_rows)
     return {"tables": {"(6.66) closed loop: EPA and EPA-HS vs WLS": rows}, "figures": figures,
             "notes": ["EPA and EPA with hot start should reproduce the WLS trajectory; hot start reduces the "
-                      "iterations per step (Fig 6.9)."]}
+                      "iterations per step (Fig 6.9). With the default progress_tol (5e-4, chosen for the thesis' "
+                      "iteration counts) the saturated steps stop while u is still up to ~1.5e-2 from u_WLS "
+                      "(d(u, v) within 0.01 %); progress_tol = 1e-5 gives ~3e-4 (EPAOptions.progress_tol)."]}
 
 
 if __name__ == "__main__":
