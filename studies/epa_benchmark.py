@@ -3,11 +3,18 @@
 What is timed is what a user pays: for a new problem the whole ``solve_qp`` call (conversion, setup
 and solve), for a closed-loop sequence ``QPSolver.update`` + ``solve``. Solvers are measured
 interleaved in one process on the same problems; each time is the median of ``repeats`` calls.
-Feasible cells solve the equality form (6.2) with every solver; infeasible cells give EPA the
-equality form with ``infeasible="gradient_projection"`` (Wv = I) and the other solvers the WLS form
-(6.1), as in the thesis. "solved" is the criterion of 6.5.1 against the best result of the cell's
-solvers. DAQP's native API is timed as an extra row "daqp-native" (``daqp.solve`` for a new problem,
-``daqp.Model.update`` + ``solve`` for the loop), the fastest peer measured before the project.
+Feasible cells solve the equality form (6.2) with every solver. Infeasible cells are timed both ways:
+
+* "epa": the thesis' way (6.5.1): EPA solves the allocation problem (6.2) in the equality form and
+  handles the unattainable v as in 6.2.4 (default ``infeasible="auto"``: the projection (6.15), then
+  the gradient projection (6.33) to the minimum of ||B u - v||^2 (Wv = I) since the random B has
+  unequal singular values), while the other solvers solve the WLS form (6.1) with gamma = 1e6;
+* "epa-wls": EPA on the very same (6.1) QP as the others (a box-only QP, k = 0, whose large
+  gamma costs EPA about log2(gamma) extra halvings of alpha: see EPAOptions.f_offset).
+
+"solved" is the criterion of 6.5.1 against the best result of the cell's solvers. DAQP's native API
+is timed as an extra row "daqp-native" (``daqp.solve`` for a new problem, ``daqp.Model.update`` +
+``solve`` for the loop), the fastest peer measured before the project.
 """
 
 from __future__ import annotations
@@ -103,19 +110,22 @@ def _quality(spec, prob, v, qp, x):
 
 def run_task(spec: dict) -> dict:
     names = list(spec["solvers"]) + ["daqp-native"]
-    rows = {name: {"time": [], "loop_time": [], "iterations": [], "value": [], "violation": []} for name in names}
+    if not spec["feasible"] and "epa" in names:
+        names.append("epa-wls")
+    rows = {name: {"time": [], "loop_time": [], "iterations": [], "gp_iterations": [], "value": [], "violation": []}
+            for name in names}
     for prob, v, eq_qp, peer_qp in _problems(spec):
         for name in names:
             qp = eq_qp if name == "epa" else peer_qp
-            opts = {"infeasible": "gradient_projection"} if (name == "epa" and not spec["feasible"]) else {}
+            solver = "epa" if name == "epa-wls" else name
             try:
                 if name == "daqp-native":
                     t, (x, _flag) = _median_time(_daqp_native(qp), spec["repeats"])
                     its = -1
                 else:
-                    t, sol = _median_time(lambda qp=qp, name=name, opts=opts: solve_qp(qp, solver=name, **opts),
-                                          spec["repeats"])
+                    t, sol = _median_time(lambda qp=qp, solver=solver: solve_qp(qp, solver=solver), spec["repeats"])
                     x, its = sol.x, sol.iterations
+                    rows[name]["gp_iterations"].append(int(sol.info.get("gp_iterations", 0)))
             except Exception as exc:  # a solver failing on a problem is a result, not a crash  # noqa: BLE001
                 t, x, its = np.nan, None, -1
                 rows[name].setdefault("errors", []).append(f"{type(exc).__name__}: {exc}"[:200])
@@ -129,7 +139,8 @@ def run_task(spec: dict) -> dict:
             _loop(spec, prob, v, rows)
     return {"id": spec["id"], "spec": spec, "timing": {n: {"time": r["time"], "loop_time": r["loop_time"]}
                                                         for n, r in rows.items()},
-            "results": {n: {k: r[k] for k in ("iterations", "value", "violation")} | {"errors": r.get("errors", [])}
+            "results": {n: {k: r[k] for k in ("iterations", "gp_iterations", "value", "violation")}
+                        | {"errors": r.get("errors", [])}
                         for n, r in rows.items()}}
 
 
@@ -198,6 +209,8 @@ def summarize(records: list[dict], config: Config) -> dict:
             rows.append({"cell": rec["id"], "solver": name, "median_us": float(np.nanmedian(t) * 1e6) if
                          np.isfinite(t).any() else np.nan, "sgm_us": _sgm(t) * 1e6, "solved": solved,
                          "cases": len(t), "mean_iterations": float(np.mean(its)) if its else np.nan,
+                         "mean_gp_iterations": float(np.mean(res[name]["gp_iterations"])) if res[name]["gp_iterations"]
+                         else np.nan,
                          "loop_median_us": float(np.nanmedian(loop) * 1e6) if np.isfinite(loop).any() else np.nan})
     winners = {}
     for row in rows:
@@ -206,6 +219,9 @@ def summarize(records: list[dict], config: Config) -> dict:
                 winners[row["cell"]] = (row["solver"], row["median_us"])
     notes = ["Fastest solver that solved every case, per cell: "
              + ", ".join(f"{c}: {s} ({t:.1f} us)" for c, (s, t) in winners.items())]
+    notes.append("mean_iterations of EPA: exterior + gradient-projection iterations (the latter also as "
+                 "mean_gp_iterations). Times: median over the cell's cases of each case's median of `repeats` "
+                 f"calls; sgm = shifted geometric mean, shift {SHIFT * 1e6:g} us.")
     return {"tables": {"solve_qp wall time per cell (Tables 6.4-6.7)": rows}, "figures": {}, "notes": notes}
 
 

@@ -8,10 +8,10 @@ new (10, 5) problem is about 8-9 us, within the 10 us goal, so a C core (whose c
 would also cost about a microsecond) was not needed; it was not built or measured.
 
 Memory: one flat float64 workspace per problem size holds every matrix and vector (views are
-sliced inside the compiled function). From ``BLAS_FROM`` / ``QR_LAPACK_FROM`` on, dgemm, dpotrf,
-dgeqrf and dorgqr (numba's bindings) work in that workspace; the only allocations left are the
-LAPACK work arrays of dgeqrf/dorgqr (once per factorisation) and a 2-element coefficient array per
-dgemm product.
+sliced inside the compiled function). From ``BLAS_FROM`` / ``QR_LAPACK_FROM`` / ``GEMV_FROM`` /
+``CHOL_LAPACK_FROM`` on, dgemm, dgeqrf and dpotrf (numba's bindings) work in that workspace; the only
+allocations left are dgeqrf's work array (once per factorisation) and a 2- or 3-element coefficient
+array per dgemm product.
 
 Exploited structure: with N from (6.38), Q = N'WN = I and c = 0 in (6.9) (see the reference), so
 H_P = 2 (A'VA + alpha I), grad P = 2 A'V(Ax - b) + 2 alpha x and f(x) = x'x + c0.
@@ -26,20 +26,29 @@ from numba.np.linalg import _BLAS, _LAPACK
 #: Nullspace dimension from which Hessian products and Cholesky factorisations go through BLAS/LAPACK
 #: (measured at (50, 25) infeasible: 268, 261 us with 24 against 287, 310 us with 48).
 BLAS_FROM = 24
+#: Order from which Cholesky factorisations go through LAPACK dpotrf; below, the loops of _cholesky
+#: with vectorised dot products (REASSOC) are faster: measured 1.36 / 1.39 us at n = 25, 5.2 / 7.9 at
+#: n = 50, 28.5 / 30.8 at n = 100 (loops / copy + dpotrf, min of 15 medians).
+CHOL_LAPACK_FROM = 128
 #: Number of variables m from which the QR factorisation (6.37) and Qbar go through LAPACK
-#: (dgeqrf + dorgqr, blocked); measured (QR + Qbar): 23 us instead of 56 at m = 50, 135 instead of 443
-#: at m = 100, break-even near m = 18.
+#: (dgeqrf + compact WY, blocked); measured (QR + Qbar, then with dorgqr): 23 us instead of 56 at
+#: m = 50, 135 instead of 443 at m = 100, break-even near m = 18 (with the WY form now 17 and 98 us).
 QR_LAPACK_FROM = 20
 
 # numba's own LAPACK bindings (the ones behind np.linalg.qr): linked by symbol, so cache=True works
 _KIND = np.int8(ord("d"))
 _geqrf = _LAPACK().numba_ez_geqrf(types.float64)
-_orgqr = _LAPACK().numba_ez_xxgqr(types.float64)
 _potrf = _LAPACK().numba_xxpotrf(types.float64)
 _gemm = _BLAS().numba_xxgemm(types.float64)
 _UPPER, _NOTRANS, _TRANS = np.int8(ord("U")), np.int8(ord("N")), np.int8(ord("T"))
+#: Floating-point flags of the loops whose dot products may be reassociated (so that LLVM vectorises
+#: them; rounding changes only): without them a dot product runs at about 1 flop per cycle.
+REASSOC = {"reassoc", "contract"}
 #: Column block of the symmetric products G'G: only the blocks on and above the diagonal are formed.
 GRAM_BLOCK = 64
+#: Columns from which matrix-vector products go through BLAS (see _matvec); measured at m = 100:
+#: G u 8.4 us in loops.
+GEMV_FROM = 32
 
 
 def workspace_size(m: int, k: int, p: int, window: int) -> int:
@@ -50,7 +59,7 @@ def workspace_size(m: int, k: int, p: int, window: int) -> int:
             + 3 * nk * nk + (window + 1) * nk + rows)
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=REASSOC)
 def _cholesky(A, L, n):
     """L L' = A[:n, :n] (lower); False if a pivot is not positive."""
     for j in range(n):
@@ -71,7 +80,7 @@ def _cholesky(A, L, n):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=REASSOC)
 def _chol_solve(L, b, out, n):
     """out = (L L')^-1 b."""
     for i in range(n):
@@ -79,11 +88,17 @@ def _chol_solve(L, b, out, n):
         for q in range(i):
             s -= L[i, q] * out[q]
         out[i] = s / L[i, i]
+    _back_substitute(L, out, n)
+
+
+@njit(cache=True)
+def _back_substitute(L, z, n):
+    """z = L'^-1 z, by rows of L (axpy form: contiguous and vectorised, 4-5x faster than columns of L)."""
     for i in range(n - 1, -1, -1):
-        s = out[i]
-        for q in range(i + 1, n):
-            s -= L[q, i] * out[q]
-        out[i] = s / L[i, i]
+        z[i] /= L[i, i]
+        zi = z[i]
+        for q in range(i):
+            z[q] -= L[i, q] * zi
 
 
 @njit(cache=True)
@@ -113,7 +128,7 @@ def _factor(H, n, L, kappa_max):
 
 @njit(cache=True)
 def _factor_plain(H, n, L):
-    if n < BLAS_FROM:
+    if n < CHOL_LAPACK_FROM:
         return _cholesky(H, L, n)
     # LAPACK dpotrf in place: the row-major lower triangle is the column-major upper one ("U")
     for i in range(n):
@@ -144,6 +159,33 @@ def _gram(Y, Z, rows, nk, scale, beta, S):
     for a in range(nk):
         for b in range(a):
             S[a, b] = S[b, a]
+
+
+@njit(cache=True)
+def _matvec(A, x, y, y0):
+    """y = y0 + A x for a row-major A (y0 may be y itself). Plain loops are FP reductions that LLVM
+    does not vectorise (about 1 GFlop/s): from GEMV_FROM columns on, BLAS dgemm with one column."""
+    rows, cols = A.shape
+    if cols >= GEMV_FROM and rows > 0:
+        _matvec_blas(A, x, y, y0)
+        return
+    for i in range(rows):
+        s = y0[i]
+        for j in range(cols):
+            s += A[i, j] * x[j]
+        y[i] = s
+
+
+@njit(cache=True)
+def _matvec_blas(A, x, y, y0):
+    """y = y0 + A x through dgemm with one column (A row-major, in the workspace)."""
+    rows, cols = A.shape
+    for i in range(rows):
+        y[i] = y0[i]
+    coef = np.ones(2)
+    # column-major, A is the cols x rows matrix A': y = (A')' x + 1 y
+    _gemm(_KIND, _TRANS, _NOTRANS, rows, 1, cols, coef[0:].ctypes, A.ctypes, cols, x.ctypes, cols, coef[1:].ctypes,
+          y.ctypes, rows)
 
 
 # --- 6.3.2: initial solution and nullspace matrix --------------------------------------------------------
@@ -213,47 +255,92 @@ def _qr_loops(BWT, tau, Qf, rank_tol, w):
 
 
 @njit(cache=True)
-def _qr_lapack(BWT, tau, Qf, rank_tol):
-    """As _qr_loops, through LAPACK: Qf's memory holds B_W' in Fortran order for dgeqrf, then the full
-    Q of dorgqr (its last m - k columns are Qbar), transposed back to row order."""
+def _qr_lapack(BWT, tau, Qf, N, rank_tol, scratch):
+    """As _qr_loops, through LAPACK / BLAS, with Qbar written to N: dgeqrf on B_W' (in Fortran order in
+    Qf's memory), then Qbar = Q [0; I] from the compact WY form Q = I - V T V' (T upper triangular,
+    as LAPACK's dlarft builds it): Qbar = [0; I] - V (T V2'), V2 the last m - k rows of V, by two dgemm.
+    The same Q as dorgqr's, whose full m x m Q cost 1.2e6 flops at (100, 50) against 0.6e6 here.
+    scratch: at least 2 k^2 + k (m - k) floats."""
     m, k = BWT.shape
-    if k > 0:
-        for c in range(k):
-            for i in range(m):
-                Qf[c, i] = BWT[i, c]
-        _geqrf(_KIND, m, k, Qf.ctypes, m, tau.ctypes)
-        rmax, rmin = 0.0, np.inf
-        for c in range(k):
-            for i in range(m):
-                BWT[i, c] = Qf[c, i]
-            rmax = max(rmax, abs(Qf[c, c]))
-            rmin = min(rmin, abs(Qf[c, c]))
-        if rmin <= rank_tol * max(rmax, 1e-300):
-            return False
-        _orgqr(_KIND, m, m, k, Qf.ctypes, m, tau.ctypes)
+    nk = m - k
+    if k == 0:
         for i in range(m):
-            for j in range(i):
-                Qf[i, j], Qf[j, i] = Qf[j, i], Qf[i, j]
-    else:
+            for c in range(nk):
+                N[i, c] = 1.0 if i == c else 0.0
+        return True
+    mem = Qf.reshape(Qf.size)
+    for c in range(k):
         for i in range(m):
-            for j in range(m):
-                Qf[i, j] = 1.0 if i == j else 0.0
+            mem[c * m + i] = BWT[i, c]
+    _geqrf(_KIND, m, k, Qf.ctypes, m, tau.ctypes)
+    rmax, rmin = 0.0, np.inf
+    for c in range(k):
+        for i in range(m):
+            BWT[i, c] = mem[c * m + i]
+        rmax = max(rmax, abs(mem[c * m + c]))
+        rmin = min(rmin, abs(mem[c * m + c]))
+    if rmin <= rank_tol * max(rmax, 1e-300):
+        return False
+    for c in range(k):  # V: unit lower trapezoidal (column-major, ld m)
+        for i in range(c):
+            mem[c * m + i] = 0.0
+        mem[c * m + c] = 1.0
+    gram, T, W1 = scratch[:k * k], scratch[k * k:2 * k * k], scratch[2 * k * k:2 * k * k + k * nk]
+    coef = np.empty(3)
+    coef[0], coef[1], coef[2] = 1.0, 0.0, -1.0
+    _gemm(_KIND, _TRANS, _NOTRANS, k, k, m, coef[0:].ctypes, mem.ctypes, m, mem.ctypes, m, coef[1:].ctypes,
+          gram.ctypes, k)  # V'V
+    for j in range(k):  # T[:j, j] = -tau_j T[:j, :j] (V'V)[:j, j], T[j, j] = tau_j (column-major)
+        for i in range(j):
+            acc = 0.0
+            for q in range(i, j):
+                acc += T[q * k + i] * gram[j * k + q]
+            T[j * k + i] = -tau[j] * acc
+        T[j * k + j] = tau[j]
+        for i in range(j + 1, k):
+            T[j * k + i] = 0.0
+    _gemm(_KIND, _NOTRANS, _TRANS, k, nk, k, coef[0:].ctypes, T.ctypes, k, mem[k:].ctypes, m, coef[1:].ctypes,
+          W1.ctypes, k)  # W1 = T V2' (k x nk)
+    for i in range(m):  # N (row-major m x nk = column-major Qbar') = [0 I]' ...
+        for c in range(nk):
+            N[i, c] = 1.0 if i == k + c else 0.0
+    _gemm(_KIND, _TRANS, _TRANS, nk, m, k, coef[2:].ctypes, W1.ctypes, k, mem.ctypes, m, coef[0:].ctypes,
+          N.ctypes, nk)  # ... - W1' V'
     return True
 
 
 @njit(cache=True)
-def _factor_problem(H, wscale, Aeq, L, BWT, tau, Qf, N, rank_tol, w):
+def _is_diagonal(H):
+    m = H.shape[0]
+    for i in range(m):
+        for j in range(m):
+            if i != j and H[i, j] != 0.0:
+                return False
+    return True
+
+
+@njit(cache=True)
+def _factor_problem(H, wscale, Aeq, L, BWT, tau, Qf, N, rank_tol, w, scratch):
     """Cholesky of W = wscale H, Householder QR of B_W' (6.37) in LAPACK's convention and
-    N = What^-1 Qbar (6.38); w is scratch of length m. Returns 0, or 10 (W not positive definite),
-    11 (B rank deficient)."""
+    N = What^-1 Qbar (6.38); w is scratch of length m, scratch of 2 k^2 + k (m - k). Returns 0, or
+    10 (W not positive definite), 11 (B rank deficient)."""
     m = H.shape[0]
     k = Aeq.shape[0]
     nk = m - k
-    for i in range(m):
-        for j in range(m):
-            Qf[i, j] = wscale * H[i, j]  # W, temporarily
-    if not _factor_plain(Qf, m, L):
-        return 10
+    if _is_diagonal(H):  # identity / diagonal weights: L = W^1/2 exactly what Cholesky gives, at O(m)
+        for i in range(m):
+            for j in range(m):
+                L[i, j] = 0.0
+            wii = wscale * H[i, i]
+            if not wii > 0.0:
+                return 10
+            L[i, i] = np.sqrt(wii)
+    else:
+        for i in range(m):
+            for j in range(m):
+                Qf[i, j] = wscale * H[i, j]  # W, temporarily
+        if not _factor_plain(Qf, m, L):
+            return 10
     dmax, dmin = 0.0, np.inf
     for i in range(m):
         dmax = max(dmax, L[i, i])
@@ -273,14 +360,16 @@ def _factor_problem(H, wscale, Aeq, L, BWT, tau, Qf, N, rank_tol, w):
         for c in range(k):
             BWT[i, c] *= d
     if m >= QR_LAPACK_FROM:
-        if not _qr_lapack(BWT, tau, Qf, rank_tol):
+        if not _qr_lapack(BWT, tau, Qf, N, rank_tol, scratch):
             return 11
-    elif not _qr_loops(BWT, tau, Qf, rank_tol, w):
-        return 11
-    # N = L'^-1 Qbar: back substitution by rows
+    else:
+        if not _qr_loops(BWT, tau, Qf, rank_tol, w):
+            return 11
+        for i in range(m):
+            for c in range(nk):
+                N[i, c] = Qf[i, k + c]
+    # N = L'^-1 Qbar in place: back substitution by rows
     for i in range(m - 1, -1, -1):
-        for c in range(nk):
-            N[i, c] = Qf[i, k + c]
         for q in range(i + 1, m):
             a = L[q, i]
             if a != 0.0:
@@ -292,7 +381,7 @@ def _factor_problem(H, wscale, Aeq, L, BWT, tau, Qf, N, rank_tol, w):
     return 0
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=REASSOC)
 def _initial_solution(cu, Aeq, beq, L, BWT, tau, winvc, y, u0, tmp):
     """u0 from (6.39)-(6.40)."""
     m = L.shape[0]
@@ -315,13 +404,9 @@ def _initial_solution(cu, Aeq, beq, L, BWT, tau, winvc, y, u0, tmp):
         tmp[j] -= s
         for i in range(j + 1, m):
             tmp[i] -= s * BWT[i, j]
-    for i in range(m - 1, -1, -1):  # What^-1 Qhat y, back substitution with L'
-        s = tmp[i]
-        for q in range(i + 1, m):
-            s -= L[q, i] * u0[q]
-        u0[i] = s / L[i, i]
+    _back_substitute(L, tmp, m)  # What^-1 Qhat y
     for i in range(m):
-        u0[i] -= 0.5 * winvc[i]
+        u0[i] = tmp[i] - 0.5 * winvc[i]
 
 
 # --- 6.2.3: penalty function --------------------------------------------------------------------------------
@@ -330,14 +415,22 @@ def _initial_solution(cu, Aeq, beq, L, BWT, tau, winvc, y, u0, tmp):
 @njit(cache=True)
 def _residuals(x, u0, N, lb, ub, AinN, bnull, u, r):
     """r = A x - b for the rows of (6.9c) in the order [upper bounds, lower bounds, A_in] (-inf for
-    rows that do not exist); u = u0 + N x. Returns v(x) (6.10)."""
+    rows that do not exist); u = u0 + N x. Returns v(x) (6.10). Plain loops in one function (split
+    or with a BLAS call it cost the (10, 5) cells about 0.4 us a Newton step, measured): large
+    nullspaces call _residuals_blas instead."""
     m, nk = N.shape
-    p = AinN.shape[0]
     for i in range(m):
         s = u0[i]
         for j in range(nk):
             s += N[i, j] * x[j]
         u[i] = s
+    return _violations(x, u, lb, ub, AinN, bnull, r)
+
+
+@njit(cache=True, inline="always")
+def _violations(x, u, lb, ub, AinN, bnull, r):
+    m = u.shape[0]
+    p, nk = AinN.shape
     pen = 0.0
     for i in range(m):
         ri = u[i] - ub[i]
@@ -356,6 +449,13 @@ def _residuals(x, u0, N, lb, ub, AinN, bnull, u, r):
         if s > 0.0:
             pen += s * s
     return pen
+
+
+@njit(cache=True)
+def _residuals_blas(x, u0, N, lb, ub, AinN, bnull, u, r):
+    """_residuals with u0 + N x through BLAS (nk >= GEMV_FROM)."""
+    _matvec_blas(N, x, u, u0)
+    return _violations(x, u, lb, ub, AinN, bnull, r)
 
 
 @njit(cache=True)
@@ -383,13 +483,13 @@ def _gradient(x, alpha, N, AinN, r, grad):
 
 
 @njit(cache=True)
-def _add_outer(Hp, row, nk, scale):
-    """Upper triangle of Hp += scale row row'."""
+def _add_outer(Hp, M, i, nk, scale):
+    """Upper triangle of Hp += scale M_i M_i' for row i of M (indexed in place: a row view costs ~20 ns)."""
     for a in range(nk):
-        ra = scale * row[a]
+        ra = scale * M[i, a]
         if ra != 0.0:
             for b in range(a, nk):
-                Hp[a, b] += ra * row[b]
+                Hp[a, b] += ra * M[i, b]
 
 
 @njit(cache=True)
@@ -401,11 +501,13 @@ def _hessian(alpha, N, AinN, r, Hp, gather):
         nv = 0
         for i in range(m):
             if r[i] > 0.0 or r[m + i] > 0.0:
-                gather[nv, :nk] = N[i]
+                for j in range(nk):
+                    gather[nv, j] = N[i, j]
                 nv += 1
         for q in range(p):
             if r[2 * m + q] > 0.0:
-                gather[nv, :nk] = AinN[q]
+                for j in range(nk):
+                    gather[nv, j] = AinN[q, j]
                 nv += 1
         _gram(gather, gather, nv, nk, 2.0, 0.0, Hp)
         for a in range(nk):
@@ -417,10 +519,10 @@ def _hessian(alpha, N, AinN, r, Hp, gather):
         Hp[a, a] = 2.0 * alpha
     for i in range(m):
         if r[i] > 0.0 or r[m + i] > 0.0:
-            _add_outer(Hp, N[i], nk, 2.0)
+            _add_outer(Hp, N, i, nk, 2.0)
     for q in range(p):
         if r[2 * m + q] > 0.0:
-            _add_outer(Hp, AinN[q], nk, 2.0)
+            _add_outer(Hp, AinN, q, nk, 2.0)
     for a in range(nk):
         for b in range(a):
             Hp[a, b] = Hp[b, a]
@@ -456,14 +558,15 @@ def _penalty_curvature(N, AinN, r, violated, valid, S, gather):
         if now == (violated[i] > 0.0):
             continue
         violated[i] = 1.0 if now else 0.0
-        row = N[i % m] if i < 2 * m else AinN[i - 2 * m]
+        M, row = (N, i % m) if i < 2 * m else (AinN, i - 2 * m)
         sign = 1.0 if now else -1.0
         if blas:  # Y = changed rows in gather[:changed], Z = signed rows below them: S += 2 Z'Y
-            gather[c, :nk] = row
-            gather[changed + c, :nk] = sign * row
+            for j in range(nk):
+                gather[c, j] = M[row, j]
+                gather[changed + c, j] = sign * M[row, j]
             c += 1
         else:
-            _add_outer(S, row, nk, 2.0 * sign)
+            _add_outer(S, M, row, nk, 2.0 * sign)
     if blas:
         _gram(gather[:changed], gather[changed:2 * changed], changed, nk, 2.0, 1.0, S)
     else:
@@ -487,12 +590,8 @@ def _shifted(S, alpha, Hp):
 
 @njit(cache=True)
 def _gp_gradient(G, cG, u, g):
-    m = u.shape[0]
-    for i in range(m):
-        s = cG[i]
-        for j in range(m):
-            s += G[i, j] * u[j]
-        g[i] = s
+    """g = G u + cG (6.34)."""
+    _matvec(G, u, g, cG)
 
 
 @njit(cache=True)
@@ -514,11 +613,8 @@ def _cauchy_point(G, cG, u, lb, ub, uc, g, d, t, gc, Gd):
             t[i] = np.inf
         d[i] = -g[i] if t[i] > 0.0 else 0.0
     for i in range(m):
-        s = 0.0
-        for j in range(m):
-            if d[j] != 0.0:
-                s += G[i, j] * d[j]
-        Gd[i] = s
+        Gd[i] = 0.0
+    _matvec(G, d, Gd, Gd)
     t_prev = 0.0
     while True:
         t_next = np.inf  # the next breakpoint: smallest t_i > t_prev
@@ -557,8 +653,11 @@ def _cauchy_point(G, cG, u, lb, ub, uc, g, d, t, gc, Gd):
 
 
 @njit(cache=True)
-def _subspace_step(G, cG, uc, lb, ub, k, shift, uH, gc, free, Gs, Ls, cs, ps):
-    """(6.47)-(6.53): modified Newton step on the free variables, largest feasible length <= 1."""
+def _subspace_step(G, cG, uc, lb, ub, k, shift, uH, gc, free, Gs, Ls, cs, ps, prev, state):
+    """(6.47)-(6.53): modified Newton step on the free variables, largest feasible length <= 1.
+
+    prev[:state[1]] is the free set whose factor Ls holds when state[0] == 1: an unchanged free set
+    (the usual case once the active set has settled) reuses it, the same numbers as refactorising."""
     m = uc.shape[0]
     nf = 0
     for i in range(m):
@@ -571,16 +670,28 @@ def _subspace_step(G, cG, uc, lb, ub, k, shift, uH, gc, free, Gs, Ls, cs, ps):
     _gp_gradient(G, cG, uc, gc)
     for a in range(nf):
         cs[a] = gc[free[a]]
-        for b in range(nf):
-            Gs[a, b] = G[free[a], free[b]]
-    if nf > k:
+    same = state[0] == 1 and state[1] == nf
+    if same:
         for a in range(nf):
-            Gs[a, a] += shift  # (6.52)
-    if not _factor_plain(Gs, nf, Ls):
+            if prev[a] != free[a]:
+                same = False
+                break
+    if not same:
+        state[0] = 0
         for a in range(nf):
-            Gs[a, a] += shift
+            for b in range(nf):
+                Gs[a, b] = G[free[a], free[b]]
+        if nf > k:
+            for a in range(nf):
+                Gs[a, a] += shift  # (6.52)
         if not _factor_plain(Gs, nf, Ls):
-            return
+            for a in range(nf):
+                Gs[a, a] += shift
+            if not _factor_plain(Gs, nf, Ls):
+                return
+        for a in range(nf):
+            prev[a] = free[a]
+        state[0], state[1] = 1, nf
     _chol_solve(Ls, cs, ps, nf)
     lH = 1.0
     for a in range(nf):
@@ -598,27 +709,44 @@ def _subspace_step(G, cG, uc, lb, ub, k, shift, uH, gc, free, Gs, Ls, cs, ps):
 
 @njit(cache=True)
 def _gradient_projection(GB, Gv, u, lb, ub, k, gp_max_iter, gp_tol, gp_shift, G, cG, uc, uH, g, d, t, gc,
-                         free, Gs, Ls, cs, ps):
-    """min over the box of 1/2 u'Gu + cG'u (6.33); u in/out. Returns (iterations, converged)."""
+                         iws, Gs, Ls, cs, ps):
+    """min over the box of 1/2 u'Gu + cG'u (6.33); u in/out; iws: int scratch of 2 m + 2.
+    Returns (iterations, converged)."""
     m = u.shape[0]
+    free, prev, state = iws[:m], iws[m:2 * m], iws[2 * m:2 * m + 2]
+    state[0] = 0
     kk = GB.shape[0]
+    # G = GB'GB and cG = -GB'Gv (6.33), by rows of GB (contiguous; G through BLAS from BLAS_FROM on)
+    for i in range(m):
+        cG[i] = 0.0
+    for q in range(kk):
+        for i in range(m):
+            cG[i] -= GB[q, i] * Gv[q]
+    if m >= BLAS_FROM:  # through a row-major copy in Gs's memory (GB is the caller's, of any layout)
+        GBc = Gs.reshape(Gs.size)[:kk * m].reshape(kk, m)
+        for q in range(kk):
+            for i in range(m):
+                GBc[q, i] = GB[q, i]
+        _gram(GBc, GBc, kk, m, 1.0, 0.0, G)
+    else:
+        for i in range(m):
+            for j in range(m):
+                G[i, j] = 0.0
+        for q in range(kk):
+            for i in range(m):
+                a = GB[q, i]
+                for j in range(i, m):
+                    G[i, j] += a * GB[q, j]
+        for i in range(m):
+            for j in range(i):
+                G[i, j] = G[j, i]
     gmax = 0.0
     for i in range(m):
-        s2 = 0.0
-        for q in range(kk):
-            s2 -= GB[q, i] * Gv[q]
-        cG[i] = s2
-        for j in range(i, m):
-            s = 0.0
-            for q in range(kk):
-                s += GB[q, i] * GB[q, j]
-            G[i, j] = s
-            G[j, i] = s
         gmax = max(gmax, G[i, i])
     shift = gp_shift * max(gmax, 1e-300)
     for it in range(1, gp_max_iter + 1):
         _cauchy_point(G, cG, u, lb, ub, uc, g, d, t, gc, cs)
-        _subspace_step(G, cG, uc, lb, ub, k, shift, uH, gc, free, Gs, Ls, cs, ps)
+        _subspace_step(G, cG, uc, lb, ub, k, shift, uH, gc, free, Gs, Ls, cs, ps, prev, state)
         dmax, umax_abs = 0.0, 0.0
         for i in range(m):
             dmax = max(dmax, abs(uH[i] - u[i]))
@@ -629,6 +757,27 @@ def _gradient_projection(GB, Gv, u, lb, ub, k, gp_max_iter, gp_tol, gp_shift, G,
     return gp_max_iter, False
 
 
+@njit(cache=True)
+def _equal_singular_values(GB, tol):
+    """True when GB GB' = s I up to tol * s (see reference.equal_singular_values)."""
+    kk, m = GB.shape
+    s = 0.0
+    for a in range(kk):
+        for i in range(m):
+            s += GB[a, i] * GB[a, i]
+    s /= kk
+    for a in range(kk):
+        for b in range(a, kk):
+            d = 0.0
+            for i in range(m):
+                d += GB[a, i] * GB[b, i]
+            if a == b:
+                d -= s
+            if abs(d) > tol * s:
+                return False
+    return True
+
+
 # --- Algorithm 1 -------------------------------------------------------------------------------------------
 
 
@@ -636,10 +785,12 @@ def _gradient_projection(GB, Gv, u, lb, ub, k, gp_max_iter, gp_tol, gp_shift, G,
 def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, fopt, x_io, u_out, info):
     """EPA (Algorithm 1) for min u'Wu + c_u'u, W = wscale H, s.t. Aeq u = beq, lb <= u <= ub,
     Ain u <= bin_; gradient projection on 1/2 ||GB u - Gv||^2 (6.33) when unattainable.
-    ws: float workspace of ``workspace_size``; iws: int64 workspace of length m.
+    ws: float workspace of ``workspace_size``; iws: int64 workspace of length 2 m + 2.
 
-    iopt = [max_iter, newton_steps, window, gp_max_iter, refactor, gp_mode], refactor: bit 1 W/Aeq
-    changed, bit 2 Ain changed. fopt = EPAOptions.pack()[1]. x_io: hot-start x in, final x out.
+    iopt = [max_iter, newton_steps, window, gp_max_iter, refactor, gp_mode, s_valid], refactor: bit 1
+    W/Aeq changed, bit 2 Ain changed; gp_mode 0 projection, 1 gradient projection, 2 auto; s_valid (in/out)
+    1 when the workspace holds S = 2 A'VA for the violated set it marks (set by the core).
+    fopt = EPAOptions.pack()[1]. x_io: hot-start x in, final x out.
     info[0]: alpha_start in (<= 0: cold), final alpha out; info[1..4] out: status, exterior
     iterations, gp iterations, Newton solves. Returns the status code.
     """
@@ -652,7 +803,7 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
         iopt[0], iopt[1], iopt[2], iopt[3], iopt[4], iopt[5])
     grad_tol, progress_tol, kappa_max, alpha_init, f_offset_opt = fopt[0], fopt[1], fopt[2], fopt[3], fopt[4]
     hot_shrink, hot_alpha, feas_tol, gp_tol, gp_shift, rank_tol = fopt[5], fopt[6], fopt[7], fopt[8], fopt[9], fopt[10]
-    hot_alpha_min, violation_tol = fopt[11], fopt[12]
+    hot_alpha_min, violation_tol, equal_sv_tol = fopt[11], fopt[12], fopt[13]
 
     # carve the workspace
     o = 0
@@ -684,50 +835,14 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
     o += rows
     x = ws[o:o + nk]
     o += nk
-    xn = ws[o:o + nk]
-    o += nk
-    grad = ws[o:o + nk]
-    o += nk
-    step = ws[o:o + nk]
-    o += nk
-    Hp = ws[o:o + nk * nk].reshape(nk, nk)
-    o += nk * nk
-    Lh = ws[o:o + nk * nk].reshape(nk, nk)
-    o += nk * nk
-    hist = ws[o:o + (window + 1) * nk]  # ring buffer of the last window + 1 iterates, row-major
-    o += (window + 1) * nk
-    S = ws[o:o + nk * nk].reshape(nk, nk)  # 2 A'VA for the violated set marked in `violated` (1.0)
-    o += nk * nk
-    violated = ws[o:o + rows]
-    o += rows
-    # (reshaping costs ~35 ns per view: the BLAS buffer and the GP matrices are carved only when used)
-    o_gather = o  # violated rows for the BLAS path; G of (6.33) after the exterior stage
-    gather = ws[o:o + (m + p) * nk].reshape(m + p, nk) if nk >= BLAS_FROM else Hp
-    o += max(m * m, (m + p) * nk)
-    o_gp = o
-    o += 2 * m * m
-    cG = ws[o:o + m]
-    o += m
-    uc = ws[o:o + m]
-    o += m
-    uH = ws[o:o + m]
-    o += m
-    g = ws[o:o + m]
-    o += m
-    gd = ws[o:o + m]
-    o += m
-    gt = ws[o:o + m]
-    o += m
-    gc = ws[o:o + m]
-    o += m
-    cs = ws[o:o + m]
-    o += m
-    ps = ws[o:o + m]
-    o += m
+    big = nk >= GEMV_FROM  # u0 + N x through BLAS (see _residuals)
+    o_iter = o  # the views of the iterations and of (6.33) are carved only when used (~30 ns a view)
 
     # steps 1)-2): factorisations (only when W or Aeq changed) and u0
+    if refactor & 3:
+        iopt[6] = 0  # S belongs to the old N / A_in N
     if refactor & 1:
-        code = _factor_problem(H, wscale, Aeq, L, BWT, tau, Qf, N, rank_tol, tmp)
+        code = _factor_problem(H, wscale, Aeq, L, BWT, tau, Qf, N, rank_tol, tmp, ws[o_iter:])
         if code != 0:
             info[1] = code
             return code
@@ -746,12 +861,15 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
         for i in range(m):
             s -= Ain[q, i] * u0[i]
         bnull[q] = s
-    c0 = 0.0  # f_u(u0) = u0'W u0 + c_u'u0
+    for i in range(m):  # f_u(u0) = u0'W u0 + c_u'u0 = ||L'u0||^2 + c_u'u0; L'u0 by rows of L into u (scratch)
+        u[i] = 0.0
     for i in range(m):
-        s = 0.0
-        for j in range(m):
-            s += H[i, j] * u0[j]
-        c0 += (wscale * s + cu[i]) * u0[i]
+        a = u0[i]
+        for j in range(i + 1):
+            u[j] += L[i, j] * a
+    c0 = 0.0
+    for i in range(m):
+        c0 += u[i] * u[i] + cu[i] * u0[i]
     scale = 0.0
     for i in range(m):
         if np.isfinite(ub[i]):
@@ -765,7 +883,10 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
 
     for j in range(nk):
         x[j] = 0.0
-    pen = _residuals(x, u0, N, lb, ub, AinN, bnull, u, r)
+    if big:
+        pen = _residuals_blas(x, u0, N, lb, ub, AinN, bnull, u, r)
+    else:
+        pen = _residuals(x, u0, N, lb, ub, AinN, bnull, u, r)
     if pen == 0.0:  # u0 feasible (6.2.1)
         for i in range(m):
             u_out[i] = min(max(u0[i], lb[i]), ub[i])
@@ -777,6 +898,26 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
         info[3] = 0.0
         info[4] = 0.0
         return 0
+    o = o_iter
+    xn = ws[o:o + nk]
+    o += nk
+    grad = ws[o:o + nk]
+    o += nk
+    step = ws[o:o + nk]
+    o += nk
+    Hp = ws[o:o + nk * nk].reshape(nk, nk)
+    o += nk * nk
+    Lh = ws[o:o + nk * nk].reshape(nk, nk)
+    o += nk * nk
+    hist = ws[o:o + (window + 1) * nk]  # ring buffer of the last window + 1 iterates, row-major
+    o += (window + 1) * nk
+    S = ws[o:o + nk * nk].reshape(nk, nk)  # 2 A'VA for the violated set marked in `violated` (1.0)
+    o += nk * nk
+    violated = ws[o:o + rows]
+    o += rows
+    o_gather = o  # violated rows for the BLAS path; G of (6.33) after the exterior stage
+    gather = ws[o:o + (m + p) * nk].reshape(m + p, nk) if nk >= BLAS_FROM else Hp
+    o += max(m * m, (m + p) * nk)
     f_offset = max(0.0, -c0) + f_offset_opt
 
     # step 3): initial values (6.3.5)
@@ -786,7 +927,10 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
             x[j] = hot_shrink * x_io[j]
         alpha = max(hot_alpha * alpha_start, hot_alpha_min)
         alpha_ok = max(alpha_init, 2.0 * alpha)
-        pen = _residuals(x, u0, N, lb, ub, AinN, bnull, u, r)
+        if big:
+            pen = _residuals_blas(x, u0, N, lb, ub, AinN, bnull, u, r)
+        else:
+            pen = _residuals(x, u0, N, lb, ub, AinN, bnull, u, r)
     else:
         alpha_ok = alpha_init
         alpha = min(0.5 * alpha_ok, pen / (c0 + f_offset))
@@ -795,7 +939,9 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
     n_hist = 1
 
     newton_total = 0
-    s_valid = False
+    # S = 2 A'VA of the marked violated set survives a call while N and A_in N stay (the next call of
+    # a closed loop then updates it by the rows whose violation changed instead of forming it anew)
+    s_valid = refactor == 0 and iopt[6] == 1
     converged = False
     it = 0
     for it in range(1, max_iter + 1):
@@ -804,11 +950,15 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
             xn[j] = x[j]
         success = False
         if it > 1:
-            pen = _residuals(xn, u0, N, lb, ub, AinN, bnull, u, r)
+            if big:
+                pen = _residuals_blas(xn, u0, N, lb, ub, AinN, bnull, u, r)
+            else:
+                pen = _residuals(xn, u0, N, lb, ub, AinN, bnull, u, r)
         for _s in range(newton_steps):
             _gradient(xn, alpha, N, AinN, r, grad)
             _penalty_curvature(N, AinN, r, violated, s_valid, S, gather)
             s_valid = True
+            iopt[6] = 1
             _shifted(S, alpha, Hp)
             newton_total += 1
             if not _factor(Hp, nk, Lh, kappa_max):
@@ -816,7 +966,10 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
             _chol_solve(Lh, grad, step, nk)
             for j in range(nk):
                 xn[j] -= step[j]
-            pen = _residuals(xn, u0, N, lb, ub, AinN, bnull, u, r)
+            if big:
+                pen = _residuals_blas(xn, u0, N, lb, ub, AinN, bnull, u, r)
+            else:
+                pen = _residuals(xn, u0, N, lb, ub, AinN, bnull, u, r)
             if _gradient(xn, alpha, N, AinN, r, grad) < grad_tol * scale:
                 success = True
                 break
@@ -831,12 +984,12 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
             alpha = max(min(0.5 * alpha, pen / (xx + c0 + f_offset)), 2.2250738585072014e-308)
         else:
             alpha = 0.5 * (alpha_ok + alpha)
-        slot = (n_hist % (window + 1)) * nk
-        for j in range(nk):
-            hist[slot + j] = x[j]
-        n_hist += 1
         # 4.3) stopping criteria (see reference._converged); r holds x's residuals after a success
         if success:
+            slot = (n_hist % (window + 1)) * nk  # ring buffer of the successful iterates
+            for j in range(nk):
+                hist[slot + j] = x[j]
+            n_hist += 1
             worst = 0.0
             for i in range(rows):
                 if r[i] > worst:
@@ -854,7 +1007,10 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
                     break
 
     # step 5): result and infeasibility handling
-    pen = _residuals(x, u0, N, lb, ub, AinN, bnull, u, r)
+    if big:
+        pen = _residuals_blas(x, u0, N, lb, ub, AinN, bnull, u, r)
+    else:
+        pen = _residuals(x, u0, N, lb, ub, AinN, bnull, u, r)
     worst = 0.0
     for i in range(rows):
         if r[i] > worst:
@@ -868,7 +1024,27 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
         status = 0 if converged else 2
     else:
         status = 1 if converged else 2
-        if gp_mode == 1 and k > 0:
+        if k > 0 and (gp_mode == 1 or (gp_mode == 2 and not _equal_singular_values(GB, equal_sv_tol))):
+            o_gp = o
+            o += 2 * m * m
+            cG = ws[o:o + m]
+            o += m
+            uc = ws[o:o + m]
+            o += m
+            uH = ws[o:o + m]
+            o += m
+            g = ws[o:o + m]
+            o += m
+            gd = ws[o:o + m]
+            o += m
+            gt = ws[o:o + m]
+            o += m
+            gc = ws[o:o + m]
+            o += m
+            cs = ws[o:o + m]
+            o += m
+            ps = ws[o:o + m]
+            o += m
             G = ws[o_gather:o_gather + m * m].reshape(m, m)
             Gs = ws[o_gp:o_gp + m * m].reshape(m, m)
             Ls = ws[o_gp + m * m:o_gp + 2 * m * m].reshape(m, m)
