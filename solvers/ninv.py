@@ -41,7 +41,7 @@ from __future__ import annotations
 import itertools
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import cache
 
 import numpy as np
@@ -79,7 +79,8 @@ class GeneralizedInverse:
     Bv : (n, k) = Bu P (4.3b).
     B : (k, m) = (Bv'Bv)^-1 Bv' Bu (4.3c).
     volume_ratio : V(Pi) / V(Phi) (4.1).
-    method : "closed_form" (4.9), "fast" or "candidates" (k > 1 search), "wpinv" (baseline won), "tinv".
+    method : "closed_form" (4.9), "fast" or "candidates" (k > 1 search), "wpinv" (baseline won), "tinv",
+        "refined" (NINV's ``refine``, our addition).
     saturation_number : csat of the (k-1)-D object spanned by P's columns (Definition 4.4.4); the
         representation with the smallest csat >= 1 is returned; 0 when P is not a vertex matrix.
     shape : shape of the normalised Pi ("interval", "square", "cross-polytope", "parallelepiped", ...).
@@ -413,7 +414,7 @@ def offline_tables(m: int, k: int, search: str = "auto", cached: bool = True) ->
     return result if isinstance(result, tuple) else (result,)
 
 
-def normalized_inverse(Bu, umax, *, search: str = "auto", baseline: bool = True,
+def normalized_inverse(Bu, umax, *, search: str = "auto", baseline: bool = True, refine: bool = False,
                        k: int | None = None) -> GeneralizedInverse:
     """Normalized generalized inverse NINV (chapter 4) of Bu for the box -umax <= u <= umax.
 
@@ -426,6 +427,11 @@ def normalized_inverse(Bu, umax, *, search: str = "auto", baseline: bool = True,
         ((4.9) for k = 1, fast for k = 2, 3, candidates for k >= 4).
     baseline : accept a candidate only when it beats the weighted pseudoinverse with W = diag(1/umax)
         (section 4.4.3); otherwise that pseudoinverse is returned.
+    refine : our addition beyond the thesis: a local ascent of the volume ratio started from the
+        result (:func:`tailored_inverse` with ``start`` = that matrix, ``split="pivoted"``,
+        ``keep_best=True``, fminunc-like budget). The refined matrix is in general no vertex matrix;
+        it is returned (``method="refined"``) when it is better, with the seconds of the ascent in
+        ``info["refine_time"]`` (``online_time`` stays the time of the selection alone).
     k : the rank Bu must have (RankError otherwise); None accepts the numerical rank.
 
     Returns
@@ -466,13 +472,25 @@ def normalized_inverse(Bu, umax, *, search: str = "auto", baseline: bool = True,
         ratio0 = _pi_ratio(B0, P0, umax, phi_volume)
         if ratio0 > ratio * (1.0 + 1e-9):
             Bv, B = _factorization(Bu, P0)
-            return GeneralizedInverse(P0, Bv, B, ratio0, "wpinv", 0, "", n_candidates, online_time,
-                                      {"candidate_ratio": ratio, "wpinv_ratio": ratio0})
+            result = GeneralizedInverse(P0, Bv, B, ratio0, "wpinv", 0, "", n_candidates, online_time,
+                                        {"candidate_ratio": ratio, "wpinv_ratio": ratio0})
+            return _refined(Bu, rank, umax, result) if refine else result
     S, csat = _best_representation(S)
     P = S * umax[:, None]
     Bv, B = _factorization(Bu, P)
     info = {"wpinv_ratio": ratio0} if baseline else {}
-    return GeneralizedInverse(P, Bv, B, ratio, method, csat, _shape_name(S), n_candidates, online_time, info)
+    result = GeneralizedInverse(P, Bv, B, ratio, method, csat, _shape_name(S), n_candidates, online_time, info)
+    return _refined(Bu, rank, umax, result) if refine else result
+
+
+def _refined(Bu: np.ndarray, rank: int, umax: np.ndarray, result: GeneralizedInverse) -> GeneralizedInverse:
+    """``refine=True`` of :func:`normalized_inverse`: a local ascent of (4.1) from ``result``."""
+    ascent = tailored_inverse(Bu, umax, start=result.P, split="pivoted", keep_best=True, k=rank)
+    info = {**result.info, "ninv_ratio": result.volume_ratio, "ninv_method": result.method,
+            "refine_time": ascent.online_time, "refine_evaluations": ascent.candidates}
+    if ascent.volume_ratio <= result.volume_ratio * (1.0 + 1e-12):
+        return replace(result, info=info)
+    return replace(ascent, method="refined", candidates=result.candidates, online_time=result.online_time, info=info)
 
 
 def _wpinv(B0: np.ndarray, umax: np.ndarray) -> np.ndarray:
@@ -483,49 +501,145 @@ def _wpinv(B0: np.ndarray, umax: np.ndarray) -> np.ndarray:
 
 # --- TINV ------------------------------------------------------------------------------------------
 
+#: Starting points of TINV: Pb = the b-rows of (2.8b) with W = I (Moore-Penrose) or W = diag(1/umax).
+TINV_STARTS = ("pinv", "wpinv")
+#: Splits Bu -> [Ba Bb] of (4.2): the first k linearly independent columns, or QR column pivoting.
+TINV_SPLITS = ("first", "pivoted")
 
-def tailored_inverse(Bu, umax, *, maxiter: int = 200, k: int | None = None) -> GeneralizedInverse:
+
+class _BudgetExhausted(Exception):
+    """Raised inside the objective when TINV's function-evaluation budget is used up."""
+
+
+def _first_independent_columns(B0: np.ndarray) -> np.ndarray:
+    """Indices of the first k columns of B0 that are linearly independent (scanned left to right)."""
+    k = B0.shape[0]
+    tol = max(B0.shape) * np.finfo(float).eps * np.linalg.norm(B0, 2)
+    chosen: list[int] = []
+    for j in range(B0.shape[1]):
+        if np.linalg.svd(B0[:, chosen + [j]], compute_uv=False)[-1] > tol:
+            chosen.append(j)
+            if len(chosen) == k:
+                break
+    return np.array(chosen)
+
+
+def _tinv_split(B0: np.ndarray, split: str) -> tuple[np.ndarray, np.ndarray]:
+    if split == "first":
+        a = _first_independent_columns(B0)
+    else:
+        a = np.sort(qr(B0, pivoting=True, mode="r")[1][: B0.shape[0]])
+    return a, np.setdiff1d(np.arange(B0.shape[1]), a)
+
+
+def _tinv_start(B0: np.ndarray, umax: np.ndarray, start) -> np.ndarray:
+    """A right-inverse of B0 to start from: (2.8b) with W = I or diag(1/umax), or the given P
+    rescaled to B0 P = I (its range, hence its volume ratio, is kept)."""
+    if isinstance(start, str):
+        return _wpinv(B0, umax if start == "wpinv" else np.ones(len(umax)))
+    P = np.asarray(start, dtype=float)
+    k, m = B0.shape
+    if P.shape != (m, k) or not np.isfinite(P).all():
+        raise DimensionError(f"start: expected 'pinv', 'wpinv' or a finite ({m}, {k}) matrix, got shape {P.shape}")
+    BP = B0 @ P
+    if np.linalg.svd(BP, compute_uv=False)[-1] <= max(m, k) * np.finfo(float).eps * np.abs(BP).max(initial=1.0):
+        raise RankError(f"start: expected a generalized inverse with rank(Bu P) = {k}, got a singular Bu P")
+    return P @ np.linalg.inv(BP)
+
+
+def tailored_inverse(Bu, umax, *, start="pinv", split="first", maxiter: int = 400, tolerance: float = 1e-6,
+                     max_evaluations: int | None = None, keep_best: bool = False,
+                     k: int | None = None) -> GeneralizedInverse:
     """Tailored generalized inverse TINV (4.2), the baseline of section 4.5 ([3], [4]).
 
-    B0 (a full-row-rank factor of Bu) is split into an invertible Ba (the k columns chosen by QR
-    with column pivoting) and Bb; P_tail = [Ba^-1 (I - Bb Pb); Pb] is a right-inverse for every
-    Pb ((m-k) x k), and the volume ratio of Pi(P_tail), by halfspace intersection and Quickhull at
-    each evaluation, is maximised over Pb by BFGS with finite-difference gradients (the thesis used
-    Matlab's quasi-Newton fminunc), started from the entries of (2.8b) with W = diag(1/umax). The
-    best point evaluated is returned (the objective is only piecewise smooth).
+    B0 (a full-row-rank factor of Bu) is split into an invertible Ba and Bb; every right-inverse of
+    B0 is P_tail = [Ba^-1 (I - Bb Pb); Pb] (4.2) for its (m-k) x k block Pb, and the volume ratio
+    of Pi(P_tail) (by halfspace intersection and Quickhull at each evaluation, as the thesis'
+    convhulln) is maximised over Pb by BFGS.
+
+    The defaults follow the thesis literally (our reading of section 4.5 and the text after (4.2)):
+
+    * ``split="first"``: Ba = the first k linearly independent columns. The thesis only says "B is
+      split into an invertible part Ba and Bb"; ``"pivoted"`` takes the k columns of QR with column
+      pivoting (better conditioned coordinates Pb).
+    * ``start="pinv"``: Pb "chosen to match with the corresponding entries in (2.8b)"; no W is given
+      there, and (2.8b) without a weighting is the Moore-Penrose inverse (W = I). ``"wpinv"`` uses
+      W = diag(1/umax), the standard solution of section 4.4.3; an (m, k) array starts from that
+      generalized inverse (rescaled to B0 P = I; used by NINV's ``refine`` and by multi-starts).
+    * Matlab's fminunc with its quasi-Newton algorithm and default options: BFGS, forward finite
+      differences with step sqrt(eps) max(|x|, 1), OptimalityTolerance = StepTolerance = ``tolerance`` =
+      1e-6 (infinity norm of the gradient; relative step), MaxIterations ``maxiter`` = 400 and
+      MaxFunctionEvaluations ``max_evaluations`` = 100 (m-k) k (None); the last iterate is returned.
+      ``keep_best=True`` returns the best point evaluated instead (the objective is only piecewise
+      smooth, finite differences may land higher than the line search).
+
+    Returns a GeneralizedInverse with ``method="tinv"``, ``candidates`` = evaluations of the volume
+    ratio, ``online_time`` = seconds of the search; ``info`` holds iterations, the stop reason, the
+    start ratio and the options.
     """
+    if not isinstance(start, np.ndarray) and start not in TINV_STARTS:
+        raise ValueError(f"start: expected one of {TINV_STARTS} or an (m, k) array, got {start!r}")
+    if split not in TINV_SPLITS:
+        raise ValueError(f"split: expected one of {TINV_SPLITS}, got {split!r}")
     Bu, umax, rank = _check_data(Bu, umax, "tinv", k)
     m = Bu.shape[1]
     B0 = _initial_factor(Bu, rank)
-    order = qr(B0, pivoting=True, mode="r")[1]
-    a, b = np.sort(order[:rank]), np.sort(order[rank:])
+    a, b = _tinv_split(B0, split)
     Ba_inv, Bb = np.linalg.inv(B0[:, a]), B0[:, b]
     phi_volume = zonotope_volume(B0 * umax)
+    n_vars = (m - rank) * rank
+    budget = 100 * n_vars if max_evaluations is None else int(max_evaluations)
     P = np.empty((m, rank))
 
     def tail(x: np.ndarray) -> np.ndarray:
-        Pb = x.reshape(m - rank, rank)
-        P[a] = Ba_inv @ (np.eye(rank) - Bb @ Pb)
-        P[b] = Pb
+        P[a] = Ba_inv @ (np.eye(rank) - Bb @ x.reshape(m - rank, rank))
+        P[b] = x.reshape(m - rank, rank)
         return P
 
-    best = {"ratio": -1.0, "x": None, "evaluations": 0}
+    state = {"evaluations": 0, "iterations": 0, "best": (-np.inf, None), "last": None}
 
     def negative_ratio(x: np.ndarray) -> float:
+        if state["evaluations"] >= budget:
+            raise _BudgetExhausted
+        state["evaluations"] += 1
         ratio = _pi_ratio(B0, tail(x), umax, phi_volume)
-        best["evaluations"] += 1
-        if ratio > best["ratio"]:
-            best["ratio"], best["x"] = ratio, x.copy()
+        if ratio > state["best"][0]:
+            state["best"] = (ratio, x.copy())
         return -ratio
 
-    x0 = _wpinv(B0, umax)[b].ravel()
-    start = time.perf_counter()
-    opt = minimize(negative_ratio, x0, method="BFGS", options={"maxiter": maxiter, "gtol": 1e-7})
-    elapsed = time.perf_counter() - start
-    P = tail(best["x"]).copy()
+    def value_and_gradient(x: np.ndarray) -> tuple[float, np.ndarray]:
+        f = negative_ratio(x)                            # forward differences as fminunc's default
+        steps = np.sqrt(np.finfo(float).eps) * np.maximum(np.abs(x), 1.0) * np.where(x < 0, -1.0, 1.0)
+        gradient = np.empty_like(x)
+        for i, h in enumerate(steps):
+            shifted = x.copy()
+            shifted[i] += h
+            gradient[i] = (negative_ratio(shifted) - f) / h
+        return f, gradient
+
+    def remember(intermediate_result) -> None:
+        state["last"] = intermediate_result.x.copy()
+        state["iterations"] += 1
+
+    x0 = _tinv_start(B0, umax, start)[b].ravel()
+    state["last"] = x0.copy()
+    begin = time.perf_counter()
+    try:
+        opt = minimize(value_and_gradient, x0, jac=True, method="BFGS", callback=remember,
+                       options={"maxiter": maxiter, "gtol": tolerance, "xrtol": tolerance, "norm": np.inf})
+        x, reason = opt.x, str(opt.message)
+    except _BudgetExhausted:
+        x, reason = state["last"], f"stopped after {budget} function evaluations (max_evaluations)"
+    elapsed = time.perf_counter() - begin
+    start_ratio = _pi_ratio(B0, tail(x0), umax, phi_volume)
+    if keep_best:
+        x = state["best"][1]
+    P = tail(x).copy()
+    ratio = _pi_ratio(B0, P, umax, phi_volume)
     Bv, B = _factorization(Bu, P)
-    return GeneralizedInverse(P, Bv, B, best["ratio"], "tinv", 0, "", best["evaluations"], elapsed,
-                              {"iterations": int(opt.nit), "optimizer_message": str(opt.message)})
+    info = {"iterations": state["iterations"], "optimizer_message": reason, "start_ratio": start_ratio,
+            "start": start if isinstance(start, str) else "matrix", "split": split, "keep_best": keep_best}
+    return GeneralizedInverse(P, Bv, B, ratio, "tinv", 0, "", state["evaluations"], elapsed, info)
 
 
 # --- allocation ------------------------------------------------------------------------------------
@@ -535,7 +649,8 @@ def _allocate(prob: AllocationProblem, v, method: str, inverse_fn, options: dict
     """u = G v' on the shifted box (8.47)-(8.49), saturated into [umin, umax]."""
     inverse = options.pop("inverse", None)
     tol = float(options.pop("tol", 1e-9))
-    allowed = {"search", "baseline"} if method == "ninv" else {"maxiter"}
+    allowed = ({"search", "baseline", "refine"} if method == "ninv"
+               else {"start", "split", "maxiter", "tolerance", "max_evaluations", "keep_best"})
     unknown = sorted(set(options) - allowed)
     if unknown:
         raise UnknownOptionError(f"{method}: unknown option(s) {', '.join(unknown)}; "
@@ -567,7 +682,7 @@ def ninv_allocate(prob: AllocationProblem, v, **options) -> AllocationResult:
     Asymmetric bounds are shifted to symmetric ones (8.47)-(8.49); u is saturated into the box and the
     status is "infeasible" when B u != v (v outside Pi). Wu, Wv, up are not used (NINV has no weights).
 
-    Options: ``search``, ``baseline`` (see :func:`normalized_inverse`), ``inverse`` (a precomputed
+    Options: ``search``, ``baseline``, ``refine`` (see :func:`normalized_inverse`), ``inverse`` (a precomputed
     GeneralizedInverse of B for the half-widths (umax - umin)/2, to skip its computation),
     ``tol`` (relative tolerance of B u = v, default 1e-9).
     """
@@ -575,6 +690,7 @@ def ninv_allocate(prob: AllocationProblem, v, **options) -> AllocationResult:
 
 
 def tinv_allocate(prob: AllocationProblem, v, **options) -> AllocationResult:
-    """Allocation with TINV (4.2), otherwise as :func:`ninv_allocate`; options ``maxiter``,
+    """Allocation with TINV (4.2), otherwise as :func:`ninv_allocate`; options ``start``, ``split``,
+    ``maxiter``, ``tolerance``, ``max_evaluations``, ``keep_best`` (see :func:`tailored_inverse`),
     ``inverse``, ``tol``."""
     return _allocate(prob, v, "tinv", tailored_inverse, dict(options))

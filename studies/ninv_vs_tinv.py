@@ -4,9 +4,24 @@ Protocol of Tables 4.1/4.2: for k = 2, 3 and m = k+1 .. 9, ``tests`` random case
 the thesis; ``studies/configs/ninv-vs-tinv-thesis.toml``). Our random choice (the thesis does not
 give its generator): B (k x m) standard normal and umax_i ~ U(0.5, 2), from the seed
 (seed, k, m, index). Each case computes NINV (``solvers.ninv.normalized_inverse``: offline tables
-timed cold, online selection and whole call as medians of ``repeats`` calls), TINV (BFGS over P_b,
-(4.2)) and WPINV with W = diag(1/umax). "Equal" means |p_NINV - p_TINV| <= ``equal_tol``; the
-average difference where TINV is better is in percentage points of the volume ratio (4.1).
+timed cold, online selection and whole call as medians of ``repeats`` calls) and two TINV baselines
+(``solvers.ninv.tailored_inverse``, BFGS over P_b of (4.2)):
+
+* literal: the thesis' TINV as we read it (Ba = the first k independent columns, start at (2.8b)
+  with W = I, fminunc's quasi-Newton defaults: tolerances 1e-6, 400 iterations, 100 (m-k) k
+  function evaluations, last iterate);
+* strong: our stronger variant (Ba by QR column pivoting, start at (2.8b) with W = diag(1/umax),
+  ``strong_max_evaluations`` evaluations, the best point evaluated).
+
+"Equal" means |p_NINV - p_TINV| <= ``equal_tol``; the average difference where TINV is better is in
+percentage points of the volume ratio (4.1). Whether a faithful NINV (the best vertex matrix (4.15))
+can reach the goal "p_NINV >= p_TINV in 95 % of the cases" depends on how often the best
+generalized inverse is no vertex matrix: with ``refine`` each case also runs a local ascent of (4.1)
+from the NINV matrix (``normalized_inverse(..., refine=True)``, our addition beyond the thesis);
+any ratio above NINV's (refined, literal or strong TINV) proves that the optimum of that case is no
+vertex matrix. For k = 2, m = 3 (``grid`` > 0) the optimum over all generalized inverses is found by
+brute force: the range of P is a plane through the origin, scanned over a ``grid`` x 2 ``grid``
+grid of unit normals, the best grid point polished by a local ascent.
 For m <= ``candidates_max_m`` the thesis' candidate search (table filtered by (4.48)) is run too,
 its time recorded and its ratio checked against the fast selection.
 
@@ -37,6 +52,10 @@ THESIS = {
         7: (19.246, 0.775, 12.8, 45.6, 1.2), 8: (38.430, 5.182, 8.2, 50.0, 1.2), 9: (68.760, 49.507, 10.6, 58.4, 1.1)},
 }
 
+#: The two TINV baselines: record key -> options of tailored_inverse (strong adds its evaluation budget).
+BASELINES = {"literal": {"start": "pinv", "split": "first", "keep_best": False},
+             "strong": {"start": "wpinv", "split": "pivoted", "keep_best": True}}
+
 
 @dataclass
 class Config:
@@ -45,23 +64,27 @@ class Config:
     m_max: int = 6
     seed: int = 0
     repeats: int = 5
-    tinv_maxiter: int = 200
+    tinv_maxiter: int = 400
+    strong_max_evaluations: int = 20000
     equal_tol: float = 1e-4
     candidates_max_m: int = 6
+    refine: bool = True
+    grid: int = 48
     examples: bool = True
 
 
 def tasks(config: Config):
+    common = {"seed": config.seed, "tinv_maxiter": config.tinv_maxiter,
+              "strong_max_evaluations": config.strong_max_evaluations}
     if config.examples:
         for number in (1, 2):
-            yield {"id": f"example-{number}", "kind": "example", "example": number,
-                   "tinv_maxiter": config.tinv_maxiter}
+            yield {"id": f"example-{number}", "kind": "example", "example": number, **common}
     for k in config.k_values:
         for m in range(k + 1, config.m_max + 1):
             for index in range(config.tests):
                 yield {"id": f"random-k{k}-m{m}-{index:04d}", "kind": "random", "k": k, "m": m, "index": index,
-                       "seed": config.seed, "repeats": config.repeats, "tinv_maxiter": config.tinv_maxiter,
-                       "candidates": m <= config.candidates_max_m}
+                       "repeats": config.repeats, "candidates": m <= config.candidates_max_m,
+                       "refine": config.refine, "grid": config.grid if (k, m) == (2, 3) else 0, **common}
 
 
 def _timed_ninv(B: np.ndarray, umax: np.ndarray, repeats: int, search: str = "auto"):
@@ -74,6 +97,42 @@ def _timed_ninv(B: np.ndarray, umax: np.ndarray, repeats: int, search: str = "au
     return inv, statistics.median(online), statistics.median(total)
 
 
+def _baselines(B: np.ndarray, umax: np.ndarray, spec: dict) -> dict:
+    """Both TINV baselines of ``BASELINES``: name -> (GeneralizedInverse, seconds)."""
+    results = {}
+    for name, options in BASELINES.items():
+        budget = {"max_evaluations": spec["strong_max_evaluations"]} if name == "strong" else {}
+        start = time.perf_counter()
+        inverse = tailored_inverse(B, umax, maxiter=spec["tinv_maxiter"], **options, **budget)
+        results[name] = (inverse, time.perf_counter() - start)
+    return results
+
+
+def _plane_basis(normal: np.ndarray) -> np.ndarray:
+    """Orthonormal basis (3, 2) of the plane through the origin with the given unit normal."""
+    return np.linalg.svd(normal[None, :])[2][1:].T
+
+
+def grid_optimum_k2_m3(B: np.ndarray, umax: np.ndarray, grid: int) -> float:
+    """Best volume ratio (4.1) over all generalized inverses of B (2 x 3): their ranges are the planes
+    through the origin (any basis of a plane gives the same Pi), scanned over unit normals
+    n(theta, phi) on a grid x 2 grid grid of the upper hemisphere; the best grid point is polished
+    by a local ascent (tailored_inverse started there, best point kept)."""
+    null = np.linalg.svd(B)[2][-1]
+    best, best_basis = -1.0, None
+    for theta in (np.arange(grid) + 0.5) * (0.5 * np.pi / grid):
+        for phi in np.arange(2 * grid) * (np.pi / grid):
+            normal = np.array([np.sin(theta) * np.cos(phi), np.sin(theta) * np.sin(phi), np.cos(theta)])
+            if abs(normal @ null) < 1e-3:                      # the plane (nearly) contains null(B)
+                continue
+            basis = _plane_basis(normal)
+            ratio = inverse_volume_ratio(B, basis, umax)
+            if ratio > best:
+                best, best_basis = ratio, basis
+    polished = tailored_inverse(B, umax, start=best_basis, split="pivoted", keep_best=True)
+    return max(best, polished.volume_ratio)
+
+
 def _run_random(spec: dict) -> dict:
     k, m = spec["k"], spec["m"]
     rng = np.random.default_rng((spec["seed"], k, m, spec["index"]))
@@ -83,13 +142,20 @@ def _run_random(spec: dict) -> dict:
     offline = time.perf_counter() - start
     offline_tables(m, k)
     inv, online, total = _timed_ninv(B, umax, spec["repeats"])
-    start = time.perf_counter()
-    tinv = tailored_inverse(B, umax, maxiter=spec["tinv_maxiter"])
-    tinv_time = time.perf_counter() - start
     record = {"k": k, "m": m, "index": spec["index"], "ratio_ninv": inv.volume_ratio,
-              "ratio_tinv": tinv.volume_ratio, "ratio_wpinv": inv.info["wpinv_ratio"], "ninv_method": inv.method,
-              "shape": inv.shape, "saturation_number": inv.saturation_number, "tinv_evaluations": tinv.candidates,
-              "timing": {"ninv_offline": offline, "ninv_online": online, "ninv_total": total, "tinv": tinv_time}}
+              "ratio_wpinv": inv.info["wpinv_ratio"], "ninv_method": inv.method, "shape": inv.shape,
+              "saturation_number": inv.saturation_number,
+              "timing": {"ninv_offline": offline, "ninv_online": online, "ninv_total": total}}
+    for name, (tinv, seconds) in _baselines(B, umax, spec).items():
+        record[f"ratio_tinv_{name}"] = tinv.volume_ratio
+        record[f"tinv_{name}_evaluations"] = tinv.candidates
+        record["timing"][f"tinv_{name}"] = seconds
+    if spec["refine"]:
+        refined = normalized_inverse(B, umax, refine=True)
+        record["ratio_refined"] = refined.volume_ratio
+        record["timing"]["refine"] = refined.info["refine_time"]
+    if spec["grid"]:
+        record["ratio_grid"] = grid_optimum_k2_m3(B, umax, spec["grid"])
     if spec["candidates"]:
         cand, cand_online, cand_total = _timed_ninv(B, umax, 1, search="candidates")
         record["ratio_candidates"] = cand.volume_ratio
@@ -100,13 +166,13 @@ def _run_random(spec: dict) -> dict:
 def _run_example(spec: dict) -> dict:
     Bu, umax = (ninv_example_1 if spec["example"] == 1 else ninv_example_2)()
     inv = normalized_inverse(Bu, umax)
-    tinv = tailored_inverse(Bu, umax, maxiter=spec["tinv_maxiter"])
     P_wpinv = _wpinv(Bu, umax)
     record = {"example": spec["example"], "Bu": Bu.tolist(), "umax": umax.tolist(), "P": inv.P.tolist(),
               "Bv": inv.Bv.tolist(), "B": inv.B.tolist(), "ratio_ninv": inv.volume_ratio, "method": inv.method,
               "saturation_number": inv.saturation_number, "shape": inv.shape,
-              "ratio_wpinv": inverse_volume_ratio(Bu, P_wpinv, umax), "ratio_tinv": tinv.volume_ratio,
-              "P_wpinv": P_wpinv.tolist()}
+              "ratio_wpinv": inverse_volume_ratio(Bu, P_wpinv, umax), "P_wpinv": P_wpinv.tolist()}
+    for name, (tinv, _) in _baselines(Bu, umax, spec).items():
+        record[f"ratio_tinv_{name}"] = tinv.volume_ratio
     return record
 
 
@@ -124,26 +190,53 @@ def run_task(spec: dict) -> dict:
 # --- summary ----------------------------------------------------------------------------------------
 
 
+def _comparison(ninv: np.ndarray, tinv: np.ndarray, tol: float) -> dict:
+    """equal / NINV better / TINV better [%], the average difference where TINV is better [pp]."""
+    diff = ninv - tinv
+    worse = diff < -tol
+    return {"equal": 100.0 * float((np.abs(diff) <= tol).mean()), "NINV better": 100.0 * float((diff > tol).mean()),
+            "TINV better": 100.0 * float(worse.mean()),
+            "diff": 100.0 * float(-diff[worse].mean()) if worse.any() else 0.0}
+
+
+def _cells(records: list[dict], k: int) -> list[tuple[int, list[dict]]]:
+    return [(m, [r for r in records if r["k"] == k and r["m"] == m])
+            for m in sorted({r["m"] for r in records if r["k"] == k})]
+
+
 def _cell_rows(records: list[dict], k: int, tol: float) -> list[dict]:
+    """Table 4.1 / 4.2: the thesis' columns, then ours against both baselines side by side."""
     rows = []
-    for m in sorted({r["m"] for r in records if r["k"] == k}):
-        cell = [r for r in records if r["k"] == k and r["m"] == m]
-        diff = np.array([r["ratio_ninv"] - r["ratio_tinv"] for r in cell])
-        equal, better = np.abs(diff) <= tol, diff > tol
-        worse = diff < -tol
-        timing = [r["timing"] for r in cell]
+    for m, cell in _cells(records, k):
         thesis = THESIS.get(k, {}).get(m, (float("nan"),) * 5)
-        row = {"m": m, "tests": len(cell),
-               "TINV avg time [s]": float(np.mean([t["tinv"] for t in timing])),
-               "NINV avg time [ms]": 1e3 * float(np.mean([t["ninv_total"] for t in timing])),
-               "NINV online median [ms]": 1e3 * float(np.median([t["ninv_online"] for t in timing])),
-               "NINV offline [ms]": 1e3 * float(np.median([t["ninv_offline"] for t in timing])),
-               "equal [%]": 100.0 * float(equal.mean()), "NINV better [%]": 100.0 * float(better.mean()),
-               "TINV better [%]": 100.0 * float(worse.mean()),
-               "avg diff where TINV better [pp]": 100.0 * float(-diff[worse].mean()) if worse.any() else 0.0,
-               "WPINV kept [%]": 100.0 * float(np.mean([r["ninv_method"] == "wpinv" for r in cell])),
-               "thesis TINV [s]": thesis[0], "thesis NINV [s]": thesis[1], "thesis equal [%]": thesis[2],
-               "thesis NINV better [%]": thesis[3], "thesis diff [%]": thesis[4]}
+        ninv = np.array([r["ratio_ninv"] for r in cell])
+        row = {"m": m, "tests": len(cell), "thesis equal [%]": thesis[2], "thesis NINV better [%]": thesis[3],
+               "thesis TINV better [%]": 100.0 - thesis[2] - thesis[3], "thesis diff [pp]": thesis[4]}
+        for name in BASELINES:
+            result = _comparison(ninv, np.array([r[f"ratio_tinv_{name}"] for r in cell]), tol)
+            row.update({f"{name}: equal [%]": result["equal"], f"{name}: NINV better [%]": result["NINV better"],
+                        f"{name}: TINV better [%]": result["TINV better"], f"{name}: diff [pp]": result["diff"]})
+        for name in BASELINES:
+            row[f"NINV >= {name} [%]"] = row[f"{name}: equal [%]"] + row[f"{name}: NINV better [%]"]
+        row["thesis NINV >= TINV [%]"] = thesis[2] + thesis[3]
+        rows.append(row)
+    return rows
+
+
+def _timing_rows(records: list[dict], k: int) -> list[dict]:
+    rows = []
+    for m, cell in _cells(records, k):
+        thesis = THESIS.get(k, {}).get(m, (float("nan"),) * 5)
+        timing = [r["timing"] for r in cell]
+        row = {"m": m, "tests": len(cell), "thesis TINV [s]": thesis[0], "thesis NINV [s]": thesis[1]}
+        for name in BASELINES:
+            row[f"TINV {name} avg [s]"] = float(np.mean([t[f"tinv_{name}"] for t in timing]))
+        row.update({"NINV avg [ms]": 1e3 * float(np.mean([t["ninv_total"] for t in timing])),
+                    "NINV online median [ms]": 1e3 * float(np.median([t["ninv_online"] for t in timing])),
+                    "NINV offline [ms]": 1e3 * float(np.median([t["ninv_offline"] for t in timing])),
+                    "WPINV kept [%]": 100.0 * float(np.mean([r["ninv_method"] == "wpinv" for r in cell]))})
+        if all("refine" in t for t in timing):
+            row["refine median [ms]"] = 1e3 * float(np.median([t["refine"] for t in timing]))
         with_candidates = [r for r in cell if "ratio_candidates" in r]
         if with_candidates:
             row["candidate search online median [ms]"] = 1e3 * float(
@@ -151,6 +244,59 @@ def _cell_rows(records: list[dict], k: int, tol: float) -> list[dict]:
             row["candidate search = fast"] = all(abs(r["ratio_candidates"] - r["ratio_ninv"]) <= 1e-9
                                                  or r["ninv_method"] == "wpinv" for r in with_candidates)
         rows.append(row)
+    return rows
+
+
+_BEST_KEYS = ("ratio_ninv", "ratio_tinv_literal", "ratio_tinv_strong", "ratio_refined", "ratio_grid")
+
+
+def _best_known(record: dict) -> float:
+    return max(record[key] for key in _BEST_KEYS if key in record)
+
+
+def _optimum_rows(records: list[dict], tol: float) -> list[dict]:
+    """How often the best known generalized inverse beats the best vertex matrix (NINV): there a
+    faithful NINV cannot match an ideal TINV."""
+    rows = []
+    for k in sorted({r["k"] for r in records}):
+        for m, cell in _cells(records, k):
+            gap = np.array([_best_known(r) - r["ratio_ninv"] for r in cell])
+            row = {"k": k, "m": m, "tests": len(cell),
+                   "optimum no vertex matrix [%] (lower bound)": 100.0 * float((gap > tol).mean()),
+                   "avg gap where so [pp]": 100.0 * float(gap[gap > tol].mean()) if (gap > tol).any() else 0.0}
+            if all("ratio_grid" in r for r in cell):
+                grid_gap = np.array([r["ratio_grid"] - r["ratio_ninv"] for r in cell])
+                row["grid optimum > NINV [%]"] = 100.0 * float((grid_gap > tol).mean())
+            if all("ratio_refined" in r for r in cell):
+                refined = np.array([r["ratio_refined"] for r in cell])
+                for name in BASELINES:
+                    tinv = np.array([r[f"ratio_tinv_{name}"] for r in cell])
+                    row[f"NINV+refine >= {name} [%]"] = 100.0 * float((refined >= tinv - tol).mean())
+            rows.append(row)
+    return rows
+
+
+def _overall_rows(records: list[dict], tol: float) -> list[dict]:
+    ninv = np.array([r["ratio_ninv"] for r in records])
+    thesis = [THESIS[r["k"]][r["m"]] for r in records if r["m"] in THESIS.get(r["k"], {})]
+    rows = []
+    for name in BASELINES:
+        tinv = np.array([r[f"ratio_tinv_{name}"] for r in records])
+        row = {"baseline": f"TINV {name}", "cases": len(records),
+               "NINV >= TINV [%]": 100.0 * float((ninv >= tinv - tol).mean()),
+               "NINV >= TINV - 0.1 pp [%]": 100.0 * float((ninv >= tinv - 1e-3).mean()),
+               "NINV >= TINV - 1 pp [%]": 100.0 * float((ninv >= tinv - 1e-2).mean())}
+        if all("ratio_refined" in r for r in records):
+            refined = np.array([r["ratio_refined"] for r in records])
+            row["NINV+refine >= TINV [%]"] = 100.0 * float((refined >= tinv - tol).mean())
+        row["thesis NINV >= TINV [%] (same cells)"] = float(np.mean([t[2] + t[3] for t in thesis])) if thesis \
+            else float("nan")
+        rows.append(row)
+    best = np.array([_best_known(r) for r in records])
+    rows.append({"baseline": "best known (max of all computed)", "cases": len(records),
+                 "NINV >= TINV [%]": 100.0 * float((ninv >= best - tol).mean()),
+                 "NINV >= TINV - 0.1 pp [%]": 100.0 * float((ninv >= best - 1e-3).mean()),
+                 "NINV >= TINV - 1 pp [%]": 100.0 * float((ninv >= best - 1e-2).mean())})
     return rows
 
 
@@ -231,7 +377,8 @@ def _figure_4_11(record: dict):
 def _example_rows(records: list[dict]) -> list[dict]:
     return [{"example": r["example"], "Pn'": str(np.array(r["P"]).T.tolist()), "Bv,n": str(r["Bv"]),
              "Bn": str(np.round(np.array(r["B"]), 6).tolist()), "csat": r["saturation_number"], "shape": r["shape"],
-             "p NINV": r["ratio_ninv"], "p WPINV": r["ratio_wpinv"], "p TINV": r["ratio_tinv"], "method": r["method"]}
+             "p NINV": r["ratio_ninv"], "p WPINV": r["ratio_wpinv"], "p TINV literal": r["ratio_tinv_literal"],
+             "p TINV strong": r["ratio_tinv_strong"], "method": r["method"]}
             for r in sorted(records, key=lambda r: r["example"])]
 
 
@@ -242,28 +389,35 @@ def summarize(records: list[dict], config: Config) -> dict:
     random = [r for r in records if "k" in r]
     examples = {r["example"]: r for r in records if "example" in r}
     tables, figures, notes = {}, {}, []
-    for k, title in ((2, "Table 4.1: NINV vs TINV, k = 2"), (3, "Table 4.2: NINV vs TINV, k = 3")):
+    for k, table in ((2, "4.1"), (3, "4.2")):
         if any(r["k"] == k for r in random):
-            tables[title] = _cell_rows(random, k, config.equal_tol)
+            tables[f"Table {table}: NINV vs TINV (thesis-literal and strong), k = {k}"] = \
+                _cell_rows(random, k, config.equal_tol)
+            tables[f"Table {table} timing, k = {k}"] = _timing_rows(random, k)
+    if random:
+        tables["NINV >= TINV overall"] = _overall_rows(random, config.equal_tol)
+        tables["Is the optimum a vertex matrix?"] = _optimum_rows(random, config.equal_tol)
     if examples:
         tables["Examples of section 4.5"] = _example_rows(list(examples.values()))
     if 1 in examples:
         figures["fig_4_10_example_1"] = _figure_4_10(examples[1])
     if 2 in examples:
         figures["fig_4_11_example_2"] = _figure_4_11(examples[2])
-    if random:
-        at_least = np.mean([r["ratio_ninv"] >= r["ratio_tinv"] - config.equal_tol for r in random])
-        notes.append(f"NINV ratio >= TINV ratio (within {config.equal_tol:g}) in {100 * at_least:.1f} % of "
-                     f"{len(random)} cases (goal: >= 95 %); within 0.1 / 1 percentage point: "
-                     + " / ".join(f"{100 * np.mean([r['ratio_ninv'] >= r['ratio_tinv'] - tol for r in random]):.1f} %"
-                                  for tol in (1e-3, 1e-2)) + ".")
-        goal = [r["timing"]["ninv_online"] for r in random if r["k"] == 3 and r["m"] == 9]
-        if goal:
-            notes.append(f"NINV online selection at k = 3, m = 9: median {1e3 * np.median(goal):.3f} ms, "
-                         f"max {1e3 * np.max(goal):.3f} ms over {len(goal)} cases (goal <= 1 ms; the thesis' whole "
-                         f"NINV took 49.5 s there).")
-    notes.append("Equal: |p_NINV - p_TINV| <= equal_tol; differences in percentage points of the volume ratio. "
-                 "NINV keeps WPINV (W = diag(1/umax)) when no vertex candidate beats it (section 4.4.3).")
+    goal = [r["timing"]["ninv_online"] for r in random if r["k"] == 3 and r["m"] == 9]
+    if goal:
+        notes.append(f"NINV online selection at k = 3, m = 9: median {1e3 * np.median(goal):.3f} ms, "
+                     f"max {1e3 * np.max(goal):.3f} ms over {len(goal)} cases (goal <= 1 ms; the thesis' whole "
+                     f"NINV took 49.5 s there).")
+    notes.append(f"Equal: |p_NINV - p_TINV| <= {config.equal_tol:g}; differences in percentage points (pp) of the "
+                 "volume ratio (4.1). NINV keeps WPINV (W = diag(1/umax)) when no vertex candidate beats it "
+                 "(section 4.4.3). TINV literal: Ba = first k independent columns, start (2.8b) with W = I, "
+                 "fminunc quasi-Newton defaults (tolerances 1e-6, 400 iterations, 100 (m-k) k evaluations, last "
+                 f"iterate). TINV strong: Ba by QR column pivoting, start (2.8b) with W = diag(1/umax), "
+                 f"{config.strong_max_evaluations} evaluations, best point kept.")
+    notes.append("'optimum no vertex matrix': cases where some generalized inverse found here (literal or strong "
+                 "TINV, NINV+refine, the k = 2, m = 3 grid) has a volume ratio above the best vertex matrix (NINV "
+                 "is exact over all vertex k-tuples): there no faithful NINV can reach an exact TINV. "
+                 "NINV+refine (a local ascent from the NINV matrix) is our addition beyond the thesis.")
     return {"tables": tables, "figures": figures, "notes": notes}
 
 
