@@ -429,9 +429,10 @@ def normalized_inverse(Bu, umax, *, search: str = "auto", baseline: bool = True,
         (section 4.4.3); otherwise that pseudoinverse is returned.
     refine : our addition beyond the thesis: a local ascent of the volume ratio started from the
         result (:func:`tailored_inverse` with ``start`` = that matrix, ``split="pivoted"``,
-        ``keep_best=True``, fminunc-like budget). The refined matrix is in general no vertex matrix;
-        it is returned (``method="refined"``) when it is better, with the seconds of the ascent in
-        ``info["refine_time"]`` (``online_time`` stays the time of the selection alone).
+        ``optimizer="nelder-mead"``, ``keep_best=True``, 100 (m-k) k evaluations). The refined
+        matrix is in general no vertex matrix; it is returned (``method="refined"``) when it is
+        better, with the seconds of the ascent in ``info["refine_time"]`` (``online_time`` stays the
+        time of the selection alone).
     k : the rank Bu must have (RankError otherwise); None accepts the numerical rank.
 
     Returns
@@ -485,7 +486,8 @@ def normalized_inverse(Bu, umax, *, search: str = "auto", baseline: bool = True,
 
 def _refined(Bu: np.ndarray, rank: int, umax: np.ndarray, result: GeneralizedInverse) -> GeneralizedInverse:
     """``refine=True`` of :func:`normalized_inverse`: a local ascent of (4.1) from ``result``."""
-    ascent = tailored_inverse(Bu, umax, start=result.P, split="pivoted", keep_best=True, k=rank)
+    ascent = tailored_inverse(Bu, umax, start=result.P, split="pivoted", keep_best=True, optimizer="nelder-mead",
+                              k=rank)
     info = {**result.info, "ninv_ratio": result.volume_ratio, "ninv_method": result.method,
             "refine_time": ascent.online_time, "refine_evaluations": ascent.candidates}
     if ascent.volume_ratio <= result.volume_ratio * (1.0 + 1e-12):
@@ -505,6 +507,9 @@ def _wpinv(B0: np.ndarray, umax: np.ndarray) -> np.ndarray:
 TINV_STARTS = ("pinv", "wpinv")
 #: Splits Bu -> [Ba Bb] of (4.2): the first k linearly independent columns, or QR column pivoting.
 TINV_SPLITS = ("first", "pivoted")
+
+#: Local optimisers: fminunc-like BFGS (the thesis), or Nelder-Mead (derivative-free; NINV's refine).
+TINV_OPTIMIZERS = ("bfgs", "nelder-mead")
 
 
 class _BudgetExhausted(Exception):
@@ -548,7 +553,7 @@ def _tinv_start(B0: np.ndarray, umax: np.ndarray, start) -> np.ndarray:
 
 
 def tailored_inverse(Bu, umax, *, start="pinv", split="first", maxiter: int = 400, tolerance: float = 1e-6,
-                     max_evaluations: int | None = None, keep_best: bool = False,
+                     max_evaluations: int | None = None, keep_best: bool = False, optimizer: str = "bfgs",
                      k: int | None = None) -> GeneralizedInverse:
     """Tailored generalized inverse TINV (4.2), the baseline of section 4.5 ([3], [4]).
 
@@ -572,6 +577,10 @@ def tailored_inverse(Bu, umax, *, start="pinv", split="first", maxiter: int = 40
       MaxFunctionEvaluations ``max_evaluations`` = 100 (m-k) k (None); the last iterate is returned.
       ``keep_best=True`` returns the best point evaluated instead (the objective is only piecewise
       smooth, finite differences may land higher than the line search).
+    * ``optimizer="nelder-mead"`` (our addition): adaptive Nelder-Mead from a simplex of relative
+      size 5 % around the start, at most ``max_evaluations`` evaluations, xatol = fatol = ``tolerance``.
+      At a vertex matrix (NINV's result) the volume ratio has a kink where finite-difference BFGS
+      stalls; the simplex method still climbs (``normalized_inverse(..., refine=True)`` uses it).
 
     Returns a GeneralizedInverse with ``method="tinv"``, ``candidates`` = evaluations of the volume
     ratio, ``online_time`` = seconds of the search; ``info`` holds iterations, the stop reason, the
@@ -581,6 +590,8 @@ def tailored_inverse(Bu, umax, *, start="pinv", split="first", maxiter: int = 40
         raise ValueError(f"start: expected one of {TINV_STARTS} or an (m, k) array, got {start!r}")
     if split not in TINV_SPLITS:
         raise ValueError(f"split: expected one of {TINV_SPLITS}, got {split!r}")
+    if optimizer not in TINV_OPTIMIZERS:
+        raise ValueError(f"optimizer: expected one of {TINV_OPTIMIZERS}, got {optimizer!r}")
     Bu, umax, rank = _check_data(Bu, umax, "tinv", k)
     m = Bu.shape[1]
     B0 = _initial_factor(Bu, rank)
@@ -623,10 +634,17 @@ def tailored_inverse(Bu, umax, *, start="pinv", split="first", maxiter: int = 40
 
     x0 = _tinv_start(B0, umax, start)[b].ravel()
     state["last"] = x0.copy()
+    if optimizer == "bfgs":
+        run = {"fun": value_and_gradient, "jac": True, "method": "BFGS",
+               "options": {"maxiter": maxiter, "gtol": tolerance, "xrtol": tolerance, "norm": np.inf}}
+    else:                                  # a simplex of relative size 5 % around the start
+        simplex = x0 + np.vstack([np.zeros(n_vars), 0.05 * np.diag(np.maximum(np.abs(x0), 1.0))])
+        run = {"fun": negative_ratio, "method": "Nelder-Mead",
+               "options": {"maxiter": maxiter * n_vars, "maxfev": budget, "xatol": tolerance, "fatol": tolerance,
+                           "adaptive": True, "initial_simplex": simplex}}
     begin = time.perf_counter()
     try:
-        opt = minimize(value_and_gradient, x0, jac=True, method="BFGS", callback=remember,
-                       options={"maxiter": maxiter, "gtol": tolerance, "xrtol": tolerance, "norm": np.inf})
+        opt = minimize(x0=x0, callback=remember, **run)
         x, reason = opt.x, str(opt.message)
     except _BudgetExhausted:
         x, reason = state["last"], f"stopped after {budget} function evaluations (max_evaluations)"
@@ -638,7 +656,8 @@ def tailored_inverse(Bu, umax, *, start="pinv", split="first", maxiter: int = 40
     ratio = _pi_ratio(B0, P, umax, phi_volume)
     Bv, B = _factorization(Bu, P)
     info = {"iterations": state["iterations"], "optimizer_message": reason, "start_ratio": start_ratio,
-            "start": start if isinstance(start, str) else "matrix", "split": split, "keep_best": keep_best}
+            "start": start if isinstance(start, str) else "matrix", "split": split, "keep_best": keep_best,
+            "optimizer": optimizer}
     return GeneralizedInverse(P, Bv, B, ratio, "tinv", 0, "", state["evaluations"], elapsed, info)
 
 
@@ -650,7 +669,7 @@ def _allocate(prob: AllocationProblem, v, method: str, inverse_fn, options: dict
     inverse = options.pop("inverse", None)
     tol = float(options.pop("tol", 1e-9))
     allowed = ({"search", "baseline", "refine"} if method == "ninv"
-               else {"start", "split", "maxiter", "tolerance", "max_evaluations", "keep_best"})
+               else {"start", "split", "maxiter", "tolerance", "max_evaluations", "keep_best", "optimizer"})
     unknown = sorted(set(options) - allowed)
     if unknown:
         raise UnknownOptionError(f"{method}: unknown option(s) {', '.join(unknown)}; "
@@ -691,6 +710,6 @@ def ninv_allocate(prob: AllocationProblem, v, **options) -> AllocationResult:
 
 def tinv_allocate(prob: AllocationProblem, v, **options) -> AllocationResult:
     """Allocation with TINV (4.2), otherwise as :func:`ninv_allocate`; options ``start``, ``split``,
-    ``maxiter``, ``tolerance``, ``max_evaluations``, ``keep_best`` (see :func:`tailored_inverse`),
+    ``maxiter``, ``tolerance``, ``max_evaluations``, ``keep_best``, ``optimizer`` (see :func:`tailored_inverse`),
     ``inverse``, ``tol``."""
     return _allocate(prob, v, "tinv", tailored_inverse, dict(options))
