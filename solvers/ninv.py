@@ -656,7 +656,8 @@ def tailored_inverse(Bu, umax, *, start="pinv", split="first", maxiter: int = 40
     ratio = _pi_ratio(B0, P, umax, phi_volume)
     Bv, B = _factorization(Bu, P)
     info = {"iterations": state["iterations"], "optimizer_message": reason, "start_ratio": start_ratio,
-            "start": start if isinstance(start, str) else "matrix", "split": split, "keep_best": keep_best,
+            "start": start if isinstance(start, str) else "matrix", "split": split, "Ba_columns": a.tolist(),
+            "keep_best": keep_best,
             "optimizer": optimizer}
     return GeneralizedInverse(P, Bv, B, ratio, "tinv", 0, "", state["evaluations"], elapsed, info)
 

@@ -114,6 +114,44 @@ def test_ratio_equals_brute_force_over_vertex_tuples(seed, k, m):
         assert ratio(B, inv.P, umax) == pytest.approx(expected, rel=1e-9), search
 
 
+def vertex_tuple_ratios(B, umax):
+    """Volume ratio of every k-tuple of vertices of Omega (up to reflection) as the columns of P:
+    V(Pi) = V_norm |det(B P)| with V_norm from the distinct row sign classes of P (Corollaries
+    4.4.1-4.4.2: k = 2 two classes -> 2; k = 3 four -> 4/3, three -> 2), V(Phi) by Quickhull."""
+    k, m = B.shape
+    signs = np.array(list(itertools.product((-1.0, 1.0), repeat=m - 1)))
+    vertices = np.hstack([np.ones((len(signs), 1)), signs])
+    tuples = np.array(list(itertools.combinations(range(len(vertices)), k)))
+    S = vertices[tuples].transpose(0, 2, 1)                        # (N, m, k) sign matrices
+    relative = (S[..., 1:] * S[..., :1] < 0) @ (1 << np.arange(k - 1))   # row class per row
+    classes = np.array([len(set(row)) for row in relative])
+    vnorm = {2: {2: 2.0}, 3: {4: 4.0 / 3.0, 3: 2.0}}[k]
+    volumes = np.array([vnorm.get(c, 0.0) for c in classes])
+    dets = np.abs(np.linalg.det(B @ (S * umax[:, None])))
+    return volumes * dets / ams_volume(B, umax), S
+
+
+def test_vertex_tuple_formula_against_quickhull():
+    """The brute force's volume formula against the independent vertex enumeration of Pi."""
+    for k, m in [(2, 4), (3, 5)]:
+        B, umax = random_case(k + m, k, m)
+        ratios, S = vertex_tuple_ratios(B, umax)
+        for j in np.random.default_rng(0).choice(len(S), 25, replace=False):
+            expected = ratio(B, S[j] * umax[:, None], umax) if ratios[j] > 0 else 0.0
+            assert ratios[j] == pytest.approx(expected, rel=1e-9, abs=1e-12)
+
+
+@pytest.mark.parametrize("k, m", [(2, 6), (2, 7), (3, 6), (3, 7)])
+def test_ratio_equals_vectorised_brute_force_up_to_m_7(k, m):
+    """The exact fast selection equals the best of all vertex k-tuples (41664 triples at m = 7)."""
+    for seed in range(4):
+        B, umax = random_case(500 + seed, k, m)
+        ratios, _ = vertex_tuple_ratios(B, umax)
+        inv = normalized_inverse(B, umax, search="fast", baseline=False)
+        assert inv.volume_ratio == pytest.approx(ratios.max(), rel=1e-9)
+        assert ratio(B, inv.P, umax) == pytest.approx(ratios.max(), rel=1e-9)
+
+
 @pytest.mark.parametrize("k, m", [(2, 6), (2, 8), (3, 6), (3, 7)])
 def test_fast_selection_equals_the_candidate_search(k, m):
     for seed in range(8):
@@ -219,16 +257,82 @@ def test_factorisation_properties(seed, k, extra):
         assert 1 <= inv.saturation_number <= (k + extra) // k                # (4.48)
 
 
-# --- TINV -------------------------------------------------------------------------------------------
+# --- TINV ---------------------------------------------------------------------------------------------
+
+
+def pinv_p(B):
+    return B.T @ np.linalg.inv(B @ B.T)
 
 
 @pytest.mark.parametrize("k, m", [(2, 3), (2, 5), (3, 5)])
 def test_tinv_is_a_right_inverse_with_a_consistent_ratio(k, m):
     B, umax = random_case(400 + m, k, m)
+    literal = tailored_inverse(B, umax)
+    strong = tailored_inverse(B, umax, start="wpinv", split="pivoted", keep_best=True)
+    for tinv in (literal, strong):
+        np.testing.assert_allclose(B @ tinv.P, np.eye(k), atol=1e-10)
+        assert tinv.volume_ratio == pytest.approx(ratio(B, tinv.P, umax), rel=1e-8)
+    # BFGS descends from its start: the literal TINV from (2.8b) with W = I, the strong from W = diag(1/umax)
+    assert literal.info["start_ratio"] == pytest.approx(ratio(B, pinv_p(B), umax), rel=1e-9)
+    assert literal.volume_ratio >= literal.info["start_ratio"] * (1 - 1e-12)
+    assert strong.volume_ratio >= ratio(B, wpinv_p(B, umax), umax) * (1 - 1e-9)
+
+
+def test_tinv_literal_defaults():
+    """Ba = the first k independent columns, (2.8b) with W = I, fminunc's budget 100 (m-k) k."""
+    B, umax = random_case(3, 2, 7)
+    B[:, 1] = 2.0 * B[:, 0]                                  # column 1 depends on column 0
     tinv = tailored_inverse(B, umax)
-    np.testing.assert_allclose(B @ tinv.P, np.eye(k), atol=1e-10)
-    assert tinv.volume_ratio == pytest.approx(ratio(B, tinv.P, umax), rel=1e-8)
-    assert tinv.volume_ratio >= ratio(B, wpinv_p(B, umax), umax) * (1 - 1e-9)   # starts at (2.8b)
+    assert tinv.info["Ba_columns"] == [0, 2] and tinv.info["start"] == "pinv" and not tinv.info["keep_best"]
+    assert tinv.candidates <= 100 * 5 * 2
+    pivoted = tailored_inverse(B, umax, split="pivoted", maxiter=0)
+    assert len(pivoted.info["Ba_columns"]) == 2 and np.linalg.matrix_rank(B[:, pivoted.info["Ba_columns"]]) == 2
+
+
+def test_tinv_starts_without_iterations_return_the_start():
+    B, umax = random_case(8, 3, 6)
+    assert tailored_inverse(B, umax, maxiter=0).volume_ratio == pytest.approx(ratio(B, pinv_p(B), umax), rel=1e-9)
+    wpinv = tailored_inverse(B, umax, start="wpinv", maxiter=0)
+    assert wpinv.volume_ratio == pytest.approx(ratio(B, wpinv_p(B, umax), umax), rel=1e-9)
+    P = normalized_inverse(B, umax, baseline=False).P
+    vertex = tailored_inverse(B, umax, start=3.0 * P, maxiter=0)         # any scaling: the same range
+    assert vertex.volume_ratio == pytest.approx(ratio(B, P, umax), rel=1e-9)
+    np.testing.assert_allclose(B @ vertex.P, np.eye(3), atol=1e-10)
+
+
+def test_tinv_budget_and_best_point():
+    B, umax = random_case(9, 3, 8)
+    capped = tailored_inverse(B, umax, max_evaluations=60)
+    assert capped.candidates == 60 and "max_evaluations" in capped.info["optimizer_message"]
+    last = tailored_inverse(B, umax, max_evaluations=300)
+    best = tailored_inverse(B, umax, max_evaluations=300, keep_best=True)
+    assert best.volume_ratio >= last.volume_ratio
+    assert best.volume_ratio == pytest.approx(ratio(B, best.P, umax), rel=1e-8)
+    simplex = tailored_inverse(B, umax, optimizer="nelder-mead", max_evaluations=300)
+    assert simplex.candidates <= 300 and simplex.volume_ratio >= simplex.info["start_ratio"]
+
+
+def test_refine_climbs_above_the_best_vertex_matrix():
+    """k = 2, m = 3 case whose optimum is no vertex matrix (the grid of the study finds 0.7634)."""
+    rng = np.random.default_rng((0, 2, 3, 0))
+    B, umax = rng.standard_normal((2, 3)), rng.uniform(0.5, 2.0, 3)
+    plain = normalized_inverse(B, umax)
+    refined = normalized_inverse(B, umax, refine=True)
+    assert refined.method == "refined" and refined.info["ninv_ratio"] == plain.volume_ratio
+    assert refined.volume_ratio > plain.volume_ratio + 0.02
+    assert refined.volume_ratio == pytest.approx(ratio(B, refined.P, umax), rel=1e-8)
+    np.testing.assert_allclose(B @ refined.P, np.eye(2), atol=1e-10)
+    assert refined.online_time > 0 and refined.info["refine_time"] > 0
+
+
+@pytest.mark.parametrize("k, m", [(2, 5), (3, 5)])
+def test_refine_is_never_worse(k, m):
+    for seed in range(4):
+        B, umax = random_case(600 + seed, k, m)
+        plain = normalized_inverse(B, umax)
+        refined = normalized_inverse(B, umax, refine=True)
+        assert refined.volume_ratio >= plain.volume_ratio
+        assert refined.volume_ratio == pytest.approx(ratio(B, refined.P, umax), rel=1e-8)
 
 
 # --- bad input --------------------------------------------------------------------------------------
@@ -260,3 +364,10 @@ def test_bad_input():
         normalized_inverse(B, umax, search="nope")
     with pytest.raises(ValueError, match="fast"):
         normalized_inverse(random_case(1, 4, 5)[0], np.ones(5), search="fast")
+    for option, value in (("start", "nope"), ("split", "last"), ("optimizer", "newton")):
+        with pytest.raises(ValueError, match=option):
+            tailored_inverse(B, umax, **{option: value})
+    with pytest.raises(DimensionError, match="start"):
+        tailored_inverse(B, umax, start=np.ones((3, 2)))
+    with pytest.raises(RankError, match="start"):
+        tailored_inverse(B, umax, start=np.linalg.svd(B)[2][2:].T)          # null space of B

@@ -76,6 +76,19 @@ def test_precomputed_inverse_and_stateless_allocator():
     assert direct.info["volume_ratio"] == pytest.approx(inv.volume_ratio)
 
 
+def test_inverse_options_pass_through():
+    """TINV's start/split/optimizer and NINV's refine reach the generalized inverse."""
+    prob, rng = random_problem(6, k=2, m=4)
+    half = 0.5 * (prob.umax - prob.umin)
+    v = 0.05 * rng.standard_normal(2)
+    res = allocate(prob, v, method="tinv", start="wpinv", split="pivoted", keep_best=True, max_evaluations=50)
+    inverse = res.info["inverse"]
+    assert inverse.info["start"] == "wpinv" and inverse.info["split"] == "pivoted" and inverse.candidates <= 50
+    refined = allocate(prob, v, method="ninv", refine=True).info["inverse"]
+    assert "refine_time" in refined.info
+    assert refined.volume_ratio >= normalized_inverse(prob.B, half).volume_ratio
+
+
 def test_allocation_bad_input():
     prob, _ = random_problem(5)
     with pytest.raises(UnknownOptionError, match="bogus"):
