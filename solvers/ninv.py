@@ -428,11 +428,12 @@ def normalized_inverse(Bu, umax, *, search: str = "auto", baseline: bool = True,
     baseline : accept a candidate only when it beats the weighted pseudoinverse with W = diag(1/umax)
         (section 4.4.3); otherwise that pseudoinverse is returned.
     refine : our addition beyond the thesis: a local ascent of the volume ratio started from the
-        result (:func:`tailored_inverse` with ``start`` = that matrix, ``split="pivoted"``,
-        ``optimizer="nelder-mead"``, ``keep_best=True``, 100 (m-k) k evaluations). The refined
-        matrix is in general no vertex matrix; it is returned (``method="refined"``) when it is
-        better, with the seconds of the ascent in ``info["refine_time"]`` (``online_time`` stays the
-        time of the selection alone).
+        result: :func:`tailored_inverse` with ``start`` = that matrix, ``split="pivoted"``,
+        ``keep_best=True``, first ``optimizer="nelder-mead"`` (100 (m-k) k evaluations; BFGS with
+        finite differences stalls at the kink of a vertex matrix), then BFGS from the simplex' best
+        point (fminunc-like budget). The refined matrix is in general no vertex matrix; it is
+        returned (``method="refined"``) when it is better, with the seconds of the ascent in
+        ``info["refine_time"]`` (``online_time`` stays the time of the selection alone).
     k : the rank Bu must have (RankError otherwise); None accepts the numerical rank.
 
     Returns
@@ -485,11 +486,15 @@ def normalized_inverse(Bu, umax, *, search: str = "auto", baseline: bool = True,
 
 
 def _refined(Bu: np.ndarray, rank: int, umax: np.ndarray, result: GeneralizedInverse) -> GeneralizedInverse:
-    """``refine=True`` of :func:`normalized_inverse`: a local ascent of (4.1) from ``result``."""
-    ascent = tailored_inverse(Bu, umax, start=result.P, split="pivoted", keep_best=True, optimizer="nelder-mead",
-                              k=rank)
+    """``refine=True`` of :func:`normalized_inverse`: a local ascent of (4.1) from ``result``,
+    Nelder-Mead off the kink of the vertex matrix, then BFGS from the simplex' best point."""
+    simplex = tailored_inverse(Bu, umax, start=result.P, split="pivoted", keep_best=True, optimizer="nelder-mead",
+                               k=rank)
+    polished = tailored_inverse(Bu, umax, start=simplex.P, split="pivoted", keep_best=True, k=rank)
     info = {**result.info, "ninv_ratio": result.volume_ratio, "ninv_method": result.method,
-            "refine_time": ascent.online_time, "refine_evaluations": ascent.candidates}
+            "refine_time": simplex.online_time + polished.online_time,
+            "refine_evaluations": simplex.candidates + polished.candidates}
+    ascent = polished if polished.volume_ratio >= simplex.volume_ratio else simplex
     if ascent.volume_ratio <= result.volume_ratio * (1.0 + 1e-12):
         return replace(result, info=info)
     return replace(ascent, method="refined", candidates=result.candidates, online_time=result.online_time, info=info)
