@@ -382,6 +382,26 @@ def _example_rows(records: list[dict]) -> list[dict]:
             for r in sorted(records, key=lambda r: r["example"])]
 
 
+def _goal_note(records: list[dict], tol: float) -> str:
+    """The 95 % goal in numbers: NINV against both baselines, and how often no vertex matrix is optimal."""
+    ninv = np.array([r["ratio_ninv"] for r in records])
+    share = {name: 100.0 * float((ninv >= np.array([r[f"ratio_tinv_{name}"] for r in records]) - tol).mean())
+             for name in BASELINES}
+    gap = np.array([_best_known(r) for r in records]) - ninv
+    text = (f"Goal 'p_NINV >= p_TINV in 95 % of the cases': p_NINV >= p_TINV - {tol:g} in {share['literal']:.1f} % "
+            f"of {len(records)} cases against the thesis-literal TINV, {share['strong']:.1f} % against the strong "
+            "TINV. In "
+            f"{100.0 * float((gap > tol).mean()):.1f} % of the cases some generalized inverse found here beats the "
+            f"best vertex matrix by more than {tol:g} (a lower bound of how often the optimum is no vertex matrix)")
+    grid = [r for r in records if "ratio_grid" in r]
+    if grid:
+        grid_gap = np.array([r["ratio_grid"] - r["ratio_ninv"] for r in grid])
+        text += (f"; for k = 2, m = 3 the optimum over all generalized inverses (grid) beats NINV in "
+                 f"{100.0 * float((grid_gap > tol).mean()):.1f} % of {len(grid)} cases")
+    return text + (". A faithful NINV (the best vertex matrix) cannot reach 95 % against a TINV that finds the "
+                   "optimum whenever that share exceeds 5 %.")
+
+
 def summarize(records: list[dict], config: Config) -> dict:
     import matplotlib
 
@@ -403,6 +423,8 @@ def summarize(records: list[dict], config: Config) -> dict:
         figures["fig_4_10_example_1"] = _figure_4_10(examples[1])
     if 2 in examples:
         figures["fig_4_11_example_2"] = _figure_4_11(examples[2])
+    if random:
+        notes.append(_goal_note(random, config.equal_tol))
     goal = [r["timing"]["ninv_online"] for r in random if r["k"] == 3 and r["m"] == 9]
     if goal:
         notes.append(f"NINV online selection at k = 3, m = 9: median {1e3 * np.median(goal):.3f} ms, "
