@@ -61,6 +61,7 @@ BASELINES = {"literal": {"start": "pinv", "split": "first", "keep_best": False},
 class Config:
     tests: int = 2
     k_values: tuple[int, ...] = (2, 3)
+    m_min: int = 0
     m_max: int = 6
     seed: int = 0
     repeats: int = 5
@@ -80,7 +81,7 @@ def tasks(config: Config):
         for number in (1, 2):
             yield {"id": f"example-{number}", "kind": "example", "example": number, **common}
     for k in config.k_values:
-        for m in range(k + 1, config.m_max + 1):
+        for m in range(max(k + 1, config.m_min), config.m_max + 1):      # m_min = 0: from k + 1
             for index in range(config.tests):
                 yield {"id": f"random-k{k}-m{m}-{index:04d}", "kind": "random", "k": k, "m": m, "index": index,
                        "repeats": config.repeats, "candidates": m <= config.candidates_max_m,
