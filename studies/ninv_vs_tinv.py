@@ -277,6 +277,28 @@ def _optimum_rows(records: list[dict], tol: float) -> list[dict]:
     return rows
 
 
+#: Tolerances of "equal" for the sensitivity table (the thesis does not define "equal results").
+SENSITIVITY_TOLS = (1e-4, 1e-3, 3e-3, 5e-3, 1e-2)
+
+
+def _sensitivity_rows(records: list[dict]) -> list[dict]:
+    """Literal TINV: equal / TINV better [%] and the average difference [pp] per tolerance of "equal"."""
+    rows = []
+    for k in sorted({r["k"] for r in records}):
+        for m, cell in _cells(records, k):
+            thesis = THESIS.get(k, {}).get(m, (float("nan"),) * 5)
+            ninv = np.array([r["ratio_ninv"] for r in cell])
+            tinv = np.array([r["ratio_tinv_literal"] for r in cell])
+            row = {"k": k, "m": m, "tests": len(cell), "thesis equal [%]": thesis[2],
+                   "thesis TINV better [%]": 100.0 - thesis[2] - thesis[3], "thesis diff [pp]": thesis[4]}
+            for tol in SENSITIVITY_TOLS:
+                result = _comparison(ninv, tinv, tol)
+                row[f"{100 * tol:g} pp: equal / TINV better [%], diff [pp]"] = (
+                    f"{result['equal']:.0f} / {result['TINV better']:.0f}, {result['diff']:.2f}")
+            rows.append(row)
+    return rows
+
+
 def _overall_rows(records: list[dict], tol: float) -> list[dict]:
     ninv = np.array([r["ratio_ninv"] for r in records])
     thesis = [THESIS[r["k"]][r["m"]] for r in records if r["m"] in THESIS.get(r["k"], {})]
@@ -418,6 +440,7 @@ def summarize(records: list[dict], config: Config) -> dict:
     if random:
         tables["NINV >= TINV overall"] = _overall_rows(random, config.equal_tol)
         tables["Is the optimum a vertex matrix?"] = _optimum_rows(random, config.equal_tol)
+        tables["Tolerance of 'equal' (thesis-literal TINV)"] = _sensitivity_rows(random)
     if examples:
         tables["Examples of section 4.5"] = _example_rows(list(examples.values()))
     if 1 in examples:
