@@ -334,6 +334,33 @@ def test_qp_session_hot_start_matches_fresh_solves():
             assert set(a.info) >= {"exterior_iterations", "gp_iterations", "alpha"}
 
 
+@pytest.mark.parametrize("m, k", [(10, 5), (50, 25)])
+def test_session_forms_the_deferred_nullspace_when_the_iterations_first_need_it(m, k):
+    """The core forms N (6.38) and A_in N only when u0 is infeasible. A session whose first solves end
+    at u0 (no N formed) and whose later ones iterate, with A_in replaced in between, must give the fresh
+    solves exactly (cold sessions: the same iterates), on both QR paths (loops at m = 10, LAPACK at 50)."""
+    rng = np.random.default_rng(11)
+    p = 3
+    M, A_eq = rng.standard_normal((m, m)), rng.standard_normal((k, m))
+    x0 = rng.uniform(-0.05, 0.05, m)  # u0 of b_eq = A_eq x0 is well inside the box for the first solve
+    qp = QP(M @ M.T + m * np.eye(m), np.zeros(m), A_eq=A_eq, b_eq=A_eq @ x0, A_in=rng.standard_normal((p, m)),
+            b_in=np.full(p, 10.0), lb=-np.ones(m), ub=np.ones(m))
+    session = QPSolver("epa", qp, hot_start=False)
+    iterating = 0
+    for step, scale in enumerate((1.0, 2.0, 40.0, 1.0, 60.0, 80.0)):
+        if step == 3:  # new A_in while N is current; the next solves are feasible at u0 or iterate
+            qp = qp.replace(A_in=rng.standard_normal((p, m)), b_in=np.full(p, 0.5))
+            session.update(A_in=qp.A_in, b_in=qp.b_in)
+        qp = qp.replace(b_eq=scale * (A_eq @ x0))
+        session.update(b_eq=qp.b_eq)
+        a, b = session.solve(), solve_qp(qp, solver="epa")
+        assert a.status == b.status
+        assert a.info["exterior_iterations"] == b.info["exterior_iterations"]
+        iterating += a.info["exterior_iterations"] > 0
+        np.testing.assert_allclose(a.x, b.x, atol=1e-12)  # S = 2 A'VA carried across calls: rounding only
+    assert 0 < iterating < 6  # both kinds of solve occurred
+
+
 @pytest.mark.parametrize("fields", [("H",), ("A_eq",), ("A_in",), ("H", "g"), ("A_eq", "b_eq", "lb")])
 def test_qp_session_structural_updates_refactorise(fields):
     """A session update of H, A_eq or A_in (alone, with vectors, or spread over two update calls before

@@ -192,9 +192,9 @@ def _matvec_blas(A, x, y, y0):
 
 
 @njit(cache=True)
-def _qr_loops(BWT, tau, Qf, rank_tol, w):
-    """Householder QR of B_W' (6.37) in place (R above, reflectors below the diagonal) and Qbar in
-    Qf[:, k:]; False if B_W' is rank deficient. For small m, where a LAPACK call costs more than it saves."""
+def _qr_loops(BWT, rank_tol, tau, w):
+    """Householder QR of B_W' (6.37) in place (R above, reflectors below the diagonal, tau their
+    factors); False if B_W' is rank deficient. For small m, where a LAPACK call costs more than it saves."""
     m, k = BWT.shape
     # Householder QR, H_j = I - tau_j v_j v_j' with v_j[j] = 1 (dgeqrf / dlarfg)
     rmax, rmin = 0.0, np.inf
@@ -229,10 +229,15 @@ def _qr_loops(BWT, tau, Qf, rank_tol, w):
                     BWT[i, c] -= f * w[c]
         rmax = max(rmax, abs(beta))
         rmin = min(rmin, abs(beta))
-    if k > 0 and rmin <= rank_tol * max(rmax, 1e-300):
-        return False
-    # Qbar = H_0 H_1 ... H_{k-1} [0; I] (the last m - k columns of dorgqr's Q), row-oriented; Qhat is
-    # never formed: Qhat y is applied with the reflectors in _initial_solution
+    return not (k > 0 and rmin <= rank_tol * max(rmax, 1e-300))
+
+
+@njit(cache=True)
+def _qbar_loops(BWT, tau, Qf, w):
+    """Qbar = H_0 H_1 ... H_{k-1} [0; I] (the last m - k columns of dorgqr's Q) in Qf[:, k:], from the
+    reflectors _qr_loops left in BWT, row-oriented. Qhat is never formed: Qhat y is applied with the
+    reflectors in _initial_solution."""
+    m, k = BWT.shape
     for i in range(m):
         for c in range(k, m):
             Qf[i, c] = 1.0 if i == c else 0.0
@@ -251,22 +256,14 @@ def _qr_loops(BWT, tau, Qf, rank_tol, w):
             f = tau[j] * BWT[i, j]
             for c in range(k, m):
                 Qf[i, c] -= f * w[c]
-    return True
 
 
 @njit(cache=True)
-def _qr_lapack(BWT, tau, Qf, N, rank_tol, scratch):
-    """As _qr_loops, through LAPACK / BLAS, with Qbar written to N: dgeqrf on B_W' (in Fortran order in
-    Qf's memory), then Qbar = Q [0; I] from the compact WY form Q = I - V T V' (T upper triangular,
-    as LAPACK's dlarft builds it): Qbar = [0; I] - V (T V2'), V2 the last m - k rows of V, by two dgemm.
-    The same Q as dorgqr's, whose full m x m Q cost 1.2e6 flops at (100, 50) against 0.6e6 here.
-    scratch: at least 2 k^2 + k (m - k) floats."""
+def _qr_lapack(BWT, rank_tol, tau, Qf):
+    """As _qr_loops, through LAPACK dgeqrf on B_W' (in Fortran order in Qf's memory, copied back to
+    BWT in _qr_loops' layout)."""
     m, k = BWT.shape
-    nk = m - k
     if k == 0:
-        for i in range(m):
-            for c in range(nk):
-                N[i, c] = 1.0 if i == c else 0.0
         return True
     mem = Qf.reshape(Qf.size)
     for c in range(k):
@@ -279,12 +276,29 @@ def _qr_lapack(BWT, tau, Qf, N, rank_tol, scratch):
             BWT[i, c] = mem[c * m + i]
         rmax = max(rmax, abs(mem[c * m + c]))
         rmin = min(rmin, abs(mem[c * m + c]))
-    if rmin <= rank_tol * max(rmax, 1e-300):
-        return False
+    return not rmin <= rank_tol * max(rmax, 1e-300)
+
+
+@njit(cache=True)
+def _qbar_lapack(BWT, tau, Qf, N, scratch):
+    """Qbar (as _qbar_loops) written to N through BLAS, from the reflectors in BWT: Qbar = Q [0; I] from
+    the compact WY form Q = I - V T V' (T upper triangular, as LAPACK's dlarft builds it): Qbar =
+    [0; I] - V (T V2'), V2 the last m - k rows of V, by two dgemm. The same Q as dorgqr's, whose full
+    m x m Q cost 1.2e6 flops at (100, 50) against 0.6e6 here. scratch: at least 2 k^2 + k (m - k) floats."""
+    m, k = BWT.shape
+    nk = m - k
+    if k == 0:
+        for i in range(m):
+            for c in range(nk):
+                N[i, c] = 1.0 if i == c else 0.0
+        return
+    mem = Qf.reshape(Qf.size)
     for c in range(k):  # V: unit lower trapezoidal (column-major, ld m)
         for i in range(c):
             mem[c * m + i] = 0.0
         mem[c * m + c] = 1.0
+        for i in range(c + 1, m):
+            mem[c * m + i] = BWT[i, c]
     gram, T, W1 = scratch[:k * k], scratch[k * k:2 * k * k], scratch[2 * k * k:2 * k * k + k * nk]
     coef = np.empty(3)
     coef[0], coef[1], coef[2] = 1.0, 0.0, -1.0
@@ -306,7 +320,6 @@ def _qr_lapack(BWT, tau, Qf, N, rank_tol, scratch):
             N[i, c] = 1.0 if i == k + c else 0.0
     _gemm(_KIND, _TRANS, _TRANS, nk, m, k, coef[2:].ctypes, W1.ctypes, k, mem.ctypes, m, coef[0:].ctypes,
           N.ctypes, nk)  # ... - W1' V'
-    return True
 
 
 @njit(cache=True)
@@ -320,13 +333,13 @@ def _is_diagonal(H):
 
 
 @njit(cache=True)
-def _factor_problem(H, wscale, Aeq, L, BWT, tau, Qf, N, rank_tol, w, scratch):
-    """Cholesky of W = wscale H, Householder QR of B_W' (6.37) in LAPACK's convention and
-    N = What^-1 Qbar (6.38); w is scratch of length m, scratch of 2 k^2 + k (m - k). Returns 0, or
+def _factor_problem(H, wscale, Aeq, L, BWT, tau, Qf, rank_tol, w):
+    """Cholesky of W = wscale H and the Householder QR of B_W' (6.37) in LAPACK's convention (R and the
+    reflectors in BWT, their factors in tau): all that u0 (6.40) needs. N (6.38) is formed later, by
+    _nullspace_matrix, only when the iterations start. w: scratch of length m. Returns 0, or
     10 (W not positive definite), 11 (B rank deficient)."""
     m = H.shape[0]
     k = Aeq.shape[0]
-    nk = m - k
     if _is_diagonal(H):  # identity / diagonal weights: L = W^1/2 exactly what Cholesky gives, at O(m)
         for i in range(m):
             for j in range(m):
@@ -359,12 +372,20 @@ def _factor_problem(H, wscale, Aeq, L, BWT, tau, Qf, N, rank_tol, w, scratch):
         d = 1.0 / L[i, i]
         for c in range(k):
             BWT[i, c] *= d
+    ok = _qr_lapack(BWT, rank_tol, tau, Qf) if m >= QR_LAPACK_FROM else _qr_loops(BWT, rank_tol, tau, w)
+    return 0 if ok else 11
+
+
+@njit(cache=True)
+def _nullspace_matrix(L, BWT, tau, Qf, N, w, scratch):
+    """N = What^-1 Qbar (6.38) from the factors _factor_problem left; w, scratch as in _qbar_loops and
+    _qbar_lapack."""
+    m, k = BWT.shape
+    nk = m - k
     if m >= QR_LAPACK_FROM:
-        if not _qr_lapack(BWT, tau, Qf, N, rank_tol, scratch):
-            return 11
+        _qbar_lapack(BWT, tau, Qf, N, scratch)
     else:
-        if not _qr_loops(BWT, tau, Qf, rank_tol, w):
-            return 11
+        _qbar_loops(BWT, tau, Qf, w)
         for i in range(m):
             for c in range(nk):
                 N[i, c] = Qf[i, k + c]
@@ -378,7 +399,6 @@ def _factor_problem(H, wscale, Aeq, L, BWT, tau, Qf, N, rank_tol, w, scratch):
         d = 1.0 / L[i, i]
         for c in range(nk):
             N[i, c] *= d
-    return 0
 
 
 @njit(cache=True, fastmath=REASSOC)
@@ -449,6 +469,50 @@ def _violations(x, u, lb, ub, AinN, bnull, r):
         if s > 0.0:
             pen += s * s
     return pen
+
+
+@njit(cache=True)
+def _violations_at_u0(u0, lb, ub, bnull, u, r):
+    """_residuals at x = 0 without N: u = u0, r and v(0) (6.10); the same numbers (N 0 adds zeros)."""
+    m = u0.shape[0]
+    p = bnull.shape[0]
+    pen = 0.0
+    for i in range(m):
+        u[i] = u0[i]
+        ri = u0[i] - ub[i]
+        r[i] = ri
+        if ri > 0.0:
+            pen += ri * ri
+        ri = lb[i] - u0[i]
+        r[m + i] = ri
+        if ri > 0.0:
+            pen += ri * ri
+    for q in range(p):
+        s = -bnull[q]
+        r[2 * m + q] = s
+        if s > 0.0:
+            pen += s * s
+    return pen
+
+
+@njit(cache=True)
+def _nullspace(L, BWT, tau, Qf, N, Ain, AinN, w, scratch, iopt):
+    """Form what only the iterations use and the last factorisation has not yet given: N (6.38) and
+    A_in N (the rows of (6.9c) for (6.65)); iopt[7] marks them current (bits 1 and 2)."""
+    m, nk = N.shape
+    p = Ain.shape[0]
+    if not iopt[7] & 1:
+        _nullspace_matrix(L, BWT, tau, Qf, N, w, scratch)
+        iopt[7] = iopt[7] | 1
+    for q in range(p):
+        for j in range(nk):
+            AinN[q, j] = 0.0
+        for i in range(m):
+            a = Ain[q, i]
+            if a != 0.0:
+                for j in range(nk):
+                    AinN[q, j] += a * N[i, j]
+    iopt[7] = 3
 
 
 @njit(cache=True)
@@ -787,9 +851,15 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
     Ain u <= bin_; gradient projection on 1/2 ||GB u - Gv||^2 (6.33) when unattainable.
     ws: float workspace of ``workspace_size``; iws: int64 workspace of length 2 m + 2.
 
-    iopt = [max_iter, newton_steps, window, gp_max_iter, refactor, gp_mode, s_valid], refactor: bit 1
-    W/Aeq changed, bit 2 Ain changed; gp_mode 0 projection, 1 gradient projection, 2 auto; s_valid (in/out)
-    1 when the workspace holds S = 2 A'VA for the violated set it marks (set by the core).
+    iopt = [max_iter, newton_steps, window, gp_max_iter, refactor, gp_mode, s_valid, n_valid], refactor:
+    bit 1 W/Aeq changed, bit 2 Ain changed; gp_mode 0 projection, 1 gradient projection, 2 auto; s_valid
+    (in/out) 1 when the workspace holds S = 2 A'VA for the violated set it marks; n_valid (in/out) bit 1
+    when it holds N of the current factorisation, bit 2 A_in N (both set by the core, 0 initially).
+
+    Deferred setup: the thesis forms N (6.38) with u0 from the same QR "at no extra cost"; here the QR
+    is kept as Householder reflectors, u0 (6.40) needs only Rhat and Qhat y (the reflectors applied to
+    [y; 0]), and Qbar, N and A_in N (and c0, scale) are formed only when u0 violates the constraints and
+    the iterations start, so a problem whose u0 is feasible (6.2.1) never pays for them.
     fopt = EPAOptions.pack()[1]. x_io: hot-start x in, final x out.
     info[0]: alpha_start in (<= 0: cold), final alpha out; info[1..4] out: status, exterior
     iterations, gp iterations, Newton solves. Returns the status code.
@@ -838,38 +908,45 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
     big = nk >= GEMV_FROM  # u0 + N x through BLAS (see _residuals)
     o_iter = o  # the views of the iterations and of (6.33) are carved only when used (~30 ns a view)
 
-    # steps 1)-2): factorisations (only when W or Aeq changed) and u0
+    # steps 1)-2): factorisations (only when W or Aeq changed) and u0. N (6.38) and A_in N are formed
+    # only when the iterations need them (see _nullspace): iopt[7] bit 1 marks N, bit 2 A_in N current
     if refactor & 3:
         iopt[6] = 0  # S belongs to the old N / A_in N
+        iopt[7] &= 1 if refactor == 2 else 0
     if refactor & 1:
-        code = _factor_problem(H, wscale, Aeq, L, BWT, tau, Qf, N, rank_tol, tmp, ws[o_iter:])
+        code = _factor_problem(H, wscale, Aeq, L, BWT, tau, Qf, rank_tol, tmp)
         if code != 0:
             info[1] = code
             return code
-    if refactor & 3:
-        for q in range(p):
-            for j in range(nk):
-                AinN[q, j] = 0.0
-            for i in range(m):
-                a = Ain[q, i]
-                if a != 0.0:
-                    for j in range(nk):
-                        AinN[q, j] += a * N[i, j]
     _initial_solution(cu, Aeq, beq, L, BWT, tau, winvc, y, u0, tmp)
     for q in range(p):  # b of the A_in rows: b_in - A_in u0
         s = bin_[q]
         for i in range(m):
             s -= Ain[q, i] * u0[i]
         bnull[q] = s
-    for i in range(m):  # f_u(u0) = u0'W u0 + c_u'u0 = ||L'u0||^2 + c_u'u0; L'u0 by rows of L into u (scratch)
-        u[i] = 0.0
+    pen = _violations_at_u0(u0, lb, ub, bnull, u, r)  # r and u = u0 + N x of x = 0
+    if pen == 0.0:  # u0 feasible (6.2.1): done after step 1
+        for i in range(m):
+            u_out[i] = min(max(u0[i], lb[i]), ub[i])
+        for j in range(nk):
+            x_io[j] = 0.0
+        info[0] = 0.0
+        info[1] = 0.0
+        info[2] = 0.0
+        info[3] = 0.0
+        info[4] = 0.0
+        return 0
+    if iopt[7] != 3:
+        _nullspace(L, BWT, tau, Qf, N, Ain, AinN, tmp, ws[o_iter:], iopt)
+    for i in range(m):  # f_u(u0) = u0'W u0 + c_u'u0 = ||L'u0||^2 + c_u'u0; L'u0 by rows of L into tmp
+        tmp[i] = 0.0
     for i in range(m):
         a = u0[i]
         for j in range(i + 1):
-            u[j] += L[i, j] * a
+            tmp[j] += L[i, j] * a
     c0 = 0.0
     for i in range(m):
-        c0 += u[i] * u[i] + cu[i] * u0[i]
+        c0 += tmp[i] * tmp[i] + cu[i] * u0[i]
     scale = 0.0
     for i in range(m):
         if np.isfinite(ub[i]):
@@ -883,21 +960,6 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
 
     for j in range(nk):
         x[j] = 0.0
-    if big:
-        pen = _residuals_blas(x, u0, N, lb, ub, AinN, bnull, u, r)
-    else:
-        pen = _residuals(x, u0, N, lb, ub, AinN, bnull, u, r)
-    if pen == 0.0:  # u0 feasible (6.2.1)
-        for i in range(m):
-            u_out[i] = min(max(u0[i], lb[i]), ub[i])
-        for j in range(nk):
-            x_io[j] = 0.0
-        info[0] = 0.0
-        info[1] = 0.0
-        info[2] = 0.0
-        info[3] = 0.0
-        info[4] = 0.0
-        return 0
     o = o_iter
     xn = ws[o:o + nk]
     o += nk

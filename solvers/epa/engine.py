@@ -69,7 +69,7 @@ class EPAEngine:
         self.hot_start = hot_start
         self.core = _load_core() if use_core else None
         ints, self._fopt = options.pack()
-        self._iopt = np.zeros(7, dtype=np.int64)
+        self._iopt = np.zeros(8, dtype=np.int64)
         self._iopt[:4] = ints
         self._iopt[5] = mode
         self._x = np.zeros(m - k)

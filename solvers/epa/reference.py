@@ -21,6 +21,11 @@ Two facts of the construction (6.35)-(6.40) that the core exploits: with N = Wha
 ``Q = N'WN = Qbar'Qbar = I`` and ``c = N'(2 W u0 + c_u) = 0`` (u0 minimises f_u on B u = v), so the
 unconstrained minimum of f(x) lies at x = 0, "the center of nullspace" (Fig. 6.3). This reference
 still computes Q and c by their definitions (6.9).
+
+The thesis forms N with u0 from the same QR "at no extra cost"; this reference does so too. The core
+defers N (and A_in N): it keeps the QR as Householder reflectors, obtains u0 from Rhat and the
+reflectors applied to [y; 0], and forms N only when u0 is not feasible and the iterations start (the
+same iterates: the feasibility test of u0 is the penalty at x = 0, which does not depend on N).
 """
 
 from __future__ import annotations
