@@ -55,7 +55,7 @@ def workspace_size(m: int, k: int, p: int, window: int) -> int:
     """Length of the flat workspace for m variables, k equalities, p inequalities."""
     nk = m - k
     rows = 2 * m + p
-    return (4 * m * m + max(m * m, (m + p) * nk) + m * k + 2 * k + m * nk + p * nk + 13 * m + p + rows + 4 * nk
+    return (4 * m * m + max(m * m, (m + p) * nk) + 2 * m * k + 2 * k + m * nk + p * nk + 13 * m + p + rows + 4 * nk
             + 3 * nk * nk + (window + 1) * nk + rows)
 
 
@@ -402,8 +402,9 @@ def _nullspace_matrix(L, BWT, tau, Qf, N, w, scratch):
 
 
 @njit(cache=True, fastmath=REASSOC)
-def _initial_solution(cu, Aeq, beq, L, BWT, tau, winvc, y, u0, tmp):
-    """u0 from (6.39)-(6.40)."""
+def _initial_solution(cu, Aeq, beq, L, RVt, tau, winvc, y, u0, tmp):
+    """u0 from (6.39)-(6.40); RVt is B_W' after the QR, transposed (k x m: row c holds Rhat's column c
+    above the diagonal and reflector c below it), so that every loop runs along contiguous memory."""
     m = L.shape[0]
     k = Aeq.shape[0]
     _chol_solve(L, cu, winvc, m)  # W^-1 c_u
@@ -412,18 +413,19 @@ def _initial_solution(cu, Aeq, beq, L, BWT, tau, winvc, y, u0, tmp):
         for i in range(m):
             s += 0.5 * Aeq[c, i] * winvc[i]
         for q in range(c):
-            s -= BWT[q, c] * y[q]
-        y[c] = s / BWT[c, c]
+            s -= RVt[c, q] * y[q]
+        y[c] = s / RVt[c, c]
     for i in range(m):  # Qhat y = H_0 ... H_{k-1} [y; 0]
         tmp[i] = y[i] if i < k else 0.0
-    for j in range(k - 1, -1, -1):
+    for j in range(k - 1, -1, -1):  # through 1-D views: vectorised (2-D indexing measured 3.5x slower)
+        v, t = RVt[j, j + 1:], tmp[j + 1:]
         s = tmp[j]
-        for i in range(j + 1, m):
-            s += BWT[i, j] * tmp[i]
+        for i in range(m - j - 1):
+            s += v[i] * t[i]
         s *= tau[j]
         tmp[j] -= s
-        for i in range(j + 1, m):
-            tmp[i] -= s * BWT[i, j]
+        for i in range(m - j - 1):
+            t[i] -= s * v[i]
     _back_substitute(L, tmp, m)  # What^-1 Qhat y
     for i in range(m):
         u0[i] = tmp[i] - 0.5 * winvc[i]
@@ -883,6 +885,8 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
     o += m * m
     BWT = ws[o:o + m * k].reshape(m, k)
     o += m * k
+    RVt = ws[o:o + m * k].reshape(k, m)  # BWT' after the QR: Rhat's columns and the reflectors as rows
+    o += m * k
     tau = ws[o:o + k]
     o += k
     N = ws[o:o + m * nk].reshape(m, nk)
@@ -918,7 +922,10 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
         if code != 0:
             info[1] = code
             return code
-    _initial_solution(cu, Aeq, beq, L, BWT, tau, winvc, y, u0, tmp)
+        for c in range(k):
+            for i in range(m):
+                RVt[c, i] = BWT[i, c]
+    _initial_solution(cu, Aeq, beq, L, RVt, tau, winvc, y, u0, tmp)
     for q in range(p):  # b of the A_in rows: b_in - A_in u0
         s = bin_[q]
         for i in range(m):
