@@ -22,7 +22,7 @@ import numpy as np
 
 from solvers.epa.engine import EPAEngine, core_available
 from solvers.epa.options import EPAOptions
-from workbench.qp import QP, Capabilities, Solution
+from workbench.qp import CHANGED_ONE, QP, Capabilities, Solution
 
 __all__ = ["EPABackend", "EPASession"]
 
@@ -101,11 +101,11 @@ class EPASession:
         opts, infeasible = _split_options(options)
         self.qp = qp
         self.engine = EPAEngine(qp.n, qp.A_eq.shape[0], qp.A_in.shape[0], opts, infeasible, hot_start=hot_start)
-        self._changed: frozenset[str] = frozenset()  # engine names ("W", "B", "A_in") since the last solve
+        self._changed: frozenset[str] = _NOTHING  # engine names ("W", "B", "A_in") since the last solve
 
     def update(self, qp: QP, changed: frozenset[str]) -> None:
         self.qp = qp
-        if not changed.isdisjoint(_ENGINE_NAMES):  # vectors (g, b_eq, bounds) need no refactorisation
+        if changed is not _ONLY_B_EQ and not changed.isdisjoint(_ENGINE_NAMES):  # vectors need no refactorisation
             self._changed = self._changed.union(_ENGINE_NAMES[c] for c in changed if c in _ENGINE_NAMES)
 
     def solve(self) -> Solution:
@@ -113,9 +113,11 @@ class EPASession:
         start = time.perf_counter()
         out = self.engine.solve(qp.H, 0.5, qp.g, qp.A_eq, qp.b_eq, qp.lb, qp.ub, qp.A_in, qp.b_in, qp.A_eq,
                                 qp.b_eq, self._changed)
-        self._changed = frozenset()
+        self._changed = _NOTHING
         return _solution(out, qp, time.perf_counter() - start, 0.0)
 
 
 #: QP fields whose change the engine must know about (to refactorise), by its names for them.
 _ENGINE_NAMES = {"H": "W", "A_eq": "B", "A_in": "A_in"}
+_NOTHING: frozenset[str] = frozenset()
+_ONLY_B_EQ = CHANGED_ONE["b_eq"]  # the closed loop's update, by identity (see workbench.qp.Session.update)

@@ -51,12 +51,21 @@ GRAM_BLOCK = 64
 GEMV_FROM = 32
 
 
+#: Layout of the head of the float workspace: EPAOptions.pack()[1], W's scale, info, then x (m - k).
+FOPT_LEN = 14
+WSCALE = FOPT_LEN
+INFO = WSCALE + 1
+HEAD = INFO + 5
+#: Length of iopt at the head of the integer workspace (then the 2 m + 2 of the gradient projection).
+IOPT_LEN = 9
+
+
 def workspace_size(m: int, k: int, p: int, window: int) -> int:
-    """Length of the flat workspace for m variables, k equalities, p inequalities."""
+    """Length of the flat float workspace for m variables, k equalities, p inequalities."""
     nk = m - k
     rows = 2 * m + p
-    return (4 * m * m + max(m * m, (m + p) * nk) + 2 * m * k + 2 * k + m * nk + p * nk + 13 * m + p + rows + 4 * nk
-            + 3 * nk * nk + (window + 1) * nk + rows)
+    return (HEAD + nk + 4 * m * m + max(m * m, (m + p) * nk) + 2 * m * k + 2 * k + m * nk + p * nk + 13 * m + p
+            + rows + 4 * nk + 3 * nk * nk + (window + 1) * nk + rows)
 
 
 @njit(cache=True, fastmath=REASSOC)
@@ -848,29 +857,34 @@ def _equal_singular_values(GB, tol):
 
 
 @njit(cache=True)
-def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, fopt, x_io, u_out, info):
+def epa_core(H, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, u_out):
     """EPA (Algorithm 1) for min u'Wu + c_u'u, W = wscale H, s.t. Aeq u = beq, lb <= u <= ub,
-    Ain u <= bin_; gradient projection on 1/2 ||GB u - Gv||^2 (6.33) when unattainable.
-    ws: float workspace of ``workspace_size``; iws: int64 workspace of length 2 m + 2.
+    Ain u <= bin_; gradient projection on 1/2 ||GB u - Gv||^2 (6.33) when unattainable; u_out: result.
+    ws: float workspace of ``workspace_size``, whose head holds (at FOPT_LEN, WSCALE, INFO, HEAD)
+    fopt = EPAOptions.pack()[1], wscale, info and x; iws: int64 workspace of IOPT_LEN + 2 m + 2 whose head
+    is iopt. (The state lives in the workspaces because every argument of a jitted call costs about
+    60 ns of dispatch, measured: 18 arguments 1.06 us, 12 0.69 us.)
 
-    iopt = [max_iter, newton_steps, window, gp_max_iter, refactor, gp_mode, s_valid, n_valid], refactor:
-    bit 1 W/Aeq changed, bit 2 Ain changed; gp_mode 0 projection, 1 gradient projection, 2 auto; s_valid
-    (in/out) 1 when the workspace holds S = 2 A'VA for the violated set it marks; n_valid (in/out) bit 1
-    when it holds N of the current factorisation, bit 2 A_in N (both set by the core, 0 initially).
+    iopt = [max_iter, newton_steps, window, gp_max_iter, refactor, gp_mode, s_valid, n_valid, hot],
+    refactor: bit 1 W/Aeq changed, bit 2 Ain changed; gp_mode 0 projection, 1 gradient projection, 2 auto;
+    s_valid (in/out) 1 when the workspace holds S = 2 A'VA for the violated set it marks; n_valid (in/out)
+    bit 1 when it holds N of the current factorisation, bit 2 A_in N (both set by the core, 0
+    initially); hot 1: hot start (6.3.5) from x and info[0] as the last call left them.
 
     Deferred setup: the thesis forms N (6.38) with u0 from the same QR "at no extra cost"; here the QR
     is kept as Householder reflectors, u0 (6.40) needs only Rhat and Qhat y (the reflectors applied to
     [y; 0]), and Qbar, N and A_in N (and c0, scale) are formed only when u0 violates the constraints and
     the iterations start, so a problem whose u0 is feasible (6.2.1) never pays for them.
-    fopt = EPAOptions.pack()[1]. x_io: hot-start x in, final x out.
-    info[0]: alpha_start in (<= 0: cold), final alpha out; info[1..4] out: status, exterior
-    iterations, gp iterations, Newton solves. Returns the status code.
+    x: hot-start x in, final x out. info[0]: the final alpha (the hot start's alpha_start when it is
+    > 0); info[1..4] out: status, exterior iterations, gp iterations, Newton solves. Returns the status code.
     """
     m = H.shape[0]
     k = Aeq.shape[0]
     p = Ain.shape[0]
     nk = m - k
     rows = 2 * m + p
+    iopt, fopt, info, x_io = iws[:IOPT_LEN], ws[:FOPT_LEN], ws[INFO:HEAD], ws[HEAD:HEAD + nk]
+    wscale = ws[WSCALE]
     max_iter, newton_steps, window, gp_max_iter, refactor, gp_mode = (
         iopt[0], iopt[1], iopt[2], iopt[3], iopt[4], iopt[5])
     grad_tol, progress_tol, kappa_max, alpha_init, f_offset_opt = fopt[0], fopt[1], fopt[2], fopt[3], fopt[4]
@@ -878,7 +892,7 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
     hot_alpha_min, violation_tol, equal_sv_tol = fopt[11], fopt[12], fopt[13]
 
     # carve the workspace
-    o = 0
+    o = HEAD + nk
     L = ws[o:o + m * m].reshape(m, m)
     o += m * m
     Qf = ws[o:o + m * m].reshape(m, m)
@@ -990,7 +1004,7 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
     f_offset = max(0.0, -c0) + f_offset_opt
 
     # step 3): initial values (6.3.5)
-    alpha_start = info[0]
+    alpha_start = info[0] if iopt[8] == 1 else 0.0
     if alpha_start > 0.0:
         for j in range(nk):
             x[j] = hot_shrink * x_io[j]
@@ -1118,7 +1132,7 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
             Gs = ws[o_gp:o_gp + m * m].reshape(m, m)
             Ls = ws[o_gp + m * m:o_gp + 2 * m * m].reshape(m, m)
             gp_it, gp_ok = _gradient_projection(GB, Gv, u_out, lb, ub, k, gp_max_iter, gp_tol, gp_shift, G,
-                                                cG, uc, uH, g, gd, gt, gc, iws, Gs, Ls, cs, ps)
+                                                cG, uc, uH, g, gd, gt, gc, iws[IOPT_LEN:], Gs, Ls, cs, ps)
             if not gp_ok:
                 status = 2
     info[0] = alpha_ok

@@ -68,46 +68,49 @@ class EPAEngine:
         self.infeasible = infeasible
         self.hot_start = hot_start
         self.core = _load_core() if use_core else None
-        ints, self._fopt = options.pack()
-        self._iopt = np.zeros(8, dtype=np.int64)
-        self._iopt[:4] = ints
-        self._iopt[5] = mode
-        self._x = np.zeros(m - k)
-        self._info = np.zeros(5)
-        self._alpha = 0.0
+        ints, floats = options.pack()
         self._factored = False
         if self.core is not None:
-            self._run = self.core.epa_core
-            self._ws = np.zeros(self.core.workspace_size(m, k, p, options.progress_window))
-            self._iws = np.zeros(2 * m + 2, dtype=np.int64)
+            core = self.core
+            self._run = core.epa_core
+            self._ws = np.zeros(core.workspace_size(m, k, p, options.progress_window))
+            self._iws = np.zeros(core.IOPT_LEN + 2 * m + 2, dtype=np.int64)
+            self._ws[:core.FOPT_LEN] = floats
+            self._info = self._ws[core.INFO:core.HEAD]  # the state the core keeps between calls (views)
+            self._x = self._ws[core.HEAD:core.HEAD + m - k]
+            self._iopt = self._iws[:core.IOPT_LEN]
+            self._wscale_at = core.WSCALE
+        else:
+            self._info, self._x, self._iopt = np.zeros(5), np.zeros(m - k), np.zeros(9, dtype=np.int64)
+        self._iopt[:4] = ints
+        self._iopt[5] = mode
+        self._iopt[8] = 1 if hot_start else 0
 
     def reset(self) -> None:
         """Forget the hot-start state."""
-        self._alpha = 0.0
+        self._info[0] = 0.0
         self._x[:] = 0.0
 
     def solve(self, H, wscale, c_u, B, v, lb, ub, A_in, b_in, GB, Gv, changed=None) -> EPAOutcome:
-        if changed is None or not self._factored or "W" in changed or "B" in changed:
+        if changed is None or not self._factored:
             refactor = 3
+        elif not changed:
+            refactor = 0
         else:
-            refactor = 2 if "A_in" in changed else 0
-        alpha_start = self._alpha if self.hot_start else 0.0
+            refactor = 3 if "W" in changed or "B" in changed else (2 if "A_in" in changed else 0)
         if self.core is None:
-            return self._solve_reference(H, wscale, c_u, B, v, lb, ub, A_in, b_in, GB, Gv, alpha_start)
-        iopt, info, x = self._iopt, self._info, self._x
-        iopt[4] = refactor
-        info[0] = alpha_start
+            return self._solve_reference(H, wscale, c_u, B, v, lb, ub, A_in, b_in, GB, Gv)
+        self._iopt[4] = refactor
+        ws = self._ws
+        ws[self._wscale_at] = wscale
         u = np.empty(self.m)
-        code = self._run(H, wscale, c_u, B, v, lb, ub, A_in, b_in, GB, Gv, self._ws, self._iws, iopt, self._fopt, x,
-                         u, info)
+        code = self._run(H, c_u, B, v, lb, ub, A_in, b_in, GB, Gv, ws, self._iws, u)
         if code >= NOT_POSITIVE_DEFINITE:
             self._factored = False
             self._raise(code)
         self._factored = True
-        alpha, _, ext, gp, newton = info.tolist()
-        if self.hot_start:
-            self._alpha = alpha
-        return EPAOutcome(u, STATUS_NAMES[code], int(ext), int(gp), int(newton), alpha, x.copy())
+        alpha, _, ext, gp, newton = self._info.tolist()
+        return EPAOutcome(u, STATUS_NAMES[code], int(ext), int(gp), int(newton), alpha, self._x.copy())
 
     @staticmethod
     def _raise(code: int) -> None:
@@ -116,15 +119,15 @@ class EPAEngine:
         if code == RANK_DEFICIENT:
             raise RankError("A_eq (B): expected full row rank; the equality constraints are linearly dependent")
 
-    def _solve_reference(self, H, wscale, c_u, B, v, lb, ub, A_in, b_in, GB, Gv, alpha_start) -> EPAOutcome:
+    def _solve_reference(self, H, wscale, c_u, B, v, lb, ub, A_in, b_in, GB, Gv) -> EPAOutcome:
         from solvers.epa.reference import solve_reference
 
+        alpha_start = self._info[0] if self.hot_start else 0.0
         res = solve_reference(wscale * np.asarray(H), c_u, B, v, lb, ub, A_in, b_in, G_B=GB, G_v=Gv,
-                              infeasible=self.infeasible, x_start=self._x, alpha_start=alpha_start,
+                              infeasible=self.infeasible, x_start=self._x.copy(), alpha_start=alpha_start,
                               options=self.options)
         self._factored = True
-        if self.hot_start:
-            self._alpha, self._x = res.alpha, res.x.copy()
+        self._info[0] = res.alpha
+        self._x[:] = res.x
         return EPAOutcome(res.u, res.status, res.exterior_iterations, res.gp_iterations, res.newton_steps,
                           res.alpha, res.x)
-
