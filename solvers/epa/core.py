@@ -411,12 +411,20 @@ def _nullspace_matrix(L, BWT, tau, Qf, N, w, scratch):
 
 
 @njit(cache=True, fastmath=REASSOC)
-def _initial_solution(cu, Aeq, beq, L, RVt, tau, winvc, y, u0, tmp):
+def _initial_solution(cu, Aeq, beq, L, RVt, tau, winvc, y, u0, tmp, z):
     """u0 from (6.39)-(6.40); RVt is B_W' after the QR, transposed (k x m: row c holds Rhat's column c
-    above the diagonal and reflector c below it), so that every loop runs along contiguous memory."""
+    above the diagonal and reflector c below it), so that every loop runs along contiguous memory.
+    Returns c0 = f_u(u0) = ||What u0||^2 + c_u'u0 with What u0 = Qhat y - z/2, z = L^-1 c_u (scratch),
+    in O(m) from the pieces of u0 instead of the O(m^2) product L'u0."""
     m = L.shape[0]
     k = Aeq.shape[0]
-    _chol_solve(L, cu, winvc, m)  # W^-1 c_u
+    for i in range(m):  # W^-1 c_u = L'^-1 z, z = L^-1 c_u kept
+        s = cu[i]
+        for q in range(i):
+            s -= L[i, q] * z[q]
+        z[i] = s / L[i, i]
+        winvc[i] = z[i]
+    _back_substitute(L, winvc, m)
     for c in range(k):  # rhs of (6.39): v + 1/2 B W^-1 c_u, then forward substitution with Rhat'
         s = beq[c]
         for i in range(m):
@@ -435,9 +443,15 @@ def _initial_solution(cu, Aeq, beq, L, RVt, tau, winvc, y, u0, tmp):
         tmp[j] -= s
         for i in range(m - j - 1):
             t[i] -= s * v[i]
+    c0 = 0.0
+    for i in range(m):
+        s = tmp[i] - 0.5 * z[i]
+        c0 += s * s
     _back_substitute(L, tmp, m)  # What^-1 Qhat y
     for i in range(m):
         u0[i] = tmp[i] - 0.5 * winvc[i]
+        c0 += cu[i] * u0[i]
+    return c0
 
 
 # --- 6.2.3: penalty function --------------------------------------------------------------------------------
@@ -873,7 +887,7 @@ def epa_core(H, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, u_out):
 
     Deferred setup: the thesis forms N (6.38) with u0 from the same QR "at no extra cost"; here the QR
     is kept as Householder reflectors, u0 (6.40) needs only Rhat and Qhat y (the reflectors applied to
-    [y; 0]), and Qbar, N and A_in N (and c0, scale) are formed only when u0 violates the constraints and
+    [y; 0]), and Qbar, N and A_in N (and scale) are formed only when u0 violates the constraints and
     the iterations start, so a problem whose u0 is feasible (6.2.1) never pays for them.
     x: hot-start x in, final x out. info[0]: the final alpha (the hot start's alpha_start when it is
     > 0); info[1..4] out: status, exterior iterations, gp iterations, Newton solves. Returns the status code.
@@ -939,7 +953,7 @@ def epa_core(H, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, u_out):
         for c in range(k):
             for i in range(m):
                 RVt[c, i] = BWT[i, c]
-    _initial_solution(cu, Aeq, beq, L, RVt, tau, winvc, y, u0, tmp)
+    c0 = _initial_solution(cu, Aeq, beq, L, RVt, tau, winvc, y, u0, tmp, u)  # u: scratch here
     for q in range(p):  # b of the A_in rows: b_in - A_in u0
         s = bin_[q]
         for i in range(m):
@@ -959,15 +973,6 @@ def epa_core(H, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, u_out):
         return 0
     if iopt[7] != 3:
         _nullspace(L, BWT, tau, Qf, N, Ain, AinN, tmp, ws[o_iter:], iopt)
-    for i in range(m):  # f_u(u0) = u0'W u0 + c_u'u0 = ||L'u0||^2 + c_u'u0; L'u0 by rows of L into tmp
-        tmp[i] = 0.0
-    for i in range(m):
-        a = u0[i]
-        for j in range(i + 1):
-            tmp[j] += L[i, j] * a
-    c0 = 0.0
-    for i in range(m):
-        c0 += tmp[i] * tmp[i] + cu[i] * u0[i]
     scale = 0.0
     for i in range(m):
         if np.isfinite(ub[i]):
