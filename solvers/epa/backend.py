@@ -22,7 +22,7 @@ import numpy as np
 
 from solvers.epa.engine import EPAEngine, core_available
 from solvers.epa.options import EPAOptions
-from workbench.qp import CHANGED_ONE, QP, Capabilities, Solution
+from workbench.qp import CHANGED_ONE, QP, Capabilities, Solution, Status
 
 __all__ = ["EPABackend", "EPASession"]
 
@@ -75,22 +75,26 @@ class EPABackend:
         if options:
             engine = self._engine(qp, *_split_options(options))
         else:
-            size = (qp.n, qp.A_eq.shape[0], qp.A_in.shape[0])
+            size = qp.A_eq.shape + qp.A_in.shape  # (k, n, p, n)
             engine = self._plain.get(size)
             if engine is None:
-                engine = self._plain[size] = EPAEngine(*size, _DEFAULT)
+                engine = self._plain[size] = EPAEngine(size[1], size[0], size[2], _DEFAULT)
         out = engine.solve(qp.H, 0.5, qp.g, qp.A_eq, qp.b_eq, qp.lb, qp.ub, qp.A_in, qp.b_in, qp.A_eq, qp.b_eq)
-        return _solution(out, qp, time.perf_counter() - start, 0.0)
+        return _solution(out, qp, time.perf_counter() - start)
 
     def session(self, qp: QP, **options) -> EPASession:
         return EPASession(qp, **options)
 
 
-def _solution(out, qp: QP, solve_time: float, setup_time: float) -> Solution:
-    info = {"exterior_iterations": out.exterior_iterations, "gp_iterations": out.gp_iterations,
-            "newton_steps": out.newton_steps, "alpha": out.alpha}
-    return Solution(out.u, out.status, out.exterior_iterations + out.gp_iterations, solve_time, setup_time, "epa",
-                    out, info, None, qp)
+def _solution(out, qp: QP, solve_time: float) -> Solution:
+    """The Solution of an engine outcome, through ``Solution.solved`` (the hot path without argument
+    normalisation: out's counts are ints and its status a Status member)."""
+    sol = Solution.solved(out.u, out.exterior_iterations + out.gp_iterations, solve_time, "epa", out, qp)
+    if out.status is not Status.SOLVED:
+        sol.status = out.status
+    sol.info = {"exterior_iterations": out.exterior_iterations, "gp_iterations": out.gp_iterations,
+                "newton_steps": out.newton_steps, "alpha": out.alpha}
+    return sol
 
 
 class EPASession:
@@ -114,7 +118,7 @@ class EPASession:
         out = self.engine.solve(qp.H, 0.5, qp.g, qp.A_eq, qp.b_eq, qp.lb, qp.ub, qp.A_in, qp.b_in, qp.A_eq,
                                 qp.b_eq, self._changed)
         self._changed = _NOTHING
-        return _solution(out, qp, time.perf_counter() - start, 0.0)
+        return _solution(out, qp, time.perf_counter() - start)
 
 
 #: QP fields whose change the engine must know about (to refactorise), by its names for them.
