@@ -3,9 +3,10 @@
 Why numba and not a C99 extension: numba is a binary wheel (no compiler needed on the user's
 machine, nothing to build at install time) and ``cache=True`` keeps the one-time compilation
 (about 20 s) out of every later process (about 0.5 s to load). Measured here: the dispatch of a
-jitted call costs 0.38 us with 6 array arguments and 1.0 us with 18; the whole ``solve_qp`` call of a
-new (10, 5) problem is about 8-9 us, within the 10 us goal, so a C core (whose ctypes/CPython call
-would also cost about a microsecond) was not needed; it was not built or measured.
+jitted call costs about 60 ns an argument (0.35 us with 6, 0.69 with 12, 1.06 with 18; epa_core takes
+13); the whole ``solve_qp`` call of a new (10, 5) problem is about 8-9 us, within the 10 us goal, so a
+C core (whose ctypes/CPython call would also cost about a microsecond) was not needed; it was not
+built or measured.
 
 Memory: one flat float64 workspace per problem size holds every matrix and vector (views are
 sliced inside the compiled function). From ``BLAS_FROM`` / ``QR_LAPACK_FROM`` / ``GEMV_FROM`` /
@@ -15,6 +16,11 @@ array per dgemm product.
 
 Exploited structure: with N from (6.38), Q = N'WN = I and c = 0 in (6.9) (see the reference), so
 H_P = 2 (A'VA + alpha I), grad P = 2 A'V(Ax - b) + 2 alpha x and f(x) = x'x + c0.
+
+Deferred setup (see epa_core): N, A_in N and the scale are formed only when u0 is infeasible, so a
+problem solved by its initial solution pays only for the Cholesky factor of W, the QR of B_W' and
+u0. In a session the factorisations are kept while W, B (and A_in, for A_in N) do not change: an
+update of v (b_eq), c_u (g) or the bounds costs u0 (O(m^2)) plus the iterations, never a refactorisation.
 """
 
 from __future__ import annotations
@@ -1032,12 +1038,13 @@ def epa_core(H, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, u_out):
     s_valid = refactor == 0 and iopt[6] == 1
     converged = False
     it = 0
-    for it in range(1, max_iter + 1):
+    r_is_x = True  # r, u and pen belong to x (not to a discarded Newton point): no need to recompute them
+    for it in range(1, max_iter + 1):  # noqa: B007 - the count is read after the loop
         # 4.1) Newton steps from x for the current alpha; x's residuals are in r
         for j in range(nk):
             xn[j] = x[j]
         success = False
-        if it > 1:
+        if not r_is_x:
             if big:
                 pen = _residuals_blas(xn, u0, N, lb, ub, AinN, bnull, u, r)
             else:
@@ -1061,6 +1068,7 @@ def epa_core(H, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, u_out):
             if _gradient(xn, alpha, N, AinN, r, grad) < grad_tol * scale:
                 success = True
                 break
+        r_is_x = success
         # 4.2) penalty parameter (6.43) / (6.44)
         if success:
             for j in range(nk):
@@ -1095,10 +1103,11 @@ def epa_core(H, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, u_out):
                     break
 
     # step 5): result and infeasibility handling
-    if big:
-        pen = _residuals_blas(x, u0, N, lb, ub, AinN, bnull, u, r)
-    else:
-        pen = _residuals(x, u0, N, lb, ub, AinN, bnull, u, r)
+    if not r_is_x:
+        if big:
+            pen = _residuals_blas(x, u0, N, lb, ub, AinN, bnull, u, r)
+        else:
+            pen = _residuals(x, u0, N, lb, ub, AinN, bnull, u, r)
     worst = 0.0
     for i in range(rows):
         if r[i] > worst:
