@@ -63,7 +63,7 @@ WSCALE = FOPT_LEN
 INFO = WSCALE + 1
 HEAD = INFO + 5
 #: Length of iopt at the head of the integer workspace (then the 2 m + 2 of the gradient projection).
-IOPT_LEN = 9
+IOPT_LEN = 10
 
 
 def workspace_size(m: int, k: int, p: int, window: int) -> int:
@@ -114,6 +114,16 @@ def _back_substitute(L, z, n):
         zi = z[i]
         for q in range(i):
             z[q] -= L[i, q] * zi
+
+
+@njit(cache=True)
+def _triangular_back(L, diagonal, z, n):
+    """z = L'^-1 z; O(n) for a diagonal L (the same numbers: the skipped products are zeros)."""
+    if diagonal:
+        for i in range(n):
+            z[i] /= L[i, i]
+    else:
+        _back_substitute(L, z, n)
 
 
 @njit(cache=True)
@@ -351,11 +361,12 @@ def _is_diagonal(H):
 def _factor_problem(H, wscale, Aeq, L, BWT, tau, Qf, rank_tol, w):
     """Cholesky of W = wscale H and the Householder QR of B_W' (6.37) in LAPACK's convention (R and the
     reflectors in BWT, their factors in tau): all that u0 (6.40) needs. N (6.38) is formed later, by
-    _nullspace_matrix, only when the iterations start. w: scratch of length m. Returns 0, or
-    10 (W not positive definite), 11 (B rank deficient)."""
+    _nullspace_matrix, only when the iterations start. w: scratch of length m. Returns 0 (W dense),
+    1 (W diagonal: L diagonal too), or 10 (W not positive definite), 11 (B rank deficient)."""
     m = H.shape[0]
     k = Aeq.shape[0]
-    if _is_diagonal(H):  # identity / diagonal weights: L = W^1/2 exactly what Cholesky gives, at O(m)
+    diagonal = _is_diagonal(H)
+    if diagonal:  # identity / diagonal weights: L = W^1/2 exactly what Cholesky gives, at O(m)
         for i in range(m):
             for j in range(m):
                 L[i, j] = 0.0
@@ -379,7 +390,7 @@ def _factor_problem(H, wscale, Aeq, L, BWT, tau, Qf, rank_tol, w):
     for i in range(m):
         for c in range(k):
             BWT[i, c] = Aeq[c, i]
-        for q in range(i):
+        for q in range(0 if diagonal else i):
             a = L[i, q]
             if a != 0.0:
                 for c in range(k):
@@ -388,11 +399,13 @@ def _factor_problem(H, wscale, Aeq, L, BWT, tau, Qf, rank_tol, w):
         for c in range(k):
             BWT[i, c] *= d
     ok = _qr_lapack(BWT, rank_tol, tau, Qf) if m >= QR_LAPACK_FROM else _qr_loops(BWT, rank_tol, tau, w)
-    return 0 if ok else 11
+    if not ok:
+        return 11
+    return 1 if diagonal else 0
 
 
 @njit(cache=True)
-def _nullspace_matrix(L, BWT, tau, Qf, N, w, scratch):
+def _nullspace_matrix(L, diagonal, BWT, tau, Qf, N, w, scratch):
     """N = What^-1 Qbar (6.38) from the factors _factor_problem left; w, scratch as in _qbar_loops and
     _qbar_lapack."""
     m, k = BWT.shape
@@ -406,7 +419,7 @@ def _nullspace_matrix(L, BWT, tau, Qf, N, w, scratch):
                 N[i, c] = Qf[i, k + c]
     # N = L'^-1 Qbar in place: back substitution by rows
     for i in range(m - 1, -1, -1):
-        for q in range(i + 1, m):
+        for q in range(i + 1, i + 1 if diagonal else m):
             a = L[q, i]
             if a != 0.0:
                 for c in range(nk):
@@ -417,20 +430,22 @@ def _nullspace_matrix(L, BWT, tau, Qf, N, w, scratch):
 
 
 @njit(cache=True, fastmath=REASSOC)
-def _initial_solution(cu, Aeq, beq, L, RVt, tau, winvc, y, u0, tmp, z):
+def _initial_solution(cu, Aeq, beq, L, diagonal, RVt, tau, winvc, y, u0, tmp, z):
     """u0 from (6.39)-(6.40); RVt is B_W' after the QR, transposed (k x m: row c holds Rhat's column c
     above the diagonal and reflector c below it), so that every loop runs along contiguous memory.
     Returns c0 = f_u(u0) = ||What u0||^2 + c_u'u0 with What u0 = Qhat y - z/2, z = L^-1 c_u (scratch),
-    in O(m) from the pieces of u0 instead of the O(m^2) product L'u0."""
+    in O(m) from the pieces of u0 instead of the O(m^2) product L'u0. A diagonal L skips the
+    triangular solves' zero products: the same numbers at O(m)."""
     m = L.shape[0]
     k = Aeq.shape[0]
     for i in range(m):  # W^-1 c_u = L'^-1 z, z = L^-1 c_u kept
         s = cu[i]
-        for q in range(i):
-            s -= L[i, q] * z[q]
+        if not diagonal:
+            for q in range(i):
+                s -= L[i, q] * z[q]
         z[i] = s / L[i, i]
         winvc[i] = z[i]
-    _back_substitute(L, winvc, m)
+    _triangular_back(L, diagonal, winvc, m)
     for c in range(k):  # rhs of (6.39): v + 1/2 B W^-1 c_u, then forward substitution with Rhat'
         s = beq[c]
         for i in range(m):
@@ -453,7 +468,7 @@ def _initial_solution(cu, Aeq, beq, L, RVt, tau, winvc, y, u0, tmp, z):
     for i in range(m):
         s = tmp[i] - 0.5 * z[i]
         c0 += s * s
-    _back_substitute(L, tmp, m)  # What^-1 Qhat y
+    _triangular_back(L, diagonal, tmp, m)  # What^-1 Qhat y
     for i in range(m):
         u0[i] = tmp[i] - 0.5 * winvc[i]
         c0 += cu[i] * u0[i]
@@ -533,7 +548,7 @@ def _nullspace(L, BWT, tau, Qf, N, Ain, AinN, w, scratch, iopt):
     m, nk = N.shape
     p = Ain.shape[0]
     if not iopt[7] & 1:
-        _nullspace_matrix(L, BWT, tau, Qf, N, w, scratch)
+        _nullspace_matrix(L, iopt[9] == 1, BWT, tau, Qf, N, w, scratch)
         iopt[7] = iopt[7] | 1
     for q in range(p):
         for j in range(nk):
@@ -885,11 +900,12 @@ def epa_core(H, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, u_out):
     is iopt. (The state lives in the workspaces because every argument of a jitted call costs about
     60 ns of dispatch, measured: 18 arguments 1.06 us, 12 0.69 us.)
 
-    iopt = [max_iter, newton_steps, window, gp_max_iter, refactor, gp_mode, s_valid, n_valid, hot],
+    iopt = [max_iter, newton_steps, window, gp_max_iter, refactor, gp_mode, s_valid, n_valid, hot, diagonal],
     refactor: bit 1 W/Aeq changed, bit 2 Ain changed; gp_mode 0 projection, 1 gradient projection, 2 auto;
     s_valid (in/out) 1 when the workspace holds S = 2 A'VA for the violated set it marks; n_valid (in/out)
     bit 1 when it holds N of the current factorisation, bit 2 A_in N (both set by the core, 0
-    initially); hot 1: hot start (6.3.5) from x and info[0] as the last call left them.
+    initially); hot 1: hot start (6.3.5) from x and info[0] as the last call left them; diagonal (out)
+    1 when W is diagonal (set at the factorisation).
 
     Deferred setup: the thesis forms N (6.38) with u0 from the same QR "at no extra cost"; here the QR
     is kept as Householder reflectors, u0 (6.40) needs only Rhat and Qhat y (the reflectors applied to
@@ -953,13 +969,14 @@ def epa_core(H, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, u_out):
         iopt[7] &= 1 if refactor == 2 else 0
     if refactor & 1:
         code = _factor_problem(H, wscale, Aeq, L, BWT, tau, Qf, rank_tol, tmp)
-        if code != 0:
+        if code >= 10:
             info[1] = code
             return code
+        iopt[9] = code  # 1: W (and L) diagonal
         for c in range(k):
             for i in range(m):
                 RVt[c, i] = BWT[i, c]
-    c0 = _initial_solution(cu, Aeq, beq, L, RVt, tau, winvc, y, u0, tmp, u)  # u: scratch here
+    c0 = _initial_solution(cu, Aeq, beq, L, iopt[9] == 1, RVt, tau, winvc, y, u0, tmp, u)  # u: scratch here
     for q in range(p):  # b of the A_in rows: b_in - A_in u0
         s = bin_[q]
         for i in range(m):

@@ -81,7 +81,7 @@ class EPAEngine:
             self._iopt = self._iws[:core.IOPT_LEN]
             self._wscale_at = core.WSCALE
         else:
-            self._info, self._x, self._iopt = np.zeros(5), np.zeros(m - k), np.zeros(9, dtype=np.int64)
+            self._info, self._x, self._iopt = np.zeros(5), np.zeros(m - k), np.zeros(10, dtype=np.int64)
         self._iopt[:4] = ints
         self._iopt[5] = mode
         self._iopt[8] = 1 if hot_start else 0
