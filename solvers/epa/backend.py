@@ -22,7 +22,7 @@ import numpy as np
 
 from solvers.epa.engine import EPAEngine, core_available
 from solvers.epa.options import EPAOptions
-from workbench.qp import QP, Capabilities, Solution
+from workbench.qp import CHANGED_ONE, QP, Capabilities, Solution
 
 __all__ = ["EPABackend", "EPASession"]
 
@@ -75,22 +75,24 @@ class EPABackend:
         if options:
             engine = self._engine(qp, *_split_options(options))
         else:
-            size = (qp.n, qp.A_eq.shape[0], qp.A_in.shape[0])
+            size = qp.A_eq.shape + qp.A_in.shape  # (k, n, p, n)
             engine = self._plain.get(size)
             if engine is None:
-                engine = self._plain[size] = EPAEngine(*size, _DEFAULT)
+                engine = self._plain[size] = EPAEngine(size[1], size[0], size[2], _DEFAULT)
         out = engine.solve(qp.H, 0.5, qp.g, qp.A_eq, qp.b_eq, qp.lb, qp.ub, qp.A_in, qp.b_in, qp.A_eq, qp.b_eq)
-        return _solution(out, qp, time.perf_counter() - start, 0.0)
+        return _solution(out, qp, time.perf_counter() - start)
 
     def session(self, qp: QP, **options) -> EPASession:
         return EPASession(qp, **options)
 
 
-def _solution(out, qp: QP, solve_time: float, setup_time: float) -> Solution:
+def _solution(out, qp: QP, solve_time: float) -> Solution:
+    """The Solution of an engine outcome (the plain constructor: measured 0.43 us against 0.54 through
+    ``Solution.solved`` plus setting status and info)."""
     info = {"exterior_iterations": out.exterior_iterations, "gp_iterations": out.gp_iterations,
             "newton_steps": out.newton_steps, "alpha": out.alpha}
-    return Solution(out.u, out.status, out.exterior_iterations + out.gp_iterations, solve_time, setup_time, "epa",
-                    out, info, None, qp)
+    return Solution(out.u, out.status, out.exterior_iterations + out.gp_iterations, solve_time, 0.0, "epa", out,
+                    info, None, qp)
 
 
 class EPASession:
@@ -101,11 +103,11 @@ class EPASession:
         opts, infeasible = _split_options(options)
         self.qp = qp
         self.engine = EPAEngine(qp.n, qp.A_eq.shape[0], qp.A_in.shape[0], opts, infeasible, hot_start=hot_start)
-        self._changed: frozenset[str] = frozenset()  # engine names ("W", "B", "A_in") since the last solve
+        self._changed: frozenset[str] = _NOTHING  # engine names ("W", "B", "A_in") since the last solve
 
     def update(self, qp: QP, changed: frozenset[str]) -> None:
         self.qp = qp
-        if not changed.isdisjoint(_ENGINE_NAMES):  # vectors (g, b_eq, bounds) need no refactorisation
+        if changed is not _ONLY_B_EQ and not changed.isdisjoint(_ENGINE_NAMES):  # vectors need no refactorisation
             self._changed = self._changed.union(_ENGINE_NAMES[c] for c in changed if c in _ENGINE_NAMES)
 
     def solve(self) -> Solution:
@@ -113,9 +115,11 @@ class EPASession:
         start = time.perf_counter()
         out = self.engine.solve(qp.H, 0.5, qp.g, qp.A_eq, qp.b_eq, qp.lb, qp.ub, qp.A_in, qp.b_in, qp.A_eq,
                                 qp.b_eq, self._changed)
-        self._changed = frozenset()
-        return _solution(out, qp, time.perf_counter() - start, 0.0)
+        self._changed = _NOTHING
+        return _solution(out, qp, time.perf_counter() - start)
 
 
 #: QP fields whose change the engine must know about (to refactorise), by its names for them.
 _ENGINE_NAMES = {"H": "W", "A_eq": "B", "A_in": "A_in"}
+_NOTHING: frozenset[str] = frozenset()
+_ONLY_B_EQ = CHANGED_ONE["b_eq"]  # the closed loop's update, by identity (see workbench.qp.Session.update)

@@ -3,9 +3,10 @@
 Why numba and not a C99 extension: numba is a binary wheel (no compiler needed on the user's
 machine, nothing to build at install time) and ``cache=True`` keeps the one-time compilation
 (about 20 s) out of every later process (about 0.5 s to load). Measured here: the dispatch of a
-jitted call costs 0.38 us with 6 array arguments and 1.0 us with 18; the whole ``solve_qp`` call of a
-new (10, 5) problem is about 8-9 us, within the 10 us goal, so a C core (whose ctypes/CPython call
-would also cost about a microsecond) was not needed; it was not built or measured.
+jitted call costs about 60 ns an argument (0.35 us with 6, 0.69 with 12, 1.06 with 18; epa_core takes
+13); the whole ``solve_qp`` call of a new (10, 5) problem is about 8-9 us, within the 10 us goal, so a
+C core (whose ctypes/CPython call would also cost about a microsecond) was not needed; it was not
+built or measured.
 
 Memory: one flat float64 workspace per problem size holds every matrix and vector (views are
 sliced inside the compiled function). From ``BLAS_FROM`` / ``QR_LAPACK_FROM`` / ``GEMV_FROM`` /
@@ -15,6 +16,11 @@ array per dgemm product.
 
 Exploited structure: with N from (6.38), Q = N'WN = I and c = 0 in (6.9) (see the reference), so
 H_P = 2 (A'VA + alpha I), grad P = 2 A'V(Ax - b) + 2 alpha x and f(x) = x'x + c0.
+
+Deferred setup (see epa_core): N, A_in N and the scale are formed only when u0 is infeasible, so a
+problem solved by its initial solution pays only for the Cholesky factor of W, the QR of B_W' and
+u0. In a session the factorisations are kept while W, B (and A_in, for A_in N) do not change: an
+update of v (b_eq), c_u (g) or the bounds costs u0 (O(m^2)) plus the iterations, never a refactorisation.
 """
 
 from __future__ import annotations
@@ -51,12 +57,21 @@ GRAM_BLOCK = 64
 GEMV_FROM = 32
 
 
+#: Layout of the head of the float workspace: EPAOptions.pack()[1], W's scale, info, then x (m - k).
+FOPT_LEN = 14
+WSCALE = FOPT_LEN
+INFO = WSCALE + 1
+HEAD = INFO + 5
+#: Length of iopt at the head of the integer workspace (then the 2 m + 2 of the gradient projection).
+IOPT_LEN = 10
+
+
 def workspace_size(m: int, k: int, p: int, window: int) -> int:
-    """Length of the flat workspace for m variables, k equalities, p inequalities."""
+    """Length of the flat float workspace for m variables, k equalities, p inequalities."""
     nk = m - k
     rows = 2 * m + p
-    return (4 * m * m + max(m * m, (m + p) * nk) + m * k + 2 * k + m * nk + p * nk + 13 * m + p + rows + 4 * nk
-            + 3 * nk * nk + (window + 1) * nk + rows)
+    return (HEAD + nk + 4 * m * m + max(m * m, (m + p) * nk) + 2 * m * k + 2 * k + m * nk + p * nk + 13 * m + p
+            + rows + 4 * nk + 3 * nk * nk + (window + 1) * nk + rows)
 
 
 @njit(cache=True, fastmath=REASSOC)
@@ -99,6 +114,16 @@ def _back_substitute(L, z, n):
         zi = z[i]
         for q in range(i):
             z[q] -= L[i, q] * zi
+
+
+@njit(cache=True)
+def _triangular_back(L, diagonal, z, n):
+    """z = L'^-1 z; O(n) for a diagonal L (the same numbers: the skipped products are zeros)."""
+    if diagonal:
+        for i in range(n):
+            z[i] /= L[i, i]
+    else:
+        _back_substitute(L, z, n)
 
 
 @njit(cache=True)
@@ -192,9 +217,9 @@ def _matvec_blas(A, x, y, y0):
 
 
 @njit(cache=True)
-def _qr_loops(BWT, tau, Qf, rank_tol, w):
-    """Householder QR of B_W' (6.37) in place (R above, reflectors below the diagonal) and Qbar in
-    Qf[:, k:]; False if B_W' is rank deficient. For small m, where a LAPACK call costs more than it saves."""
+def _qr_loops(BWT, rank_tol, tau, w):
+    """Householder QR of B_W' (6.37) in place (R above, reflectors below the diagonal, tau their
+    factors); False if B_W' is rank deficient. For small m, where a LAPACK call costs more than it saves."""
     m, k = BWT.shape
     # Householder QR, H_j = I - tau_j v_j v_j' with v_j[j] = 1 (dgeqrf / dlarfg)
     rmax, rmin = 0.0, np.inf
@@ -229,10 +254,15 @@ def _qr_loops(BWT, tau, Qf, rank_tol, w):
                     BWT[i, c] -= f * w[c]
         rmax = max(rmax, abs(beta))
         rmin = min(rmin, abs(beta))
-    if k > 0 and rmin <= rank_tol * max(rmax, 1e-300):
-        return False
-    # Qbar = H_0 H_1 ... H_{k-1} [0; I] (the last m - k columns of dorgqr's Q), row-oriented; Qhat is
-    # never formed: Qhat y is applied with the reflectors in _initial_solution
+    return not (k > 0 and rmin <= rank_tol * max(rmax, 1e-300))
+
+
+@njit(cache=True)
+def _qbar_loops(BWT, tau, Qf, w):
+    """Qbar = H_0 H_1 ... H_{k-1} [0; I] (the last m - k columns of dorgqr's Q) in Qf[:, k:], from the
+    reflectors _qr_loops left in BWT, row-oriented. Qhat is never formed: Qhat y is applied with the
+    reflectors in _initial_solution."""
+    m, k = BWT.shape
     for i in range(m):
         for c in range(k, m):
             Qf[i, c] = 1.0 if i == c else 0.0
@@ -251,22 +281,14 @@ def _qr_loops(BWT, tau, Qf, rank_tol, w):
             f = tau[j] * BWT[i, j]
             for c in range(k, m):
                 Qf[i, c] -= f * w[c]
-    return True
 
 
 @njit(cache=True)
-def _qr_lapack(BWT, tau, Qf, N, rank_tol, scratch):
-    """As _qr_loops, through LAPACK / BLAS, with Qbar written to N: dgeqrf on B_W' (in Fortran order in
-    Qf's memory), then Qbar = Q [0; I] from the compact WY form Q = I - V T V' (T upper triangular,
-    as LAPACK's dlarft builds it): Qbar = [0; I] - V (T V2'), V2 the last m - k rows of V, by two dgemm.
-    The same Q as dorgqr's, whose full m x m Q cost 1.2e6 flops at (100, 50) against 0.6e6 here.
-    scratch: at least 2 k^2 + k (m - k) floats."""
+def _qr_lapack(BWT, rank_tol, tau, Qf):
+    """As _qr_loops, through LAPACK dgeqrf on B_W' (in Fortran order in Qf's memory, copied back to
+    BWT in _qr_loops' layout)."""
     m, k = BWT.shape
-    nk = m - k
     if k == 0:
-        for i in range(m):
-            for c in range(nk):
-                N[i, c] = 1.0 if i == c else 0.0
         return True
     mem = Qf.reshape(Qf.size)
     for c in range(k):
@@ -279,12 +301,29 @@ def _qr_lapack(BWT, tau, Qf, N, rank_tol, scratch):
             BWT[i, c] = mem[c * m + i]
         rmax = max(rmax, abs(mem[c * m + c]))
         rmin = min(rmin, abs(mem[c * m + c]))
-    if rmin <= rank_tol * max(rmax, 1e-300):
-        return False
+    return not rmin <= rank_tol * max(rmax, 1e-300)
+
+
+@njit(cache=True)
+def _qbar_lapack(BWT, tau, Qf, N, scratch):
+    """Qbar (as _qbar_loops) written to N through BLAS, from the reflectors in BWT: Qbar = Q [0; I] from
+    the compact WY form Q = I - V T V' (T upper triangular, as LAPACK's dlarft builds it): Qbar =
+    [0; I] - V (T V2'), V2 the last m - k rows of V, by two dgemm. The same Q as dorgqr's, whose full
+    m x m Q cost 1.2e6 flops at (100, 50) against 0.6e6 here. scratch: at least 2 k^2 + k (m - k) floats."""
+    m, k = BWT.shape
+    nk = m - k
+    if k == 0:
+        for i in range(m):
+            for c in range(nk):
+                N[i, c] = 1.0 if i == c else 0.0
+        return
+    mem = Qf.reshape(Qf.size)
     for c in range(k):  # V: unit lower trapezoidal (column-major, ld m)
         for i in range(c):
             mem[c * m + i] = 0.0
         mem[c * m + c] = 1.0
+        for i in range(c + 1, m):
+            mem[c * m + i] = BWT[i, c]
     gram, T, W1 = scratch[:k * k], scratch[k * k:2 * k * k], scratch[2 * k * k:2 * k * k + k * nk]
     coef = np.empty(3)
     coef[0], coef[1], coef[2] = 1.0, 0.0, -1.0
@@ -306,28 +345,34 @@ def _qr_lapack(BWT, tau, Qf, N, rank_tol, scratch):
             N[i, c] = 1.0 if i == k + c else 0.0
     _gemm(_KIND, _TRANS, _TRANS, nk, m, k, coef[2:].ctypes, W1.ctypes, k, mem.ctypes, m, coef[0:].ctypes,
           N.ctypes, nk)  # ... - W1' V'
-    return True
 
 
 @njit(cache=True)
 def _is_diagonal(H):
+    """True if no off-diagonal entry of H is nonzero (or NaN). Counts the nonzeros of each row through a
+    1-D view, a branch-free loop that vectorises: 1.2 us at m = 100 against 8.2 for the early-exit test
+    of each entry (measured, identity H)."""
     m = H.shape[0]
     for i in range(m):
+        row = H[i]
+        nonzero = 0
         for j in range(m):
-            if i != j and H[i, j] != 0.0:
-                return False
+            nonzero += row[j] != 0.0
+        if nonzero > (row[i] != 0.0):
+            return False
     return True
 
 
 @njit(cache=True)
-def _factor_problem(H, wscale, Aeq, L, BWT, tau, Qf, N, rank_tol, w, scratch):
-    """Cholesky of W = wscale H, Householder QR of B_W' (6.37) in LAPACK's convention and
-    N = What^-1 Qbar (6.38); w is scratch of length m, scratch of 2 k^2 + k (m - k). Returns 0, or
-    10 (W not positive definite), 11 (B rank deficient)."""
+def _factor_problem(H, wscale, Aeq, L, BWT, tau, Qf, rank_tol, w):
+    """Cholesky of W = wscale H and the Householder QR of B_W' (6.37) in LAPACK's convention (R and the
+    reflectors in BWT, their factors in tau): all that u0 (6.40) needs. N (6.38) is formed later, by
+    _nullspace_matrix, only when the iterations start. w: scratch of length m. Returns 0 (W dense),
+    1 (W diagonal: L diagonal too), or 10 (W not positive definite), 11 (B rank deficient)."""
     m = H.shape[0]
     k = Aeq.shape[0]
-    nk = m - k
-    if _is_diagonal(H):  # identity / diagonal weights: L = W^1/2 exactly what Cholesky gives, at O(m)
+    diagonal = _is_diagonal(H)
+    if diagonal:  # identity / diagonal weights: L = W^1/2 exactly what Cholesky gives, at O(m)
         for i in range(m):
             for j in range(m):
                 L[i, j] = 0.0
@@ -351,7 +396,7 @@ def _factor_problem(H, wscale, Aeq, L, BWT, tau, Qf, N, rank_tol, w, scratch):
     for i in range(m):
         for c in range(k):
             BWT[i, c] = Aeq[c, i]
-        for q in range(i):
+        for q in range(0 if diagonal else i):
             a = L[i, q]
             if a != 0.0:
                 for c in range(k):
@@ -359,18 +404,28 @@ def _factor_problem(H, wscale, Aeq, L, BWT, tau, Qf, N, rank_tol, w, scratch):
         d = 1.0 / L[i, i]
         for c in range(k):
             BWT[i, c] *= d
+    ok = _qr_lapack(BWT, rank_tol, tau, Qf) if m >= QR_LAPACK_FROM else _qr_loops(BWT, rank_tol, tau, w)
+    if not ok:
+        return 11
+    return 1 if diagonal else 0
+
+
+@njit(cache=True)
+def _nullspace_matrix(L, diagonal, BWT, tau, Qf, N, w, scratch):
+    """N = What^-1 Qbar (6.38) from the factors _factor_problem left; w, scratch as in _qbar_loops and
+    _qbar_lapack."""
+    m, k = BWT.shape
+    nk = m - k
     if m >= QR_LAPACK_FROM:
-        if not _qr_lapack(BWT, tau, Qf, N, rank_tol, scratch):
-            return 11
+        _qbar_lapack(BWT, tau, Qf, N, scratch)
     else:
-        if not _qr_loops(BWT, tau, Qf, rank_tol, w):
-            return 11
+        _qbar_loops(BWT, tau, Qf, w)
         for i in range(m):
             for c in range(nk):
                 N[i, c] = Qf[i, k + c]
     # N = L'^-1 Qbar in place: back substitution by rows
     for i in range(m - 1, -1, -1):
-        for q in range(i + 1, m):
+        for q in range(i + 1, i + 1 if diagonal else m):
             a = L[q, i]
             if a != 0.0:
                 for c in range(nk):
@@ -378,35 +433,52 @@ def _factor_problem(H, wscale, Aeq, L, BWT, tau, Qf, N, rank_tol, w, scratch):
         d = 1.0 / L[i, i]
         for c in range(nk):
             N[i, c] *= d
-    return 0
 
 
 @njit(cache=True, fastmath=REASSOC)
-def _initial_solution(cu, Aeq, beq, L, BWT, tau, winvc, y, u0, tmp):
-    """u0 from (6.39)-(6.40)."""
+def _initial_solution(cu, Aeq, beq, L, diagonal, RVt, tau, winvc, y, u0, tmp, z):
+    """u0 from (6.39)-(6.40); RVt is B_W' after the QR, transposed (k x m: row c holds Rhat's column c
+    above the diagonal and reflector c below it), so that every loop runs along contiguous memory.
+    Returns c0 = f_u(u0) = ||What u0||^2 + c_u'u0 with What u0 = Qhat y - z/2, z = L^-1 c_u (scratch),
+    in O(m) from the pieces of u0 instead of the O(m^2) product L'u0. A diagonal L skips the
+    triangular solves' zero products: the same numbers at O(m)."""
     m = L.shape[0]
     k = Aeq.shape[0]
-    _chol_solve(L, cu, winvc, m)  # W^-1 c_u
+    for i in range(m):  # W^-1 c_u = L'^-1 z, z = L^-1 c_u kept
+        s = cu[i]
+        if not diagonal:
+            for q in range(i):
+                s -= L[i, q] * z[q]
+        z[i] = s / L[i, i]
+        winvc[i] = z[i]
+    _triangular_back(L, diagonal, winvc, m)
     for c in range(k):  # rhs of (6.39): v + 1/2 B W^-1 c_u, then forward substitution with Rhat'
         s = beq[c]
         for i in range(m):
             s += 0.5 * Aeq[c, i] * winvc[i]
         for q in range(c):
-            s -= BWT[q, c] * y[q]
-        y[c] = s / BWT[c, c]
+            s -= RVt[c, q] * y[q]
+        y[c] = s / RVt[c, c]
     for i in range(m):  # Qhat y = H_0 ... H_{k-1} [y; 0]
         tmp[i] = y[i] if i < k else 0.0
-    for j in range(k - 1, -1, -1):
+    for j in range(k - 1, -1, -1):  # through 1-D views: vectorised (2-D indexing measured 3.5x slower)
+        v, t = RVt[j, j + 1:], tmp[j + 1:]
         s = tmp[j]
-        for i in range(j + 1, m):
-            s += BWT[i, j] * tmp[i]
+        for i in range(m - j - 1):
+            s += v[i] * t[i]
         s *= tau[j]
         tmp[j] -= s
-        for i in range(j + 1, m):
-            tmp[i] -= s * BWT[i, j]
-    _back_substitute(L, tmp, m)  # What^-1 Qhat y
+        for i in range(m - j - 1):
+            t[i] -= s * v[i]
+    c0 = 0.0
+    for i in range(m):
+        s = tmp[i] - 0.5 * z[i]
+        c0 += s * s
+    _triangular_back(L, diagonal, tmp, m)  # What^-1 Qhat y
     for i in range(m):
         u0[i] = tmp[i] - 0.5 * winvc[i]
+        c0 += cu[i] * u0[i]
+    return c0
 
 
 # --- 6.2.3: penalty function --------------------------------------------------------------------------------
@@ -449,6 +521,50 @@ def _violations(x, u, lb, ub, AinN, bnull, r):
         if s > 0.0:
             pen += s * s
     return pen
+
+
+@njit(cache=True)
+def _violations_at_u0(u0, lb, ub, bnull, u, r):
+    """_residuals at x = 0 without N: u = u0, r and v(0) (6.10); the same numbers (N 0 adds zeros)."""
+    m = u0.shape[0]
+    p = bnull.shape[0]
+    pen = 0.0
+    for i in range(m):
+        u[i] = u0[i]
+        ri = u0[i] - ub[i]
+        r[i] = ri
+        if ri > 0.0:
+            pen += ri * ri
+        ri = lb[i] - u0[i]
+        r[m + i] = ri
+        if ri > 0.0:
+            pen += ri * ri
+    for q in range(p):
+        s = -bnull[q]
+        r[2 * m + q] = s
+        if s > 0.0:
+            pen += s * s
+    return pen
+
+
+@njit(cache=True)
+def _nullspace(L, BWT, tau, Qf, N, Ain, AinN, w, scratch, iopt):
+    """Form what only the iterations use and the last factorisation has not yet given: N (6.38) and
+    A_in N (the rows of (6.9c) for (6.65)); iopt[7] marks them current (bits 1 and 2)."""
+    m, nk = N.shape
+    p = Ain.shape[0]
+    if not iopt[7] & 1:
+        _nullspace_matrix(L, iopt[9] == 1, BWT, tau, Qf, N, w, scratch)
+        iopt[7] = iopt[7] | 1
+    for q in range(p):
+        for j in range(nk):
+            AinN[q, j] = 0.0
+        for i in range(m):
+            a = Ain[q, i]
+            if a != 0.0:
+                for j in range(nk):
+                    AinN[q, j] += a * N[i, j]
+    iopt[7] = 3
 
 
 @njit(cache=True)
@@ -782,23 +898,35 @@ def _equal_singular_values(GB, tol):
 
 
 @njit(cache=True)
-def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, fopt, x_io, u_out, info):
+def epa_core(H, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, u_out):
     """EPA (Algorithm 1) for min u'Wu + c_u'u, W = wscale H, s.t. Aeq u = beq, lb <= u <= ub,
-    Ain u <= bin_; gradient projection on 1/2 ||GB u - Gv||^2 (6.33) when unattainable.
-    ws: float workspace of ``workspace_size``; iws: int64 workspace of length 2 m + 2.
+    Ain u <= bin_; gradient projection on 1/2 ||GB u - Gv||^2 (6.33) when unattainable; u_out: result.
+    ws: float workspace of ``workspace_size``, whose head holds (at FOPT_LEN, WSCALE, INFO, HEAD)
+    fopt = EPAOptions.pack()[1], wscale, info and x; iws: int64 workspace of IOPT_LEN + 2 m + 2 whose head
+    is iopt. (The state lives in the workspaces because every argument of a jitted call costs about
+    60 ns of dispatch, measured: 18 arguments 1.06 us, 12 0.69 us.)
 
-    iopt = [max_iter, newton_steps, window, gp_max_iter, refactor, gp_mode, s_valid], refactor: bit 1
-    W/Aeq changed, bit 2 Ain changed; gp_mode 0 projection, 1 gradient projection, 2 auto; s_valid (in/out)
-    1 when the workspace holds S = 2 A'VA for the violated set it marks (set by the core).
-    fopt = EPAOptions.pack()[1]. x_io: hot-start x in, final x out.
-    info[0]: alpha_start in (<= 0: cold), final alpha out; info[1..4] out: status, exterior
-    iterations, gp iterations, Newton solves. Returns the status code.
+    iopt = [max_iter, newton_steps, window, gp_max_iter, refactor, gp_mode, s_valid, n_valid, hot, diagonal],
+    refactor: bit 1 W/Aeq changed, bit 2 Ain changed; gp_mode 0 projection, 1 gradient projection, 2 auto;
+    s_valid (in/out) 1 when the workspace holds S = 2 A'VA for the violated set it marks; n_valid (in/out)
+    bit 1 when it holds N of the current factorisation, bit 2 A_in N (both set by the core, 0
+    initially); hot 1: hot start (6.3.5) from x and info[0] as the last call left them; diagonal (out)
+    1 when W is diagonal (set at the factorisation).
+
+    Deferred setup: the thesis forms N (6.38) with u0 from the same QR "at no extra cost"; here the QR
+    is kept as Householder reflectors, u0 (6.40) needs only Rhat and Qhat y (the reflectors applied to
+    [y; 0]), and Qbar, N and A_in N (and scale) are formed only when u0 violates the constraints and
+    the iterations start, so a problem whose u0 is feasible (6.2.1) never pays for them.
+    x: hot-start x in, final x out. info[0]: the final alpha (the hot start's alpha_start when it is
+    > 0); info[1..4] out: status, exterior iterations, gp iterations, Newton solves. Returns the status code.
     """
     m = H.shape[0]
     k = Aeq.shape[0]
     p = Ain.shape[0]
     nk = m - k
     rows = 2 * m + p
+    iopt, fopt, info, x_io = iws[:IOPT_LEN], ws[:FOPT_LEN], ws[INFO:HEAD], ws[HEAD:HEAD + nk]
+    wscale = ws[WSCALE]
     max_iter, newton_steps, window, gp_max_iter, refactor, gp_mode = (
         iopt[0], iopt[1], iopt[2], iopt[3], iopt[4], iopt[5])
     grad_tol, progress_tol, kappa_max, alpha_init, f_offset_opt = fopt[0], fopt[1], fopt[2], fopt[3], fopt[4]
@@ -806,12 +934,14 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
     hot_alpha_min, violation_tol, equal_sv_tol = fopt[11], fopt[12], fopt[13]
 
     # carve the workspace
-    o = 0
+    o = HEAD + nk
     L = ws[o:o + m * m].reshape(m, m)
     o += m * m
     Qf = ws[o:o + m * m].reshape(m, m)
     o += m * m
     BWT = ws[o:o + m * k].reshape(m, k)
+    o += m * k
+    RVt = ws[o:o + m * k].reshape(k, m)  # BWT' after the QR: Rhat's columns and the reflectors as rows
     o += m * k
     tau = ws[o:o + k]
     o += k
@@ -838,38 +968,40 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
     big = nk >= GEMV_FROM  # u0 + N x through BLAS (see _residuals)
     o_iter = o  # the views of the iterations and of (6.33) are carved only when used (~30 ns a view)
 
-    # steps 1)-2): factorisations (only when W or Aeq changed) and u0
+    # steps 1)-2): factorisations (only when W or Aeq changed) and u0. N (6.38) and A_in N are formed
+    # only when the iterations need them (see _nullspace): iopt[7] bit 1 marks N, bit 2 A_in N current
     if refactor & 3:
         iopt[6] = 0  # S belongs to the old N / A_in N
+        iopt[7] &= 1 if refactor == 2 else 0
     if refactor & 1:
-        code = _factor_problem(H, wscale, Aeq, L, BWT, tau, Qf, N, rank_tol, tmp, ws[o_iter:])
-        if code != 0:
+        code = _factor_problem(H, wscale, Aeq, L, BWT, tau, Qf, rank_tol, tmp)
+        if code >= 10:
             info[1] = code
             return code
-    if refactor & 3:
-        for q in range(p):
-            for j in range(nk):
-                AinN[q, j] = 0.0
+        iopt[9] = code  # 1: W (and L) diagonal
+        for c in range(k):
             for i in range(m):
-                a = Ain[q, i]
-                if a != 0.0:
-                    for j in range(nk):
-                        AinN[q, j] += a * N[i, j]
-    _initial_solution(cu, Aeq, beq, L, BWT, tau, winvc, y, u0, tmp)
+                RVt[c, i] = BWT[i, c]
+    c0 = _initial_solution(cu, Aeq, beq, L, iopt[9] == 1, RVt, tau, winvc, y, u0, tmp, u)  # u: scratch here
     for q in range(p):  # b of the A_in rows: b_in - A_in u0
         s = bin_[q]
         for i in range(m):
             s -= Ain[q, i] * u0[i]
         bnull[q] = s
-    for i in range(m):  # f_u(u0) = u0'W u0 + c_u'u0 = ||L'u0||^2 + c_u'u0; L'u0 by rows of L into u (scratch)
-        u[i] = 0.0
-    for i in range(m):
-        a = u0[i]
-        for j in range(i + 1):
-            u[j] += L[i, j] * a
-    c0 = 0.0
-    for i in range(m):
-        c0 += u[i] * u[i] + cu[i] * u0[i]
+    pen = _violations_at_u0(u0, lb, ub, bnull, u, r)  # r and u = u0 + N x of x = 0
+    if pen == 0.0:  # u0 feasible (6.2.1): done after step 1
+        for i in range(m):
+            u_out[i] = min(max(u0[i], lb[i]), ub[i])
+        for j in range(nk):
+            x_io[j] = 0.0
+        info[0] = 0.0
+        info[1] = 0.0
+        info[2] = 0.0
+        info[3] = 0.0
+        info[4] = 0.0
+        return 0
+    if iopt[7] != 3:
+        _nullspace(L, BWT, tau, Qf, N, Ain, AinN, tmp, ws[o_iter:], iopt)
     scale = 0.0
     for i in range(m):
         if np.isfinite(ub[i]):
@@ -883,21 +1015,6 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
 
     for j in range(nk):
         x[j] = 0.0
-    if big:
-        pen = _residuals_blas(x, u0, N, lb, ub, AinN, bnull, u, r)
-    else:
-        pen = _residuals(x, u0, N, lb, ub, AinN, bnull, u, r)
-    if pen == 0.0:  # u0 feasible (6.2.1)
-        for i in range(m):
-            u_out[i] = min(max(u0[i], lb[i]), ub[i])
-        for j in range(nk):
-            x_io[j] = 0.0
-        info[0] = 0.0
-        info[1] = 0.0
-        info[2] = 0.0
-        info[3] = 0.0
-        info[4] = 0.0
-        return 0
     o = o_iter
     xn = ws[o:o + nk]
     o += nk
@@ -921,7 +1038,7 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
     f_offset = max(0.0, -c0) + f_offset_opt
 
     # step 3): initial values (6.3.5)
-    alpha_start = info[0]
+    alpha_start = info[0] if iopt[8] == 1 else 0.0
     if alpha_start > 0.0:
         for j in range(nk):
             x[j] = hot_shrink * x_io[j]
@@ -944,12 +1061,13 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
     s_valid = refactor == 0 and iopt[6] == 1
     converged = False
     it = 0
-    for it in range(1, max_iter + 1):
+    r_is_x = True  # r, u and pen belong to x (not to a discarded Newton point): no need to recompute them
+    for it in range(1, max_iter + 1):  # noqa: B007 - the count is read after the loop
         # 4.1) Newton steps from x for the current alpha; x's residuals are in r
         for j in range(nk):
             xn[j] = x[j]
         success = False
-        if it > 1:
+        if not r_is_x:
             if big:
                 pen = _residuals_blas(xn, u0, N, lb, ub, AinN, bnull, u, r)
             else:
@@ -973,6 +1091,7 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
             if _gradient(xn, alpha, N, AinN, r, grad) < grad_tol * scale:
                 success = True
                 break
+        r_is_x = success
         # 4.2) penalty parameter (6.43) / (6.44)
         if success:
             for j in range(nk):
@@ -1007,10 +1126,11 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
                     break
 
     # step 5): result and infeasibility handling
-    if big:
-        pen = _residuals_blas(x, u0, N, lb, ub, AinN, bnull, u, r)
-    else:
-        pen = _residuals(x, u0, N, lb, ub, AinN, bnull, u, r)
+    if not r_is_x:
+        if big:
+            pen = _residuals_blas(x, u0, N, lb, ub, AinN, bnull, u, r)
+        else:
+            pen = _residuals(x, u0, N, lb, ub, AinN, bnull, u, r)
     worst = 0.0
     for i in range(rows):
         if r[i] > worst:
@@ -1049,7 +1169,7 @@ def epa_core(H, wscale, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, iopt, 
             Gs = ws[o_gp:o_gp + m * m].reshape(m, m)
             Ls = ws[o_gp + m * m:o_gp + 2 * m * m].reshape(m, m)
             gp_it, gp_ok = _gradient_projection(GB, Gv, u_out, lb, ub, k, gp_max_iter, gp_tol, gp_shift, G,
-                                                cG, uc, uH, g, gd, gt, gc, iws, Gs, Ls, cs, ps)
+                                                cG, uc, uH, g, gd, gt, gc, iws[IOPT_LEN:], Gs, Ls, cs, ps)
             if not gp_ok:
                 status = 2
     info[0] = alpha_ok
