@@ -12,6 +12,14 @@ the sizes in ``random_up`` (random, as in Table 6.6). The random problems are th
 :mod:`problems.ca_sets` (its docstring gives the generator); case i of a cell depends only on
 (seed, cell, i).
 
+EPA on the infeasible cells (``epa_form``): "same" (default) gives EPA the peers' (6.1) QP through
+``solve_qp``, like for like. "thesis" solves the allocation problem (6.2) with
+``solvers.allocate(prob, v, method="epa")`` (timed around that call, so including the allocation API's
+own checks and result metrics, about 40 us at (10, 5)) and lets its infeasibility handling find u
+(the projection (6.15), then the gradient projection (6.33) when needed), as the thesis compared EPA
+with the solvers of Tables 6.4-6.6, which solved (6.1).
+Both are judged by the same criterion on the same problem.
+
 Correctness (section 6.5.1), against the best solution found among the solvers for the same case,
 with ``tolerance`` = 1e-4 for "0.01 %". Our scaling of "0.01 %" (the thesis does not give one):
 
@@ -50,7 +58,8 @@ from typing import Any
 import numpy as np
 
 from problems.ca_sets import WEIGHT_KINDS, random_allocation_problem, random_inequality_qp
-from workbench.qp import available_solvers, solve_qp
+from solvers import allocate
+from workbench.qp import Solution, available_solvers, solve_qp
 
 NAME = "qp-solvers"
 
@@ -65,6 +74,7 @@ NULLSPACE_DIMENSION = 25
 #: ~0.4 s per case at (100, 50), Wu and Wv dense (with the earlier 1e-9 / 100000: 5-8 s). A relative
 #: tolerance lets it stop at ~22 iterations with the same answer (merit within 1e-12 of PIQP's).
 PROXQP_OPTIONS = {"eps_rel": 1e-9}
+EPA_FORMS = ("thesis", "same")
 
 
 @dataclass
@@ -88,6 +98,8 @@ class Config:
     nullspace_m: list[int] = field(default_factory=lambda: [30, 50, 100])
     nullspace_cases: int = 5
     tolerance: float = 1e-4
+    #: what EPA solves on infeasible cells: "thesis" (6.2) + infeasibility handling, or "same" (6.1)
+    epa_form: str = "same"
     sgm_shift: float = 1e-5
     seed: int = 0
 
@@ -139,13 +151,15 @@ def _allocation_cells(config: Config):
 def tasks(config: Config):
     if config.cases_per_task < 1:
         raise ValueError(f"cases_per_task: expected >= 1, got {config.cases_per_task}")
+    if config.epa_form not in EPA_FORMS:
+        raise ValueError(f"epa_form: expected one of {EPA_FORMS}, got {config.epa_form!r}")
     common = {"seed": config.seed, "solvers": _solvers(config), "options": config.solver_options,
               "tolerance": config.tolerance}
     for part, group, m, k, feasible, wu, wv, up, count in _allocation_cells(config):
         if not 0 < k < m:
             raise ValueError(f"sizes / nullspace_m: expected 0 < k < m, got m = {m}, k = {k}")
         cell = {"kind": "allocation", "part": part, "group": group, "m": m, "k": k, "feasible": feasible,
-                "wu": wu, "wv": wv, "up": up, "gamma": config.gamma}
+                "wu": wu, "wv": wv, "up": up, "gamma": config.gamma, "epa_form": config.epa_form}
         for first, n in _chunks(count, config.cases_per_task):
             yield {"id": f"{part}/{group}/m{m}-k{k}/wu_{wu}-up_{up}/{first:05d}", **cell, **common,
                    "first": first, "count": n}
@@ -210,11 +224,15 @@ def judge(measures: dict[str, tuple[float, float] | None], tolerance: float) -> 
     return {name: m is not None and m[0] <= tolerance and m[1] <= bound for name, m in measures.items()}
 
 
-def _solve(qp, solver: str, options: dict):
-    """(solution or None, wall seconds, error message or None)."""
+def _solve(qp, solver: str, options: dict, epa_solve=None):
+    """(solution or None, wall seconds, error message or None); ``epa_solve`` replaces EPA's
+    ``solve_qp`` call (see ``epa_form``)."""
     start = time.perf_counter()
     try:
-        solution = solve_qp(qp, solver=solver, **options)
+        if solver == "epa" and epa_solve is not None:
+            solution = epa_solve(**options)
+        else:
+            solution = solve_qp(qp, solver=solver, **options)
     except Exception as exc:  # a solver that crashes on one case is recorded, not fatal to the study
         return None, time.perf_counter() - start, f"{type(exc).__name__}: {exc}"
     return solution, time.perf_counter() - start, None
@@ -234,13 +252,23 @@ def _round(value: float, digits: int = 6) -> float | None:
 
 
 def _case(spec: dict, index: int):
-    """(QP, function x -> (violation, merit)) of case ``index`` of the task's cell."""
+    """(QP, EPA's QP, function x -> (violation, merit)) of case ``index`` of the task's cell."""
     if spec["kind"] == "allocation":
         prob, v = allocation_case(spec, index)
         qp = prob.to_qp(v, "equality" if spec["feasible"] else "wls")
-        return qp, functools.partial(allocation_measures, prob, v, feasible=spec["feasible"])
+        thesis_way = not spec["feasible"] and spec.get("epa_form", "same") == "thesis"
+        epa_solve = functools.partial(_epa_allocation, prob, v) if thesis_way else None
+        return qp, epa_solve, functools.partial(allocation_measures, prob, v, feasible=spec["feasible"])
     qp = inequality_case(spec, index)
-    return qp, functools.partial(inequality_measures, qp)
+    return qp, None, functools.partial(inequality_measures, qp)
+
+
+def _epa_allocation(prob, v, **options) -> Solution:
+    """EPA the thesis' way on an infeasible cell: the allocation problem (6.2) through
+    ``solvers.allocate`` (which knows Wv: ``solve_qp`` on the (6.2) QP would minimise ||B u - v||),
+    with its infeasibility handling; the AllocationResult as a Solution."""
+    res = allocate(prob, v, method="epa", **options)
+    return Solution(res.u, res.status, res.iterations, res.solve_time, 0.0, "epa")
 
 
 def run_task(spec: dict) -> dict:
@@ -251,13 +279,13 @@ def run_task(spec: dict) -> dict:
     timing = {key: {s: [] for s in solvers} for key in ("wall", "solve", "setup")}
     errors: dict[str, str] = {}
     for index in range(spec["first"], spec["first"] + spec["count"]):
-        qp, measure = _case(spec, index)
+        qp, epa_solve, measure = _case(spec, index)
         if index == spec["first"]:
             for solver in solvers:  # warm-up, untimed: imports and first-call costs
-                _solve(qp, solver, options.get(solver, {}))
+                _solve(qp, solver, options.get(solver, {}), epa_solve)
         measures = {}
         for solver in solvers:
-            solution, wall, error = _solve(qp, solver, options.get(solver, {}))
+            solution, wall, error = _solve(qp, solver, options.get(solver, {}), epa_solve)
             timing["wall"][solver].append(wall)
             timing["solve"][solver].append(solution.solve_time if solution else math.nan)
             timing["setup"][solver].append(solution.setup_time if solution else math.nan)
@@ -455,6 +483,9 @@ def summarize(records: list[dict], config: Config) -> dict:
         "the nine cells of a size.",
         "Rows 'infeasible-*' solve the weighted least-squares form (6.1) with gamma "
         f"{config.gamma:g}; 'feasible' rows the equality form (6.2). up random for sizes {config.random_up}.",
+        "EPA on the 'infeasible-*' rows: " + ("the equality form (6.2) with its infeasibility handling (6.15), "
+                                              "(6.33), as in the thesis" if config.epa_form == "thesis"
+                                              else "the same (6.1) QP as the other solvers") + ".",
     ]
     notes += [f"First error of `{s}`: {msg}" for s, msg in errors[:20]]
     return {"tables": tables, "figures": figures, "notes": notes}

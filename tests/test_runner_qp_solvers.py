@@ -248,3 +248,26 @@ def test_real_solvers_give_the_same_records_serially_and_in_a_pool(study, tmp_pa
     with Store.open(tmp_path / "serial") as a, Store.open(tmp_path / "pool") as b:
         assert without_timing(a.records()) == without_timing(b.records())
         assert any(any(rec["correct"][s]) for _, rec in a.records() for s in REAL)
+
+
+@pytest.mark.skipif("epa" not in available_solvers(), reason="EPA not registered")
+@pytest.mark.parametrize("wv", ["identity", "dense"])
+@pytest.mark.parametrize("epa_form", ["thesis", "same"])
+def test_epa_solves_the_infeasible_cells_in_the_chosen_form(study, epa_form, wv):
+    spec = {"kind": "allocation", "m": 10, "k": 5, "feasible": False, "wu": "identity", "wv": wv, "up": "zero",
+            "seed": 3, "gamma": 1e6, "epa_form": epa_form}
+    for index in range(3):
+        qp, epa_solve, measure = study.module._case(spec, index)
+        assert qp.n_eq == 0 and (epa_solve is None) == (epa_form == "same")
+        solution, _, error = study.module._solve(qp, "epa", {}, epa_solve)
+        assert error is None and solution.solver == "epa"
+        if epa_form == "thesis":  # the allocation path: (6.2) and its infeasibility handling, Wv included
+            assert solution.status == "infeasible"
+        # either way EPA's u passes the 6.5.1 criterion against an independent (6.1) answer
+        reference = measure(solve_qp(qp, solver="quadprog").x)
+        assert study.module.judge({"reference": reference, "epa": measure(solution.x)}, 1e-4)["epa"]
+
+
+def test_epa_form_is_checked(study):
+    with pytest.raises(ValueError, match="epa_form"):
+        list(study.module.tasks(build_config(study, overrides=["epa_form='both'"])))
