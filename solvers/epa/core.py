@@ -500,9 +500,9 @@ def _residuals(x, u0, N, lb, ub, AinN, bnull, u, r):
 
 
 @njit(cache=True, inline="always")
-def _violations(x, u, lb, ub, AinN, bnull, r):
+def _box_violations(u, lb, ub, r):
+    """r[:2m] = (u - ub, lb - u) of (6.9b) and their part of v(x) (6.10)."""
     m = u.shape[0]
-    p, nk = AinN.shape
     pen = 0.0
     for i in range(m):
         ri = u[i] - ub[i]
@@ -513,6 +513,14 @@ def _violations(x, u, lb, ub, AinN, bnull, r):
         r[m + i] = ri
         if ri > 0.0:
             pen += ri * ri
+    return pen
+
+
+@njit(cache=True, inline="always")
+def _violations(x, u, lb, ub, AinN, bnull, r):
+    m = u.shape[0]
+    p, nk = AinN.shape
+    pen = _box_violations(u, lb, ub, r)
     for q in range(p):
         s = -bnull[q]
         for j in range(nk):
@@ -527,19 +535,9 @@ def _violations(x, u, lb, ub, AinN, bnull, r):
 def _violations_at_u0(u0, lb, ub, bnull, u, r):
     """_residuals at x = 0 without N: u = u0, r and v(0) (6.10); the same numbers (N 0 adds zeros)."""
     m = u0.shape[0]
-    p = bnull.shape[0]
-    pen = 0.0
-    for i in range(m):
-        u[i] = u0[i]
-        ri = u0[i] - ub[i]
-        r[i] = ri
-        if ri > 0.0:
-            pen += ri * ri
-        ri = lb[i] - u0[i]
-        r[m + i] = ri
-        if ri > 0.0:
-            pen += ri * ri
-    for q in range(p):
+    u[:] = u0
+    pen = _box_violations(u, lb, ub, r)
+    for q in range(bnull.shape[0]):
         s = -bnull[q]
         r[2 * m + q] = s
         if s > 0.0:
