@@ -458,3 +458,18 @@ def test_iteration_limit_gives_max_iter_and_u_in_the_box():
         assert np.all(res.u >= prob.umin) and np.all(res.u <= prob.umax)
     res = allocate(prob, v_inf, method="epa", gp_max_iter=1, infeasible="gradient_projection")
     assert res.status == "max_iter" and np.all(res.u >= prob.umin) and np.all(res.u <= prob.umax)
+
+
+def test_one_shot_allocations_sharing_an_engine_equal_fresh_allocators():
+    """allocate(method="epa") reuses one cold engine per shape: interleaved problems of the same shape
+    (feasible and not, other Wv) must give exactly what an allocator of their own gives."""
+    from solvers.epa.allocator import EPAAllocator
+
+    cases = [*random_cases(21, 10, 5, 3), *random_cases(21, 10, 5, 3, feasible=False, wv="dense")]
+    cases = [cases[i] for i in (0, 3, 1, 4, 2, 5)]
+    for case in cases + cases[::-1]:
+        shared = allocate(case.problem, case.v, method="epa")
+        fresh = EPAAllocator(case.problem, hot_start=False)(case.v)
+        assert shared.status == fresh.status and shared.iterations == fresh.iterations
+        assert np.array_equal(shared.u, fresh.u)
+    assert EPAOptions.build() is EPAOptions.build()

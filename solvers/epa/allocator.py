@@ -31,6 +31,21 @@ def _no_inequalities(m: int) -> tuple[np.ndarray, np.ndarray]:
     return _NO_INEQUALITIES[m]
 
 
+_COLD_ENGINES: dict[tuple[int, int, str], EPAEngine] = {}
+
+
+def _cold_engine(prob: AllocationProblem, infeasible: str) -> EPAEngine:
+    """A default-options engine without hot start, one per (m, k, infeasible) and process, for the
+    one-shot :func:`epa_allocate` only: its single solve refactorises everything (``changed=None``) and
+    keeps no state, so such calls can share it (saves ~10 us of workspace set-up per call at (10, 5);
+    the "epa" QP backend shares its one-shot engines alike)."""
+    key = (prob.m, prob.k, infeasible)
+    engine = _COLD_ENGINES.get(key)
+    if engine is None:
+        engine = _COLD_ENGINES[key] = EPAEngine(prob.m, prob.k, 0, EPAOptions.build(), infeasible)
+    return engine
+
+
 class EPAAllocator:
     """Stateful EPA allocator ``alloc(v, B=None, umin=None, umax=None)`` with hot start (6.3.5).
 
@@ -47,11 +62,11 @@ class EPAAllocator:
     """
 
     def __init__(self, prob: AllocationProblem, hot_start: bool = True, infeasible: str = "auto",
-                 **options) -> None:
+                 _engine: EPAEngine | None = None, **options) -> None:
         if not isinstance(prob, AllocationProblem):
             raise TypeError(f"prob: expected a workbench.allocation.AllocationProblem, got {type(prob).__name__}")
         self.options = EPAOptions.build(**options)
-        self.engine = EPAEngine(prob.m, prob.k, 0, self.options, infeasible, hot_start=hot_start)
+        self.engine = _engine or EPAEngine(prob.m, prob.k, 0, self.options, infeasible, hot_start=hot_start)
         self.infeasible = infeasible
         self._set_problem(prob)
         self._changed: frozenset | None = None
@@ -79,7 +94,7 @@ class EPAAllocator:
         A_in, b_in = _no_inequalities(prob.m)
         start = time.perf_counter()
         out = self.engine.solve(self._W, 1.0, self._c_u, self._B, v, prob.umin, prob.umax, A_in, b_in, self._WvB,
-                                self._Wv @ v, changed=changed if changed is not None else frozenset())
+                                self._Wv @ v, changed=changed)  # None on the first call: factorise all
         elapsed = time.perf_counter() - start
         self._changed = frozenset()
         info = {"exterior_iterations": out.exterior_iterations, "gp_iterations": out.gp_iterations,
@@ -91,4 +106,5 @@ class EPAAllocator:
 
 def epa_allocate(prob: AllocationProblem, v, *, infeasible: str = "auto", **options) -> AllocationResult:
     """Allocate v with EPA (Algorithm 1), one cold solve; see :class:`EPAAllocator` for the options."""
-    return EPAAllocator(prob, hot_start=False, infeasible=infeasible, **options)(v)
+    engine = None if options or not isinstance(prob, AllocationProblem) else _cold_engine(prob, infeasible)
+    return EPAAllocator(prob, hot_start=False, infeasible=infeasible, _engine=engine, **options)(v)

@@ -9,6 +9,7 @@ EPA behaves the same for u in volts or in kilovolts.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, fields
 
 import numpy as np
@@ -108,7 +109,10 @@ class EPAOptions:
 
     @classmethod
     def build(cls, **options) -> EPAOptions:
-        """Options from keywords; unknown names are a TypeError naming them, bad values a ValueError."""
+        """Options from keywords; unknown names are a TypeError naming them, bad values a ValueError.
+        Without keywords, the one (frozen, checked) default instance."""
+        if not options:
+            return _default_options()
         names = {f.name for f in fields(cls)}
         unknown = sorted(set(options) - names)
         if unknown:
@@ -141,6 +145,13 @@ class EPAOptions:
                            self.hot_shrink, self.hot_alpha_factor, self.feas_tol, self.gp_tol, self.gp_shift,
                            self.rank_tol, self.hot_alpha_min, self.violation_tol, self.equal_sv_tol])
         return ints, floats
+
+
+@functools.cache
+def _default_options() -> EPAOptions:
+    opts = EPAOptions()
+    opts._check()
+    return opts
 
 
 def check_infeasible_mode(infeasible: str) -> str:
