@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 
-from solvers.epa.engine import EPAEngine
+from solvers.epa.engine import EPAEngine, cold_engine
 from solvers.epa.options import EPAOptions
 from workbench.allocation import AllocationProblem, AllocationResult
 from workbench.errors import DimensionError
@@ -29,21 +29,6 @@ def _no_inequalities(m: int) -> tuple[np.ndarray, np.ndarray]:
     if m not in _NO_INEQUALITIES:
         _NO_INEQUALITIES[m] = (np.zeros((0, m)), np.zeros(0))
     return _NO_INEQUALITIES[m]
-
-
-_COLD_ENGINES: dict[tuple[int, int, str], EPAEngine] = {}
-
-
-def _cold_engine(prob: AllocationProblem, infeasible: str) -> EPAEngine:
-    """A default-options engine without hot start, one per (m, k, infeasible) and process, for the
-    one-shot :func:`epa_allocate` only: its single solve refactorises everything (``changed=None``) and
-    keeps no state, so such calls can share it (saves ~10 us of workspace set-up per call at (10, 5);
-    the "epa" QP backend shares its one-shot engines alike)."""
-    key = (prob.m, prob.k, infeasible)
-    engine = _COLD_ENGINES.get(key)
-    if engine is None:
-        engine = _COLD_ENGINES[key] = EPAEngine(prob.m, prob.k, 0, EPAOptions.build(), infeasible)
-    return engine
 
 
 class EPAAllocator:
@@ -62,11 +47,14 @@ class EPAAllocator:
     """
 
     def __init__(self, prob: AllocationProblem, hot_start: bool = True, infeasible: str = "auto",
-                 _engine: EPAEngine | None = None, **options) -> None:
+                 _one_shot: bool = False, **options) -> None:
         if not isinstance(prob, AllocationProblem):
             raise TypeError(f"prob: expected a workbench.allocation.AllocationProblem, got {type(prob).__name__}")
         self.options = EPAOptions.build(**options)
-        self.engine = _engine or EPAEngine(prob.m, prob.k, 0, self.options, infeasible, hot_start=hot_start)
+        if _one_shot:  # a single cold solve: the process-wide engine of this size will do
+            self.engine = cold_engine(prob.m, prob.k, 0, self.options, infeasible)
+        else:
+            self.engine = EPAEngine(prob.m, prob.k, 0, self.options, infeasible, hot_start=hot_start)
         self.infeasible = infeasible
         self._set_problem(prob)
         self._changed: frozenset | None = None
@@ -106,5 +94,4 @@ class EPAAllocator:
 
 def epa_allocate(prob: AllocationProblem, v, *, infeasible: str = "auto", **options) -> AllocationResult:
     """Allocate v with EPA (Algorithm 1), one cold solve; see :class:`EPAAllocator` for the options."""
-    engine = None if options or not isinstance(prob, AllocationProblem) else _cold_engine(prob, infeasible)
-    return EPAAllocator(prob, hot_start=False, infeasible=infeasible, _engine=engine, **options)(v)
+    return EPAAllocator(prob, hot_start=False, infeasible=infeasible, _one_shot=True, **options)(v)

@@ -20,21 +20,19 @@ import time
 
 import numpy as np
 
-from solvers.epa.engine import EPAEngine, core_available
-from solvers.epa.options import EPAOptions
+from solvers.epa.engine import EPAEngine, cold_engine, core_available
+from solvers.epa.options import DEFAULT_OPTIONS, EPAOptions
 from workbench.qp import CHANGED_ONE, QP, Capabilities, Solution
 
 __all__ = ["EPABackend", "EPASession"]
 
-_DEFAULT = EPAOptions()
-
 
 def _split_options(options: dict) -> tuple[EPAOptions, str]:
     if not options:
-        return _DEFAULT, "auto"
+        return DEFAULT_OPTIONS, "auto"
     options = dict(options)
     infeasible = options.pop("infeasible", "auto")
-    return (EPAOptions.build(**options) if options else _DEFAULT), infeasible
+    return EPAOptions.build(**options), infeasible
 
 
 class EPABackend:
@@ -45,7 +43,6 @@ class EPABackend:
                                 infeasibility_detection=True, general_inequalities=True)
 
     def __init__(self) -> None:
-        self._engines: dict[tuple, EPAEngine] = {}
         self._plain: dict[tuple, EPAEngine] = {}  # default options, keyed by size only (the hot path)
 
     def version(self) -> str:
@@ -61,24 +58,17 @@ class EPABackend:
     def available(self) -> tuple[bool, str]:
         return True, ""
 
-    def _engine(self, qp: QP, opts: EPAOptions, infeasible: str) -> EPAEngine:
-        key = (qp.n, qp.A_eq.shape[0], qp.A_in.shape[0], opts, infeasible)
-        engine = self._engines.get(key)
-        if engine is None:
-            engine = self._engines[key] = EPAEngine(qp.n, key[1], key[2], opts, infeasible)
-        return engine
-
     def solve(self, qp: QP, warm_start: np.ndarray | None = None, **options) -> Solution:
         """One cold solve (the workspace of this size is reused, nothing else). ``warm_start`` is
         accepted and ignored: EPA starts from its own initial solution (6.36)."""
         start = time.perf_counter()
         if options:
-            engine = self._engine(qp, *_split_options(options))
+            engine = cold_engine(qp.n, qp.A_eq.shape[0], qp.A_in.shape[0], *_split_options(options))
         else:
             size = qp.A_eq.shape + qp.A_in.shape  # (k, n, p, n)
             engine = self._plain.get(size)
             if engine is None:
-                engine = self._plain[size] = EPAEngine(size[1], size[0], size[2], _DEFAULT)
+                engine = self._plain[size] = EPAEngine(size[1], size[0], size[2], DEFAULT_OPTIONS)
         out = engine.solve(qp.H, 0.5, qp.g, qp.A_eq, qp.b_eq, qp.lb, qp.ub, qp.A_in, qp.b_in, qp.A_eq, qp.b_eq)
         return _solution(out, qp, time.perf_counter() - start)
 

@@ -14,7 +14,7 @@ import numpy as np
 from solvers.epa.options import NOT_POSITIVE_DEFINITE, RANK_DEFICIENT, STATUS_NAMES, EPAOptions, infeasible_code
 from workbench.errors import NotConvexError, RankError
 
-__all__ = ["EPAEngine", "core_available", "EPAOutcome"]
+__all__ = ["EPAEngine", "cold_engine", "core_available", "EPAOutcome"]
 
 _CORE = None
 _CORE_ERROR = ""
@@ -131,3 +131,17 @@ class EPAEngine:
         self._x[:] = res.x
         return EPAOutcome(res.u, res.status, res.exterior_iterations, res.gp_iterations, res.newton_steps,
                           res.alpha, res.x)
+
+
+_COLD_ENGINES: dict[tuple, EPAEngine] = {}
+
+
+def cold_engine(m: int, k: int, p: int, options: EPAOptions, infeasible: str = "auto") -> EPAEngine:
+    """The engine without hot start for one (size, options, mode), shared by one-shot solves in this
+    process: a solve called with ``changed=None`` refactorises everything and uses no state of an
+    earlier one, so only the workspace (set up once, ~10 us at (10, 5)) is reused."""
+    key = (m, k, p, options, infeasible)
+    engine = _COLD_ENGINES.get(key)
+    if engine is None:
+        engine = _COLD_ENGINES[key] = EPAEngine(m, k, p, options, infeasible)
+    return engine

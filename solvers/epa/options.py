@@ -9,7 +9,6 @@ EPA behaves the same for u in volts or in kilovolts.
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass, fields
 
 import numpy as np
@@ -17,7 +16,7 @@ import numpy as np
 from workbench.errors import UnknownOptionError
 from workbench.qp import Status
 
-__all__ = ["EPAOptions", "INFEASIBLE_MODES", "STATUS_NAMES"]
+__all__ = ["DEFAULT_OPTIONS", "EPAOptions", "INFEASIBLE_MODES", "STATUS_NAMES"]
 
 #: Infeasibility handlings of 6.2.4: projection onto the box (6.15), gradient projection (6.33) after it,
 #: or "auto", the thesis' path: the projection, followed by gradient projection only when the
@@ -110,9 +109,9 @@ class EPAOptions:
     @classmethod
     def build(cls, **options) -> EPAOptions:
         """Options from keywords; unknown names are a TypeError naming them, bad values a ValueError.
-        Without keywords, the one (frozen, checked) default instance."""
+        Without keywords, :data:`DEFAULT_OPTIONS` (frozen, so it can be shared)."""
         if not options:
-            return _default_options()
+            return DEFAULT_OPTIONS
         names = {f.name for f in fields(cls)}
         unknown = sorted(set(options) - names)
         if unknown:
@@ -147,11 +146,9 @@ class EPAOptions:
         return ints, floats
 
 
-@functools.cache
-def _default_options() -> EPAOptions:
-    opts = EPAOptions()
-    opts._check()
-    return opts
+#: The defaults, built and checked once (``EPAOptions.build()`` without keywords returns them).
+DEFAULT_OPTIONS = EPAOptions()
+DEFAULT_OPTIONS._check()
 
 
 def check_infeasible_mode(infeasible: str) -> str:
