@@ -317,6 +317,16 @@ def _redistribute(prob: AllocationProblem, v: np.ndarray, W, priority: list[int]
     return u, iterations, status, info
 
 
+def _redistributed(prob, v, W, order, max_iter, method) -> AllocationResult:
+    """The timed :func:`_redistribute` of RPINV / ERPINV as a result; its MAX_ITER status is kept."""
+    t0 = time.perf_counter()
+    u, iterations, status, info = _redistribute(prob, v, W, order, max_iter, method)
+    res = _finish(prob, v, u, method, t0, iterations, info)
+    if status is Status.MAX_ITER:
+        res.status = Status.MAX_ITER
+    return res
+
+
 def rpinv(prob: AllocationProblem, v, *, W=None, max_iter: int | None = None) -> AllocationResult:
     """Redistributed pseudoinverse (2.15)-(2.19) with the modification (2.21), general W by (3.49)-(3.51).
 
@@ -331,13 +341,7 @@ def rpinv(prob: AllocationProblem, v, *, W=None, max_iter: int | None = None) ->
     W : weighting override (default ``prob.W``).
     max_iter : cap on the number of pseudoinverse computations (default m + 1, never reached).
     """
-    v = _start(prob, v, "rpinv")
-    t0 = time.perf_counter()
-    u, iterations, status, info = _redistribute(prob, v, W, None, max_iter, "rpinv")
-    res = _finish(prob, v, u, "rpinv", t0, iterations, info)
-    if status is Status.MAX_ITER:
-        res.status = Status.MAX_ITER
-    return res
+    return _redistributed(prob, _start(prob, v, "rpinv"), W, None, max_iter, "rpinv")
 
 
 def _priority(priority, k: int) -> list[int]:
@@ -368,13 +372,7 @@ def erpinv(prob: AllocationProblem, v, *, priority: Sequence[int] | None = None,
     W, max_iter : as for :func:`rpinv`.
     """
     v = _start(prob, v, "erpinv")
-    order = _priority(priority, prob.k)
-    t0 = time.perf_counter()
-    u, iterations, status, info = _redistribute(prob, v, W, order, max_iter, "erpinv")
-    res = _finish(prob, v, u, "erpinv", t0, iterations, info)
-    if status is Status.MAX_ITER:
-        res.status = Status.MAX_ITER
-    return res
+    return _redistributed(prob, v, W, _priority(priority, prob.k), max_iter, "erpinv")
 
 
 # --- traditional allocation (8.50) ------------------------------------------------------------------
