@@ -690,6 +690,99 @@ def _penalty_curvature(N, AinN, r, violated, valid, S, gather):
 
 
 @njit(cache=True)
+def _violated_count(r):
+    """Number of rows of (6.9c) violated at r (r > 0): the rank of A'VA's factor Av."""
+    nv = 0
+    for i in range(r.shape[0]):
+        if r[i] > 0.0:
+            nv += 1
+    return nv
+
+
+@njit(cache=True, fastmath=REASSOC)
+def _low_rank_point(x, alpha, N, AinN, u0, lb, ub, bnull, r, kappa_max, Av, K, LK, c):
+    """x + p of (6.41)-(6.42) when few rows are violated (see reference.low_rank_newton_point): P_alpha
+    is quadratic on the piece of the current V, so the Newton point is the minimiser of
+    alpha ||x||^2 + ||Av x - bv||^2, x = Av' (alpha I + Av Av')^-1 bv, an nv x nv system instead of
+    the (m - k) x (m - k) Hessian. (6.42) adds gamma_H I to H = 2 (alpha I + Av'Av): alpha' = alpha +
+    gamma_H / 2 and x + p = s x + Av' (alpha' I + Av Av')^-1 (bv - s Av x), s = gamma_H / (2 alpha').
+    The condition number is (alpha + lambda_max(Av Av')) / alpha exactly (alpha is an eigenvalue of
+    H / 2 when nv < m - k), estimated by max_i (Av Av')_ii. Writes x + p to x; False if both
+    factorisations fail. Av, K, LK, c: scratch of nv x (m - k), nv x nv (twice) and nv."""
+    m, nk = N.shape
+    p = AinN.shape[0]
+    nv = 0
+    for i in range(m):  # the violated rows of (6.9c), signed, and their b
+        if r[i] > 0.0:
+            for j in range(nk):
+                Av[nv, j] = N[i, j]
+            c[nv] = ub[i] - u0[i]
+            nv += 1
+        if r[m + i] > 0.0:
+            for j in range(nk):
+                Av[nv, j] = -N[i, j]
+            c[nv] = u0[i] - lb[i]
+            nv += 1
+    for q in range(p):
+        if r[2 * m + q] > 0.0:
+            for j in range(nk):
+                Av[nv, j] = AinN[q, j]
+            c[nv] = bnull[q]
+            nv += 1
+    kmax = 0.0
+    for a in range(nv):  # K = Av Av' (lower triangle read by _cholesky)
+        ra = Av[a]
+        for b in range(a + 1):
+            rb = Av[b]
+            acc = 0.0
+            for j in range(nk):
+                acc += ra[j] * rb[j]
+            K[a, b] = acc
+        kmax = max(kmax, K[a, a])
+    shift, s = alpha, 0.0
+    ok = False
+    if alpha + kmax < kappa_max * alpha:
+        ok = _cholesky_shifted(K, nv, shift, LK)
+    if not ok:  # (6.42): gamma_H = max_j H_jj / kappa_max, H_jj = 2 (alpha + sum_v Av_vj^2)
+        hmax = 0.0
+        for j in range(nk):
+            acc = 0.0
+            for a in range(nv):
+                acc += Av[a, j] * Av[a, j]
+            hmax = max(hmax, acc)
+        gamma = 2.0 * (alpha + hmax) / kappa_max
+        shift = alpha + 0.5 * gamma
+        s = 0.5 * gamma / shift
+        if not _cholesky_shifted(K, nv, shift, LK):
+            return False
+        for a in range(nv):
+            ra = Av[a]
+            acc = 0.0
+            for j in range(nk):
+                acc += ra[j] * x[j]
+            c[a] -= s * acc
+    _chol_solve(LK, c, c, nv)
+    for j in range(nk):
+        x[j] *= s
+    for a in range(nv):
+        ca, ra = c[a], Av[a]
+        for j in range(nk):
+            x[j] += ca * ra[j]
+    return True
+
+
+@njit(cache=True, fastmath=REASSOC)
+def _cholesky_shifted(K, n, shift, L):
+    """_cholesky of K + shift I (K's diagonal restored afterwards)."""
+    for a in range(n):
+        K[a, a] += shift
+    ok = _cholesky(K, L, n)
+    for a in range(n):
+        K[a, a] -= shift
+    return ok
+
+
+@njit(cache=True)
 def _shifted(S, alpha, Hp):
     """H_P = 2 A'VA + 2 alpha I (6.60) from S = 2 A'VA."""
     nk = S.shape[0]
@@ -1032,6 +1125,7 @@ def epa_core(H, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, u_out):
     o += rows
     o_gather = o  # violated rows for the BLAS path; G of (6.33) after the exterior stage
     gather = ws[o:o + (m + p) * nk].reshape(m + p, nk) if nk >= BLAS_FROM else Hp
+    low_rows = ws[o:o + (m + p) * nk].reshape(m + p, nk)  # Av of _low_rank_point
     o += max(m * m, (m + p) * nk)
     f_offset = max(0.0, -c0) + f_offset_opt
 
@@ -1071,17 +1165,25 @@ def epa_core(H, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, u_out):
             else:
                 pen = _residuals(xn, u0, N, lb, ub, AinN, bnull, u, r)
         for _s in range(newton_steps):
-            _gradient(xn, alpha, N, AinN, r, grad)
-            _penalty_curvature(N, AinN, r, violated, s_valid, S, gather)
-            s_valid = True
-            iopt[6] = 1
-            _shifted(S, alpha, Hp)
             newton_total += 1
-            if not _factor(Hp, nk, Lh, kappa_max):
-                break
-            _chol_solve(Lh, grad, step, nk)
-            for j in range(nk):
-                xn[j] -= step[j]
+            nv = _violated_count(r)
+            if 2 * nv <= nk:  # few violated rows: the nv x nv form of the same Newton point
+                s_valid = False  # S and its marks are not kept up to date on this path
+                iopt[6] = 0
+                if not _low_rank_point(xn, alpha, N, AinN, u0, lb, ub, bnull, r, kappa_max, low_rows,
+                                       Hp[:nv, :nv], Lh[:nv, :nv], step):
+                    break
+            else:
+                _gradient(xn, alpha, N, AinN, r, grad)
+                _penalty_curvature(N, AinN, r, violated, s_valid, S, gather)
+                s_valid = True
+                iopt[6] = 1
+                _shifted(S, alpha, Hp)
+                if not _factor(Hp, nk, Lh, kappa_max):
+                    break
+                _chol_solve(Lh, grad, step, nk)
+                for j in range(nk):
+                    xn[j] -= step[j]
             if big:
                 pen = _residuals_blas(xn, u0, N, lb, ub, AinN, bnull, u, r)
             else:

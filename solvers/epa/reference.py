@@ -171,8 +171,43 @@ def modified_cholesky(H, kappa_max: float):
         return None
 
 
+def low_rank_newton_point(Av, bv, x, alpha: float, kappa_max: float):
+    """x + p of (6.41)-(6.42) from the nv violated rows Av, bv of (6.9c), with Q = I and c = 0 (true by
+    construction, see the module docstring); None if both factorisations fail.
+
+    P_alpha is quadratic on the piece of the current V(x), so Newton's point is the minimiser of
+    alpha ||x||^2 + ||Av x - bv||^2: x + p = Av' (alpha I + Av Av')^-1 bv (push-through identity), an
+    nv x nv system instead of the (m - k) x (m - k) one, and without the cancellation of a
+    Sherman-Morrison-Woodbury solve at small alpha. With (6.42) H + gamma_H I, H = 2 (alpha I + Av'Av):
+    alpha' = alpha + gamma_H / 2, s = gamma_H / (2 alpha') and x + p = s x + Av' (alpha' I + Av Av')^-1
+    (bv - s Av x). Our kappa estimate on this path: (alpha + max_i (Av Av')_ii) / alpha (the exact
+    condition number is (alpha + lambda_max(Av Av')) / alpha, alpha being an eigenvalue of H / 2 when
+    nv < m - k); gamma_H = max_j H_jj / kappa_max as in :func:`modified_cholesky`."""
+    K = Av @ Av.T
+    eye = np.eye(K.shape[0])
+    if alpha + np.diag(K).max(initial=0.0) < kappa_max * alpha:
+        try:
+            return Av.T @ sla.cho_solve((np.linalg.cholesky(K + alpha * eye), True), bv)
+        except np.linalg.LinAlgError:
+            pass
+    gamma_H = 2.0 * (alpha + (Av * Av).sum(axis=0).max(initial=0.0)) / kappa_max
+    shift = alpha + 0.5 * gamma_H
+    s = 0.5 * gamma_H / shift
+    try:
+        L = np.linalg.cholesky(K + shift * eye)
+    except np.linalg.LinAlgError:
+        return None
+    return s * x + Av.T @ sla.cho_solve((L, True), bv - s * (Av @ x))
+
+
 def newton_direction(qp: NullspaceQP, x, alpha: float, kappa_max: float):
-    """p solving H p = -grad P_alpha (6.41) with the modified Hessian (6.42); None on failure."""
+    """p solving H p = -grad P_alpha (6.41) with the modified Hessian (6.42); None on failure. When at
+    most half as many rows are violated as x has entries, the same point from the violated rows
+    (:func:`low_rank_newton_point`, the core's choice too: O(nv^2 (m - k)) instead of O((m - k)^3))."""
+    mask = violated(qp, x)
+    if 2 * np.count_nonzero(mask) <= x.size:
+        point = low_rank_newton_point(qp.A[mask], qp.b[mask], x, alpha, kappa_max)
+        return None if point is None else point - x
     L = modified_cholesky(penalty_hessian(qp, x, alpha), kappa_max)
     if L is None:
         return None
