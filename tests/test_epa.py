@@ -217,6 +217,20 @@ def test_core_agrees_with_reference():
     _agreement(_mixed_cases(5, 12))
 
 
+def test_core_agrees_with_reference_lazy_nullspace_and_low_rank_newton():
+    """From LAZY_FROM variables on the core never forms N whole and most Newton points come from the
+    violated rows alone; the reference forms N and takes the same Newton points: same iterates."""
+    from solvers.epa.core import LAZY_FROM
+
+    assert LAZY_FROM <= 30
+    cases = []
+    for feasible in (True, False):
+        for wu in ("identity", "dense"):
+            cases += random_cases(8, 30, 10, 3, feasible=feasible, wu=wu, wv="diagonal", up="random")
+            cases += random_cases(8, 50, 25, 2, feasible=feasible, wu=wu)
+    _agreement(cases)
+
+
 @pytest.mark.slow
 def test_core_agrees_with_reference_thousands():
     _agreement(_mixed_cases(6, 400))

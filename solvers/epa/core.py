@@ -62,8 +62,18 @@ FOPT_LEN = 14
 WSCALE = FOPT_LEN
 INFO = WSCALE + 1
 HEAD = INFO + 5
-#: Length of iopt at the head of the integer workspace (then the 2 m + 2 of the gradient projection).
+#: Length of iopt at the head of the integer workspace (then the 2 m + 2 of the gradient projection and
+#: the m marks of the lazy nullspace's formed rows).
 IOPT_LEN = 10
+#: Number of variables from which a problem without general inequalities never forms N (6.38): the
+#: iterations read N only through the rows of violated bounds, formed one by one when first violated
+#: (_nullspace_row), and u0 + N x is applied through the QR's reflectors (_residuals_lazy).
+LAZY_FROM = 20
+
+
+def int_workspace_size(m: int) -> int:
+    """Length of the int64 workspace (iws) for m variables."""
+    return IOPT_LEN + 3 * m + 2
 
 
 def workspace_size(m: int, k: int, p: int, window: int) -> int:
@@ -565,6 +575,86 @@ def _nullspace(L, BWT, tau, Qf, N, Ain, AinN, w, scratch, iopt):
     iopt[7] = 3
 
 
+@njit(cache=True, fastmath=REASSOC)
+def _nullspace_row(i, L, diagonal, RVt, tau, N, z):
+    """Row i of N = What^-1 Qbar (6.38), alone: (Q' L^-1 e_i)[k:] (e_i' L'^-1 Qbar = (L^-1 e_i)' Q [0; I]),
+    the forward substitution from row i on and the k reflectors, O(m k) for a diagonal W (O(m^2)
+    dense) instead of the whole of N. z: scratch of length m."""
+    m, nk = N.shape
+    k = m - nk
+    for q in range(m):
+        z[q] = 0.0
+    z[i] = 1.0 / L[i, i]
+    if not diagonal:
+        for q in range(i + 1, m):
+            row = L[q]
+            acc = 0.0
+            for c in range(i, q):
+                acc += row[c] * z[c]
+            z[q] = -acc / L[q, q]
+    for j in range(k):  # Q' z = H_{k-1} ... H_0 z
+        v, t = RVt[j, j + 1:], z[j + 1:]
+        acc = z[j]
+        for q in range(m - j - 1):
+            acc += v[q] * t[q]
+        acc *= tau[j]
+        z[j] -= acc
+        for q in range(m - j - 1):
+            t[q] -= acc * v[q]
+    for c in range(nk):
+        N[i, c] = z[k + c]
+
+
+@njit(cache=True)
+def _ensure_rows(r, L, diagonal, RVt, tau, N, rowok, z):
+    """The rows of N (6.38) of the box rows violated at r, formed where ``rowok`` says they are not yet
+    (the lazy nullspace: the iterations read N only through violated rows)."""
+    m = N.shape[0]
+    for i in range(m):
+        if rowok[i] == 0 and (r[i] > 0.0 or r[m + i] > 0.0):
+            _nullspace_row(i, L, diagonal, RVt, tau, N, z)
+            rowok[i] = 1
+
+
+@njit(cache=True, fastmath=REASSOC)
+def _residuals_lazy(x, u0, N, lb, ub, L, diagonal, RVt, tau, rowok, u, r, z):
+    """_residuals without N: u = u0 + N x = u0 + L'^-1 Q [0; x] through the k reflectors (O(m k), plus
+    O(m^2) for a dense W), then the rows of N the next Newton step reads (_ensure_rows). Box rows only
+    (the lazy nullspace is used when there are no general inequalities)."""
+    m, nk = N.shape
+    k = m - nk
+    for i in range(k):
+        u[i] = 0.0
+    for c in range(nk):
+        u[k + c] = x[c]
+    for j in range(k - 1, -1, -1):  # Q t = H_0 ... H_{k-1} t, as in _initial_solution
+        v, t = RVt[j, j + 1:], u[j + 1:]
+        acc = u[j]
+        for q in range(m - j - 1):
+            acc += v[q] * t[q]
+        acc *= tau[j]
+        u[j] -= acc
+        for q in range(m - j - 1):
+            t[q] -= acc * v[q]
+    _triangular_back(L, diagonal, u, m)
+    for i in range(m):
+        u[i] += u0[i]
+    pen = _box_violations(u, lb, ub, r)
+    _ensure_rows(r, L, diagonal, RVt, tau, N, rowok, z)
+    return pen
+
+
+@njit(cache=True)
+def _residuals_of(mode, x, u0, N, lb, ub, AinN, bnull, u, r, L, diagonal, RVt, tau, rowok, z):
+    """r, u and v(x) by the nullspace's representation: 0 explicit N in loops, 1 explicit N through
+    BLAS, 2 lazy N (see LAZY_FROM)."""
+    if mode == 2:
+        return _residuals_lazy(x, u0, N, lb, ub, L, diagonal, RVt, tau, rowok, u, r, z)
+    if mode == 1:
+        return _residuals_blas(x, u0, N, lb, ub, AinN, bnull, u, r)
+    return _residuals(x, u0, N, lb, ub, AinN, bnull, u, r)
+
+
 @njit(cache=True)
 def _residuals_blas(x, u0, N, lb, ub, AinN, bnull, u, r):
     """_residuals with u0 + N x through BLAS (nk >= GEMV_FROM)."""
@@ -993,8 +1083,8 @@ def epa_core(H, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, u_out):
     """EPA (Algorithm 1) for min u'Wu + c_u'u, W = wscale H, s.t. Aeq u = beq, lb <= u <= ub,
     Ain u <= bin_; gradient projection on 1/2 ||GB u - Gv||^2 (6.33) when unattainable; u_out: result.
     ws: float workspace of ``workspace_size``, whose head holds (at FOPT_LEN, WSCALE, INFO, HEAD)
-    fopt = EPAOptions.pack()[1], wscale, info and x; iws: int64 workspace of IOPT_LEN + 2 m + 2 whose head
-    is iopt. (The state lives in the workspaces because every argument of a jitted call costs about
+    fopt = EPAOptions.pack()[1], wscale, info and x; iws: int64 workspace of ``int_workspace_size``
+    whose head is iopt. (The state lives in the workspaces because every argument of a jitted call costs about
     60 ns of dispatch, measured: 18 arguments 1.06 us, 12 0.69 us.)
 
     iopt = [max_iter, newton_steps, window, gp_max_iter, refactor, gp_mode, s_valid, n_valid, hot, diagonal],
@@ -1008,6 +1098,8 @@ def epa_core(H, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, u_out):
     is kept as Householder reflectors, u0 (6.40) needs only Rhat and Qhat y (the reflectors applied to
     [y; 0]), and Qbar, N and A_in N (and scale) are formed only when u0 violates the constraints and
     the iterations start, so a problem whose u0 is feasible (6.2.1) never pays for them.
+    Without general inequalities (p = 0) and from LAZY_FROM variables on, N is never formed whole:
+    only its rows of violated bounds, when first needed (_ensure_rows), kept while W and A_eq stay.
     x: hot-start x in, final x out. info[0]: the final alpha (the hot start's alpha_start when it is
     > 0); info[1..4] out: status, exterior iterations, gp iterations, Newton solves. Returns the status code.
     """
@@ -1056,7 +1148,9 @@ def epa_core(H, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, u_out):
     o += rows
     x = ws[o:o + nk]
     o += nk
-    big = nk >= GEMV_FROM  # u0 + N x through BLAS (see _residuals)
+    # u0 + N x: explicit N in loops (0) or through BLAS (1), or the lazy N (2) of _residuals_lazy
+    mode = 2 if p == 0 and m >= LAZY_FROM else (1 if nk >= GEMV_FROM else 0)
+    rowok = iws[IOPT_LEN + 2 * m + 2:IOPT_LEN + 3 * m + 2]  # rows of the lazy N that are formed
     o_iter = o  # the views of the iterations and of (6.33) are carved only when used (~30 ns a view)
 
     # steps 1)-2): factorisations (only when W or Aeq changed) and u0. N (6.38) and A_in N are formed
@@ -1070,6 +1164,7 @@ def epa_core(H, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, u_out):
             info[1] = code
             return code
         iopt[9] = code  # 1: W (and L) diagonal
+        rowok[:] = 0
         for c in range(k):
             for i in range(m):
                 RVt[c, i] = BWT[i, c]
@@ -1091,7 +1186,10 @@ def epa_core(H, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, u_out):
         info[3] = 0.0
         info[4] = 0.0
         return 0
-    if iopt[7] != 3:
+    diagonal = iopt[9] == 1
+    if mode == 2:
+        _ensure_rows(r, L, diagonal, RVt, tau, N, rowok, tmp)
+    elif iopt[7] != 3:
         _nullspace(L, BWT, tau, Qf, N, Ain, AinN, tmp, ws[o_iter:], iopt)
     scale = 0.0
     for i in range(m):
@@ -1136,10 +1234,7 @@ def epa_core(H, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, u_out):
             x[j] = hot_shrink * x_io[j]
         alpha = max(hot_alpha * alpha_start, hot_alpha_min)
         alpha_ok = max(alpha_init, 2.0 * alpha)
-        if big:
-            pen = _residuals_blas(x, u0, N, lb, ub, AinN, bnull, u, r)
-        else:
-            pen = _residuals(x, u0, N, lb, ub, AinN, bnull, u, r)
+        pen = _residuals_of(mode, x, u0, N, lb, ub, AinN, bnull, u, r, L, diagonal, RVt, tau, rowok, tmp)
     else:
         alpha_ok = alpha_init
         alpha = min(0.5 * alpha_ok, pen / (c0 + f_offset))
@@ -1160,10 +1255,7 @@ def epa_core(H, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, u_out):
             xn[j] = x[j]
         success = False
         if not r_is_x:
-            if big:
-                pen = _residuals_blas(xn, u0, N, lb, ub, AinN, bnull, u, r)
-            else:
-                pen = _residuals(xn, u0, N, lb, ub, AinN, bnull, u, r)
+            pen = _residuals_of(mode, xn, u0, N, lb, ub, AinN, bnull, u, r, L, diagonal, RVt, tau, rowok, tmp)
         for _s in range(newton_steps):
             newton_total += 1
             nv = _violated_count(r)
@@ -1184,10 +1276,7 @@ def epa_core(H, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, u_out):
                 _chol_solve(Lh, grad, step, nk)
                 for j in range(nk):
                     xn[j] -= step[j]
-            if big:
-                pen = _residuals_blas(xn, u0, N, lb, ub, AinN, bnull, u, r)
-            else:
-                pen = _residuals(xn, u0, N, lb, ub, AinN, bnull, u, r)
+            pen = _residuals_of(mode, xn, u0, N, lb, ub, AinN, bnull, u, r, L, diagonal, RVt, tau, rowok, tmp)
             if _gradient(xn, alpha, N, AinN, r, grad) < grad_tol * scale:
                 success = True
                 break
@@ -1227,10 +1316,7 @@ def epa_core(H, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, u_out):
 
     # step 5): result and infeasibility handling
     if not r_is_x:
-        if big:
-            pen = _residuals_blas(x, u0, N, lb, ub, AinN, bnull, u, r)
-        else:
-            pen = _residuals(x, u0, N, lb, ub, AinN, bnull, u, r)
+        pen = _residuals_of(mode, x, u0, N, lb, ub, AinN, bnull, u, r, L, diagonal, RVt, tau, rowok, tmp)
     worst = 0.0
     for i in range(rows):
         if r[i] > worst:
@@ -1268,8 +1354,9 @@ def epa_core(H, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, u_out):
             G = ws[o_gather:o_gather + m * m].reshape(m, m)
             Gs = ws[o_gp:o_gp + m * m].reshape(m, m)
             Ls = ws[o_gp + m * m:o_gp + 2 * m * m].reshape(m, m)
+            gp_ints = iws[IOPT_LEN:IOPT_LEN + 2 * m + 2]
             gp_it, gp_ok = _gradient_projection(GB, Gv, u_out, lb, ub, k, gp_max_iter, gp_tol, gp_shift, G,
-                                                cG, uc, uH, g, gd, gt, gc, iws[IOPT_LEN:], Gs, Ls, cs, ps)
+                                                cG, uc, uH, g, gd, gt, gc, gp_ints, Gs, Ls, cs, ps)
             if not gp_ok:
                 status = 2
     info[0] = alpha_ok

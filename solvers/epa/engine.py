@@ -74,7 +74,7 @@ class EPAEngine:
             core = self.core
             self._run = core.epa_core
             self._ws = np.zeros(core.workspace_size(m, k, p, options.progress_window))
-            self._iws = np.zeros(core.IOPT_LEN + 2 * m + 2, dtype=np.int64)
+            self._iws = np.zeros(core.int_workspace_size(m), dtype=np.int64)
             self._ws[:core.FOPT_LEN] = floats
             self._info = self._ws[core.INFO:core.HEAD]  # the state the core keeps between calls (views)
             self._x = self._ws[core.HEAD:core.HEAD + m - k]
