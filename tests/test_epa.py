@@ -375,6 +375,24 @@ def test_session_forms_the_deferred_nullspace_when_the_iterations_first_need_it(
     assert 0 < iterating < 6  # both kinds of solve occurred
 
 
+def test_session_with_the_lazy_nullspace_matches_fresh_solves():
+    """Without A_in (m >= LAZY_FROM) a session keeps the rows of N it formed, or N whole once a long path
+    formed it, across calls; both must give what fresh solves give, whichever order the calls come in
+    (feasible u0, few violated bounds, many, then few again)."""
+    case = next(iter(random_cases(3, 50, 25, 1, feasible=False)))
+    qp = case.problem.to_qp(case.v, form="equality")
+    session = QPSolver("epa", qp, hot_start=False)
+    kinds = set()
+    for scale in (0.01, 0.3, 1.0, 0.3, 0.6, 1.0, 0.01, 0.4):
+        qp = qp.replace(b_eq=scale * case.v)
+        session.update(b_eq=qp.b_eq)
+        a, b = session.solve(), solve_qp(qp, solver="epa")
+        assert (a.status, a.info["exterior_iterations"]) == (b.status, b.info["exterior_iterations"])
+        np.testing.assert_allclose(a.x, b.x, atol=1e-9)
+        kinds.add((a.info["exterior_iterations"] > 0, a.status))
+    assert len(kinds) >= 3  # u0 feasible, iterating to a feasible end, and unattainable all occurred
+
+
 @pytest.mark.parametrize("fields", [("H",), ("A_eq",), ("A_in",), ("H", "g"), ("A_eq", "b_eq", "lb")])
 def test_qp_session_structural_updates_refactorise(fields):
     """A session update of H, A_eq or A_in (alone, with vectors, or spread over two update calls before

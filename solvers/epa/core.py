@@ -69,6 +69,10 @@ IOPT_LEN = 10
 #: iterations read N only through the rows of violated bounds, formed one by one when first violated
 #: (_nullspace_row), and u0 + N x is applied through the QR's reflectors (_residuals_lazy).
 LAZY_FROM = 20
+#: The lazy nullspace forms N whole once more than LAZY_ROWS k + 1 of its rows would be needed (a row
+#: costs about 4 m k flops in loops, N whole about 10 k^3 at m = 2k through BLAS; measured on the
+#: infeasible cells, where most bounds get violated on the way).
+LAZY_ROWS = 0.25
 
 
 def int_workspace_size(m: int) -> int:
@@ -606,20 +610,43 @@ def _nullspace_row(i, L, diagonal, RVt, tau, N, z):
 
 
 @njit(cache=True)
-def _ensure_rows(r, L, diagonal, RVt, tau, N, rowok, z):
-    """The rows of N (6.38) of the box rows violated at r, formed where ``rowok`` says they are not yet
-    (the lazy nullspace: the iterations read N only through violated rows)."""
+def _lazy_rows(r, L, diagonal, RVt, tau, N, rowok, z, rows_max):
+    """Form the rows of N (6.38) of the box rows violated at r that ``rowok`` does not mark formed (the
+    lazy nullspace: the iterations read N only through violated rows); False, forming none, if that
+    would make more than rows_max rows (then N is cheaper whole, through BLAS)."""
     m = N.shape[0]
+    formed, needed = 0, 0
+    for i in range(m):
+        if rowok[i] != 0:
+            formed += 1
+        elif r[i] > 0.0 or r[m + i] > 0.0:
+            needed += 1
+    if needed == 0:
+        return True
+    if formed + needed > rows_max:
+        return False
     for i in range(m):
         if rowok[i] == 0 and (r[i] > 0.0 or r[m + i] > 0.0):
             _nullspace_row(i, L, diagonal, RVt, tau, N, z)
             rowok[i] = 1
+    return True
+
+
+@njit(cache=True)
+def _rows_or_whole(mode, explicit, r, L, diagonal, RVt, tau, N, rowok, rows_max, BWT, Qf, Ain, AinN, w, scratch,
+                   iopt):
+    """The representation of N after new violations at r: lazy (2) with the rows it needs formed, or,
+    when _lazy_rows declines, N formed whole (_nullspace) and ``explicit`` returned."""
+    if mode == 2 and not _lazy_rows(r, L, diagonal, RVt, tau, N, rowok, w, rows_max):
+        _nullspace(L, BWT, tau, Qf, N, Ain, AinN, w, scratch, iopt)
+        return explicit
+    return mode
 
 
 @njit(cache=True, fastmath=REASSOC)
-def _residuals_lazy(x, u0, N, lb, ub, L, diagonal, RVt, tau, rowok, u, r, z):
+def _residuals_lazy(x, u0, N, lb, ub, L, diagonal, RVt, tau, u, r):
     """_residuals without N: u = u0 + N x = u0 + L'^-1 Q [0; x] through the k reflectors (O(m k), plus
-    O(m^2) for a dense W), then the rows of N the next Newton step reads (_ensure_rows). Box rows only
+    O(m^2) for a dense W); the rows of N the next Newton step reads are _lazy_rows'. Box rows only
     (the lazy nullspace is used when there are no general inequalities)."""
     m, nk = N.shape
     k = m - nk
@@ -639,17 +666,15 @@ def _residuals_lazy(x, u0, N, lb, ub, L, diagonal, RVt, tau, rowok, u, r, z):
     _triangular_back(L, diagonal, u, m)
     for i in range(m):
         u[i] += u0[i]
-    pen = _box_violations(u, lb, ub, r)
-    _ensure_rows(r, L, diagonal, RVt, tau, N, rowok, z)
-    return pen
+    return _box_violations(u, lb, ub, r)
 
 
 @njit(cache=True)
-def _residuals_of(mode, x, u0, N, lb, ub, AinN, bnull, u, r, L, diagonal, RVt, tau, rowok, z):
+def _residuals_of(mode, x, u0, N, lb, ub, AinN, bnull, u, r, L, diagonal, RVt, tau):
     """r, u and v(x) by the nullspace's representation: 0 explicit N in loops, 1 explicit N through
     BLAS, 2 lazy N (see LAZY_FROM)."""
     if mode == 2:
-        return _residuals_lazy(x, u0, N, lb, ub, L, diagonal, RVt, tau, rowok, u, r, z)
+        return _residuals_lazy(x, u0, N, lb, ub, L, diagonal, RVt, tau, u, r)
     if mode == 1:
         return _residuals_blas(x, u0, N, lb, ub, AinN, bnull, u, r)
     return _residuals(x, u0, N, lb, ub, AinN, bnull, u, r)
@@ -1149,7 +1174,7 @@ def epa_core(H, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, u_out):
     x = ws[o:o + nk]
     o += nk
     # u0 + N x: explicit N in loops (0) or through BLAS (1), or the lazy N (2) of _residuals_lazy
-    mode = 2 if p == 0 and m >= LAZY_FROM else (1 if nk >= GEMV_FROM else 0)
+    explicit = 1 if nk >= GEMV_FROM else 0
     rowok = iws[IOPT_LEN + 2 * m + 2:IOPT_LEN + 3 * m + 2]  # rows of the lazy N that are formed
     o_iter = o  # the views of the iterations and of (6.33) are carved only when used (~30 ns a view)
 
@@ -1168,6 +1193,7 @@ def epa_core(H, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, u_out):
         for c in range(k):
             for i in range(m):
                 RVt[c, i] = BWT[i, c]
+    mode = 2 if p == 0 and m >= LAZY_FROM and not iopt[7] & 1 else explicit  # (after the refactor's reset)
     c0 = _initial_solution(cu, Aeq, beq, L, iopt[9] == 1, RVt, tau, winvc, y, u0, tmp, u)  # u: scratch here
     for q in range(p):  # b of the A_in rows: b_in - A_in u0
         s = bin_[q]
@@ -1187,8 +1213,10 @@ def epa_core(H, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, u_out):
         info[4] = 0.0
         return 0
     diagonal = iopt[9] == 1
+    rows_max = int(LAZY_ROWS * k) + 1
     if mode == 2:
-        _ensure_rows(r, L, diagonal, RVt, tau, N, rowok, tmp)
+        mode = _rows_or_whole(mode, explicit, r, L, diagonal, RVt, tau, N, rowok, rows_max, BWT, Qf, Ain, AinN, tmp,
+                              ws[o_iter:], iopt)
     elif iopt[7] != 3:
         _nullspace(L, BWT, tau, Qf, N, Ain, AinN, tmp, ws[o_iter:], iopt)
     scale = 0.0
@@ -1225,6 +1253,7 @@ def epa_core(H, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, u_out):
     gather = ws[o:o + (m + p) * nk].reshape(m + p, nk) if nk >= BLAS_FROM else Hp
     low_rows = ws[o:o + (m + p) * nk].reshape(m + p, nk)  # Av of _low_rank_point
     o += max(m * m, (m + p) * nk)
+    o_free = o  # scratch during the iterations (the gradient projection's views after them)
     f_offset = max(0.0, -c0) + f_offset_opt
 
     # step 3): initial values (6.3.5)
@@ -1234,7 +1263,9 @@ def epa_core(H, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, u_out):
             x[j] = hot_shrink * x_io[j]
         alpha = max(hot_alpha * alpha_start, hot_alpha_min)
         alpha_ok = max(alpha_init, 2.0 * alpha)
-        pen = _residuals_of(mode, x, u0, N, lb, ub, AinN, bnull, u, r, L, diagonal, RVt, tau, rowok, tmp)
+        pen = _residuals_of(mode, x, u0, N, lb, ub, AinN, bnull, u, r, L, diagonal, RVt, tau)
+        mode = _rows_or_whole(mode, explicit, r, L, diagonal, RVt, tau, N, rowok, rows_max, BWT, Qf, Ain, AinN,
+                              tmp, ws[o_free:], iopt)
     else:
         alpha_ok = alpha_init
         alpha = min(0.5 * alpha_ok, pen / (c0 + f_offset))
@@ -1255,7 +1286,9 @@ def epa_core(H, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, u_out):
             xn[j] = x[j]
         success = False
         if not r_is_x:
-            pen = _residuals_of(mode, xn, u0, N, lb, ub, AinN, bnull, u, r, L, diagonal, RVt, tau, rowok, tmp)
+            pen = _residuals_of(mode, xn, u0, N, lb, ub, AinN, bnull, u, r, L, diagonal, RVt, tau)
+            mode = _rows_or_whole(mode, explicit, r, L, diagonal, RVt, tau, N, rowok, rows_max, BWT, Qf, Ain, AinN,
+                                  tmp, ws[o_free:], iopt)
         for _s in range(newton_steps):
             newton_total += 1
             nv = _violated_count(r)
@@ -1276,7 +1309,9 @@ def epa_core(H, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, u_out):
                 _chol_solve(Lh, grad, step, nk)
                 for j in range(nk):
                     xn[j] -= step[j]
-            pen = _residuals_of(mode, xn, u0, N, lb, ub, AinN, bnull, u, r, L, diagonal, RVt, tau, rowok, tmp)
+            pen = _residuals_of(mode, xn, u0, N, lb, ub, AinN, bnull, u, r, L, diagonal, RVt, tau)
+            mode = _rows_or_whole(mode, explicit, r, L, diagonal, RVt, tau, N, rowok, rows_max, BWT, Qf, Ain, AinN,
+                                  tmp, ws[o_free:], iopt)
             if _gradient(xn, alpha, N, AinN, r, grad) < grad_tol * scale:
                 success = True
                 break
@@ -1316,7 +1351,7 @@ def epa_core(H, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, u_out):
 
     # step 5): result and infeasibility handling
     if not r_is_x:
-        pen = _residuals_of(mode, x, u0, N, lb, ub, AinN, bnull, u, r, L, diagonal, RVt, tau, rowok, tmp)
+        pen = _residuals_of(mode, x, u0, N, lb, ub, AinN, bnull, u, r, L, diagonal, RVt, tau)
     worst = 0.0
     for i in range(rows):
         if r[i] > worst:
