@@ -393,6 +393,27 @@ def test_session_with_the_lazy_nullspace_matches_fresh_solves():
     assert len(kinds) >= 3  # u0 feasible, iterating to a feasible end, and unattainable all occurred
 
 
+def test_session_fast_path_sees_every_vector_update():
+    """After the first solve a session calls the core directly; updates of g, b_eq, lb, ub and b_in
+    (no refactorisation) must reach it: each solve equals a fresh one, and ``info`` (built lazily there)
+    holds the same counts."""
+    rng = np.random.default_rng(4)
+    m, k, p = 12, 4, 2
+    M, A_eq, A_in = rng.standard_normal((m, m)), rng.standard_normal((k, m)), rng.standard_normal((p, m))
+    qp = QP(M @ M.T + m * np.eye(m), rng.standard_normal(m), A_eq=A_eq, b_eq=rng.standard_normal(k), A_in=A_in,
+            b_in=np.ones(p), lb=-np.ones(m), ub=np.ones(m))
+    session = QPSolver("epa", qp, hot_start=False)
+    session.solve()
+    for field, value in [("g", 3 * rng.standard_normal(m)), ("b_eq", 2 * rng.standard_normal(k)),
+                         ("lb", -0.3 * np.ones(m)), ("ub", 0.4 * np.ones(m)), ("b_in", np.full(p, 0.1)),
+                         ("g", rng.standard_normal(m))]:
+        qp = qp.replace(**{field: value})
+        session.update(**{field: value})
+        a, b = session.solve(), solve_qp(qp, solver="epa")
+        np.testing.assert_allclose(a.x, b.x, atol=1e-12, err_msg=field)
+        assert (a.status, a.iterations, a.info) == (b.status, b.iterations, b.info), field
+
+
 @pytest.mark.parametrize("fields", [("H",), ("A_eq",), ("A_in",), ("H", "g"), ("A_eq", "b_eq", "lb")])
 def test_qp_session_structural_updates_refactorise(fields):
     """A session update of H, A_eq or A_in (alone, with vectors, or spread over two update calls before
