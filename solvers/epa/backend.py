@@ -62,18 +62,47 @@ class EPABackend:
         """One cold solve (the workspace of this size is reused, nothing else). ``warm_start`` is
         accepted and ignored: EPA starts from its own initial solution (6.36)."""
         start = time.perf_counter()
-        if options:
-            engine = cold_engine(qp.n, qp.A_eq.shape[0], qp.A_in.shape[0], *_split_options(options))
-        else:
+        if not options:
             size = qp.A_eq.shape + qp.A_in.shape  # (k, n, p, n)
             engine = self._plain.get(size)
             if engine is None:
-                engine = self._plain[size] = EPAEngine(size[1], size[0], size[2], DEFAULT_OPTIONS)
+                engine = self._plain[size] = _plain_engine(size[1], size[0], size[2])
+            if engine.core is not None:
+                return _run_core(engine._run, qp, qp.H, qp.A_eq, qp.lb, qp.ub, qp.A_in, qp.b_in, engine, start)
+        else:
+            engine = cold_engine(qp.n, qp.A_eq.shape[0], qp.A_in.shape[0], *_split_options(options))
         out = engine.solve(qp.H, 0.5, qp.g, qp.A_eq, qp.b_eq, qp.lb, qp.ub, qp.A_in, qp.b_in, qp.A_eq, qp.b_eq)
         return _solution(out, qp, time.perf_counter() - start)
 
     def session(self, qp: QP, **options) -> EPASession:
         return EPASession(qp, **options)
+
+
+def _plain_engine(m: int, k: int, p: int) -> EPAEngine:
+    """A cold engine with the default options, set up once for _run_core: W = 0.5 H, refactorise all."""
+    engine = EPAEngine(m, k, p, DEFAULT_OPTIONS)
+    if engine.core is not None:
+        engine._ws[engine._wscale_at] = 0.5
+        engine._iopt[4] = 3
+    return engine
+
+
+def _run_core(run, qp: QP, H, A_eq, lb, ub, A_in, b_in, engine: EPAEngine, start: float) -> Solution:
+    """One call of the compiled core on the engine's workspace, whose head (wscale, refactor flags) the
+    caller has set, and its Solution (:class:`_LazySolution`); ``start``: perf_counter at the call's start."""
+    u = np.empty(qp.n)
+    code = run(H, qp.g, A_eq, qp.b_eq, lb, ub, A_in, b_in, A_eq, qp.b_eq, engine._ws, engine._iws, u)
+    if code >= NOT_POSITIVE_DEFINITE:
+        engine._factored = False
+        engine._raise(code)
+    solve_time = time.perf_counter() - start
+    counts = engine._info.tolist()
+    sol = _new_solution(_LazySolution)
+    sol.x, sol.status, sol.iterations, sol.solve_time, sol.setup_time = (
+        u, _STATUS_OF_CODE[code], int(counts[2] + counts[3]), solve_time, 0.0)
+    sol.solver, sol.raw, sol._info, sol._qp, sol._objective, sol._residual = "epa", None, None, qp, None, None
+    sol._counts = counts
+    return sol
 
 
 def _solution(out, qp: QP, solve_time: float) -> Solution:
@@ -85,9 +114,10 @@ def _solution(out, qp: QP, solve_time: float) -> Solution:
                     info, None, qp)
 
 
-class _SessionSolution(Solution):
-    """The Solution of a session's fast path: ``info`` is built from the core's counts when first read
-    (a closed loop rarely reads it); ``raw`` is None there (the engine's outcome record is not built)."""
+class _LazySolution(Solution):
+    """The Solution of a direct core call (one-shot solves with the default options, a session's solves
+    after its first): ``info`` is built from the core's counts when first read (a closed loop rarely
+    reads it); ``raw`` is None (the engine's outcome record is not built)."""
 
     __slots__ = ("_counts",)
 
@@ -117,12 +147,8 @@ class EPASession:
         self.qp = qp
         self.engine = EPAEngine(qp.n, qp.A_eq.shape[0], qp.A_in.shape[0], opts, infeasible, hot_start=hot_start)
         self._changed: frozenset[str] = _NOTHING  # engine names ("W", "B", "A_in") since the last solve
-        engine = self.engine
         self._fast = False  # set after a successful engine solve: the workspace is factored, iopt[4] = 0
-        self._run, self._ws, self._iws, self._counts, self._m = engine._run if engine.core else None, None, None, \
-            engine._info, qp.n
-        if engine.core is not None:
-            self._ws, self._iws = engine._ws, engine._iws
+        self._run = self.engine._run if self.engine.core is not None else None
         self._fixed = _fixed_arrays(qp)  # the arrays other than g and b_eq, read once per structural update
 
     def update(self, qp: QP, changed: frozenset[str]) -> None:
@@ -149,21 +175,7 @@ class EPASession:
         return _solution(out, qp, solve_time)
 
     def _solve_fast(self, qp: QP) -> Solution:
-        H, A_eq, lb, ub, A_in, b_in = self._fixed
-        start = time.perf_counter()
-        u = np.empty(self._m)
-        code = self._run(H, qp.g, A_eq, qp.b_eq, lb, ub, A_in, b_in, A_eq, qp.b_eq, self._ws, self._iws, u)
-        solve_time = time.perf_counter() - start
-        if code >= NOT_POSITIVE_DEFINITE:  # cannot happen without a refactorisation; kept as a guard
-            self._fast = False
-            self.engine._raise(code)
-        counts = self._counts.tolist()
-        sol = _new_solution(_SessionSolution)
-        sol.x, sol.status, sol.iterations, sol.solve_time, sol.setup_time = (
-            u, _STATUS_OF_CODE[code], int(counts[2] + counts[3]), solve_time, 0.0)
-        sol.solver, sol.raw, sol._info, sol._qp, sol._objective, sol._residual = "epa", None, None, qp, None, None
-        sol._counts = counts
-        return sol
+        return _run_core(self._run, qp, *self._fixed, self.engine, time.perf_counter())
 
 
 #: QP fields whose change the engine must know about (to refactorise), by its names for them.
