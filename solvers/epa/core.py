@@ -298,33 +298,27 @@ def _qbar_loops(BWT, tau, Qf, w):
 
 
 @njit(cache=True)
-def _qr_lapack(BWT, rank_tol, tau, Qf):
-    """As _qr_loops, through LAPACK dgeqrf on B_W' (in Fortran order in Qf's memory, copied back to
-    BWT in _qr_loops' layout)."""
-    m, k = BWT.shape
+def _qr_lapack(RVt, rank_tol, tau):
+    """As _qr_loops, through LAPACK dgeqrf in place on RVt (k x m row-major: B_W' in Fortran order), which
+    then holds Rhat's columns and the reflectors as rows, the layout _initial_solution reads."""
+    k, m = RVt.shape
     if k == 0:
         return True
-    mem = Qf.reshape(Qf.size)
-    for c in range(k):
-        for i in range(m):
-            mem[c * m + i] = BWT[i, c]
-    _geqrf(_KIND, m, k, Qf.ctypes, m, tau.ctypes)
+    _geqrf(_KIND, m, k, RVt.ctypes, m, tau.ctypes)
     rmax, rmin = 0.0, np.inf
     for c in range(k):
-        for i in range(m):
-            BWT[i, c] = mem[c * m + i]
-        rmax = max(rmax, abs(mem[c * m + c]))
-        rmin = min(rmin, abs(mem[c * m + c]))
+        rmax = max(rmax, abs(RVt[c, c]))
+        rmin = min(rmin, abs(RVt[c, c]))
     return not rmin <= rank_tol * max(rmax, 1e-300)
 
 
 @njit(cache=True)
-def _qbar_lapack(BWT, tau, Qf, N, scratch):
-    """Qbar (as _qbar_loops) written to N through BLAS, from the reflectors in BWT: Qbar = Q [0; I] from
+def _qbar_lapack(RVt, tau, Qf, N, scratch):
+    """Qbar (as _qbar_loops) written to N through BLAS, from the reflectors in RVt (_qr_lapack): Qbar = Q [0; I] from
     the compact WY form Q = I - V T V' (T upper triangular, as LAPACK's dlarft builds it): Qbar =
     [0; I] - V (T V2'), V2 the last m - k rows of V, by two dgemm. The same Q as dorgqr's, whose full
     m x m Q cost 1.2e6 flops at (100, 50) against 0.6e6 here. scratch: at least 2 k^2 + k (m - k) floats."""
-    m, k = BWT.shape
+    k, m = RVt.shape
     nk = m - k
     if k == 0:
         for i in range(m):
@@ -337,7 +331,7 @@ def _qbar_lapack(BWT, tau, Qf, N, scratch):
             mem[c * m + i] = 0.0
         mem[c * m + c] = 1.0
         for i in range(c + 1, m):
-            mem[c * m + i] = BWT[i, c]
+            mem[c * m + i] = RVt[c, i]
     gram, T, W1 = scratch[:k * k], scratch[k * k:2 * k * k], scratch[2 * k * k:2 * k * k + k * nk]
     coef = np.empty(3)
     coef[0], coef[1], coef[2] = 1.0, 0.0, -1.0
@@ -378,18 +372,19 @@ def _is_diagonal(H):
 
 
 @njit(cache=True)
-def _factor_problem(H, wscale, Aeq, L, BWT, tau, Qf, rank_tol, w):
+def _factor_problem(H, wscale, Aeq, L, BWT, RVt, tau, Qf, rank_tol, w):
     """Cholesky of W = wscale H and the Householder QR of B_W' (6.37) in LAPACK's convention (R and the
-    reflectors in BWT, their factors in tau): all that u0 (6.40) needs. N (6.38) is formed later, by
-    _nullspace_matrix, only when the iterations start. w: scratch of length m. Returns 0 (W dense),
-    1 (W diagonal: L diagonal too), or 10 (W not positive definite), 11 (B rank deficient)."""
+    reflectors in RVt, rows = columns of B_W', their factors in tau): all that u0 (6.40) needs. N (6.38)
+    is formed later (_nullspace_matrix or row by row), only when the iterations start. BWT (m x k, B_W'
+    by rows) is the loops' layout below QR_LAPACK_FROM (then copied to RVt) and is left untouched from
+    it on, where B_W' is written to RVt directly. w: scratch of length m. Returns 0 (W dense),
+    1 (W diagonal: L diagonal too; only L's diagonal is written), or 10 (W not positive definite),
+    11 (B rank deficient)."""
     m = H.shape[0]
     k = Aeq.shape[0]
     diagonal = _is_diagonal(H)
     if diagonal:  # identity / diagonal weights: L = W^1/2 exactly what Cholesky gives, at O(m)
         for i in range(m):
-            for j in range(m):
-                L[i, j] = 0.0
             wii = wscale * H[i, i]
             if not wii > 0.0:
                 return 10
@@ -406,6 +401,12 @@ def _factor_problem(H, wscale, Aeq, L, BWT, tau, Qf, rank_tol, w):
         dmin = min(dmin, L[i, i])
     if (dmin / dmax) ** 2 <= rank_tol:  # numerically singular: positive semidefinite only
         return 10
+    if diagonal and m >= QR_LAPACK_FROM:  # B_W' = L^-1 B' straight into LAPACK's layout
+        for c in range(k):
+            row, a = RVt[c], Aeq[c]
+            for i in range(m):
+                row[i] = a[i] / L[i, i]
+        return 1 if _qr_lapack(RVt, rank_tol, tau) else 11
     # B_W' = L^-1 B' (6.35), by rows (inner loops run along contiguous rows)
     for i in range(m):
         for c in range(k):
@@ -418,20 +419,29 @@ def _factor_problem(H, wscale, Aeq, L, BWT, tau, Qf, rank_tol, w):
         d = 1.0 / L[i, i]
         for c in range(k):
             BWT[i, c] *= d
-    ok = _qr_lapack(BWT, rank_tol, tau, Qf) if m >= QR_LAPACK_FROM else _qr_loops(BWT, rank_tol, tau, w)
+    if m >= QR_LAPACK_FROM:
+        for c in range(k):
+            for i in range(m):
+                RVt[c, i] = BWT[i, c]
+        ok = _qr_lapack(RVt, rank_tol, tau)
+    else:
+        ok = _qr_loops(BWT, rank_tol, tau, w)
+        for c in range(k):
+            for i in range(m):
+                RVt[c, i] = BWT[i, c]
     if not ok:
         return 11
     return 1 if diagonal else 0
 
 
 @njit(cache=True)
-def _nullspace_matrix(L, diagonal, BWT, tau, Qf, N, w, scratch):
+def _nullspace_matrix(L, diagonal, BWT, RVt, tau, Qf, N, w, scratch):
     """N = What^-1 Qbar (6.38) from the factors _factor_problem left; w, scratch as in _qbar_loops and
     _qbar_lapack."""
     m, k = BWT.shape
     nk = m - k
     if m >= QR_LAPACK_FROM:
-        _qbar_lapack(BWT, tau, Qf, N, scratch)
+        _qbar_lapack(RVt, tau, Qf, N, scratch)
     else:
         _qbar_loops(BWT, tau, Qf, w)
         for i in range(m):
@@ -560,13 +570,13 @@ def _violations_at_u0(u0, lb, ub, bnull, u, r):
 
 
 @njit(cache=True)
-def _nullspace(L, BWT, tau, Qf, N, Ain, AinN, w, scratch, iopt):
+def _nullspace(L, BWT, RVt, tau, Qf, N, Ain, AinN, w, scratch, iopt):
     """Form what only the iterations use and the last factorisation has not yet given: N (6.38) and
     A_in N (the rows of (6.9c) for (6.65)); iopt[7] marks them current (bits 1 and 2)."""
     m, nk = N.shape
     p = Ain.shape[0]
     if not iopt[7] & 1:
-        _nullspace_matrix(L, iopt[9] == 1, BWT, tau, Qf, N, w, scratch)
+        _nullspace_matrix(L, iopt[9] == 1, BWT, RVt, tau, Qf, N, w, scratch)
         iopt[7] = iopt[7] | 1
     for q in range(p):
         for j in range(nk):
@@ -638,7 +648,7 @@ def _rows_or_whole(mode, explicit, r, L, diagonal, RVt, tau, N, rowok, rows_max,
     """The representation of N after new violations at r: lazy (2) with the rows it needs formed, or,
     when _lazy_rows declines, N formed whole (_nullspace) and ``explicit`` returned."""
     if mode == 2 and not _lazy_rows(r, L, diagonal, RVt, tau, N, rowok, w, rows_max):
-        _nullspace(L, BWT, tau, Qf, N, Ain, AinN, w, scratch, iopt)
+        _nullspace(L, BWT, RVt, tau, Qf, N, Ain, AinN, w, scratch, iopt)
         return explicit
     return mode
 
@@ -1184,16 +1194,14 @@ def epa_core(H, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, u_out):
         iopt[6] = 0  # S belongs to the old N / A_in N
         iopt[7] &= 1 if refactor == 2 else 0
     if refactor & 1:
-        code = _factor_problem(H, wscale, Aeq, L, BWT, tau, Qf, rank_tol, tmp)
+        code = _factor_problem(H, wscale, Aeq, L, BWT, RVt, tau, Qf, rank_tol, tmp)
         if code >= 10:
             info[1] = code
             return code
         iopt[9] = code  # 1: W (and L) diagonal
         rowok[:] = 0
-        for c in range(k):
-            for i in range(m):
-                RVt[c, i] = BWT[i, c]
-    mode = 2 if p == 0 and m >= LAZY_FROM and not iopt[7] & 1 else explicit  # (after the refactor's reset)
+    # lazy only right after a factorisation: a call reusing it (a session) forms N once and keeps it
+    mode = 2 if p == 0 and m >= LAZY_FROM and refactor & 1 and not iopt[7] & 1 else explicit
     c0 = _initial_solution(cu, Aeq, beq, L, iopt[9] == 1, RVt, tau, winvc, y, u0, tmp, u)  # u: scratch here
     for q in range(p):  # b of the A_in rows: b_in - A_in u0
         s = bin_[q]
@@ -1218,7 +1226,7 @@ def epa_core(H, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, u_out):
         mode = _rows_or_whole(mode, explicit, r, L, diagonal, RVt, tau, N, rowok, rows_max, BWT, Qf, Ain, AinN, tmp,
                               ws[o_iter:], iopt)
     elif iopt[7] != 3:
-        _nullspace(L, BWT, tau, Qf, N, Ain, AinN, tmp, ws[o_iter:], iopt)
+        _nullspace(L, BWT, RVt, tau, Qf, N, Ain, AinN, tmp, ws[o_iter:], iopt)
     scale = 0.0
     for i in range(m):
         if np.isfinite(ub[i]):
