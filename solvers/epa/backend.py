@@ -89,13 +89,17 @@ def _plain_engine(m: int, k: int, p: int) -> EPAEngine:
 
 def _run_core(run, qp: QP, H, A_eq, lb, ub, A_in, b_in, engine: EPAEngine, start: float) -> Solution:
     """One call of the compiled core on the engine's workspace, whose head (wscale, refactor flags) the
-    caller has set, and its Solution (:class:`_LazySolution`); ``start``: perf_counter at the call's start."""
+    caller has set, and its Solution; ``start``: perf_counter at the call's start."""
     u = np.empty(qp.n)
     code = run(H, qp.g, A_eq, qp.b_eq, lb, ub, A_in, b_in, A_eq, qp.b_eq, engine._ws, engine._iws, u)
+    return _lazy_solution(u, code, time.perf_counter() - start, qp, engine)
+
+
+def _lazy_solution(u, code: int, solve_time: float, qp: QP, engine: EPAEngine) -> Solution:
+    """The :class:`_LazySolution` of a core call (raises for the error codes of a factorisation)."""
     if code >= NOT_POSITIVE_DEFINITE:
         engine._factored = False
         engine._raise(code)
-    solve_time = time.perf_counter() - start
     counts = engine._info.tolist()
     sol = _new_solution(_LazySolution)
     sol.x, sol.status, sol.iterations, sol.solve_time, sol.setup_time = (
@@ -161,8 +165,15 @@ class EPASession:
 
     def solve(self) -> Solution:
         qp = self.qp
-        if self._fast and not self._changed:
-            return self._solve_fast(qp)
+        if self._fast and not self._changed:  # _run_core inlined (the closed loop's path: ~0.15 us less)
+            H, A_eq, lb, ub, A_in, b_in = self._fixed
+            engine = self.engine
+            start = time.perf_counter()
+            u = np.empty(qp.n)
+            b_eq = qp.b_eq
+            code = self._run(H, qp.g, A_eq, b_eq, lb, ub, A_in, b_in, A_eq, b_eq, engine._ws, engine._iws, u)
+            solve_time = time.perf_counter() - start
+            return _lazy_solution(u, code, solve_time, qp, engine)
         self._fast = False
         start = time.perf_counter()
         out = self.engine.solve(qp.H, 0.5, qp.g, qp.A_eq, qp.b_eq, qp.lb, qp.ub, qp.A_in, qp.b_in, qp.A_eq,
@@ -173,9 +184,6 @@ class EPASession:
             self.engine._iopt[4] = 0
             self._fast = True
         return _solution(out, qp, solve_time)
-
-    def _solve_fast(self, qp: QP) -> Solution:
-        return _run_core(self._run, qp, *self._fixed, self.engine, time.perf_counter())
 
 
 #: QP fields whose change the engine must know about (to refactorise), by its names for them.

@@ -1155,17 +1155,17 @@ def epa_core(H, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, u_out):
     o = HEAD + nk
     L = ws[o:o + m * m].reshape(m, m)
     o += m * m
-    Qf = ws[o:o + m * m].reshape(m, m)
+    o_qf = o  # Qf, BWT, N and A_in N are reshaped only where used (~20 ns a 2-D view; a call ending at u0 uses none)
     o += m * m
-    BWT = ws[o:o + m * k].reshape(m, k)
+    o_bwt = o
     o += m * k
     RVt = ws[o:o + m * k].reshape(k, m)  # BWT' after the QR: Rhat's columns and the reflectors as rows
     o += m * k
     tau = ws[o:o + k]
     o += k
-    N = ws[o:o + m * nk].reshape(m, nk)
+    o_n = o
     o += m * nk
-    AinN = ws[o:o + p * nk].reshape(p, nk)
+    o_ainn = o
     o += p * nk
     winvc = ws[o:o + m]
     o += m
@@ -1194,7 +1194,8 @@ def epa_core(H, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, u_out):
         iopt[6] = 0  # S belongs to the old N / A_in N
         iopt[7] &= 1 if refactor == 2 else 0
     if refactor & 1:
-        code = _factor_problem(H, wscale, Aeq, L, BWT, RVt, tau, Qf, rank_tol, tmp)
+        code = _factor_problem(H, wscale, Aeq, L, ws[o_bwt:o_bwt + m * k].reshape(m, k), RVt, tau,
+                               ws[o_qf:o_qf + m * m].reshape(m, m), rank_tol, tmp)
         if code >= 10:
             info[1] = code
             return code
@@ -1220,6 +1221,10 @@ def epa_core(H, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, u_out):
         info[3] = 0.0
         info[4] = 0.0
         return 0
+    Qf = ws[o_qf:o_qf + m * m].reshape(m, m)
+    BWT = ws[o_bwt:o_bwt + m * k].reshape(m, k)
+    N = ws[o_n:o_n + m * nk].reshape(m, nk)
+    AinN = ws[o_ainn:o_ainn + p * nk].reshape(p, nk)
     diagonal = iopt[9] == 1
     rows_max = int(LAZY_ROWS * k) + 1
     if mode == 2:
