@@ -508,7 +508,7 @@ def _initial_solution(cu, Aeq, beq, L, diagonal, RVt, tau, winvc, y, u0, tmp, z)
 # --- 6.2.3: penalty function --------------------------------------------------------------------------------
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _residuals(x, u0, N, lb, ub, AinN, bnull, u, r):
     """r = A x - b for the rows of (6.9c) in the order [upper bounds, lower bounds, A_in] (-inf for
     rows that do not exist); u = u0 + N x. Returns v(x) (6.10). Plain loops in one function (split
@@ -642,7 +642,7 @@ def _lazy_rows(r, L, diagonal, RVt, tau, N, rowok, z, rows_max):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _rows_or_whole(mode, explicit, r, L, diagonal, RVt, tau, N, rowok, rows_max, BWT, Qf, Ain, AinN, w, scratch,
                    iopt):
     """The representation of N after new violations at r: lazy (2) with the rows it needs formed, or,
@@ -679,7 +679,7 @@ def _residuals_lazy(x, u0, N, lb, ub, L, diagonal, RVt, tau, u, r):
     return _box_violations(u, lb, ub, r)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _residuals_of(mode, x, u0, N, lb, ub, AinN, bnull, u, r, L, diagonal, RVt, tau):
     """r, u and v(x) by the nullspace's representation: 0 explicit N in loops, 1 explicit N through
     BLAS, 2 lazy N (see LAZY_FROM)."""
@@ -697,7 +697,7 @@ def _residuals_blas(x, u0, N, lb, ub, AinN, bnull, u, r):
     return _violations(x, u, lb, ub, AinN, bnull, r)
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _gradient(x, alpha, N, AinN, r, grad):
     """grad P_alpha = 2 A'V(Ax - b) + 2 alpha x (6.58) with Q = I, c = 0; returns its 2-norm."""
     m, nk = N.shape
@@ -814,7 +814,7 @@ def _penalty_curvature(N, AinN, r, violated, valid, S, gather):
                 S[a, b] = S[b, a]
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _violated_count(r):
     """Number of rows of (6.9c) violated at r (r > 0): the rank of A'VA's factor Av."""
     nv = 0
