@@ -256,6 +256,28 @@ def test_fallback_to_reference_gives_the_same_result():
     assert fast.exterior_iterations == slow.exterior_iterations
 
 
+def test_qp_backend_and_session_without_the_compiled_core(monkeypatch):
+    """When the core cannot be loaded, the QP backend's one-shot path and a session (whose fast path
+    needs the core) run the reference and give the core's results."""
+    import solvers.epa.engine as engine_module
+    from solvers.epa.backend import EPABackend, EPASession
+
+    case = next(iter(random_cases(2, 10, 5, 1, feasible=True)))
+    qp = case.problem.to_qp(case.v, form="equality")
+    with_core = [solve_qp(qp, solver="epa"), solve_qp(qp.replace(b_eq=2 * qp.b_eq), solver="epa")]
+    monkeypatch.setattr(engine_module, "_CORE", None)
+    monkeypatch.setattr(engine_module, "_CORE_ERROR", "disabled by the test")
+    backend, session = EPABackend(), EPASession(qp, hot_start=False)
+    assert session.engine.core is None
+    one_shot = backend.solve(qp)
+    first = session.solve()
+    session.update(qp.replace(b_eq=2 * qp.b_eq), frozenset({"b_eq"}))
+    second = session.solve()
+    for a, b in ((one_shot, with_core[0]), (first, with_core[0]), (second, with_core[1])):
+        np.testing.assert_allclose(a.x, b.x, atol=1e-9)
+        assert a.status == b.status
+
+
 # --- hot start ---------------------------------------------------------------------------------------------
 
 

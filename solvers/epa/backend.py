@@ -153,27 +153,40 @@ class EPASession:
         self._changed: frozenset[str] = _NOTHING  # engine names ("W", "B", "A_in") since the last solve
         self._fast = False  # set after a successful engine solve: the workspace is factored, iopt[4] = 0
         self._run = self.engine._run if self.engine.core is not None else None
-        self._fixed = _fixed_arrays(qp)  # the arrays other than g and b_eq, read once per structural update
+        self._n = qp.n
+        self._fixed = self._fixed_arrays(qp)  # the arrays other than g and b_eq, read once per structural update
 
     def update(self, qp: QP, changed: frozenset[str]) -> None:
         self.qp = qp
         if changed is _ONLY_B_EQ or changed is _ONLY_G:  # the closed loop: the fixed arrays stay
             return
-        self._fixed = _fixed_arrays(qp)
+        self._fixed = self._fixed_arrays(qp)
         if not changed.isdisjoint(_ENGINE_NAMES):  # vectors need no refactorisation
             self._changed = self._changed.union(_ENGINE_NAMES[c] for c in changed if c in _ENGINE_NAMES)
 
+    def _fixed_arrays(self, qp: QP) -> tuple:
+        """What the fast path reads besides g and b_eq: the QP's other arrays and the engine's workspaces."""
+        engine = self.engine
+        return qp.H, qp.A_eq, qp.lb, qp.ub, qp.A_in, qp.b_in, engine._ws, engine._iws, engine._info
+
     def solve(self) -> Solution:
         qp = self.qp
-        if self._fast and not self._changed:  # _run_core inlined (the closed loop's path: ~0.15 us less)
-            H, A_eq, lb, ub, A_in, b_in = self._fixed
-            engine = self.engine
+        if self._fast and not self._changed:  # _run_core and _lazy_solution inlined (the closed loop's path)
+            H, A_eq, lb, ub, A_in, b_in, ws, iws, counts = self._fixed
             start = time.perf_counter()
-            u = np.empty(qp.n)
+            u = np.empty(self._n)
             b_eq = qp.b_eq
-            code = self._run(H, qp.g, A_eq, b_eq, lb, ub, A_in, b_in, A_eq, b_eq, engine._ws, engine._iws, u)
+            code = self._run(H, qp.g, A_eq, b_eq, lb, ub, A_in, b_in, A_eq, b_eq, ws, iws, u)
             solve_time = time.perf_counter() - start
-            return _lazy_solution(u, code, solve_time, qp, engine)
+            if code >= NOT_POSITIVE_DEFINITE:  # cannot happen without a refactorisation
+                return _lazy_solution(u, code, solve_time, qp, self.engine)
+            counts = counts.tolist()
+            sol = _new_solution(_LazySolution)
+            sol.x, sol.status, sol.iterations, sol.solve_time, sol.setup_time = (
+                u, _STATUS_OF_CODE[code], int(counts[2] + counts[3]), solve_time, 0.0)
+            sol.solver, sol.raw, sol._info, sol._qp, sol._objective, sol._residual = "epa", None, None, qp, None, None
+            sol._counts = counts
+            return sol
         self._fast = False
         start = time.perf_counter()
         out = self.engine.solve(qp.H, 0.5, qp.g, qp.A_eq, qp.b_eq, qp.lb, qp.ub, qp.A_in, qp.b_in, qp.A_eq,
@@ -192,8 +205,5 @@ _NOTHING: frozenset[str] = frozenset()
 _ONLY_G = CHANGED_ONE["g"]
 _new_solution = object.__new__
 
-
-def _fixed_arrays(qp: QP) -> tuple:
-    return qp.H, qp.A_eq, qp.lb, qp.ub, qp.A_in, qp.b_in
 _STATUS_OF_CODE = tuple(STATUS_NAMES[code] for code in range(len(STATUS_NAMES)))
 _ONLY_B_EQ = CHANGED_ONE["b_eq"]  # the closed loop's update, by identity (see workbench.qp.Session.update)

@@ -82,6 +82,7 @@ class EPAEngine:
             self._wscale_at = core.WSCALE
         else:
             self._info, self._x, self._iopt = np.zeros(5), np.zeros(m - k), np.zeros(10, dtype=np.int64)
+            self._ws = self._iws = None  # the reference keeps its state in _info and _x
         self._iopt[:4] = ints
         self._iopt[5] = mode
         self._iopt[8] = 1 if hot_start else 0
