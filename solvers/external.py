@@ -66,6 +66,7 @@ _FAILED = (NUMERICAL_ERROR, None)  # (status, info) of a status code a map does 
 _RHS = frozenset(("b_eq", "b_in", "lb", "ub"))
 _MATRICES = frozenset(("A_eq", "A_in"))
 _ONLY_B_EQ, _ONLY_G = CHANGED_ONE["b_eq"], CHANGED_ONE["g"]
+_solved = Solution.solved  # bound once: a class attribute lookup less per solve
 
 
 # ---------------------------------------------------------------------------------------------
@@ -298,7 +299,7 @@ class _OSQPSession(_NativeSession):
         status, extra = self._status_map.get(info.status_val, _FAILED)
         if status is SOLVED:
             self._x_last = x
-            return Solution.solved(x, info.iter, solve_time, self.name, info, self.qp)
+            return _solved(x, info.iter, solve_time, self.name, info, self.qp)
         self._x_last = None
         return Solution(_solution_x(x, status), status, info.iter, solve_time, 0.0, self.name, info, extra, None,
                         self.qp)
@@ -388,6 +389,14 @@ class _PIQPSession(_NativeSession):
         b = qp.b_eq if qp.n_eq else None
         self.solver.setup(qp.H.T, qp.g, A, b, G, None, h, qp.lb, qp.ub)
         self._has_eq, self._has_in = b is not None, h is not None
+        self._views()
+
+    def _views(self):
+        """PIQP's result, its info and x, fetched once per setup: pybind11 returns views of the
+        solver's own memory, which later solves overwrite in place (x keeps its size n), and each
+        fetch builds a new wrapper (~0.35 us of a solve at n = 10 for ``result.info`` and ``result.x``)."""
+        result = self._result = self.solver.result
+        self._info, self._x = result.info, result.x
 
     # PIQP's update(P, c, A, b, G, h_l, h_u, x_l, x_u), positional (keywords cost ~0.7 us more); None = unchanged
     def update(self, qp, changed):
@@ -420,12 +429,11 @@ class _PIQPSession(_NativeSession):
         start = perf_counter()
         code = self.solver.solve()
         solve_time = perf_counter() - start
-        result = self.solver.result
         status, extra = self._status_map.get(code.value, _FAILED)
-        if status is SOLVED:  # result.x is PIQP's own memory, overwritten by the next solve
-            return Solution.solved(result.x.copy(), result.info.iter, solve_time, self.name, result, self.qp)
-        return Solution(_solution_x(result.x, status), status, result.info.iter, solve_time, 0.0, self.name, result,
-                        extra, None, self.qp)
+        if status is SOLVED:  # self._x is PIQP's own memory, overwritten by the next solve
+            return _solved(self._x.copy(), self._info.iter, solve_time, self.name, self._result, self.qp)
+        return Solution(_solution_x(self._x, status), status, self._info.iter, solve_time, 0.0, self.name,
+                        self._result, extra, None, self.qp)
 
 
 @functools.cache
@@ -641,10 +649,11 @@ def _daqp_oneshot_arrays(qp: QP):
     return A, np.concatenate((qp.ub, qp.b_eq, qp.b_in)), bl, sense.copy()
 
 
-def _daqp_failure(name, qp, x, exitflag, info, solve_time, setup_time) -> Solution:
+def _daqp_failure(name, qp, result, solve_time, setup_time) -> Solution:
     """The Solution of a DAQP solve with exitflag <= 0 (the solved case is built inline)."""
+    x, _, exitflag, info = result
     status, extra = _DAQP_STATUS.get(exitflag, _FAILED)
-    return Solution(_solution_x(x, status), status, info["iterations"], solve_time, setup_time, name, info, extra,
+    return Solution(_solution_x(x, status), status, info["iterations"], solve_time, setup_time, name, result, extra,
                     qp=qp)
 
 
@@ -704,15 +713,15 @@ class _DAQPSession(_NativeSession):
 
     def solve(self):
         if self._setup_flag < 0:
-            return Solution(None, NUMERICAL_ERROR, 0, 0.0, 0.0, self.name, {"exitflag": self._setup_flag},
+            return Solution(None, NUMERICAL_ERROR, 0, 0.0, 0.0, self.name, (None, None, self._setup_flag, {}),
                             qp=self.qp)
         start = perf_counter()
-        x, _, exitflag, info = self.model.solve()
+        result = self.model.solve()
         solve_time = perf_counter() - start
-        info["exitflag"] = exitflag
+        x, _, exitflag, info = result
         if exitflag > 0:  # the hot path: x as returned (a new array per solve), no status lookup
-            return Solution.solved(x, info["iterations"], solve_time, self.name, info, self.qp)
-        return _daqp_failure(self.name, self.qp, x, exitflag, info, solve_time, 0.0)
+            return _solved(x, info["iterations"], solve_time, self.name, result, self.qp)
+        return _daqp_failure(self.name, self.qp, result, solve_time, 0.0)
 
 
 _DAQP_STATUS = {-1: (INFEASIBLE, None), -3: (INFEASIBLE, _DUAL), -4: (MAX_ITER, None)}
@@ -724,6 +733,8 @@ class DAQPBackend(_Backend):
     Defaults: DAQP's own (primal_tol 1e-6 on the constraints, exact active-set solution otherwise).
     Options: the keys of ``daqp.Model().settings``. exitflag > 0 -> solved, -1 -> infeasible,
     -3 (unbounded) -> infeasible (dual), -4 -> max_iter, other -> numerical_error.
+    ``Solution.raw`` is DAQP's own return value ``(x, fval, exitflag, info)`` (kept as returned:
+    adding the exitflag to its 5-key info dict made the dict grow, ~0.2 us of a session solve).
     """
 
     name, module, distribution = "daqp", "daqp", "daqp"
@@ -741,14 +752,14 @@ class DAQPBackend(_Backend):
         A, bu, bl, sense = _daqp_oneshot_arrays(qp)
         setup_time = perf_counter() - start
         start = perf_counter()
-        x, _, exitflag, info = daqp.solve(qp.H, qp.g, A, bu, bl, sense, primal_start=warm_start, **settings)
+        result = daqp.solve(qp.H, qp.g, A, bu, bl, sense, primal_start=warm_start, **settings)
         solve_time = perf_counter() - start
-        info["exitflag"] = exitflag
+        x, _, exitflag, info = result
         if exitflag > 0:
-            sol = Solution.solved(x, info["iterations"], solve_time, self.name, info, qp)
+            sol = _solved(x, info["iterations"], solve_time, self.name, result, qp)
             sol.setup_time = setup_time
             return sol
-        return _daqp_failure(self.name, qp, x, exitflag, info, solve_time, setup_time)
+        return _daqp_failure(self.name, qp, result, solve_time, setup_time)
 
     def _known_options(self):
         import daqp
@@ -777,6 +788,10 @@ class _ProxQPSession(_NativeSession):
             setattr(settings, key, value)
         self._l_in = np.full(qp.n_in, -np.inf)
         self.solver.init(qp.H, qp.g, qp.A_eq, qp.b_eq, qp.A_in, self._l_in, qp.b_in, qp.lb, qp.ub)
+        # fetched once: views of proxsuite's own memory, which solves overwrite in place (each
+        # fetch of results / info / x builds a new wrapper: ~0.4 us of a solve at n = 10)
+        results = self._results = self.solver.results
+        self._info, self._x = results.info, results.x
         self._warm_start = warm_start
         # WARM_START_WITH_PREVIOUS_RESULT before any result exists segfaults (proxsuite 0.8): set
         # it after the first solve, unless the caller chose an initial guess
@@ -816,14 +831,13 @@ class _ProxQPSession(_NativeSession):
             start = perf_counter()
             self.solver.solve()
             solve_time = perf_counter() - start
-        results = self.solver.results
-        info = results.info
+        info = self._info
         if info.status is self._solved:  # an enum.Enum member (hashing one runs Python code: ~0.2 us)
-            # results.x is proxsuite's own memory, overwritten by the next solve
-            return Solution.solved(results.x.copy(), info.iter, solve_time, self.name, results, self.qp)
+            # self._x is proxsuite's own memory, overwritten by the next solve
+            return _solved(self._x.copy(), info.iter, solve_time, self.name, self._results, self.qp)
         status, extra = self._status_map.get(info.status, _FAILED)
-        return Solution(_solution_x(results.x, status), status, info.iter, solve_time, 0.0, self.name, results, extra,
-                        None, self.qp)
+        return Solution(_solution_x(self._x, status), status, info.iter, solve_time, 0.0, self.name, self._results,
+                        extra, None, self.qp)
 
     def _first_solve(self) -> float:
         """The first solve (from the caller's warm start, if any); then warm starts from the previous result."""
@@ -921,7 +935,7 @@ class _QuadprogSession(_NativeSession):
             status = INFEASIBLE if "inconsistent" in str(exc) else NUMERICAL_ERROR
             return Solution(None, status, -1, solve_time, 0.0, self.name, str(exc), qp=qp)
         solve_time = perf_counter() - start
-        return Solution.solved(x, int(iterations[0]), solve_time, self.name, None, qp)
+        return _solved(x, iterations.item(0), solve_time, self.name, None, qp)  # item: a Python int
 
 
 class QuadprogBackend(_Backend):

@@ -76,7 +76,10 @@ def tasks(config: Config) -> Iterable[dict]:
 
 class _Native:
     """One solver driven through its own API: ``oneshot(qp)`` builds and solves; ``start(qp)`` then
-    ``step(qp)`` (data of the changed right-hand side already in qp) updates and solves."""
+    ``step_b_eq(qp)`` / ``step_g(qp)`` (the new vector already in qp) updates and solves. A step is
+    written as a user would write the loop body: the solver calls inline (no call of ``solve``),
+    the blocks it overwrites kept as views (no index arithmetic), so that the adapter is charged
+    for all of its own layers."""
 
     def __init__(self, options: dict) -> None:
         self.options = options
@@ -85,9 +88,15 @@ class _Native:
         self.start(qp)
         return self.solve()
 
-    def step(self, qp: QP, changed: str):
+    def step_b_eq(self, qp: QP):
         self.start(qp)
         return self.solve()
+
+    step_g = step_b_eq
+
+    def stepper(self, changed: str):
+        """The bound step for the changed field ("b_eq" or "g"), chosen outside the timed call."""
+        return getattr(self, "step_" + changed)
 
     @staticmethod
     def x_of(result) -> np.ndarray:
@@ -104,6 +113,7 @@ class _NativeOSQP(_Native):
         A = sp.csc_matrix(np.vstack([qp.A_eq, qp.A_in, np.eye(qp.n)]))
         self.l = np.concatenate([qp.b_eq, np.full(qp.n_in, -np.inf), qp.lb])
         self.u = np.concatenate([qp.b_eq, qp.b_in, qp.ub])
+        self.l_eq, self.u_eq = self.l[:qp.n_eq], self.u[:qp.n_eq]
         self.s = osqp.OSQP(algebra="builtin")
         self.s.setup(sp.csc_matrix(np.triu(qp.H)), qp.g, A, self.l, self.u, **self.options)
 
@@ -114,13 +124,14 @@ class _NativeOSQP(_Native):
     def x_of(result):
         return result.x
 
-    def step(self, qp, changed):
-        if changed == "g":
-            self.s.update(q=qp.g)
-        else:
-            self.l[:qp.n_eq] = self.u[:qp.n_eq] = qp.b_eq
-            self.s.update(l=self.l, u=self.u)
-        return self.solve()
+    def step_g(self, qp):
+        self.s.update(q=qp.g)
+        return self.s.solve(raise_error=False)
+
+    def step_b_eq(self, qp):
+        self.l_eq[...] = self.u_eq[...] = qp.b_eq
+        self.s.update(l=self.l, u=self.u)
+        return self.s.solve(raise_error=False)
 
 
 class _NativePIQP(_Native):
@@ -137,12 +148,17 @@ class _NativePIQP(_Native):
         self.s.solve()
         return self.s.result.x.copy()
 
-    def step(self, qp, changed):
-        if changed == "g":
-            self.s.update(None, qp.g)  # positional, as the adapter (keywords cost ~0.7 us more)
-        else:
-            self.s.update(None, None, None, qp.b_eq)
-        return self.solve()
+    def step_g(self, qp):
+        s = self.s
+        s.update(None, qp.g)  # positional, as the adapter (keywords cost ~0.7 us more)
+        s.solve()
+        return s.result.x.copy()
+
+    def step_b_eq(self, qp):
+        s = self.s
+        s.update(None, None, None, qp.b_eq)
+        s.solve()
+        return s.result.x.copy()
 
 
 class _NativeDAQP(_Native):
@@ -167,6 +183,8 @@ class _NativeDAQP(_Native):
             self.A = np.zeros((1, qp.n))
             self.bu, self.bl = np.r_[self.bu, np.inf], np.r_[self.bl, -np.inf]
             self.sense = np.r_[self.sense, np.int32(0)].astype(np.int32)
+        n, k = qp.n, qp.n_eq
+        self.bu_eq, self.bl_eq = self.bu[n:n + k], self.bl[n:n + k]
         self.model = daqp.Model()
         if self.options:
             self.model.settings = self.options
@@ -179,14 +197,16 @@ class _NativeDAQP(_Native):
     def x_of(result):
         return result[0]
 
-    def step(self, qp, changed):
-        if changed == "g":
-            self.model.update(None, qp.g, None, None, None)
-        else:
-            n, k = qp.n, qp.n_eq
-            self.bu[n:n + k] = self.bl[n:n + k] = qp.b_eq
-            self.model.update(None, None, None, self.bu, self.bl)
-        return self.solve()
+    def step_g(self, qp):
+        model = self.model
+        model.update(None, qp.g, None, None, None)
+        return model.solve()
+
+    def step_b_eq(self, qp):
+        self.bu_eq[...] = self.bl_eq[...] = qp.b_eq
+        model = self.model
+        model.update(None, None, None, self.bu, self.bl)
+        return model.solve()
 
 
 class _NativeProxQP(_Native):
@@ -208,12 +228,17 @@ class _NativeProxQP(_Native):
             self.first = False
         return self.s.results.x.copy()
 
-    def step(self, qp, changed):
-        if changed == "g":
-            self.s.update(None, qp.g)  # positional, as the adapter (keywords cost ~0.8 us more)
-        else:
-            self.s.update(None, None, None, qp.b_eq)
-        return self.solve()
+    def step_g(self, qp):  # after the first solve (start's): warm-started from the previous result
+        s = self.s
+        s.update(None, qp.g)  # positional, as the adapter (keywords cost ~0.8 us more)
+        s.solve()
+        return s.results.x.copy()
+
+    def step_b_eq(self, qp):
+        s = self.s
+        s.update(None, None, None, qp.b_eq)
+        s.solve()
+        return s.results.x.copy()
 
 
 class _NativeQuadprog(_Native):
@@ -226,6 +251,7 @@ class _NativeQuadprog(_Native):
         self.C = np.vstack([qp.A_eq, -qp.A_in[fin_in], -eye[fin_ub], eye[fin_lb]]).T
         self.b = np.concatenate([qp.b_eq, -qp.b_in[fin_in], -qp.ub[fin_ub], qp.lb[fin_lb]])
         self.H, self.a, self.meq = qp.H, -qp.g, qp.n_eq
+        self.b_eq = self.b[:qp.n_eq]
 
     def solve(self):
         try:
@@ -233,13 +259,20 @@ class _NativeQuadprog(_Native):
         except ValueError:
             return None
 
-    def step(self, qp, changed):
-        """quadprog keeps no state: a new solve with C kept and the changed block of b (or a) rewritten."""
-        if changed == "g":
-            self.a = -qp.g
-        else:
-            self.b[:qp.n_eq] = qp.b_eq
-        return self.solve()
+    # quadprog keeps no state: a new solve with C kept and the changed block of b (or a) rewritten
+    def step_g(self, qp):
+        self.a = -qp.g
+        try:
+            return self._solve(self.H, self.a, self.C, self.b, self.meq)
+        except ValueError:
+            return None
+
+    def step_b_eq(self, qp):
+        self.b_eq[...] = qp.b_eq
+        try:
+            return self._solve(self.H, self.a, self.C, self.b, self.meq)
+        except ValueError:
+            return None
 
     @staticmethod
     def x_of(result):
@@ -260,15 +293,16 @@ class _NativeClarabel(_Native):
         b = np.concatenate([qp.b_eq, qp.b_in[fin_in], qp.ub[fin_ub], -qp.lb[fin_lb]])
         cones = ([clarabel.ZeroConeT(qp.n_eq)] if qp.n_eq else []) + [clarabel.NonnegativeConeT(A.shape[0] - qp.n_eq)]
         self.s = clarabel.DefaultSolver(sp.csc_matrix(np.triu(qp.H)), qp.g, sp.csc_matrix(A), b, cones, settings)
-        self.b = b
+        self.b, self.b_eq = b, b[:qp.n_eq]
 
-    def step(self, qp, changed):
-        if changed == "g":
-            self.s.update(q=qp.g)
-        else:
-            self.b[:qp.n_eq] = qp.b_eq
-            self.s.update(b=self.b)
-        return self.solve()
+    def step_g(self, qp):
+        self.s.update(q=qp.g)
+        return self.s.solve()
+
+    def step_b_eq(self, qp):
+        self.b_eq[...] = qp.b_eq
+        self.s.update(b=self.b)
+        return self.s.solve()
 
     def solve(self):
         return self.s.solve()
@@ -309,6 +343,7 @@ class _NativeQPOASES(_Native):
         A = np.vstack([qp.A_eq, qp.A_in]) if qp.n_eq + qp.n_in else np.zeros((1, n))
         self.lba = np.concatenate([qp.b_eq, np.full(qp.n_in, -np.inf)]) if qp.n_eq + qp.n_in else -np.inf * np.ones(1)
         self.uba = np.concatenate([qp.b_eq, qp.b_in]) if qp.n_eq + qp.n_in else np.inf * np.ones(1)
+        self.lba_eq, self.uba_eq = self.lba[:qp.n_eq], self.uba[:qp.n_eq]
         self.data = {"h": qp.H, "g": qp.g, "a": A, "lbx": qp.lb, "ubx": qp.ub}
         self.first = True
 
@@ -323,12 +358,13 @@ class _NativeQPOASES(_Native):
     def x_of(result):
         return result["x"].full().ravel()
 
-    def step(self, qp, changed):
-        if changed == "g":
-            self.data["g"] = qp.g
-        else:
-            self.lba[:qp.n_eq] = self.uba[:qp.n_eq] = qp.b_eq
-        return self.solve()
+    def step_g(self, qp):  # after the first call (start's solve, which silences the banner)
+        self.data["g"] = qp.g
+        return self.f(lba=self.lba, uba=self.uba, **self.data)
+
+    def step_b_eq(self, qp):
+        self.lba_eq[...] = self.uba_eq[...] = qp.b_eq
+        return self.f(lba=self.lba, uba=self.uba, **self.data)
 
 
 NATIVE = {"osqp": _NativeOSQP, "piqp": _NativePIQP, "daqp": _NativeDAQP, "proxqp": _NativeProxQP,
@@ -340,8 +376,8 @@ NATIVE = {"osqp": _NativeOSQP, "piqp": _NativePIQP, "daqp": _NativeDAQP, "proxqp
 # ---------------------------------------------------------------------------------------------
 
 
-def _sequence(case, qp: QP, form: str, steps: int, rng) -> list[tuple[str, QP, dict]]:
-    """``steps`` small moves of v: (the changed field, the QP after the move, the update kwargs);
+def _sequence(case, qp: QP, form: str, steps: int, rng) -> list[tuple[str, QP, np.ndarray]]:
+    """``steps`` small moves of v: (the changed field, the QP after the move, its new value);
     v enters (6.2) as b_eq and (6.1) through g."""
     out, v = [], case.v
     changed = "b_eq" if form == "equality" else "g"
@@ -349,7 +385,7 @@ def _sequence(case, qp: QP, form: str, steps: int, rng) -> list[tuple[str, QP, d
         v = v + 0.01 * np.linalg.norm(v) / np.sqrt(v.size) * rng.standard_normal(v.size)
         value = getattr(case.problem.to_qp(v, form=form), changed)
         new = qp.replace(**{changed: value})
-        out.append((changed, new, {changed: new.b_eq if changed == "b_eq" else new.g}))
+        out.append((changed, new, getattr(new, changed)))
     return out
 
 
@@ -388,9 +424,19 @@ def _record(t: dict, prefix: str, sol, ours: tuple, base: tuple) -> None:
     t[prefix + "diff"].append(ours[1] - base[1])
 
 
-def _update_and_solve(session: QPSolver, fields: dict):
-    session.update(**fields)
+# the update written with a literal keyword, as a closed loop writes it (``update(**fields)``
+# would charge the adapter ~0.35 us for unpacking a dict that the native side never builds)
+def _update_b_eq_and_solve(session: QPSolver, value):
+    session.update(b_eq=value)
     return session.solve()
+
+
+def _update_g_and_solve(session: QPSolver, value):
+    session.update(g=value)
+    return session.solve()
+
+
+_UPDATE_AND_SOLVE = {"b_eq": _update_b_eq_and_solve, "g": _update_g_and_solve}
 
 
 def run_task(spec: dict) -> dict:
@@ -417,9 +463,10 @@ def run_task(spec: dict) -> dict:
         session = QPSolver(solver, qp)
         native.start(qp)
         kept = ([session.solve()], [native.solve()])
-        for changed, new_qp, fields in sequence:
+        for changed, new_qp, value in sequence:
             ours_first = not ours_first
-            ours, base = _pair((_update_and_solve, session, fields), (native.step, new_qp, changed), ours_first, kept)
+            ours, base = _pair((_UPDATE_AND_SOLVE[changed], session, value), (native.stepper(changed), new_qp),
+                               ours_first, kept)
             _record(t, "s_", kept[0][0], ours, base)
             s_iterations.append(kept[0][0].iterations)
     timing = {key: float(np.median(values)) for key, values in t.items()}

@@ -32,16 +32,15 @@ def test_native_baselines_solve_the_same_problem(solver, form):
     native = study.NATIVE[solver](get_backend(solver).defaults)
     x_ours = solve_qp(qp, solver=solver).x
     assert np.abs(native.x_of(native.oneshot(qp)) - x_ours).max() < 1e-6
-    changed, new_qp, fields = study._sequence(case, qp, form, 1, np.random.default_rng(0))[0]
-    assert changed == ("b_eq" if form == "equality" else "g") and set(fields) == {changed}
+    changed, new_qp, value = study._sequence(case, qp, form, 1, np.random.default_rng(0))[0]
+    assert changed == ("b_eq" if form == "equality" else "g") and getattr(new_qp, changed) is value
     native.start(qp)
     native.solve()
     session = QPSolver(solver, qp)
     session.solve()
-    session.update(**fields)
-    x_new = session.solve().x  # the same warm start as the native update path
+    x_new = study._UPDATE_AND_SOLVE[changed](session, value).x  # the same warm start as the native update path
     assert np.abs(x_new - x_ours).max() > 1e-6  # v moved the solution
-    assert np.abs(native.x_of(native.step(new_qp, changed)) - x_new).max() < 1e-6
+    assert np.abs(native.x_of(native.stepper(changed)(new_qp)) - x_new).max() < 1e-6
 
 
 def test_run_task_and_summarize_on_a_small_configuration():

@@ -127,20 +127,28 @@ def test_fast_update_accepts_lists_ints_and_huge_finite_entries():
 @given(n=st.integers(1, 90), bad=st.sampled_from([None, np.nan, np.inf, -np.inf]), where=st.integers(0, 10**6),
        scale=st.sampled_from([1.0, 1e150, 1e300]))
 def test_fast_vector_check_agrees_with_the_exact_test(n, bad, where, scale):
-    """Either side of the 64-entry switch between the plain sum and the BLAS reduction, and with
-    entries whose sum or squares overflow: rejected exactly when an entry is NaN or infinite."""
+    """Either side of the 64-entry switch between the plain sum and the NumPy reduction, and with
+    entries whose sum overflows: QPSolver.update's inline check and QP.replace reject exactly when
+    an entry is NaN or infinite, and a rejected update leaves the session's QP as it was."""
     rng = np.random.default_rng(n)
     qp = QP(np.eye(n), np.zeros(n), A_eq=np.ones((n, n)) + np.eye(n), b_eq=np.zeros(n))
+    session = QPSolver("daqp", qp)
     value = scale * rng.standard_normal(n)
     if bad is not None:
         value[where % n] = bad
     for name in ("g", "b_eq"):
-        if bad is None:
-            with np.errstate(over="ignore"):
-                assert np.array_equal(getattr(qp._with_vector(name, value), name), value)
-        else:
-            with pytest.raises(NonFiniteError, match=name), np.errstate(over="ignore", invalid="ignore"):
-                qp._with_vector(name, value)
+        with np.errstate(over="ignore", invalid="ignore"):
+            if bad is None:
+                session.update(**{name: value})
+                assert getattr(session.qp, name) is value
+                assert np.array_equal(getattr(qp.replace(**{name: value}), name), value)
+            else:
+                before = session.qp
+                with pytest.raises(NonFiniteError, match=name):
+                    session.update(**{name: value})
+                assert session.qp is before
+                with pytest.raises(NonFiniteError, match=name):
+                    qp.replace(**{name: value})
 
 
 def test_named_and_other_fields_together_take_the_general_path():

@@ -60,6 +60,11 @@ _FIELDS = ("H", "g", "A_eq", "b_eq", "A_in", "b_in", "lb", "ub")
 _FIELD_SET = frozenset(_FIELDS)
 _FINITE_FIELDS = frozenset(("H", "g", "A_eq", "b_eq", "A_in"))
 _FLOAT64 = np.dtype(np.float64)
+#: The strides of a C-contiguous 1-D float64 array (tested instead of ``.flags.c_contiguous``,
+#: which builds a flags object: ~0.1 us of an update right after a solve). A 1-element array may
+#: be contiguous with other strides; it is then copied, harmlessly.
+_UNIT_STRIDE = (8,)
+_ndarray, _isfinite = np.ndarray, math.isfinite  # module globals: one dictionary lookup less each
 _VECTOR_FIELDS = frozenset(("g", "b_eq"))  # checked for finiteness only (no bound order, no PSD)
 #: The ``changed`` set of a one-field update, built once (QPSolver.update passes these very objects,
 #: so sessions can dispatch on them by identity or as cheap dict keys: a frozenset caches its hash).
@@ -118,18 +123,18 @@ def _check_finite(name: str, arr: np.ndarray) -> None:
         raise NonFiniteError(f"{name}: expected finite entries, found NaN or inf")
 
 
-_add_reduce = np.add.reduce
-_SHORT = 64  # up to this many entries a Python sum of the list beats NumPy's reduction
+_SHORT = 16  # up to this many entries a Python sum of the list beats the BLAS dot
 
 
 def _all_finite(arr: np.ndarray) -> bool:
-    """True if every entry is finite: one sum, into which NaN and inf propagate, then the exact test
-    only if that is not finite (NaN/inf entries, or finite ones whose sum overflows). The sum is
-    Python's of ``tolist()`` up to 64 entries, else ``np.add.reduce``: measured right after a
-    solve (cold caches, as in a closed loop) 0.3 us at n = 5 and 0.8 us at 50 against ~1 us for
-    ``np.add.reduce`` and 0.45 / 2 us for the BLAS ``dot``, whose larger kernels start slowly."""
+    """True if every entry is finite: one reduction, into which NaN and inf propagate, then the
+    exact test only if that is not finite (NaN/inf entries, or finite ones whose sum or squares
+    overflow). The reduction is Python's sum of ``tolist()`` up to 16 entries, else the BLAS dot
+    ``arr . arr``: measured right after a DAQP solve (cold caches, as in a closed loop), over the
+    update alone, 0.3 / 0.6 / 1.0 us for the sum at n = 5 / 25 / 50, 0.5 / 0.5 / 0.55 us for the
+    dot and ~1 us for ``np.add.reduce`` (the dot also stays the cheapest up to 1e5 entries)."""
     flat = arr if arr.ndim == 1 else arr.reshape(-1)
-    return (math.isfinite(sum(flat.tolist()) if len(flat) <= _SHORT else _add_reduce(flat))
+    return (math.isfinite(sum(flat.tolist()) if len(flat) <= _SHORT else flat.dot(flat))
             or bool(np.isfinite(arr).all()))
 
 
@@ -297,27 +302,6 @@ class QP:
         """A shallow copy (the arrays and the shared part shared): the snapshot a replace changes."""
         new = object.__new__(QP)
         new.g, new.b_eq, new.n, new._rest = self.g, self.b_eq, self.n, self._rest
-        return new
-
-    def _with_vector(self, name: str, value) -> QP:
-        """:meth:`replace` of g or b_eq alone (the closed-loop hot path, ~0.6 us at n = 10): the
-        checks of :meth:`_replaced` for these fields (shape, finiteness), without its loop."""
-        old = getattr(self, name)
-        if type(value) is np.ndarray and value.dtype is _FLOAT64 and value.flags.c_contiguous:
-            arr = value
-        else:
-            arr = _as_float_array(name, value, 1)
-        if arr.shape != old.shape:
-            raise DimensionError(f"{name}: expected shape {old.shape} (the structure is fixed), got {arr.shape}")
-        cheap = sum(arr.tolist()) if len(arr) <= _SHORT else _add_reduce(arr)  # _all_finite, inlined
-        if not math.isfinite(cheap) and not np.isfinite(arr).all():
-            _check_finite(name, arr)
-        new = object.__new__(QP)  # self._copy(), inlined
-        if name == "g":
-            new.g, new.b_eq = arr, self.b_eq
-        else:
-            new.g, new.b_eq = self.g, arr
-        new.n, new._rest = self.n, self._rest
         return new
 
     def _replaced(self, fields: dict) -> QP:
@@ -669,12 +653,16 @@ class QPSolver:
     when H changes; the sparsity / size structure may not change (build a new QPSolver for that).
     """
 
+    __slots__ = ("solver", "backend", "qp", "setup_time", "last", "_n_eq", "_session", "_session_update",
+                 "_session_solve")
+
     def __init__(self, solver: str, qp: QP, **options) -> None:
         if not isinstance(qp, QP):
             raise TypeError(f"qp: expected a workbench.qp.QP, got {type(qp).__name__}")
         self.solver = solver
         self.backend = get_backend(solver)
         self.qp = qp
+        self._n_eq = qp.n_eq  # fixed, like every size: update compares with it instead of reading qp.b_eq
         start = time.perf_counter()
         self._session = self.backend.session(qp, **options)
         self.setup_time = time.perf_counter() - start
@@ -692,20 +680,36 @@ class QPSolver:
         shared), so a Solution returned earlier keeps the data it was solved with. A float64 array
         of the right shape is taken as it is (if C-contiguous), not copied: do not change it in place afterwards.
         g and b_eq are named parameters only to make the closed-loop updates (v enters (6.1)
-        through g, (6.2) through b_eq) cheap: no keyword dict, no set algebra."""
-        if not fields:
-            if g is _KEEP:
-                if b_eq is _KEEP:
-                    return
-                qp = self.qp._with_vector("b_eq", b_eq)
-                self._session_update(qp, _ONLY_B_EQ)
-                self.qp = qp
-                return
+        through g, (6.2) through b_eq) cheap: no keyword dict, no set algebra, and the checks of
+        :meth:`QP.replace` for one vector (shape, finiteness) written out here, not called."""
+        qp = self.qp
+        if fields or g is not _KEEP is not b_eq:
+            self._update_fields(g, b_eq, fields)
+            return
+        if g is _KEEP:
             if b_eq is _KEEP:
-                qp = self.qp._with_vector("g", g)
-                self._session_update(qp, _ONLY_G)
-                self.qp = qp
                 return
+            name, value, size, changed = "b_eq", b_eq, self._n_eq, _ONLY_B_EQ
+        else:
+            name, value, size, changed = "g", g, qp.n, _ONLY_G
+        if not (type(value) is _ndarray and value.dtype is _FLOAT64 and value.strides == _UNIT_STRIDE):
+            value = _as_float_array(name, value, 1)  # 1-D (strides (8,) is: cheaper than .flags)
+        if len(value) != size:
+            raise DimensionError(f"{name}: expected shape ({size},) (the structure is fixed), got {value.shape}")
+        cheap = sum(value.tolist()) if size <= _SHORT else value.dot(value)  # _all_finite, inlined
+        if not _isfinite(cheap) and not np.isfinite(value).all():
+            _check_finite(name, value)
+        new = _new_object(QP)  # qp._copy(), inlined
+        if changed is _ONLY_G:
+            new.g, new.b_eq = value, qp.b_eq
+        else:
+            new.g, new.b_eq = qp.g, value
+        new.n, new._rest = qp.n, qp._rest
+        self._session_update(new, changed)
+        self.qp = new
+
+    def _update_fields(self, g, b_eq, fields: dict) -> None:
+        """:meth:`update` of anything but g or b_eq alone: through :meth:`QP.replace`."""
         if g is not _KEEP:
             fields["g"] = g
         if b_eq is not _KEEP:
