@@ -318,3 +318,71 @@ def test_strided_and_fortran_ordered_inputs_are_made_contiguous(solver):
     assert np.abs(session.solve().x - ref).max() <= TOL
     session.update(g=qp.g + 0.5, ub=np.ones(2 * qp.n)[::2])  # the general path too
     assert session.qp.ub.flags.c_contiguous
+
+
+@pytest.mark.parametrize("solver", ["piqp", "proxqp"])
+def test_result_views_fetched_once_follow_every_solve_and_rebuild(solver):
+    """PIQP and proxsuite sessions read x and the iteration count through views of the solver's
+    result fetched once (per setup): each Solution must still carry that solve's x (a copy, not the
+    view) and iteration count, also after a PIQP rebuild (b_in's infinite rows changed)."""
+    rng = np.random.default_rng(5)
+    n = 8
+    M = rng.standard_normal((n, n))
+    qp = QP(M @ M.T / n + np.eye(n), rng.standard_normal(n), np.ones((1, n)), [0.5], rng.standard_normal((3, n)),
+            np.array([1.0, np.inf, 2.0]), -np.ones(n), np.ones(n))
+    session = QPSolver(solver, qp)
+    native = session._session.solver
+    solutions = [session.solve()]
+    for field, value in [("b_eq", [0.9]), ("g", 5.0 * rng.standard_normal(n)), ("b_in", np.array([0.2, 0.1, np.inf])),
+                         ("b_eq", [-0.4]), ("g", qp.g)]:
+        session.update(**{field: value})
+        sol = session.solve()
+        fresh = native.result if solver == "piqp" else native.results
+        assert np.array_equal(sol.x, fresh.x) and sol.iterations == fresh.info.iter, (solver, field)
+        assert sol.x is not session._session._x and not np.shares_memory(sol.x, fresh.x)
+        assert np.abs(sol.x - solve_qp(session.qp, solver="quadprog").x).max() <= 1e-6, (solver, field)
+        solutions.append(sol)
+    assert len({s.iterations for s in solutions}) > 1  # the counts changed, so a stale view would show
+    assert len({tuple(np.round(s.x, 6)) for s in solutions}) == len(solutions)  # every x kept apart
+
+
+class _Subclass(np.ndarray):
+    pass
+
+
+def test_daqp_raw_is_its_own_return_value():
+    """DAQP's Solution.raw is (x, fval, exitflag, info) as DAQP returned it, in sessions and one-shot
+    solves, solved or not."""
+    _, qp = _allocation_qp("equality")
+    session = QPSolver("daqp", qp)
+    for sol in (session.solve(), solve_qp(qp, solver="daqp")):
+        x, fval, exitflag, info = sol.raw
+        assert sol.x is x and exitflag > 0 and sol.iterations == info["iterations"]
+        assert fval == pytest.approx(sol.objective, rel=1e-9, abs=1e-12)
+    infeasible = qp.replace(b_eq=100.0 * qp.b_eq)  # v far outside the attainable set
+    session.update(b_eq=infeasible.b_eq)
+    for sol in (session.solve(), solve_qp(infeasible, solver="daqp")):
+        assert sol.status is Status.INFEASIBLE and sol.raw[2] == -1 and sol.iterations == sol.raw[3]["iterations"]
+
+
+@pytest.mark.parametrize("make", [
+    lambda v: v.astype(">f8"),  # float64, but not the native byte order
+    lambda v: v.astype(np.float32),
+    lambda v: v.view(_Subclass),
+    lambda v: v.copy(),  # a plain array: taken as it is
+], ids=["big-endian", "float32", "subclass", "plain"])
+@pytest.mark.parametrize("field", ["g", "b_eq"])
+def test_fast_update_converts_what_is_not_a_plain_contiguous_float64_array(make, field):
+    """Only a plain C-contiguous native float64 ndarray is taken as it is; anything else becomes one
+    (a copy) with the same values, and the session solves the same problem either way."""
+    _, qp = _allocation_qp("equality")
+    value = getattr(qp, field) * 0.9
+    given = make(value)
+    session = QPSolver("daqp", qp)
+    session.update(**{field: given})
+    stored = getattr(session.qp, field)
+    assert type(stored) is np.ndarray and stored.dtype == np.float64 and stored.dtype.isnative
+    assert stored.flags.c_contiguous and np.allclose(stored, value, rtol=1e-7, atol=0.0)
+    assert (stored is given) == (type(given) is np.ndarray and given.dtype == np.float64 and given.dtype.isnative)
+    ref = solve_qp(qp.replace(**{field: stored}), solver="quadprog").x
+    assert np.abs(session.solve().x - ref).max() <= TOL

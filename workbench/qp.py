@@ -411,8 +411,16 @@ class Solution:
         argument normalisation of ``__init__`` (the adapters' hot path: ~0.15 us instead of 0.3);
         ``iterations`` must be an int."""
         sol = _new_object(Solution)
-        sol.x, sol.status, sol.iterations, sol.solve_time, sol.setup_time = x, _SOLVED, iterations, solve_time, 0.0
-        sol.solver, sol.raw, sol._info, sol._qp, sol._objective, sol._residual = solver, raw, None, qp, None, None
+        # one store per statement: a multiple assignment of more than three builds and unpacks a tuple
+        sol.x = x
+        sol.status = _SOLVED
+        sol.iterations = iterations
+        sol.solve_time = solve_time
+        sol.setup_time = 0.0
+        sol.solver = solver
+        sol.raw = raw
+        sol._info = sol._objective = sol._residual = None
+        sol._qp = qp
         return sol
 
     @property
@@ -689,9 +697,11 @@ class QPSolver:
         if g is _KEEP:
             if b_eq is _KEEP:
                 return
-            name, value, size, changed = "b_eq", b_eq, self._n_eq, _ONLY_B_EQ
+            name, value, changed = "b_eq", b_eq, _ONLY_B_EQ  # (up to three: no tuple built)
+            size = self._n_eq
         else:
-            name, value, size, changed = "g", g, qp.n, _ONLY_G
+            name, value, changed = "g", g, _ONLY_G
+            size = qp.n
         if not (type(value) is _ndarray and value.dtype is _FLOAT64 and value.strides == _UNIT_STRIDE):
             value = _as_float_array(name, value, 1)  # 1-D (strides (8,) is: cheaper than .flags)
         if len(value) != size:
