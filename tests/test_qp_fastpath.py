@@ -6,6 +6,7 @@ general path and a fresh one-shot solve, and that earlier Solutions keep the dat
 with.
 """
 
+import functools
 import math
 
 import numpy as np
@@ -123,16 +124,25 @@ def test_fast_update_accepts_lists_ints_and_huge_finite_entries():
     assert session.qp.g[0] == 1.5e308
 
 
+@functools.cache
+def _session_of_size(n: int):
+    """A QP of n variables and n equalities and a DAQP session on it (built once per n: the updates
+    of one example do not affect the next, which checks its own value)."""
+    qp = QP(np.eye(n), np.zeros(n), A_eq=np.eye(n), b_eq=np.zeros(n))
+    return qp, QPSolver("daqp", qp)
+
+
 @settings(max_examples=200, deadline=None)
-@given(n=st.integers(1, 90), bad=st.sampled_from([None, np.nan, np.inf, -np.inf]), where=st.integers(0, 10**6),
-       scale=st.sampled_from([1.0, 1e150, 1e300]))
+@given(n=st.sampled_from([1, 2, 5, 16, 17, 50, 255, 256, 257, 300]),
+       bad=st.sampled_from([None, np.nan, np.inf, -np.inf]), where=st.integers(0, 10**6),
+       scale=st.sampled_from([1.0, 1e150, 1e300, 1e305]))
 def test_fast_vector_check_agrees_with_the_exact_test(n, bad, where, scale):
-    """Either side of the 64-entry switch between the plain sum and the NumPy reduction, and with
-    entries whose sum overflows: QPSolver.update's inline check and QP.replace reject exactly when
-    an entry is NaN or infinite, and a rejected update leaves the session's QP as it was."""
+    """Either side of the 256-entry switch between the byte test and the BLAS dot, with entries
+    whose squares overflow (1e300) and finite entries whose top byte looks like NaN/inf's (1e305):
+    QPSolver.update's inline check and QP.replace reject exactly when an entry is NaN or infinite,
+    and a rejected update leaves the session's QP as it was."""
     rng = np.random.default_rng(n)
-    qp = QP(np.eye(n), np.zeros(n), A_eq=np.ones((n, n)) + np.eye(n), b_eq=np.zeros(n))
-    session = QPSolver("daqp", qp)
+    qp, session = _session_of_size(n)
     value = scale * rng.standard_normal(n)
     if bad is not None:
         value[where % n] = bad

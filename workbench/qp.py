@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import enum
 import math
+import sys
 import time
 from dataclasses import dataclass
 from importlib.metadata import entry_points
@@ -64,7 +65,7 @@ _FLOAT64 = np.dtype(np.float64)
 #: which builds a flags object: ~0.1 us of an update right after a solve). A 1-element array may
 #: be contiguous with other strides; it is then copied, harmlessly.
 _UNIT_STRIDE = (8,)
-_ndarray, _isfinite = np.ndarray, math.isfinite  # module globals: one dictionary lookup less each
+_ndarray = np.ndarray  # a module global: one dictionary lookup less than np.ndarray
 _VECTOR_FIELDS = frozenset(("g", "b_eq"))  # checked for finiteness only (no bound order, no PSD)
 #: The ``changed`` set of a one-field update, built once (QPSolver.update passes these very objects,
 #: so sessions can dispatch on them by identity or as cheap dict keys: a frozenset caches its hash).
@@ -123,19 +124,31 @@ def _check_finite(name: str, arr: np.ndarray) -> None:
         raise NonFiniteError(f"{name}: expected finite entries, found NaN or inf")
 
 
-_SHORT = 16  # up to this many entries a Python sum of the list beats the BLAS dot
+#: The byte of a native float64 that holds its sign and the 7 high exponent bits.
+_TOP_BYTE = 7 if sys.byteorder == "little" else 0
+_BYTE_TEST_MAX = 256  # up to this many entries the byte test beats the BLAS dot
+
+
+def _maybe_not_finite(arr: np.ndarray) -> bool:
+    """False if every entry of the float64 array ``arr`` is certainly finite; True if one may not
+    be (then the caller runs the exact ``np.isfinite`` test). A NaN or inf has all 11 exponent bits
+    set, so its top byte is 0x7F or 0xFF; a finite entry has that top byte only if |x| >= 2^1009
+    (~5e303). Up to 256 entries the top bytes are searched in ``arr.tobytes()`` (two C copies and
+    two memchr, no Python object per entry), else NaN and inf propagate into the BLAS dot
+    ``arr . arr`` (which overflows to inf beyond |x| ~ 1e154: the exact test then decides).
+    Measured in the qp-overhead study's closed loop (cold caches after each DAQP solve), over an
+    update of 5 / 25 / 50 entries: 0.3 / 0.26 / 0.37 us, against 0.36 / 0.7 / 1.0 us for a Python
+    sum of ``tolist()``, 0.7 / 0.5 / 0.85 us for the dot and ~1 us for ``np.add.reduce``."""
+    if arr.size <= _BYTE_TEST_MAX:
+        top = arr.tobytes()[_TOP_BYTE::8]
+        return 0x7F in top or 0xFF in top
+    flat = arr.reshape(-1)
+    return not math.isfinite(flat.dot(flat))
 
 
 def _all_finite(arr: np.ndarray) -> bool:
-    """True if every entry is finite: one reduction, into which NaN and inf propagate, then the
-    exact test only if that is not finite (NaN/inf entries, or finite ones whose sum or squares
-    overflow). The reduction is Python's sum of ``tolist()`` up to 16 entries, else the BLAS dot
-    ``arr . arr``: measured right after a DAQP solve (cold caches, as in a closed loop), over the
-    update alone, 0.3 / 0.6 / 1.0 us for the sum at n = 5 / 25 / 50, 0.5 / 0.5 / 0.55 us for the
-    dot and ~1 us for ``np.add.reduce`` (the dot also stays the cheapest up to 1e5 entries)."""
-    flat = arr if arr.ndim == 1 else arr.reshape(-1)
-    return (math.isfinite(sum(flat.tolist()) if len(flat) <= _SHORT else flat.dot(flat))
-            or bool(np.isfinite(arr).all()))
+    """True if every entry of the float64 array ``arr`` is finite (the cheap test, then the exact one)."""
+    return not _maybe_not_finite(arr) or bool(np.isfinite(arr).all())
 
 
 def _check_no_nan(name: str, arr: np.ndarray) -> None:
@@ -706,8 +719,11 @@ class QPSolver:
             value = _as_float_array(name, value, 1)  # 1-D (strides (8,) is: cheaper than .flags)
         if len(value) != size:
             raise DimensionError(f"{name}: expected shape ({size},) (the structure is fixed), got {value.shape}")
-        cheap = sum(value.tolist()) if size <= _SHORT else value.dot(value)  # _all_finite, inlined
-        if not _isfinite(cheap) and not np.isfinite(value).all():
+        if size <= _BYTE_TEST_MAX:  # _maybe_not_finite, inlined
+            top = value.tobytes()[_TOP_BYTE::8]
+            if 0x7F in top or 0xFF in top:
+                _check_finite(name, value)  # the exact test: NaN, inf, or a finite entry beyond 5e303
+        elif _maybe_not_finite(value):
             _check_finite(name, value)
         new = _new_object(QP)  # qp._copy(), inlined
         if changed is _ONLY_G:
