@@ -911,6 +911,7 @@ class _QuadprogSession(_NativeSession):
         self._b = np.concatenate([qp.b_eq, -qp.b_in[fin_in], -qp.ub[fin_ub], qp.lb[fin_lb]])
         self._b_eq = self._b[:qp.n_eq]  # the view that b_eq updates overwrite
         self._neg_g = -qp.g
+        self._H = qp.H  # kept: qp.H is a property reading the QP's shared part
 
     def update(self, qp, changed):
         if changed is _ONLY_B_EQ:
@@ -928,7 +929,7 @@ class _QuadprogSession(_NativeSession):
         qp = self.qp
         start = perf_counter()
         try:
-            x, _, _, iterations, _, _ = self._solve_qp(qp.H, self._neg_g, self._C, self._b, self._meq,
+            x, _, _, iterations, _, _ = self._solve_qp(self._H, self._neg_g, self._C, self._b, self._meq,
                                                        self._factorized)
         except ValueError as exc:  # quadprog reports failures only by raising
             solve_time = perf_counter() - start

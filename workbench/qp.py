@@ -703,18 +703,21 @@ class QPSolver:
         g and b_eq are named parameters only to make the closed-loop updates (v enters (6.1)
         through g, (6.2) through b_eq) cheap: no keyword dict, no set algebra, and the checks of
         :meth:`QP.replace` for one vector (shape, finiteness) written out here, not called."""
-        qp = self.qp
-        if fields or g is not _KEEP is not b_eq:
+        if fields:
             self._update_fields(g, b_eq, fields)
             return
+        qp = self.qp
         if g is _KEEP:
             if b_eq is _KEEP:
                 return
             name, value, changed = "b_eq", b_eq, _ONLY_B_EQ  # (up to three: no tuple built)
             size = self._n_eq
-        else:
+        elif b_eq is _KEEP:
             name, value, changed = "g", g, _ONLY_G
             size = qp.n
+        else:
+            self._update_fields(g, b_eq, fields)
+            return
         if not (type(value) is _ndarray and value.dtype is _FLOAT64 and value.strides == _UNIT_STRIDE):
             value = _as_float_array(name, value, 1)  # 1-D (strides (8,) is: cheaper than .flags)
         if len(value) != size:
