@@ -681,8 +681,7 @@ class _DAQPSession(_NativeSession):
     def update(self, qp, changed):
         # Model.update(H, f, A, bupper, blower), positional: cheaper than keywords; None = unchanged
         if changed is _ONLY_B_EQ:
-            self._bu_eq[...] = qp.b_eq
-            self._bl_eq[...] = qp.b_eq
+            self._bu_eq[...] = self._bl_eq[...] = qp.b_eq
             flag = self.model.update(None, None, None, self._bu, self._bl)
         elif changed is _ONLY_G:
             flag = self.model.update(None, qp.g, None, None, None)

@@ -10,9 +10,11 @@ previous result is freed inside its next timed call, see :func:`_timed`):
 * one-shot: ``solve_qp(qp, solver)`` vs the native API building and solving the same problem
   (the same options: the adapter's documented defaults);
 * session: ``QPSolver(solver, qp)`` then ``steps`` updates of v (``update(b_eq=v)`` or
-  ``update(g=...)``) each followed by ``solve()``, vs the native update + solve on the same data
-  with the same solver calls (positional where the adapter calls positionally: PIQP's and
-  proxsuite's keyword arguments cost ~0.7 us more, which would flatter the adapter). quadprog
+  ``update(g=...)``, a literal keyword as a closed loop writes it) each followed by ``solve()``,
+  vs the native update + solve on the same data with the same solver calls (positional where the
+  adapter calls positionally: PIQP's and proxsuite's keyword arguments cost ~0.7 us more, which
+  would flatter the adapter), written as the body of a user's loop: the new vector passed in, the
+  solver calls inline, the overwritten blocks kept as views. quadprog
   keeps no state: both sides keep its constraint matrix built and rewrite the changed block of its
   right-hand side (or linear term) before a new solve; Clarabel: its data update of b or q on both
   sides; cvxpy re-solves from scratch on both sides. OSQP and qpOASES: the native side is the
@@ -76,10 +78,11 @@ def tasks(config: Config) -> Iterable[dict]:
 
 class _Native:
     """One solver driven through its own API: ``oneshot(qp)`` builds and solves; ``start(qp)`` then
-    ``step_b_eq(qp)`` / ``step_g(qp)`` (the new vector already in qp) updates and solves. A step is
-    written as a user would write the loop body: the solver calls inline (no call of ``solve``),
-    the blocks it overwrites kept as views (no index arithmetic), so that the adapter is charged
-    for all of its own layers."""
+    ``step_b_eq(qp, b_eq)`` / ``step_g(qp, g)`` updates and solves (``qp``, the QP after the move,
+    only for the solvers that re-solve from scratch). A step is written as a user would write the
+    loop body: it gets the new vector as the adapter does (not through a QP object), makes the
+    solver calls inline (no call of ``solve``) and keeps the blocks it overwrites as views (no index
+    arithmetic), so that the adapter is charged for all of its own layers."""
 
     def __init__(self, options: dict) -> None:
         self.options = options
@@ -88,7 +91,7 @@ class _Native:
         self.start(qp)
         return self.solve()
 
-    def step_b_eq(self, qp: QP):
+    def step_b_eq(self, qp: QP, value: np.ndarray):
         self.start(qp)
         return self.solve()
 
@@ -124,12 +127,12 @@ class _NativeOSQP(_Native):
     def x_of(result):
         return result.x
 
-    def step_g(self, qp):
-        self.s.update(q=qp.g)
+    def step_g(self, qp, g):
+        self.s.update(q=g)
         return self.s.solve(raise_error=False)
 
-    def step_b_eq(self, qp):
-        self.l_eq[...] = self.u_eq[...] = qp.b_eq
+    def step_b_eq(self, qp, b_eq):
+        self.l_eq[...] = self.u_eq[...] = b_eq
         self.s.update(l=self.l, u=self.u)
         return self.s.solve(raise_error=False)
 
@@ -148,15 +151,15 @@ class _NativePIQP(_Native):
         self.s.solve()
         return self.s.result.x.copy()
 
-    def step_g(self, qp):
+    def step_g(self, qp, g):
         s = self.s
-        s.update(None, qp.g)  # positional, as the adapter (keywords cost ~0.7 us more)
+        s.update(None, g)  # positional, as the adapter (keywords cost ~0.7 us more)
         s.solve()
         return s.result.x.copy()
 
-    def step_b_eq(self, qp):
+    def step_b_eq(self, qp, b_eq):
         s = self.s
-        s.update(None, None, None, qp.b_eq)
+        s.update(None, None, None, b_eq)
         s.solve()
         return s.result.x.copy()
 
@@ -197,13 +200,13 @@ class _NativeDAQP(_Native):
     def x_of(result):
         return result[0]
 
-    def step_g(self, qp):
+    def step_g(self, qp, g):
         model = self.model
-        model.update(None, qp.g, None, None, None)
+        model.update(None, g, None, None, None)
         return model.solve()
 
-    def step_b_eq(self, qp):
-        self.bu_eq[...] = self.bl_eq[...] = qp.b_eq
+    def step_b_eq(self, qp, b_eq):
+        self.bu_eq[...] = self.bl_eq[...] = b_eq
         model = self.model
         model.update(None, None, None, self.bu, self.bl)
         return model.solve()
@@ -228,15 +231,15 @@ class _NativeProxQP(_Native):
             self.first = False
         return self.s.results.x.copy()
 
-    def step_g(self, qp):  # after the first solve (start's): warm-started from the previous result
+    def step_g(self, qp, g):  # after the first solve (start's): warm-started from the previous result
         s = self.s
-        s.update(None, qp.g)  # positional, as the adapter (keywords cost ~0.8 us more)
+        s.update(None, g)  # positional, as the adapter (keywords cost ~0.8 us more)
         s.solve()
         return s.results.x.copy()
 
-    def step_b_eq(self, qp):
+    def step_b_eq(self, qp, b_eq):
         s = self.s
-        s.update(None, None, None, qp.b_eq)
+        s.update(None, None, None, b_eq)
         s.solve()
         return s.results.x.copy()
 
@@ -260,15 +263,15 @@ class _NativeQuadprog(_Native):
             return None
 
     # quadprog keeps no state: a new solve with C kept and the changed block of b (or a) rewritten
-    def step_g(self, qp):
-        self.a = -qp.g
+    def step_g(self, qp, g):
+        self.a = -g
         try:
             return self._solve(self.H, self.a, self.C, self.b, self.meq)
         except ValueError:
             return None
 
-    def step_b_eq(self, qp):
-        self.b_eq[...] = qp.b_eq
+    def step_b_eq(self, qp, b_eq):
+        self.b_eq[...] = b_eq
         try:
             return self._solve(self.H, self.a, self.C, self.b, self.meq)
         except ValueError:
@@ -295,12 +298,12 @@ class _NativeClarabel(_Native):
         self.s = clarabel.DefaultSolver(sp.csc_matrix(np.triu(qp.H)), qp.g, sp.csc_matrix(A), b, cones, settings)
         self.b, self.b_eq = b, b[:qp.n_eq]
 
-    def step_g(self, qp):
-        self.s.update(q=qp.g)
+    def step_g(self, qp, g):
+        self.s.update(q=g)
         return self.s.solve()
 
-    def step_b_eq(self, qp):
-        self.b_eq[...] = qp.b_eq
+    def step_b_eq(self, qp, b_eq):
+        self.b_eq[...] = b_eq
         self.s.update(b=self.b)
         return self.s.solve()
 
@@ -358,12 +361,12 @@ class _NativeQPOASES(_Native):
     def x_of(result):
         return result["x"].full().ravel()
 
-    def step_g(self, qp):  # after the first call (start's solve, which silences the banner)
-        self.data["g"] = qp.g
+    def step_g(self, qp, g):  # after the first call (start's solve, which silences the banner)
+        self.data["g"] = g
         return self.f(lba=self.lba, uba=self.uba, **self.data)
 
-    def step_b_eq(self, qp):
-        self.lba_eq[...] = self.uba_eq[...] = qp.b_eq
+    def step_b_eq(self, qp, b_eq):
+        self.lba_eq[...] = self.uba_eq[...] = b_eq
         return self.f(lba=self.lba, uba=self.uba, **self.data)
 
 
@@ -465,8 +468,8 @@ def run_task(spec: dict) -> dict:
         kept = ([session.solve()], [native.solve()])
         for changed, new_qp, value in sequence:
             ours_first = not ours_first
-            ours, base = _pair((_UPDATE_AND_SOLVE[changed], session, value), (native.stepper(changed), new_qp),
-                               ours_first, kept)
+            ours, base = _pair((_UPDATE_AND_SOLVE[changed], session, value),
+                               (native.stepper(changed), new_qp, value), ours_first, kept)
             _record(t, "s_", kept[0][0], ours, base)
             s_iterations.append(kept[0][0].iterations)
     timing = {key: float(np.median(values)) for key, values in t.items()}

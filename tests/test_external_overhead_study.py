@@ -40,7 +40,7 @@ def test_native_baselines_solve_the_same_problem(solver, form):
     session.solve()
     x_new = study._UPDATE_AND_SOLVE[changed](session, value).x  # the same warm start as the native update path
     assert np.abs(x_new - x_ours).max() > 1e-6  # v moved the solution
-    assert np.abs(native.x_of(native.stepper(changed)(new_qp)) - x_new).max() < 1e-6
+    assert np.abs(native.x_of(native.stepper(changed)(new_qp, value)) - x_new).max() < 1e-6
 
 
 def test_run_task_and_summarize_on_a_small_configuration():
