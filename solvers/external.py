@@ -1083,9 +1083,15 @@ class _CvxpySession(_NativeSession):
             constraints.append(qp.A_eq @ x == qp.b_eq)
         if fin_in.any():
             constraints.append(qp.A_in[fin_in] @ x <= qp.b_in[fin_in])
-        if fin_ub.any():
+        # all bounds finite (the common case): x itself, not an index of it (cvxpy compiles an
+        # index expression ~10 % slower: measured ~0.5 ms of a ~4.5 ms solve at n = 10)
+        if fin_ub.all():
+            constraints.append(x <= qp.ub)
+        elif fin_ub.any():
             constraints.append(x[np.flatnonzero(fin_ub)] <= qp.ub[fin_ub])
-        if fin_lb.any():
+        if fin_lb.all():
+            constraints.append(x >= qp.lb)
+        elif fin_lb.any():
             constraints.append(x[np.flatnonzero(fin_lb)] >= qp.lb[fin_lb])
         objective = cp.Minimize(0.5 * cp.quad_form(x, cp.psd_wrap(qp.H)) + qp.g @ x)
         self.problem = cp.Problem(objective, constraints)
