@@ -307,8 +307,9 @@ class QP:
 
     def replace(self, **fields) -> QP:
         """A new QP with some fields changed (same shapes); checks only the changed fields, the
-        PSD test only if H changed. The hot path of ``QPSolver.update``: a float64 array of the
-        right shape, C-contiguous, is taken as it is (no copy) and checked by one reduction."""
+        PSD test only if H changed. A float64 array of the right shape, C-contiguous, is taken as
+        it is (no copy) and checked by one cheap test (``QPSolver.update`` of g or b_eq alone
+        repeats these checks inline)."""
         return self._replaced(fields)
 
     def _copy(self) -> QP:
@@ -673,9 +674,6 @@ class QPSolver:
     ``update`` validates only what changed: shapes and finiteness always, the PSD test of H only
     when H changes; the sparsity / size structure may not change (build a new QPSolver for that).
     """
-
-    __slots__ = ("solver", "backend", "qp", "setup_time", "last", "_n_eq", "_session", "_session_update",
-                 "_session_solve")
 
     def __init__(self, solver: str, qp: QP, **options) -> None:
         if not isinstance(qp, QP):
