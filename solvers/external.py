@@ -1011,8 +1011,10 @@ class _ClarabelSession(_NativeSession):
         sol = self.solver.solve()
         solve_time = perf_counter() - start
         status, info = self._status_map.get(sol.status, _FAILED)
-        x = _solution_x(sol.x, status, copy=True)
-        return Solution(x, status, sol.iterations, solve_time, 0.0, self.name, sol, info, qp=self.qp)
+        if status is SOLVED:  # sol.x is a new list at every access: one array of it
+            return _solved(np.array(sol.x), sol.iterations, solve_time, self.name, sol, self.qp)
+        return Solution(_solution_x(sol.x, status), status, sol.iterations, solve_time, 0.0, self.name, sol, info,
+                        qp=self.qp)
 
 
 _CLARABEL_STATUS = {
