@@ -6,6 +6,7 @@ general path and a fresh one-shot solve, and that earlier Solutions keep the dat
 with.
 """
 
+import functools
 import math
 
 import numpy as np
@@ -123,24 +124,41 @@ def test_fast_update_accepts_lists_ints_and_huge_finite_entries():
     assert session.qp.g[0] == 1.5e308
 
 
+@functools.cache
+def _session_of_size(n: int):
+    """A QP of n variables and n equalities and a DAQP session on it (built once per n: the updates
+    of one example do not affect the next, which checks its own value)."""
+    qp = QP(np.eye(n), np.zeros(n), A_eq=np.eye(n), b_eq=np.zeros(n))
+    return qp, QPSolver("daqp", qp)
+
+
 @settings(max_examples=200, deadline=None)
-@given(n=st.integers(1, 90), bad=st.sampled_from([None, np.nan, np.inf, -np.inf]), where=st.integers(0, 10**6),
-       scale=st.sampled_from([1.0, 1e150, 1e300]))
+@given(n=st.sampled_from([1, 2, 5, 16, 17, 50, 255, 256, 257, 300]),
+       bad=st.sampled_from([None, np.nan, np.inf, -np.inf]), where=st.integers(0, 10**6),
+       scale=st.sampled_from([1.0, 1e150, 1e300, 1e305]))
 def test_fast_vector_check_agrees_with_the_exact_test(n, bad, where, scale):
-    """Either side of the 64-entry switch between the plain sum and the BLAS reduction, and with
-    entries whose sum or squares overflow: rejected exactly when an entry is NaN or infinite."""
+    """Either side of the 256-entry switch between the byte test and the BLAS dot, with entries
+    whose squares overflow (1e300) and finite entries whose top byte looks like NaN/inf's (1e305):
+    QPSolver.update's inline check and QP.replace reject exactly when an entry is NaN or infinite,
+    and a rejected update leaves the session's QP as it was."""
     rng = np.random.default_rng(n)
-    qp = QP(np.eye(n), np.zeros(n), A_eq=np.ones((n, n)) + np.eye(n), b_eq=np.zeros(n))
+    qp, session = _session_of_size(n)
     value = scale * rng.standard_normal(n)
     if bad is not None:
         value[where % n] = bad
     for name in ("g", "b_eq"):
-        if bad is None:
-            with np.errstate(over="ignore"):
-                assert np.array_equal(getattr(qp._with_vector(name, value), name), value)
-        else:
-            with pytest.raises(NonFiniteError, match=name), np.errstate(over="ignore", invalid="ignore"):
-                qp._with_vector(name, value)
+        with np.errstate(over="ignore", invalid="ignore"):
+            if bad is None:
+                session.update(**{name: value})
+                assert getattr(session.qp, name) is value
+                assert np.array_equal(getattr(qp.replace(**{name: value}), name), value)
+            else:
+                before = session.qp
+                with pytest.raises(NonFiniteError, match=name):
+                    session.update(**{name: value})
+                assert session.qp is before
+                with pytest.raises(NonFiniteError, match=name):
+                    qp.replace(**{name: value})
 
 
 def test_named_and_other_fields_together_take_the_general_path():
@@ -310,3 +328,71 @@ def test_strided_and_fortran_ordered_inputs_are_made_contiguous(solver):
     assert np.abs(session.solve().x - ref).max() <= TOL
     session.update(g=qp.g + 0.5, ub=np.ones(2 * qp.n)[::2])  # the general path too
     assert session.qp.ub.flags.c_contiguous
+
+
+@pytest.mark.parametrize("solver", ["piqp", "proxqp"])
+def test_result_views_fetched_once_follow_every_solve_and_rebuild(solver):
+    """PIQP and proxsuite sessions read x and the iteration count through views of the solver's
+    result fetched once (per setup): each Solution must still carry that solve's x (a copy, not the
+    view) and iteration count, also after a PIQP rebuild (b_in's infinite rows changed)."""
+    rng = np.random.default_rng(5)
+    n = 8
+    M = rng.standard_normal((n, n))
+    qp = QP(M @ M.T / n + np.eye(n), rng.standard_normal(n), np.ones((1, n)), [0.5], rng.standard_normal((3, n)),
+            np.array([1.0, np.inf, 2.0]), -np.ones(n), np.ones(n))
+    session = QPSolver(solver, qp)
+    native = session._session.solver
+    solutions = [session.solve()]
+    for field, value in [("b_eq", [0.9]), ("g", 5.0 * rng.standard_normal(n)), ("b_in", np.array([0.2, 0.1, np.inf])),
+                         ("b_eq", [-0.4]), ("g", qp.g)]:
+        session.update(**{field: value})
+        sol = session.solve()
+        fresh = native.result if solver == "piqp" else native.results
+        assert np.array_equal(sol.x, fresh.x) and sol.iterations == fresh.info.iter, (solver, field)
+        assert sol.x is not session._session._x and not np.shares_memory(sol.x, fresh.x)
+        assert np.abs(sol.x - solve_qp(session.qp, solver="quadprog").x).max() <= 1e-6, (solver, field)
+        solutions.append(sol)
+    assert len({s.iterations for s in solutions}) > 1  # the counts changed, so a stale view would show
+    assert len({tuple(np.round(s.x, 6)) for s in solutions}) == len(solutions)  # every x kept apart
+
+
+class _Subclass(np.ndarray):
+    pass
+
+
+def test_daqp_raw_is_its_own_return_value():
+    """DAQP's Solution.raw is (x, fval, exitflag, info) as DAQP returned it, in sessions and one-shot
+    solves, solved or not."""
+    _, qp = _allocation_qp("equality")
+    session = QPSolver("daqp", qp)
+    for sol in (session.solve(), solve_qp(qp, solver="daqp")):
+        x, fval, exitflag, info = sol.raw
+        assert sol.x is x and exitflag > 0 and sol.iterations == info["iterations"]
+        assert fval == pytest.approx(sol.objective, rel=1e-9, abs=1e-12)
+    infeasible = qp.replace(b_eq=100.0 * qp.b_eq)  # v far outside the attainable set
+    session.update(b_eq=infeasible.b_eq)
+    for sol in (session.solve(), solve_qp(infeasible, solver="daqp")):
+        assert sol.status is Status.INFEASIBLE and sol.raw[2] == -1 and sol.iterations == sol.raw[3]["iterations"]
+
+
+@pytest.mark.parametrize("make", [
+    lambda v: v.astype(">f8"),  # float64, but not the native byte order
+    lambda v: v.astype(np.float32),
+    lambda v: v.view(_Subclass),
+    lambda v: v.copy(),  # a plain array: taken as it is
+], ids=["big-endian", "float32", "subclass", "plain"])
+@pytest.mark.parametrize("field", ["g", "b_eq"])
+def test_fast_update_converts_what_is_not_a_plain_contiguous_float64_array(make, field):
+    """Only a plain C-contiguous native float64 ndarray is taken as it is; anything else becomes one
+    (a copy) with the same values, and the session solves the same problem either way."""
+    _, qp = _allocation_qp("equality")
+    value = getattr(qp, field) * 0.9
+    given = make(value)
+    session = QPSolver("daqp", qp)
+    session.update(**{field: given})
+    stored = getattr(session.qp, field)
+    assert type(stored) is np.ndarray and stored.dtype == np.float64 and stored.dtype.isnative
+    assert stored.flags.c_contiguous and np.allclose(stored, value, rtol=1e-7, atol=0.0)
+    assert (stored is given) == (type(given) is np.ndarray and given.dtype == np.float64 and given.dtype.isnative)
+    ref = solve_qp(qp.replace(**{field: stored}), solver="quadprog").x
+    assert np.abs(session.solve().x - ref).max() <= TOL

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import enum
 import math
+import sys
 import time
 from dataclasses import dataclass
 from importlib.metadata import entry_points
@@ -60,6 +61,11 @@ _FIELDS = ("H", "g", "A_eq", "b_eq", "A_in", "b_in", "lb", "ub")
 _FIELD_SET = frozenset(_FIELDS)
 _FINITE_FIELDS = frozenset(("H", "g", "A_eq", "b_eq", "A_in"))
 _FLOAT64 = np.dtype(np.float64)
+#: The strides of a C-contiguous 1-D float64 array (tested instead of ``.flags.c_contiguous``,
+#: which builds a flags object: ~0.1 us of an update right after a solve). A 1-element array may
+#: be contiguous with other strides; it is then copied, harmlessly.
+_UNIT_STRIDE = (8,)
+_ndarray = np.ndarray  # a module global: one dictionary lookup less than np.ndarray
 _VECTOR_FIELDS = frozenset(("g", "b_eq"))  # checked for finiteness only (no bound order, no PSD)
 #: The ``changed`` set of a one-field update, built once (QPSolver.update passes these very objects,
 #: so sessions can dispatch on them by identity or as cheap dict keys: a frozenset caches its hash).
@@ -118,19 +124,31 @@ def _check_finite(name: str, arr: np.ndarray) -> None:
         raise NonFiniteError(f"{name}: expected finite entries, found NaN or inf")
 
 
-_add_reduce = np.add.reduce
-_SHORT = 64  # up to this many entries a Python sum of the list beats NumPy's reduction
+#: The byte of a native float64 that holds its sign and the 7 high exponent bits.
+_TOP_BYTE = 7 if sys.byteorder == "little" else 0
+_BYTE_TEST_MAX = 256  # up to this many entries the byte test beats the BLAS dot
+
+
+def _maybe_not_finite(arr: np.ndarray) -> bool:
+    """False if every entry of the float64 array ``arr`` is certainly finite; True if one may not
+    be (then the caller runs the exact ``np.isfinite`` test). A NaN or inf has all 11 exponent bits
+    set, so its top byte is 0x7F or 0xFF; a finite entry has that top byte only if |x| >= 2^1009
+    (~5e303). Up to 256 entries the top bytes are searched in ``arr.tobytes()`` (two C copies and
+    two memchr, no Python object per entry), else NaN and inf propagate into the BLAS dot
+    ``arr . arr`` (which overflows to inf beyond |x| ~ 1e154: the exact test then decides).
+    Measured in the qp-overhead study's closed loop (cold caches after each DAQP solve), over an
+    update of 5 / 25 / 50 entries: 0.3 / 0.26 / 0.37 us, against 0.36 / 0.7 / 1.0 us for a Python
+    sum of ``tolist()``, 0.7 / 0.5 / 0.85 us for the dot and ~1 us for ``np.add.reduce``."""
+    if arr.size <= _BYTE_TEST_MAX:
+        top = arr.tobytes()[_TOP_BYTE::8]
+        return 0x7F in top or 0xFF in top
+    flat = arr.reshape(-1)
+    return not math.isfinite(flat.dot(flat))
 
 
 def _all_finite(arr: np.ndarray) -> bool:
-    """True if every entry is finite: one sum, into which NaN and inf propagate, then the exact test
-    only if that is not finite (NaN/inf entries, or finite ones whose sum overflows). The sum is
-    Python's of ``tolist()`` up to 64 entries, else ``np.add.reduce``: measured right after a
-    solve (cold caches, as in a closed loop) 0.3 us at n = 5 and 0.8 us at 50 against ~1 us for
-    ``np.add.reduce`` and 0.45 / 2 us for the BLAS ``dot``, whose larger kernels start slowly."""
-    flat = arr if arr.ndim == 1 else arr.reshape(-1)
-    return (math.isfinite(sum(flat.tolist()) if len(flat) <= _SHORT else _add_reduce(flat))
-            or bool(np.isfinite(arr).all()))
+    """True if every entry of the float64 array ``arr`` is finite (the cheap test, then the exact one)."""
+    return not _maybe_not_finite(arr) or bool(np.isfinite(arr).all())
 
 
 def _check_no_nan(name: str, arr: np.ndarray) -> None:
@@ -289,35 +307,15 @@ class QP:
 
     def replace(self, **fields) -> QP:
         """A new QP with some fields changed (same shapes); checks only the changed fields, the
-        PSD test only if H changed. The hot path of ``QPSolver.update``: a float64 array of the
-        right shape, C-contiguous, is taken as it is (no copy) and checked by one reduction."""
+        PSD test only if H changed. A float64 array of the right shape, C-contiguous, is taken as
+        it is (no copy) and checked by one cheap test (``QPSolver.update`` of g or b_eq alone
+        repeats these checks inline)."""
         return self._replaced(fields)
 
     def _copy(self) -> QP:
         """A shallow copy (the arrays and the shared part shared): the snapshot a replace changes."""
         new = object.__new__(QP)
         new.g, new.b_eq, new.n, new._rest = self.g, self.b_eq, self.n, self._rest
-        return new
-
-    def _with_vector(self, name: str, value) -> QP:
-        """:meth:`replace` of g or b_eq alone (the closed-loop hot path, ~0.6 us at n = 10): the
-        checks of :meth:`_replaced` for these fields (shape, finiteness), without its loop."""
-        old = getattr(self, name)
-        if type(value) is np.ndarray and value.dtype is _FLOAT64 and value.flags.c_contiguous:
-            arr = value
-        else:
-            arr = _as_float_array(name, value, 1)
-        if arr.shape != old.shape:
-            raise DimensionError(f"{name}: expected shape {old.shape} (the structure is fixed), got {arr.shape}")
-        cheap = sum(arr.tolist()) if len(arr) <= _SHORT else _add_reduce(arr)  # _all_finite, inlined
-        if not math.isfinite(cheap) and not np.isfinite(arr).all():
-            _check_finite(name, arr)
-        new = object.__new__(QP)  # self._copy(), inlined
-        if name == "g":
-            new.g, new.b_eq = arr, self.b_eq
-        else:
-            new.g, new.b_eq = self.g, arr
-        new.n, new._rest = self.n, self._rest
         return new
 
     def _replaced(self, fields: dict) -> QP:
@@ -427,8 +425,16 @@ class Solution:
         argument normalisation of ``__init__`` (the adapters' hot path: ~0.15 us instead of 0.3);
         ``iterations`` must be an int."""
         sol = _new_object(Solution)
-        sol.x, sol.status, sol.iterations, sol.solve_time, sol.setup_time = x, _SOLVED, iterations, solve_time, 0.0
-        sol.solver, sol.raw, sol._info, sol._qp, sol._objective, sol._residual = solver, raw, None, qp, None, None
+        # one store per statement: a multiple assignment of more than three builds and unpacks a tuple
+        sol.x = x
+        sol.status = _SOLVED
+        sol.iterations = iterations
+        sol.solve_time = solve_time
+        sol.setup_time = 0.0
+        sol.solver = solver
+        sol.raw = raw
+        sol._info = sol._objective = sol._residual = None
+        sol._qp = qp
         return sol
 
     @property
@@ -675,6 +681,7 @@ class QPSolver:
         self.solver = solver
         self.backend = get_backend(solver)
         self.qp = qp
+        self._n_eq = qp.n_eq  # fixed, like every size: update compares with it instead of reading qp.b_eq
         start = time.perf_counter()
         self._session = self.backend.session(qp, **options)
         self.setup_time = time.perf_counter() - start
@@ -692,20 +699,44 @@ class QPSolver:
         shared), so a Solution returned earlier keeps the data it was solved with. A float64 array
         of the right shape is taken as it is (if C-contiguous), not copied: do not change it in place afterwards.
         g and b_eq are named parameters only to make the closed-loop updates (v enters (6.1)
-        through g, (6.2) through b_eq) cheap: no keyword dict, no set algebra."""
-        if not fields:
-            if g is _KEEP:
-                if b_eq is _KEEP:
-                    return
-                qp = self.qp._with_vector("b_eq", b_eq)
-                self._session_update(qp, _ONLY_B_EQ)
-                self.qp = qp
-                return
+        through g, (6.2) through b_eq) cheap: no keyword dict, no set algebra, and the checks of
+        :meth:`QP.replace` for one vector (shape, finiteness) written out here, not called."""
+        if fields:
+            self._update_fields(g, b_eq, fields)
+            return
+        qp = self.qp
+        if g is _KEEP:
             if b_eq is _KEEP:
-                qp = self.qp._with_vector("g", g)
-                self._session_update(qp, _ONLY_G)
-                self.qp = qp
                 return
+            name, value, changed = "b_eq", b_eq, _ONLY_B_EQ  # (up to three: no tuple built)
+            size = self._n_eq
+        elif b_eq is _KEEP:
+            name, value, changed = "g", g, _ONLY_G
+            size = qp.n
+        else:
+            self._update_fields(g, b_eq, fields)
+            return
+        if not (type(value) is _ndarray and value.dtype is _FLOAT64 and value.strides == _UNIT_STRIDE):
+            value = _as_float_array(name, value, 1)  # 1-D (strides (8,) is: cheaper than .flags)
+        if len(value) != size:
+            raise DimensionError(f"{name}: expected shape ({size},) (the structure is fixed), got {value.shape}")
+        if size <= _BYTE_TEST_MAX:  # _maybe_not_finite, inlined
+            top = value.tobytes()[_TOP_BYTE::8]
+            if 0x7F in top or 0xFF in top:
+                _check_finite(name, value)  # the exact test: NaN, inf, or a finite entry beyond 5e303
+        elif _maybe_not_finite(value):
+            _check_finite(name, value)
+        new = _new_object(QP)  # qp._copy(), inlined
+        if changed is _ONLY_G:
+            new.g, new.b_eq = value, qp.b_eq
+        else:
+            new.g, new.b_eq = qp.g, value
+        new.n, new._rest = qp.n, qp._rest
+        self._session_update(new, changed)
+        self.qp = new
+
+    def _update_fields(self, g, b_eq, fields: dict) -> None:
+        """:meth:`update` of anything but g or b_eq alone: through :meth:`QP.replace`."""
         if g is not _KEEP:
             fields["g"] = g
         if b_eq is not _KEEP:
