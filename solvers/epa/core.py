@@ -11,8 +11,7 @@ built or measured.
 Memory: one flat float64 workspace per problem size holds every matrix and vector (views are
 sliced inside the compiled function). From ``BLAS_FROM`` / ``QR_LAPACK_FROM`` / ``GEMV_FROM`` /
 ``CHOL_LAPACK_FROM`` on, dgemm, dgeqrf and dpotrf (numba's bindings) work in that workspace; the only
-allocations left are dgeqrf's work array (once per factorisation) and a 2- or 3-element coefficient
-array per dgemm product.
+allocation left is dgeqrf's work array (once per factorisation).
 
 Exploited structure: with N from (6.38), Q = N'WN = I and c = 0 in (6.9) (see the reference), so
 H_P = 2 (A'VA + alpha I), grad P = 2 A'V(Ax - b) + 2 alpha x and f(x) = x'x + c0.
@@ -47,6 +46,10 @@ _geqrf = _LAPACK().numba_ez_geqrf(types.float64)
 _potrf = _LAPACK().numba_xxpotrf(types.float64)
 _gemm = _BLAS().numba_xxgemm(types.float64)
 _UPPER, _NOTRANS, _TRANS = np.int8(ord("U")), np.int8(ord("N")), np.int8(ord("T"))
+#: alpha and beta of the BLAS products, passed by pointer into this constant (compiled in: no
+#: allocation per product), at these indices.
+_COEFS = np.array([0.0, 1.0, 2.0, -1.0])
+_ZERO, _ONE, _TWO, _MINUS_ONE = 0, 1, 2, 3
 #: Floating-point flags of the loops whose dot products may be reassociated (so that LLVM vectorises
 #: them; rounding changes only): without them a dot product runs at about 1 flop per cycle.
 REASSOC = {"reassoc", "contract"}
@@ -183,18 +186,23 @@ def _factor_plain(H, n, L):
     return True
 
 
+@njit(cache=True, inline="always")
+def _coef_at(value):
+    """Index of ``value`` in _COEFS (0, 1 or 2: the scales and betas the products use)."""
+    return _TWO if value == 2.0 else (_ONE if value == 1.0 else _ZERO)
+
+
 @njit(cache=True)
 def _gram(Y, Z, rows, nk, scale, beta, S):
     """S = beta S + scale Z'Y for the first ``rows`` rows of Y and Z (row-major, nk columns; Z'Y
     symmetric), through BLAS dgemm on the column blocks on and above the diagonal, then mirrored."""
-    coef = np.empty(2)
-    coef[0], coef[1] = scale, beta
+    alpha_at, beta_at = _coef_at(scale), _coef_at(beta)
     y, z, sf = Y.reshape(Y.size), Z.reshape(Z.size), S.reshape(S.size)
     for a0 in range(0, nk, GRAM_BLOCK):
         a1 = min(a0 + GRAM_BLOCK, nk)
         # column-major: S[a0:a1, a0:] is the (nk - a0) x (a1 - a0) block Y[:, a0:]' Z[:, a0:a1]
-        _gemm(_KIND, _NOTRANS, _TRANS, nk - a0, a1 - a0, rows, coef[0:].ctypes, y[a0:].ctypes, nk, z[a0:].ctypes,
-              nk, coef[1:].ctypes, sf[a0 * nk + a0:].ctypes, nk)
+        _gemm(_KIND, _NOTRANS, _TRANS, nk - a0, a1 - a0, rows, _COEFS[alpha_at:].ctypes, y[a0:].ctypes, nk,
+              z[a0:].ctypes, nk, _COEFS[beta_at:].ctypes, sf[a0 * nk + a0:].ctypes, nk)
     for a in range(nk):
         for b in range(a):
             S[a, b] = S[b, a]
@@ -221,10 +229,9 @@ def _matvec_blas(A, x, y, y0):
     rows, cols = A.shape
     for i in range(rows):
         y[i] = y0[i]
-    coef = np.ones(2)
     # column-major, A is the cols x rows matrix A': y = (A')' x + 1 y
-    _gemm(_KIND, _TRANS, _NOTRANS, rows, 1, cols, coef[0:].ctypes, A.ctypes, cols, x.ctypes, cols, coef[1:].ctypes,
-          y.ctypes, rows)
+    _gemm(_KIND, _TRANS, _NOTRANS, rows, 1, cols, _COEFS[_ONE:].ctypes, A.ctypes, cols, x.ctypes, cols,
+          _COEFS[_ONE:].ctypes, y.ctypes, rows)
 
 
 # --- 6.3.2: initial solution and nullspace matrix --------------------------------------------------------
@@ -333,9 +340,7 @@ def _qbar_lapack(RVt, tau, Qf, N, scratch):
         for i in range(c + 1, m):
             mem[c * m + i] = RVt[c, i]
     gram, T, W1 = scratch[:k * k], scratch[k * k:2 * k * k], scratch[2 * k * k:2 * k * k + k * nk]
-    coef = np.empty(3)
-    coef[0], coef[1], coef[2] = 1.0, 0.0, -1.0
-    _gemm(_KIND, _TRANS, _NOTRANS, k, k, m, coef[0:].ctypes, mem.ctypes, m, mem.ctypes, m, coef[1:].ctypes,
+    _gemm(_KIND, _TRANS, _NOTRANS, k, k, m, _COEFS[_ONE:].ctypes, mem.ctypes, m, mem.ctypes, m, _COEFS[_ZERO:].ctypes,
           gram.ctypes, k)  # V'V
     for j in range(k):  # T[:j, j] = -tau_j T[:j, :j] (V'V)[:j, j], T[j, j] = tau_j (column-major)
         for i in range(j):
@@ -346,13 +351,13 @@ def _qbar_lapack(RVt, tau, Qf, N, scratch):
         T[j * k + j] = tau[j]
         for i in range(j + 1, k):
             T[j * k + i] = 0.0
-    _gemm(_KIND, _NOTRANS, _TRANS, k, nk, k, coef[0:].ctypes, T.ctypes, k, mem[k:].ctypes, m, coef[1:].ctypes,
-          W1.ctypes, k)  # W1 = T V2' (k x nk)
+    _gemm(_KIND, _NOTRANS, _TRANS, k, nk, k, _COEFS[_ONE:].ctypes, T.ctypes, k, mem[k:].ctypes, m,
+          _COEFS[_ZERO:].ctypes, W1.ctypes, k)  # W1 = T V2' (k x nk)
     for i in range(m):  # N (row-major m x nk = column-major Qbar') = [0 I]' ...
         for c in range(nk):
             N[i, c] = 1.0 if i == k + c else 0.0
-    _gemm(_KIND, _TRANS, _TRANS, nk, m, k, coef[2:].ctypes, W1.ctypes, k, mem.ctypes, m, coef[0:].ctypes,
-          N.ctypes, nk)  # ... - W1' V'
+    _gemm(_KIND, _TRANS, _TRANS, nk, m, k, _COEFS[_MINUS_ONE:].ctypes, W1.ctypes, k, mem.ctypes, m,
+          _COEFS[_ONE:].ctypes, N.ctypes, nk)  # ... - W1' V'
 
 
 @njit(cache=True)
@@ -459,6 +464,21 @@ def _nullspace_matrix(L, diagonal, BWT, RVt, tau, Qf, N, w, scratch):
             N[i, c] *= d
 
 
+@njit(cache=True, inline="always")
+def _reflect(RVt, tau, j, z):
+    """z[j:] = H_j z[j:], H_j = I - tau_j w w' with w = [1; RVt[j, j+1:]] (dgeqrf's reflector j), through
+    1-D views (vectorised in the callers' REASSOC loops; 2-D indexing measured 3.5x slower)."""
+    m = z.shape[0]
+    v, t = RVt[j, j + 1:], z[j + 1:]
+    acc = z[j]
+    for q in range(m - j - 1):
+        acc += v[q] * t[q]
+    acc *= tau[j]
+    z[j] -= acc
+    for q in range(m - j - 1):
+        t[q] -= acc * v[q]
+
+
 @njit(cache=True, fastmath=REASSOC)
 def _initial_solution(cu, Aeq, beq, L, diagonal, RVt, tau, winvc, y, u0, tmp, z):
     """u0 from (6.39)-(6.40); RVt is B_W' after the QR, transposed (k x m: row c holds Rhat's column c
@@ -485,15 +505,8 @@ def _initial_solution(cu, Aeq, beq, L, diagonal, RVt, tau, winvc, y, u0, tmp, z)
         y[c] = s / RVt[c, c]
     for i in range(m):  # Qhat y = H_0 ... H_{k-1} [y; 0]
         tmp[i] = y[i] if i < k else 0.0
-    for j in range(k - 1, -1, -1):  # through 1-D views: vectorised (2-D indexing measured 3.5x slower)
-        v, t = RVt[j, j + 1:], tmp[j + 1:]
-        s = tmp[j]
-        for i in range(m - j - 1):
-            s += v[i] * t[i]
-        s *= tau[j]
-        tmp[j] -= s
-        for i in range(m - j - 1):
-            t[i] -= s * v[i]
+    for j in range(k - 1, -1, -1):
+        _reflect(RVt, tau, j, tmp)
     c0 = 0.0
     for i in range(m):
         s = tmp[i] - 0.5 * z[i]
@@ -508,7 +521,7 @@ def _initial_solution(cu, Aeq, beq, L, diagonal, RVt, tau, winvc, y, u0, tmp, z)
 # --- 6.2.3: penalty function --------------------------------------------------------------------------------
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _residuals(x, u0, N, lb, ub, AinN, bnull, u, r):
     """r = A x - b for the rows of (6.9c) in the order [upper bounds, lower bounds, A_in] (-inf for
     rows that do not exist); u = u0 + N x. Returns v(x) (6.10). Plain loops in one function (split
@@ -607,14 +620,7 @@ def _nullspace_row(i, L, diagonal, RVt, tau, N, z):
                 acc += row[c] * z[c]
             z[q] = -acc / L[q, q]
     for j in range(k):  # Q' z = H_{k-1} ... H_0 z
-        v, t = RVt[j, j + 1:], z[j + 1:]
-        acc = z[j]
-        for q in range(m - j - 1):
-            acc += v[q] * t[q]
-        acc *= tau[j]
-        z[j] -= acc
-        for q in range(m - j - 1):
-            t[q] -= acc * v[q]
+        _reflect(RVt, tau, j, z)
     for c in range(nk):
         N[i, c] = z[k + c]
 
@@ -642,7 +648,7 @@ def _lazy_rows(r, L, diagonal, RVt, tau, N, rowok, z, rows_max):
     return True
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _rows_or_whole(mode, explicit, r, L, diagonal, RVt, tau, N, rowok, rows_max, BWT, Qf, Ain, AinN, w, scratch,
                    iopt):
     """The representation of N after new violations at r: lazy (2) with the rows it needs formed, or,
@@ -664,15 +670,8 @@ def _residuals_lazy(x, u0, N, lb, ub, L, diagonal, RVt, tau, u, r):
         u[i] = 0.0
     for c in range(nk):
         u[k + c] = x[c]
-    for j in range(k - 1, -1, -1):  # Q t = H_0 ... H_{k-1} t, as in _initial_solution
-        v, t = RVt[j, j + 1:], u[j + 1:]
-        acc = u[j]
-        for q in range(m - j - 1):
-            acc += v[q] * t[q]
-        acc *= tau[j]
-        u[j] -= acc
-        for q in range(m - j - 1):
-            t[q] -= acc * v[q]
+    for j in range(k - 1, -1, -1):  # Q t = H_0 ... H_{k-1} t
+        _reflect(RVt, tau, j, u)
     _triangular_back(L, diagonal, u, m)
     for i in range(m):
         u[i] += u0[i]
@@ -697,7 +696,7 @@ def _residuals_blas(x, u0, N, lb, ub, AinN, bnull, u, r):
     return _violations(x, u, lb, ub, AinN, bnull, r)
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True)
 def _gradient(x, alpha, N, AinN, r, grad):
     """grad P_alpha = 2 A'V(Ax - b) + 2 alpha x (6.58) with Q = I, c = 0; returns its 2-norm."""
     m, nk = N.shape
