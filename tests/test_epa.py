@@ -415,12 +415,13 @@ def test_session_with_the_lazy_nullspace_matches_fresh_solves():
     assert len(kinds) >= 3  # u0 feasible, iterating to a feasible end, and unattainable all occurred
 
 
-def test_session_fast_path_sees_every_vector_update():
-    """After the first solve a session calls the core directly; updates of g, b_eq, lb, ub and b_in
-    (no refactorisation) must reach it: each solve equals a fresh one, and ``info`` (built lazily there)
-    holds the same counts."""
+@pytest.mark.parametrize("m, k", [(12, 4), (30, 10)])
+def test_session_fast_path_sees_every_vector_update(m, k):
+    """After the first solve a session calls the core directly (from SESSION_U0_FROM variables on with u0
+    from the kept M and c_u parts); updates of g, b_eq, lb, ub and b_in (no refactorisation) must reach
+    it: each solve equals a fresh one, and ``info`` (built lazily there) holds the same counts."""
     rng = np.random.default_rng(4)
-    m, k, p = 12, 4, 2
+    p = 2
     M, A_eq, A_in = rng.standard_normal((m, m)), rng.standard_normal((k, m)), rng.standard_normal((p, m))
     qp = QP(M @ M.T + m * np.eye(m), rng.standard_normal(m), A_eq=A_eq, b_eq=rng.standard_normal(k), A_in=A_in,
             b_in=np.ones(p), lb=-np.ones(m), ub=np.ones(m))
@@ -433,7 +434,9 @@ def test_session_fast_path_sees_every_vector_update():
         session.update(**{field: value})
         a, b = session.solve(), solve_qp(qp, solver="epa")
         np.testing.assert_allclose(a.x, b.x, atol=1e-12, err_msg=field)
-        assert (a.status, a.iterations, a.info) == (b.status, b.iterations, b.info), field
+        assert (a.status, a.iterations) == (b.status, b.iterations), field
+        alpha_a, alpha_b = a.info.pop("alpha"), b.info.pop("alpha")  # u0 by another formula: rounding
+        assert a.info == b.info and alpha_a == pytest.approx(alpha_b, rel=1e-8), field
 
 
 @pytest.mark.parametrize("fields", [("H",), ("A_eq",), ("A_in",), ("H", "g"), ("A_eq", "b_eq", "lb")])

@@ -67,11 +67,15 @@ INFO = WSCALE + 1
 HEAD = INFO + 5
 #: Length of iopt at the head of the integer workspace (then the 2 m + 2 of the gradient projection and
 #: the m marks of the lazy nullspace's formed rows).
-IOPT_LEN = 10
+IOPT_LEN = 12
 #: Number of variables from which a problem without general inequalities never forms N (6.38): the
 #: iterations read N only through the rows of violated bounds, formed one by one when first violated
 #: (_nullspace_row), and u0 + N x is applied through the QR's reflectors (_residuals_lazy).
 LAZY_FROM = 20
+#: Number of variables from which a call that reuses the factorisation (a session) computes u0 (6.40) as
+#: u0 = -W^-1 c_u / 2 + M y with M = What^-1 Qhat kept (formed once per factorisation) and the parts that
+#: depend on c_u kept while it stays: one m x k product instead of the reflectors and triangular solves.
+SESSION_U0_FROM = 20
 #: The lazy nullspace forms N whole once more than LAZY_ROWS k + 1 of its rows would be needed (a row
 #: costs about 4 m k flops in loops, N whole about 10 k^3 at m = 2k through BLAS; measured on the
 #: infeasible cells, where most bounds get violated on the way).
@@ -88,7 +92,7 @@ def workspace_size(m: int, k: int, p: int, window: int) -> int:
     nk = m - k
     rows = 2 * m + p
     return (HEAD + nk + 4 * m * m + max(m * m, (m + p) * nk) + 2 * m * k + 2 * k + m * nk + p * nk + 13 * m + p
-            + rows + 4 * nk + 3 * nk * nk + (window + 1) * nk + rows)
+            + rows + 4 * nk + 3 * nk * nk + (window + 1) * nk + rows + m * k + 2 * m + 2 * k + 1)
 
 
 @njit(cache=True, fastmath=REASSOC)
@@ -477,6 +481,88 @@ def _reflect(RVt, tau, j, z):
     z[j] -= acc
     for q in range(m - j - 1):
         t[q] -= acc * v[q]
+
+
+@njit(cache=True, fastmath=REASSOC)
+def _session_basis(L, diagonal, RVt, tau, Mt, w):
+    """Mt (k x m, row c = column c of M): M = What^-1 Qhat = L'^-1 Q [I; 0] (B# = M Rhat^-T, 6.37), so
+    that u0 (6.40) is -W^-1 c_u / 2 + M y. Q e_c = H_0 ... H_c e_c (H_j e_c = e_c for j > c). w: scratch (m)."""
+    k, m = RVt.shape
+    for c in range(k):
+        for i in range(m):
+            w[i] = 0.0
+        w[c] = 1.0
+        for j in range(c, -1, -1):
+            _reflect(RVt, tau, j, w)
+        _triangular_back(L, diagonal, w, m)
+        for i in range(m):
+            Mt[c, i] = w[i]
+
+
+@njit(cache=True, fastmath=REASSOC)
+def _session_c(cu, Aeq, L, diagonal, RVt, tau, winvc, z, qz, bw, csave, w):
+    """What u0 (6.39)-(6.40) and c0 need of c_u alone, for the calls that keep it: W^-1 c_u (winvc),
+    z = L^-1 c_u, Qhat' z (qz), B W^-1 c_u / 2 (bw), a copy of c_u (csave); returns ||z||^2. w: scratch (m)."""
+    m = L.shape[0]
+    k = Aeq.shape[0]
+    for i in range(m):  # as in _initial_solution
+        s = cu[i]
+        if not diagonal:
+            for q in range(i):
+                s -= L[i, q] * z[q]
+        z[i] = s / L[i, i]
+        winvc[i] = z[i]
+        csave[i] = cu[i]
+    _triangular_back(L, diagonal, winvc, m)
+    for c in range(k):
+        s = 0.0
+        for i in range(m):
+            s += Aeq[c, i] * winvc[i]
+        bw[c] = 0.5 * s
+    zz = 0.0
+    for i in range(m):
+        w[i] = z[i]
+        zz += z[i] * z[i]
+    for j in range(k):  # Q' z = H_{k-1} ... H_0 z; its first k entries are Qhat' z
+        _reflect(RVt, tau, j, w)
+    for c in range(k):
+        qz[c] = w[c]
+    return zz
+
+
+@njit(cache=True, fastmath=REASSOC)
+def _session_u0(cu, beq, RVt, Mt, winvc, qz, bw, zz, y, u0):
+    """u0 (6.39)-(6.40) from the kept M (_session_basis) and c_u parts (_session_c): y from Rhat' y =
+    v + B W^-1 c_u / 2, u0 = -W^-1 c_u / 2 + M y; returns c0 = ||Qhat y - z/2||^2 + c_u'u0 (as
+    _initial_solution), ||Qhat y - z/2||^2 = ||y||^2 - (Qhat'z)'y + ||z||^2 / 4."""
+    k, m = RVt.shape
+    for c in range(k):
+        s = beq[c] + bw[c]
+        for q in range(c):
+            s -= RVt[c, q] * y[q]
+        y[c] = s / RVt[c, c]
+    for i in range(m):
+        u0[i] = -0.5 * winvc[i]
+    yy, yq = 0.0, 0.0
+    for c in range(k):
+        yc, row = y[c], Mt[c]
+        for i in range(m):
+            u0[i] += yc * row[i]
+        yy += yc * yc
+        yq += qz[c] * yc
+    c0 = yy - yq + 0.25 * zz
+    for i in range(m):
+        c0 += cu[i] * u0[i]
+    return c0
+
+
+@njit(cache=True)
+def _same(a, b):
+    """a == b entrywise (the kept c_u still the caller's)."""
+    for i in range(a.shape[0]):
+        if a[i] != b[i]:
+            return False
+    return True
 
 
 @njit(cache=True, fastmath=REASSOC)
@@ -1121,12 +1207,14 @@ def epa_core(H, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, u_out):
     whose head is iopt. (The state lives in the workspaces because every argument of a jitted call costs about
     60 ns of dispatch, measured: 18 arguments 1.06 us, 12 0.69 us.)
 
-    iopt = [max_iter, newton_steps, window, gp_max_iter, refactor, gp_mode, s_valid, n_valid, hot, diagonal],
+    iopt = [max_iter, newton_steps, window, gp_max_iter, refactor, gp_mode, s_valid, n_valid, hot, diagonal,
+    m_valid, c_valid],
     refactor: bit 1 W/Aeq changed, bit 2 Ain changed; gp_mode 0 projection, 1 gradient projection, 2 auto;
     s_valid (in/out) 1 when the workspace holds S = 2 A'VA for the violated set it marks; n_valid (in/out)
     bit 1 when it holds N of the current factorisation, bit 2 A_in N (both set by the core, 0
     initially); hot 1: hot start (6.3.5) from x and info[0] as the last call left them; diagonal (out)
-    1 when W is diagonal (set at the factorisation).
+    1 when W is diagonal (set at the factorisation); m_valid, c_valid (in/out) 1 when the workspace holds
+    the session's M and c_u parts of u0 (see SESSION_U0_FROM).
 
     Deferred setup: the thesis forms N (6.38) with u0 from the same QR "at no extra cost"; here the QR
     is kept as Householder reflectors, u0 (6.40) needs only Rhat and Qhat y (the reflectors applied to
@@ -1182,6 +1270,18 @@ def epa_core(H, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, u_out):
     o += rows
     x = ws[o:o + nk]
     o += nk
+    Mt = ws[o:o + m * k].reshape(k, m)  # the session's u0 (see SESSION_U0_FROM), kept across calls
+    o += m * k
+    zc = ws[o:o + m]
+    o += m
+    csave = ws[o:o + m]
+    o += m
+    qz = ws[o:o + k]
+    o += k
+    bw = ws[o:o + k]
+    o += k
+    zz_at = o
+    o += 1
     # u0 + N x: explicit N in loops (0) or through BLAS (1), or the lazy N (2) of _residuals_lazy
     explicit = 1 if nk >= GEMV_FROM else 0
     rowok = iws[IOPT_LEN + 2 * m + 2:IOPT_LEN + 3 * m + 2]  # rows of the lazy N that are formed
@@ -1200,9 +1300,21 @@ def epa_core(H, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, u_out):
             return code
         iopt[9] = code  # 1: W (and L) diagonal
         rowok[:] = 0
+        iopt[10] = 0  # M of the session's u0
+        iopt[11] = 0  # the c_u parts of the session's u0
     # lazy only right after a factorisation: a call reusing it (a session) forms N once and keeps it
     mode = 2 if p == 0 and m >= LAZY_FROM and refactor & 1 and not iopt[7] & 1 else explicit
-    c0 = _initial_solution(cu, Aeq, beq, L, iopt[9] == 1, RVt, tau, winvc, y, u0, tmp, u)  # u: scratch here
+    if refactor == 0 and m >= SESSION_U0_FROM:  # a session: u0 from the kept M and c_u parts
+        if iopt[10] == 0:
+            _session_basis(L, iopt[9] == 1, RVt, tau, Mt, tmp)
+            iopt[10] = 1
+        if iopt[11] == 0 or not _same(cu, csave):
+            ws[zz_at] = _session_c(cu, Aeq, L, iopt[9] == 1, RVt, tau, winvc, zc, qz, bw, csave, tmp)
+            iopt[11] = 1
+        c0 = _session_u0(cu, beq, RVt, Mt, winvc, qz, bw, ws[zz_at], y, u0)
+    else:
+        c0 = _initial_solution(cu, Aeq, beq, L, iopt[9] == 1, RVt, tau, winvc, y, u0, tmp, u)  # u: scratch here
+        iopt[11] = 0  # winvc is this call's
     for q in range(p):  # b of the A_in rows: b_in - A_in u0
         s = bin_[q]
         for i in range(m):
