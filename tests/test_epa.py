@@ -354,6 +354,13 @@ def test_allocator_accepts_changing_b_and_bounds():
     ref = allocate(AllocationProblem(B2, prob.umin * 0.9, prob.umax), v_fea, method="epa")
     np.testing.assert_allclose(res.u, ref.u, atol=1e-8)
     assert np.all(res.u >= prob.umin * 0.9 - 1e-15)
+    cold = make_allocator("epa", AllocationProblem(B2, prob.umin * 0.9, prob.umax), hot_start=False)
+    cold(v_fea)
+    for umax in (prob.umax * 0.5, prob.umax * 0.3):  # bounds alone: the direct core path, with the new box
+        res = cold(v_fea, umax=umax)
+        ref = allocate(AllocationProblem(B2, prob.umin * 0.9, umax), v_fea, method="epa")
+        np.testing.assert_allclose(res.u, ref.u, atol=1e-7)
+        assert np.all(res.u <= umax + 1e-15) and res.status == ref.status
 
 
 def test_qp_session_hot_start_matches_fresh_solves():

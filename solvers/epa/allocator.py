@@ -16,13 +16,16 @@ import time
 import numpy as np
 
 from solvers.epa.engine import EPAEngine, cold_engine
-from solvers.epa.options import EPAOptions
+from solvers.epa.options import NOT_POSITIVE_DEFINITE, STATUS_NAMES, EPAOptions
 from workbench.allocation import AllocationProblem, AllocationResult
 from workbench.errors import DimensionError
 
 __all__ = ["epa_allocate", "EPAAllocator"]
 
 _NO_INEQUALITIES: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+
+_NOTHING: frozenset = frozenset()
 
 
 def _no_inequalities(m: int) -> tuple[np.ndarray, np.ndarray]:
@@ -57,7 +60,7 @@ class EPAAllocator:
             self.engine = EPAEngine(prob.m, prob.k, 0, self.options, infeasible, hot_start=hot_start)
         self.infeasible = infeasible
         self._set_problem(prob)
-        self._changed: frozenset | None = None
+        self._changed: frozenset | None = None  # None until the first solve has factorised
 
     def _set_problem(self, prob: AllocationProblem) -> None:
         self.prob = prob
@@ -80,16 +83,38 @@ class EPAAllocator:
         prob = self.prob
         v = prob.check_v(v)
         A_in, b_in = _no_inequalities(prob.m)
+        engine = self.engine
+        if changed is _NOTHING and engine.core is not None:  # the closed loop: the core called directly
+            return self._solve_fast(prob, v, A_in, b_in)
         start = time.perf_counter()
-        out = self.engine.solve(self._W, 1.0, self._c_u, self._B, v, prob.umin, prob.umax, A_in, b_in, self._WvB,
-                                self._Wv @ v, changed=changed)  # None on the first call: factorise all
+        out = engine.solve(self._W, 1.0, self._c_u, self._B, v, prob.umin, prob.umax, A_in, b_in, self._WvB,
+                           self._Wv @ v, changed=changed)  # None on the first call: factorise all
         elapsed = time.perf_counter() - start
-        self._changed = frozenset()
+        self._changed = _NOTHING
+        if engine.core is not None:
+            engine._iopt[4] = 0  # what _solve_fast's calls refactorise: nothing
         info = {"exterior_iterations": out.exterior_iterations, "gp_iterations": out.gp_iterations,
                 "newton_steps": out.newton_steps, "alpha": out.alpha, "x": out.x}
         return AllocationResult.build(prob, v, out.u, method="epa", status=out.status,
                                       iterations=out.exterior_iterations + out.gp_iterations, solve_time=elapsed,
                                       info=info)
+
+    def _solve_fast(self, prob: AllocationProblem, v, A_in, b_in) -> AllocationResult:
+        """A call with B, W and the weights unchanged: the engine's core on its factored workspace (whose
+        W scale, 1, and refactor flag, 0, the last engine solve left), without the outcome record."""
+        engine = self.engine
+        start = time.perf_counter()
+        u = np.empty(prob.m)
+        code = engine._run(self._W, self._c_u, self._B, v, prob.umin, prob.umax, A_in, b_in, self._WvB,
+                           self._Wv @ v, engine._ws, engine._iws, u)
+        elapsed = time.perf_counter() - start
+        if code >= NOT_POSITIVE_DEFINITE:  # cannot happen without a refactorisation; kept as a guard
+            engine._raise(code)
+        alpha, _, ext, gp, newton = engine._info.tolist()
+        info = {"exterior_iterations": int(ext), "gp_iterations": int(gp), "newton_steps": int(newton),
+                "alpha": alpha, "x": engine._x.copy()}
+        return AllocationResult.build(prob, v, u, method="epa", status=STATUS_NAMES[code],
+                                      iterations=int(ext + gp), solve_time=elapsed, info=info)
 
 
 def epa_allocate(prob: AllocationProblem, v, *, infeasible: str = "auto", **options) -> AllocationResult:
