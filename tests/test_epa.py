@@ -236,6 +236,26 @@ def test_core_agrees_with_reference_thousands():
     _agreement(_mixed_cases(6, 400))
 
 
+@pytest.mark.parametrize("m", [15, 16, 17, 64, 100, 131])
+@pytest.mark.parametrize("ncols", [0, 1, 7, 50])
+def test_blocked_triangular_solves_of_the_core_match_scipy(m, ncols):
+    """The core's triangular solves with a dense W's factor (blocked with dgemm from TRSM_FROM rows on)
+    against scipy's solve_triangular."""
+    import scipy.linalg as sla
+
+    from solvers.epa.core import _lower_solve, _upper_solve
+
+    rng = np.random.default_rng(m + ncols)
+    M = rng.standard_normal((m, m))
+    L = np.linalg.cholesky(M @ M.T + m * np.eye(m))
+    X = rng.standard_normal((m, ncols))
+    lower, upper = X.copy(), X.copy()
+    _lower_solve(L, lower)
+    _upper_solve(L, upper)
+    np.testing.assert_allclose(lower, sla.solve_triangular(L, X, lower=True), rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(upper, sla.solve_triangular(L.T, X, lower=False), rtol=1e-10, atol=1e-12)
+
+
 def test_memory_layout_of_the_data_does_not_matter():
     """The core passes some products to BLAS through raw pointers: Fortran-ordered H and A_eq must give
     the same result as C-ordered ones (the gradient projection included)."""

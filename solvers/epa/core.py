@@ -50,6 +50,12 @@ _UPPER, _NOTRANS, _TRANS = np.int8(ord("U")), np.int8(ord("N")), np.int8(ord("T"
 #: allocation per product), at these indices.
 _COEFS = np.array([0.0, 1.0, 2.0, -1.0])
 _ZERO, _ONE, _TWO, _MINUS_ONE = 0, 1, 2, 3
+#: Rows from which the triangular solves with a dense W's factor over many columns (B_W' = L^-1 B'
+#: (6.35), N = L'^-1 Qbar (6.38)) go by blocks of TRSM_BLOCK rows, the part off the diagonal blocks
+#: through dgemm (numba binds no trsm). Measured at (100, 50) dense: B_W' and N 108 + 101 us by rows,
+#: 79 + 68 us in blocks of 8 (32: 88 + 75); at (30, 15) 8.3 + 5.9 us by rows, 7.4 + 4.6 blocked.
+TRSM_FROM = 16
+TRSM_BLOCK = 8
 #: Floating-point flags of the loops whose dot products may be reassociated (so that LLVM vectorises
 #: them; rounding changes only): without them a dot product runs at about 1 flop per cycle.
 REASSOC = {"reassoc", "contract"}
@@ -365,6 +371,73 @@ def _qbar_lapack(RVt, tau, Qf, N, scratch):
 
 
 @njit(cache=True)
+def _forward_rows(L, X, i0, i1):
+    """X[i0:i1] = L[i0:i1, i0:i1]^-1 X[i0:i1] in place (the rows above already eliminated), by rows."""
+    ncols = X.shape[1]
+    for i in range(i0, i1):
+        for q in range(i0, i):
+            a = L[i, q]
+            if a != 0.0:
+                for c in range(ncols):
+                    X[i, c] -= a * X[q, c]
+        d = 1.0 / L[i, i]
+        for c in range(ncols):
+            X[i, c] *= d
+
+
+@njit(cache=True)
+def _back_rows(L, X, i0, i1):
+    """X[i0:i1] = L[i0:i1, i0:i1]'^-1 X[i0:i1] in place (the rows below already eliminated), by rows."""
+    ncols = X.shape[1]
+    for i in range(i1 - 1, i0 - 1, -1):
+        for q in range(i + 1, i1):
+            a = L[q, i]
+            if a != 0.0:
+                for c in range(ncols):
+                    X[i, c] -= a * X[q, c]
+        d = 1.0 / L[i, i]
+        for c in range(ncols):
+            X[i, c] *= d
+
+
+@njit(cache=True)
+def _lower_solve(L, X):
+    """X = L^-1 X for a lower-triangular L and a row-major X (m x ncols), in place: by blocks of
+    TRSM_BLOCK rows from TRSM_FROM rows on, X[i0:i1] -= L[i0:i1, :i0] X[:i0] through dgemm (in
+    column-major terms X'[:, i0:i1] -= X'[:, :i0] L'[:i0, i0:i1]), then the diagonal block by rows."""
+    m, ncols = X.shape
+    if m < TRSM_FROM or ncols == 0:
+        _forward_rows(L, X, 0, m)
+        return
+    lf, xf = L.reshape(L.size), X.reshape(X.size)
+    for i0 in range(0, m, TRSM_BLOCK):
+        i1 = min(i0 + TRSM_BLOCK, m)
+        if i0 > 0:
+            _gemm(_KIND, _NOTRANS, _NOTRANS, ncols, i1 - i0, i0, _COEFS[_MINUS_ONE:].ctypes, xf.ctypes, ncols,
+                  lf[i0 * m:].ctypes, m, _COEFS[_ONE:].ctypes, xf[i0 * ncols:].ctypes, ncols)
+        _forward_rows(L, X, i0, i1)
+
+
+@njit(cache=True)
+def _upper_solve(L, X):
+    """X = L'^-1 X (L lower-triangular, X row-major m x ncols), in place: by blocks from the bottom as
+    _lower_solve, X[i0:i1] -= L[i1:, i0:i1]' X[i1:] through dgemm (X'[:, i0:i1] -= X'[:, i1:] L[i1:, i0:i1])."""
+    m, ncols = X.shape
+    if m < TRSM_FROM or ncols == 0:
+        _back_rows(L, X, 0, m)
+        return
+    lf, xf = L.reshape(L.size), X.reshape(X.size)
+    for b in range((m + TRSM_BLOCK - 1) // TRSM_BLOCK - 1, -1, -1):
+        i0 = b * TRSM_BLOCK
+        i1 = min(i0 + TRSM_BLOCK, m)
+        if i1 < m:
+            _gemm(_KIND, _NOTRANS, _TRANS, ncols, i1 - i0, m - i1, _COEFS[_MINUS_ONE:].ctypes,
+                  xf[i1 * ncols:].ctypes, ncols, lf[i1 * m + i0:].ctypes, m, _COEFS[_ONE:].ctypes,
+                  xf[i0 * ncols:].ctypes, ncols)
+        _back_rows(L, X, i0, i1)
+
+
+@njit(cache=True)
 def _is_diagonal(H):
     """True if no off-diagonal entry of H is nonzero (or NaN). Counts the nonzeros of each row through a
     1-D view, a branch-free loop that vectorises: 1.2 us at m = 100 against 8.2 for the early-exit test
@@ -416,18 +489,17 @@ def _factor_problem(H, wscale, Aeq, L, BWT, RVt, tau, Qf, rank_tol, w):
             for i in range(m):
                 row[i] = a[i] / L[i, i]
         return 1 if _qr_lapack(RVt, rank_tol, tau) else 11
-    # B_W' = L^-1 B' (6.35), by rows (inner loops run along contiguous rows)
+    # B_W' = L^-1 B' (6.35), by rows (inner loops run along contiguous rows), blocked for large m
     for i in range(m):
         for c in range(k):
             BWT[i, c] = Aeq[c, i]
-        for q in range(0 if diagonal else i):
-            a = L[i, q]
-            if a != 0.0:
-                for c in range(k):
-                    BWT[i, c] -= a * BWT[q, c]
-        d = 1.0 / L[i, i]
-        for c in range(k):
-            BWT[i, c] *= d
+    if diagonal:
+        for i in range(m):
+            d = 1.0 / L[i, i]
+            for c in range(k):
+                BWT[i, c] *= d
+    else:
+        _lower_solve(L, BWT)
     if m >= QR_LAPACK_FROM:
         for c in range(k):
             for i in range(m):
@@ -456,16 +528,14 @@ def _nullspace_matrix(L, diagonal, BWT, RVt, tau, Qf, N, w, scratch):
         for i in range(m):
             for c in range(nk):
                 N[i, c] = Qf[i, k + c]
-    # N = L'^-1 Qbar in place: back substitution by rows
-    for i in range(m - 1, -1, -1):
-        for q in range(i + 1, i + 1 if diagonal else m):
-            a = L[q, i]
-            if a != 0.0:
-                for c in range(nk):
-                    N[i, c] -= a * N[q, c]
-        d = 1.0 / L[i, i]
-        for c in range(nk):
-            N[i, c] *= d
+    # N = L'^-1 Qbar in place: back substitution by rows (blocked for large m)
+    if diagonal:
+        for i in range(m):
+            d = 1.0 / L[i, i]
+            for c in range(nk):
+                N[i, c] *= d
+    else:
+        _upper_solve(L, N)
 
 
 @njit(cache=True, inline="always")
