@@ -167,26 +167,17 @@ class EPASession:
     def _fixed_arrays(self, qp: QP) -> tuple:
         """What the fast path reads besides g and b_eq: the QP's other arrays and the engine's workspaces."""
         engine = self.engine
-        return qp.H, qp.A_eq, qp.lb, qp.ub, qp.A_in, qp.b_in, engine._ws, engine._iws, engine._info
+        return qp.H, qp.A_eq, qp.lb, qp.ub, qp.A_in, qp.b_in, engine._ws, engine._iws
 
     def solve(self) -> Solution:
         qp = self.qp
-        if self._fast and not self._changed:  # _run_core and _lazy_solution inlined (the closed loop's path)
-            H, A_eq, lb, ub, A_in, b_in, ws, iws, counts = self._fixed
+        if self._fast and not self._changed:  # _run_core inlined (the closed loop's path)
+            H, A_eq, lb, ub, A_in, b_in, ws, iws = self._fixed
             start = time.perf_counter()
             u = np.empty(self._n)
             b_eq = qp.b_eq
             code = self._run(H, qp.g, A_eq, b_eq, lb, ub, A_in, b_in, A_eq, b_eq, ws, iws, u)
-            solve_time = time.perf_counter() - start
-            if code >= NOT_POSITIVE_DEFINITE:  # cannot happen without a refactorisation
-                return _lazy_solution(u, code, solve_time, qp, self.engine)
-            counts = counts.tolist()
-            sol = _new_solution(_LazySolution)
-            sol.x, sol.status, sol.iterations, sol.solve_time, sol.setup_time = (
-                u, _STATUS_OF_CODE[code], int(counts[2] + counts[3]), solve_time, 0.0)
-            sol.solver, sol.raw, sol._info, sol._qp, sol._objective, sol._residual = "epa", None, None, qp, None, None
-            sol._counts = counts
-            return sol
+            return _lazy_solution(u, code, time.perf_counter() - start, qp, self.engine)
         self._fast = False
         start = time.perf_counter()
         out = self.engine.solve(qp.H, 0.5, qp.g, qp.A_eq, qp.b_eq, qp.lb, qp.ub, qp.A_in, qp.b_in, qp.A_eq,
