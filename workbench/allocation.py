@@ -136,9 +136,9 @@ class AllocationProblem:
         every allocation of a closed loop."""
         cached = getattr(self, "_saturation_limits", None)
         if cached is None or cached[0] is not self.umin or cached[1] is not self.umax:
-            scale = SATURATION_TOL * np.maximum(1.0, np.maximum(np.abs(self.umin), np.abs(self.umax)))
-            cached = self._saturation_limits = (self.umin, self.umax, self.umin + scale, self.umax - scale)
-        return (u >= cached[3]).astype(np.int64) - (u <= cached[2])
+            cached = self._saturation_limits = (self.umin, self.umax,
+                                                *_saturation_limits(self.umin, self.umax, SATURATION_TOL))
+        return _flags(u, cached[2], cached[3])
 
     def with_data(self, B=None, umin=None, umax=None) -> AllocationProblem:
         """The same weights with a new B and/or bounds (same shapes), for allocators whose plant
@@ -207,11 +207,19 @@ class AllocationProblem:
 SATURATION_TOL = 1e-9
 
 
+def _saturation_limits(umin, umax, tol: float) -> tuple[np.ndarray, np.ndarray]:
+    """(lower, upper): u at or below lower counts as at umin, at or above upper as at umax."""
+    scale = tol * np.maximum(1.0, np.maximum(np.abs(umin), np.abs(umax)))
+    return umin + scale, umax - scale
+
+
+def _flags(u, lower, upper) -> np.ndarray:
+    return (u >= upper).astype(np.int64) - (u <= lower)
+
+
 def saturation_flags(u, umin, umax, tol: float = SATURATION_TOL) -> np.ndarray:
     """Per actuator: -1 at the lower bound, +1 at the upper bound, 0 inside (within tol max(1, |bound|))."""
-    u = np.asarray(u, dtype=float)
-    scale = tol * np.maximum(1.0, np.maximum(np.abs(umin), np.abs(umax)))
-    return np.where(u >= umax - scale, 1, 0) + np.where(u <= umin + scale, -1, 0)
+    return _flags(np.asarray(u, dtype=float), *_saturation_limits(umin, umax, tol))
 
 
 def allocation_error(B, u, v) -> float:

@@ -171,7 +171,7 @@ class EPASession:
 
     def solve(self) -> Solution:
         qp = self.qp
-        if self._fast and not self._changed:  # _run_core inlined (the closed loop's path)
+        if self._fast and not self._changed:  # _run_core inlined: measured 0.15-0.2 us of a 3.8 us step at (10, 5)
             H, A_eq, lb, ub, A_in, b_in, ws, iws = self._fixed
             start = time.perf_counter()
             u = np.empty(self._n)

@@ -553,6 +553,20 @@ def _reflect(RVt, tau, j, z):
         t[q] -= acc * v[q]
 
 
+@njit(cache=True, inline="always")
+def _winv_c(cu, L, diagonal, z, winvc):
+    """z = L^-1 c_u and W^-1 c_u = L'^-1 z (into winvc), the first step of (6.39)-(6.40)."""
+    m = L.shape[0]
+    for i in range(m):
+        s = cu[i]
+        if not diagonal:
+            for q in range(i):
+                s -= L[i, q] * z[q]
+        z[i] = s / L[i, i]
+        winvc[i] = z[i]
+    _triangular_back(L, diagonal, winvc, m)
+
+
 @njit(cache=True, fastmath=REASSOC)
 def _session_basis(L, diagonal, RVt, tau, Mt, w):
     """Mt (k x m, row c = column c of M): M = What^-1 Qhat = L'^-1 Q [I; 0] (B# = M Rhat^-T, 6.37), so
@@ -575,15 +589,9 @@ def _session_c(cu, Aeq, L, diagonal, RVt, tau, winvc, z, qz, bw, csave, w):
     z = L^-1 c_u, Qhat' z (qz), B W^-1 c_u / 2 (bw), a copy of c_u (csave); returns ||z||^2. w: scratch (m)."""
     m = L.shape[0]
     k = Aeq.shape[0]
-    for i in range(m):  # as in _initial_solution
-        s = cu[i]
-        if not diagonal:
-            for q in range(i):
-                s -= L[i, q] * z[q]
-        z[i] = s / L[i, i]
-        winvc[i] = z[i]
+    _winv_c(cu, L, diagonal, z, winvc)
+    for i in range(m):
         csave[i] = cu[i]
-    _triangular_back(L, diagonal, winvc, m)
     for c in range(k):
         s = 0.0
         for i in range(m):
@@ -644,14 +652,7 @@ def _initial_solution(cu, Aeq, beq, L, diagonal, RVt, tau, winvc, y, u0, tmp, z)
     triangular solves' zero products: the same numbers at O(m)."""
     m = L.shape[0]
     k = Aeq.shape[0]
-    for i in range(m):  # W^-1 c_u = L'^-1 z, z = L^-1 c_u kept
-        s = cu[i]
-        if not diagonal:
-            for q in range(i):
-                s -= L[i, q] * z[q]
-        z[i] = s / L[i, i]
-        winvc[i] = z[i]
-    _triangular_back(L, diagonal, winvc, m)
+    _winv_c(cu, L, diagonal, z, winvc)  # z = L^-1 c_u kept
     for c in range(k):  # rhs of (6.39): v + 1/2 B W^-1 c_u, then forward substitution with Rhat'
         s = beq[c]
         for i in range(m):
