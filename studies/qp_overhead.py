@@ -396,8 +396,8 @@ def _timed(kept: list, call, *args, **kwargs) -> tuple[float, float]:
     """(wall seconds, CPU seconds of this thread) of ``call(*args, **kwargs)``; the result replaces
     ``kept[0]`` inside the timed window. The CPU time does not count the time the process waits for
     a core, so ours - native stays meaningful on a busy machine. Keeping the result: each side
-    frees its previous result inside its own call, alike (QPSolver keeps its last Solution until
-    the next solve, and a loop that rebinds a native result frees the previous one just so);
+    frees its previous result inside its own call, alike (a loop that rebinds its Solution, or a
+    native result, frees the previous one just so);
     dropping the native's outside the window would charge that cost to the adapter alone."""
     wall, cpu = perf_counter(), thread_time()
     kept[0] = call(*args, **kwargs)

@@ -685,8 +685,9 @@ class QPSolver:
         start = time.perf_counter()
         self._session = self.backend.session(qp, **options)
         self.setup_time = time.perf_counter() - start
-        self._session_update, self._session_solve = self._session.update, self._session.solve  # bound once
-        self.last: Solution | None = None
+        self._session_update = self._session.update  # bound once
+        # the instance's solve is the session's own: one Python call less per closed-loop step
+        self.solve = self._session.solve
 
     @property
     def capabilities(self) -> Capabilities:
@@ -746,5 +747,6 @@ class QPSolver:
         self.qp = qp
 
     def solve(self) -> Solution:
-        sol = self.last = self._session_solve()
-        return sol
+        """Solve with the current data, warm-started where the solver can. (``__init__`` binds the
+        instance's ``solve`` to the backend session's directly; this method says what it does.)"""
+        return self._session.solve()
