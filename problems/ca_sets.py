@@ -5,7 +5,16 @@ function and seeded through an explicit ``numpy.random.Generator``:
 
 * B has standard-normal entries (full row rank with probability one);
 * ``umax_i ~ U(0.5, 2)`` and ``umin_i ~ -U(0.5, 2)`` independently (an asymmetric box around 0);
-* a *feasible* v is B u* with u* uniform in the box shrunk by 10 % (so v lies inside the AMS);
+* a *feasible* v is placed in one of two ways (``placement``):
+
+  - "interior" (default): B u* with u* uniform in the box shrunk by 10 % (so v lies inside the AMS).
+    Such a v is usually reached by the generalised inverse itself: EPA's mean exterior iterations at
+    (10, 5) are 0.7-1.2, against the thesis' 5.0-7.5 (Table 6.4).
+  - "boundary": ``s * rho(c) * c`` for a random unit direction c, ``rho(c)`` the radial distance of
+    the AMS in that direction (an LP, :func:`ams_radius`) and ``s ~ U(0.9, 1)``: attainable, near
+    the boundary of the AMS, so that several actuators saturate. This reproduces the thesis'
+    difficulty: EPA takes 4.8-5.4 exterior iterations on average at (10, 5) (Table 6.4: 5.0-7.5)
+    and 5.1-5.8 at (50, 25) (Table 6.5: 5.7-8.2);
 * an *infeasible* v points in a random direction c and has length ``s * h(c)`` with
   ``h(c) = max_{u in box} c'Bu`` the support function of the AMS and ``s ~ U(1.2, 2)``; hence
   ``c'v > h(c)`` and v is outside the AMS, guaranteed;
@@ -29,6 +38,8 @@ __all__ = [
     "thesis_example_664",
     "random_weight",
     "random_allocation_problem",
+    "ams_radius",
+    "PLACEMENTS",
     "RandomCase",
     "random_cases",
     "random_inequality_qp",
@@ -87,6 +98,30 @@ def _support(B: np.ndarray, umin: np.ndarray, umax: np.ndarray, c: np.ndarray) -
     return float(np.maximum(b * umin, b * umax).sum())
 
 
+def _unit_direction(rng: np.random.Generator, k: int) -> np.ndarray:
+    c = rng.standard_normal(k)
+    return c / np.linalg.norm(c)
+
+
+def ams_radius(B: np.ndarray, umin: np.ndarray, umax: np.ndarray, c: np.ndarray) -> float:
+    """rho(c) = max {t >= 0 : t c = B u, umin <= u <= umax}: how far the attainable moment set (AMS)
+    reaches in the direction c (an LP over (u, t), solved by HiGHS through scipy). The box must
+    contain 0 (as the generator's does), so that t = 0 is feasible."""
+    from scipy.optimize import linprog
+
+    k, m = B.shape
+    objective = np.zeros(m + 1)
+    objective[-1] = -1.0
+    result = linprog(objective, A_eq=np.hstack([B, -c.reshape(k, 1)]), b_eq=np.zeros(k),
+                     bounds=[*zip(umin, umax), (0.0, None)], method="highs")
+    if result.status != 0:
+        raise ValueError(f"ams_radius: the LP did not solve ({result.message})")
+    return float(result.x[-1])
+
+
+PLACEMENTS = ("interior", "boundary")
+
+
 def random_allocation_problem(
     rng: np.random.Generator,
     m: int,
@@ -97,10 +132,14 @@ def random_allocation_problem(
     wv: str = "identity",
     up: str = "zero",
     gamma: float | None = None,
+    placement: str = "interior",
 ) -> tuple[AllocationProblem, np.ndarray]:
-    """One random allocation problem (6.1)/(6.2) and its v, by the rules in the module docstring."""
+    """One random allocation problem (6.1)/(6.2) and its v, by the rules in the module docstring
+    (``placement``: where a feasible v lies, "interior" or "boundary"; ignored for an infeasible v)."""
     if not 0 < k < m:
         raise ValueError(f"m, k: expected 0 < k < m, got m = {m}, k = {k}")
+    if placement not in PLACEMENTS:
+        raise ValueError(f"placement: expected one of {PLACEMENTS}, got {placement!r}")
     B = rng.standard_normal((k, m))
     umax = rng.uniform(0.5, 2.0, m)
     umin = -rng.uniform(0.5, 2.0, m)
@@ -112,12 +151,14 @@ def random_allocation_problem(
         u_pref = rng.uniform(umin, umax)
     else:
         raise ValueError(f"up: expected 'zero' or 'random', got {up!r}")
-    if feasible:
+    if feasible and placement == "interior":
         mid, half = 0.5 * (umax + umin), 0.5 * (umax - umin)
         v = B @ (mid + 0.9 * half * rng.uniform(-1.0, 1.0, m))
+    elif feasible:
+        c = _unit_direction(rng, k)
+        v = c * rng.uniform(0.9, 1.0) * ams_radius(B, umin, umax, c)
     else:
-        c = rng.standard_normal(k)
-        c /= np.linalg.norm(c)
+        c = _unit_direction(rng, k)
         v = c * rng.uniform(1.2, 2.0) * _support(B, umin, umax, c)
     return AllocationProblem(B, umin, umax, Wu=Wu, Wv=Wv, up=u_pref, gamma=gamma), v
 
@@ -135,19 +176,27 @@ class RandomCase:
     up: str
     problem: AllocationProblem
     v: np.ndarray
+    placement: str = "interior"
 
 
 def random_cases(
     seed: int, m: int, k: int, count: int, *, feasible: bool = True, wu: str = "identity",
-    wv: str = "identity", up: str = "zero",
+    wv: str = "identity", up: str = "zero", placement: str = "interior",
 ) -> Iterator[RandomCase]:
     """``count`` random problems of one cell; case i depends only on (seed, m, k, cell, i), so any
-    subset can be regenerated independently (e.g. by a resumed or distributed study)."""
+    subset can be regenerated independently (e.g. by a resumed or distributed study). ``placement``
+    of a feasible v: see the module docstring (the "interior" cells keep the seeds they had before
+    "boundary" existed)."""
+    if placement not in PLACEMENTS:
+        raise ValueError(f"placement: expected one of {PLACEMENTS}, got {placement!r}")
+    placement = placement if feasible else "interior"
     cell = (m, k, int(feasible), WEIGHT_KINDS.index(wu), WEIGHT_KINDS.index(wv), ("zero", "random").index(up))
+    if placement != "interior":
+        cell = (*cell, PLACEMENTS.index(placement))
     for i in range(count):
         rng = np.random.default_rng((seed, *cell, i))
-        prob, v = random_allocation_problem(rng, m, k, feasible=feasible, wu=wu, wv=wv, up=up)
-        yield RandomCase(i, m, k, feasible, wu, wv, up, prob, v)
+        prob, v = random_allocation_problem(rng, m, k, feasible=feasible, wu=wu, wv=wv, up=up, placement=placement)
+        yield RandomCase(i, m, k, feasible, wu, wv, up, prob, v, placement)
 
 
 def random_inequality_qp(rng: np.random.Generator, n: int = 500, n_in: int = 500, w: str = "identity") -> QP:

@@ -3,7 +3,12 @@
 What is timed is what a user pays: for a new problem the whole ``solve_qp`` call (conversion, setup
 and solve), for a closed-loop sequence ``QPSolver.update`` + ``solve``. Solvers are measured
 interleaved in one process on the same problems; each time is the median of ``repeats`` calls.
-Feasible cells solve the equality form (6.2) with every solver. Infeasible cells are timed both ways:
+Feasible cells solve the equality form (6.2) with every solver, in two kinds (``placements``, see
+:mod:`problems.ca_sets`): "fea", v = B u* with u* inside the box, mostly solved by the generalised
+inverse alone (EPA: about 1 exterior iteration); "bnd", v near the boundary of the attainable set,
+where EPA's iteration counts are the thesis' (about 5 at (10, 5) and (50, 25), Tables 6.4-6.5): the
+cells that reproduce the thesis' difficulty. The closed loop runs on the "fea" cells only.
+Infeasible cells are timed both ways:
 
 * "epa": the thesis' way (6.5.1): EPA solves the allocation problem (6.2) in the equality form and
   handles the unattainable v as in 6.2.4 (default ``infeasible="auto"``: the projection (6.15), then
@@ -26,7 +31,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from problems.ca_sets import random_cases, random_inequality_qp
+from problems.ca_sets import PLACEMENTS, random_cases, random_inequality_qp
 from workbench.qp import QPSolver, available_solvers, solve_qp
 
 NAME = "epa-benchmark"
@@ -40,6 +45,8 @@ class Config:
     seed: int = 0
     sizes: list = field(default_factory=lambda: [[10, 5], [50, 25], [100, 50]])
     weights: list = field(default_factory=lambda: ["identity", "diagonal", "dense"])
+    #: where the feasible v lie (problems.ca_sets): "interior" cells "fea", "boundary" cells "bnd"
+    placements: list = field(default_factory=lambda: ["interior", "boundary"])
     inequality_n: int = 100  # the Table 6.7 cell (the thesis: 500); 0 to skip
     inequality_cases: int = 2
     loop_steps: int = 30
@@ -50,15 +57,22 @@ class Config:
 def tasks(config: Config) -> Iterable[dict]:
     solvers = list(config.solvers) or available_solvers()
     common = {"seed": config.seed, "solvers": solvers, "repeats": config.repeats, "loop_steps": config.loop_steps}
+    unknown = sorted(set(config.placements) - set(PLACEMENTS))
+    if unknown:
+        raise ValueError(f"placements: unknown {unknown}; expected some of {PLACEMENTS}")
+    kinds = [(True, p) for p in config.placements] + [(False, "interior")]
     for m, k in config.sizes:
-        for feasible in (True, False):
+        for feasible, placement in kinds:
             for wu in config.weights:
-                yield {"id": f"{m}x{k}-{'fea' if feasible else 'inf'}-{wu}", "kind": "allocation", "m": m, "k": k,
-                       "feasible": feasible, "wu": wu, "count": config.cases, **common}
+                yield {"id": f"{m}x{k}-{_CELL_KIND[feasible, placement]}-{wu}", "kind": "allocation", "m": m, "k": k,
+                       "feasible": feasible, "placement": placement, "wu": wu, "count": config.cases, **common}
     if config.inequality_n:
         for w in config.weights:
             yield {"id": f"ineq{config.inequality_n}-{w}", "kind": "inequality", "m": config.inequality_n, "k": 0,
                    "feasible": True, "wu": w, "count": config.inequality_cases, **common}
+
+
+_CELL_KIND = {(True, "interior"): "fea", (True, "boundary"): "bnd", (False, "interior"): "inf"}
 
 
 def _median_time(fn, repeats: int) -> tuple[float, object]:
@@ -94,7 +108,7 @@ def _problems(spec):
             yield None, None, qp, qp
         return
     for case in random_cases(spec["seed"], spec["m"], spec["k"], spec["count"], feasible=spec["feasible"],
-                             wu=spec["wu"]):
+                             wu=spec["wu"], placement=spec.get("placement", "interior")):
         eq = case.problem.to_qp(case.v, form="equality")
         yield case.problem, case.v, eq, (eq if spec["feasible"] else case.problem.to_qp(case.v, form="wls"))
 
@@ -135,8 +149,8 @@ def run_task(spec: dict) -> dict:
             row["iterations"].append(its)
             row["value"].append(float(value))
             row["violation"].append(float(violation))
-        if prob is not None and spec["feasible"]:
-            _loop(spec, prob, v, rows)
+        if prob is not None and spec["feasible"] and spec.get("placement", "interior") == "interior":
+            _loop(spec, prob, v, rows)  # (a boundary v would leave the AMS as the loop scales it up)
     return {"id": spec["id"], "spec": spec, "timing": {n: {"time": r["time"], "loop_time": r["loop_time"]}
                                                         for n, r in rows.items()},
             "results": {n: {k: r[k] for k in ("iterations", "gp_iterations", "value", "violation")}

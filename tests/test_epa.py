@@ -78,6 +78,7 @@ def solved_infeasible(prob, v, u) -> bool:
 #: we require the (6.64) counts within +-1 and the random averages within [0.6, 1.1] x the thesis'.
 THESIS_664 = {"fea": (6, 0), "inf": (11, 0), "inf_wv": (11, 2)}
 THESIS_TABLE_64_INFEASIBLE = {"identity": 12.6, "diagonal": 12.7, "dense": 17.5}
+THESIS_TABLE_64_FEASIBLE = {"identity": 5.2, "diagonal": 5.0, "dense": 7.5}
 
 
 def test_664_feasible_matches_high_accuracy_qp():
@@ -127,15 +128,28 @@ def test_random_infeasible_iterations_near_table_64(wu):
     assert 0.6 * thesis <= np.mean(its) <= 1.1 * thesis, np.mean(its)
 
 
+@pytest.mark.parametrize("wu", ["identity", "diagonal", "dense"])
+def test_random_boundary_iterations_near_table_64(wu):
+    """A feasible v near the boundary of the AMS (placement "boundary") takes the thesis' exterior
+    iterations (Table 6.4, feasible rows); the interior placement takes far fewer (u0 mostly feasible)."""
+    boundary = [allocate(c.problem, c.v, method="epa").info["exterior_iterations"]
+                for c in random_cases(7, 10, 5, 40, wu=wu, placement="boundary")]
+    interior = [allocate(c.problem, c.v, method="epa").info["exterior_iterations"]
+                for c in random_cases(7, 10, 5, 40, wu=wu)]
+    thesis = THESIS_TABLE_64_FEASIBLE[wu]
+    assert 0.6 * thesis <= np.mean(boundary) <= 1.2 * thesis, np.mean(boundary)
+    assert np.mean(interior) < 0.5 * thesis, np.mean(interior)
+
+
 # --- random sets of section 6.5 -------------------------------------------------------------------------
 
 
 @pytest.mark.parametrize("m, k, count", [(10, 5, 6), (50, 25, 2), (100, 50, 1)])
 @pytest.mark.parametrize("wu", ["identity", "diagonal", "dense"])
-@pytest.mark.parametrize("feasible", [True, False])
-def test_random_sets_solved_by_the_651_criterion(m, k, count, wu, feasible):
+@pytest.mark.parametrize("feasible, placement", [(True, "interior"), (True, "boundary"), (False, "interior")])
+def test_random_sets_solved_by_the_651_criterion(m, k, count, wu, feasible, placement):
     wv = "identity" if feasible else "diagonal"
-    for case in random_cases(7, m, k, count, feasible=feasible, wu=wu, wv=wv):
+    for case in random_cases(7, m, k, count, feasible=feasible, wu=wu, wv=wv, placement=placement):
         res = allocate(case.problem, case.v, method="epa")  # "auto": B's singular values differ, so (6.33) runs
         if feasible:
             assert res.status == "solved" and solved_feasible(case.problem, case.v, res.u), case.index
@@ -180,12 +194,13 @@ def test_general_inequalities_m500(w):
 def test_random_sets_large(m, k, count):
     failures = 0
     for wu in ("identity", "diagonal", "dense"):
-        for feasible in (True, False):
-            for case in random_cases(11, m, k, count, feasible=feasible, wu=wu, wv="identity" if feasible else "dense"):
+        for feasible, placement in ((True, "interior"), (True, "boundary"), (False, "interior")):
+            for case in random_cases(11, m, k, count, feasible=feasible, wu=wu, wv="identity" if feasible else "dense",
+                                     placement=placement):
                 res = allocate(case.problem, case.v, method="epa", infeasible="gradient_projection")
                 check = solved_feasible if feasible else solved_infeasible
                 failures += not check(case.problem, case.v, res.u)
-    assert failures <= 0.002 * 6 * count
+    assert failures <= 0.002 * 9 * count
 
 
 # --- the compiled core runs the reference's steps -----------------------------------------------------------

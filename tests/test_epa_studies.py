@@ -46,8 +46,13 @@ def test_epa_benchmark_study_small():
     records = [study.run_task(spec) for spec in study.tasks(cfg)]
     json.dumps(records)
     rows = study.summarize(records, cfg)["tables"]["solve_qp wall time per cell (Tables 6.4-6.7)"]
-    epa_rows = [row for row in rows if row["solver"] == "epa"]
-    assert len(epa_rows) == 3 and all(row["solved"] == row["cases"] for row in epa_rows)
+    epa_rows = {row["cell"]: row for row in rows if row["solver"] == "epa"}
+    assert set(epa_rows) == {"10x5-fea-identity", "10x5-bnd-identity", "10x5-inf-identity", "ineq20-identity"}
+    assert all(row["solved"] == row["cases"] for row in epa_rows.values())
+    assert np.isfinite(epa_rows["10x5-fea-identity"]["loop_median_us"])  # the loop runs on the interior cells
+    assert not np.isfinite(epa_rows["10x5-bnd-identity"]["loop_median_us"])
+    with pytest.raises(ValueError, match="placements"):
+        list(study.tasks(study.Config(placements=["edge"])))
 
 
 def test_missing_core_falls_back_to_the_reference_with_a_warning(monkeypatch):
