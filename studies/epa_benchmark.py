@@ -17,7 +17,7 @@ Infeasible cells are timed both ways:
 * "epa-wls": EPA on the very same (6.1) QP as the others (a box-only QP, k = 0, whose large
   gamma costs EPA about log2(gamma) extra halvings of alpha: see EPAOptions.f_offset).
 
-"solved" is the criterion of 6.5.1 against the best result of the cell's solvers. DAQP's native API
+"solved" is the criterion of 6.5.1 against a high-accuracy reference (Clarabel, gaps 1e-12) per case. DAQP's native API
 is timed as an extra row "daqp-native" (``daqp.solve`` for a new problem, ``daqp.Model.update`` +
 ``solve`` for the loop), the fastest peer measured before the project.
 """
@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from problems.ca_sets import PLACEMENTS, random_cases, random_inequality_qp
-from workbench.qp import QPSolver, available_solvers, solve_qp
+from workbench.qp import QP, QPSolver, available_solvers, solve_qp
 
 NAME = "epa-benchmark"
 SHIFT = 1e-5  # seconds, the shift of the shifted geometric mean
@@ -122,13 +122,28 @@ def _quality(spec, prob, v, qp, x):
     return prob.virtual_error(x, v), prob.box_violation(x)
 
 
+def _reference_value(spec, prob, v, qp) -> float:
+    """The 6.5.1 objective of a high-accuracy solution through ``workbench.qp`` (Clarabel at the
+    adapter's defaults, gaps 1e-12): the cost of (6.2) (or of the Table 6.7 QP) for a feasible v, the
+    smallest d(u, v) (6.3) over the box for an unattainable one; inf if Clarabel fails."""
+    if spec["feasible"]:
+        sol = solve_qp(qp, "clarabel")
+        return qp.objective(sol.x) if sol.status == "solved" else np.inf
+    weighted_b = prob.Wv @ prob.B
+    distance = QP(2.0 * weighted_b.T @ weighted_b, -2.0 * weighted_b.T @ (prob.Wv @ v), lb=prob.umin, ub=prob.umax)
+    sol = solve_qp(distance, "clarabel")
+    return prob.virtual_error(np.clip(sol.x, prob.umin, prob.umax), v) if sol.status == "solved" else np.inf
+
+
 def run_task(spec: dict) -> dict:
     names = list(spec["solvers"]) + ["daqp-native"]
     if not spec["feasible"] and "epa" in names:
         names.append("epa-wls")
     rows = {name: {"time": [], "loop_time": [], "iterations": [], "gp_iterations": [], "value": [], "violation": []}
             for name in names}
+    references = []
     for prob, v, eq_qp, peer_qp in _problems(spec):
+        references.append(_reference_value(spec, prob, v, eq_qp))
         for name in names:
             qp = eq_qp if name == "epa" else peer_qp
             solver = "epa" if name == "epa-wls" else name
@@ -155,7 +170,8 @@ def run_task(spec: dict) -> dict:
                                                         for n, r in rows.items()},
             "results": {n: {k: r[k] for k in ("iterations", "gp_iterations", "value", "violation")}
                         | {"errors": r.get("errors", [])}
-                        for n, r in rows.items()}}
+                        for n, r in rows.items()},
+            "reference": references}
 
 
 def _daqp_native_loop(prob, v, steps):
@@ -214,8 +230,12 @@ def summarize(records: list[dict], config: Config) -> dict:
         values = np.array([res[n]["value"] for n in res])  # solvers x cases
         violations = np.array([res[n]["violation"] for n in res])
         ok_violation = violations <= REL
-        best = np.where(ok_violation, values, np.inf).min(axis=0)
+        # 6.5.1 against the high-accuracy reference, per solver (as tests/test_epa.py judges): the best
+        # of the cell's results would let one loose solver (OSQP, violating by up to 1e-4) set a "best"
+        # that the exact ones miss. Records stored before the reference existed: the best of the cell.
+        reference = np.asarray(rec.get("reference", np.where(ok_violation, values, np.inf).min(axis=0)))
         for i, name in enumerate(res):
+            best = np.minimum(reference, values[i])
             solved = int(np.sum(ok_violation[i] & (values[i] <= best + REL * np.maximum(np.abs(best), 1.0))))
             t = np.asarray(tim[name]["time"], dtype=float)
             loop = np.asarray(tim[name]["loop_time"], dtype=float)

@@ -68,3 +68,18 @@ def test_missing_core_falls_back_to_the_reference_with_a_warning(monkeypatch):
                     prob.B, v_fea)
     assert out.status == "solved"
     np.testing.assert_allclose(prob.B @ out.u, v_fea, atol=1e-8)
+
+
+def test_epa_benchmark_judges_each_solver_against_the_reference_not_the_loosest_peer():
+    """A loose solver whose 5e-5 violation buys a lower cost must not make the exact solvers 'unsolved'."""
+    from studies import epa_benchmark as study
+
+    exact, loose = 10.0, 10.0 - 5e-3
+    rec = {"id": "cell", "timing": {n: {"time": [1e-5], "loop_time": [np.nan]} for n in ("exact", "loose", "wrong")},
+           "results": {"exact": {"iterations": [1], "gp_iterations": [], "value": [exact], "violation": [0.0]},
+                       "loose": {"iterations": [1], "gp_iterations": [], "value": [loose], "violation": [5e-5]},
+                       "wrong": {"iterations": [1], "gp_iterations": [], "value": [exact * 1.01], "violation": [0.0]}},
+           "reference": [exact]}
+    rows = study.summarize([rec], study.Config())["tables"]["solve_qp wall time per cell (Tables 6.4-6.7)"]
+    solved = {row["solver"]: row["solved"] for row in rows}
+    assert solved == {"exact": 1, "loose": 1, "wrong": 0}
