@@ -251,12 +251,43 @@ def summarize(records: list[dict], config: Config) -> dict:
         if row["solved"] == row["cases"] and np.isfinite(row["median_us"]):
             if row["cell"] not in winners or row["median_us"] < winners[row["cell"]][1]:
                 winners[row["cell"]] = (row["solver"], row["median_us"])
-    notes = ["Fastest solver that solved every case, per cell: "
+    versus = _epa_versus_best_peer(rows)
+    won = sum(row["epa_fastest"] == "yes" for row in versus)
+    notes = [f"EPA is the fastest solver that solved every case on {won} of {len(versus)} cells "
+             "(table 'EPA against the best peer'; ratio = EPA / best peer, below 1 EPA is faster).",
+             "Fastest solver that solved every case, per cell: "
              + ", ".join(f"{c}: {s} ({t:.1f} us)" for c, (s, t) in winners.items())]
     notes.append("mean_iterations of EPA: exterior + gradient-projection iterations (the latter also as "
                  "mean_gp_iterations). Times: median over the cell's cases of each case's median of `repeats` "
                  f"calls; sgm = shifted geometric mean, shift {SHIFT * 1e6:g} us.")
-    return {"tables": {"solve_qp wall time per cell (Tables 6.4-6.7)": rows}, "figures": {}, "notes": notes}
+    return {"tables": {"solve_qp wall time per cell (Tables 6.4-6.7)": rows, "EPA against the best peer": versus},
+            "figures": {}, "notes": notes}
+
+
+def _epa_versus_best_peer(rows: list[dict]) -> list[dict]:
+    """Per cell: EPA's median and the fastest other solver's among those that solved every case of it (for a
+    new problem and, where the cell has one, per closed-loop step), and their ratios. "epa-wls" is EPA
+    too and no peer."""
+    out = []
+    for cell in dict.fromkeys(row["cell"] for row in rows):
+        mine = [row for row in rows if row["cell"] == cell]
+        epa = next((row for row in mine if row["solver"] == "epa"), None)
+        if epa is None:
+            continue
+        peers = [row for row in mine if row["solver"] not in ("epa", "epa-wls") and row["solved"] == row["cases"]]
+        best = min((row for row in peers if np.isfinite(row["median_us"])), key=lambda row: row["median_us"],
+                   default=None)
+        loops = [row for row in peers if np.isfinite(row["loop_median_us"])]
+        best_loop = min(loops, key=lambda row: row["loop_median_us"], default=None)
+        ratio = epa["median_us"] / best["median_us"] if best else np.nan
+        loop_ratio = epa["loop_median_us"] / best_loop["loop_median_us"] if best_loop else np.nan
+        epa_ok = epa["solved"] == epa["cases"]
+        out.append({"cell": cell, "epa_us": epa["median_us"], "epa_solved": f"{epa['solved']}/{epa['cases']}",
+                    "best_peer": best["solver"] if best else "-", "peer_us": best["median_us"] if best else np.nan,
+                    "ratio": ratio, "epa_fastest": "yes" if epa_ok and not ratio >= 1.0 else "no",
+                    "epa_loop_us": epa["loop_median_us"], "best_loop_peer": best_loop["solver"] if best_loop else "-",
+                    "peer_loop_us": best_loop["loop_median_us"] if best_loop else np.nan, "loop_ratio": loop_ratio})
+    return out
 
 
 if __name__ == "__main__":

@@ -83,3 +83,17 @@ def test_epa_benchmark_judges_each_solver_against_the_reference_not_the_loosest_
     rows = study.summarize([rec], study.Config())["tables"]["solve_qp wall time per cell (Tables 6.4-6.7)"]
     solved = {row["solver"]: row["solved"] for row in rows}
     assert solved == {"exact": 1, "loose": 1, "wrong": 0}
+
+
+def test_epa_benchmark_ratio_table_compares_with_the_fastest_peer_that_solved_everything():
+    from studies import epa_benchmark as study
+
+    def row(cell, solver, us, solved=4, loop=np.nan):
+        return {"cell": cell, "solver": solver, "median_us": us, "solved": solved, "cases": 4, "loop_median_us": loop}
+
+    rows = [row("a", "epa", 10.0, loop=3.0), row("a", "daqp", 8.0, solved=3), row("a", "piqp", 20.0, loop=4.0),
+            row("a", "epa-wls", 1.0), row("b", "epa", 10.0), row("b", "daqp", 5.0)]
+    table = {r["cell"]: r for r in study._epa_versus_best_peer(rows)}
+    assert table["a"]["best_peer"] == "piqp" and table["a"]["ratio"] == 0.5 and table["a"]["epa_fastest"] == "yes"
+    assert table["a"]["loop_ratio"] == 0.75
+    assert table["b"]["best_peer"] == "daqp" and table["b"]["ratio"] == 2.0 and table["b"]["epa_fastest"] == "no"
