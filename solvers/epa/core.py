@@ -806,14 +806,15 @@ def _lazy_rows(r, L, diagonal, RVt, tau, N, rowok, z, rows_max):
 
 
 @njit(cache=True)
-def _rows_or_whole(mode, explicit, r, L, diagonal, RVt, tau, N, rowok, rows_max, BWT, Qf, Ain, AinN, w, scratch,
-                   iopt):
-    """The representation of N after new violations at r: lazy (2) with the rows it needs formed, or,
-    when _lazy_rows declines, N formed whole (_nullspace) and ``explicit`` returned."""
-    if mode == 2 and not _lazy_rows(r, L, diagonal, RVt, tau, N, rowok, w, rows_max):
-        _nullspace(L, BWT, RVt, tau, Qf, N, Ain, AinN, w, scratch, iopt)
-        return explicit
-    return mode
+def _rows_or_whole(explicit, r, L, diagonal, RVt, tau, N, rowok, rows_max, BWT, Qf, Ain, AinN, w, scratch, iopt):
+    """The lazy N (mode 2) after new violations at r: 2 with the rows it needs formed, or, when
+    _lazy_rows declines, N formed whole (_nullspace) and ``explicit`` returned. Called in the lazy mode
+    only (the callers test it: a call with this many array arguments costs 0.2-0.7 us even when it
+    returns at once, measured at (10, 5) and (50, 25))."""
+    if _lazy_rows(r, L, diagonal, RVt, tau, N, rowok, w, rows_max):
+        return 2
+    _nullspace(L, BWT, RVt, tau, Qf, N, Ain, AinN, w, scratch, iopt)
+    return explicit
 
 
 @njit(cache=True, fastmath=REASSOC)
@@ -1410,7 +1411,7 @@ def epa_core(H, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, u_out):
     diagonal = iopt[9] == 1
     rows_max = int(LAZY_ROWS * k) + 1
     if mode == 2:
-        mode = _rows_or_whole(mode, explicit, r, L, diagonal, RVt, tau, N, rowok, rows_max, BWT, Qf, Ain, AinN, tmp,
+        mode = _rows_or_whole(explicit, r, L, diagonal, RVt, tau, N, rowok, rows_max, BWT, Qf, Ain, AinN, tmp,
                               ws[o_iter:], iopt)
     elif iopt[7] != 3:
         _nullspace(L, BWT, RVt, tau, Qf, N, Ain, AinN, tmp, ws[o_iter:], iopt)
@@ -1459,8 +1460,9 @@ def epa_core(H, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, u_out):
         alpha = max(hot_alpha * alpha_start, hot_alpha_min)
         alpha_ok = max(alpha_init, 2.0 * alpha)
         pen = _residuals_of(mode, x, u0, N, lb, ub, AinN, bnull, u, r, L, diagonal, RVt, tau)
-        mode = _rows_or_whole(mode, explicit, r, L, diagonal, RVt, tau, N, rowok, rows_max, BWT, Qf, Ain, AinN,
-                              tmp, ws[o_free:], iopt)
+        if mode == 2:
+            mode = _rows_or_whole(explicit, r, L, diagonal, RVt, tau, N, rowok, rows_max, BWT, Qf, Ain, AinN,
+                                  tmp, ws[o_free:], iopt)
     else:
         alpha_ok = alpha_init
         alpha = min(0.5 * alpha_ok, pen / (c0 + f_offset))
@@ -1482,8 +1484,9 @@ def epa_core(H, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, u_out):
         success = False
         if not r_is_x:
             pen = _residuals_of(mode, xn, u0, N, lb, ub, AinN, bnull, u, r, L, diagonal, RVt, tau)
-            mode = _rows_or_whole(mode, explicit, r, L, diagonal, RVt, tau, N, rowok, rows_max, BWT, Qf, Ain, AinN,
-                                  tmp, ws[o_free:], iopt)
+            if mode == 2:  # (a call with 17 array arguments costs ~0.2 us even when it returns at once)
+                mode = _rows_or_whole(explicit, r, L, diagonal, RVt, tau, N, rowok, rows_max, BWT, Qf, Ain,
+                                      AinN, tmp, ws[o_free:], iopt)
         for _s in range(newton_steps):
             newton_total += 1
             nv = _violated_count(r)
@@ -1505,8 +1508,9 @@ def epa_core(H, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, u_out):
                 for j in range(nk):
                     xn[j] -= step[j]
             pen = _residuals_of(mode, xn, u0, N, lb, ub, AinN, bnull, u, r, L, diagonal, RVt, tau)
-            mode = _rows_or_whole(mode, explicit, r, L, diagonal, RVt, tau, N, rowok, rows_max, BWT, Qf, Ain, AinN,
-                                  tmp, ws[o_free:], iopt)
+            if mode == 2:  # (a call with 17 array arguments costs ~0.2 us even when it returns at once)
+                mode = _rows_or_whole(explicit, r, L, diagonal, RVt, tau, N, rowok, rows_max, BWT, Qf, Ain,
+                                      AinN, tmp, ws[o_free:], iopt)
             if _gradient(xn, alpha, N, AinN, r, grad) < grad_tol * scale:
                 success = True
                 break
