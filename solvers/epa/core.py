@@ -218,10 +218,10 @@ def _gram(Y, Z, rows, nk, scale, beta, S):
             S[a, b] = S[b, a]
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=REASSOC)
 def _matvec(A, x, y, y0):
-    """y = y0 + A x for a row-major A (y0 may be y itself). Plain loops are FP reductions that LLVM
-    does not vectorise (about 1 GFlop/s): from GEMV_FROM columns on, BLAS dgemm with one column."""
+    """y = y0 + A x for a row-major A (y0 may be y itself): loops (vectorised reductions, fastmath
+    reassoc) below GEMV_FROM columns, BLAS dgemm with one column from there on."""
     rows, cols = A.shape
     if cols >= GEMV_FROM and rows > 0:
         _matvec_blas(A, x, y, y0)
@@ -678,7 +678,7 @@ def _initial_solution(cu, Aeq, beq, L, diagonal, RVt, tau, winvc, y, u0, tmp, z)
 # --- 6.2.3: penalty function --------------------------------------------------------------------------------
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=REASSOC)
 def _residuals(x, u0, N, lb, ub, AinN, bnull, u, r):
     """r = A x - b for the rows of (6.9c) in the order [upper bounds, lower bounds, A_in] (-inf for
     rows that do not exist); u = u0 + N x. Returns v(x) (6.10). Plain loops in one function (split
@@ -854,7 +854,7 @@ def _residuals_blas(x, u0, N, lb, ub, AinN, bnull, u, r):
     return _violations(x, u, lb, ub, AinN, bnull, r)
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=REASSOC)
 def _gradient(x, alpha, N, AinN, r, grad):
     """grad P_alpha = 2 A'V(Ax - b) + 2 alpha x (6.58) with Q = I, c = 0; returns its 2-norm."""
     m, nk = N.shape
