@@ -14,7 +14,7 @@ function and seeded through an explicit ``numpy.random.Generator``:
     the AMS in that direction (an LP, :func:`ams_radius`) and ``s ~ U(0.9, 1)``: attainable, near
     the boundary of the AMS, so that several actuators saturate. This reproduces the thesis'
     difficulty: EPA takes 4.8-5.4 exterior iterations on average at (10, 5) (Table 6.4: 5.0-7.5)
-    and 5.1-5.8 at (50, 25) (Table 6.5: 5.7-8.2);
+    and 5.0-5.8 at (50, 25) (Table 6.5: 5.7-8.2);
 * an *infeasible* v points in a random direction c and has length ``s * h(c)`` with
   ``h(c) = max_{u in box} c'Bu`` the support function of the AMS and ``s ~ U(1.2, 2)``; hence
   ``c'v > h(c)`` and v is outside the AMS, guaranteed;
@@ -122,6 +122,11 @@ def ams_radius(B: np.ndarray, umin: np.ndarray, umax: np.ndarray, c: np.ndarray)
 PLACEMENTS = ("interior", "boundary")
 
 
+def _check_placement(placement: str) -> None:
+    if placement not in PLACEMENTS:
+        raise ValueError(f"placement: expected one of {PLACEMENTS}, got {placement!r}")
+
+
 def random_allocation_problem(
     rng: np.random.Generator,
     m: int,
@@ -138,8 +143,7 @@ def random_allocation_problem(
     (``placement``: where a feasible v lies, "interior" or "boundary"; ignored for an infeasible v)."""
     if not 0 < k < m:
         raise ValueError(f"m, k: expected 0 < k < m, got m = {m}, k = {k}")
-    if placement not in PLACEMENTS:
-        raise ValueError(f"placement: expected one of {PLACEMENTS}, got {placement!r}")
+    _check_placement(placement)
     B = rng.standard_normal((k, m))
     umax = rng.uniform(0.5, 2.0, m)
     umin = -rng.uniform(0.5, 2.0, m)
@@ -187,8 +191,7 @@ def random_cases(
     subset can be regenerated independently (e.g. by a resumed or distributed study). ``placement``
     of a feasible v: see the module docstring (the "interior" cells keep the seeds they had before
     "boundary" existed)."""
-    if placement not in PLACEMENTS:
-        raise ValueError(f"placement: expected one of {PLACEMENTS}, got {placement!r}")
+    _check_placement(placement)  # before the first case: a bad name fails even with count = 0
     placement = placement if feasible else "interior"
     cell = (m, k, int(feasible), WEIGHT_KINDS.index(wu), WEIGHT_KINDS.index(wv), ("zero", "random").index(up))
     if placement != "interior":

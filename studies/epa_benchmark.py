@@ -108,7 +108,7 @@ def _problems(spec):
             yield None, None, qp, qp
         return
     for case in random_cases(spec["seed"], spec["m"], spec["k"], spec["count"], feasible=spec["feasible"],
-                             wu=spec["wu"], placement=spec.get("placement", "interior")):
+                             wu=spec["wu"], placement=spec["placement"]):
         eq = case.problem.to_qp(case.v, form="equality")
         yield case.problem, case.v, eq, (eq if spec["feasible"] else case.problem.to_qp(case.v, form="wls"))
 
@@ -164,7 +164,7 @@ def run_task(spec: dict) -> dict:
             row["iterations"].append(its)
             row["value"].append(float(value))
             row["violation"].append(float(violation))
-        if prob is not None and spec["feasible"] and spec.get("placement", "interior") == "interior":
+        if prob is not None and spec["feasible"] and spec["placement"] == "interior":
             _loop(spec, prob, v, rows)  # (a boundary v would leave the AMS as the loop scales it up)
     return {"id": spec["id"], "spec": spec, "timing": {n: {"time": r["time"], "loop_time": r["loop_time"]}
                                                         for n, r in rows.items()},

@@ -809,8 +809,9 @@ def _lazy_rows(r, L, diagonal, RVt, tau, N, rowok, z, rows_max):
 def _rows_or_whole(explicit, r, L, diagonal, RVt, tau, N, rowok, rows_max, BWT, Qf, Ain, AinN, w, scratch, iopt):
     """The lazy N (mode 2) after new violations at r: 2 with the rows it needs formed, or, when
     _lazy_rows declines, N formed whole (_nullspace) and ``explicit`` returned. Called in the lazy mode
-    only (the callers test it: a call with this many array arguments costs 0.2-0.7 us even when it
-    returns at once, measured at (10, 5) and (50, 25))."""
+    only, the callers testing it: the call itself, with its 17 array arguments, cost about 0.2 us a
+    Newton step at (10, 5), where it always returned at once (measured); an inlined wrapper holding the
+    test measured 10 % slower at (10, 5) than the test written at the call sites."""
     if _lazy_rows(r, L, diagonal, RVt, tau, N, rowok, w, rows_max):
         return 2
     _nullspace(L, BWT, RVt, tau, Qf, N, Ain, AinN, w, scratch, iopt)
@@ -1484,7 +1485,7 @@ def epa_core(H, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, u_out):
         success = False
         if not r_is_x:
             pen = _residuals_of(mode, xn, u0, N, lb, ub, AinN, bnull, u, r, L, diagonal, RVt, tau)
-            if mode == 2:  # (a call with 17 array arguments costs ~0.2 us even when it returns at once)
+            if mode == 2:  # (see _rows_or_whole)
                 mode = _rows_or_whole(explicit, r, L, diagonal, RVt, tau, N, rowok, rows_max, BWT, Qf, Ain,
                                       AinN, tmp, ws[o_free:], iopt)
         for _s in range(newton_steps):
@@ -1508,7 +1509,7 @@ def epa_core(H, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, u_out):
                 for j in range(nk):
                     xn[j] -= step[j]
             pen = _residuals_of(mode, xn, u0, N, lb, ub, AinN, bnull, u, r, L, diagonal, RVt, tau)
-            if mode == 2:  # (a call with 17 array arguments costs ~0.2 us even when it returns at once)
+            if mode == 2:  # (see _rows_or_whole)
                 mode = _rows_or_whole(explicit, r, L, diagonal, RVt, tau, N, rowok, rows_max, BWT, Qf, Ain,
                                       AinN, tmp, ws[o_free:], iopt)
             if _gradient(xn, alpha, N, AinN, r, grad) < grad_tol * scale:
