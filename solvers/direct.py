@@ -24,7 +24,7 @@ from workbench.allocation import AllocationProblem, AllocationResult
 from workbench.factorization import facet_normals, support
 from workbench.qp import Status
 
-__all__ = ["direct_allocation", "direct_allocation_lp", "da_nullspace", "boundary_scale"]
+__all__ = ["direct_allocation", "direct_allocation_lp", "da_nullspace", "nullspace_modification", "boundary_scale"]
 
 
 def _shift(prob: AllocationProblem, v: np.ndarray):
@@ -113,14 +113,51 @@ def direct_allocation_lp(prob: AllocationProblem, v) -> AllocationResult:
     return out
 
 
-def da_nullspace(prob: AllocationProblem, v, *, W=None, base: str = "geometric") -> AllocationResult:
+def nullspace_modification(u0, N, W, umin, umax, *, up=None, line_search: float | None = None):
+    """The weighted nullspace step of (7.8)-(7.11) (and of the lock-up phase (7.14)-(7.15)).
+
+    x = -(N'WN)^-1 N'W (u0 - up) minimises (u0 + N x - up)' W (u0 + N x - up) (7.8), (7.9) (the thesis
+    has up = 0); u = u0 + alpha N x (7.10) with alpha the largest value in [0, 1] keeping u in the box
+    (7.11). ``line_search=None`` computes alpha exactly by a ratio test (the feasible alphas form an
+    interval, the box being convex); a factor rho in (0, 1) runs the thesis' line search instead:
+    alpha = 1, rho, rho^2, ... until u is inside the box (alpha = 0 after 60 reductions).
+    u0 must lie in the box. Returns (u, alpha, x); B u = B u0 for every B with B N = 0.
+    """
+    u0 = np.asarray(u0, dtype=float)
+    N = np.asarray(N, dtype=float).reshape(u0.size, -1)
+    W = np.asarray(W, dtype=float)
+    lo, hi = np.asarray(umin, dtype=float), np.asarray(umax, dtype=float)
+    if line_search is not None and not 0.0 < line_search < 1.0:
+        raise ValueError(f"line_search: expected None or a factor in (0, 1), got {line_search!r}")
+    offset = u0 if up is None else u0 - np.asarray(up, dtype=float)
+    x = -np.linalg.solve(N.T @ W @ N, N.T @ W @ offset)
+    d = N @ x
+    if line_search is None:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            up_room = np.where(d > 0, (hi - u0) / d, np.inf)
+            lo_room = np.where(d < 0, (lo - u0) / d, np.inf)
+        alpha = float(np.clip(min(1.0, up_room.min(initial=np.inf), lo_room.min(initial=np.inf)), 0.0, 1.0))
+    else:
+        slack = 1e-12 * np.maximum(1.0, np.abs(hi - lo))
+        alpha = 1.0
+        for _ in range(60):
+            u = u0 + alpha * d
+            if np.all(u >= lo - slack) and np.all(u <= hi + slack):
+                break
+            alpha *= line_search
+        else:
+            alpha = 0.0
+    return np.clip(u0 + alpha * d, lo, hi), alpha, x
+
+
+def da_nullspace(prob: AllocationProblem, v, *, W=None, base: str = "geometric",
+                 line_search: float | None = None) -> AllocationResult:
     """DA with weighted nullspace modification (7.8)-(7.11).
 
-    u_DA from direct allocation (``base`` "geometric" or "lp"); N an orthonormal basis of Nr(B);
-    x = -(N'WN)^-1 N'W (u_DA - up) minimises (7.8) (the thesis has up = 0; with up the deviation from
-    the preferred position is minimised); u = u_DA + alpha N x with the largest alpha in [0, 1] keeping
-    u in the box (7.11), computed exactly by a ratio test (the thesis approximates it by a line
-    search; the set of feasible alpha is an interval because the box is convex). B u = B u_DA.
+    u_DA from direct allocation (``base`` "geometric" or "lp"); N an orthonormal basis of Nr(B); the
+    step of :func:`nullspace_modification` (x minimising (7.8) about the preferred u ``prob.up``; the
+    thesis has up = 0), alpha exact by a ratio test or, with ``line_search`` = rho in (0, 1), by the
+    thesis' line search. B u = B u_DA.
     """
     v = _start(prob, v, "da_nullspace")
     _check_full_rank(prob.B, "da_nullspace")
@@ -130,15 +167,8 @@ def da_nullspace(prob: AllocationProblem, v, *, W=None, base: str = "geometric")
     _inverse_sqrt(Wm)  # validates W (positive definite)
     t_start = time.perf_counter()
     da = direct_allocation(prob, v) if base == "geometric" else direct_allocation_lp(prob, v)
-    N = null_space(prob.B)
-    x = -np.linalg.solve(N.T @ Wm @ N, N.T @ Wm @ (da.u - prob.up))
-    d = N @ x
-    alpha = 1.0
-    with np.errstate(divide="ignore", invalid="ignore"):
-        up_room = np.where(d > 0, (prob.umax - da.u) / d, np.inf)
-        lo_room = np.where(d < 0, (prob.umin - da.u) / d, np.inf)
-    alpha = float(np.clip(min(1.0, up_room.min(initial=np.inf), lo_room.min(initial=np.inf)), 0.0, 1.0))
-    u = prob.clip(da.u + alpha * d)
+    u, alpha, x = nullspace_modification(da.u, null_space(prob.B), Wm, prob.umin, prob.umax, up=prob.up,
+                                         line_search=line_search)
     return AllocationResult.build(prob, v, u, method="da_nullspace", status=da.status,
                                   solve_time=time.perf_counter() - t_start,
                                   info={"alpha": alpha, "x": x, "u_da": da.u, "scale": da.info.get("scale")})

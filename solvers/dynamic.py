@@ -242,6 +242,15 @@ class NullspaceAllocator:
         self.W = prob.W if W is None else _matrix("W", W, prob.m, prob.m)
         self.w = np.zeros(self.N.shape[1])
 
+    def reset(self, w=None) -> None:
+        """Set the allocator state (default: zero), e.g. when the nullspace basis N changes meaning."""
+        w = np.zeros(self.w.size) if w is None else np.asarray(w, dtype=float).reshape(-1)
+        if w.shape != self.w.shape:
+            raise DimensionError(f"w: expected shape {self.w.shape}, got {w.shape}")
+        if not np.isfinite(w).all():
+            raise NonFiniteError("w: expected finite entries, found NaN or inf")
+        self.w = w.copy()
+
     def __call__(self, yc, *, W=None, N=None) -> AllocationResult:
         m = self.prob.m
         yc = np.asarray(yc, dtype=float)

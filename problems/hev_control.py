@@ -1,0 +1,458 @@
+"""ICE start-up control of the HEV driving shaft by clutch control (thesis chapter 7).
+
+Two schemes, both run against :meth:`problems.hev.HEVDriveline.simulate` (plant (1.5)-(1.10), (1.12)):
+
+* pure speed control (7.1): the state controller (7.4)-(7.6) on the virtual-control model (7.3), its
+  virtual controls v allocated to ``u = [T1, T2, Fax]`` through B of (7.2) by an allocator given as
+  an argument (WPINV with the weighting (7.7), Table 7.2, or DA with the weighted nullspace
+  modification (7.8)-(7.11)); once the clutch is locked the same state controller stays on
+  (appendix B) and only the allocation changes: u0 = [v1, v2] (7.13), the nullspace step
+  (7.14)-(7.15) between ICE and EM, and the clutch force from the estimated torque (1.9), (7.25);
+* combined torque and speed control (7.2, Fig 7.9): a PI-like speed controller (7.20)-(7.21) on
+  the ICE speed and a PI torque controller on Teff (1.6), their outputs (7.22), (7.26) shaped by the
+  dynamic allocator (7.27)-(7.30) (Table 7.3), whose integrator is an allocator given as an argument
+  (``solvers.dynamic.NullspaceAllocator`` in the studies).
+
+The controllers see the plant state ``x = [T1, T2, Fax, w1, w2]`` (actuator torques and force as
+their low-level controllers report them, the two speeds) and return commands inside the bounds
+(7.1). Choices where the thesis is silent (each written where it is used, and tested):
+
+* the clutch counts as locked for the controllers when ``|w1 - w2| <= lock_tol`` (the plant's mode
+  logic sets both speeds to their common value when it locks, so the difference is then exactly 0);
+* the speed references of Figs 7.1-7.2 (given only as plots) are parametrised by the EM speed, its
+  gradient, Tstart and Tramp (:class:`SpeedReference`);
+* the "driver's demand" of the pure speed control is the effective torque that keeps the EM shaft
+  on its reference without start-up, ``J2 r2' + k2 r2 + Tload`` (:meth:`SpeedReference.demand`);
+* the tuning values the thesis names but does not give: the lock force factor ``delta_lock`` and
+  minimum ``F_min`` (7.25), ``delta_trans`` (7.24), the PI gains of Fig 7.9 (:class:`PIGains`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.signal
+
+from problems.hev import HEVDriveline
+from workbench.errors import DimensionError, NonFiniteError
+
+__all__ = [
+    "SpeedReference",
+    "SpeedStateController",
+    "StartupWeights",
+    "virtual_input_matrix",
+    "lock_force",
+    "transition_force",
+    "SpeedStartupController",
+    "DynamicAllocatorParams",
+    "PIGains",
+    "TorqueReference",
+    "startup_nullspace",
+    "DynamicStartupController",
+]
+
+LOCK_TOL = 1e-9  # rad/s: the controllers' "locked" test (the plant's lock makes w1 == w2)
+
+
+def _finite(name: str, value) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+        raise TypeError(f"{name}: expected a real number, got {type(value).__name__}")
+    if not math.isfinite(value):
+        raise NonFiniteError(f"{name}: expected a finite value, got {value}")
+    return float(value)
+
+
+def _positive(name: str, value) -> float:
+    value = _finite(name, value)
+    if value <= 0:
+        raise ValueError(f"{name}: expected > 0, got {value}")
+    return value
+
+
+def _state(x) -> np.ndarray:
+    x = np.asarray(x, dtype=float)
+    if x.shape != (5,):
+        raise DimensionError(f"x: expected the plant state [T1, T2, Fax, w1, w2] of shape (5,), got {x.shape}")
+    if not np.isfinite(x).all():
+        raise NonFiniteError("x: expected finite entries, found NaN or inf")
+    return x
+
+
+def _step(t: float, t_on: float) -> float:
+    """The unit step sigma(t_on, t) of (7.7), (7.20), (7.30)."""
+    return 1.0 if t >= t_on else 0.0
+
+
+# --- pure speed control (7.1) -----------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class SpeedReference:
+    """Speed references of Figs 7.1 (``accel = 0``) and 7.2 (``accel > 0``), ``r = [r1, r2]`` in rad/s.
+
+    The EM reference is ``r2(t) = omega2 + accel t``; the ICE reference is 0 before ``t_start``,
+    rises linearly over ``t_ramp`` to meet r2 at ``t_start + t_ramp`` and equals r2 afterwards.
+    """
+
+    omega2: float = 100.0
+    accel: float = 0.0
+    t_start: float = 1.0
+    t_ramp: float = 0.5
+
+    def __post_init__(self) -> None:
+        _finite("omega2", self.omega2)
+        _finite("accel", self.accel)
+        if _finite("t_start", self.t_start) < 0:
+            raise ValueError(f"t_start: expected >= 0, got {self.t_start}")
+        _positive("t_ramp", self.t_ramp)
+
+    def __call__(self, t: float) -> np.ndarray:
+        r2 = self.omega2 + self.accel * t
+        if t < self.t_start:
+            return np.array([0.0, r2])
+        t_end = self.t_start + self.t_ramp
+        if t < t_end:
+            return np.array([(self.omega2 + self.accel * t_end) * (t - self.t_start) / self.t_ramp, r2])
+        return np.array([r2, r2])
+
+    def demand(self, t, params, Tload: float = 0.0):
+        """The driver's demand on Teff: ``J2 r2' + k2 r2 + Tload`` (keeps the EM shaft on r2, (1.5b))."""
+        t = np.asarray(t, dtype=float)
+        return params.J2 * self.accel + params.k2 * (self.omega2 + self.accel * t) + Tload
+
+
+@dataclass(frozen=True)
+class SpeedStateController:
+    """The linear state controller (7.4) ``v = -K w + V r`` on model (7.3), designed by pole placement.
+
+    ``K`` places the eigenvalues of ``A - Bv K`` at ``poles`` ((7.5) for -10 and -13); ``V`` (7.6)
+    removes the steady-state error for step references.
+    """
+
+    A: np.ndarray
+    Bv: np.ndarray
+    K: np.ndarray
+    V: np.ndarray
+
+    @classmethod
+    def design(cls, params, poles=(-10.0, -13.0)) -> SpeedStateController:
+        poles = np.asarray(poles, dtype=float)
+        if poles.shape != (2,) or not np.isfinite(poles).all() or np.any(poles >= 0):
+            raise ValueError(f"poles: expected two finite negative eigenvalues, got {poles.tolist()}")
+        A = np.diag([-params.k1 / params.J1, -params.k2 / params.J2])
+        Bv = np.diag([1.0 / params.J1, 1.0 / params.J2])
+        # A is diagonal and Bv invertible: each pole belongs to one shaft, in the order given (7.5)
+        K = np.diag(np.diag(Bv) ** -1 * (np.diag(A) - poles))
+        placed = scipy.signal.place_poles(A, Bv, poles).gain_matrix  # cross-check of the closed form
+        if not np.allclose(np.sort(np.linalg.eigvals(A - Bv @ placed).real), np.sort(poles)):
+            raise ValueError(f"poles: pole placement failed for {poles.tolist()}")
+        V = -np.linalg.inv(np.linalg.solve(A - Bv @ K, Bv))  # (7.6) with C = I
+        return cls(A=A, Bv=Bv, K=K, V=V)
+
+    @property
+    def closed_loop_poles(self) -> np.ndarray:
+        """Eigenvalues of ``A - Bv K`` (sorted)."""
+        return np.sort(np.linalg.eigvals(self.A - self.Bv @ self.K).real)
+
+    def __call__(self, omega, r) -> np.ndarray:
+        return -self.K @ np.asarray(omega, dtype=float) + self.V @ np.asarray(r, dtype=float)
+
+
+@dataclass(frozen=True)
+class StartupWeights:
+    """The weighting (7.7) with the constants of Table 7.2 (``0 < c11 < c2``, ``0 < c32 < c31``, ``c12 > 0``)."""
+
+    c11: float = 1.0
+    c12: float = 0.001
+    c2: float = 5.0
+    c31: float = 1000.0
+    c32: float = 999.9
+
+    def __post_init__(self) -> None:
+        for name in ("c11", "c12", "c2", "c31", "c32"):
+            _positive(name, getattr(self, name))
+        if self.c32 >= self.c31:
+            raise ValueError(f"c32: expected < c31 (a positive clutch weight), got {self.c32} >= {self.c31}")
+
+    def matrix(self, omega1: float, omega2: float, t: float, t_start: float) -> np.ndarray:
+        """``W = diag(c11 e^{c12 (w1 - w2)^2}, c2, c31 - c32 sigma(Tstart, t))`` (7.7)."""
+        ice = self.c11 * math.exp(min(self.c12 * (omega1 - omega2) ** 2, 700.0))  # no overflow to inf
+        return np.diag([ice, self.c2, self.c31 - self.c32 * _step(t, t_start)])
+
+
+def virtual_input_matrix(driveline: HEVDriveline, omega1: float, omega2: float) -> np.ndarray:
+    """B of the factorisation (7.2): ``[[1, 0, -mu(w)], [0, 1, mu(w)]]``, mu of (1.13) (0 when locked)."""
+    mu = driveline.mu(float(np.sign(omega1 - omega2)))
+    return np.array([[1.0, 0.0, -mu], [0.0, 1.0, mu]])
+
+
+def lock_force(driveline: HEVDriveline, x, delta: float, f_min: float, Tload: float = 0.0) -> float:
+    """(7.25): ``max(F_min, delta |Tc_bar| / (mu_stick r_a n_s))``, Tc_bar the estimate (1.9), at most umax."""
+    T1, T2, _, w1, w2 = _state(x)
+    demand = driveline.locked_torque_demand(T1, T2, w1, w2, Tload)
+    p = driveline.params
+    force = max(f_min, delta * abs(demand) / (p.mu_stick * p.friction_radius))
+    return float(min(force, driveline.umax[2]))
+
+
+def transition_force(driveline: HEVDriveline, x, delta: float, Tload: float = 0.0) -> float:
+    """(7.24): ``delta |Tc_bar| / (mu_slip r_a n_s)``: the slipping clutch transmits about (1.9)."""
+    T1, T2, _, w1, w2 = _state(x)
+    demand = driveline.locked_torque_demand(T1, T2, w1, w2, Tload)
+    p = driveline.params
+    return float(min(delta * abs(demand) / (p.mu_slip * p.friction_radius), driveline.umax[2]))
+
+
+#: allocate(B, v, W, umin, umax) -> u inside the box
+Allocate = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray]
+
+
+class SpeedStartupController:
+    """Pure speed control of the start-up (7.1): (7.4) with an allocator, lock-up phase (7.12)-(7.15).
+
+    Parameters
+    ----------
+    driveline : the plant (parameters, bounds, (1.9), (1.13)).
+    allocate : ``allocate(B, v, W, umin, umax) -> u`` for the slipping clutch, e.g. WPINV (7.7) or DA
+        with the nullspace modification (7.8)-(7.11). Commands outside the box are clipped.
+    nullspace_step : ``nullspace_step(u0, N, W, umin, umax) -> (u, alpha, x)``, the step (7.14)-(7.15)
+        of the lock-up phase (``solvers.direct.nullspace_modification``).
+    reference : :class:`SpeedReference`.
+    weights : :class:`StartupWeights` (7.7); the lock-up phase uses its top-left 2 x 2 block (7.14).
+    poles : closed-loop eigenvalues of (7.4) (-10, -13 in the thesis).
+    lock_delta, lock_min_force : delta_lock and F_min of (7.25) for the locked clutch.
+    Tload : the driving resistance the (1.9) estimate assumes.
+
+    Called as ``controller(t, x) -> (u, info)`` (the :func:`workbench.simulate.simulate` form).
+    Locked (``|w1 - w2| <= LOCK_TOL``): the state controller is not switched (appendix B); B's last
+    column is zero there, so u0 = [v1, v2] (7.13), then (7.14)-(7.15), and Fax = F_lock (7.25).
+    """
+
+    def __init__(self, driveline: HEVDriveline, allocate: Allocate, nullspace_step: Callable,
+                 reference: SpeedReference, *, weights: StartupWeights | None = None, poles=(-10.0, -13.0),
+                 lock_delta: float = 1.5, lock_min_force: float = 100.0, Tload: float = 0.0) -> None:
+        if not callable(allocate) or not callable(nullspace_step):
+            raise TypeError("allocate, nullspace_step: expected callables")
+        self.driveline, self.allocate, self.nullspace_step = driveline, allocate, nullspace_step
+        self.reference = reference
+        self.weights = StartupWeights() if weights is None else weights
+        self.law = SpeedStateController.design(driveline.params, poles)
+        if _finite("lock_delta", lock_delta) < 1:
+            raise ValueError(f"lock_delta: expected >= 1 (7.25), got {lock_delta}")
+        self.lock_delta, self.lock_min_force = lock_delta, _positive("lock_min_force", lock_min_force)
+        self.Tload = _finite("Tload", Tload)
+        self.umin, self.umax = driveline.umin, driveline.umax
+
+    def __call__(self, t: float, x) -> tuple[np.ndarray, dict]:
+        x = _state(x)
+        w1, w2 = x[3], x[4]
+        r = self.reference(t)
+        v = self.law(x[3:], r)
+        W = self.weights.matrix(w1, w2, t, self.reference.t_start)
+        locked = abs(w1 - w2) <= LOCK_TOL
+        if locked:
+            u0 = np.clip(v, self.umin[:2], self.umax[:2])  # B# v of (7.13), inside the box
+            torques, alpha, _ = self.nullspace_step(u0, np.array([[1.0], [-1.0]]), W[:2, :2],
+                                                    self.umin[:2], self.umax[:2])
+            u = np.append(torques, lock_force(self.driveline, x, self.lock_delta, self.lock_min_force, self.Tload))
+        else:
+            B = virtual_input_matrix(self.driveline, w1, w2)
+            u, alpha = np.asarray(self.allocate(B, v, W, self.umin, self.umax), dtype=float), float("nan")
+        u = np.clip(u, self.umin, self.umax)
+        return u, {"v1": v[0], "v2": v[1], "r1": r[0], "r2": r[1], "locked": float(locked), "alpha_lock": alpha,
+                   "W_ice": W[0, 0], "W_clutch": W[2, 2]}
+
+
+# --- combined torque and speed control (7.2) ---------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class DynamicAllocatorParams:
+    """Table 7.3 (``c11 ... K``), the locked weights of (7.30) and the force factors of (7.24)-(7.25).
+
+    ``delta_trans`` > 1 makes the slipping clutch transmit a little more than (1.9), so the speed
+    difference keeps closing during the transition (at exactly 1 it would stay constant);
+    ``delta_lock``, ``f_min``: (7.25). These three are our choices (the thesis names, not gives, them).
+    """
+
+    c11: float = 10000.0
+    c12: float = 9750.0
+    t_lag: float = 0.4
+    c2: float = 200.0
+    c31: float = 10000.0
+    c32: float = 9999.0
+    eps_lock: float = 1e-4
+    eps_trans: float = 3.0
+    K: float = 1.0
+    w_lock: tuple[float, float] = (100.0, 200.0)
+    delta_trans: float = 1.1
+    delta_lock: float = 1.5
+    f_min: float = 100.0
+
+    def __post_init__(self) -> None:
+        for name in ("c11", "c12", "c2", "c31", "c32", "eps_lock", "eps_trans", "K", "delta_trans", "delta_lock",
+                     "f_min"):
+            _positive(name, getattr(self, name))
+        if _finite("t_lag", self.t_lag) < 0:
+            raise ValueError(f"t_lag: expected >= 0, got {self.t_lag}")
+        if self.c12 >= self.c11 or self.c32 >= self.c31:
+            raise ValueError("c12 < c11 and c32 < c31 are needed for positive weights (7.30)")
+        if self.eps_lock >= self.eps_trans:
+            raise ValueError(f"eps_lock: expected < eps_trans (7.27), got {self.eps_lock} >= {self.eps_trans}")
+        if len(self.w_lock) != 2 or min(self.w_lock) <= 0:
+            raise ValueError(f"w_lock: expected two positive weights, got {self.w_lock}")
+
+    def phase(self, slip: float) -> str:
+        """The case of (7.27)-(7.30) for the speed difference ``slip = w1 - w2``."""
+        if abs(slip) <= self.eps_lock:
+            return "lock"
+        return "transition" if abs(slip) <= self.eps_trans else "slip"
+
+    def weight(self, phase: str, t: float, t_start: float) -> np.ndarray:
+        """W of (7.30) as a 3 x 3 matrix; in the two locked-side cases the Fax entry is 1 (N has no Fax part)."""
+        ice = self.c11 - self.c12 * _step(t, t_start + self.t_lag)
+        if phase == "lock":
+            return np.diag([*self.w_lock, 1.0])
+        if phase == "transition":
+            return np.diag([ice, self.c2, 1.0])
+        return np.diag([ice, self.c2, self.c31 - self.c32 * _step(t, t_start)])
+
+
+def startup_nullspace(driveline: HEVDriveline, phase: str, sign: float) -> np.ndarray:
+    """N of (7.28) as a (3, 1) unit column: Nr(P*_slip(s)) (7.17), or Nr(P*_lock) (7.19) padded with Fax 0.
+
+    ``sign`` = sign(w1 - w2), -1 or 1 (the ICE side slower or faster). Orientation (the allocator state
+    is one scalar through every case): the slip basis has a positive
+    Fax part; the lock basis has the sign of the slip basis' ICE part for ``sign``, so a positive
+    state lowers the ICE torque in both.
+    """
+    N_slip = driveline.dc_gain_nullspace("slip", sign=sign)[:, :1]
+    N_slip = N_slip * np.sign(N_slip[2, 0])
+    if phase == "slip":
+        return N_slip
+    N_lock = driveline.dc_gain_nullspace("lock")[:, :1]
+    N_lock = N_lock * np.sign(N_lock[0, 0]) * np.sign(N_slip[0, 0])
+    return np.vstack([N_lock, [[0.0]]])
+
+
+@dataclass(frozen=True)
+class PIGains:
+    """Gains of Fig 7.9's controllers (our tuning; the thesis gives none).
+
+    Speed (7.21): ``yc1 = ki xs + kp |w1| es`` with ``es = w1 - w2 sigma(Tstart)`` (7.20); es < 0
+    while the ICE is slower, so both gains are negative (a positive ICE torque demand). Torque: a PI
+    ``T2c = kp_torque e + ki_torque int e`` on ``e = Tref - Teff``.
+    """
+
+    ki: float = -20.0
+    kp: float = -0.02
+    kp_torque: float = 0.5
+    ki_torque: float = 20.0
+
+    def __post_init__(self) -> None:
+        if _finite("ki", self.ki) >= 0 or _finite("kp", self.kp) > 0:
+            raise ValueError("ki < 0 and kp <= 0 are needed (7.21): es < 0 must demand a positive ICE torque")
+        if _finite("kp_torque", self.kp_torque) < 0 or _finite("ki_torque", self.ki_torque) <= 0:
+            raise ValueError("kp_torque >= 0 and ki_torque > 0 are needed")
+
+
+@dataclass(frozen=True)
+class TorqueReference:
+    """The driver's torque demand on Teff: constant ``level`` (Fig 7.10), plus ``amplitude`` sin(2 pi f t)
+    from ``t_vary`` on (Fig 7.11; the thesis shows its variable reference only as a plot)."""
+
+    level: float = 50.0
+    amplitude: float = 0.0
+    frequency: float = 0.5
+    t_vary: float = 0.5
+
+    def __call__(self, t):
+        t = np.asarray(t, dtype=float)
+        varying = np.where(t >= self.t_vary, np.sin(2 * np.pi * self.frequency * (t - self.t_vary)), 0.0)
+        return self.level + self.amplitude * varying
+
+
+class DynamicStartupController:
+    """Combined torque and speed control with the dynamic allocator (Fig 7.9, (7.20)-(7.30)).
+
+    Parameters
+    ----------
+    driveline : the plant.
+    allocator : the integrator (7.29) and output map ``u = yc + N xa``: called as
+        ``allocator(yc, W=W, N=N) -> result`` with ``result.u`` inside the box (e.g.
+        ``solvers.dynamic.NullspaceAllocator`` sampled at ``dt`` with K of Table 7.3); its scalar state
+        is ``allocator.w`` and ``allocator.reset(w)`` sets it.
+    torque_reference : the driver's demand on Teff (callable of t).
+    t_start : Tstart: the speed reference steps from 0 to w2 (7.20).
+    dt : the controllers' sample time (the PI integrators are forward Euler).
+    params : :class:`DynamicAllocatorParams`; gains : :class:`PIGains`; Tload : for the (1.9) estimate.
+    T2_init : the torque integrator's initial value (the stationary EM torque, so the run starts steady).
+
+    Cases (7.27): slip (``|w1 - w2| > eps_trans``) u = N xa + yc_s with yc_s = [T1c, T2c, 0] (7.22);
+    transition u = [N xa; F_trans] + yc_l and lock u = [N xa; F_lock] + yc_l, yc_l = [0, T2c, 0]
+    (7.26). The speed controller is off (output 0, integrator held) in the last two. When N changes
+    (7.28), the allocator state is re-set to the least-squares value keeping the ICE and EM commands
+    of the previous sample (our choice: the thesis' single state would otherwise jump the torques).
+    """
+
+    def __init__(self, driveline: HEVDriveline, allocator, torque_reference: Callable, *, t_start: float = 1.0,
+                 dt: float = 1e-3, params: DynamicAllocatorParams | None = None, gains: PIGains | None = None,
+                 Tload: float = 0.0, T2_init: float = 0.0) -> None:
+        if not callable(allocator) or not callable(torque_reference):
+            raise TypeError("allocator, torque_reference: expected callables")
+        self.driveline, self.allocator, self.torque_reference = driveline, allocator, torque_reference
+        self.t_start, self.dt = _finite("t_start", t_start), _positive("dt", dt)
+        self.params = DynamicAllocatorParams() if params is None else params
+        self.gains = PIGains() if gains is None else gains
+        self.Tload = _finite("Tload", Tload)
+        self.umin, self.umax = driveline.umin, driveline.umax
+        self.speed_integral = 0.0
+        self.torque_integral = _finite("T2_init", T2_init) / self.gains.ki_torque
+        self._N: np.ndarray | None = None
+        self._u_prev: np.ndarray | None = None
+
+    def effective_torque(self, x) -> float:
+        """Teff (1.6) from the state: slipping (1.7) or, with equal speeds, the locked torque (1.10)."""
+        T1, T2, Fax, w1, w2 = x
+        if w1 == w2:
+            return T2 + self.driveline.locked_torque(T1, T2, w1, Fax, self.Tload)
+        return T2 + self.driveline.clutch_torque_slip(Fax, float(np.sign(w1 - w2)))
+
+    def _speed_command(self, t: float, x, active: bool) -> float:
+        """(7.20)-(7.21); 0 and the integrator held when the speed controller is off."""
+        if not active:
+            return 0.0
+        es = x[3] - x[4] * _step(t, self.t_start)
+        self.speed_integral += self.dt * es
+        return self.gains.ki * self.speed_integral + self.gains.kp * abs(x[3]) * es
+
+    def _torque_command(self, t: float, x) -> float:
+        error = float(self.torque_reference(t)) - self.effective_torque(x)
+        self.torque_integral += self.dt * error
+        return self.gains.kp_torque * error + self.gains.ki_torque * self.torque_integral
+
+    def __call__(self, t: float, x) -> tuple[np.ndarray, dict]:
+        x = _state(x)
+        slip = x[3] - x[4]
+        phase = self.params.phase(slip)
+        T1c = self._speed_command(t, x, phase == "slip")
+        T2c = self._torque_command(t, x)
+        yc = np.array([T1c, T2c, 0.0])
+        N = startup_nullspace(self.driveline, phase, float(np.sign(slip)) or -1.0)
+        if self._N is not None and self._u_prev is not None and not np.array_equal(N, self._N):
+            keep = self._u_prev[:2] - yc[:2]  # the ICE and EM commands of the last sample
+            self.allocator.reset(np.linalg.lstsq(N[:2], keep, rcond=None)[0])
+        self._N = N
+        W = self.params.weight(phase, t, self.t_start)
+        u = np.array(self.allocator(yc, W=W, N=N).u, dtype=float)
+        if phase == "lock":
+            u[2] = lock_force(self.driveline, x, self.params.delta_lock, self.params.f_min, self.Tload)
+        elif phase == "transition":
+            u[2] = transition_force(self.driveline, x, self.params.delta_trans, self.Tload)
+        u = np.clip(u, self.umin, self.umax)
+        self._u_prev = u
+        return u, {"T1c": T1c, "T2c": T2c, "Tref": float(self.torque_reference(t)), "xa": float(self.allocator.w[0]),
+                   "phase": {"slip": 0.0, "transition": 1.0, "lock": 2.0}[phase]}

@@ -1,0 +1,140 @@
+"""Chapter 7's start-up controllers against closed forms of the thesis and closed-loop runs of the plant."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from problems.hev import HEVDriveline, mode_changes
+from problems.hev_control import (
+    SpeedReference,
+    SpeedStartupController,
+    SpeedStateController,
+    StartupWeights,
+    virtual_input_matrix,
+)
+from solvers.direct import da_nullspace, nullspace_modification
+from solvers.pinv import wpinv
+from workbench.allocation import AllocationProblem
+
+DL = HEVDriveline()
+P = DL.params
+
+
+def wpinv_allocate(B, v, W, lo, hi):
+    return wpinv(AllocationProblem(B, lo, hi), v, W=W).u
+
+
+def da_allocate(B, v, W, lo, hi):
+    return da_nullspace(AllocationProblem(B, lo, hi), v, W=W, line_search=0.9).u
+
+
+def test_state_controller_places_the_thesis_eigenvalues_and_tracks_steps():
+    law = SpeedStateController.design(P)
+    np.testing.assert_allclose(law.closed_loop_poles, [-13.0, -10.0], atol=1e-12)
+    np.testing.assert_allclose(law.K, np.diag([10 * P.J1 - P.k1, 13 * P.J2 - P.k2]), atol=1e-12)  # (7.5)
+    # (7.6): the dc gain from r to w of the closed loop is the identity
+    dc = -np.linalg.solve(law.A - law.Bv @ law.K, law.Bv @ law.V)
+    np.testing.assert_allclose(dc, np.eye(2), atol=1e-12)
+    with pytest.raises(ValueError, match="poles"):
+        SpeedStateController.design(P, poles=(-1.0, 2.0))
+
+
+def test_locked_closed_loop_is_the_reduced_one_of_appendix_b():
+    """(B.3): with r1 = r2 = r and w1 = w2 = w, (7.4) gives w' = -(k1 + k2 + k11 + k22)/(J1 + J2) (w - r)."""
+    law = SpeedStateController.design(P)
+    k11, k22 = np.diag(law.K)
+    for w, r in ((80.0, 100.0), (120.0, 100.0), (0.0, 50.0)):
+        v = law([w, w], [r, r])
+        rate = (v.sum() - (P.k1 + P.k2) * w) / (P.J1 + P.J2)  # (7.12a) with T1 + T2 = v1 + v2 (7.13)
+        assert rate == pytest.approx(-(P.k1 + P.k2 + k11 + k22) / (P.J1 + P.J2) * (w - r), rel=1e-12)
+
+
+def test_weighting_7_7_and_table_7_2():
+    W = StartupWeights()
+    np.testing.assert_allclose(W.matrix(0.0, 100.0, 0.5, 1.0), np.diag([np.exp(10.0), 5.0, 1000.0]))
+    np.testing.assert_allclose(W.matrix(100.0, 100.0, 1.0, 1.0), np.diag([1.0, 5.0, 1000.0 - 999.9]))
+    with pytest.raises(ValueError, match="c32"):
+        StartupWeights(c31=1.0, c32=2.0)
+
+
+@pytest.mark.parametrize("sign", [-1.0, 1.0])
+def test_nullspace_modification_is_invisible_to_the_dc_gain_7_17(sign):
+    """B_dc (7.17) times the modification u - u_DA is zero, for DA on B of (7.2) and W of (7.7)."""
+    rng = np.random.default_rng(3)
+    P_slip = DL.dc_gain("slip", sign=sign)
+    B = virtual_input_matrix(DL, 0.0 if sign < 0 else 2.0, 1.0)
+    prob = AllocationProblem(B, DL.umin, DL.umax)
+    moved = 0
+    for _ in range(40):
+        v = rng.uniform([-50, -200], [200, 200])
+        W = StartupWeights().matrix(rng.uniform(0, 100), 100.0, rng.uniform(0, 2), 1.0)
+        res = da_nullspace(prob, v, W=W, line_search=0.9)
+        step = res.u - res.info["u_da"]
+        moved += np.linalg.norm(step) > 1e-6
+        np.testing.assert_allclose(P_slip @ step, 0.0, atol=1e-9)
+        np.testing.assert_allclose(B @ step, 0.0, atol=1e-9)
+        assert prob.box_violation(res.u) == 0.0
+    assert moved > 5  # the modification did act (DA's u is often a vertex, where it cannot)
+
+
+def test_line_search_alpha_is_feasible_and_within_one_factor_of_the_exact_one():
+    rng = np.random.default_rng(5)
+    N = np.array([[1.0], [-1.0]])
+    lo, hi = DL.umin[:2], DL.umax[:2]
+    shortened = 0
+    for _ in range(200):
+        u0 = rng.uniform(lo, hi)
+        W = np.diag(rng.uniform(0.1, 10, 2))
+        u_exact, a_exact, x = nullspace_modification(u0, N, W, lo, hi)
+        u_ls, a_ls, _ = nullspace_modification(u0, N, W, lo, hi, line_search=0.9)
+        assert np.all(u_ls >= lo) and np.all(u_ls <= hi)
+        if a_exact > 0.9**59:
+            assert 0.9 * a_exact - 1e-12 <= a_ls <= a_exact + 1e-12
+        else:
+            assert a_ls == 0.0  # 60 reductions did not reach the tiny feasible step
+        assert np.sum(u_ls - u0) == pytest.approx(0.0, abs=1e-9)  # (7.15) keeps T1 + T2: Nr([1 1])
+        shortened += a_exact < 1
+    assert shortened > 20
+    with pytest.raises(ValueError, match="line_search"):
+        nullspace_modification(u0, N, W, lo, hi, line_search=1.5)
+
+
+def _run(allocate, accel=0.0, t_end=2.3):
+    ref = SpeedReference(accel=accel)
+    ctrl = SpeedStartupController(DL, allocate, nullspace_modification, ref)
+    raw = []
+
+    def recording(t, x):
+        u, info = ctrl(t, x)
+        raw.append(u)
+        return u, info
+
+    x0 = [0.0, float(ref.demand(0.0, P)), 0.0, 0.0, ref.omega2]
+    return DL.simulate(x0, t_end, 1e-3, controller=recording), np.array(raw)
+
+
+@pytest.mark.parametrize("allocate", [wpinv_allocate, da_allocate], ids=["wpinv", "modified-da"])
+def test_speed_startup_locks_once_inside_the_limits(allocate):
+    res, raw = _run(allocate, accel=20.0, t_end=2.1)
+    assert res.status == "ok" and np.isfinite(res.x).all() and np.isfinite(res.y).all()
+    assert np.all(raw >= DL.umin) and np.all(raw <= DL.umax)
+    modes = list(res.mode)
+    assert modes[-1] == "lock" and mode_changes(modes) <= 2  # at most one slip-direction change, one lock
+    t_lock = res.t[modes.index("lock")]
+    assert 1.5 < t_lock < 2.0  # the thesis: about 1.8 s
+    # before Tstart the EM alone drives: no clutch force, (almost) no ICE torque
+    before = res.t < 1.0
+    assert np.all(raw[before][:, 0] < 0.01) and np.all(raw[before][:, 2] == 0.0)
+
+
+def test_lockup_phase_splits_the_torque_by_the_top_left_weights():
+    """Locked: (7.14) with W~ = diag(1, 5) at equal speeds puts 5/6 of T1 + T2 on the ICE; Fax from (7.25)."""
+    res, raw = _run(da_allocate, t_end=2.3)
+    assert res.mode[-1] == "lock"
+    T1, T2, Fax = raw[-1]
+    assert T1 == pytest.approx(5.0 * T2, rel=1e-9)
+    x = res.x[-1]
+    demand = DL.locked_torque_demand(x[0], x[1], x[3], x[4])
+    assert Fax == pytest.approx(max(100.0, 1.5 * abs(demand) / (P.mu_stick * P.friction_radius)), rel=1e-9)
+    assert abs(res.x[-1, 3] - 100.0) < 1.0  # both shafts at the reference
