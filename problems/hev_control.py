@@ -52,6 +52,7 @@ __all__ = [
     "TorqueReference",
     "startup_nullspace",
     "DynamicStartupController",
+    "startup_metrics",
 ]
 
 LOCK_TOL = 1e-9  # rad/s: the controllers' "locked" test (the plant's lock makes w1 == w2)
@@ -411,6 +412,8 @@ class DynamicStartupController:
         self.umin, self.umax = driveline.umin, driveline.umax
         self.speed_integral = 0.0
         self.torque_integral = _finite("T2_init", T2_init) / self.gains.ki_torque
+        self._bases = {(phase, sign): startup_nullspace(driveline, phase, sign)
+                       for phase in ("slip", "transition", "lock") for sign in (-1.0, 1.0)}
         self._N: np.ndarray | None = None
         self._u_prev: np.ndarray | None = None
 
@@ -441,7 +444,7 @@ class DynamicStartupController:
         T1c = self._speed_command(t, x, phase == "slip")
         T2c = self._torque_command(t, x)
         yc = np.array([T1c, T2c, 0.0])
-        N = startup_nullspace(self.driveline, phase, float(np.sign(slip)) or -1.0)
+        N = self._bases[phase, -1.0 if slip <= 0 else 1.0]
         if self._N is not None and self._u_prev is not None and not np.array_equal(N, self._N):
             keep = self._u_prev[:2] - yc[:2]  # the ICE and EM commands of the last sample
             self.allocator.reset(np.linalg.lstsq(N[:2], keep, rcond=None)[0])
@@ -456,3 +459,63 @@ class DynamicStartupController:
         self._u_prev = u
         return u, {"T1c": T1c, "T2c": T2c, "Tref": float(self.torque_reference(t)), "xa": float(self.allocator.w[0]),
                    "phase": {"slip": 0.0, "transition": 1.0, "lock": 2.0}[phase]}
+
+
+# --- start-up metrics ----------------------------------------------------------------------------------
+
+
+def startup_metrics(result, demand, *, t_start: float, commands, umin, umax, sample: int = 1,
+                    jerk_window: float = 0.01) -> dict:
+    """Figures of merit of one start-up run (a :class:`workbench.simulate.SimulationResult` of the plant).
+
+    ``demand``: the driver's torque demand at ``result.t``; ``commands``: the controller's commands
+    (one row per controller sample, before the plant's saturation); ``sample``: plant steps per
+    controller sample. Returned (times in s, torques in N m):
+
+    * ``t_sync``: first time from ``t_start`` on with ``w1 >= w2`` or the clutch locked (synchronous
+      speed); ``t_lock``: first time the clutch is locked; ``sync_duration``/``startup_duration`` their
+      distance from ``t_start``; ``locked_at_end``;
+    * ``teff_peak_deviation``/``teff_rms_deviation``: of Teff (1.6) from the demand, from ``t_start`` on;
+    * ``peak_jerk`` (N m/s): the largest |dTeff/dt| between controller samples (a jump of Teff at a
+      mode change counts as jump / controller period); ``peak_jerk_window``: the largest
+      |Teff(t + h) - Teff(t)| / h over ``jerk_window`` = h seconds (what a driveline filtering on that
+      time scale feels: a short step of a few N m weighs less than a fast swing of tens of N m);
+    * ``clutch_torque_variation`` (N m): the total variation sum |dTc| from ``t_start`` on (how smooth
+      the clutch torque is); ``slip_energy`` (J): the integral of |Tc (w1 - w2)|; ``mode_changes``;
+      ``command_violation``: the largest excess of a command over its bound (0: every command inside (7.1)); ``status``.
+    """
+    from problems.hev import mode_changes
+
+    t, x, y = result.t, result.x, result.y
+    names = list(result.output_names)
+    teff, tc = y[:, names.index("Teff")], y[:, names.index("Tc")]
+    modes = np.asarray(result.mode, dtype=object)
+    locked = modes == "lock"
+    after = t >= t_start
+    synced = after & ((x[:, 3] >= x[:, 4]) | locked)
+    t_sync = float(t[np.argmax(synced)]) if synced.any() else float("nan")
+    t_lock = float(t[np.argmax(locked)]) if locked.any() else float("nan")
+    deviation = (teff - np.asarray(demand, dtype=float))[after]
+    teff_sampled = teff[::max(int(sample), 1)]
+    period = (t[1] - t[0]) * max(int(sample), 1) if t.size > 1 else float("nan")
+    jerk = np.abs(np.diff(teff_sampled)) / period if teff_sampled.size > 1 else np.zeros(1)
+    h = max(int(round(jerk_window / (t[1] - t[0]))), 1) if t.size > 1 else 1
+    swing = np.abs(teff[h:] - teff[:-h]) / (h * (t[1] - t[0])) if t.size > h else np.zeros(1)
+    power = np.abs(tc * (x[:, 3] - x[:, 4]))
+    commands = np.asarray(commands, dtype=float).reshape(-1, 3)
+    violation = np.maximum(commands - np.asarray(umax), np.asarray(umin) - commands).max(initial=-np.inf)
+    return {
+        "status": result.status,
+        "t_sync": t_sync, "t_lock": t_lock,
+        "sync_duration": t_sync - t_start, "startup_duration": t_lock - t_start,
+        "locked_at_end": bool(locked[-1]),
+        "teff_peak_deviation": float(np.abs(deviation).max(initial=0.0)),
+        "teff_rms_deviation": float(np.sqrt(np.mean(deviation**2))) if deviation.size else float("nan"),
+        "peak_jerk": float(jerk.max(initial=0.0)),
+        "peak_jerk_window": float(swing.max(initial=0.0)),
+        "clutch_torque_variation": float(np.abs(np.diff(tc[after])).sum()),
+        "slip_energy": float(np.sum(0.5 * (power[1:] + power[:-1]) * np.diff(t))),
+        "mode_changes": mode_changes(modes),
+        "command_violation": float(max(violation, 0.0)),
+        "finite": bool(np.isfinite(x).all() and np.isfinite(y).all()),
+    }

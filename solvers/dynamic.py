@@ -267,7 +267,8 @@ class NullspaceAllocator:
             self.N = N
         t0 = time.perf_counter()
         NtWN = self.N.T @ self.W @ self.N
-        E = expm(-(self.K @ NtWN) * self.T)
+        # one nullspace direction (chapter 7): the matrix exponential is a scalar one
+        E = np.exp(-(self.K * NtWN) * self.T) if NtWN.size == 1 else expm(-(self.K @ NtWN) * self.T)
         # dw/dt = -K N'W (N w + yc) = -K N'WN (w - w_inf): exact over a sample with yc held constant;
         # w_inf gives the steady state (2.32) for this yc.
         w_inf = -cho_solve(cho_factor(NtWN), self.N.T @ (self.W @ yc))

@@ -1,0 +1,41 @@
+"""The chapter 7 start-up studies at a tiny size: protocol, records, metrics and report pieces."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+
+from studies import hev_startup_speed as speed
+
+
+def _run(module, config):
+    records = [module.run_task(spec) for spec in module.tasks(config)]
+    json.dumps(records)  # records are stored as JSON
+    return records, module.summarize(records, config)
+
+
+def test_speed_study_short_run_before_lock_up():
+    config = speed.Config(t_end=0.4, t_start=0.1, t_ramp=0.2, scenarios=["acceleration"], log_every=10)
+    records, summary = _run(speed, config)
+    assert {r["method"] for r in records} == {"wpinv", "modified-da"}
+    for rec in records:
+        assert rec["finite"] and rec["status"] == "ok" and rec["command_violation"] == 0.0
+        assert rec["t_lock"] is None and not rec["locked_at_end"]  # 0.3 s of start-up is too short
+        assert rec["slip_energy"] > 0 and rec["peak_jerk"] >= rec["peak_jerk_window"] > 0
+    rows = summary["tables"]["Start-up metrics (section 7.1)"]
+    assert len(rows) == 2 and rows[0]["lock-up at [s]"] == "n/a"
+    assert set(summary["figures"]) == {"startup-wpinv-acceleration", "startup-modified-da-acceleration",
+                                       "teff-acceleration"}
+    assert "did not reach lock-up" in " ".join(summary["notes"])
+
+
+def test_speed_study_default_run_locks_and_reports_the_comparison():
+    """The default scenario of Fig 7.1 to lock-up: modified DA locks near the thesis' 1.8 s."""
+    config = speed.Config(t_end=1.9, scenarios=["constant"], methods=["modified-da"], log_every=50)
+    (rec,), summary = _run(speed, config)
+    assert rec["locked_at_end"] and abs(rec["t_lock"] - speed.THESIS_LOCK_DA) < 0.1
+    assert rec["mode_changes"] <= 2 and rec["command_violation"] == 0.0
+    # the driver's demand is J2 r2' + k2 r2 = 50 N m for a constant 100 rad/s
+    np.testing.assert_allclose(rec["demand"], 50.0)
+    assert summary["tables"]["Modified DA against WPINV"] == []
