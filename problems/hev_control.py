@@ -348,10 +348,10 @@ class PIGains:
     ``T2c = kp_torque e + ki_torque int e`` on ``e = Tref - Teff``.
     """
 
-    ki: float = -20.0
-    kp: float = -0.02
-    kp_torque: float = 0.5
-    ki_torque: float = 20.0
+    ki: float = -2.0
+    kp: float = -0.005
+    kp_torque: float = 2.0
+    ki_torque: float = 100.0
 
     def __post_init__(self) -> None:
         if _finite("ki", self.ki) >= 0 or _finite("kp", self.kp) > 0:
@@ -475,7 +475,8 @@ def startup_metrics(result, demand, *, t_start: float, commands, umin, umax, sam
     * ``t_sync``: first time from ``t_start`` on with ``w1 >= w2`` or the clutch locked (synchronous
       speed); ``t_lock``: first time the clutch is locked; ``sync_duration``/``startup_duration`` their
       distance from ``t_start``; ``locked_at_end``;
-    * ``teff_peak_deviation``/``teff_rms_deviation``: of Teff (1.6) from the demand, from ``t_start`` on;
+    * ``teff_peak_deviation`` (at ``teff_peak_deviation_time``)/``teff_rms_deviation``: of Teff (1.6)
+      from the demand, from ``t_start`` on;
     * ``peak_jerk`` (N m/s): the largest |dTeff/dt| between controller samples (a jump of Teff at a
       mode change counts as jump / controller period); ``peak_jerk_window``: the largest
       |Teff(t + h) - Teff(t)| / h over ``jerk_window`` = h seconds (what a driveline filtering on that
@@ -510,6 +511,7 @@ def startup_metrics(result, demand, *, t_start: float, commands, umin, umax, sam
         "sync_duration": t_sync - t_start, "startup_duration": t_lock - t_start,
         "locked_at_end": bool(locked[-1]),
         "teff_peak_deviation": float(np.abs(deviation).max(initial=0.0)),
+        "teff_peak_deviation_time": float(t[after][np.argmax(np.abs(deviation))]) if deviation.size else float("nan"),
         "teff_rms_deviation": float(np.sqrt(np.mean(deviation**2))) if deviation.size else float("nan"),
         "peak_jerk": float(jerk.max(initial=0.0)),
         "peak_jerk_window": float(swing.max(initial=0.0)),

@@ -7,13 +7,18 @@ import pytest
 
 from problems.hev import HEVDriveline, mode_changes
 from problems.hev_control import (
+    DynamicAllocatorParams,
+    DynamicStartupController,
     SpeedReference,
     SpeedStartupController,
     SpeedStateController,
     StartupWeights,
+    TorqueReference,
+    startup_nullspace,
     virtual_input_matrix,
 )
 from solvers.direct import da_nullspace, nullspace_modification
+from solvers.dynamic import NullspaceAllocator
 from solvers.pinv import wpinv
 from workbench.allocation import AllocationProblem
 
@@ -138,3 +143,72 @@ def test_lockup_phase_splits_the_torque_by_the_top_left_weights():
     demand = DL.locked_torque_demand(x[0], x[1], x[3], x[4])
     assert Fax == pytest.approx(max(100.0, 1.5 * abs(demand) / (P.mu_stick * P.friction_radius)), rel=1e-9)
     assert abs(res.x[-1, 3] - 100.0) < 1.0  # both shafts at the reference
+
+
+# --- combined torque and speed control (7.2) ---------------------------------------------------------------
+
+
+@pytest.mark.parametrize("sign", [-1.0, 1.0])
+def test_startup_nullspaces_7_28_span_the_dc_gain_nullspaces(sign):
+    N_slip = startup_nullspace(DL, "slip", sign)
+    N_lock = startup_nullspace(DL, "lock", sign)
+    np.testing.assert_allclose(DL.dc_gain("slip", sign=sign) @ N_slip, 0.0, atol=1e-12)  # (7.17)
+    np.testing.assert_allclose(DL.dc_gain("lock") @ N_lock[:2], 0.0, atol=1e-12)  # (7.19)
+    assert N_lock[2, 0] == 0.0 and N_slip[2, 0] > 0
+    assert np.sign(N_lock[0, 0]) == np.sign(N_slip[0, 0])  # a positive state lowers T1 in both (ICE slower)
+    np.testing.assert_allclose(np.linalg.norm(N_slip), 1.0)
+    assert np.array_equal(startup_nullspace(DL, "transition", sign), N_lock)
+
+
+def test_table_7_3_weights_and_phases():
+    p = DynamicAllocatorParams()
+    assert [p.phase(d) for d in (0.0, 5e-5, -2.0, 3.0, -3.1, 50.0)] == [
+        "lock", "lock", "transition", "transition", "slip", "slip"]
+    np.testing.assert_allclose(np.diag(p.weight("slip", 0.5, 1.0)), [10000, 200, 10000])
+    np.testing.assert_allclose(np.diag(p.weight("slip", 1.2, 1.0)), [10000, 200, 1])
+    np.testing.assert_allclose(np.diag(p.weight("slip", 1.4, 1.0)), [250, 200, 1])
+    np.testing.assert_allclose(np.diag(p.weight("transition", 1.5, 1.0))[:2], [250, 200])
+    np.testing.assert_allclose(np.diag(p.weight("lock", 1.5, 1.0))[:2], [100, 200])
+    with pytest.raises(ValueError, match="eps_lock"):
+        DynamicAllocatorParams(eps_lock=5.0)
+
+
+def _dynamic_run(amplitude=0.0, t_end=2.6):
+    ref = TorqueReference(amplitude=amplitude)
+    alloc = NullspaceAllocator(AllocationProblem(DL.dc_gain("slip", sign=-1.0), DL.umin, DL.umax), T=1e-3, K=1.0)
+    ctrl = DynamicStartupController(DL, alloc, ref, t_start=1.0, dt=1e-3, T2_init=50.0)
+    raw = []
+
+    def recording(t, x):
+        u, info = ctrl(t, x)
+        raw.append(u)
+        return u, info
+
+    return DL.simulate([0.0, 50.0, 0.0, 0.0, 100.0], t_end, 1e-3, controller=recording), np.array(raw), ref
+
+
+def test_dynamic_allocator_output_is_invisible_to_the_dc_gain():
+    """(2.31): in slip, u - yc = N xa, which P*_slip (7.17) does not see."""
+    alloc = NullspaceAllocator(AllocationProblem(DL.dc_gain("slip", sign=-1.0), DL.umin, DL.umax), T=1e-3, K=1.0)
+    p = DynamicAllocatorParams()
+    N = startup_nullspace(DL, "slip", -1.0)
+    yc = np.array([40.0, 60.0, 0.0])
+    for t in np.arange(1.0, 1.5, 1e-3):
+        res = alloc(yc, W=p.weight("slip", t, 1.0), N=N)
+    np.testing.assert_allclose(DL.dc_gain("slip", sign=-1.0) @ (res.info["unsaturated_u"] - yc), 0.0, atol=1e-9)
+    # the steady state (2.32) with W of (7.30) after Tstart + Tlag: the clutch force replaces ICE torque
+    assert res.u[2] > 0 and res.u[0] < yc[0]
+
+
+@pytest.mark.parametrize("amplitude", [0.0, 20.0], ids=["constant", "variable"])
+def test_dynamic_startup_locks_once_and_holds_the_torque(amplitude):
+    res, raw, ref = _dynamic_run(amplitude)
+    assert res.status == "ok" and np.isfinite(res.x).all() and np.isfinite(res.y).all()
+    assert np.all(raw >= DL.umin) and np.all(raw <= DL.umax)
+    modes = list(res.mode)
+    assert modes[-1] == "lock" and mode_changes(modes) == 1  # slip -> lock, no chattering
+    before = res.t < 1.0
+    assert np.all(raw[before][:, 2] < 1e-9)  # EM alone before Tstart: the clutch stays open
+    deviation = np.abs(res.y[:, 3] - ref(res.t))
+    assert deviation[before].max() < (0.1 if amplitude == 0 else 2.0) and deviation.max() < 15.0
+    assert abs(res.x[-1, 3] - res.x[-1, 4]) == 0.0

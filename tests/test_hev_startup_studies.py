@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 
+from studies import hev_startup_dynamic as dynamic
 from studies import hev_startup_speed as speed
 
 
@@ -39,3 +40,15 @@ def test_speed_study_default_run_locks_and_reports_the_comparison():
     # the driver's demand is J2 r2' + k2 r2 = 50 N m for a constant 100 rad/s
     np.testing.assert_allclose(rec["demand"], 50.0)
     assert summary["tables"]["Modified DA against WPINV"] == []
+
+
+def test_dynamic_study_short_runs_both_references():
+    config = dynamic.Config(t_end=0.5, t_start=0.2, t_vary=0.1, log_every=10)
+    records, summary = _run(dynamic, config)
+    assert [r["scenario"] for r in records] == ["constant", "variable"]
+    for rec in records:
+        assert rec["finite"] and rec["command_violation"] == 0.0 and rec["t_lock"] is None
+    assert records[0]["teff_rms_deviation"] < records[1]["teff_rms_deviation"]  # the sine is harder to follow
+    (rows,) = summary["tables"].values()
+    assert len(rows) == 2 and set(summary["figures"]) == {"dynamic-constant", "dynamic-variable"}
+    assert "no lock-up within t_end" in summary["notes"][1]
