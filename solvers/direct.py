@@ -13,6 +13,7 @@ documented and tested.
 
 from __future__ import annotations
 
+import math
 import time
 
 import numpy as np
@@ -23,6 +24,8 @@ from solvers.pinv import STATUS_RTOL, _check_full_rank, _inverse_sqrt, _start, _
 from workbench.allocation import AllocationProblem, AllocationResult
 from workbench.factorization import facet_normals, support
 from workbench.qp import Status
+
+_SMALLEST_ALPHA = 1e-3  # the line search gives up (alpha = 0) below this step
 
 __all__ = ["direct_allocation", "direct_allocation_lp", "da_nullspace", "nullspace_modification", "boundary_scale"]
 
@@ -120,7 +123,8 @@ def nullspace_modification(u0, N, W, umin, umax, *, up=None, line_search: float 
     has up = 0); u = u0 + alpha N x (7.10) with alpha the largest value in [0, 1] keeping u in the box
     (7.11). ``line_search=None`` computes alpha exactly by a ratio test (the feasible alphas form an
     interval, the box being convex); a factor rho in (0, 1) runs the thesis' line search instead:
-    alpha = 1, rho, rho^2, ... until u is inside the box (alpha = 0 after 60 reductions).
+    alpha = 1, rho, rho^2, ... until u is inside the box (alpha = 0 once it falls below 1e-3). A coarse
+    rho makes alpha, and so u, move in steps of that factor from one call to the next.
     u0 must lie in the box. Returns (u, alpha, x); B u = B u0 for every B with B N = 0.
     """
     u0 = np.asarray(u0, dtype=float)
@@ -140,7 +144,7 @@ def nullspace_modification(u0, N, W, umin, umax, *, up=None, line_search: float 
     else:
         slack = 1e-12 * np.maximum(1.0, np.abs(hi - lo))
         alpha = 1.0
-        for _ in range(60):
+        for _ in range(math.ceil(math.log(_SMALLEST_ALPHA) / math.log(line_search)) + 1):
             u = u0 + alpha * d
             if np.all(u >= lo - slack) and np.all(u <= hi + slack):
                 break

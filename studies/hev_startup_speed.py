@@ -4,7 +4,9 @@ The state controller (7.4)-(7.6) (eigenvalues -10, -13) drives both shaft speeds
 Fig 7.1 (constant EM speed) or Fig 7.2 (constant EM acceleration); its virtual controls are allocated
 to ``[T1, T2, Fax]`` by WPINV with the weighting (7.7)/Table 7.2 (``solvers.pinv.wpinv``, clipped to
 the box) or by DA with the weighted nullspace modification (7.8)-(7.11) (``solvers.direct.da_nullspace``
-with the thesis' line search on alpha). Once locked, both use u0 = [v1, v2] (7.13), the nullspace step
+with the thesis' line search on alpha, alpha = 1, rho, rho^2, ...; rho = 0.98 by default: a coarse
+factor such as 0.9 makes alpha, and with it the clutch force, saw-tooth from sample to sample;
+``line_search = 0`` takes alpha exactly). Once locked, both use u0 = [v1, v2] (7.13), the nullspace step
 (7.14)-(7.15) and the clutch force (7.25). The plant is :class:`problems.hev.HEVDriveline` ((1.5)-(1.10),
 (1.12), Table 7.1) with its slip/lock logic. The references' numbers (EM speed, gradient, Tstart,
 Tramp) are our choice: the thesis gives them only as plots.
@@ -42,7 +44,7 @@ class Config:
     accel: float = 20.0
     t_start: float = 1.0
     t_ramp: float = 0.5
-    line_search: float = 0.9
+    line_search: float = 0.98
     lock_delta: float = 1.5
     lock_min_force: float = 100.0
     lock_tol: float = 1e-3

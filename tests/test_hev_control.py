@@ -94,10 +94,10 @@ def test_line_search_alpha_is_feasible_and_within_one_factor_of_the_exact_one():
         u_exact, a_exact, x = nullspace_modification(u0, N, W, lo, hi)
         u_ls, a_ls, _ = nullspace_modification(u0, N, W, lo, hi, line_search=0.9)
         assert np.all(u_ls >= lo) and np.all(u_ls <= hi)
-        if a_exact > 0.9**59:
+        if a_exact >= 1e-3:
             assert 0.9 * a_exact - 1e-12 <= a_ls <= a_exact + 1e-12
         else:
-            assert a_ls == 0.0  # 60 reductions did not reach the tiny feasible step
+            assert a_ls <= a_exact  # the search stops below 1e-3: alpha = 0 or the last feasible factor
         assert np.sum(u_ls - u0) == pytest.approx(0.0, abs=1e-9)  # (7.15) keeps T1 + T2: Nr([1 1])
         shortened += a_exact < 1
     assert shortened > 20

@@ -52,3 +52,15 @@ def test_dynamic_study_short_runs_both_references():
     (rows,) = summary["tables"].values()
     assert len(rows) == 2 and set(summary["figures"]) == {"dynamic-constant", "dynamic-variable"}
     assert "no lock-up within t_end" in summary["notes"][1]
+
+
+def test_a_diverged_run_is_reported_as_such():
+    rec = {"status": "diverged", "finite": False, "t_sync": None, "t_lock": None, "startup_duration": None,
+           "locked_at_end": False, "teff_peak_deviation": 1.0, "teff_rms_deviation": 1.0, "peak_jerk": 1.0,
+           "peak_jerk_window": 1.0, "clutch_torque_variation": 1.0, "slip_energy": 1.0, "mode_changes": 0,
+           "command_violation": 0.0}
+    row = speed.metric_row(rec)
+    assert row["status"] == "diverged" and row["lock-up at [s]"] == "n/a"
+    other = {**rec, "status": "ok", "finite": True, "t_sync": 1.7, "t_lock": 1.8, "startup_duration": 0.8}
+    by = {("modified-da", "constant"): rec, ("wpinv", "constant"): other}
+    assert "diverged" in speed._agreement(by)[0]
