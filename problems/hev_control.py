@@ -34,7 +34,6 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.signal
 
 from problems.hev import HEVDriveline
 from workbench.errors import DimensionError, NonFiniteError
@@ -127,7 +126,7 @@ class SpeedReference:
 
 @dataclass(frozen=True)
 class SpeedStateController:
-    """The linear state controller (7.4) ``v = -K w + V r`` on model (7.3), designed by pole placement.
+    """The linear state controller (7.4) ``v = -K w + V r`` on model (7.3), its poles placed by (7.5).
 
     ``K`` places the eigenvalues of ``A - Bv K`` at ``poles`` ((7.5) for -10 and -13); ``V`` (7.6)
     removes the steady-state error for step references.
@@ -145,11 +144,9 @@ class SpeedStateController:
             raise ValueError(f"poles: expected two finite negative eigenvalues, got {poles.tolist()}")
         A = np.diag([-params.k1 / params.J1, -params.k2 / params.J2])
         Bv = np.diag([1.0 / params.J1, 1.0 / params.J2])
-        # A is diagonal and Bv invertible: each pole belongs to one shaft, in the order given (7.5)
+        # A diagonal, Bv invertible: the diagonal gain (7.5) gives each shaft one pole, in the order given
+        # (a MIMO pole placement would be free to couple the shafts; the thesis' K is diagonal)
         K = np.diag(np.diag(Bv) ** -1 * (np.diag(A) - poles))
-        placed = scipy.signal.place_poles(A, Bv, poles).gain_matrix  # cross-check of the closed form
-        if not np.allclose(np.sort(np.linalg.eigvals(A - Bv @ placed).real), np.sort(poles)):
-            raise ValueError(f"poles: pole placement failed for {poles.tolist()}")
         V = -np.linalg.inv(np.linalg.solve(A - Bv @ K, Bv))  # (7.6) with C = I
         return cls(A=A, Bv=Bv, K=K, V=V)
 
@@ -420,7 +417,7 @@ class DynamicStartupController:
     def effective_torque(self, x) -> float:
         """Teff (1.6) from the state: slipping (1.7) or, with equal speeds, the locked torque (1.10)."""
         T1, T2, Fax, w1, w2 = x
-        if w1 == w2:
+        if abs(w1 - w2) <= LOCK_TOL:
             return T2 + self.driveline.locked_torque(T1, T2, w1, Fax, self.Tload)
         return T2 + self.driveline.clutch_torque_slip(Fax, float(np.sign(w1 - w2)))
 

@@ -164,6 +164,9 @@ def summarize(records: list[dict], config: Config) -> dict:
         "Tstart + Tlag, where the ICE weight of (7.30) steps down and the allocator (time constant of a few ms "
         "with K = 1) shifts torque between the clutch (tau_ax = 0.01 s) and the EM (tau2 = 0.05 s) faster than "
         "the slower actuator follows, and the slip-to-lock transition (the step from (1.7) to (1.9)).",
+        "Reproduce: `workbench run hev-startup-dynamic --out runs/hev-startup-dynamic` (the default, under a minute "
+        "on 2 cores); `--config studies/configs/hev-startup-dynamic-full.toml` runs a 4x finer step; "
+        "`workbench report DIR` re-renders.",
     ]
     return {"tables": {"Dynamic allocation start-up (section 7.2)": rows}, "figures": figures, "notes": notes}
 

@@ -269,6 +269,9 @@ def summarize(records: list[dict], config: Config) -> dict:
         "and DA keeps B u = v inside the box. The peak jerk between controller samples is set by the step of Teff "
         "at the lock-up instant (slip torque (1.7) to locked torque (1.9)); the 10 ms window weighs the fast "
         "torque swings that Figs 7.7-7.8 show.",
+        "Reproduce: `workbench run hev-startup-speed --out runs/hev-startup-speed` (the default, under a minute "
+        "on 2 cores); `--config studies/configs/hev-startup-speed-full.toml` runs a 4x finer step; "
+        "`workbench report DIR` re-renders.",
     ]
     return {"tables": {"Start-up metrics (section 7.1)": rows, "Modified DA against WPINV": _ratios(by)},
             "figures": figures, "notes": notes}

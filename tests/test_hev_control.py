@@ -41,6 +41,8 @@ def test_state_controller_places_the_thesis_eigenvalues_and_tracks_steps():
     # (7.6): the dc gain from r to w of the closed loop is the identity
     dc = -np.linalg.solve(law.A - law.Bv @ law.K, law.Bv @ law.V)
     np.testing.assert_allclose(dc, np.eye(2), atol=1e-12)
+    other = SpeedStateController.design(P, poles=(-5.0, -7.0))
+    np.testing.assert_allclose(np.sort(np.linalg.eigvals(other.A - other.Bv @ other.K).real), [-7.0, -5.0])
     with pytest.raises(ValueError, match="poles"):
         SpeedStateController.design(P, poles=(-1.0, 2.0))
 
