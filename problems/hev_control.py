@@ -478,6 +478,7 @@ def startup_metrics(result, demand, *, t_start: float, commands, umin, umax, sam
       mode change counts as jump / controller period); ``peak_jerk_window``: the largest
       |Teff(t + h) - Teff(t)| / h over ``jerk_window`` = h seconds (what a driveline filtering on that
       time scale feels: a short step of a few N m weighs less than a fast swing of tens of N m);
+      ``teff_step_at_lock``: the jump of Teff in the plant step where the clutch first locks;
     * ``clutch_torque_variation`` (N m): the total variation sum |dTc| from ``t_start`` on (how smooth
       the clutch torque is); ``slip_energy`` (J): the integral of |Tc (w1 - w2)|; ``mode_changes``;
       ``command_violation``: the largest excess of a command over its bound (0: every command inside (7.1)); ``status``.
@@ -492,7 +493,8 @@ def startup_metrics(result, demand, *, t_start: float, commands, umin, umax, sam
     after = t >= t_start
     synced = after & ((x[:, 3] >= x[:, 4]) | locked)
     t_sync = float(t[np.argmax(synced)]) if synced.any() else float("nan")
-    t_lock = float(t[np.argmax(locked)]) if locked.any() else float("nan")
+    first_lock = int(np.argmax(locked)) if locked.any() else -1
+    t_lock = float(t[first_lock]) if locked.any() else float("nan")
     deviation = (teff - np.asarray(demand, dtype=float))[after]
     teff_sampled = teff[::max(int(sample), 1)]
     period = (t[1] - t[0]) * max(int(sample), 1) if t.size > 1 else float("nan")
@@ -512,6 +514,7 @@ def startup_metrics(result, demand, *, t_start: float, commands, umin, umax, sam
         "teff_rms_deviation": float(np.sqrt(np.mean(deviation**2))) if deviation.size else float("nan"),
         "peak_jerk": float(jerk.max(initial=0.0)),
         "peak_jerk_window": float(swing.max(initial=0.0)),
+        "teff_step_at_lock": float(abs(teff[first_lock] - teff[first_lock - 1])) if first_lock > 0 else float("nan"),
         "clutch_torque_variation": float(np.abs(np.diff(tc[after])).sum()),
         "slip_energy": float(np.sum(0.5 * (power[1:] + power[:-1]) * np.diff(t))),
         "mode_changes": mode_changes(modes),

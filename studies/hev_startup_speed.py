@@ -120,6 +120,7 @@ def metric_row(rec: dict) -> dict:
             "RMS Teff - demand [N m]": _fmt(rec["teff_rms_deviation"], 2),
             "peak jerk [N m/s]": _fmt(rec["peak_jerk"], 0),
             "peak jerk over the window [N m/s]": _fmt(rec["peak_jerk_window"], 0),
+            "Teff step at lock-up [N m]": _fmt(rec.get("teff_step_at_lock"), 2),
             "clutch torque variation [N m]": _fmt(rec["clutch_torque_variation"], 1),
             "slip energy [J]": _fmt(rec["slip_energy"], 1),
             "mode changes": rec["mode_changes"],

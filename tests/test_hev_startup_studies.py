@@ -37,6 +37,7 @@ def test_speed_study_default_run_locks_and_reports_the_comparison():
     (rec,), summary = _run(speed, config)
     assert rec["locked_at_end"] and abs(rec["t_lock"] - speed.THESIS_LOCK_DA) < 0.1
     assert rec["mode_changes"] <= 2 and rec["command_violation"] == 0.0
+    assert 0 < rec["teff_step_at_lock"] <= rec["peak_jerk"] * config.controller_dt + 1e-9
     # the driver's demand is J2 r2' + k2 r2 = 50 N m for a constant 100 rad/s
     np.testing.assert_allclose(rec["demand"], 50.0)
     assert summary["tables"]["Modified DA against WPINV"] == []
