@@ -209,6 +209,13 @@ def _verdict(ok: bool) -> str:
     return "agrees" if ok else "disagrees"
 
 
+def _late_lock(rec: dict) -> str:
+    """A remark when the clutch did not lock at the first synchronisation (the ICE overshot)."""
+    late = rec["t_lock"] - rec["t_sync"]
+    return f" ({late:.3f} s after its first synchronisation: the ICE overshot and the clutch locked later)" \
+        if late > 0.05 else ""
+
+
 def _agreement(by: dict) -> list[str]:
     """One sentence per scenario comparing the measured order with the thesis' findings of 7.1.2."""
     parts = []
@@ -227,9 +234,10 @@ def _agreement(by: dict) -> list[str]:
             f"{SCENARIOS[scenario][1]}: modified DA reaches synchronous speed {a['sync_duration']:.3f} s after Tstart, "
             f"WPINV {b['sync_duration']:.3f} s ({_verdict(a['sync_duration'] > b['sync_duration'])} with 'slightly "
             f"longer'); modified DA locks at {a['t_lock']:.3f} s ({_verdict(abs(a['t_lock'] - THESIS_LOCK_DA) <= 0.1)} "
-            f"with about {THESIS_LOCK_DA} s), WPINV at {b['t_lock']:.3f} s; clutch torque variation ratio "
-            f"{ratio('clutch_torque_variation'):.2f} ({_verdict(ratio('clutch_torque_variation') < 1)} with 'much "
-            f"smoother'); peak Teff deviation ratio {ratio('teff_peak_deviation'):.2f}, peak jerk ratio over "
+            f"with about {THESIS_LOCK_DA} s), WPINV at {b['t_lock']:.3f} s{_late_lock(b)}; clutch torque "
+            f"variation ratio {ratio('clutch_torque_variation'):.2f} "
+            f"({_verdict(ratio('clutch_torque_variation') < 1)} with 'much smoother'); peak Teff deviation ratio "
+            f"{ratio('teff_peak_deviation'):.2f}, peak jerk ratio over "
             f"{1e3 * a.get('jerk_window', 0.01):g} ms {ratio('peak_jerk_window'):.2f} "
             f"({_verdict(ratio('peak_jerk_window') < 1)} with 'significantly smaller torque jerks'), between "
             f"controller samples {ratio('peak_jerk'):.2f} ({_verdict(ratio('peak_jerk') < 1)}).")
