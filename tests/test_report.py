@@ -70,3 +70,19 @@ def test_rendering_does_not_regenerate_the_tasks(toy_run, monkeypatch):
     monkeypatch.setattr(toy.module, "tasks", lambda config: (_ for _ in ()).throw(RuntimeError("no tasks here")))
     render_report(toy_run)
     assert (toy_run / "report.md").read_bytes() == before
+
+
+def test_write_atomic_respects_the_umask(tmp_path):
+    import os
+    import stat
+
+    old = os.umask(0o022)
+    try:
+        target = tmp_path / "report.md"
+        write_atomic(target, b"text")
+        assert stat.S_IMODE(target.stat().st_mode) == 0o644
+        os.umask(0o077)
+        write_atomic(target, b"text again")
+        assert stat.S_IMODE(target.stat().st_mode) == 0o600
+    finally:
+        os.umask(old)
