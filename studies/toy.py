@@ -24,12 +24,20 @@ NAME = "toy"
 
 @dataclass
 class Config:
-    tasks: int = 20
-    samples: int = 10_000
-    seed: int = 0
-    sleep: float = 0.0
-    fail: list[int] = field(default_factory=list)
-    crash: list[int] = field(default_factory=list)
+    tasks: int = field(default=20, metadata={"help": "number of independent tasks", "min": 0})
+    samples: int = field(default=10_000, metadata={"help": "random points per task", "min": 0})
+    seed: int = field(default=0, metadata={"help": "seed of every task's generator"})
+    sleep: float = field(default=0.0, metadata={"help": "seconds each task sleeps (to try Ctrl-C)", "min": 0.0})
+    fail: list[int] = field(default_factory=list, metadata={"help": "task indices that raise on purpose", "min": 0})
+    crash: list[int] = field(default_factory=list, metadata={"help": "task indices whose process dies", "min": 0})
+
+
+def validate(config: Config) -> None:
+    """Refuse task indices that do not exist (they would silently do nothing)."""
+    for key in ("fail", "crash"):
+        missing = [index for index in getattr(config, key) if index >= config.tasks]
+        if missing:
+            raise ValueError(f"config key {key!r}: task indices {missing} do not exist (tasks = {config.tasks})")
 
 
 def tasks(config: Config):

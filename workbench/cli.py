@@ -2,6 +2,7 @@
 
     workbench solvers                      QP backends: name, version, available (or why not)
     workbench list                         studies
+    workbench show STUDY                   a study's config keys, defaults and shipped configs
     workbench run STUDY [--config F.toml] [--set key=value ...] [--out DIR] [--workers N]
                         [--scheduler ADDRESS|local:N] [--resume]
     workbench report DIR                   re-render DIR/report.md from DIR's results database
@@ -78,9 +79,14 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("list", help="list the studies")
     p.set_defaults(func=_delegate("workbench.runner", "cli_list"))
 
+    p = sub.add_parser("show", help="a study's config keys (type, default, meaning) and shipped configs")
+    p.add_argument("study", help="study name (see `workbench list`)")
+    p.set_defaults(func=_delegate("workbench.runner", "cli_show"))
+
     p = sub.add_parser("run", help="run a study")
     p.add_argument("study", help="study name (see `workbench list`)")
-    p.add_argument("--config", type=Path, help="TOML file overriding the study's defaults")
+    p.add_argument("--config", help="TOML file overriding the study's defaults, or a shipped config's name "
+                   "(see `workbench show STUDY`)")
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="override one config value (repeatable); VALUE is parsed as TOML")
     p.add_argument("--out", type=Path, help="run directory (default runs/STUDY-TIMESTAMP)")

@@ -81,6 +81,9 @@ __all__ = [
     "run_study",
     "cli_list",
     "cli_run",
+    "cli_show",
+    "validate_config",
+    "resolve_config_file",
 ]
 
 ENTRY_POINT_GROUP = "workbench.studies"
@@ -112,8 +115,24 @@ class Study:
 
     @property
     def summary(self) -> str:
-        doc = (self.module.__doc__ or "").strip()
-        return doc.splitlines()[0] if doc else ""
+        """The docstring's first sentence (its first paragraph joined, up to the first full stop)."""
+        paragraph = " ".join((self.module.__doc__ or "").strip().split("\n\n")[0].split())
+        sentence, stop, _ = paragraph.partition(". ")
+        return sentence + "." if stop else paragraph
+
+    @property
+    def config_directory(self) -> Path | None:
+        """Where the study's shipped configs live: ``configs/`` beside its module."""
+        source = getattr(self.module, "__file__", None)
+        return Path(source).resolve().parent / "configs" if source else None
+
+    def shipped_configs(self) -> list[Path]:
+        """The study's packaged TOML files (``configs/NAME.toml`` and ``configs/NAME-*.toml``)."""
+        folder = self.config_directory
+        if folder is None:
+            return []
+        found = [folder / f"{self.name}.toml"] + sorted(folder.glob(f"{self.name}-*.toml"))
+        return [path for path in found if path.is_file()]
 
 
 def discover_studies() -> dict[str, str]:
@@ -215,7 +234,66 @@ def _apply(study: Study, config: Any, values: dict[str, Any], source: str) -> An
             raise ConfigError(f"unknown config key {key!r} ({source}) for study {study.name!r}; "
                               f"known: {', '.join(sorted(fields))}")
         changes[key] = _coerce(value, hints[key], key)
+        _check_field_metadata(study.module.Config, key, changes[key])
     return dataclasses.replace(config, **changes)
+
+
+def _field(config_class: type, key: str) -> dataclasses.Field:
+    return next(f for f in dataclasses.fields(config_class) if f.name == key)
+
+
+def _check_field_metadata(config_class: type, key: str, value: Any) -> None:
+    """Range and enumeration declared in the field's metadata (``min``, ``max``, ``choices``); for a
+    list or dict value they apply to each item (a dict's values)."""
+    meta = _field(config_class, key).metadata
+    if not any(name in meta for name in ("min", "max", "choices")):
+        return
+    items = list(value.values()) if isinstance(value, dict) else list(value) if isinstance(value, (list, tuple)) \
+        else [value]
+    for item in items:
+        if "choices" in meta and item not in meta["choices"]:
+            raise ConfigError(f"config key {key!r}: {item!r} is not one of {list(meta['choices'])}")
+        if "min" in meta and item < meta["min"]:
+            raise ConfigError(f"config key {key!r}: {item!r} is below the minimum {meta['min']!r}")
+        if "max" in meta and item > meta["max"]:
+            raise ConfigError(f"config key {key!r}: {item!r} is above the maximum {meta['max']!r}")
+
+
+def validate_config(study: Study, config: Any) -> Any:
+    """Every field against its metadata, then the study's own ``validate(config)`` (if it has one),
+    so a bad value is refused before any task runs. A ``ValueError``/``TypeError`` from ``validate``
+    becomes a :class:`ConfigError`."""
+    for item in dataclasses.fields(config):
+        _check_field_metadata(type(config), item.name, getattr(config, item.name))
+    check = getattr(study.module, "validate", None)
+    if check is not None:
+        try:
+            check(config)
+        except ConfigError:
+            raise
+        except (ValueError, TypeError) as exc:
+            raise ConfigError(f"study {study.name!r}: {exc}") from None
+    return config
+
+
+def resolve_config_file(study: Study, name: str | Path) -> Path:
+    """``--config`` as given: an existing file, or the name of a shipped config (``thesis`` finds
+    ``configs/qp-solvers-thesis.toml`` for qp-solvers; the full file name works too)."""
+    path = Path(name)
+    if path.is_file() or len(path.parts) > 1:
+        return path  # a path: read as given (a missing file is reported when it is read)
+    for candidate in study.shipped_configs():
+        if str(name) in (candidate.name, candidate.stem, _config_label(study, candidate)):
+            return candidate
+    shipped = ", ".join(_config_label(study, p) for p in study.shipped_configs()) or "none"
+    raise ConfigError(f"--config {name}: no such file, and not a shipped config of {study.name!r} "
+                      f"(shipped: {shipped})")
+
+
+def _config_label(study: Study, path: Path) -> str:
+    """The short name ``--config`` accepts for a shipped file."""
+    stem = path.stem
+    return stem[len(study.name) + 1:] if stem.startswith(study.name + "-") else stem
 
 
 def _parse_override(item: str) -> tuple[str, Any]:
@@ -234,6 +312,7 @@ def build_config(study: Study, config_file: Path | None = None, overrides: Itera
     """The study's Config: defaults, then the TOML file, then ``--set KEY=VALUE`` items."""
     config = study.module.Config()
     if config_file is not None:
+        config_file = resolve_config_file(study, config_file)
         try:
             values = tomllib.loads(Path(config_file).read_text())
         except OSError as exc:
@@ -244,7 +323,7 @@ def build_config(study: Study, config_file: Path | None = None, overrides: Itera
     for item in overrides:
         key, value = _parse_override(item)
         config = _apply(study, config, {key: value}, "--set")
-    return config
+    return validate_config(study, config)
 
 
 def config_to_dict(config: Any) -> dict:
@@ -570,6 +649,51 @@ def cli_list(args) -> int:
         except Exception as exc:  # a broken study must not hide the others
             summary = f"(cannot load: {type(exc).__name__}: {exc})"
         print(f"{name.ljust(width)}  {summary}")
+    return 0
+
+
+def _default_text(item: dataclasses.Field) -> str:
+    if item.default is not dataclasses.MISSING:
+        return json.dumps(item.default)
+    if item.default_factory is not dataclasses.MISSING:
+        return json.dumps(item.default_factory(), default=list)
+    return "(required)"
+
+
+def _limits_text(meta: Any) -> str:
+    parts = []
+    if "choices" in meta:
+        parts.append("one of " + ", ".join(map(str, meta["choices"])))
+    if "min" in meta:
+        parts.append(f">= {meta['min']}")
+    if "max" in meta:
+        parts.append(f"<= {meta['max']}")
+    return "; ".join(parts)
+
+
+def cli_show(args) -> int:
+    """``workbench show STUDY``: what the study does, its config keys and its shipped configs."""
+    study = load_study(args.study)
+    hints = typing.get_type_hints(study.module.Config)
+    print(f"{study.name}: {study.summary}\n")
+    rows = []
+    for item in dataclasses.fields(study.module.Config):
+        limits = _limits_text(item.metadata)
+        meaning = item.metadata.get("help", "")
+        rows.append((item.name, _type_name(hints[item.name]), _default_text(item),
+                     f"{meaning} ({limits})" if limits and meaning else meaning or limits))
+    widths = [max(len(row[i]) for row in rows + [("key", "type", "default", "")]) for i in range(3)]
+    print("  ".join(title.ljust(w) for title, w in zip(("key", "type", "default"), widths)) + "  meaning")
+    for row in rows:
+        print("  ".join(cell.ljust(w) for cell, w in zip(row, widths)) + "  " + row[3])
+    shipped = study.shipped_configs()
+    print("\nshipped configs (--config NAME):" if shipped else "\nno shipped configs")
+    for path in shipped:
+        print(f"  {_config_label(study, path).ljust(12)} {path}")
+    scalar = next((row for row in rows if row[1] in ("int", "float", "bool")), None)
+    if scalar:
+        print(f"\nchange a value with --set KEY=VALUE (TOML syntax), e.g. workbench run {study.name} "
+              f"--set {scalar[0]}={scalar[2]}")
     return 0
 
 
