@@ -52,12 +52,30 @@ def run_task(spec: dict) -> dict:
             "path": [[float(p["alpha"]), *map(float, p["x"]), bool(p["success"])] for p in res.path]}
 
 
+def _feasible_extent(u0, N, umin, umax) -> float:
+    """Largest |x_i| over the feasible polygon {x : umin <= u0 + N x <= umax} (four LPs), so that the
+    figure's frame holds the whole red polygon, not only the path."""
+    from scipy.optimize import linprog
+
+    A = np.vstack([N, -N])
+    b = np.concatenate([umax - u0, u0 - umin])
+    extent = 0.0
+    for axis in range(N.shape[1]):
+        for sign in (1.0, -1.0):
+            c = np.zeros(N.shape[1])
+            c[axis] = -sign
+            result = linprog(c, A_ub=A, b_ub=b, bounds=[(None, None)] * N.shape[1], method="highs")
+            if result.status == 0:
+                extent = max(extent, abs(result.x[axis]))
+    return extent
+
+
 def _figure(rec, grid):
     prob, v, _ = _setup(rec["id"])
     u0, N = initial_solution(prob.W, -2.0 * prob.W @ prob.up, prob.B, v)
     qp = nullspace_qp(prob.W, -2.0 * prob.W @ prob.up, u0, N, prob.umin, prob.umax, np.zeros((0, 5)), np.zeros(0))
     path = np.array([[0.0, 0.0]] + [p[1:3] for p in rec["path"] if p[3]])
-    span = 1.3 * max(np.abs(path).max(), 1.0)
+    span = 1.15 * max(np.abs(path).max(), _feasible_extent(u0, N, prob.umin, prob.umax), 1e-3)
     xs = np.linspace(-span, span, grid)
     X, Y = np.meshgrid(xs, xs)
     F = np.vectorize(lambda a, b: qp.f(np.array([a, b])))(X, Y)
@@ -70,7 +88,7 @@ def _figure(rec, grid):
     ax.plot(*rec["x_final"], "x", color="green", ms=12, mew=3, label="x*")
     ax.set_xlabel("x1")
     ax.set_ylabel("x2")
-    ax.set_title(f"(6.64) {rec['id']}: f(x) contours, feasible region (red), v(x) dotted")
+    ax.set_title(f"(6.64) {rec['id']}\nf(x) contours, feasible region (red), v(x) dotted", fontsize=9)
     ax.legend(loc="best")
     rows = [{"iteration": i, "x1": float(a), "x2": float(b)} for i, (a, b) in enumerate(path)]
     return fig, rows
@@ -78,7 +96,8 @@ def _figure(rec, grid):
 
 def summarize(records: list[dict], config: Config) -> dict:
     table = [{"case": r["id"], "status": r["status"], "f_u(u)": r["f_u"], "v(u) max violation": r["max_violation"],
-              "d(u,v)": r["d"], "iterations": r["exterior_iterations"], "gp_iterations": r["gp_iterations"],
+              "d(u,v) = ||Wv(Bu-v)||^2 (6.3)": r["d"], "||Wv(Bu-v)||": float(np.sqrt(r["d"])),
+              "iterations: exterior (gradient projection)": f"{r['exterior_iterations']} ({r['gp_iterations']})",
               "u": " ".join(f"{x:.6g}" for x in r["u"])} for r in records]
     figures = {f"exterior_path_{r['id']}": _figure(r, config.grid) for r in records}
     notes = ["Thesis: EPA 6 iterations (Table 6.1), 11 (Table 6.2), 11 + 2 gradient-projection iterations "

@@ -358,8 +358,9 @@ def _figure_4_10(record: dict):
     line = np.outer(t, P)
     axes.plot(*line.T, color="tab:green", lw=2.5, label="R(Pn) cap Omega")
     null = np.linalg.svd(np.array(record["Bu"]))[2][1:]
-    for direction in null:
-        axes.plot(*np.outer([-0.5, 0.5], direction * umax.max()).T, color="gold", lw=1.2)
+    for index, direction in enumerate(null):
+        axes.plot(*np.outer([-0.5, 0.5], direction * umax.max()).T, color="gold", lw=1.2,
+                  label="N(Bu) directions" if index == 0 else None)
     axes.view_init(elev=20, azim=35)            # the default view looks along R(Pn)
     axes.set_xlabel("u1")
     axes.set_ylabel("u2")

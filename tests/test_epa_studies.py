@@ -24,7 +24,27 @@ def test_epa_examples_tables_match_the_allocator():
     assert [row["case"] for row in table] == list(study.CASES)
     prob, v_fea, _ = thesis_example_664()
     assert table[0]["f_u(u)"] == pytest.approx(prob.cost(allocate(prob, v_fea, method="epa").u), rel=1e-9)
-    assert table[2]["gp_iterations"] >= 1 and set(out["figures"]) == {f"exterior_path_{c}" for c in study.CASES}
+    exterior, gp = table[2]["iterations: exterior (gradient projection)"].rstrip(")").split(" (")
+    assert int(exterior) >= 1 and int(gp) >= 1 and set(out["figures"]) == {f"exterior_path_{c}" for c in study.CASES}
+    for row, record in zip(table, records):
+        assert row["||Wv(Bu-v)||"] == pytest.approx(np.sqrt(record["d"]))
+
+
+def test_epa_examples_frame_holds_the_feasible_polygon():
+    """Fig 6.3: every vertex of the feasible region lies inside the plotted frame."""
+    from studies import epa_examples as study
+
+    record = study.run_task({"id": "table_6_1_v_fea", "grid": 9})
+    figure, _ = study._figure(record, 9)
+    axes = figure.axes[0]
+    prob, v, _ = study._setup(record["id"])
+    u0, N = study.initial_solution(prob.W, -2.0 * prob.W @ prob.up, prob.B, v)
+    rng = np.random.default_rng(0)
+    x = rng.uniform(-50, 50, size=(200000, 2))
+    inside = x[np.all((u0 + x @ N.T >= prob.umin) & (u0 + x @ N.T <= prob.umax), axis=1)]
+    (x0, x1), (y0, y1) = axes.get_xlim(), axes.get_ylim()
+    assert len(inside) and inside[:, 0].min() >= x0 and inside[:, 0].max() <= x1
+    assert inside[:, 1].min() >= y0 and inside[:, 1].max() <= y1
 
 
 def test_epa_hotstart_study_small():
