@@ -79,3 +79,11 @@ def test_missing_compiler(tmp_path, monkeypatch):
     monkeypatch.setenv("CC", "no-such-cc")
     with pytest.raises(CodegenError, match="no-such-cc"):
         generate_model_code(_pendulum(-1.0), tmp_path)
+
+
+def test_cli_names_the_files_as_the_command_line_does(tmp_path, capsys):
+    """The HEV model is called hev_speed inside; `workbench codegen hev` still writes hev.*."""
+    assert main(["codegen", "hev", "--out", str(tmp_path)]) == 0
+    names = {p.name for p in tmp_path.iterdir()}
+    assert {"hev.c", "hev.h", "hev.so"} <= names and not any(n.startswith("hev_speed") for n in names)
+    assert "hev_f" in (tmp_path / "hev.h").read_text()

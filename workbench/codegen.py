@@ -67,8 +67,10 @@ class CodegenResult:
     client: Path | None = None
 
 
-def model_functions(model: Model) -> dict[str, ca.Function]:
-    """The Functions that are generated, by C name, with dense outputs."""
+def model_functions(model: Model, prefix: str | None = None) -> dict[str, ca.Function]:
+    """The Functions that are generated, by C name (``PREFIX_kind``, the prefix defaults to the
+    model's name), with dense outputs."""
+    prefix = prefix or model.name
     funs = {"f": model.function("f"), "jacobian": model.function("jacobian")}
     if model.is_input_affine():
         funs["input_matrix"] = model.function("input_matrix")
@@ -77,7 +79,7 @@ def model_functions(model: Model) -> dict[str, ca.Function]:
     funs["discretize_exact"] = model.function("discretize", method="exact")
     out = {}
     for kind, fun in funs.items():
-        name = f"{model.name}_{kind}"
+        name = f"{prefix}_{kind}"
         args = fun.sx_in() if fun.is_a("SXFunction") else fun.mx_in()
         out[name] = ca.Function(name, args, [ca.densify(o) for o in fun.call(args)], fun.name_in(), fun.name_out())
     return out
@@ -149,7 +151,8 @@ def verify(symbolic: dict[str, ca.Function], library: Path, model: Model, points
     return errors
 
 
-_CLIENT = r"""/* A client of the generated code: B_u(x) of model {model} at the state given on the command line.
+_CLIENT = r"""/* A client of the generated code: the input matrix df/du(x) of model {model} (one row per state, one
+   column per input) at the state given on the command line.
    Usage: {model}_client x_1 ... x_{nx}   (the parameters are the model's defaults) */
 #include <stdio.h>
 #include <stdlib.h>
@@ -188,33 +191,39 @@ int main(int argc, char **argv) {{
 """
 
 
-def compile_client(model: Model, out: Path, header: Path, source: Path) -> tuple[Path, Path]:
-    """Write and compile the B_u(x) client program; returns (client source, executable)."""
-    fun = f"{model.name}_input_matrix"
+def compile_client(model: Model, out: Path, header: Path, source: Path, prefix: str | None = None
+                   ) -> tuple[Path, Path]:
+    """Write and compile the client program printing the input matrix df/du(x) (nx x nu); returns
+    (client source, executable)."""
+    prefix = prefix or model.name
+    fun = f"{prefix}_input_matrix"
     defaults = ", ".join(repr(float(v)) for v in model.parameter_vector()) or "0"
-    text = _CLIENT.format(model=model.name, header=header.name, nx=model.nx, nu=model.nu,
+    text = _CLIENT.format(model=prefix, header=header.name, nx=model.nx, nu=model.nu,
                           np_alloc=max(model.np, 1), defaults=defaults, fun=fun)
-    client_source = out / f"{model.name}_client.c"
+    client_source = out / f"{prefix}_client.c"
     client_source.write_text(text)
-    client = out / f"{model.name}_client"
+    client = out / f"{prefix}_client"
     _run([_compiler(), "-O2", "-o", str(client), str(client_source), str(source), "-I", str(out), "-lm"])
     return client_source, client
 
 
-def generate_model_code(model: Model, out: Path, *, verify_points: int = 20, seed: int = 0) -> CodegenResult:
-    """Generate, compile, load and verify the C code of ``model`` in directory ``out``."""
+def generate_model_code(model: Model, out: Path, *, verify_points: int = 20, seed: int = 0,
+                        prefix: str | None = None) -> CodegenResult:
+    """Generate, compile, load and verify the C code of ``model`` in directory ``out``; files and C
+    functions are named ``PREFIX.c``, ``PREFIX_f``, ... (default: the model's name)."""
     out = Path(out)
+    prefix = prefix or model.name
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         raise CodegenError(f"--out: cannot create directory {out}: {exc}") from exc
-    symbolic = model_functions(model)
-    gen = ca.CodeGenerator(f"{model.name}.c", {"with_header": True, "casadi_real": "double"})
+    symbolic = model_functions(model, prefix)
+    gen = ca.CodeGenerator(f"{prefix}.c", {"with_header": True, "casadi_real": "double"})
     for fun in symbolic.values():
         gen.add(fun)
     gen.generate(str(out) + os.sep)
-    source, header = out / f"{model.name}.c", out / f"{model.name}.h"
-    library = compile_shared(source, out / f"{model.name}.so")
+    source, header = out / f"{prefix}.c", out / f"{prefix}.h"
+    library = compile_shared(source, out / f"{prefix}.so")
     errors = verify(symbolic, library, model, points=verify_points, seed=seed)
     bad = {k: v for k, v in errors.items() if not v <= VERIFY_TOLERANCE}
     if bad:
@@ -222,7 +231,7 @@ def generate_model_code(model: Model, out: Path, *, verify_points: int = 20, see
     result = CodegenResult(source=source, header=header, library=library, functions=list(symbolic),
                            max_relative_error=errors)
     if model.is_input_affine():
-        result.client_source, result.client = compile_client(model, out, header, source)
+        result.client_source, result.client = compile_client(model, out, header, source, prefix)
     return result
 
 
@@ -245,12 +254,13 @@ def load_model(name: str) -> Model:
 def cli_codegen(args) -> int:
     """``workbench codegen MODEL --out DIR``: generate, compile, verify; print a summary."""
     model = load_model(args.model)
-    result = generate_model_code(model, Path(args.out))
-    print(f"{model.name}: {result.source} {result.header} {result.library}")
+    result = generate_model_code(model, Path(args.out), prefix=args.model)  # files named as on the command line
+    print(f"{args.model}: {result.source} {result.header} {result.library}")
     for name, err in result.max_relative_error.items():
         print(f"  {name:<32s} compiled vs symbolic: max relative error {err:.1e}")
     if result.client is not None:
-        print(f"  client program: {result.client} (B_u(x) at a state given on the command line)")
+        print(f"  client program: {result.client} (prints the input matrix df/du, {model.nx} x {model.nu}, "
+              "at a state given on the command line)")
     return 0
 
 
