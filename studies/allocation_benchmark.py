@@ -1,4 +1,4 @@
-"""Per-call time and allocation error of every allocation method (issue 5, closing benchmark).
+"""Per-call time and allocation error of every allocation method on the thesis examples and random sets.
 
 Three problem sets:
 

@@ -1,4 +1,4 @@
-"""Study "erpinv-factorizations": section 5.3 of the thesis, Figs 5.1-5.4.
+"""Three factorisations of plant (5.21): RPINV against ERPINV and their effect errors (section 5.3, Figs 5.1-5.4).
 
 Plant (5.21) x' = A x + Bu u with |u| <= umax = [1 13 13 12], x0 = [-7 -2 14], W = diag(1/umax).
 For each factorisation Bu = Bv_i B_i (i = 1, 2, 3 of section 5.3) a state controller

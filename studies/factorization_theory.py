@@ -1,4 +1,4 @@
-"""Study "factorization-theory": chapter 3 of the thesis, Figs 3.1-3.3.
+"""Invariance of WPINV, DA and the volume ratio under factorisation; RPINV when j < k (chapter 3, Figs 3.1-3.3).
 
 Claims checked on random problems (B1 k x m standard normal, asymmetric box, a second factorisation
 B2 = T^-1 B1 with v2 = T^-1 v1 (3.11), (3.21)):

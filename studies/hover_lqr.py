@@ -1,4 +1,4 @@
-"""hover-lqr: LQR with prefilter on the linear and the nonlinear hover (section 8.4, Figs 8.20-8.29).
+"""LQR with prefilter on the linear and the nonlinear hover (section 8.4, Figs 8.20-8.29).
 
 The LQR (2.44)-(2.51) is designed on the linearisation (8.56)-(8.58) of the full model at the
 equilibrium with u0 = 1.5 V and the weights (8.60); the law (8.59) u = u_e - K x^ + V (r - y_e)

@@ -1,4 +1,4 @@
-"""Study "qp-overhead": what the common QP interface costs on top of each solver's native API.
+"""What the common QP interface costs on top of each solver's native API, per call.
 
 For ``cases`` random allocation problems of section 6.5.1 at each (m, k) (B standard normal, box
 [-U(0.5,2), U(0.5,2)], W = I, feasible v; :func:`problems.ca_sets.random_cases`) in the form (6.2)
