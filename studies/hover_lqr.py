@@ -1,4 +1,4 @@
-"""hover-lqr: LQR with prefilter on the linear and the nonlinear hover (section 8.4, Figs 8.20-8.29).
+"""LQR with prefilter on the linear and the nonlinear hover (section 8.4, Figs 8.20-8.29).
 
 The LQR (2.44)-(2.51) is designed on the linearisation (8.56)-(8.58) of the full model at the
 equilibrium with u0 = 1.5 V and the weights (8.60); the law (8.59) u = u_e - K x^ + V (r - y_e)
@@ -158,8 +158,9 @@ def summarize(records: list[dict], config: Config) -> dict:
             axes[i].plot(t, y[:, i], label=f"{label} (MSE {rec['mse_deg2'][i]:.4f})")
             axes[i].set_ylabel(f"{label} [deg]")
             axes[i].legend(loc="best", fontsize=7)
-        axes[3].plot(t, u)
+        axes[3].plot(t, u, label=[f"motor {j + 1}" for j in range(np.shape(u)[1])])
         axes[3].set_ylabel("U [V]")
+        axes[3].legend(loc="best", fontsize=7, ncol=4)
         axes[3].set_xlabel("t [s]")
         fig.suptitle(f"LQR, {rec['plant']} plant, {rec['scenario']} (cf. Figs {SCENARIOS[rec['scenario']][0]})")
         fig.tight_layout()
