@@ -56,10 +56,15 @@ from workbench.errors import DimensionError, NonFiniteError
 from workbench.model import Model, ModelBuilder, check_vector, parameter_set
 from workbench.simulate import SimulationResult, saturate_commands, simulate
 
-__all__ = ["ClutchParams", "ClutchActuator", "SplineTable", "clutch_model", "MU0", "LUT_KINDS"]
+__all__ = ["ClutchParams", "ClutchActuator", "SplineTable", "clutch_model", "MU0", "LUT_KINDS", "WEAR_KISS_POINTS"]
 
 MU0 = 4e-7 * math.pi  # vacuum permeability, V s / (A m)
 LUT_KINDS = ("spline", "interpolant")
+
+#: Kiss point s_kp (m) per degree of friction-disc wear (Fig C.1, C.3): thick discs (low wear) touch
+#: earlier, worn discs (high wear) let the armature travel closer to the magnet. Our choice: 0.2 mm
+#: either side of the default 1.75 mm (the thesis gives the cases only as plots).
+WEAR_KISS_POINTS = {"low": 1.55e-3, "moderate": 1.75e-3, "high": 1.95e-3}
 
 
 @dataclass(frozen=True)
@@ -74,6 +79,9 @@ class ClutchParams:
     Mechanics: masses ``m1`` (armature), ``m2`` (pressure plate) in kg; dampings ``d1``, ``d2``
     (N s/m); return spring ``F2_pl`` (N), ``k2`` (N/m); elasticity ``k_el`` (N/m); main spring
     ``F1_pl`` (N), ``k1`` (N/m).
+    Model error: ``Fm_scale`` multiplies the magnetic force of the model (C.13b) relative to its
+    table (a plant whose force map is off by -25 % .. +25 %, C.3); the tables themselves and
+    :meth:`ClutchActuator.magnetic_force` stay the nominal map.
     """
 
     R25: float = 0.51
@@ -100,9 +108,10 @@ class ClutchParams:
     k_el: float = 2.0e7
     F1_pl: float = 3000.0
     k1: float = 4.0e5
+    Fm_scale: float = 1.0
 
     _POSITIVE = ("R25", "u_max", "air_gap", "s_kp", "s1_max", "n_turns", "area", "iron_gap", "B_sat", "L_leak",
-                 "i_table", "m1", "m2", "k_el", "F1_pl")
+                 "i_table", "m1", "m2", "k_el", "F1_pl", "Fm_scale")
     _NONNEGATIVE = ("alpha_R", "d1", "d2", "F2_pl", "k2", "k1")
 
     def __post_init__(self) -> None:
@@ -338,7 +347,7 @@ class ClutchActuator:
         return np.asarray(out, dtype=float).reshape(s1.shape)
 
     def magnetic_force(self, s1, i) -> np.ndarray:
-        """Fm(s1, i) in N from its table (elementwise)."""
+        """Fm(s1, i) in N from its table (elementwise; the nominal map, without ``Fm_scale``)."""
         return self._map(0, s1, i)
 
     def inductance(self, s1, i) -> np.ndarray:
@@ -383,6 +392,19 @@ class ClutchActuator:
         q = {n: getattr(p, n) for n in _MODEL_PARAMS} | {"s2_max": p.s2_max}
         s = ca.SX.sym("s1")
         return ca.Function("clutch_spring", [s], [_spring_force(q, s)])
+
+    @cached_property
+    def mechanics(self) -> ca.Function:
+        """``s1 -> (Fsp, dFsp/ds1, m, d)``: spring force (C.15), its slope, mass (C.14) and damping
+        (C.16) at the default parameters (what a model-based controller of the position needs)."""
+        p = self.params
+        s = ca.SX.sym("s1")
+        spring = self._spring_function(s)
+        before = s < p.s2_max
+        mass = ca.if_else(before, p.m1 + p.m2, p.m1)
+        damping = ca.if_else(before, p.d2, p.d1)
+        return ca.Function("clutch_mechanics", [s], [spring, ca.jacobian(spring, s), mass, damping],
+                           ["s1"], ["Fsp", "dFsp_ds1", "m", "d"])
 
     def axial_force(self, x) -> float:
         """Axial force on the friction discs Fax(x) (C.18)-(C.19) at the state x."""
@@ -436,7 +458,7 @@ class ClutchActuator:
         if not 0.0 <= s1 <= self.params.s1_max:
             raise ValueError(f"s1: expected a position in [0, {self.params.s1_max}], got {s1}")
         target = float(self.spring_force(s1))
-        residual = lambda i: float(self.magnetic_force(s1, i)) - target
+        residual = lambda i: self.params.Fm_scale * float(self.magnetic_force(s1, i)) - target
         if residual(self.params.i_table) < 0:
             raise ValueError(f"s1={s1}: the magnet cannot hold this position within {self.params.i_table} A")
         i = scipy.optimize.brentq(residual, 0.0, self.params.i_table, xtol=1e-12, rtol=1e-12)
@@ -444,10 +466,11 @@ class ClutchActuator:
 
 
 #: Model parameters of (C.13) (defaults from ClutchParams); the magnetic tables are fixed data.
-_MODEL_PARAMS = ("R25", "alpha_R", "T_coil", "m1", "m2", "d1", "d2", "F2_pl", "k2", "k_el", "F1_pl", "k1", "s_kp")
+_MODEL_PARAMS = ("R25", "alpha_R", "T_coil", "m1", "m2", "d1", "d2", "F2_pl", "k2", "k_el", "F1_pl", "k1", "s_kp",
+                 "Fm_scale")
 
 _UNITS = {"R25": "Ohm", "alpha_R": "1/K", "T_coil": "C", "m1": "kg", "m2": "kg", "d1": "N s/m", "d2": "N s/m",
-          "F2_pl": "N", "k2": "N/m", "k_el": "N/m", "F1_pl": "N", "k1": "N/m", "s_kp": "m"}
+          "F2_pl": "N", "k2": "N/m", "k_el": "N/m", "F1_pl": "N", "k1": "N/m", "s_kp": "m", "Fm_scale": "1"}
 
 
 def _s2_max(q: dict):
@@ -480,6 +503,7 @@ def _build_model(actuator: ClutchActuator) -> Model:
     q = {n: b.parameter(n, getattr(p, n), _UNITS[n]) for n in _MODEL_PARAMS}
     q["s2_max"] = _s2_max(q)
     Fm, L, dL_ds1, _, _, L_tilde = actuator.maps(s1, i)
+    Fm = q["Fm_scale"] * Fm
     before = s1 < q["s2_max"]
     mass = ca.if_else(before, q["m1"] + q["m2"], q["m1"])  # (C.14)
     damping = ca.if_else(before, q["d2"], q["d1"])  # (C.16)
