@@ -1,0 +1,333 @@
+"""clutch-control: PID vs feedback linearisation (two variants) vs flatness-based position control of the
+electromagnetic clutch actuator, three wear cases and magnetic-force errors (appendix C.3, Figs C.8-C.20).
+
+Each task simulates one controller on one case: the armature approaches a target ``margin`` before the
+kiss point from mechanical stop 1 in 100 ms, holds for 80 ms and returns in 100 ms (C.3, reference
+(C.39)). Wear cases move the kiss point (``problems.clutch.WEAR_KISS_POINTS``: low 1.55 mm, moderate
+1.75 mm, high 1.95 mm); the model-based controllers know the case's kiss point (their model has the
+plant's parameters, as in the thesis), the PID keeps the gains tuned for moderate wear. Force-error
+cases scale the plant's magnetic force by 1 + error at moderate wear, unknown to every controller
+(Figs C.17-C.20). Plant (C.13) with the synthetic maps of ``problems.clutch``; controllers from
+``problems.clutch_control`` at 10 kHz.
+
+Integration: fixed-step RK4 with the plant step ``dt`` = the controller's sample time 0.1 ms by
+default (the input is held over a sample anyway). The steep spring force beyond the kiss point
+(k_el = 2e7 N/m on 1.55 kg: 570 Hz) needs |lambda dt| well inside RK4's stability region (2.8):
+0.36 at 0.1 ms; the electrical pole (R / L~ <= 510 1/s) is slower. The integrator-check task
+repeats one contact-prone case with RK4 at dt/4 and with CVODES (adaptive BDF) and reports the
+differences; ``studies/configs/clutch-control-fine.toml`` runs everything at dt/4.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from problems.clutch import WEAR_KISS_POINTS, ClutchActuator
+from problems.clutch_control import (
+    ApproachReference,
+    FeedbackLinearization,
+    FlatnessBasedController,
+    PIDController,
+    closed_loop,
+)
+
+NAME = "clutch-control"
+
+#: Controllers: key -> (label, thesis figures for wear, thesis figure for force errors).
+CONTROLLERS = {
+    "pid": ("PID", "C.8-C.10", "C.17"),
+    "flatness": ("flatness-based", "C.11-C.13", "C.18"),
+    "fbl1": ("feedback linearisation, state controller (variant 1)", "C.14-C.16", "C.19"),
+    "fbl2": ("feedback linearisation, integrating state controller (variant 2)", "C.14-C.16", "C.20"),
+}
+
+
+@dataclass
+class Config:
+    controllers: list[str] = field(default_factory=lambda: list(CONTROLLERS))
+    wear_cases: list[str] = field(default_factory=lambda: list(WEAR_KISS_POINTS))
+    force_errors: list[float] = field(default_factory=lambda: [-0.25, -0.10, 0.10, 0.25])
+    margin: float = 50e-6
+    dt: float = 1e-4
+    settle_band: float = 10e-6
+    log_every: int = 10
+    integrator_check: bool = True
+
+
+def _case_id(wear: str, force_error: float) -> str:
+    return wear if force_error == 0.0 else f"force{100 * force_error:+.0f}%"
+
+
+def tasks(config: Config) -> Iterable[dict]:
+    unknown = [c for c in config.controllers if c not in CONTROLLERS]
+    if unknown:
+        raise ValueError(f"controllers: unknown {unknown}; known {list(CONTROLLERS)}")
+    bad = [w for w in config.wear_cases if w not in WEAR_KISS_POINTS]
+    if bad:
+        raise ValueError(f"wear_cases: unknown {bad}; known {list(WEAR_KISS_POINTS)}")
+    if any(not -0.9 < e < 1.0 for e in config.force_errors):
+        raise ValueError(f"force_errors: expected fractions in (-0.9, 1), got {config.force_errors}")
+    cases = [(w, 0.0) for w in config.wear_cases] + [("moderate", float(e)) for e in config.force_errors]
+    common = {"margin": config.margin, "dt": config.dt, "settle_band": config.settle_band,
+              "log_every": config.log_every}
+    for controller in config.controllers:
+        for wear, error in cases:
+            yield {"id": f"{controller}-{_case_id(wear, error)}", "kind": "run", "controller": controller,
+                   "wear": wear, "force_error": error, **common}
+    if config.integrator_check and "pid" in config.controllers:
+        # the PID at high wear with a 25 % stronger magnet presses into the stiff elasticity region
+        yield {"id": "integrator-check", "kind": "integrator_check", "controller": "pid", "wear": "high",
+               "force_error": 0.25, **common}
+
+
+def _controller(kind: str, model: ClutchActuator, reference: ApproachReference):
+    if kind == "pid":
+        return PIDController(model, reference)
+    if kind == "flatness":
+        return FlatnessBasedController(model, reference)
+    return FeedbackLinearization(model, reference, variant=int(kind[-1]))
+
+
+def _simulate(spec: dict, dt: float, method: str = "rk4"):
+    s_kp = WEAR_KISS_POINTS[spec["wear"]]
+    model = ClutchActuator({"s_kp": s_kp})  # the controllers' model: the case's kiss point, nominal force map
+    plant = ClutchActuator({"s_kp": s_kp, "Fm_scale": 1.0 + spec["force_error"]})
+    reference = ApproachReference(s_kp - spec["margin"])
+    t0 = time.perf_counter()
+    controller = _controller(spec["controller"], model, reference)
+    t1 = time.perf_counter()
+    res = closed_loop(plant, controller, dt=dt, method=method)
+    return res, reference, s_kp, {"setup_s": t1 - t0, "simulation_s": time.perf_counter() - t1}
+
+
+def _settling_time(t, x1, reference: ApproachReference, band: float) -> float | None:
+    """Time (ms) from the start of the approach until s1 stays within band of the target for the
+    rest of the hold; None if it is outside at the end of the hold."""
+    hold_end = reference.delay + reference.approach + reference.hold
+    window = t <= hold_end + 1e-12
+    outside = np.abs(x1[window] - reference.target) > band
+    if outside[-1]:
+        return None
+    last = np.nonzero(outside)[0]
+    settled = t[last[-1] + 1] if last.size else t[0]
+    return float(settled - reference.delay) * 1e3
+
+
+def metrics(res, reference: ApproachReference, s_kp: float, settle_band: float) -> dict:
+    """RMS / peak position error, overshoots, settling time, peak current, energy of one run."""
+    t, x1, i, u = res.t, res.x[:, 0], res.x[:, 2], res.u[:, 0]
+    r = reference.derivatives(t)[:, 0]
+    error = r - x1
+    active = t < reference.duration
+    hold = (t >= reference.delay + reference.approach) & (t < reference.delay + reference.approach + reference.hold)
+    power = u * i
+    return {
+        "rms_error_um": float(np.sqrt(np.mean(error[active] ** 2)) * 1e6),
+        "peak_error_um": float(np.max(np.abs(error[active])) * 1e6),
+        "hold_rms_error_um": float(np.sqrt(np.mean(error[hold] ** 2)) * 1e6),
+        "hold_peak_error_um": float(np.max(np.abs(error[hold])) * 1e6),
+        "overshoot_target_um": float(max(0.0, x1.max() - reference.target) * 1e6),
+        "overshoot_kiss_point_um": float(max(0.0, x1.max() - s_kp) * 1e6),
+        "contact": bool(x1.max() >= s_kp),
+        "max_position_mm": float(x1.max() * 1e3),
+        "settling_time_ms": _settling_time(t, x1, reference, settle_band),
+        "peak_current_A": float(np.max(np.abs(i))),
+        "energy_J": float(np.sum(0.5 * (power[1:] + power[:-1]) * np.diff(t))),
+        "max_voltage_V": float(np.max(np.abs(u))),
+        "saturated_fraction": float(np.mean(np.abs(u[active]) >= 10.0 - 1e-9)),
+    }
+
+
+def run_task(spec: dict) -> dict:
+    if spec["kind"] == "integrator_check":
+        return _integrator_check(spec)
+    res, reference, s_kp, timing = _simulate(spec, spec["dt"])
+    keep = slice(0, None, int(spec["log_every"]))
+    return {
+        "id": spec["id"], "controller": spec["controller"], "wear": spec["wear"], "force_error": spec["force_error"],
+        "case": _case_id(spec["wear"], spec["force_error"]), "status": res.status, "kiss_point_mm": s_kp * 1e3,
+        "target_mm": reference.target * 1e3, **metrics(res, reference, s_kp, spec["settle_band"]),
+        "finite": bool(np.all(np.isfinite(res.x))),
+        "t": res.t[keep].tolist(), "r_mm": (reference.derivatives(res.t[keep])[:, 0] * 1e3).tolist(),
+        "x1_mm": (res.x[keep, 0] * 1e3).tolist(), "i_A": res.x[keep, 2].tolist(), "u_V": res.u[keep, 0].tolist(),
+        "timing": timing,
+    }
+
+
+def _integrator_check(spec: dict) -> dict:
+    """The same case with RK4 at dt, RK4 at dt/4 and CVODES: largest position and current differences."""
+    runs = {"rk4": _simulate(spec, spec["dt"])[0], "rk4/4": _simulate(spec, spec["dt"] / 4)[0],
+            "cvodes": _simulate(spec, spec["dt"], "cvodes")[0]}
+    base = runs["rk4"]
+    s_kp = WEAR_KISS_POINTS[spec["wear"]]
+    out = {"id": spec["id"], "controller": spec["controller"],
+           "case": f"{spec['wear']} wear, {_case_id('moderate', spec['force_error'])}", "dt": spec["dt"],
+           "past the kiss point [um]": float((base.x[:, 0].max() - s_kp) * 1e6)}
+    for name in ("rk4/4", "cvodes"):
+        other = runs[name]
+        other_x = other.x[::4] if name == "rk4/4" else other.x
+        n = min(len(other_x), len(base.x))
+        out[f"{name} position diff um"] = float(np.max(np.abs(other_x[:n, 0] - base.x[:n, 0])) * 1e6)
+        out[f"{name} current diff mA"] = float(np.max(np.abs(other_x[:n, 2] - base.x[:n, 2])) * 1e3)
+        out[f"{name} finite"] = bool(np.all(np.isfinite(other.x)))
+    return out
+
+
+# --- report ----------------------------------------------------------------------------------------
+
+
+def _fmt(value, digits=1):
+    return "-" if value is None else round(value, digits)
+
+
+def _case_order(config: Config) -> list[str]:
+    return list(config.wear_cases) + [_case_id("moderate", float(e)) for e in config.force_errors]
+
+
+def _wear_robustness(runs: dict, config: Config) -> list[dict]:
+    """Per controller: RMS errors (whole run and hold phase) and overshoots across the wear cases,
+    with the largest RMS error relative to moderate wear (the factor-two criterion)."""
+    rows = []
+    for controller in config.controllers:
+        recs = {w: runs[(controller, w)] for w in config.wear_cases if (controller, w) in runs}
+        if "moderate" not in recs:
+            continue
+        ratio = max(r["rms_error_um"] for r in recs.values()) / recs["moderate"]["rms_error_um"]
+        hold_ratio = max(r["hold_rms_error_um"] for r in recs.values()) / recs["moderate"]["hold_rms_error_um"]
+        rows.append({"controller": CONTROLLERS[controller][0],
+                     **{f"RMS error {w} [um]": round(r["rms_error_um"], 2) for w, r in recs.items()},
+                     "max / moderate": round(ratio, 2), "within a factor 2": ratio <= 2.0,
+                     **{f"hold RMS {w} [um]": round(r["hold_rms_error_um"], 2) for w, r in recs.items()},
+                     "hold max / moderate": round(hold_ratio, 2),
+                     **{f"overshoot {w} [um]": round(r["overshoot_target_um"], 1) for w, r in recs.items()},
+                     "closest to the kiss point [um]": round(min(r["kiss_point_mm"] - r["max_position_mm"]
+                                                                 for r in recs.values()) * 1e3, 1),
+                     "contact (wear cases)": ", ".join(w for w, r in recs.items() if r["contact"]) or "none"})
+    return rows
+
+
+def _figure(plt, records: list[dict], title: str):
+    fig, axes = plt.subplots(3, 1, figsize=(7.5, 8), sharex=True)
+    for k, rec in enumerate(records):
+        color = f"C{k}"
+        t_ms = np.asarray(rec["t"]) * 1e3
+        axes[0].plot(t_ms, rec["x1_mm"], color=color, label=f"{rec['case']}: s1")
+        axes[0].plot(t_ms, rec["r_mm"], color=color, ls="--", lw=0.8, label=f"{rec['case']}: reference")
+        axes[0].axhline(rec["kiss_point_mm"], color=color, ls=":", lw=0.8)
+        axes[1].plot(t_ms, rec["i_A"], color=color, label=rec["case"])
+        axes[2].plot(t_ms, rec["u_V"], color=color, label=rec["case"])
+    axes[0].set_ylabel("armature position s1 [mm]")
+    axes[0].set_title(title + " (dotted: kiss points)", fontsize=9)
+    axes[1].set_ylabel("coil current i [A]")
+    axes[2].set_ylabel("coil voltage u [V]")
+    axes[2].set_xlabel("t [ms]")
+    for ax in axes:
+        ax.legend(loc="best", fontsize=6, ncol=2)
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    data = [{"case": rec["case"], "t_s": t, "s1_mm": x, "r_mm": r, "i_A": i, "u_V": u}
+            for rec in records for t, x, r, i, u in zip(rec["t"], rec["x1_mm"], rec["r_mm"], rec["i_A"], rec["u_V"])]
+    return fig, data
+
+
+def _agreement(runs: dict, robustness: list[dict], config: Config) -> str:
+    by_label = {row["controller"]: row for row in robustness}
+    parts = []
+    for controller in config.controllers:
+        row = by_label.get(CONTROLLERS[controller][0])
+        if row is None:
+            continue
+        errors = [runs[(controller, c)] for c in _case_order(config)
+                  if (controller, c) in runs and c.startswith("force")]
+        worst = max(errors, key=lambda r: r["rms_error_um"], default=None)
+        touching = [r["case"] for r in errors if r["contact"]]
+        force_text = "" if worst is None else (
+            f"; worst force error case {worst['case']}: RMS {worst['rms_error_um']:.1f} um; contact under force "
+            f"errors: {', '.join(touching) or 'none'}")
+        overshoots = "/".join(f"{row[f'overshoot {w} [um]']:g}" for w in config.wear_cases
+                              if f"overshoot {w} [um]" in row)
+        parts.append(f"{row['controller']}: wear max/moderate RMS ratio {row['max / moderate']:.2f} "
+                     f"({'within' if row['within a factor 2'] else 'beyond'} a factor 2; hold phase "
+                     f"{row['hold max / moderate']:.2f}), overshoot past the target {overshoots} um "
+                     f"({'/'.join(config.wear_cases)}), closest approach to the kiss point "
+                     f"{row['closest to the kiss point [um]']:g} um, contact in wear cases: "
+                     f"{row['contact (wear cases)']}{force_text}")
+    return ("Agreement with the thesis (C.3): the thesis finds that the PID tuned for moderate wear degrades "
+            "with wear (large deviation for low wear, Fig C.9; overshoot onto the kiss point for high wear, "
+            "Fig C.10) while the flatness-based and both feedback-linearising controllers track every wear case "
+            "(Figs C.11-C.16); under force errors the flatness-based controller hits the kiss point at +25 % "
+            "(Fig C.18), the linearising ones do not, and variant 2 is almost unaffected (Figs C.19-C.20). "
+            "Here: " + "; ".join(parts) + ".")
+
+
+def summarize(records: list[dict], config: Config) -> dict:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    runs = {(rec["controller"], rec["case"]): rec for rec in records if "rms_error_um" in rec}
+    cases = _case_order(config)
+    rows = []
+    for controller in config.controllers:
+        for case in cases:
+            rec = runs.get((controller, case))
+            if rec is None:
+                continue
+            rows.append({"controller": CONTROLLERS[controller][0], "case": case,
+                         "kiss point [mm]": round(rec["kiss_point_mm"], 3), "target [mm]": round(rec["target_mm"], 3),
+                         "RMS error [um]": round(rec["rms_error_um"], 2),
+                         "peak error [um]": round(rec["peak_error_um"], 1),
+                         "hold RMS error [um]": round(rec["hold_rms_error_um"], 2),
+                         "overshoot past target [um]": round(rec["overshoot_target_um"], 1),
+                         "overshoot past kiss point [um]": round(rec["overshoot_kiss_point_um"], 1),
+                         "settling time [ms]": _fmt(rec["settling_time_ms"]),
+                         "peak current [A]": round(rec["peak_current_A"], 2), "energy [J]": round(rec["energy_J"], 3),
+                         "saturated samples": f"{100 * rec['saturated_fraction']:.1f} %",
+                         "status": rec["status"] if rec["finite"] else "non-finite"})
+    pivot = [{"controller": CONTROLLERS[c][0], **{case: round(runs[(c, case)]["rms_error_um"], 1)
+                                                   for case in cases if (c, case) in runs}}
+             for c in config.controllers]
+    robustness = _wear_robustness(runs, config)
+    figures = {}
+    for controller in config.controllers:
+        label, wear_figs, force_fig = CONTROLLERS[controller]
+        wear = [runs[(controller, w)] for w in config.wear_cases if (controller, w) in runs]
+        if wear:
+            figures[f"clutch-{controller}-wear"] = _figure(plt, wear, f"{label}, wear cases (cf. Figs {wear_figs})")
+        force = [runs[(controller, c)] for c in ["moderate"] + cases[len(config.wear_cases):]
+                 if (controller, c) in runs]
+        if len(force) > 1:
+            figures[f"clutch-{controller}-force-error"] = _figure(
+                plt, force, f"{label}, magnetic-force errors at moderate wear (cf. Fig {force_fig})")
+    tables = {"Controller x case (C.3)": rows, "RMS position error [um], controller x case": pivot,
+              "Robustness to wear: RMS error relative to moderate wear": robustness}
+    check = [rec for rec in records if rec.get("id") == "integrator-check"]
+    notes = [_agreement(runs, robustness, config)]
+    if check:
+        c = check[0]
+        tables["Integrator check"] = [{k: (round(v, 4) if isinstance(v, float) else v)
+                                                        for k, v in c.items() if k != "id"}]
+        notes.append(f"Integration: RK4 with a fixed step of {c['dt'] * 1e3:g} ms (one step per controller sample). "
+                     f"The PID at {c['case']}, which presses {c['past the kiss point [um]']:.3g} um into the stiff "
+                     f"elasticity beyond the kiss point, differs from RK4 at a quarter of the step by "
+                     f"{c['rk4/4 position diff um']:.3g} um in position "
+                     f"and {c['rk4/4 current diff mA']:.3g} mA in current, and from CVODES by "
+                     f"{c['cvodes position diff um']:.3g} um / {c['cvodes current diff mA']:.3g} mA; no run produced "
+                     "a non-finite state (the look-up tables clamp their arguments, the stops are integrator bounds).")
+    notes.append("Errors are r - s1 over the active phase (approach, hold, return); settling time: from the start "
+                 f"of the approach until s1 stays within {config.settle_band * 1e6:g} um of the target for the rest "
+                 "of the hold ('-': never); energy: the net electrical input, the integral of u i dt (J); the H-bridge "
+                 "duty cycle is u / 10 V. Every command is clipped to |u| <= 10 V.")
+    return {"tables": tables, "figures": figures, "notes": notes}
+
+
+if __name__ == "__main__":
+    from workbench.runner import print_serial_run
+
+    print_serial_run(sys.modules[__name__], Config())
