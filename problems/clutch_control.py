@@ -155,17 +155,18 @@ class PIDController(_Controller):
     (the force is even in the current, so a negative current would pull the armature towards the
     magnet). Our addition: the integrator stops while the command saturates
     (anti-windup). The default gains are tuned on the moderate-wear reference of C.3 (target 50 um
-    before the kiss point): the least RMS position error (Nelder-Mead over the log-gains) among the
-    gains that keep the armature at least 25 um away from the kiss point (no contact in the nominal
-    case, the thesis' main requirement) and never saturate the supply (higher gains chatter between
-    +-10 V); ``tests/test_clutch_control`` checks that no single gain change of +-20 % improves the
-    RMS error without breaking one of the two.
+    before the kiss point) by Nelder-Mead over the log-gains: the least ``RMS(e) + 3 RMS(e over the
+    hold)`` (the hold matters most: from there the clutch switches to force control) among the gains
+    that keep the armature at least 25 um away from the kiss point (no contact in the nominal case,
+    the thesis' main requirement) and never saturate the supply (higher gains chatter between
+    +-10 V). ``tests/test_clutch_control`` checks that no single gain change of +-20 % improves that
+    objective without breaking a constraint.
 
     Gains in V/m, V/(m s), V s/m.
     """
 
-    def __init__(self, model: ClutchActuator, reference: ApproachReference, *, kp: float = 1.3e4,
-                 ki: float = 4.7e4, kd: float = 196.0, derivative_filter: float = 1e-3, eps_current: float = 0.05,
+    def __init__(self, model: ClutchActuator, reference: ApproachReference, *, kp: float = 9.7e3,
+                 ki: float = 6.45e4, kd: float = 154.0, derivative_filter: float = 1e-3, eps_current: float = 0.05,
                  sample_time: float = CONTROLLER_DT) -> None:
         super().__init__(model, reference, sample_time)
         self.kp, self.ki, self.kd = (check_positive(n, v) for n, v in (("kp", kp), ("ki", ki), ("kd", kd)))
@@ -309,17 +310,25 @@ def invert_force_table(positions: np.ndarray, currents: np.ndarray, forces: np.n
     return out.reshape(x1.shape)
 
 
-@functools.lru_cache(maxsize=8)
-def _force_table(model: ClutchActuator, ds: float, di: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The model's force map resampled on [0, s1_max] x [0, u_max / R] (the currents the supply
-    reaches) in steps of ds (m) and di (A); kept per model, it takes about a second."""
-    p = model.params
-    positions = np.linspace(0.0, p.s1_max, int(round(p.s1_max / ds)) + 1)
-    currents = np.linspace(0.0, p.u_max / p.resistance, int(round(p.u_max / p.resistance / di)) + 1)
-    S, I = np.meshgrid(positions, currents, indexing="ij")
+def _force_function(model: ClutchActuator) -> ca.Function:
     s1, i = ca.SX.sym("s1"), ca.SX.sym("i")
-    force = ca.Function("force", [s1, i], [model.maps(s1, i)[0]]).map(S.size)
-    return positions, currents, np.asarray(force(S.ravel()[None], I.ravel()[None])).reshape(S.shape)
+    return ca.Function("force", [s1, i], [model.maps(s1, i)[0]])
+
+
+@functools.lru_cache(maxsize=8)
+def _force_table(model: ClutchActuator, ds: float, di: float, top_force: float):
+    """The model's force map resampled on [0, s1_max] x [0, i_top] in steps of ds (m) and di (A),
+    where i_top is the first current that makes top_force at s1 = 0 (the widest gap, so every
+    position reaches top_force below it), at most the supply's u_max / R."""
+    p = model.params
+    force = _force_function(model)
+    currents = np.linspace(0.0, p.u_max / p.resistance, int(round(p.u_max / p.resistance / di)) + 1)
+    widest = np.asarray(force.map(currents.size)(np.zeros((1, currents.size)), currents[None])).ravel()
+    currents = currents[:min(int(np.searchsorted(widest, top_force)) + 2, currents.size)]
+    positions = np.linspace(0.0, p.s1_max, int(round(p.s1_max / ds)) + 1)
+    S, I = np.meshgrid(positions, currents, indexing="ij")
+    values = force.map(S.size)(S.ravel()[None], I.ravel()[None])
+    return positions, currents, np.asarray(values).reshape(S.shape)
 
 
 class FlatnessBasedController(_Controller):
@@ -335,7 +344,8 @@ class FlatnessBasedController(_Controller):
       ``preload_cutoff`` (the thesis' 300 rad/s; the damping is our choice), so the demanded force
       and current start continuously when the controller is switched on;
     * (C.33)-(C.37) ``x3,ref`` from the force map by :func:`invert_force_table` on the model's
-      table resampled on ``force_grid`` = (position step m, current step A);
+      table resampled on ``force_grid`` = (position step m, current step A), over the currents
+      the planned forces need;
     * (C.38) ``uff = L~ dx3,ref/dt + dL/dx1 x2,ref x3,ref + R x3,ref`` with ``dx3,ref/dt`` by the
       central difference quotient on the planning grid (Remark C.2.2; the trajectory is planned).
 
@@ -376,7 +386,8 @@ class FlatnessBasedController(_Controller):
         Fsp, _, m, d = (np.asarray(out).ravel() for out in self.model.mechanics.map(t.size)(ref[None, :, 0]))
         force = m * ref[:, 2] + Fsp - p.F2_pl * (1.0 - self.preload_filter(t)) + d * ref[:, 1]  # (C.32)
         ds, di = (check_positive(n, v) for n, v in zip(("position step", "current step"), force_grid))
-        current = invert_force_table(*_force_table(self.model, ds, di), ref[:, 0], force)  # (C.33)-(C.37)
+        table = _force_table(self.model, ds, di, 1.1 * float(force.max()))
+        current = invert_force_table(*table, ref[:, 0], force)  # (C.33)-(C.37)
         rate = np.gradient(current, self.feedforward_dt)
         maps = self.model.maps.map(t.size)(ref[None, :, 0], current[None, :])
         L_x1, L_tilde = np.asarray(maps[2]).ravel(), np.asarray(maps[5]).ravel()

@@ -240,24 +240,29 @@ def test_model_based_controllers_track_the_nominal_plant():
 
 
 def test_pid_is_tuned_at_moderate_wear():
-    """No single gain change of +-20 % improves the moderate-wear RMS error by more than 2 % while
-    keeping the armature 25 um from the kiss point and the command unsaturated (the tuning's constraints)."""
+    """No single gain change of +-20 % improves the tuning objective RMS(e) + 3 RMS(e in the hold) at
+    moderate wear by more than 1 % while keeping the armature 25 um from the kiss point and the
+    command unsaturated (the tuning's constraints)."""
     model, reference = _clutch(), _reference()
     base = PIDController(model, reference)
     gains = {"kp": base.kp, "ki": base.ki, "kd": base.kd}
     clearance = model.params.s_kp - 25e-6
+    hold_from, hold_to = reference.approach, reference.approach + reference.hold
 
     def run(**changed):
         res = closed_loop(model, PIDController(model, reference, **(gains | changed)))
+        t, error = res.log["t"], res.log["error"]
+        hold = (t >= hold_from) & (t < hold_to)
+        objective = np.sqrt(np.mean(error[t < reference.duration] ** 2)) + 3 * np.sqrt(np.mean(error[hold] ** 2))
         feasible = res.x[:, 0].max() <= clearance + 0.5e-6 and np.all(np.abs(res.log["duty"]) < 1.0)
-        return float(np.sqrt(np.mean(res.log["error"] ** 2))), feasible
+        return float(objective), feasible
 
     nominal, feasible = run()
     assert feasible
     for name, value in gains.items():
         for factor in (0.8, 1.2):
-            rms, feasible = run(**{name: factor * value})
-            assert rms > 0.98 * nominal or not feasible, (name, factor)
+            objective, feasible = run(**{name: factor * value})
+            assert objective > 0.99 * nominal or not feasible, (name, factor)
 
 
 def test_bad_arguments_are_rejected():
