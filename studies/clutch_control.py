@@ -265,6 +265,58 @@ def _agreement(runs: dict, robustness: list[dict], config: Config) -> str:
             "Here: " + "; ".join(parts) + ".")
 
 
+def _verdicts(runs: dict, robustness: list[dict], config: Config) -> str:
+    """The thesis' findings of C.3, each marked as reproduced here or not (from the records)."""
+    rows = {key: row for key in CONTROLLERS for row in robustness if row["controller"] == CONTROLLERS[key][0]}
+    force_cases = [c for c in _case_order(config) if c.startswith("force")]
+    claims = []
+
+    def claim(text: str, holds: bool, evidence: str) -> None:
+        claims.append(f"{text}: {'agrees' if holds else 'does not agree'} ({evidence})")
+
+    if "pid" in rows:
+        pid = rows["pid"]
+        worn = [w for w in config.wear_cases if w != "moderate" and (("pid", w) in runs)]
+        claim("PID degrades with wear, up to contact at high wear (Figs C.9-C.10)",
+              pid["max / moderate"] > 2.0 or pid["contact (wear cases)"] != "none",
+              f"RMS ratio {pid['max / moderate']:.2f}, hold-phase ratio {pid['hold max / moderate']:.2f}, "
+              f"overshoot past the target " + ", ".join(f"{w} {pid[f'overshoot {w} [um]']:g} um"
+                                                        for w in ["moderate"] + worn)
+              + f", closest approach to the kiss point {pid['closest to the kiss point [um]']:g} um")
+    model_based = [k for k in ("flatness", "fbl1", "fbl2") if k in rows]
+    if model_based:
+        claim("flatness-based and feedback-linearising control stay accurate across wear (Figs C.11-C.16)",
+              all(rows[k]["within a factor 2"] for k in model_based),
+              ", ".join(f"{CONTROLLERS[k][0]} RMS ratio {rows[k]['max / moderate']:.2f}" for k in model_based))
+    strong = "force+25%"
+    if ("flatness", strong) in runs:
+        rec = runs[("flatness", strong)]
+        claim("the flatness-based controller hits the kiss point at +25 % force (Fig C.18)", rec["contact"],
+              f"closest approach {(rec['kiss_point_mm'] - rec['max_position_mm']) * 1e3:.1f} um; its feedback "
+              "gains here stabilise more than the thesis' 'rather low' ones")
+    fbl = [k for k in ("fbl1", "fbl2") if any((k, c) in runs for c in force_cases)]
+    if fbl:
+        touching = [f"{k} {c}" for k in fbl for c in force_cases if (k, c) in runs and runs[(k, c)]["contact"]]
+        claim("neither linearising controller hits the kiss point under force errors (Figs C.19-C.20)", not touching,
+              "contact: " + (", ".join(touching) or "none"))
+    for key, text, expect_change in (("fbl1", "variant 1 shows a steady-state error under force errors (Fig C.19)",
+                                      True),
+                                     ("fbl2", "variant 2 is almost unaffected by force errors (Fig C.20)", False)):
+        holds = [runs[(key, c)]["hold_rms_error_um"] for c in force_cases if (key, c) in runs]
+        if holds and (key, "moderate") in runs:
+            nominal = runs[(key, "moderate")]["hold_rms_error_um"]
+            changed = max(holds) > max(2.0 * nominal, nominal + 1.0)
+            claim(text, changed == expect_change, f"hold-phase RMS error {nominal:.2f} um nominal, up to "
+                  f"{max(holds):.2f} um with force errors"
+                  + ("; with poles at -1000 1/s the offset d dF / (m^2 alpha0) is far below 1 um" if key == "fbl1"
+                     and not changed else ""))
+    if ("fbl1", "moderate") in runs and ("fbl2", "moderate") in runs:
+        one, two = runs[("fbl1", "moderate")]["rms_error_um"], runs[("fbl2", "moderate")]["rms_error_um"]
+        claim("the integrating variant responds slightly more slowly (C.3)", two > one,
+              f"RMS error {two:.1f} um vs {one:.1f} um at moderate wear")
+    return "Finding by finding: " + "; ".join(claims) + "."
+
+
 def summarize(records: list[dict], config: Config) -> dict:
     import matplotlib
 
@@ -308,7 +360,7 @@ def summarize(records: list[dict], config: Config) -> dict:
     tables = {"Controller x case (C.3)": rows, "RMS position error [um], controller x case": pivot,
               "Robustness to wear: RMS error relative to moderate wear": robustness}
     check = [rec for rec in records if rec.get("id") == "integrator-check"]
-    notes = [_agreement(runs, robustness, config)]
+    notes = [_agreement(runs, robustness, config), _verdicts(runs, robustness, config)]
     if check:
         c = check[0]
         tables["Integrator check"] = [{k: (round(v, 4) if isinstance(v, float) else v)

@@ -37,6 +37,9 @@ def test_protocol_records_and_report(study):
     assert set(out["figures"]) == {f"clutch-{c}-{kind}" for c in ("pid", "fbl1", "flatness")
                                    for kind in ("wear", "force-error")}
     assert "Agreement with the thesis" in out["notes"][0]
+    verdicts = out["notes"][1]
+    assert "stay accurate across wear (Figs C.11-C.16): agrees" in verdicts
+    assert "hits the kiss point at +25 % force (Fig C.18): does not agree" in verdicts
 
 
 def test_model_based_controllers_beat_the_pid(study):
