@@ -14,12 +14,14 @@ Integration: fixed-step RK4 with the plant step ``dt`` = the controller's sample
 default (the input is held over a sample anyway). The steep spring force beyond the kiss point
 (k_el = 2e7 N/m on 1.55 kg: 570 Hz) needs |lambda dt| well inside RK4's stability region (2.8):
 0.36 at 0.1 ms; the electrical pole (R / L~ <= 510 1/s) is slower. The integrator-check task
-repeats one contact-prone case with RK4 at dt/4 and with CVODES (adaptive BDF) and reports the
-differences; ``studies/configs/clutch-control-fine.toml`` runs everything at dt/4.
+drives the plant through the stiffest path it has, a closing stroke at 10 V through the kiss point,
+the elasticity and the main spring onto stop 2, with RK4 at dt, at dt/4 and with CVODES (adaptive
+BDF), and reports the differences; ``studies/configs/clutch-control-fine.toml`` runs everything at dt/4.
 """
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 from collections.abc import Iterable
@@ -79,10 +81,8 @@ def tasks(config: Config) -> Iterable[dict]:
         for wear, error in cases:
             yield {"id": f"{controller}-{_case_id(wear, error)}", "kind": "run", "controller": controller,
                    "wear": wear, "force_error": error, **common}
-    if config.integrator_check and "pid" in config.controllers:
-        # the PID at high wear with a 25 % stronger magnet presses into the stiff elasticity region
-        yield {"id": "integrator-check", "kind": "integrator_check", "controller": "pid", "wear": "high",
-               "force_error": 0.25, **common}
+    if config.integrator_check:
+        yield {"id": "integrator-check", "kind": "integrator_check", "wear": "moderate", **common}
 
 
 def _controller(kind: str, model: ClutchActuator, reference: ApproachReference):
@@ -160,21 +160,27 @@ def run_task(spec: dict) -> dict:
 
 
 def _integrator_check(spec: dict) -> dict:
-    """The same case with RK4 at dt, RK4 at dt/4 and CVODES: largest position and current differences."""
-    runs = {"rk4": _simulate(spec, spec["dt"])[0], "rk4/4": _simulate(spec, spec["dt"] / 4)[0],
-            "cvodes": _simulate(spec, spec["dt"], "cvodes")[0]}
+    """A 10 V closing stroke (100 ms: kiss point, elasticity, main spring, stop 2) with RK4 at dt, RK4
+    at dt/4 and CVODES: the largest position and current differences to RK4 at dt."""
+    plant = ClutchActuator({"s_kp": WEAR_KISS_POINTS[spec["wear"]]})
+    dt = spec["dt"]
+    runs = {"rk4": plant.simulate([0.0, 0.0, 0.0], 0.1, dt, u0=[10.0]),
+            "rk4/4": plant.simulate([0.0, 0.0, 0.0], 0.1, dt / 4, u0=[10.0]),
+            "cvodes": plant.simulate([0.0, 0.0, 0.0], 0.1, dt, u0=[10.0], method="cvodes")}
     base = runs["rk4"]
-    s_kp = WEAR_KISS_POINTS[spec["wear"]]
-    out = {"id": spec["id"], "controller": spec["controller"],
-           "case": f"{spec['wear']} wear, {_case_id('moderate', spec['force_error'])}", "dt": spec["dt"],
-           "past the kiss point [um]": float((base.x[:, 0].max() - s_kp) * 1e6)}
-    for name in ("rk4/4", "cvodes"):
-        other = runs[name]
-        other_x = other.x[::4] if name == "rk4/4" else other.x
-        n = min(len(other_x), len(base.x))
-        out[f"{name} position diff um"] = float(np.max(np.abs(other_x[:n, 0] - base.x[:n, 0])) * 1e6)
-        out[f"{name} current diff mA"] = float(np.max(np.abs(other_x[:n, 2] - base.x[:n, 2])) * 1e3)
-        out[f"{name} finite"] = bool(np.all(np.isfinite(other.x)))
+    out = {"id": spec["id"], "case": f"10 V closing stroke, {spec['wear']} wear", "dt": dt,
+           "passes s2_max": bool(base.x[:, 0].max() > plant.s2_max), "ends on": str(base.mode[-1]),
+           "elasticity mode abs(lambda dt)": math.sqrt(plant.params.k_el / (plant.params.m1 + plant.params.m2)) * dt}
+    # compared until stop 2: the stops act between steps, so the impact instant is resolved to a step
+    # (a step-size effect of the stops, not of the integrator)
+    free = np.cumsum(base.mode == "stop2") == 0
+    for name, other in runs.items():
+        if name == "rk4":
+            continue
+        other_x = (other.x[::4] if name == "rk4/4" else other.x)[free]
+        out[f"{name} position diff um"] = float(np.max(np.abs(other_x[:, 0] - base.x[free, 0])) * 1e6)
+        out[f"{name} current diff mA"] = float(np.max(np.abs(other_x[:, 2] - base.x[free, 2])) * 1e3)
+        out[f"{name} finite"] = bool(np.all(np.isfinite(other.x)) and other.status == "ok")
     return out
 
 
@@ -365,9 +371,12 @@ def summarize(records: list[dict], config: Config) -> dict:
         c = check[0]
         tables["Integrator check"] = [{k: (round(v, 4) if isinstance(v, float) else v)
                                                         for k, v in c.items() if k != "id"}]
-        notes.append(f"Integration: RK4 with a fixed step of {c['dt'] * 1e3:g} ms (one step per controller sample). "
-                     f"The PID at {c['case']}, which presses {c['past the kiss point [um]']:.3g} um into the stiff "
-                     f"elasticity beyond the kiss point, differs from RK4 at a quarter of the step by "
+        notes.append(f"Integration: RK4 with a fixed step of {c['dt'] * 1e3:g} ms (one step per controller sample; "
+                     "the stiffest mode, the elasticity k_el = 2e7 N/m on m1 + m2, has |lambda dt| = "
+                     f"{c['elasticity mode abs(lambda dt)']:.2f}, inside RK4's stability interval of 2.8). "
+                     f"A {c['case']} (through the stiff elasticity beyond the kiss point and the main "
+                     f"spring onto {c['ends on']}) differs, until the impact on the stop, from RK4 at a quarter of "
+                     "the step by "
                      f"{c['rk4/4 position diff um']:.3g} um in position "
                      f"and {c['rk4/4 current diff mA']:.3g} mA in current, and from CVODES by "
                      f"{c['cvodes position diff um']:.3g} um / {c['cvodes current diff mA']:.3g} mA; no run produced "
