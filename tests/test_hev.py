@@ -298,13 +298,13 @@ def test_codegen_round_trip(tmp_path, rng):
     model = load_model("hev")
     assert model.name == "hev_speed" and model.nx == 2 and model.nu == 3
     assert main(["codegen", "hev", "--out", str(tmp_path)]) == 0
-    compiled = ca.external("hev_speed_f", str(tmp_path / "hev_speed.so"))
+    compiled = ca.external("hev_f", str(tmp_path / "hev.so"))
     for _ in range(5):
         x, u = rng.normal(size=2) * 50, rng.normal(size=3) * 100
         out = np.asarray(compiled(x, u, model.parameter_vector())).ravel()
         np.testing.assert_allclose(out, model.f(x, u), rtol=1e-14, atol=1e-12)
     for w in ([50.0, 80.0], [80.0, 50.0]):
-        printed = subprocess.run([str(tmp_path / "hev_speed_client"), *map(str, w)], capture_output=True,
+        printed = subprocess.run([str(tmp_path / "hev_client"), *map(str, w)], capture_output=True,
                                  text=True, check=True).stdout
         B = np.array([[float(v) for v in line.split()] for line in printed.strip().splitlines()])
         np.testing.assert_allclose(B, hev.input_matrix(w), rtol=1e-15)
