@@ -270,7 +270,7 @@ def _run_qp(spec: dict) -> tuple[list[dict], list[float], dict]:
                 "feasible": bool(item.truth["feasible"])}
         if timeouts >= spec["max_timeouts"]:
             calls.append({**call, "status": None, "verdict": "skipped", **_exception_fields(None)})
-            walls.append(math.nan)
+            walls.append(None)
             continue
         qp, exc, _ = _timed(lambda item=item: QP(**item.fields()))
         sol, exc, wall = (None, exc, 0.0) if exc is not None else _timed(
@@ -305,7 +305,7 @@ def _run_allocation(spec: dict) -> tuple[list[dict], list[float], dict]:
                 "feasible": bool(item.truth["attainable"])}
         if timeouts >= spec["max_timeouts"]:
             calls.append({**call, "status": None, "verdict": "skipped", **_exception_fields(None)})
-            walls.append(math.nan)
+            walls.append(None)
             continue
         prob, exc, _ = _timed(lambda item=item: AllocationProblem(item.B, item.umin, item.umax, Wu=item.Wu))
         res, exc, wall = (None, exc, 0.0) if exc is not None else _timed(
@@ -526,8 +526,9 @@ def _verdict_figure(tables: dict[str, dict[str, list[dict]]]):
         axis.set_xlabel("share of calls (%)")
         axis.set_title(title)
         axis.invert_yaxis()
-    axes[0][0].legend(loc="lower left", fontsize=7, framealpha=0.9)
-    figure.tight_layout()
+    handles, labels = axes[0][0].get_legend_handles_labels()
+    figure.legend(handles, labels, loc="lower center", ncol=len(VERDICTS), fontsize=8, frameon=False)
+    figure.tight_layout(rect=(0, 0.06, 1, 1))
     return figure, rows
 
 
