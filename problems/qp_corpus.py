@@ -76,6 +76,8 @@ __all__ = [
     "MalformedCase",
     "qp_item",
     "qp_items",
+    "qp_sequence",
+    "SEQUENCE_CLASSES",
     "allocation_item",
     "allocation_items",
     "qp_truth",
@@ -90,7 +92,9 @@ QP_CLASSES = ("identity", "diagonal", "ill_conditioned", "box_without_zero", "ze
               "redundant_rows", "badly_scaled", *QP_INFEASIBLE_CLASSES, "box_only", "unconstrained", "mpc_like")
 ALLOCATION_CLASSES = ("identity_wu", "diagonal_wu", "ill_conditioned_wu", "box_without_zero", "nearly_rank_deficient",
                       "unattainable", "huge_v")
-_QP_KIND, _ALLOCATION_KIND = 1, 2
+#: The classes whose items start the session sequences (:func:`qp_sequence`).
+SEQUENCE_CLASSES = ("mpc_like", "diagonal", "box_only", "zero_width_box", "ill_conditioned")
+_QP_KIND, _ALLOCATION_KIND, _SEQUENCE_KIND = 1, 2, 3
 
 #: Tolerances of the references (see the module docstring).
 REFERENCE_TOL = 1e-10
@@ -395,23 +399,56 @@ def qp_items(seed: int, first: int, count: int, classes=QP_CLASSES, max_n: int =
     return [qp_item(seed, i, classes, max_n) for i in range(first, first + count)]
 
 
+def qp_sequence(seed: int, index: int, length: int, classes=SEQUENCE_CLASSES, max_n: int = 60) -> list[QPItem]:
+    """Sequence ``index``: ``length`` QPs of one structure, for a persistent session (``QPSolver``
+    with ``update``), ids ``seq-SEED-INDEX.STEP``. The first is drawn as item ``index`` of the QP
+    corpus over ``classes`` would be; each next one keeps H and the matrices and draws new g (the
+    first's plus noise of its size), new b_in and new bounds (shifted by up to half their spread,
+    down as well as up): some are infeasible, and the session must say so and recover afterwards.
+    Each has its own ground truth (its design is the LP's verdict)."""
+    if length < 1:
+        raise ValueError(f"length: expected at least 1, got {length}")
+    first = qp_item(seed, index, classes, max_n)
+    first.id = f"seq-{seed}-{index}.0"
+    rng = np.random.default_rng((seed, _SEQUENCE_KIND, index))
+    items = [first]
+    for step in range(1, length):
+        g = first.g + np.abs(first.g).mean() * rng.standard_normal(first.n)
+        spread = lambda b: float(np.abs(b).mean()) if len(b) else 0.0
+        b_in = first.b_in + spread(first.b_in) * rng.uniform(-0.5, 0.5, len(first.b_in))
+        lb, ub = first.lb, first.ub
+        if lb is not None:
+            shift = 0.5 * (ub - lb) * rng.uniform(-1, 1, first.n)
+            lb, ub = lb + shift, ub + shift
+        feasible = bool(_lp_feasible_data(first.A_eq, first.b_eq, first.A_in, b_in, lb, ub))
+        item = QPItem(f"seq-{seed}-{index}.{step}", first.cls, first.H, g, first.A_eq, first.b_eq, first.A_in, b_in,
+                      lb, ub, designed_feasible=feasible)
+        item.truth = qp_truth(item)
+        items.append(item)
+    return items
+
+
 # ---------------------------------------------------------------------------------------------
 # QP ground truth
 # ---------------------------------------------------------------------------------------------
 
 
-def _lp_feasible(item: QPItem) -> bool | None:
+def _lp_feasible_data(A_eq, b_eq, A_in, b_in, lb, ub) -> bool | None:
     """Feasibility of the constraints by HiGHS (an LP with zero objective); None if it cannot tell."""
     from scipy.optimize import linprog
 
-    n = item.n
-    lb = item.lb if item.lb is not None else np.full(n, -np.inf)
-    ub = item.ub if item.ub is not None else np.full(n, np.inf)
+    n = A_eq.shape[1]
+    lb = lb if lb is not None else np.full(n, -np.inf)
+    ub = ub if ub is not None else np.full(n, np.inf)
     has = lambda b: len(b) > 0
-    res = linprog(np.zeros(n), A_ub=item.A_in if has(item.b_in) else None, b_ub=item.b_in if has(item.b_in) else None,
-                  A_eq=item.A_eq if has(item.b_eq) else None, b_eq=item.b_eq if has(item.b_eq) else None,
+    res = linprog(np.zeros(n), A_ub=A_in if has(b_in) else None, b_ub=b_in if has(b_in) else None,
+                  A_eq=A_eq if has(b_eq) else None, b_eq=b_eq if has(b_eq) else None,
                   bounds=list(zip(lb, ub)), method="highs")
     return {0: True, 2: False}.get(res.status)
+
+
+def _lp_feasible(item: QPItem) -> bool | None:
+    return _lp_feasible_data(item.A_eq, item.b_eq, item.A_in, item.b_in, item.lb, item.ub)
 
 
 def _cvxpy_solve(item: QPItem, solver: str) -> tuple[str, np.ndarray | None]:

@@ -63,12 +63,13 @@ from problems.qp_corpus import (
     malformed_base_qp,
     malformed_cases,
     qp_items,
+    qp_sequence,
     safe_norm,
 )
 from solvers import ALLOCATORS, allocate
 from workbench.allocation import AllocationProblem
 from workbench.errors import WorkbenchError
-from workbench.qp import QP, available_solvers, solve_qp
+from workbench.qp import QP, QPSolver, available_solvers, solve_qp
 
 NAME = "qp-robustness"
 
@@ -99,6 +100,9 @@ class Config:
     solvers: list[str] = field(default_factory=list)
     #: allocation methods; empty = every method of ALLOCATORS except METHODS_NEEDING_DATA
     methods: list[str] = field(default_factory=list)
+    #: persistent sessions (QPSolver + update): sequences per solver and QPs per sequence
+    sequences: int = 5
+    sequence_length: int = 6
     solver_options: dict[str, dict[str, Any]] = field(default_factory=dict)
     method_options: dict[str, dict[str, Any]] = field(default_factory=dict)
     #: method -> [max k, max m] it is run at (NINV's and TINV's cost grows combinatorially)
@@ -140,6 +144,11 @@ def tasks(config: Config):
         for solver in _solvers(config):
             yield {"id": f"qp/{solver}/{first:05d}", "kind": "qp", "solver": solver, "first": first, "count": count,
                    "options": config.solver_options.get(solver, {}), **qp_corpus, **common}
+    for first, count in _chunks(config.sequences, config.problems_per_task):
+        for solver in _solvers(config):
+            yield {"id": f"session/{solver}/{first:05d}", "kind": "session", "solver": solver, "first": first,
+                   "count": count, "length": config.sequence_length, "max_n": config.max_n,
+                   "options": config.solver_options.get(solver, {}), **common}
     alloc_corpus = {"classes": list(config.allocation_classes), "max_k": config.max_k, "max_m": config.max_m}
     for first, count in _chunks(config.allocation_problems, config.problems_per_task):
         for method in _methods(config):
@@ -266,24 +275,69 @@ def _run_qp(spec: dict) -> tuple[list[dict], list[float], dict]:
     _timed(lambda: solve_qp(QP(**malformed_base_qp()), solver=solver, **options))  # warm-up: imports, JIT
     calls, walls, timeouts = [], [], 0
     for item in items:
-        call = {"item": item.id, "cls": item.cls, "n": item.n, "certain": bool(item.truth["certain"]),
-                "feasible": bool(item.truth["feasible"])}
         if timeouts >= spec["max_timeouts"]:
-            calls.append({**call, "status": None, "verdict": "skipped", **_exception_fields(None)})
+            calls.append(_skipped(item))
             walls.append(None)
             continue
         qp, exc, _ = _timed(lambda item=item: QP(**item.fields()))
         sol, exc, wall = (None, exc, 0.0) if exc is not None else _timed(
             lambda qp=qp: solve_qp(qp, solver=solver, **options))
-        timed_out = wall > spec["time_limit"]
-        timeouts += timed_out
-        status = None if sol is None else str(sol.status.value if hasattr(sol.status, "value") else sol.status)
-        x = None if sol is None or sol.x is None else np.asarray(sol.x, dtype=float)
-        measures = qp_measures(item, x, spec["residual_tolerance"], spec["objective_tolerance"])
-        verdict = judge(feasible=item.truth["feasible"], status=status, passes=measures["passes"],
-                        exception=None if exc is None else type(exc).__name__, timed_out=timed_out)
-        calls.append({**call, "status": status, "verdict": verdict, **measures, **_exception_fields(exc)})
+        timeouts += wall > spec["time_limit"]
+        calls.append(_judge_qp_call(spec, item, sol, exc, wall))
         walls.append(wall)
+    return calls, walls, {"time_limit_option": limit_option}
+
+
+@functools.lru_cache(maxsize=4)
+def _sequence_chunk(seed: int, first: int, count: int, length: int, max_n: int):
+    return [qp_sequence(seed, index, length, max_n=max_n) for index in range(first, first + count)]
+
+
+def _judge_qp_call(spec: dict, item, sol, exc, wall: float) -> dict:
+    """The record of one QP call (a one-shot solve or a session's solve)."""
+    status = None if sol is None else str(getattr(sol.status, "value", sol.status))
+    x = None if sol is None or sol.x is None else np.asarray(sol.x, dtype=float)
+    measures = qp_measures(item, x, spec["residual_tolerance"], spec["objective_tolerance"])
+    verdict = judge(feasible=item.truth["feasible"], status=status, passes=measures["passes"],
+                    exception=None if exc is None else type(exc).__name__, timed_out=wall > spec["time_limit"])
+    return {"item": item.id, "cls": item.cls, "n": item.n, "certain": bool(item.truth["certain"]),
+            "feasible": bool(item.truth["feasible"]), "status": status, "verdict": verdict, **measures,
+            **_exception_fields(exc)}
+
+
+def _skipped(item) -> dict:
+    return {"item": item.id, "cls": item.cls, "certain": bool(item.truth["certain"]),
+            "feasible": bool(item.truth["feasible"]), "status": None, "verdict": "skipped", **_exception_fields(None)}
+
+
+def _run_session(spec: dict) -> tuple[list[dict], list[float], dict]:
+    """Each sequence through one ``QPSolver``: solve the first, then ``update`` (g, b_in, lb, ub) and
+    solve each next one; a session that raised is rebuilt for the next QP."""
+    sequences = _sequence_chunk(spec["seed"], spec["first"], spec["count"], spec["length"], spec["max_n"])
+    solver = spec["solver"]
+    options, limit_option = _qp_options(spec)
+    _timed(lambda: QPSolver(solver, QP(**malformed_base_qp()), **options).solve())  # warm-up: imports, JIT
+    calls, walls, timeouts = [], [], 0
+    for sequence in sequences:
+        session = None
+        for item in sequence:
+            if timeouts >= spec["max_timeouts"]:
+                calls.append(_skipped(item))
+                walls.append(None)
+                continue
+            if session is None:
+                session, exc, _ = _timed(lambda item=item: QPSolver(solver, QP(**item.fields()), **options))
+                sol, exc, wall = (None, exc, 0.0) if exc is not None else _timed(session.solve)
+            else:
+                changed = {name: value for name, value in item.fields().items() if name in ("g", "b_in", "lb", "ub")
+                           and value is not None}
+                _, exc, update_wall = _timed(lambda s=session, changed=changed: s.update(**changed))
+                sol, exc, wall = (None, exc, update_wall) if exc is not None else _timed(session.solve)
+            if exc is not None:
+                session = None
+            timeouts += wall > spec["time_limit"]
+            calls.append(_judge_qp_call(spec, item, sol, exc, wall))
+            walls.append(wall)
     return calls, walls, {"time_limit_option": limit_option}
 
 
@@ -387,7 +441,7 @@ def run_task(spec: dict) -> dict:
         warnings.simplefilter("ignore", RuntimeWarning)
         if spec["kind"] == "malformed":
             return {"kind": "malformed", "rows": _run_malformed(spec)}
-        runner = _run_qp if spec["kind"] == "qp" else _run_allocation
+        runner = {"qp": _run_qp, "session": _run_session, "allocation": _run_allocation}[spec["kind"]]
         calls, walls, extra = runner(spec)
     return {"kind": spec["kind"], "solver": spec["solver"], "first": spec["first"], "calls": calls, **extra,
             "timing": {"wall": walls}}
@@ -550,10 +604,12 @@ def _reference_table(by_solver: dict[str, list[dict]]) -> list[dict]:
 
 def summarize(records: list[dict], config: Config) -> dict:
     qp_calls, allocation_calls = _calls(records, "qp"), _calls(records, "allocation")
+    session_calls = _calls(records, "session")
     malformed = [row for r in records if r["kind"] == "malformed" for row in r["rows"]]
     tables = {
         "QP backends": _summary_table(qp_calls, "solver"),
         "Allocation methods": _summary_table(allocation_calls, "method"),
+        "QP sessions (QPSolver with updates)": _summary_table(session_calls, "solver"),
         "QP backends: correct status % by problem class": _pivot(qp_calls, "correct status %"),
         "QP backends: success % by problem class": _pivot(qp_calls, "success %"),
         "Allocation methods: correct status % by problem class": _pivot(allocation_calls, "correct status %"),
@@ -565,15 +621,22 @@ def summarize(records: list[dict], config: Config) -> dict:
         "QP references by class": _reference_table(qp_calls),
         "Allocation references by class (feasible = v attainable)": _reference_table(allocation_calls),
         "Failures (first 60): QP": _failure_examples(qp_calls, "solver", ("violation", "objective_error"), 60),
+        "Failures (first 60): QP sessions": _failure_examples(session_calls, "solver",
+                                                              ("violation", "objective_error"), 60),
         "Failures (first 60): allocation": _failure_examples(allocation_calls, "method", ("residual",), 60),
     }
-    figure = _verdict_figure({"QP backends": qp_calls, "Allocation methods": allocation_calls})
+    figure = _verdict_figure({"QP backends": qp_calls, "QP sessions": session_calls,
+                              "Allocation methods": allocation_calls})
     limit_options = sorted({(r["solver"], r.get("time_limit_option")) for r in records if r["kind"] == "qp"})
+    sessions = (f"Sessions: {config.sequences} sequences of {config.sequence_length} QPs of one structure "
+                "(`problems.qp_corpus.qp_sequence`), each through one `QPSolver`: the first solved, then g, "
+                "b_in and the bounds updated and solved again; some steps are infeasible.")
     notes = [
         f"Corpus: {config.qp_problems} QPs (n <= {config.max_n}) and {config.allocation_problems} allocation "
         f"problems (k <= {config.max_k}, m <= {config.max_m}), seed {config.seed}; an item is reproduced by "
         "`problems.qp_corpus.qp_item(seed, index, max_n=...)` / `allocation_item(seed, index, max_k=..., "
         "max_m=...)` (the index is the number in its id).",
+        sessions,
         f"Tolerances: constraint violation <= {config.residual_tolerance:g} of the item's constraint scale; "
         f"objective <= optimum + {config.objective_tolerance:g} of its objective scale (thesis 6.5.1's 0.01 %, "
         "relative); allocation: |B u - v|_inf <= "

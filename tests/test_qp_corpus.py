@@ -16,6 +16,7 @@ from problems.qp_corpus import (
     malformed_cases,
     qp_item,
     qp_items,
+    qp_sequence,
     safe_norm,
 )
 
@@ -160,6 +161,17 @@ def test_qp_items_are_deterministic_and_independent_of_chunking():
     assert a.truth["objective"] == b.truth["objective"]
     other = qp_item(8, 4, max_n=10, truth=False)
     assert other.n != a.n or not np.array_equal(other.g, a.g)
+
+
+def test_sequences_keep_the_structure_and_have_their_own_truth():
+    sequence = qp_sequence(0, 1, 4, max_n=8)
+    again = qp_sequence(0, 1, 4, max_n=8)
+    assert [item.id for item in sequence] == ["seq-0-1.0", "seq-0-1.1", "seq-0-1.2", "seq-0-1.3"]
+    for item, same in zip(sequence, again):
+        assert item.H is sequence[0].H and item.A_in is sequence[0].A_in
+        np.testing.assert_array_equal(item.g, same.g)
+        assert item.truth["certain"] and item.truth["feasible"] == item.designed_feasible
+    assert not np.array_equal(sequence[1].g, sequence[0].g)
 
 
 def test_unknown_class_is_rejected():

@@ -121,6 +121,26 @@ def test_allocation_judging_with_fake_methods(monkeypatch):
     assert {(c["verdict"], c["named"]) for c in calls} == {("exception", True)}
 
 
+def test_a_session_that_returns_nan_after_updates_is_judged_wrong(monkeypatch):
+    class NaNAfterUpdates:
+        def __init__(self, solver, qp, **options):
+            self.qp, self.updated = qp, False
+
+        def update(self, **fields):
+            self.updated = True
+
+        def solve(self):
+            x = np.full(self.qp.n, np.nan) if self.updated else np.zeros(self.qp.n)
+            return SimpleNamespace(status="solved", x=x)
+
+    monkeypatch.setattr(study, "QPSolver", NaNAfterUpdates)
+    spec = {**_qp_spec(count=2), "kind": "session", "length": 3}
+    calls = study.run_task(spec)["calls"]
+    assert len(calls) == 6
+    after_updates = [c for c in calls if not c["item"].endswith(".0")]
+    assert {(c["verdict"], c["finite"]) for c in after_updates} <= {("wrong_solved", False)}
+
+
 def test_malformed_outcomes_are_classified():
     assert study._malformed_outcome(DimensionError("x"), None)["outcome"] == "named"
     assert study._malformed_outcome(TypeError("x"), None)["outcome"] == "plain"
@@ -130,11 +150,12 @@ def test_malformed_outcomes_are_classified():
 
 def test_study_end_to_end_at_a_tiny_size():
     config = study.Config(qp_problems=4, allocation_problems=3, problems_per_task=2, max_n=4, max_k=2, max_m=4,
-                          solvers=["clarabel"], methods=["wls"], qp_classes=["identity", "infeasible_inequalities"],
+                          sequences=1, sequence_length=3, solvers=["clarabel"], methods=["wls"],
+                          qp_classes=["identity", "infeasible_inequalities"],
                           allocation_classes=["identity_wu", "unattainable", "huge_v"])
     specs = list(study.tasks(config))
-    assert [s["id"] for s in specs] == ["qp/clarabel/00000", "qp/clarabel/00002", "allocation/wls/00000",
-                                        "allocation/wls/00002", "malformed"]
+    assert [s["id"] for s in specs] == ["qp/clarabel/00000", "qp/clarabel/00002", "session/clarabel/00000",
+                                        "allocation/wls/00000", "allocation/wls/00002", "malformed"]
     records = [study.run_task(spec) for spec in specs]
     summary = study.summarize(records, config)
     tables = summary["tables"]
@@ -146,6 +167,8 @@ def test_study_end_to_end_at_a_tiny_size():
         counted = sum(row[k] for k in ("wrong solved", "false infeasible", "missed success", "invalid output",
                                        "exceptions (named)", "exceptions (other)", "time-outs"))
         assert 0 <= counted <= row["judged"]
+    (session_row,) = tables["QP sessions (QPSolver with updates)"]
+    assert session_row["calls"] == 3
     inputs = {row["input"] for row in tables["Malformed input"]}
     assert {"solve_qp(qp, 42)", "complex v", "B of shape (0, 3)"} <= inputs
     assert {row["class"] for row in tables["QP backends: correct status % by problem class"]} == {
