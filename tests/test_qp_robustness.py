@@ -181,3 +181,14 @@ def test_config_checks():
         list(study.tasks(study.Config(problems_per_task=0)))
     with pytest.raises(ValueError, match="time_limit"):
         list(study.tasks(study.Config(time_limit=0.0)))
+
+
+@pytest.mark.parametrize("name", ["qp-robustness-medium.toml", "qp-robustness-full.toml"])
+def test_shipped_configs_load(name):
+    from pathlib import Path
+
+    from workbench.runner import build_config, load_study
+
+    config = build_config(load_study("qp-robustness"), Path(study.__file__).parent / "configs" / name)
+    assert config.qp_problems >= 450 and config.max_n == 60 and (config.max_k, config.max_m) == (10, 20)
+    assert config.time_limit > 0
