@@ -15,6 +15,8 @@ QPs (min 1/2 x'Hx + g'x s.t. A_eq x = b_eq, A_in x <= b_in, lb <= x <= ub, n in 
 * ``badly_scaled``: a well-scaled problem in y, written in x = D y with D = diag(10^U(-3, 3)), the
   rows scaled by 10^U(-3, 3) and the objective by 10^U(-6, 6). Its reference is that of the
   well-scaled problem, transformed exactly (x* = D y*, f* = sigma f_y*), not a solve of the scaled one;
+  ``badly_scaled_box_only`` the same of a box-only problem with diagonal H (as the box-only QPs with
+  H entries from 1e-6 to 1e9 on which solvers have claimed wrong optima);
 * ``infeasible_equality_box`` (sum x = beyond what the box reaches), ``infeasible_inequalities``
   (a'x <= beta and a'x >= beta + delta), ``infeasible_equalities`` (a'x = beta and a'x = beta +
   delta), ``infeasible_inequality_box`` (a >= 0, a'x below its minimum over the box); the margins
@@ -89,7 +91,8 @@ __all__ = [
 QP_INFEASIBLE_CLASSES = ("infeasible_equality_box", "infeasible_inequalities", "infeasible_equalities",
                          "infeasible_inequality_box")
 QP_CLASSES = ("identity", "diagonal", "ill_conditioned", "box_without_zero", "zero_width_box", "duplicate_rows",
-              "redundant_rows", "badly_scaled", *QP_INFEASIBLE_CLASSES, "box_only", "unconstrained", "mpc_like")
+              "redundant_rows", "badly_scaled", "badly_scaled_box_only", *QP_INFEASIBLE_CLASSES, "box_only",
+              "unconstrained", "mpc_like")
 ALLOCATION_CLASSES = ("identity_wu", "diagonal_wu", "ill_conditioned_wu", "box_without_zero", "nearly_rank_deficient",
                       "unattainable", "huge_v")
 #: The classes whose items start the session sequences (:func:`qp_sequence`).
@@ -269,8 +272,8 @@ def _redundant_rows(rng, n):
     return d
 
 
-def _badly_scaled(rng, n):
-    base = _general(rng, n, "diagonal")
+def _badly_scaled(rng, n, box_only: bool = False):
+    base = _box_only(rng, n, diagonal=True) if box_only else _general(rng, n, "diagonal")
     D = 10.0 ** rng.uniform(-3, 3, n)
     sigma = 10.0 ** rng.uniform(-6, 6)
     r_eq = 10.0 ** rng.uniform(-3, 3, len(base["b_eq"]))
@@ -327,8 +330,9 @@ def _infeasible_inequality_box(rng, n):
     return d
 
 
-def _box_only(rng, n):
-    H = np.diag(10.0 ** rng.uniform(-2, 2, n)) if rng.random() < 0.5 else _spd(rng, 10.0 ** rng.uniform(-2, 2, n))
+def _box_only(rng, n, diagonal: bool = False):
+    diagonal = rng.random() < 0.5 or diagonal
+    H = np.diag(10.0 ** rng.uniform(-2, 2, n)) if diagonal else _spd(rng, 10.0 ** rng.uniform(-2, 2, n))
     lb = rng.uniform(-2, 0.5, n)
     ub = lb + rng.uniform(0.1, 2, n)
     return {"H": H, "g": 3 * rng.standard_normal(n) * np.diag(H), "A_eq": np.zeros((0, n)), "b_eq": np.zeros(0),
@@ -359,6 +363,7 @@ _QP_GENERATORS = {
     "duplicate_rows": _duplicate_rows,
     "redundant_rows": _redundant_rows,
     "badly_scaled": _badly_scaled,
+    "badly_scaled_box_only": partial(_badly_scaled, box_only=True),
     "infeasible_equality_box": _infeasible_equality_box,
     "infeasible_inequalities": _infeasible_inequalities,
     "infeasible_equalities": _infeasible_equalities,
@@ -488,7 +493,8 @@ def _closed_form(item: QPItem) -> np.ndarray | None:
     """The exact optimum where one exists: unconstrained (-H^-1 g), box-only with diagonal H (clip)."""
     if item.lb is None and item.ub is None and not len(item.b_eq) and not len(item.b_in):
         return np.linalg.solve(item.H, -item.g)
-    if item.cls == "box_only" and np.count_nonzero(item.H - np.diag(np.diag(item.H))) == 0:
+    box_only = item.lb is not None and item.ub is not None and not len(item.b_eq) and not len(item.b_in)
+    if box_only and np.count_nonzero(item.H - np.diag(np.diag(item.H))) == 0:
         return np.clip(-item.g / np.diag(item.H), item.lb, item.ub)
     return None
 

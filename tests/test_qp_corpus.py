@@ -66,7 +66,7 @@ def brute_force_qp(item, tol=1e-7, scale=1.0):
 
 
 BRUTE_FORCE_CLASSES = ("identity", "diagonal", "box_without_zero", "zero_width_box", "duplicate_rows",
-                       "redundant_rows", "box_only", "unconstrained", "badly_scaled")
+                       "redundant_rows", "box_only", "unconstrained", "badly_scaled", "badly_scaled_box_only")
 
 
 @pytest.mark.parametrize("cls", BRUTE_FORCE_CLASSES)
