@@ -29,6 +29,11 @@ Rates, over the calls whose item has a certain reference: **success** = share of
 status tells the truth, success or failure). Items whose references disagree are counted apart
 ("uncertain") and not judged.
 
+Sessions: sequences of QPs of one structure (:func:`problems.qp_corpus.qp_sequence`) go through one
+``QPSolver`` per sequence: the first is solved, then g, b_in and the bounds are updated and the next
+solved (warm-started where the backend can); some steps are infeasible, so a session must report that
+and recover. Each solve is judged as above (a session that raised is rebuilt for the next QP).
+
 Time limit: each call runs in the task's process. Backends with a time-limit option get it set to
 ``time_limit`` (OSQP, DAQP, Clarabel ``time_limit``; qpOASES ``CPUtime``; a backend that rejects the
 option runs without it, noted in the record); the others (PIQP, proxsuite, quadprog, EPA, the
