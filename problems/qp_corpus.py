@@ -31,6 +31,8 @@ Allocation problems ((6.1)/(6.2) data: B (k x m), box, Wu; k in [1, max_k], m in
 ``box_without_zero``, ``nearly_rank_deficient`` (B's smallest singular value 10^U(-9, -6) of its
 largest; v attainable or not, alternately), ``unattainable`` (v = s h(c) c, h the support function
 of the attainable set in a random unit direction c, s ~ U(1.05, 3): outside it, guaranteed),
+``near_boundary`` (v = s rho(c) c, rho the radial distance of the attainable set's boundary in a
+random direction c, by an LP; s ~ U(0.95, 0.999) attainable and U(1.001, 1.05) not, alternately),
 ``huge_v`` (|v| = 1e300; attainable by no bounded u). The others place v = B u0 with u0 inside the
 box: attainable by construction.
 
@@ -94,7 +96,7 @@ QP_CLASSES = ("identity", "diagonal", "ill_conditioned", "box_without_zero", "ze
               "redundant_rows", "badly_scaled", "badly_scaled_box_only", *QP_INFEASIBLE_CLASSES, "box_only",
               "unconstrained", "mpc_like")
 ALLOCATION_CLASSES = ("identity_wu", "diagonal_wu", "ill_conditioned_wu", "box_without_zero", "nearly_rank_deficient",
-                      "unattainable", "huge_v")
+                      "near_boundary", "unattainable", "huge_v")
 #: The classes whose items start the session sequences (:func:`qp_sequence`).
 SEQUENCE_CLASSES = ("mpc_like", "diagonal", "box_only", "zero_width_box", "ill_conditioned")
 _QP_KIND, _ALLOCATION_KIND, _SEQUENCE_KIND = 1, 2, 3
@@ -593,6 +595,11 @@ def allocation_item(seed: int, index: int, classes=ALLOCATION_CLASSES, max_k: in
     v, attainable = B @ u0, True
     if cls == "unattainable" or (cls == "nearly_rank_deficient" and index % 2 == 1):
         v, attainable = _beyond_reach(rng, B, umin, umax), False
+    if cls == "near_boundary":
+        c = rng.standard_normal(k)
+        c /= np.linalg.norm(c)
+        attainable = index % 2 == 0
+        v = (rng.uniform(0.95, 0.999) if attainable else rng.uniform(1.001, 1.05)) * _radius(B, umin, umax, c) * c
     if cls == "huge_v":
         v = HUGE_V * np.where(np.arange(k) % 2 == 0, 1.0, -1.0)
         attainable = False
@@ -600,6 +607,20 @@ def allocation_item(seed: int, index: int, classes=ALLOCATION_CLASSES, max_k: in
     if truth:
         item.truth = allocation_truth(item)
     return item
+
+
+def _radius(B, umin, umax, c) -> float:
+    """The distance from 0 to the boundary of the attainable set along the unit direction c: max t
+    s.t. B u = t c, u in the box (an LP, HiGHS; 0 lies inside when the box contains 0 and B has full
+    row rank)."""
+    from scipy.optimize import linprog
+
+    k, m = B.shape
+    objective = np.zeros(m + 1)
+    objective[-1] = -1.0
+    res = linprog(objective, A_eq=np.hstack([B, -c[:, None]]), b_eq=np.zeros(k),
+                  bounds=list(zip(umin, umax)) + [(0.0, None)], method="highs")
+    return float(res.x[-1])
 
 
 def _beyond_reach(rng, B, umin, umax) -> np.ndarray:

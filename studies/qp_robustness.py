@@ -1,10 +1,11 @@
 """Robustness of every QP backend and allocation method: do "solved" and "infeasible" tell the truth?
 
 Beyond the thesis. Every backend of ``workbench.qp`` and every method of ``solvers.ALLOCATORS`` is
-run on the corpus of :mod:`problems.qp_corpus` (degenerate, badly scaled and infeasible QPs; allocation
-problems with ill-conditioned weights, boxes without 0, nearly rank-deficient B, unattainable and huge
-v), whose ground truth is computed independently (LPs, Clarabel at tight tolerances cross-checked by
-a second solver, closed forms). Each call is judged against that truth:
+run on the corpus of :mod:`problems.qp_corpus` (degenerate, badly scaled and infeasible QPs;
+allocation problems with ill-conditioned weights, boxes without 0, nearly rank-deficient B, v near
+the boundary of the attainable set, unattainable and huge v), whose ground truth is computed
+independently (LPs, Clarabel at tight tolerances cross-checked by a second solver, closed forms).
+Each call is judged against that truth:
 
 * ``correct``: "solved" on a feasible problem with x finite, the largest constraint violation at most
   ``residual_tolerance`` times the item's constraint scale, and the objective at most the optimum plus
