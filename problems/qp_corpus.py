@@ -593,12 +593,13 @@ def allocation_item(seed: int, index: int, classes=ALLOCATION_CLASSES, max_k: in
         B = (U * s) @ Vt
     u0 = umin + (umax - umin) * rng.uniform(0.05, 0.95, m)
     v, attainable = B @ u0, True
-    if cls == "unattainable" or (cls == "nearly_rank_deficient" and index % 2 == 1):
+    inside = (index // len(tuple(classes))) % 2 == 0  # alternates between the items of one class
+    if cls == "unattainable" or (cls == "nearly_rank_deficient" and not inside):
         v, attainable = _beyond_reach(rng, B, umin, umax), False
     if cls == "near_boundary":
         c = rng.standard_normal(k)
         c /= np.linalg.norm(c)
-        attainable = index % 2 == 0
+        attainable = inside
         v = (rng.uniform(0.95, 0.999) if attainable else rng.uniform(1.001, 1.05)) * _radius(B, umin, umax, c) * c
     if cls == "huge_v":
         v = HUGE_V * np.where(np.arange(k) % 2 == 0, 1.0, -1.0)

@@ -214,6 +214,15 @@ def test_allocation_classes_have_certain_references(cls):
         assert item.truth["attainable"] == item.designed_attainable
 
 
+@pytest.mark.parametrize("cls", ["nearly_rank_deficient", "near_boundary"])
+def test_mixed_classes_alternate_attainable_and_unattainable_v(cls):
+    """Within the full corpus too, whatever the number of classes."""
+    index = ALLOCATION_CLASSES.index(cls)
+    step = len(ALLOCATION_CLASSES)
+    flags = [allocation_item(0, index + j * step, max_k=4, max_m=8).truth["attainable"] for j in range(4)]
+    assert flags == [True, False, True, False]
+
+
 def test_allocation_class_features():
     huge = allocation_item(0, 0, classes=("huge_v",))
     assert np.abs(huge.v).max() == 1e300 and huge.truth["attainable"] is False
