@@ -343,3 +343,5 @@ def hover_model() -> Model:
 def small_angle_model() -> Model:
     """The small-angle hover (8.25)-(8.26), Table 8.5 small-angle column: a ``workbench.models`` entry."""
     return Hover(variant="small_angle").model
+
+from problems.hover_mpc import hover_mpc  # noqa: E402,F401  (the MPC of section 8.5, beside the plant)
