@@ -505,7 +505,8 @@ class MPCController:
         What a step whose QP is not solved applies: "send" the computed first input clipped to the
         input bounds (the thesis' choice, 8.5.4), "hold" the previous input, "shift" the next input
         of the last solved plan. Non-finite QP data (no computed input) fall back to "hold" for
-        "send". Every such step is counted in :attr:`infeasible_steps`.
+        "send". Every such step is counted in :attr:`infeasible_steps`; so is a step whose W_delta the
+        session or the backend finds not positive definite in floating point (status "numerical_error").
     compiled : bool
         Evaluate the QP data through generated, compiled C.
     p : model parameters (None = defaults).
@@ -544,12 +545,16 @@ class MPCController:
         if not _finite(W, c, A, b):
             return self._fallback(args[1], None, StepInfo("numerical_error", 0, build, 0.0, 0.0, True, ""))
         start = time.perf_counter()
-        if self.session is None:
-            self.session = QPSolver(self.solver, QP(2 * W, 2 * c, A_in=A, b_in=b), **self.solver_options)
-        else:
-            self.session.update(H=2 * W, g=2 * c, A_in=A, b_in=b)
-        update = time.perf_counter() - start
-        sol = self.session.solve()
+        try:
+            if self.session is None:
+                self.session = QPSolver(self.solver, QP(2 * W, 2 * c, A_in=A, b_in=b), **self.solver_options)
+            else:
+                self.session.update(H=2 * W, g=2 * c, A_in=A, b_in=b)
+            update = time.perf_counter() - start
+            sol = self.session.solve()
+        except NotConvexError:  # W_delta numerically indefinite (8.5.4.1: A^j of an unstable linearisation)
+            info = StepInfo("numerical_error", 0, build, time.perf_counter() - start, 0.0, True, "")
+            return self._fallback(args[1], None, info)
         info = StepInfo(str(sol.status), int(sol.iterations), build, update, float(sol.solve_time), False, "plan")
         if sol.status == "solved":
             self._plan, self._plan_index = mpc.inputs(args[1], sol.x), 0
