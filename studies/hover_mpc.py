@@ -33,6 +33,10 @@ NAME = "hover-mpc"
 PLANT_DT = 1e-3
 #: cvxpy is a modelling layer over the other solvers (>= 1 ms per solve): not a closed-loop backend.
 EXCLUDED = ("cvxpy",)
+#: EPA's options here: its default minimum-progress stop (progress_tol = 5e-4 relative to 1 + max|b|)
+#: ends the exterior path of these QPs early and then reports "infeasible" for feasible ones (u*_E
+#: still violating A_iq u <= b_iq); 1e-9 lets the path reach the feasible set (9-10 exterior iterations).
+EPA_OPTIONS = {"progress_tol": 1e-9}
 #: (configuration, reference, variant) -> the thesis' figures of that run.
 THESIS_FIGURES = {(1, "square", "thesis"): "8.30, 8.31, 8.34, 8.35, 8.38",
                   (1, "sine", "thesis"): "8.32, 8.33, 8.36, 8.37, 8.39",
@@ -56,6 +60,7 @@ class Config:
     timing_samples: int = 200
     log_every: int = 20                                        # plant steps between logged samples
     yaw_rate_floor: float = 0.06                               # rad/s, see _measured_state
+    epa_options: dict[str, float] = field(default_factory=lambda: dict(EPA_OPTIONS))
 
 
 def _solvers(config: Config) -> list[str]:
@@ -74,7 +79,7 @@ def tasks(config: Config) -> Iterable[dict]:
         if r not in REFERENCES:
             raise ValueError(f"references: expected entries of {sorted(REFERENCES)}, got {r!r}")
     base = {"t_end": config.t_end, "policy": config.policy, "log_every": config.log_every, "np": None,
-            "yaw_rate_floor": config.yaw_rate_floor,
+            "yaw_rate_floor": config.yaw_rate_floor, "epa_options": dict(config.epa_options),
             "preview": "known", "prediction": "small_angle", "kind": "closed_loop"}
     for c in config.configurations:
         for r in config.references:
@@ -129,7 +134,8 @@ def _closed_loop(spec: dict) -> dict:
     t0 = time.perf_counter()
     plant_hover = Hover()
     mpc = hover_mpc(spec["configuration"], prediction=spec["prediction"], np=spec["np"], nc=spec["np"])
-    ctrl = MPCController(mpc, solver=spec["solver"], policy=spec["policy"])
+    options = spec["epa_options"] if spec["solver"] == "epa" else {}
+    ctrl = MPCController(mpc, solver=spec["solver"], policy=spec["policy"], **options)
     Ts = mpc.Ts
     n_samples = int(round(spec["t_end"] / Ts)) + mpc.np + 1
     R_samples = reference(spec["reference"], np.arange(n_samples) * Ts, plant_hover.equilibrium)
@@ -147,7 +153,7 @@ def _closed_loop(spec: dict) -> dict:
         state["u"], state["k"] = u, k + 1
         return u
 
-    _warm_up(mpc, spec["solver"], plant_hover.x_equilibrium, R_samples)
+    _warm_up(mpc, spec["solver"], options, plant_hover.x_equilibrium, R_samples)
     setup = time.perf_counter() - t0
     t1 = time.perf_counter()
     res = simulate(plant_hover.model, plant_hover.x_equilibrium, spec["t_end"], PLANT_DT, controller=controller,
@@ -175,9 +181,9 @@ def _closed_loop(spec: dict) -> dict:
     }
 
 
-def _warm_up(mpc, solver: str, x0: np.ndarray, R_samples: np.ndarray) -> None:
+def _warm_up(mpc, solver: str, options: dict, x0: np.ndarray, R_samples: np.ndarray) -> None:
     """One throwaway solve so that just-in-time compilation (EPA's numba core) is not timed as a step."""
-    MPCController(mpc, solver=solver).step(x0, np.full(4, 2.25), R_samples[1:1 + mpc.np])
+    MPCController(mpc, solver=solver, **options).step(x0, np.full(4, 2.25), R_samples[1:1 + mpc.np])
 
 
 def _timing(spec: dict) -> dict:
@@ -365,6 +371,8 @@ def _notes(loops: list[dict], config: Config) -> list[str]:
         "not across runs.",
         "QP size: A_iq has 2 nc m input rows and 2 ni n_b output rows (8.95); the thesis' counts under Tables "
         "8.7-8.9 (320 / 430 / 200) count each two-sided output constraint once (2 nc m + ni n_b).",
+        f"EPA runs with the options {config.epa_options} (see EPA_OPTIONS: its default progress stop reports "
+        "feasible MPC QPs as infeasible).",
         "Agreement with the thesis: see the ratio table (the thesis found EPA significantly faster than qpOASES, "
         "Figs 8.34-8.37), configuration 1 against 3 on e_abs (the thesis: 1 best, 3 a little worse), and the "
         "unpredictable reference (8.5.4.4: a massive performance decrease). References and amplitudes are ours.",

@@ -6,6 +6,7 @@
                         [--scheduler ADDRESS|local:N] [--resume]
     workbench report DIR                   re-render DIR/report.md from DIR's results database
     workbench codegen MODEL --out DIR      C code of a model's functions, compiled and verified
+    workbench codegen mpc --config F --out DIR   C code of an MPC's QP data (8.104), compiled and verified
 
 Errors the user can fix (unknown names, bad values, unreachable scheduler, unwritable folder) end
 with a one-line message on stderr and exit status 2, never a traceback.
@@ -94,8 +95,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_delegate("workbench.report", "cli_report"))
 
     p = sub.add_parser("codegen", help="generate, compile and verify C code of a model")
-    p.add_argument("model", help="model name (hover, hev, clutch, ...)")
+    p.add_argument("model", help="model name (hover, hev, clutch, ...), or mpc with --config")
     p.add_argument("--out", type=Path, required=True, help="output directory")
+    p.add_argument("--config", type=Path, help="for `codegen mpc`: TOML description of the MPC")
     p.set_defaults(func=_delegate("workbench.codegen", "cli_codegen"))
     return parser
 

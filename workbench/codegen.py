@@ -19,7 +19,9 @@ loaded with ``casadi.external`` and compared with the symbolic Functions at rand
 (``{model}_client.c``) that evaluates the generated B_u(x) at a state given on its command line
 and prints it is written and compiled as well: a real client of the generated code.
 
-CLI: ``workbench codegen MODEL --out DIR`` (models from the entry-point group ``workbench.models``).
+CLI: ``workbench codegen MODEL --out DIR`` (models from the entry-point group ``workbench.models``);
+``workbench codegen mpc --config F.toml --out DIR``: the QP-data Function of an MPC described in F
+(:func:`workbench.mpc.mpc_from_description`), by :func:`generate_mpc_code`.
 Per-call timings of the symbolic and the compiled Functions: ``python -m workbench.codegen MODEL``.
 """
 
@@ -43,7 +45,8 @@ from workbench.model import Model
 
 __all__ = ["CodegenError", "CodegenResult", "generate_model_code", "model_functions", "compile_shared",
            "compile_function",
-           "compile_client", "verify", "available_models", "load_model", "cli_codegen", "TAYLOR_ORDER"]
+           "compile_client", "verify", "available_models", "load_model", "cli_codegen", "TAYLOR_ORDER",
+           "generate_mpc_code"]
 
 #: n_d of the generated Taylor discretisation (8.74), the thesis' choice.
 TAYLOR_ORDER = 4
@@ -242,8 +245,65 @@ def load_model(name: str) -> Model:
     raise UnknownNameError(f"unknown model {name!r}; known: {', '.join(sorted(available_models())) or 'none'}")
 
 
+def generate_mpc_code(mpc, out: Path, *, verify_points: int = 10, seed: int = 0) -> CodegenResult:
+    """C code of an MPC's QP-data Function (x, u_prev, r, p) -> (W, c, A_iq, b_iq) (8.104) in ``out``:
+    generated with a header, compiled, loaded back and compared with the symbolic Function at random
+    points (states and inputs N(0, 0.5^2), references N(0, 0.3^2), default parameters)."""
+    out = Path(out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise CodegenError(f"--out: cannot create directory {out}: {exc}") from exc
+    fun = mpc.function
+    name = fun.name()
+    gen = ca.CodeGenerator(f"{name}.c", {"with_header": True, "casadi_real": "double"})
+    gen.add(fun)
+    gen.generate(str(out) + os.sep)
+    source, header = out / f"{name}.c", out / f"{name}.h"
+    library = compile_shared(source, out / f"{name}.so")
+    compiled = ca.external(name, str(library))
+    rng = np.random.default_rng(seed)
+    worst = {label: 0.0 for label in fun.name_out()}
+    for _ in range(verify_points):
+        args = [rng.normal(0.0, 0.5, fun.nnz_in(0)), rng.normal(0.0, 0.5, fun.nnz_in(1)),
+                rng.normal(0.0, 0.3, fun.size_in(2)), mpc.model.parameter_vector()]
+        for label, a, b in zip(fun.name_out(), fun.call(args), compiled.call(args)):
+            a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+            worst[label] = max(worst[label], float(np.abs(b - a).max() / max(np.abs(a).max(), 1e-300)))
+    bad = {k: v for k, v in worst.items() if not v <= VERIFY_TOLERANCE}
+    if bad:
+        raise CodegenError(f"compiled MPC code differs from the symbolic Function: {bad}")
+    return CodegenResult(source=source, header=header, library=library, functions=[name],
+                         max_relative_error=worst)
+
+
+def _cli_codegen_mpc(args) -> int:
+    """``workbench codegen mpc --config F.toml --out DIR``: F describes the MPC (see workbench.mpc)."""
+    from workbench.mpc import mpc_from_description
+    from workbench.runner import tomllib
+
+    if args.config is None:
+        raise CodegenError("codegen mpc: --config F.toml (the MPC description) is required")
+    try:
+        values = tomllib.loads(Path(args.config).read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise CodegenError(f"--config {args.config}: not valid TOML: {exc}") from exc
+    values = values.get("mpc", values)
+    if "model" not in values:
+        raise CodegenError(f"--config {args.config}: the MPC description needs a 'model' key "
+                           f"(one of {', '.join(sorted(available_models()))})")
+    mpc = mpc_from_description(values, load_model(values["model"]))
+    result = generate_mpc_code(mpc, Path(args.out))
+    print(f"{mpc!r}: {result.source} {result.header} {result.library}")
+    for label, err in result.max_relative_error.items():
+        print(f"  {label:<6s} compiled vs symbolic: max relative error {err:.1e}")
+    return 0
+
+
 def cli_codegen(args) -> int:
     """``workbench codegen MODEL --out DIR``: generate, compile, verify; print a summary."""
+    if args.model == "mpc":
+        return _cli_codegen_mpc(args)
     model = load_model(args.model)
     result = generate_model_code(model, Path(args.out))
     print(f"{model.name}: {result.source} {result.header} {result.library}")
