@@ -43,6 +43,7 @@ __all__ = [
     "RandomCase",
     "random_cases",
     "random_inequality_qp",
+    "TABLE_6_7_G_SCALE",
     "WEIGHT_KINDS",
     "ERPINVExample",
     "thesis_example_521",
@@ -56,6 +57,11 @@ WEIGHT_KINDS = ("identity", "diagonal", "dense")
 
 
 # --- (6.64): the small example of section 6.5.1 --------------------------------------------------------
+
+
+#: The scale of the linear term of :func:`random_inequality_qp` whose active sets have the size that
+#: Table 6.7's quadprog iteration counts imply (about ten constraints at m = 500, Wu = I).
+TABLE_6_7_G_SCALE = 0.8
 
 
 def thesis_example_664(Wv=None) -> tuple[AllocationProblem, np.ndarray, np.ndarray]:
@@ -202,18 +208,24 @@ def random_cases(
         yield RandomCase(i, m, k, feasible, wu, wv, up, prob, v, placement)
 
 
-def random_inequality_qp(rng: np.random.Generator, n: int = 500, n_in: int = 500, w: str = "identity") -> QP:
+def random_inequality_qp(rng: np.random.Generator, n: int = 500, n_in: int = 500, w: str = "identity",
+                         g_scale: float | None = None) -> QP:
     """A strictly convex QP of the Table 6.7 kind: box bounds, no equalities (k = 0), ``n_in``
     general inequalities A_in x <= b_in (6.65) and a non-zero linear term (c_u != 0).
 
-    Our choice: H = 2 W with W = Wu'Wu from :func:`random_weight`; g ~ N(0, 1) * n**0.5 (so that
+    Our choice: H = 2 W with W = Wu'Wu from :func:`random_weight`; g ~ N(0, 1) * g_scale (so that
     the unconstrained minimiser lies outside the feasible set and constraints become active);
     box [-1, 1]; A_in standard normal with b_in ~ U(1, 2) * sqrt(n) (x = 0 is strictly feasible).
+
+    ``g_scale=None`` is n**0.5: about 450 of the 1000 constraints are active at the optimum (m = 500),
+    and quadprog takes 460-505 iterations, where Table 6.7 reports 9.3 / 10.1 / 15.2 for QUA (one
+    active-set change per iteration: about ten active constraints). ``g_scale=TABLE_6_7_G_SCALE``
+    gives active sets of that size (7-9 for Wu = I, 20-40 for diagonal and dense Wu).
     """
     Wu = random_weight(rng, n, w)
     H = 2.0 * Wu.T @ Wu
     H = 0.5 * (H + H.T)
-    g = rng.standard_normal(n) * np.sqrt(n)
+    g = rng.standard_normal(n) * (np.sqrt(n) if g_scale is None else float(g_scale))
     A = rng.standard_normal((n_in, n))
     b = rng.uniform(1.0, 2.0, n_in) * np.sqrt(n)
     return QP(H, g, A_in=A, b_in=b, lb=-np.ones(n), ub=np.ones(n))
