@@ -24,8 +24,18 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from problems.hover import SQUARED_VOLTAGE_BOUNDS, Hover
-from problems.hover_mpc import MPC_CONFIGURATIONS, REFERENCES, hover_mpc, reference
-from workbench.mpc import MPCController
+from problems.hover_mpc import (
+    ANGLE_LIMIT,
+    GAMMA,
+    MPC_CONFIGURATIONS,
+    RDELTA,
+    REFERENCES,
+    RU,
+    THRUST_VOLTAGE,
+    hover_mpc,
+    reference,
+)
+from workbench.mpc import MPCController, StepInfo
 from workbench.qp import available_solvers
 from workbench.simulate import simulate
 
@@ -37,6 +47,7 @@ EXCLUDED = ("cvxpy",)
 #: ends the exterior path of these QPs early and then reports "infeasible" for feasible ones (u*_E
 #: still violating A_iq u <= b_iq); 1e-9 lets the path reach the feasible set (9-10 exterior iterations).
 EPA_OPTIONS = {"progress_tol": 1e-9}
+PEER_VARIANT = "peer: do-mpc (NMPC, IPOPT)"
 #: (configuration, reference, variant) -> the thesis' figures of that run.
 THESIS_FIGURES = {(1, "square", "thesis"): "8.30, 8.31, 8.34, 8.35, 8.38",
                   (1, "sine", "thesis"): "8.32, 8.33, 8.36, 8.37, 8.39",
@@ -61,6 +72,7 @@ class Config:
     log_every: int = 20                                        # plant steps between logged samples
     yaw_rate_floor: float = 0.06                               # rad/s, see _measured_state
     epa_options: dict[str, float] = field(default_factory=lambda: dict(EPA_OPTIONS))
+    peer: bool = False                                         # do-mpc baseline (optional extra "peers")
 
 
 def _solvers(config: Config) -> list[str]:
@@ -86,6 +98,11 @@ def tasks(config: Config) -> Iterable[dict]:
             for s in _solvers(config):
                 yield {**base, "id": f"c{c}-{r}-{s}", "configuration": c, "reference": r, "solver": s,
                        "variant": "thesis"}
+    if config.peer and peer_available():
+        for c in config.configurations:
+            for r in config.references:
+                yield {**base, "id": f"c{c}-{r}-do-mpc", "configuration": c, "reference": r, "solver": "do-mpc",
+                       "variant": PEER_VARIANT}
     one = {**base, "configuration": 1, "solver": config.variant_solver}
     for r in config.references:
         for n in config.horizons:
@@ -135,7 +152,10 @@ def _closed_loop(spec: dict) -> dict:
     plant_hover = Hover()
     mpc = hover_mpc(spec["configuration"], prediction=spec["prediction"], np=spec["np"], nc=spec["np"])
     options = spec["epa_options"] if spec["solver"] == "epa" else {}
-    ctrl = MPCController(mpc, solver=spec["solver"], policy=spec["policy"], **options)
+    if spec["solver"] == "do-mpc":
+        ctrl = DoMPCPeer(spec["configuration"])
+    else:
+        ctrl = MPCController(mpc, solver=spec["solver"], policy=spec["policy"], **options)
     Ts = mpc.Ts
     n_samples = int(round(spec["t_end"] / Ts)) + mpc.np + 1
     R_samples = reference(spec["reference"], np.arange(n_samples) * Ts, plant_hover.equilibrium)
@@ -153,7 +173,8 @@ def _closed_loop(spec: dict) -> dict:
         state["u"], state["k"] = u, k + 1
         return u
 
-    _warm_up(mpc, spec["solver"], options, plant_hover.x_equilibrium, R_samples)
+    if spec["solver"] != "do-mpc":
+        _warm_up(mpc, spec["solver"], options, plant_hover.x_equilibrium, R_samples)
     setup = time.perf_counter() - t0
     t1 = time.perf_counter()
     res = simulate(plant_hover.model, plant_hover.x_equilibrium, spec["t_end"], PLANT_DT, controller=controller,
@@ -184,6 +205,87 @@ def _closed_loop(spec: dict) -> dict:
 def _warm_up(mpc, solver: str, options: dict, x0: np.ndarray, R_samples: np.ndarray) -> None:
     """One throwaway solve so that just-in-time compilation (EPA's numba core) is not timed as a step."""
     MPCController(mpc, solver=solver, **options).step(x0, np.full(4, 2.25), R_samples[1:1 + mpc.np])
+
+
+def peer_available() -> bool:
+    try:
+        import do_mpc  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+class DoMPCPeer:
+    """The hover MPC of a configuration formulated in do-mpc: the same small-angle model (8.25), horizon,
+    weights (8.101) and thrust term (8.98), input and angle bounds, solved as a nonlinear MPC by IPOPT.
+
+    Differences that do-mpc's formulation imposes: the prediction is the nonlinear model itself (RK4,
+    4 substeps per Ts) instead of the linearisation at x_k, and the angle bounds hold over the whole
+    horizon, not only the first ni steps. ``step`` mirrors :meth:`MPCController.step`.
+    """
+
+    def __init__(self, configuration: int):
+        import warnings
+
+        import casadi as ca
+
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            import do_mpc
+        table = MPC_CONFIGURATIONS[configuration]
+        self.Ts, self.np = table["Ts"], table["np"]
+        prediction = Hover(variant="small_angle").model
+        step = prediction.function("rk4", dt=self.Ts, substeps=4)
+        model = do_mpc.model.Model("discrete")
+        x = model.set_variable("_x", "x", (6, 1))
+        u = model.set_variable("_u", "u", (4, 1))
+        r = model.set_variable("_tvp", "r", (3, 1))
+        model.set_rhs("x", step(x, u, prediction.parameter_vector()))
+        e = x[:3] - r
+        track = ca.mtimes([e.T, ca.DM(np.diag(table["q"])), e])
+        thrust = GAMMA * (4 * THRUST_VOLTAGE**2 - ca.sum1(u)) ** 2
+        model.set_expression("track", track)
+        model.set_expression("stage", track + ca.mtimes([u.T, ca.DM(np.diag(RU)), u]) + thrust)
+        model.setup()
+        mpc = do_mpc.controller.MPC(model)
+        mpc.settings.n_horizon, mpc.settings.t_step = self.np, self.Ts
+        mpc.settings.store_full_solution = False
+        mpc.settings.nlpsol_opts = {"ipopt.print_level": 0, "print_time": 0, "ipopt.sb": "yes"}
+        mpc.set_objective(lterm=model.aux["stage"], mterm=model.aux["track"])
+        mpc.set_rterm(u=np.array(RDELTA))
+        lo, hi = SQUARED_VOLTAGE_BOUNDS
+        mpc.bounds["lower", "_u", "u"], mpc.bounds["upper", "_u", "u"] = lo, hi
+        angle = np.array([ANGLE_LIMIT, ANGLE_LIMIT, np.inf, np.inf, np.inf, np.inf])
+        mpc.bounds["lower", "_x", "x"], mpc.bounds["upper", "_x", "x"] = -angle, angle
+        self._tvp = mpc.get_tvp_template()
+        self._preview = np.zeros((self.np, 3))
+        mpc.set_tvp_fun(self._tvp_fun)
+        mpc.setup()
+        self.mpc, self.steps, self.infeasible_steps, self.last, self._started = mpc, 0, 0, None, False
+
+    def _tvp_fun(self, t_now):
+        for k in range(self.np + 1):  # stage k holds r_{k+j}; stage 0 (y_k itself) the first preview row
+            self._tvp["_tvp", k, "r"] = self._preview[max(k - 1, 0)]
+        return self._tvp
+
+    def step(self, x, u_prev, r_preview) -> np.ndarray:
+        mpc = self.mpc
+        self._preview = np.asarray(r_preview, dtype=float).reshape(-1, 3) * np.ones((self.np, 1))
+        mpc.u0 = np.asarray(u_prev, dtype=float).reshape(-1, 1)
+        if not self._started:
+            mpc.x0 = np.asarray(x, dtype=float).reshape(-1, 1)
+            mpc.set_initial_guess()
+            self._started = True
+        start = time.perf_counter()
+        u = mpc.make_step(np.asarray(x, dtype=float).reshape(-1, 1)).ravel()
+        elapsed = time.perf_counter() - start
+        stats = mpc.solver_stats
+        ok = bool(stats["success"])
+        self.steps += 1
+        self.infeasible_steps += not ok
+        self.last = StepInfo("solved" if ok else str(stats["return_status"]), int(stats["iter_count"]), 0.0, 0.0,
+                             elapsed, not ok, "plan")
+        return u
 
 
 def _timing(spec: dict) -> dict:
@@ -362,6 +464,8 @@ def _fastest_external(loops: list[dict], rec: dict) -> str | None:
 
 def _notes(loops: list[dict], config: Config) -> list[str]:
     notes = [
+        *([] if not config.peer or peer_available() else
+          ["The do-mpc baseline was skipped: do-mpc is not installed (pip install -e .[peers])."]),
         f"Each closed loop simulates {config.t_end} s: full nonlinear plant (8.23) at 1 kHz (RK4), MPC every Ts "
         "on the small-angle model (8.25) relinearised at the current state, squared-voltage inputs limited to "
         "0..16 V^2 (0..4 V). e_abs is (8.51) over the 1 kHz samples, in degrees. Infeasible steps: QPs a backend "
@@ -373,6 +477,8 @@ def _notes(loops: list[dict], config: Config) -> list[str]:
         "8.7-8.9 (320 / 430 / 200) count each two-sided output constraint once (2 nc m + ni n_b).",
         f"EPA runs with the options {config.epa_options} (see EPA_OPTIONS: its default progress stop reports "
         "feasible MPC QPs as infeasible).",
+        "Peer baseline (if run): the same configuration in do-mpc, a nonlinear MPC on the small-angle model "
+        "solved by IPOPT each step (its 'median solve' is the whole make_step call; iterations are IPOPT's).",
         "Agreement with the thesis: see the ratio table (the thesis found EPA significantly faster than qpOASES, "
         "Figs 8.34-8.37), configuration 1 against 3 on e_abs (the thesis: 1 best, 3 a little worse), and the "
         "unpredictable reference (8.5.4.4: a massive performance decrease). References and amplitudes are ours.",

@@ -3,6 +3,7 @@
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from studies import hover_mpc as study
 from workbench.runner import build_config, load_study
@@ -41,3 +42,15 @@ def test_shipped_configurations_parse():
     for name in ("hover-mpc-1.toml", "hover-mpc-2.toml", "hover-mpc-3.toml", "hover-mpc-thesis.toml"):
         config = build_config(mod, CONFIGS / name)
         assert config.t_end == 30.0 and list(study.tasks(config))
+
+
+def test_peer_baseline_in_do_mpc_tracks_like_ours():
+    pytest.importorskip("do_mpc")
+    config = study.Config(t_end=0.3, configurations=[3], solvers=["daqp"], unpredictable=False, timing=False,
+                          peer=True)
+    specs = list(study.tasks(config))
+    assert [s["solver"] for s in specs] == ["daqp", "do-mpc"]
+    ours, peer = (study.run_task(s) for s in specs)
+    assert peer["steps"] == 3 and peer["infeasible_steps"] == 0
+    # the same configuration: the first inputs (and so the angles over 0.3 s) nearly agree
+    np.testing.assert_allclose(peer["y_deg"], ours["y_deg"], atol=0.5)
