@@ -73,6 +73,7 @@ class Config:
     yaw_rate_floor: float = 0.06                               # rad/s, see _measured_state
     epa_options: dict[str, float] = field(default_factory=lambda: dict(EPA_OPTIONS))
     peer: bool = False                                         # do-mpc baseline (optional extra "peers")
+    paired: bool = True                                        # all solvers on the same QPs, step by step
 
 
 def _solvers(config: Config) -> list[str]:
@@ -114,13 +115,18 @@ def tasks(config: Config) -> Iterable[dict]:
         if config.full_model:
             yield {**one, "id": f"c1-{r}-{config.variant_solver}-full", "reference": r, "prediction": "full",
                    "variant": "full-model prediction"}
+    if config.paired and len(_solvers(config)) > 1:
+        for c in config.configurations:
+            for r in config.references:
+                yield {**base, "id": f"c{c}-{r}-paired", "kind": "paired", "configuration": c, "reference": r,
+                       "solvers": _solvers(config), "variant": "paired"}
     if config.timing:
         for c in config.configurations:
             yield {"id": f"c{c}-timing", "kind": "timing", "configuration": c, "samples": config.timing_samples}
 
 
 def run_task(spec: dict) -> dict:
-    return _timing(spec) if spec["kind"] == "timing" else _closed_loop(spec)
+    return {"timing": _timing, "paired": _paired, "closed_loop": _closed_loop}[spec["kind"]](spec)
 
 
 def _previews(mpc, R_samples: np.ndarray, k: int, preview: str) -> np.ndarray:
@@ -200,6 +206,70 @@ def _closed_loop(spec: dict) -> dict:
         "timing": {"solve_s": solve.tolist(), "build_s": steps["build_time"], "update_s": steps["update_time"],
                    "setup_s": setup, "closed_loop_wall_s": wall, "simulated_s": spec["t_end"]},
     }
+
+
+def _paired(spec: dict) -> dict:
+    """One closed loop (inputs of the first external solver), every solver's session solving each step's QP
+    in turn: per-step solve times side by side under the same machine load (the machine is shared)."""
+    plant_hover = Hover()
+    mpc = hover_mpc(spec["configuration"])
+    solvers = spec["solvers"]
+    driver = next(s for s in solvers if s != "epa")
+    ctrls = {s: MPCController(mpc, solver=s, policy=spec["policy"], **(spec["epa_options"] if s == "epa" else {}))
+             for s in solvers}
+    n_samples = int(round(spec["t_end"] / mpc.Ts)) + mpc.np + 1
+    R_samples = reference(spec["reference"], np.arange(n_samples) * mpc.Ts, plant_hover.equilibrium)
+    for s in solvers:
+        _warm_up(mpc, s, spec["epa_options"] if s == "epa" else {}, plant_hover.x_equilibrium, R_samples)
+    lo, hi = SQUARED_VOLTAGE_BOUNDS
+    state = {"u": np.full(4, 2.25), "k": 0}
+    log = {s: {"solve_s": [], "iterations": [], "status": []} for s in solvers}
+    deviation = {s: 0.0 for s in solvers}
+
+    def controller(t, x):
+        x = _measured_state(x, spec["yaw_rate_floor"])
+        preview = _previews(mpc, R_samples, state["k"], "known")
+        inputs = {}
+        for s in solvers:
+            inputs[s] = ctrls[s].step(x, state["u"], preview)
+            info = ctrls[s].last
+            log[s]["solve_s"].append(info.solve_time)
+            log[s]["iterations"].append(info.iterations)
+            log[s]["status"].append(info.status)
+        u = np.clip(inputs[driver], lo, hi)
+        for s in solvers:
+            deviation[s] = max(deviation[s], float(np.abs(inputs[s] - u).max()))
+        state["u"], state["k"] = u, state["k"] + 1
+        return u
+
+    simulate(plant_hover.model, plant_hover.x_equilibrium, spec["t_end"], PLANT_DT, controller=controller,
+             controller_dt=mpc.Ts, u0=state["u"])
+    return {"id": spec["id"], "kind": "paired", "configuration": spec["configuration"], "reference": spec["reference"],
+            "driver": driver, "solvers": solvers, "max_input_deviation": deviation,
+            "infeasible_steps": {s: ctrls[s].infeasible_steps for s in solvers},
+            "iterations": {s: log[s]["iterations"] for s in solvers},
+            "timing": {"solve_s": {s: log[s]["solve_s"] for s in solvers}}}
+
+
+def _paired_rows(paired: list[dict]) -> list[dict]:
+    rows = []
+    for rec in sorted(paired, key=lambda r: (r["configuration"], r["reference"])):
+        times = {s: np.asarray(v) for s, v in rec["timing"]["solve_s"].items()}
+        if "epa" not in times:
+            continue
+        externals = [s for s in times if s != "epa"]
+        medians = {s: float(np.median(times[s])) for s in times}
+        fastest = min(externals, key=medians.get)
+        best_per_step = np.min(np.vstack([times[s] for s in externals]), axis=0)
+        rows.append({"configuration": rec["configuration"], "reference": rec["reference"], "steps": times["epa"].size,
+                     "EPA median [ms]": round(medians["epa"] * 1e3, 3), "fastest external": fastest,
+                     "its median [ms]": round(medians[fastest] * 1e3, 3),
+                     "EPA / fastest (medians)": round(medians["epa"] / medians[fastest], 2),
+                     "median per-step EPA / best external": round(float(np.median(times["epa"] / best_per_step)), 2),
+                     "EPA median iterations": float(np.median(rec["iterations"]["epa"])),
+                     "infeasible steps (EPA)": rec["infeasible_steps"]["epa"],
+                     "max |u_EPA - u_applied| [V^2]": float(f"{rec['max_input_deviation']['epa']:.2g}")})
+    return rows
 
 
 def _warm_up(mpc, solver: str, options: dict, x0: np.ndarray, R_samples: np.ndarray) -> None:
@@ -435,11 +505,15 @@ def summarize(records: list[dict], config: Config) -> dict:
     import matplotlib
 
     matplotlib.use("Agg")
-    loops = [r for r in records if r.get("kind") != "timing"]
+    loops = [r for r in records if r.get("kind") not in ("timing", "paired")]
     timings = [r for r in records if r.get("kind") == "timing"]
+    paired = [r for r in records if r.get("kind") == "paired"]
     tables = {"Summary: configuration x solver (closed loop)": _summary_rows(loops),
               "EPA (hot start) against the fastest external backend (median solve time per step)": _ratio_rows(loops),
               "Closed loop against real time (EPA)": _realtime_rows(loops)}
+    if paired:
+        tables["EPA against the fastest external backend, side by side on the same QPs (paired steps)"] = \
+            _paired_rows(paired)
     if timings:
         tables["QP data (8.104) per step: symbolic CasADi Function vs compiled C"] = _timing_rows(timings, loops)
     figures = {}

@@ -15,12 +15,13 @@ def test_tiny_run_reports_summary_ratio_and_timing():
     config = study.Config(t_end=0.8, solvers=["epa", "daqp"], references=["square"], timing=False, horizons=[6])
     specs = list(study.tasks(config))
     ids = [s["id"] for s in specs]
-    assert ids == ["c1-square-epa", "c1-square-daqp", "c1-square-epa-np6", "c1-square-epa-unpredictable"]
+    assert ids == ["c1-square-epa", "c1-square-daqp", "c1-square-epa-np6", "c1-square-epa-unpredictable",
+                   "c1-square-paired"]
     records = [study.run_task(s) for s in specs]
     # the compiled-C timing task compiles for ~10 s: summarised here from a record of its shape
     records.append({"id": "c1-timing", "kind": "timing", "configuration": 1,
                     "timing": {"symbolic_s": [2e-3, 3e-3], "compiled_s": [1e-3, 4e-3], "compile_s": 9.0}})
-    loops = [r for r in records if r.get("kind") != "timing"]
+    loops = [r for r in records if r.get("kind") not in ("timing", "paired")]
     for rec in loops:
         assert rec["status"] == "ok" and rec["steps"] == 11 and len(rec["iterations"]) == 11   # t = 0 .. 0.8 s
         assert np.all(np.isfinite(rec["e_abs_deg"]))
@@ -35,6 +36,8 @@ def test_tiny_run_reports_summary_ratio_and_timing():
     timing = out["tables"]["QP data (8.104) per step: symbolic CasADi Function vs compiled C"]
     assert (timing[0]["compiled median [ms]"], timing[0]["compiled max [ms]"]) == (2.5, 4.0)
     assert "solvers-c1-square" in out["figures"]
+    side = out["tables"]["EPA against the fastest external backend, side by side on the same QPs (paired steps)"]
+    assert side[0]["steps"] == 11 and side[0]["max |u_EPA - u_applied| [V^2]"] < 1e-3   # the same QPs, solved alike
 
 
 def test_shipped_configurations_parse():
