@@ -74,6 +74,7 @@ class Config:
     epa_options: dict[str, float] = field(default_factory=lambda: dict(EPA_OPTIONS))
     peer: bool = False                                         # do-mpc baseline (optional extra "peers")
     paired: bool = True                                        # all solvers on the same QPs, step by step
+    closed_loops: bool = True                                  # one closed loop per solver (false: paired only)
 
 
 def _solvers(config: Config) -> list[str]:
@@ -94,7 +95,7 @@ def tasks(config: Config) -> Iterable[dict]:
     base = {"t_end": config.t_end, "policy": config.policy, "log_every": config.log_every, "np": None,
             "yaw_rate_floor": config.yaw_rate_floor, "epa_options": dict(config.epa_options),
             "preview": "known", "prediction": "small_angle", "kind": "closed_loop"}
-    for c in config.configurations:
+    for c in config.configurations if config.closed_loops else ():
         for r in config.references:
             for s in _solvers(config):
                 yield {**base, "id": f"c{c}-{r}-{s}", "configuration": c, "reference": r, "solver": s,
