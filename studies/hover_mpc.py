@@ -67,7 +67,7 @@ class Config:
     horizons: list[int] = field(default_factory=list)          # 8.5.4.2 on configuration 1, e.g. [15, 50]
     unpredictable: bool = True                                 # 8.5.4.4 on configuration 1
     full_model: bool = False                                   # 8.5.4.3 on configuration 1
-    timing: bool = True                                        # QP data per step, symbolic and compiled
+    timing: bool = False                                       # QP data per step, symbolic and compiled C
     timing_samples: int = 200
     log_every: int = 20                                        # plant steps between logged samples
     yaw_rate_floor: float = 0.06                               # rad/s, see _measured_state
