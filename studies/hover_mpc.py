@@ -407,6 +407,7 @@ def _summary_rows(loops: list[dict]) -> list[dict]:
                                                           "8.48, 8.49" if rec["variant"].startswith("np") else "-"),
                      "median solve [ms]": round(med, 3), "max solve [ms]": round(worst, 3),
                      "median iterations": float(np.median(it)) if it else float("nan"),
+                     "median QP data [ms]": round(_ms(rec["timing"]["build_s"])[0], 3),
                      "e_abs phi/theta/psi [deg]": "/".join(f"{e:.2f}" for e in rec["e_abs_deg"]),
                      "e_abs sum [deg]": round(rec["e_abs_sum_deg"], 3),
                      "infeasible steps": f"{rec['infeasible_steps']}/{rec['steps']}",
