@@ -344,4 +344,9 @@ def small_angle_model() -> Model:
     """The small-angle hover (8.25)-(8.26), Table 8.5 small-angle column: a ``workbench.models`` entry."""
     return Hover(variant="small_angle").model
 
-from problems.hover_mpc import hover_mpc  # noqa: E402,F401  (the MPC of section 8.5, beside the plant)
+def hover_mpc(config: int = 1, **options):
+    """The hover MPC of section 8.5, Tables 8.7-8.9 (see :func:`problems.hover_mpc.hover_mpc`); defined
+    there, re-exported here so that ``from problems.hover import hover_mpc`` works without an import cycle."""
+    from problems.hover_mpc import hover_mpc as build
+
+    return build(config, **options)
