@@ -46,12 +46,16 @@ REFERENCES = {
 
 
 def hover_mpc(config: int = 1, *, prediction: str = "small_angle", np: int | None = None,
-              nc: int | None = None, ni: int | None = None) -> CondensedMPC:
+              nc: int | None = None, ni: int | None = None, output_rows: str = "facing") -> CondensedMPC:
     """The MPC of Table 8.7 (config 1), 8.8 (2) or 8.9 (3) on the hover.
 
     ``prediction="full"`` predicts with the full nonlinear model (8.23) instead (8.5.4.3);
     ``np``, ``nc``, ``ni`` override the table's horizons (the prediction-time study of 8.5.4.2;
-    ni is clipped to np).
+    ni is clipped to np). ``output_rows="facing"`` (the default) gives the QP sizes stated under
+    Tables 8.7-8.9 (140 / 320, 188 / 430, 80 / 200): one angle-limit row per step and angle, on the
+    side the free response faces (:class:`workbench.mpc.CondensedMPC`); ``"both"`` keeps both
+    bounds (360 / 484 / 240 rows). The angle limits (+-0.67 rad) lie far outside the references
+    (at most +-15 deg), so the dropped far-side rows are never the binding ones here.
     """
     if config not in MPC_CONFIGURATIONS:
         raise UnknownNameError(f"config: expected one of {sorted(MPC_CONFIGURATIONS)} (Tables 8.7-8.9), got {config!r}")
@@ -67,7 +71,8 @@ def hover_mpc(config: int = 1, *, prediction: str = "small_angle", np: int | Non
                         umin=[umin] * 4, umax=[umax] * 4, outputs=["phi", "theta", "psi"],
                         output_bounds={"phi": (-ANGLE_LIMIT, ANGLE_LIMIT), "theta": (-ANGLE_LIMIT, ANGLE_LIMIT)},
                         tracking=InputTracking(O=[[1.0, 1.0, 1.0, 1.0]], gamma=GAMMA,
-                                               target=[4 * THRUST_VOLTAGE**2]))
+                                               target=[4 * THRUST_VOLTAGE**2]),
+                        output_rows=output_rows)
 
 
 def reference(kind: str, t, equilibrium: tuple[float, float]) -> numpy.ndarray:

@@ -549,8 +549,9 @@ def _notes(loops: list[dict], config: Config) -> list[str]:
         "Solve times are the backends' own (perf_counter around the solve call), medians over the steps; the "
         "machine was shared with other jobs, so compare solvers within one run (same process, same steps), "
         "not across runs.",
-        "QP size: A_iq has 2 nc m input rows and 2 ni n_b output rows (8.95); the thesis' counts under Tables "
-        "8.7-8.9 (320 / 430 / 200) count each two-sided output constraint once (2 nc m + ni n_b).",
+        "QP size: A_iq has 2 nc m input rows (8.95) and, as the counts under Tables 8.7-8.9 (320 / 430 / 200), "
+        "ni n_b output rows: per step and angle limit the bound the free response faces (output_rows='facing'; "
+        "'both' keeps both bounds, 2 ni n_b rows).",
         f"EPA runs with the options {config.epa_options} (see EPA_OPTIONS: its default progress stop reports "
         "feasible MPC QPs as infeasible).",
         "Peer baseline (if run): the same configuration in do-mpc, a nonlinear MPC on the small-angle model "

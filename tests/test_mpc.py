@@ -188,13 +188,39 @@ def test_compiled_evaluator_matches_symbolic():
 
 @pytest.mark.parametrize("config,n_var,n_thesis,n_rows", [(1, 140, 320, 360), (2, 188, 430, 484), (3, 80, 200, 240)])
 def test_hover_configuration_dimensions(config, n_var, n_thesis, n_rows):
+    """The sizes stated under Tables 8.7-8.9 with the default one-row-per-angle-limit form; both
+    bounds of every angle limit with output_rows="both"."""
     from problems.hover import hover_mpc
 
-    mpc = hover_mpc(config=config)
-    assert (mpc.n_variables, mpc.n_inequalities_thesis, mpc.n_inequalities) == (n_var, n_thesis, n_rows)
     x = np.array([-0.06, 0.15, 0.0, 0.0, 0.0, 0.0])
-    qp = mpc.qp(x, np.full(4, 2.25), np.zeros((mpc.np, 3)))
-    assert qp.H.shape == (n_var, n_var) and qp.A_in.shape == (n_rows, n_var)
+    for output_rows, rows in (("facing", n_thesis), ("both", n_rows)):
+        mpc = hover_mpc(config=config, output_rows=output_rows)
+        assert (mpc.n_variables, mpc.n_inequalities_thesis, mpc.n_inequalities) == (n_var, n_thesis, rows)
+        qp = mpc.qp(x, np.full(4, 2.25), np.zeros((mpc.np, 3)))
+        assert qp.H.shape == (n_var, n_var) and qp.A_in.shape == (rows, n_var)
+
+
+def test_facing_rows_are_rows_of_the_exact_form_and_give_its_optimum(rng):
+    """Each row of the thesis-sized form is one of the two rows of the exact form; at states and
+    references like the study's the two QPs have the same optimum (the far bounds are inactive)."""
+    from problems.hover import Hover, hover_mpc
+
+    facing, both = hover_mpc(config=3, output_rows="facing"), hover_mpc(config=3, output_rows="both")
+    phi_e, theta_e = Hover().equilibrium
+    n_in, n_out = facing.n_input_rows, facing.ni * 2
+    for _ in range(3):
+        x = np.array([phi_e, theta_e, 0, 0, 0, 0]) + np.concatenate([rng.uniform(-0.25, 0.25, 3),
+                                                                     rng.uniform(-0.5, 0.5, 3)])
+        r = np.tile(np.array([phi_e, theta_e, 0.0]) + rng.uniform(-0.25, 0.25, 3), (facing.np, 1))
+        u_prev = rng.uniform(1.0, 6.0, 4)
+        qf, qb = facing.qp(x, u_prev, r), both.qp(x, u_prev, r)
+        lower = np.c_[qb.A_in[n_in:n_in + n_out], qb.b_in[n_in:n_in + n_out]]
+        upper = np.c_[qb.A_in[n_in + n_out:], qb.b_in[n_in + n_out:]]
+        chosen = np.c_[qf.A_in[n_in:], qf.b_in[n_in:]]
+        assert all(np.allclose(row, lo) or np.allclose(row, up) for row, lo, up in zip(chosen, lower, upper))
+        sf, sb = solve_qp(qf, solver="clarabel"), solve_qp(qb, solver="clarabel")
+        assert sf.status == sb.status == "solved"
+        np.testing.assert_allclose(sf.x, sb.x, atol=1e-6 * max(1.0, np.abs(sb.x).max()))
 
 
 def infeasible_mpc():
@@ -264,3 +290,26 @@ def test_bad_arguments_are_rejected_clearly():
         mpc.qp(np.zeros(3), np.zeros(2), np.zeros((3, 2)))
     with pytest.raises(ValueError, match="policy"):
         MPCController(mpc, policy="retry")
+
+
+def test_facing_rows_take_the_bound_the_free_response_approaches():
+    """Each kept row is the bound the free response is nearer to (the smaller unscaled slack of the
+    exact form's two rows); near +0.6 rad the first roll rows are upper bounds, near -0.6 rad lower."""
+    from problems.hover import hover_mpc
+
+    facing, both = hover_mpc(config=3, output_rows="facing"), hover_mpc(config=3, output_rows="both")
+    n_in, n_out = facing.n_input_rows, facing.ni * 2
+    for phi in (0.6, -0.6):
+        x = np.array([phi, 0.0, 0.0, np.sign(phi) * 0.1, 0.0, 0.0])
+        args = (x, np.full(4, 2.25), np.zeros((facing.np, 3)))
+        qf, qb = facing.qp(*args), both.qp(*args)
+        lower = slice(n_in, n_in + n_out)
+        upper = slice(n_in + n_out, n_in + 2 * n_out)
+        slack_lo = qb.b_in[lower] * np.linalg.norm(qb.A_in[lower], axis=1)
+        slack_up = qb.b_in[upper] * np.linalg.norm(qb.A_in[upper], axis=1)
+        expect_upper = slack_up <= slack_lo
+        expected_A = np.where(expect_upper[:, None], qb.A_in[upper], qb.A_in[lower])
+        expected_b = np.where(expect_upper, qb.b_in[upper], qb.b_in[lower])
+        np.testing.assert_allclose(qf.A_in[n_in:], expected_A, atol=1e-12)
+        np.testing.assert_allclose(qf.b_in[n_in:], expected_b, atol=1e-12)
+        assert expect_upper[0] == (phi > 0)           # the first roll row faces the near limit

@@ -30,9 +30,14 @@ Choices where the thesis leaves room (documented and tested):
   r_preview holds absolute references r_{k+1..k+np} (8.85a), shifted by y_k inside (8.67).
 * Output constraints hold for the first ``ni`` predicted steps (the output-constraint horizon of
   8.5.3). A_iq = [-L~2; L~2; -H~; H~] (8.95a) has 2 nc m input rows and 2 ni n_b output rows
-  (n_b bounded outputs). The thesis' counts under Tables 8.7-8.9 (320 / 430 / 200) equal
-  2 nc m + ni n_b, i.e. each two-sided output constraint ymin <= y~ <= ymax counted as one row;
-  :attr:`CondensedMPC.n_inequalities_thesis` gives that count, :attr:`n_inequalities` the rows of A_iq.
+  (n_b bounded outputs) with ``output_rows="both"`` (the default). The thesis' counts under
+  Tables 8.7-8.9 (320 / 430 / 200) equal 2 nc m + ni n_b: one output row per step and bounded
+  output. ``output_rows="facing"`` builds exactly that: for each step and output the row of the
+  bound that the free response (u held at u_{k-1}, the G~z of (8.91)) lies on the side of, measured
+  from the middle of [ymin, ymax]; the opposite bound is dropped. This is a relaxation (a plan
+  that swings across the middle and past the far bound within ni steps is not prevented), chosen
+  to reproduce the thesis' QP sizes; :attr:`CondensedMPC.n_inequalities_thesis` gives that count
+  for either choice, :attr:`n_inequalities` the rows of A_iq.
 * Scaling (8.5.4.1: unstable linearisations make A^j huge): with ``scale_output_rows=True`` (the
   default) every output-constraint row of A_iq and its right-hand side are divided by the row's
   2-norm, which changes no feasible set; the prediction sums S_j = I + A + ... + A^(j-1) are built
@@ -215,6 +220,9 @@ class CondensedMPC:
     p : parameters of the model used by ``linearization="fixed"`` (None = defaults).
     scale_output_rows : bool
         Divide each output-constraint row by its 2-norm (see the module docstring).
+    output_rows : {"both", "facing"}
+        Both bounds of every output constraint (exact), or one row per step and output, the bound
+        the free response faces (the thesis' QP sizes; see the module docstring).
     """
 
     def __init__(self, model: Model, *, Ts: float, np: int, nc: int | None = None, ni: int | None = None,
@@ -222,7 +230,7 @@ class CondensedMPC:
                  output_bounds: Mapping[str, tuple[float, float]] | None = None,
                  tracking: InputTracking | None = None, linearization: str = "successive",
                  x_lin=None, u_lin=None, p=None, discretization: str = "exact", order: int = 4,
-                 scale_output_rows: bool = True):
+                 scale_output_rows: bool = True, output_rows: str = "both"):
         if not isinstance(model, Model):
             raise TypeError(f"model: expected a workbench.model.Model, got {type(model).__name__}")
         if linearization not in LINEARIZATIONS:
@@ -237,6 +245,9 @@ class CondensedMPC:
         self.nu = m = model.nu
         self.linearization, self.discretization, self.order = linearization, discretization, int(order)
         self.scale_output_rows = bool(scale_output_rows)
+        if output_rows not in ("both", "facing"):
+            raise UnknownNameError(f"output_rows: expected 'both' or 'facing', got {output_rows!r}")
+        self.output_rows = output_rows
         names = model.output_names
         self.outputs = list(names if outputs is None else outputs)
         self._tracked = [self._output_index("outputs", n) for n in self.outputs]
@@ -270,7 +281,7 @@ class CondensedMPC:
 
     @property
     def n_output_rows(self) -> int:
-        return 2 * self.ni * len(self._bounded)
+        return (2 if self.output_rows == "both" else 1) * self.ni * len(self._bounded)
 
     @property
     def n_inequalities(self) -> int:
@@ -280,7 +291,7 @@ class CondensedMPC:
     @property
     def n_inequalities_thesis(self) -> int:
         """The count stated under Tables 8.7-8.9: 2 nc m + ni n_b (two-sided output rows counted once)."""
-        return self.n_input_rows + self.n_output_rows // 2
+        return self.n_input_rows + self.ni * len(self._bounded)
 
     # ------------------------------------------------------------------------------------------
     # validation helpers
@@ -397,8 +408,14 @@ class CondensedMPC:
                 scale = ca.if_else(norms > 0, 1 / norms, 1)
                 Ht = Ht * ca.repmat(scale, 1, nc * m)
                 lower, upper = lower * scale, upper * scale
-            rows_A += [-Ht, Ht]
-            rows_b += [lower, upper]
+            if self.output_rows == "both":
+                rows_A += [-Ht, Ht]
+                rows_b += [lower, upper]
+            else:  # the bound the free response faces, one row per step and output (the thesis' count)
+                middle = ca.repmat(ca.DM((self.ymin + self.ymax) / 2), ni, 1) - shift
+                sign = ca.if_else(gt >= middle, 1, -1)
+                rows_A.append(Ht * ca.repmat(sign, 1, nc * m))
+                rows_b.append(ca.if_else(sign > 0, upper, lower))
         A_iq, b_iq = ca.densify(ca.vertcat(*rows_A)), ca.vertcat(*rows_b)
         return ca.Function(f"{model.name}_mpc", [x, u_prev, r, p], [ca.densify(W), ca.densify(c), A_iq,
                                                                    ca.densify(b_iq)],
