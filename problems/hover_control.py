@@ -275,7 +275,8 @@ class HoverCAController:
             self._ta_inverse = np.linalg.inv(np.vstack([B2, np.ones((1, 4))]))   # (8.50) with k_f divided out
         else:
             self.umin, self.umax = allocation_bounds(mapping, self.u0)
-            self._shift = -0.5 * (self.umin + self.umax) if mapping == "symmetric_nullspace" else None
+            # Delta u of (8.48) for the original box [0, umax^2] of (8.30): u' = u + Delta u
+            self._shift = np.full(4, -_UMAX2 / 2) if mapping == "symmetric_nullspace" else None
             self._healthy_box = (self.umin, self.umax)
         self._last_box = None
         self.set_actuator_health(None)

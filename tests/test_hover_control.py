@@ -154,6 +154,12 @@ def test_symmetric_mapping_gives_the_allocator_a_symmetric_box():
     np.testing.assert_allclose(v_sent, v, atol=1e-12)    # the shift (8.48) lies in the nullspace (D.2)
     np.testing.assert_allclose(B @ u, v, atol=1e-12)
     assert math.isclose(u.sum(), 16.0)                   # thrust corrected (8.44): 4 u0^2
+    # a large demand: the correction would leave the box, so x = 0 (8.46) and u = u' - Delta u = u' + 8
+    v = np.array([2.0, -1.0, 0.3])
+    u, _, _ = ctl._allocate(v, B)
+    u_prime = np.clip(np.linalg.pinv(B) @ v, -8.0, 8.0)
+    assert (u_prime < -4).any()
+    np.testing.assert_allclose(u, u_prime + 8.0, atol=1e-12)
 
 
 @pytest.fixture(scope="module")
