@@ -18,6 +18,7 @@ Conventions shared by the weighted methods (our choices, documented here once):
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Sequence
 
@@ -49,15 +50,57 @@ def _start(prob: AllocationProblem, v, method: str) -> np.ndarray:
     return prob.check_v(v)
 
 
-def _status(prob: AllocationProblem, u: np.ndarray, v: np.ndarray) -> Status:
-    err = np.linalg.norm(prob.B @ u - v)
-    return Status.SOLVED if err <= STATUS_RTOL * max(1.0, float(np.linalg.norm(v))) else Status.INFEASIBLE
-
-
 def _finish(prob, v, u, method, t0, iterations=0, info=None) -> AllocationResult:
-    u = prob.clip(u)
-    return AllocationResult.build(prob, v, u, method=method, status=_status(prob, u, v), iterations=iterations,
-                                  solve_time=time.perf_counter() - t0, info=info)
+    """The saturated u as a result; B u is computed once for the status and the result (what
+    :func:`_status` and AllocationResult.build compute, without doing it twice in a 1 kHz loop)."""
+    u = np.minimum(np.maximum(u, prob.umin), prob.umax)
+    achieved = prob.B @ u
+    unallocated = v - achieved
+    error = math.sqrt(unallocated @ unallocated)
+    solved = error <= STATUS_RTOL * max(1.0, math.sqrt(v @ v))
+    return AllocationResult(u=u, status=Status.SOLVED if solved else Status.INFEASIBLE, iterations=int(iterations),
+                            solve_time=time.perf_counter() - t0, achieved=achieved, unallocated=unallocated,
+                            saturation=prob.saturation(u), method=method, info=info or {})
+
+
+# --- closed forms for k = 3 (the hover's size), checked against the general path in tests/test_pinv.py ----
+
+
+def _solve3(M: np.ndarray, r: np.ndarray) -> np.ndarray | None:
+    """M^-1 r for a symmetric positive definite 3 x 3 M by its cofactors; None when M is nearly singular
+    (det <= 1e-12 times the product of the diagonal, Hadamard's bound), for the general path to decide."""
+    (a, b, c), (_, d, e), (_, _, f) = M.tolist()
+    r0, r1, r2 = r.tolist()
+    ca, cb, cc = d * f - e * e, c * e - b * f, b * e - c * d
+    det = a * ca + b * cb + c * cc
+    if not det > 1e-12 * a * d * f:  # also catches NaN
+        return None
+    cd, ce, cf = a * f - c * c, b * c - a * e, a * d - b * b
+    return np.array([ca * r0 + cb * r1 + cc * r2, cb * r0 + cd * r1 + ce * r2, cc * r0 + ce * r1 + cf * r2]) / det
+
+
+def _closed_form_data(prob: AllocationProblem) -> tuple[np.ndarray | None, bool]:
+    """(diagonal of W^-1/2 or None, up == 0) for the closed-form path: d when k = 3 and the problem's own
+    W is diagonal. Kept on the problem for its W and up (by identity; ``with_data`` keeps both), so a loop
+    with a new B every step does not re-inspect them."""
+    cached = getattr(prob, "_pinv_closed_form", None)
+    if cached is not None and cached[0] is prob.W and cached[1] is prob.up:
+        return cached[2], cached[3]
+    W = prob.W
+    d = None
+    if prob.k == 3 and np.count_nonzero(W) == np.count_nonzero(W.diagonal()) and (W.diagonal() > 0).all():
+        d = 1.0 / np.sqrt(W.diagonal())
+    zero_up = not prob.up.any()
+    prob._pinv_closed_form = (W, prob.up, d, zero_up)
+    return d, zero_up
+
+
+def _free_step3(B: np.ndarray, d: np.ndarray, target: np.ndarray) -> np.ndarray | None:
+    """W^-1/2 B_W'(B_W B_W')^-1 target with B_W = B W^-1/2 (diagonal W, k = 3): (2.8b) / the free rows of
+    (3.51) applied to target without forming the inverse; None when B_W B_W' is nearly singular."""
+    BW = B * d
+    y = _solve3(BW @ BW.T, target)
+    return None if y is None else d * (BW.T @ y)
 
 
 def _weight(prob: AllocationProblem, W) -> np.ndarray:
@@ -162,6 +205,13 @@ def wpinv(prob: AllocationProblem, v, *, W=None, variant: str = "full", eps: flo
     """
     v = _start(prob, v, "wpinv")
     t0 = time.perf_counter()
+    d, zero_up = _closed_form_data(prob) if W is None and variant == "full" else (None, False)
+    if d is not None:
+        u = _free_step3(prob.B, d, v) if zero_up else _free_step3(prob.B, d, v - prob.B @ prob.up)
+        if u is not None:
+            if not zero_up:
+                u += prob.up
+            return _finish(prob, v, u, "wpinv", t0, info={"rank": 3, "unsaturated": u})
     Bsharp, rank = weighted_pinv(prob.B, _inverse_sqrt(_weight(prob, W)), variant=variant, eps=eps, method="wpinv")
     u = prob.up + Bsharp @ (v - prob.B @ prob.up)
     return _finish(prob, v, u, "wpinv", t0, info={"rank": rank, "unsaturated": u})
@@ -276,8 +326,11 @@ def _redistribute(prob: AllocationProblem, v: np.ndarray, W, priority: list[int]
     """The RPINV iteration (2.15)-(2.19), optionally with the ERPINV steps for j < k. The first step is
     the full-rank WPINV (2.8b), so B must have full row rank."""
     B, umin, umax, up = prob.B, prob.umin, prob.umax, prob.up
-    _check_full_rank(B, method)
-    Winv_sqrt = _inverse_sqrt(_weight(prob, W))
+    d = _closed_form_data(prob)[0] if W is None else None  # the closed-form path (k = 3, diagonal W)
+    Winv_sqrt = None
+    if d is None:
+        _check_full_rank(B, method)
+        Winv_sqrt = _inverse_sqrt(_weight(prob, W))
     m = prob.m
     u = np.array(up, dtype=float)
     free = np.ones(m, dtype=bool)  # all actuators free at the start: u^1 is the plain WPINV (2.8)
@@ -299,7 +352,13 @@ def _redistribute(prob: AllocationProblem, v: np.ndarray, W, priority: list[int]
         if priority is not None and 0 < idx.size < prob.k:
             step = _priority_step(B, idx, target, priority)
         if step is None:
-            u[idx] = up[idx] + _free_inverse(B, Winv_sqrt, idx) @ target
+            delta = _free_step3(B[:, idx], d[idx], target) if d is not None and idx.size >= prob.k else None
+            if delta is None:
+                if Winv_sqrt is None:  # the closed form found B_W B_W' nearly singular, or j < k
+                    _check_full_rank(B, method)
+                    Winv_sqrt = np.diag(d)
+                delta = _free_inverse(B, Winv_sqrt, idx) @ target
+            u[idx] = up[idx] + delta
         else:
             delta, T_inv = step
             u[idx] = up[idx] + delta

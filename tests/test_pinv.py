@@ -351,3 +351,51 @@ def test_every_method_stays_in_the_box_and_flags_misses(seed, method, feasible, 
     assert prob.box_violation(res.u) == 0.0
     miss = np.linalg.norm(prob.B @ res.u - v) > 1e-6 * max(1.0, np.linalg.norm(v))
     assert (res.status == "infeasible") == miss
+
+
+# --- the closed-form path for k = 3 against the general path ------------------------------------------
+
+
+@FAST
+@given(seed=SEEDS, m=st.integers(4, 8), up=st.sampled_from(["zero", "random"]),
+       feasible=st.booleans(), method=st.sampled_from(["wpinv", "rpinv", "erpinv"]))
+def test_closed_form_path_equals_general_path(seed, m, up, feasible, method):
+    """k = 3 with a diagonal W takes the cofactor path (_solve3); passing the same W as an override takes
+    the general one (Cholesky / SVD). Same u, status, iterations and free set."""
+    prob, v = _problem(seed, m=m, k=3, wu="diagonal", up=up, feasible=feasible)
+    v = 1.5 * v
+    options = {"priority": [2, 0]} if method == "erpinv" else {}
+    fast = allocate(prob, v, method=method, **options)
+    general = allocate(prob, v, method=method, W=prob.W.copy(), **options)
+    assert prob._pinv_closed_form[2] is not None            # the fast path was eligible
+    np.testing.assert_allclose(fast.u, general.u, rtol=1e-9, atol=1e-10)
+    assert fast.status == general.status and fast.iterations == general.iterations
+    assert fast.info.get("free") == general.info.get("free")
+
+
+def test_closed_form_path_in_a_loop_with_a_new_B_each_call():
+    from problems.hover import Hover
+    from solvers import make_allocator
+
+    hv = Hover(variant="small_angle_drift")
+    rng = np.random.default_rng(7)
+    prob = AllocationProblem(hv.input_matrix(hv.x_equilibrium), -4.0, 12.0)
+    fast = make_allocator("rpinv", prob)
+    general = make_allocator("rpinv", prob, W=np.eye(4))
+    for _ in range(50):
+        B = hv.input_matrix(hv.x_equilibrium + np.r_[0.3 * rng.standard_normal(3), 0, 0, 0])
+        v = rng.normal(0, 1.0, 3)
+        a, b = fast(v, B=B), general(v, B=B)
+        np.testing.assert_allclose(a.u, b.u, rtol=1e-9, atol=1e-10)
+        np.testing.assert_allclose(a.achieved, B @ a.u)
+        assert a.status == b.status
+
+
+def test_closed_form_solve_falls_back_on_a_singular_gram():
+    from solvers.pinv import _solve3
+
+    M = np.array([[1.0, 2.0, 3.0], [2.0, 4.0, 6.0], [3.0, 6.0, 9.0 + 1e-14]])
+    assert _solve3(M, np.ones(3)) is None
+    B = np.array([[1.0, 0, 0, 1], [0, 1.0, 0, 1], [1.0, 1.0, 0, 2]])   # rank 2
+    with pytest.raises(RankError):
+        wpinv(AllocationProblem(B, -1, 1), np.zeros(3))
