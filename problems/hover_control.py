@@ -44,7 +44,8 @@ Choices where the thesis leaves room (documented here, tested in tests/test_hove
   the thesis states no F for 8.3); total thrust F = 4 k_f u0^2 (8.31), so k_f never enters.
 * Traditional allocation uses B_u,2 of the small-angle model (Table 8.5, small-angle column), as
   (8.50) prints it, not B_u(x); that is what makes it differ from WPINV.
-* The allocation error of a step is measured on the applied voltages: B_u(x^) U^2 against v.
+* The allocation error of a step is measured on the applied voltages: B_u(x^) U^2 against v (with the
+  rotor effectiveness the allocation was told of, :meth:`HoverCAController.set_actuator_health`).
 """
 
 from __future__ import annotations
@@ -235,7 +236,7 @@ class ControlStep:
 
     U: np.ndarray          # motor voltages (V), in [0, 4]
     v: np.ndarray          # demanded virtual controls (rad/s^2)
-    achieved: np.ndarray   # B_u(x^) U^2: what the applied voltages give in the control model
+    achieved: np.ndarray   # B_u(x^) diag(eta) U^2: the applied voltages in the control model (eta as informed)
     saturated: bool        # a voltage at 0 or 4 V
     allocation_time: float  # seconds spent in the allocator call (the (8.50) product for TA)
     fallback: bool = False  # the allocator returned non-finite values; the thrust-only command was sent
@@ -336,7 +337,8 @@ class HoverCAController:
         u, elapsed, fallback = self._allocate(v, B)
         U = np.sqrt(np.clip(u, 0.0, _UMAX2))                                  # (8.38), (8.30)
         saturated = bool(((U <= 0.0) | (U >= VOLTAGE_BOUNDS[1])).any())
-        return ControlStep(U=U, v=v, achieved=B @ (U * U), saturated=saturated, allocation_time=elapsed,
+        model = B if self._eta is None else B * self._eta  # the effectiveness the allocation was told of
+        return ControlStep(U=U, v=v, achieved=model @ (U * U), saturated=saturated, allocation_time=elapsed,
                            fallback=fallback)
 
     def _allocate(self, v, B):

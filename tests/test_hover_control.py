@@ -211,6 +211,8 @@ def test_informed_allocation_compensates_a_weak_rotor(plant):
     v = np.array([0.1, -0.05, 0.03])
     u, _, _ = ctl._allocate(v, CONTROL.input_matrix(x))
     np.testing.assert_allclose((CONTROL.input_matrix(x) * eta) @ u, v, atol=1e-12)
+    step = ctl(x, x[:3], np.zeros(3), np.zeros(3))     # the step reports the moment on B diag(eta)
+    np.testing.assert_allclose(step.achieved, (CONTROL.input_matrix(x) * eta) @ step.U**2, atol=1e-12)
     ctl.set_actuator_health(np.array([1.0, 0.0, 1.0, 1.0]), informed="bounds")
     ctl._allocate(v, CONTROL.input_matrix(x))
     umin, umax = ctl.allocator.calls[-1][1:]
