@@ -95,6 +95,23 @@ def _closed_form_data(prob: AllocationProblem) -> tuple[np.ndarray | None, bool]
     return d, zero_up
 
 
+def _free_step_few(B: np.ndarray, d: np.ndarray, target: np.ndarray) -> np.ndarray | None:
+    """R B~^+ target (3.48) for j = 1 or 2 free columns with diagonal W: W^-1/2 (B_W'B_W)^-1 B_W' target
+    (the MPP of a full-column-rank B_W, by the 1 x 1 or 2 x 2 closed form); None when B_W'B_W is nearly
+    singular (the SVD path decides)."""
+    BW = B * d
+    r = BW.T @ target
+    if BW.shape[1] == 1:
+        g = float(BW[:, 0] @ BW[:, 0])
+        return d * (r / g) if g > 0 else None
+    (a, b), (_, c) = (BW.T @ BW).tolist()
+    det = a * c - b * b
+    if not det > 1e-12 * a * c:
+        return None
+    r0, r1 = r.tolist()
+    return d * np.array([c * r0 - b * r1, a * r1 - b * r0]) / det
+
+
 def _free_step3(B: np.ndarray, d: np.ndarray, target: np.ndarray) -> np.ndarray | None:
     """W^-1/2 B_W'(B_W B_W')^-1 target with B_W = B W^-1/2 (diagonal W, k = 3): (2.8b) / the free rows of
     (3.51) applied to target without forming the inverse; None when B_W B_W' is nearly singular."""
@@ -321,13 +338,23 @@ def _check_full_rank(B: np.ndarray, method: str) -> None:
         raise RankError(f"{method}: needs B of full row rank k = {B.shape[0]}, got rank {rank}")
 
 
+def _violation_limits(prob: AllocationProblem) -> tuple[np.ndarray, np.ndarray]:
+    """umin - s, umax + s with s = 1e-12 max(1, |bound|): RPINV's tolerance of a bound violation. Kept on
+    the problem for its umin and umax (by identity; ``with_data`` makes new arrays only for new bounds)."""
+    cached = getattr(prob, "_pinv_violation_limits", None)
+    if cached is None or cached[0] is not prob.umin or cached[1] is not prob.umax:
+        scale = 1e-12 * np.maximum(1.0, np.maximum(np.abs(prob.umin), np.abs(prob.umax)))
+        cached = prob._pinv_violation_limits = (prob.umin, prob.umax, prob.umin - scale, prob.umax + scale)
+    return cached[2], cached[3]
+
+
 def _redistribute(prob: AllocationProblem, v: np.ndarray, W, priority: list[int] | None, max_iter: int | None,
                   method: str):
     """The RPINV iteration (2.15)-(2.19), optionally with the ERPINV steps for j < k. The first step is
     the full-rank WPINV (2.8b), so B must have full row rank."""
     B, umin, umax, up = prob.B, prob.umin, prob.umax, prob.up
     d = _closed_form_data(prob)[0] if W is None else None  # the closed-form path (k = 3, diagonal W)
-    Winv_sqrt = None
+    Winv_sqrt, rank_checked = None, d is None
     if d is None:
         _check_full_rank(B, method)
         Winv_sqrt = _inverse_sqrt(_weight(prob, W))
@@ -338,8 +365,21 @@ def _redistribute(prob: AllocationProblem, v: np.ndarray, W, priority: list[int]
     if limit < 1:
         raise ValueError(f"max_iter: expected a positive integer, got {max_iter}")
     transforms, T_inv, status, iterations = 0, None, Status.SOLVED, 0
-    scale = 1e-12 * np.maximum(1.0, np.maximum(np.abs(umin), np.abs(umax)))
-    while True:
+    lower, upper = _violation_limits(prob)
+    if d is not None:
+        # First step (all free, the WPINV (2.8b)) without the index bookkeeping of the loop: it is the
+        # whole call whenever nothing saturates.
+        delta = _free_step3(B, d, v - B @ up)
+        if delta is not None:  # a regular B_W B_W': B has full row rank
+            rank_checked = True
+            u += delta
+            iterations = 1
+            over, under = u > upper, u < lower
+            if not (over.any() or under.any()):
+                return u, 1, status, {"free": list(range(m)), "transformed_steps": 0}
+            u[over], u[under] = umax[over], umin[under]
+            free &= ~(over | under)
+    while free.any():
         if iterations == limit:
             status = Status.MAX_ITER
             break
@@ -352,10 +392,15 @@ def _redistribute(prob: AllocationProblem, v: np.ndarray, W, priority: list[int]
         if priority is not None and 0 < idx.size < prob.k:
             step = _priority_step(B, idx, target, priority)
         if step is None:
-            delta = _free_step3(B[:, idx], d[idx], target) if d is not None and idx.size >= prob.k else None
-            if delta is None:
-                if Winv_sqrt is None:  # the closed form found B_W B_W' nearly singular, or j < k
+            delta = None
+            if d is not None:
+                delta = (_free_step3(B[:, idx], d[idx], target) if idx.size >= prob.k
+                         else _free_step_few(B[:, idx], d[idx], target))
+            if delta is None:  # the general path: no closed form, or a nearly singular Gram
+                if not rank_checked:
                     _check_full_rank(B, method)
+                    rank_checked = True
+                if Winv_sqrt is None:
                     Winv_sqrt = np.diag(d)
                 delta = _free_inverse(B, Winv_sqrt, idx) @ target
             u[idx] = up[idx] + delta
@@ -363,13 +408,11 @@ def _redistribute(prob: AllocationProblem, v: np.ndarray, W, priority: list[int]
             delta, T_inv = step
             u[idx] = up[idx] + delta
             transforms += 1
-        over, under = (u > umax + scale) & free, (u < umin - scale) & free
+        over, under = (u > upper) & free, (u < lower) & free
         if not (over.any() or under.any()):
             break
         u[over], u[under] = umax[over], umin[under]
         free &= ~(over | under)
-        if not free.any():
-            break
     info = {"free": np.flatnonzero(free).tolist(), "transformed_steps": transforms}
     if T_inv is not None:
         info["T_inv"] = T_inv

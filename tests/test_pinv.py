@@ -382,13 +382,16 @@ def test_closed_form_path_in_a_loop_with_a_new_B_each_call():
     prob = AllocationProblem(hv.input_matrix(hv.x_equilibrium), -4.0, 12.0)
     fast = make_allocator("rpinv", prob)
     general = make_allocator("rpinv", prob, W=np.eye(4))
+    few_free = 0
     for _ in range(50):
         B = hv.input_matrix(hv.x_equilibrium + np.r_[0.3 * rng.standard_normal(3), 0, 0, 0])
         v = rng.normal(0, 1.0, 3)
         a, b = fast(v, B=B), general(v, B=B)
         np.testing.assert_allclose(a.u, b.u, rtol=1e-9, atol=1e-10)
         np.testing.assert_allclose(a.achieved, B @ a.u)
-        assert a.status == b.status
+        assert a.status == b.status and a.info["free"] == b.info["free"]
+        few_free += len(a.info["free"]) < 3
+    assert few_free > 0                                       # the j < k closed form was exercised
 
 
 def test_closed_form_solve_falls_back_on_a_singular_gram():
