@@ -400,6 +400,7 @@ class LoopLog:
     diverged: bool = False
     diverged_at: float | None = None
     wall_time: float = 0.0
+    cpu_time: float = 0.0  # CPU seconds of this thread over the loop (wall time counts other jobs' load too)
     info: dict = field(default_factory=dict)
 
     @property
@@ -444,7 +445,7 @@ def closed_loop(controller: HoverCAController, reference, t_end: float, *, dt: f
     t_fault, scale, on_fault = _fault(fault)
     controller.reset(x)
     fallbacks, diverged_at = 0, None
-    begin = time.perf_counter()
+    begin, begin_cpu = time.perf_counter(), time.thread_time()
     for k in range(n):
         X[k] = x
         if abs(x[1]) > math.pi / 4 or np.abs(x[:3] - R[k]).max() > DIVERGENCE_ERROR or not np.isfinite(x).all():
@@ -458,11 +459,12 @@ def closed_loop(controller: HoverCAController, reference, t_end: float, *, dt: f
         fallbacks += out.fallback
         applied = out.U if (t_fault is None or t[k] < t_fault) else out.U * scale
         x = step(x, applied, p)
-    wall = time.perf_counter() - begin
+    wall, cpu = time.perf_counter() - begin, time.thread_time() - begin_cpu
     last = n if diverged_at is None else int(round(diverged_at / dt))
     return LoopLog(t=t[:last], x=X[:last], reference=R[:last], U=U[:last], v=V[:last], achieved=A[:last],
                    saturated=sat[:last], allocation_time=times[:last], fallbacks=fallbacks,
-                   diverged=diverged_at is not None, diverged_at=diverged_at, wall_time=wall)
+                   diverged=diverged_at is not None, diverged_at=diverged_at, wall_time=wall,
+                   cpu_time=cpu)
 
 
 def _fault(fault):

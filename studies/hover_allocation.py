@@ -149,12 +149,14 @@ def metrics(log: LoopLog, t_from: float = 0.0, t_to: float | None = None) -> dic
 
 def timing(log: LoopLog) -> dict:
     """The allocator's time per step (us; median, 99th percentile, max without the first call) and the
-    loop's wall time and real-time factor."""
+    loop's wall and CPU time with their real-time factors (simulated / elapsed; on a shared machine the
+    CPU figure is the one-core speed)."""
     times = log.allocation_time[1:] * 1e6 if log.steps > 1 else log.allocation_time * 1e6
     simulated = log.steps * (log.t[1] - log.t[0] if log.steps > 1 else 0.0)
     return {"allocation_median_us": float(np.median(times)), "allocation_p99_us": float(np.percentile(times, 99)),
-            "allocation_max_us": float(times.max()), "loop_wall_s": log.wall_time,
-            "realtime_factor": simulated / log.wall_time if log.wall_time > 0 else float("inf")}
+            "allocation_max_us": float(times.max()), "loop_wall_s": log.wall_time, "loop_cpu_s": log.cpu_time,
+            "realtime_factor": simulated / log.wall_time if log.wall_time > 0 else float("inf"),
+            "realtime_factor_cpu": simulated / log.cpu_time if log.cpu_time > 0 else float("inf")}
 
 
 def run_ca_loop(method: str, scenario: str, *, t_end: float, amplitude_deg, period: float, dt: float = 1e-3,
@@ -235,7 +237,8 @@ def _detail_rows(by: dict) -> list[dict]:
                      "alloc median [us]": round(t["allocation_median_us"], 1),
                      "alloc p99 [us]": round(t["allocation_p99_us"], 1),
                      "alloc max [us]": round(t["allocation_max_us"], 1),
-                     "loop wall [s]": round(t["loop_wall_s"], 2), "x real time": round(t["realtime_factor"], 2),
+                     "loop wall [s]": round(t["loop_wall_s"], 2), "x real time (wall)": round(t["realtime_factor"], 2),
+                     "x real time (CPU)": round(t.get("realtime_factor_cpu", float("nan")), 2),
                      "U range [V]": "-" if rec["voltage_range"] is None else
                      f"{rec['voltage_range'][0]:.2f}..{rec['voltage_range'][1]:.2f}",
                      "non-finite U": rec["non_finite_voltages"], "fallbacks": rec["fallbacks"]})

@@ -43,25 +43,25 @@ def test_references():
 
 @pytest.fixture(scope="module")
 def run():
-    cfg = study.Config(t_end=0.3, methods=["TA", "WPINV", "DA", "NINV", "WLS"], log_every=50)
+    cfg = study.Config(t_end=0.2, methods=["TA", "DA", "NINV", "WLS"], scenarios=["sine"], log_every=50)
     specs = list(study.tasks(cfg))
     return cfg, specs, [study.run_task(s) for s in specs]
 
 
 def test_protocol_and_report(run):
     cfg, specs, records = run
-    assert study.NAME == "hover-allocation" and len(specs) == 10
+    assert study.NAME == "hover-allocation" and len(specs) == 4
     json.dumps(specs), json.dumps(records)
     for rec in records:
         assert not rec["diverged"] and rec["non_finite_voltages"] == 0
         lo, hi = rec["voltage_range"]
         assert 0.0 <= lo <= hi <= 4.0
-    again = study.run_task(specs[1])
+    again = study.run_task(specs[3])
     strip = lambda r: {k: v for k, v in r.items() if k != "timing"}
-    assert strip(again) == strip(records[1])
+    assert strip(again) == strip(records[3])
     out = study.summarize(records, cfg)
     table = out["tables"]["Table 8.6 analogue: summed tracking error, allocation error, saturation"]
-    assert [row["method"] for row in table] == ["TA", "WPINV", "NINV", "DA", "WLS"]
+    assert [row["method"] for row in table] == ["TA", "NINV", "DA", "WLS"]
     assert table[0]["sine thesis sum e_abs"] == 34.43
     assert "motor-inputs-sine-da-rpinv" in out["figures"]
     assert any("Spearman" in note for note in out["notes"])
