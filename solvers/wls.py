@@ -121,8 +121,14 @@ class _MultiplierTolerance:
     drop bounds). The part that does not depend on b is computed once per A and box."""
 
     def __init__(self, A, lb, ub) -> None:
+        self.bound = np.maximum(np.abs(lb), np.abs(ub))
         self.absAT = np.abs(A).T
-        self.fixed = self.absAT @ (self.absAT.T @ np.maximum(np.abs(lb), np.abs(ub)))
+        self.fixed = self.absAT @ (self.absAT.T @ self.bound)
+
+    def refresh(self, A) -> None:
+        """The same bound for a new A of the same shape and the same box (in place)."""
+        np.abs(A.T, out=self.absAT)
+        self.fixed = self.absAT @ (self.absAT.T @ self.bound)
 
     def __call__(self, b) -> float:
         return 8.0 * _EPS * float((self.absAT @ np.abs(b) + self.fixed).max())
@@ -261,6 +267,11 @@ class WLSAllocator:
 
     def _set_problem(self, prob: AllocationProblem, bounds_changed: bool = True) -> None:
         self.prob = prob
+        if not bounds_changed and getattr(self, "_A", None) is not None:
+            # only B changed: rewrite the top block of A and the multiplier tolerance in place
+            np.matmul(self._WvT, prob.B, out=self._A[: prob.k])
+            self._tolerance.refresh(self._A)
+            return
         self._A, self._b_low, self._sg = _wls_matrices(prob, self.gamma)
         self._WvT = self._sg * prob.Wv
         self._tolerance = _MultiplierTolerance(self._A, prob.umin, prob.umax)
