@@ -369,6 +369,11 @@ def summarize(records: list[dict], config: Config) -> dict:
         "0 or 4 V. The thesis' e_abs are laboratory values in its own (unstated) scaling and on its references, so "
         "compare rankings and ratios, not magnitudes.",
         *_ranking_notes(by, scenarios),
+        "Reading Table 8.6: on the sine the thesis' text names ERPINV13, WLA and RPINV as the top three, while its "
+        "table puts EPA (24.40) before RPINV (24.59); the ranks above follow the table's numbers.",
+        "Methods whose results differ only along the nullspace of B_u(x), the common-mode direction (1, 1, 1, 1) "
+        "of (D.2) that changes the thrust but no torque, give the same attitude; that is why WLS, SLS and dynamic "
+        "allocation (which adds a penalty on the change of u, W2 = I) track alike here.",
         "Allocator times are measured in the loop around each make_allocator call on a machine shared with other "
         "jobs (max values include scheduler pauses; the p99 column is the robust upper figure).",
     ]
