@@ -162,13 +162,16 @@ def timing(log: LoopLog) -> dict:
 def run_ca_loop(method: str, scenario: str, *, t_end: float, amplitude_deg, period: float, dt: float = 1e-3,
                 u0: float = 2.0, plant: Hover | None = None, fault=None) -> tuple[dict, LoopLog]:
     """One CA closed loop (method label of :data:`METHODS`) on a reference scenario; returns its
-    metrics (:func:`metrics` and :func:`timing`, divergence, voltage range) and the log."""
+    metrics (:func:`metrics` and :func:`timing`, divergence, voltage range, actuator effort
+    ``effort_V2`` = mean over the steps of sum_i U_i^2) and the log."""
     plant = plant or Hover()
     controller = build_controller(method, u0)
     log = closed_loop(controller, reference(scenario, amplitude_deg, period, plant.equilibrium), t_end,
                       dt=dt, plant=plant, fault=fault)
     sent = log.U[np.isfinite(log.U).all(axis=1)] if log.steps else np.zeros((0, 4))
-    out = {**metrics(log), "timing": timing(log), "diverged": log.diverged, "diverged_at": log.diverged_at,
+    effort = float(np.mean(np.sum(sent**2, axis=1))) if sent.size else float("nan")
+    out = {**metrics(log), "effort_V2": effort, "timing": timing(log), "diverged": log.diverged,
+           "diverged_at": log.diverged_at,
            "fallbacks": log.fallbacks, "voltage_range": [float(sent.min()), float(sent.max())] if sent.size else None,
            "non_finite_voltages": int((~np.isfinite(log.U)).any(axis=1).sum())}
     return out, log

@@ -71,6 +71,7 @@ def test_run_ca_loop_for_reuse():
     result, log = study.run_ca_loop("RPINV", "square", t_end=0.2, amplitude_deg=[5, 5, 10], period=4.0)
     assert log.steps == 200 and result["samples"] == 200
     assert {"e_abs_deg", "e_abs_sum_deg", "e_v", "saturated_share", "timing", "diverged"} <= set(result)
+    assert result["effort_V2"] == pytest.approx(np.mean(np.sum(log.U**2, axis=1)))
 
 
 def test_bad_method():
