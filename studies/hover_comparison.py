@@ -25,7 +25,8 @@ Measured per (controller, reference):
 * e_abs (8.51) per angle in degrees, mean |r(t_j) - y(t_j)| over the 1 kHz samples, and its sum;
 * actuator effort: RMS of the four voltages over the run and the share of 1 ms steps in which a voltage is
   within :data:`SATURATION_TOL` of 0 or 4 V;
-* computation: perf_counter around every controller call in the loop (CA: measurement + Super-Twisting +
+* computation: CPU time of the loop's thread (``time.thread_time``; wall time with perf_counter beside it)
+  around every controller call in the loop (CA: measurement + Super-Twisting +
   B_u(x^) + allocation; LQR: the law; MPC: QP data, QP solve by EPA, plan; the 79 held steps between
   two MPC samples are not controller samples). Median / 99th percentile / max per controller sample, and
   the load, controller seconds per simulated second (comparable across sample times). The first call is
@@ -181,6 +182,7 @@ class MPCHold:
         self.k, self.u = 0, np.full(4, THRUST_VOLTAGE**2)
         self.sample_calls: list[int] = []
         self.solve_times: list[float] = []
+        self.data_times: list[float] = []
         self.iterations: list[int] = []
 
     def _linearisation_state(self, x: np.ndarray) -> np.ndarray:
@@ -198,24 +200,27 @@ class MPCHold:
             info = self.controller.last
             self.sample_calls.append(self.k)
             self.solve_times.append(info.solve_time)
+            self.data_times.append(info.build_time)
             self.iterations.append(info.iterations)
         self.k += 1
         return _step(np.sqrt(self.u))
 
 
 class Timed:
-    """A controller whose every call is timed (perf_counter); ``times`` has one entry per call."""
+    """A controller whose every call is timed: ``times`` (perf_counter, wall) and ``cpu_times``
+    (thread_time: this thread's CPU, which other jobs on a shared machine do not inflate)."""
 
     def __init__(self, inner) -> None:
-        self.inner, self.times = inner, []
+        self.inner, self.times, self.cpu_times = inner, [], []
 
     def reset(self, x0) -> None:
         self.inner.reset(x0)
-        self.times = []
+        self.times, self.cpu_times = [], []
 
     def __call__(self, x, r, dr, ddr) -> ControlStep:
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.thread_time()
         out = self.inner(x, r, dr, ddr)
+        self.cpu_times.append(time.thread_time() - start_cpu)
         self.times.append(time.perf_counter() - start)
         return out
 
@@ -258,16 +263,19 @@ def actuator_effort(U: np.ndarray) -> dict:
             "non_finite_voltages": int((~np.isfinite(U)).any(axis=1).sum())}
 
 
-def step_times(times, sample_calls, sample_time: float) -> dict:
-    """Controller time per sample (us: median, p99, max; the first sample excluded) and the load
-    (controller seconds per simulated second; all calls, held steps included)."""
+def step_times(times, sample_calls, sample_time: float, dt: float) -> dict:
+    """Controller time per sample (us: median, p99, max; the first sample excluded), its largest share
+    of the sample time, and the load (controller seconds per simulated second, in ms/s; all calls
+    of the loop of step dt, held steps included, so it is comparable across sample times; the first call
+    excluded)."""
     times = np.asarray(times, dtype=float)
     samples = times[np.asarray(sample_calls, dtype=int)]
     timed = samples[1:] if samples.size > 1 else samples
     us = timed * 1e6
     return {"sample_time_s": sample_time, "samples": int(samples.size),
             "median_us": float(np.median(us)), "p99_us": float(np.percentile(us, 99)), "max_us": float(us.max()),
-            "share_of_sample_time_max": float(timed.max() / sample_time)}
+            "share_of_sample_time_max": float(timed.max() / sample_time),
+            "load_ms_per_s": 1e3 * float(times[1:].sum()) / (times.size * dt)}
 
 
 def tuning_parameters(spec: dict) -> tuple[int, str]:
@@ -317,13 +325,15 @@ def run_task(spec: dict) -> dict:
         calls = inner.sample_calls
     else:
         calls = list(range(len(controller.times)))
-    timing = {**step_times(controller.times, calls, sample_time),
-              "load_ms_per_s": 1e3 * float(np.sum(controller.times)) / max(log.steps * spec["dt"], 1e-12),
+    timing = {**step_times(controller.cpu_times, calls, sample_time, spec["dt"]),
+              "wall": step_times(controller.times, calls, sample_time, spec["dt"]),
               "loop_wall_s": log.wall_time, "task_s": 0.0}
     extra = {}
     if isinstance(inner, MPCHold):
         solve = np.asarray(inner.solve_times[1:] or inner.solve_times) * 1e6
-        timing.update({"qp_solve_median_us": float(np.median(solve)), "qp_solve_max_us": float(solve.max())})
+        data = np.asarray(inner.data_times[1:] or inner.data_times) * 1e6
+        timing.update({"qp_solve_median_us": float(np.median(solve)), "qp_solve_max_us": float(solve.max()),
+                       "qp_data_median_us": float(np.median(data))})
         extra = {"infeasible_steps": inner.controller.infeasible_steps, "mpc_steps": inner.controller.steps,
                  "median_iterations": float(np.median(inner.iterations))}
     elif spec["controller"] == "CA":
@@ -360,7 +370,7 @@ def _table_8_10(by: dict, controllers: list[str], references: list[str]) -> list
         for c in controllers:
             first = next(by[r, c] for r in references if (r, c) in by)
             out[first["label"]] = value(c)
-        out["thesis (CA / LQR / MPC)"] = " / ".join(THESIS_TABLE_8_10[criterion])
+        out["thesis"] = "; ".join(f"{c}: {w}" for c, w in zip(CONTROLLERS, THESIS_TABLE_8_10[criterion]))
         return out
 
     def per_reference(fmt):
@@ -371,10 +381,10 @@ def _table_8_10(by: dict, controllers: list[str], references: list[str]) -> list
         row("performance", "sum of e_abs (8.51) [deg]", per_reference(_performance)),
         row("parameter tuning effort", "number of tuning parameters", lambda c: str(any_rec[c]["tuning_parameters"])),
         row("complexity of implementation", "work per controller sample", lambda c: any_rec[c]["per_step_work"]),
-        row("computational effort", "median / max time per sample [us] (sample time)",
+        row("computational effort", "median / max CPU time per sample [us] (sample time)",
             per_reference(lambda rec: f"{rec['timing']['median_us']:.0f} / {rec['timing']['max_us']:.0f} "
                                       f"({rec['timing']['sample_time_s'] * 1e3:g} ms)")),
-        row("computational effort", "load [ms of controller per simulated s]",
+        row("computational effort", "load [controller CPU ms per simulated s]",
             per_reference(lambda rec: f"{rec['timing']['load_ms_per_s']:.1f}")),
     ]
 
@@ -388,9 +398,11 @@ def _detail_rows(by: dict) -> list[dict]:
                      "sum [deg]": round(rec["e_abs_sum_deg"], 3), "RMS U [V]": round(rec["rms_voltage"], 3),
                      "saturated steps": f"{100 * rec['saturated_share']:.1f} %",
                      "U range [V]": f"{rec['voltage_range'][0]:.2f}..{rec['voltage_range'][1]:.2f}",
-                     "sample [ms]": tm["sample_time_s"] * 1e3, "median [us]": round(tm["median_us"], 1),
-                     "p99 [us]": round(tm["p99_us"], 1), "max [us]": round(tm["max_us"], 1),
-                     "load [ms/s]": round(tm["load_ms_per_s"], 2),
+                     "sample [ms]": tm["sample_time_s"] * 1e3, "median wall [us]": round(tm["wall"]["median_us"], 1),
+                     "median CPU [us]": round(tm["median_us"], 1),
+                     "p99 CPU [us]": round(tm["p99_us"], 1), "max CPU [us]": round(tm["max_us"], 1),
+                     "load CPU [ms/s]": round(tm["load_ms_per_s"], 2),
+                     "QP solve median [us]": round(tm.get("qp_solve_median_us", float("nan")), 1),
                      "diverged": "no" if not rec["diverged"] else f"at {rec['diverged_at']:.2f} s",
                      "MPC infeasible steps": (f"{rec['infeasible_steps']}/{rec['mpc_steps']}"
                                               if "mpc_steps" in rec else "-")})
@@ -462,9 +474,10 @@ def _agreement(by: dict, controllers: list[str], references: list[str]) -> list[
                  + ("agrees with" if order == ["LQR", "CA", "MPC"] else "differs from")
                  + " the thesis (very low, low, high). These are Python timings on a machine shared with other "
                    "jobs; compare ratios, not absolute values, with the thesis' 1 kHz real-time target.")
-    notes.append("**Implementation**: the thesis' verdict (LQR very low, CA and MPC medium) is about code effort; the "
-                 "table lists the work per sample instead (LQR two matrix-vector products; CA a chain of small "
-                 "steps; MPC a model relinearisation and a QP), which orders them the same way.")
+    notes.append("**Implementation**: the thesis' verdict (LQR very low, CA and MPC medium) is about the effort of "
+                 "writing the code, which a run cannot measure; the table lists the work per sample instead. LQR's "
+                 "two matrix-vector products are clearly the least, in line with 'very low'; CA (a chain of small "
+                 "steps and a 3 x 4 allocation) and MPC (relinearisation, condensing and a QP) are not ordered by it.")
     return notes
 
 
@@ -490,9 +503,9 @@ def summarize(records: list[dict], config: Config) -> dict:
         f"state. MPC: configuration {config.mpc_configuration} (Table 8.7), EPA with {config.epa_options}, true state, "
         "reference known over the horizon.",
         "e_abs (8.51) against the continuous reference at every 1 ms sample for all three controllers. Saturated = "
-        f"share of 1 ms steps with a voltage within {SATURATION_TOL} V of 0 or 4 V. Time per sample: perf_counter "
-        "around each controller call in the loop (MPC: only its 80 ms samples), first sample excluded; load = all "
-        "controller time / simulated time.",
+        f"share of 1 ms steps with a voltage within {SATURATION_TOL} V of 0 or 4 V. Time per sample: CPU time of the "
+        "loop's thread (thread_time) around each controller call (MPC: only its 80 ms samples), first sample "
+        "excluded; the detail table adds the wall-clock median. Load = all controller CPU time / simulated time.",
         *_agreement(by, controllers, references),
     ]
     table_8_10 = _table_8_10(by, controllers, references)

@@ -82,9 +82,10 @@ def test_tracking_error_and_effort_against_closed_forms():
 
 def test_step_times_take_the_controller_samples_without_the_first():
     times = np.array([9.0, 1.0, 1.0, 2.0, 1.0, 1.0, 4.0, 1.0, 1.0]) * 1e-6
-    out = hc.step_times(times, [0, 3, 6], sample_time=3e-6)
+    out = hc.step_times(times, [0, 3, 6], sample_time=3e-6, dt=1e-6)
     assert out["samples"] == 3 and out["median_us"] == pytest.approx(3.0) and out["max_us"] == pytest.approx(4.0)
     assert out["share_of_sample_time_max"] == pytest.approx(4 / 3)
+    assert out["load_ms_per_s"] == pytest.approx(1e3 * 12 / 9)       # calls 2..9 over 9 us simulated
 
 
 def test_lqr_reproduces_the_hover_lqr_study():
