@@ -467,13 +467,21 @@ def _agreement(by: dict, controllers: list[str], references: list[str]) -> list[
                  "9 + (0..7) for CA, 10 for LQR and 393 (19 with constant weights) for MPC configuration 1, "
                  "and rates them low / medium, low, high: " + ("the same order." if n["LQR"] <= n["CA"] < n["MPC"]
                                                                else "a different order."))
-    load = {c: np.mean([by[r, c]["timing"]["load_ms_per_s"] for r in references if (r, c) in by]) for c in CONTROLLERS}
-    order = sorted(CONTROLLERS, key=load.get)
-    notes.append(f"**Computation**: load (controller ms per simulated s, mean over the references) LQR "
-                 f"{load['LQR']:.1f}, CA {load['CA']:.1f}, MPC {load['MPC']:.1f}; order {' < '.join(order)} "
-                 + ("agrees with" if order == ["LQR", "CA", "MPC"] else "differs from")
-                 + " the thesis (very low, low, high). These are Python timings on a machine shared with other "
-                   "jobs; compare ratios, not absolute values, with the thesis' 1 kHz real-time target.")
+    def mean(key: str) -> dict:
+        return {c: float(np.mean([by[r, c]["timing"][key] for r in references if (r, c) in by])) for c in CONTROLLERS}
+
+    per_sample, load, p99 = mean("median_us"), mean("load_ms_per_s"), mean("p99_us")
+    sample_order, load_order = sorted(CONTROLLERS, key=per_sample.get), sorted(CONTROLLERS, key=load.get)
+    notes.append(f"**Computation** (means over the references): median CPU time per controller sample LQR "
+                 f"{per_sample['LQR']:.0f} us, CA {per_sample['CA']:.0f} us, MPC {per_sample['MPC']:.0f} us; the "
+                 f"order {' < '.join(sample_order)} "
+                 + ("agrees with" if sample_order == ["LQR", "CA", "MPC"] else "differs from")
+                 + " the thesis (very low, low, high). Per simulated second (load) it is "
+                 f"{' < '.join(load_order)} ({', '.join(f'{c} {load[c]:.0f} ms/s' for c in load_order)}): MPC "
+                 f"runs only every {first['MPC']['timing']['sample_time_s'] * 1e3:g} ms, which is how the thesis "
+                 f"affords it. CA at 1 kHz takes {per_sample['CA']:.0f} us median and {p99['CA']:.0f} us at the 99th "
+                 "percentile of its 1 ms budget here (interpreted Python; the thesis' claim is that every CA method "
+                 "runs at the LQR's 1 kHz). Timings come from a machine shared with other jobs: compare ratios.")
     notes.append("**Implementation**: the thesis' verdict (LQR very low, CA and MPC medium) is about the effort of "
                  "writing the code, which a run cannot measure; the table lists the work per sample instead. LQR's "
                  "two matrix-vector products are clearly the least, in line with 'very low'; CA (a chain of small "
