@@ -15,6 +15,8 @@ Three controllers on the SAME references and the SAME plant, the full nonlinear 
   :class:`workbench.mpc.MPCController`, EPA as the QP solver (hot start, the options of hover-mpc),
   every Ts = 80 ms on the true state with the yaw-rate floor of hover-mpc, the reference known over the
   horizon (r at t_k + j Ts, j = 1..np); squared voltages clipped to 0..16 V^2.
+* ``measurement = "encoders"`` feeds LQR and MPC the encoder measurement of section 8.3.6 as well (default
+  "own": each controller as its study runs it).
 
 References: the sine and square references of hover-allocation
 (:func:`studies.hover_allocation.reference`; amplitudes and periods are config keys with its defaults).
@@ -46,7 +48,7 @@ import numpy as np
 
 import problems.hover  # noqa: F401  (imported before problems.hover_mpc: the two modules import each other)
 from problems.hover import VOLTAGE_BOUNDS, Hover
-from problems.hover_control import DEFAULT_GAINS, ControlStep, LoopLog, closed_loop
+from problems.hover_control import DEFAULT_GAINS, ControlStep, EncoderMeasurement, LoopLog, closed_loop
 from problems.hover_mpc import THRUST_VOLTAGE, hover_mpc
 from studies import hover_allocation, hover_lqr
 from studies.hover_mpc import EPA_OPTIONS
@@ -58,6 +60,7 @@ NAME = "hover-comparison"
 CONTROLLERS = ("CA", "LQR", "MPC")
 REFERENCES = hover_allocation.SCENARIOS
 ANGLES = ("phi", "theta", "psi")
+MEASUREMENTS = ("own", "encoders")
 #: A voltage within this distance (V) of 0 or 4 V counts as saturated (MPC's QP returns 1e-13 V^2, not 0).
 SATURATION_TOL = 1e-3
 #: Table 8.10 of the thesis: criterion -> words for (CA, LQR, MPC).
@@ -97,6 +100,8 @@ class Config:
     lqr_r: float = _LQR.r
     mpc_configuration: int = 1
     yaw_rate_floor: float = 0.06
+    measurement: str = field(default="own", metadata={"help": "'own': CA with encoders + D(z), LQR and MPC on the "
+                                                              "true state (as their studies); 'encoders': all three"})
     epa_options: dict[str, float] = field(default_factory=lambda: dict(EPA_OPTIONS))
     sine_amplitude_deg: list[float] = field(default_factory=lambda: list(_DEFAULTS.sine_amplitude_deg))
     sine_period: float = _DEFAULTS.sine_period
@@ -113,6 +118,8 @@ def validate(config: Config) -> None:
     if config.ca_method not in hover_allocation.METHODS:
         raise ValueError(f"config key 'ca_method': expected one of {list(hover_allocation.METHODS)}, "
                          f"got {config.ca_method!r}")
+    if config.measurement not in MEASUREMENTS:
+        raise ValueError(f"config key 'measurement': expected one of {MEASUREMENTS}, got {config.measurement!r}")
     if len(config.lqr_q) != 6:
         raise ValueError(f"config key 'lqr_q': expected the six diagonal entries of Q, got {config.lqr_q}")
 
@@ -125,6 +132,7 @@ def tasks(config: Config) -> Iterable[dict]:
                    "t_end": config.t_end, "dt": config.dt, "ca_method": config.ca_method, "ca_u0": config.ca_u0,
                    "lqr_u0": config.lqr_u0, "lqr_q": list(config.lqr_q), "lqr_r": config.lqr_r,
                    "mpc_configuration": config.mpc_configuration, "yaw_rate_floor": config.yaw_rate_floor,
+                   "measurement": config.measurement,
                    "epa_options": dict(config.epa_options),
                    "amplitude_deg": list(getattr(config, f"{reference}_amplitude_deg")),
                    "period": getattr(config, f"{reference}_period"), "log_every": config.log_every}
@@ -204,6 +212,21 @@ class MPCHold:
             self.iterations.append(info.iterations)
         self.k += 1
         return _step(np.sqrt(self.u))
+
+
+class Measured:
+    """A true-state controller fed the encoder measurement of section 8.3.6 (quantised angles, D(z) rates)
+    instead, as the CA controller is."""
+
+    def __init__(self, inner, dt: float) -> None:
+        self.inner, self.measurement = inner, EncoderMeasurement(dt)
+
+    def reset(self, x0) -> None:
+        self.measurement.reset(x0)
+        self.inner.reset(x0)
+
+    def __call__(self, x, r, dr, ddr) -> ControlStep:
+        return self.inner(self.measurement(x), r, dr, ddr)
 
 
 class Timed:
@@ -317,7 +340,8 @@ def run_task(spec: dict) -> dict:
     plant = Hover()
     signals = hover_allocation.reference(spec["reference"], spec["amplitude_deg"], spec["period"], plant.equilibrium)
     inner, sample_time = build(spec, plant, signals)
-    controller = Timed(inner)
+    fed = Measured(inner, spec["dt"]) if spec["measurement"] == "encoders" and spec["controller"] != "CA" else inner
+    controller = Timed(fed)
     log = closed_loop(controller, signals, spec["t_end"], dt=spec["dt"], plant=plant)
     e_abs = tracking_error(log)
     effort = actuator_effort(log.U)
@@ -506,10 +530,17 @@ def summarize(records: list[dict], config: Config) -> dict:
             f"{r}: amplitudes (phi, theta, psi) = {getattr(config, f'{r}_amplitude_deg')} deg (theta in antiphase), "
             f"period {getattr(config, f'{r}_period'):g} s" for r in references) + ".",
         f"CA: Super-Twisting (c = {g.c}, lambda = {g.lam}, alpha = {g.alpha}) with {config.ca_method} "
-        f"(the config key ca_method; default ERPINV13, the thesis' best by Table 8.6), u0 = {config.ca_u0} V, encoder "
-        f"measurement. LQR: Q = diag({config.lqr_q}), R = {config.lqr_r} I, designed at u0 = {config.lqr_u0} V, true "
-        f"state. MPC: configuration {config.mpc_configuration} (Table 8.7), EPA with {config.epa_options}, true state, "
-        "reference known over the horizon.",
+        f"(the config key ca_method; default ERPINV13, the thesis' best by Table 8.6), u0 = {config.ca_u0} V. "
+        f"LQR: Q = diag({config.lqr_q}), R = {config.lqr_r} I, designed at u0 = {config.lqr_u0} V. MPC: configuration "
+        f"{config.mpc_configuration} (Table 8.7), EPA with {config.epa_options}, reference known over the horizon, "
+        f"yaw-rate floor {config.yaw_rate_floor} rad/s in the linearisation state.",
+        ("Measurement: all three controllers see the encoder measurement (8192 counts/rev, D(z))."
+         if config.measurement == "encoders" else
+         "Measurement: CA sees the encoders (quantised angles, D(z) rates) as in hover-allocation; LQR and MPC the "
+         "true state, as in their studies (config key measurement = 'encoders' feeds all three the encoders)."),
+        f"Actuator effort depends on each study's thrust: CA allocates about u0 = {config.ca_u0} V, LQR is designed "
+        f"at {config.lqr_u0} V and MPC's thrust term asks for four times ({THRUST_VOLTAGE} V)^2, so compare RMS "
+        "voltages with that in mind; MPC's QP puts rotors at their lower bound for most of the run.",
         "e_abs (8.51) against the continuous reference at every 1 ms sample for all three controllers. Saturated = "
         f"share of 1 ms steps with a voltage within {SATURATION_TOL} V of 0 or 4 V. Time per sample: CPU time of the "
         "loop's thread (thread_time) around each controller call (MPC: only its 80 ms samples), first sample "

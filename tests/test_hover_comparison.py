@@ -119,3 +119,28 @@ def test_bad_config_is_refused_by_name():
         list(hc.tasks(hc.Config(controllers=["PID"])))
     with pytest.raises(ValueError, match="ca_method"):
         list(hc.tasks(hc.Config(ca_method="ERPINV99")))
+
+
+def test_encoder_option_feeds_lqr_and_mpc_quantised_angles():
+    seen = []
+
+    class Recorder:
+        def reset(self, x0):
+            pass
+
+        def __call__(self, x, r, dr, ddr):
+            seen.append(np.array(x))
+            return hc._step(np.full(4, 1.5))
+
+    hv = Hover()
+    wrapped = hc.Measured(Recorder(), 1e-3)
+    signals = hc.hover_allocation.reference("sine", [15.0, 15.0, 30.0], 8.0, hv.equilibrium)
+    closed_loop(wrapped, signals, 0.05, plant=hv)
+    angles = np.array(seen)[:, :3]
+    step = 2 * np.pi / 8192
+    np.testing.assert_allclose(angles / step, np.round(angles / step), atol=1e-9)
+    spec = next(s for s in hc.tasks(hc.Config(t_end=0.2, measurement="encoders")) if s["controller"] == "LQR")
+    rec = hc.run_task(spec)
+    assert not rec["diverged"] and 0.0 <= min(rec["voltage_range"]) and max(rec["voltage_range"]) <= 4.0
+    with pytest.raises(ValueError, match="measurement"):
+        list(hc.tasks(hc.Config(measurement="ideal")))
