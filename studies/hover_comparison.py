@@ -426,7 +426,7 @@ def _detail_rows(by: dict) -> list[dict]:
                      "median CPU [us]": round(tm["median_us"], 1),
                      "p99 CPU [us]": round(tm["p99_us"], 1), "max CPU [us]": round(tm["max_us"], 1),
                      "load CPU [ms/s]": round(tm["load_ms_per_s"], 2),
-                     "QP solve median [us]": round(tm.get("qp_solve_median_us", float("nan")), 1),
+                     "QP solve median, wall [us]": round(tm.get("qp_solve_median_us", float("nan")), 1),
                      "diverged": "no" if not rec["diverged"] else f"at {rec['diverged_at']:.2f} s",
                      "MPC infeasible steps": (f"{rec['infeasible_steps']}/{rec['mpc_steps']}"
                                               if "mpc_steps" in rec else "-")})
@@ -544,7 +544,9 @@ def summarize(records: list[dict], config: Config) -> dict:
         "e_abs (8.51) against the continuous reference at every 1 ms sample for all three controllers. Saturated = "
         f"share of 1 ms steps with a voltage within {SATURATION_TOL} V of 0 or 4 V. Time per sample: CPU time of the "
         "loop's thread (thread_time) around each controller call (MPC: only its 80 ms samples), first sample "
-        "excluded; the detail table adds the wall-clock median. Load = all controller CPU time / simulated time.",
+        "excluded; the detail table adds the wall-clock median (on a loaded machine a step of a few ms is "
+        "pre-empted by other jobs, so MPC's wall time exceeds its CPU time many times, while 0.1 ms steps rarely "
+        "are). Load = all controller CPU time / simulated time.",
         *_agreement(by, controllers, references),
     ]
     table_8_10 = _table_8_10(by, controllers, references)
