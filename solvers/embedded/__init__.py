@@ -1,0 +1,7 @@
+"""Portable C99 allocators generated for embedded targets: EPA (chapter 6), WPINV, RPINV, ERPINV and
+WLS, with static workspaces (no malloc), libm only, double and float builds.
+
+* :mod:`solvers.embedded.generate` - writes the sources for one (m, k) and compiles them;
+* :mod:`solvers.embedded.cbind` - the compiled code loaded through ctypes (tests, studies);
+* the C templates ``*.c``/``*.h`` of this package (``epa.h``, ``pinv.h``, ``wls.h`` are the APIs).
+"""

@@ -1,0 +1,187 @@
+"""The generated C allocators loaded into Python through ctypes (for tests, studies and users).
+
+    from solvers.embedded.cbind import CEPA
+    epa = CEPA(m=10, k=5)                          # compiles the C EPA for this size (once per process)
+    epa.set_problem(W, B, umin, umax, c_u=None, Wv=None)
+    u, status = epa.solve(v)                       # status: a workbench.qp.Status
+
+Arrays are converted to C-contiguous arrays of the build's precision ("double" or "float"); the C
+workspace lives in a ctypes buffer owned by the object.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+
+import numpy as np
+
+from solvers.embedded.generate import build_library
+from solvers.epa.options import STATUS_NAMES, EPAOptions, infeasible_code
+from workbench.errors import DimensionError, NotConvexError, RankError, WorkbenchError
+
+__all__ = ["CEPA", "c_status"]
+
+_ERRORS = {10: NotConvexError, 11: RankError}
+
+
+def c_status(code: int, method: str):
+    """The workbench.qp.Status of a C status code; the input-error codes raise the package's errors."""
+    if code in STATUS_NAMES:
+        return STATUS_NAMES[code]
+    if code == 10:
+        raise NotConvexError(f"{method}: W: expected a positive definite matrix")
+    if code == 11:
+        raise RankError(f"{method}: B: expected full row rank")
+    raise WorkbenchError(f"{method}: C code returned status {code}")
+
+
+def _real(precision: str):
+    return ctypes.c_float if precision == "float" else ctypes.c_double
+
+
+@functools.cache
+def _epa_structs(precision: str):
+    real = _real(precision)
+
+    class Options(ctypes.Structure):
+        _fields_ = ([(n, ctypes.c_int) for n in ("max_iter", "newton_steps", "gp_max_iter")]
+                    + [(n, real) for n in ("grad_tol", "progress_tol", "violation_tol", "kappa_max", "alpha_init",
+                                           "f_offset", "hot_shrink", "hot_alpha_factor", "hot_alpha_min", "feas_tol",
+                                           "gp_tol", "gp_shift", "rank_tol", "equal_sv_tol")]
+                    + [("infeasible", ctypes.c_int), ("hot_start", ctypes.c_int)])
+
+    class Info(ctypes.Structure):
+        _fields_ = [("status", ctypes.c_int), ("exterior_iterations", ctypes.c_int),
+                    ("gp_iterations", ctypes.c_int), ("newton_steps", ctypes.c_int), ("alpha", real)]
+
+    class Head(ctypes.Structure):
+        _fields_ = [("opt", Options), ("info", Info)]
+
+    return Head
+
+
+class _CArrays:
+    """Conversion of NumPy arrays to the build's C type, checked for shape."""
+
+    def __init__(self, precision: str) -> None:
+        self.dtype = np.float32 if precision == "float" else np.float64
+        self.pointer = ctypes.POINTER(_real(precision))
+
+    def __call__(self, name: str, a, shape: tuple[int, ...]):
+        arr = np.ascontiguousarray(a, dtype=self.dtype)
+        if arr.shape != shape:
+            raise DimensionError(f"{name}: expected shape {shape}, got {arr.shape}")
+        return arr
+
+    def ptr(self, arr: np.ndarray):
+        return arr.ctypes.data_as(self.pointer)
+
+
+class CEPA:
+    """The generated C EPA (``epa.h``) for m variables, k equalities and up to p inequality rows.
+
+    Parameters
+    ----------
+    m, k, p : sizes of the build (p: capacity for rows A_in u <= b_in).
+    precision : "double" or "float" (``-DWB_FLOAT``).
+    hot_start : start each solve from the last one's x and alpha (6.3.5).
+    infeasible : "auto", "projection" or "gradient_projection", as for the Python EPA.
+    **options : fields of :class:`solvers.epa.options.EPAOptions`; the iteration limits and tolerances
+        are set in the C workspace (progress_window is a size, fixed by the build).
+    """
+
+    def __init__(self, m: int, k: int, p: int = 0, precision: str = "double", hot_start: bool = True,
+                 infeasible: str = "auto", **options) -> None:
+        self.m, self.k, self.p, self.precision = m, k, p, precision
+        opts = EPAOptions.build(**options)
+        window = {"progress_window": opts.progress_window} if opts.progress_window != 2 else {}
+        self.library = build_library("epa", m, k, p, precision, EPAOptions(**window) if window else None)
+        lib = ctypes.CDLL(str(self.library))
+        self._lib = lib
+        self._arrays = _CArrays(precision)
+        ptr = self._arrays.pointer
+        lib.epa_workspace_size.restype = ctypes.c_ulong
+        self._ws = ctypes.create_string_buffer(lib.epa_workspace_size())
+        for name, args in (("epa_init", []), ("epa_reset", []), ("epa_set_weights", [ptr, ptr, ptr]),
+                           ("epa_set_linear", [ptr]), ("epa_set_B", [ptr]), ("epa_set_bounds", [ptr, ptr]),
+                           ("epa_set_inequalities", [ctypes.c_int, ptr, ptr]), ("epa_solve", [ptr, ptr])):
+            fn = getattr(lib, name)
+            fn.argtypes = [ctypes.c_void_p, *args]
+            fn.restype = ctypes.c_int if name in ("epa_set_inequalities", "epa_solve") else None
+        lib.epa_time_solve.argtypes = [ctypes.c_void_p, ptr, ptr, ctypes.c_int, ctypes.c_int]
+        lib.epa_time_solve.restype = ctypes.c_double
+        lib.epa_init(self._ws)
+        self._head = _epa_structs(precision).from_buffer(self._ws)
+        self._set_options(opts, hot_start, infeasible)
+        self._u = np.zeros(m, dtype=self._arrays.dtype)
+        self._keep: list[np.ndarray] = []
+
+    def _set_options(self, opts: EPAOptions, hot_start: bool, infeasible: str) -> None:
+        o = self._head.opt
+        defaults = EPAOptions()
+        for name, _ in o._fields_:
+            value = getattr(opts, name, None)
+            # in the float build a default keeps the float build's own tolerance (wb_config.h)
+            if value is not None and (self.precision == "double" or value != getattr(defaults, name)):
+                setattr(o, name, value)
+        o.infeasible = infeasible_code(infeasible)
+        o.hot_start = 1 if hot_start else 0
+
+    @property
+    def info(self) -> dict:
+        """Status code, exterior / gradient-projection iterations, Newton steps and alpha of the last solve."""
+        i = self._head.info
+        return {"status": i.status, "exterior_iterations": i.exterior_iterations,
+                "gp_iterations": i.gp_iterations, "newton_steps": i.newton_steps, "alpha": i.alpha}
+
+    def set_problem(self, W, B, umin, umax, c_u=None, Wv=None) -> None:
+        """Weights, B and bounds (a refactorisation at the next solve)."""
+        m, k, a = self.m, self.k, self._arrays
+        W = a("W", W, (m, m))
+        c_u = a("c_u", np.zeros(m) if c_u is None else c_u, (m,))
+        Wv = a("Wv", np.eye(k) if Wv is None else Wv, (k, k))
+        self._lib.epa_set_weights(self._ws, a.ptr(W), a.ptr(c_u), a.ptr(Wv) if k else None)
+        self.set_B(B)
+        self.set_bounds(umin, umax)
+
+    def set_B(self, B) -> None:
+        B = self._arrays("B", B, (self.k, self.m))
+        self._lib.epa_set_B(self._ws, self._arrays.ptr(B))
+
+    def set_linear(self, c_u) -> None:
+        c_u = self._arrays("c_u", c_u, (self.m,))
+        self._lib.epa_set_linear(self._ws, self._arrays.ptr(c_u))
+
+    def set_bounds(self, umin, umax) -> None:
+        a = self._arrays
+        lb, ub = a("umin", umin, (self.m,)), a("umax", umax, (self.m,))
+        self._lib.epa_set_bounds(self._ws, a.ptr(lb), a.ptr(ub))
+
+    def set_inequalities(self, A_in, b_in) -> None:
+        """Rows A_in u <= b_in (at most p of them)."""
+        A_in = np.atleast_2d(np.asarray(A_in, dtype=float))
+        rows = A_in.shape[0] if A_in.size else 0
+        if rows > self.p:
+            raise DimensionError(f"A_in: at most p = {self.p} rows in this build, got {rows}")
+        a = self._arrays
+        A_in = a("A_in", A_in.reshape(rows, self.m), (rows, self.m))
+        b_in = a("b_in", b_in, (rows,))
+        self._lib.epa_set_inequalities(self._ws, rows, a.ptr(A_in), a.ptr(b_in))
+
+    def reset(self) -> None:
+        """Forget the hot-start state."""
+        self._lib.epa_reset(self._ws)
+
+    def solve(self, v):
+        """(u, status) for the demand v (k,); u is a new float64 array."""
+        v = self._arrays("v", v, (self.k,))
+        code = self._lib.epa_solve(self._ws, self._arrays.ptr(v), self._arrays.ptr(self._u))
+        return self._u.astype(np.float64), c_status(code, "epa")
+
+    def time_solve(self, v, samples: int = 201, batch: int = 10) -> float:
+        """Median time in seconds of a C solve of a new problem (factorisation, cold start) with the
+        current data, measured in C with clock_gettime."""
+        v = self._arrays("v", v, (self.k,))
+        return 1e-9 * self._lib.epa_time_solve(self._ws, self._arrays.ptr(v), self._arrays.ptr(self._u),
+                                               samples, batch)

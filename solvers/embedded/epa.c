@@ -1,0 +1,896 @@
+/* Exterior Point Algorithm, thesis chapter 6 (see epa.h). Equation numbers refer to the thesis.
+ *
+ * The nullspace problem (6.9) has Q = N'WN = I and c = 0 by construction of N (6.38) and u0 (6.40),
+ * so H_P = 2 (A'VA + alpha I), grad P_alpha = 2 A'V(Ax - b) + 2 alpha x and f(x) = x'x + c0, as in the
+ * Python core. Rows of (6.9c) are stored as [u - umax (m), umin - u (m), A_in N x - (b_in - A_in u0) (p)].
+ */
+#ifdef WB_TIMING
+#define _POSIX_C_SOURCE 199309L
+#endif
+#include "epa.h"
+#include "wb_timing.h"
+
+#define M WB_M
+#define K WB_K
+#define NK EPA_NK
+/* Rows A_in in use: a constant 0 in a build without inequalities (no dead loops over empty arrays). */
+#define P_IN(ws) (WB_P > 0 ? (ws)->p : 0)
+
+void epa_init(epa_workspace *ws)
+{
+    epa_options *o = &ws->opt;
+    o->max_iter = WB_EPA_MAX_ITER;
+    o->newton_steps = WB_EPA_NEWTON_STEPS;
+    o->gp_max_iter = WB_EPA_GP_MAX_ITER;
+    o->grad_tol = WB_EPA_GRAD_TOL;
+    o->progress_tol = WB_EPA_PROGRESS_TOL;
+    o->violation_tol = WB_EPA_VIOLATION_TOL;
+    o->kappa_max = WB_EPA_KAPPA_MAX;
+    o->alpha_init = WB_EPA_ALPHA_INIT;
+    o->f_offset = WB_EPA_F_OFFSET;
+    o->hot_shrink = WB_EPA_HOT_SHRINK;
+    o->hot_alpha_factor = WB_EPA_HOT_ALPHA_FACTOR;
+    o->hot_alpha_min = WB_EPA_HOT_ALPHA_MIN;
+    o->feas_tol = WB_EPA_FEAS_TOL;
+    o->gp_tol = WB_EPA_GP_TOL;
+    o->gp_shift = WB_EPA_GP_SHIFT;
+    o->rank_tol = WB_EPA_RANK_TOL;
+    o->equal_sv_tol = WB_EPA_EQUAL_SV_TOL;
+    o->infeasible = EPA_AUTO;
+    o->hot_start = 1;
+    for (int i = 0; i < M * M; ++i)
+        ws->W[i] = 0;
+    for (int i = 0; i < M; ++i) {
+        ws->W[i * M + i] = 1;
+        ws->cu[i] = 0;
+        ws->lb[i] = -WB_INF;
+        ws->ub[i] = WB_INF;
+    }
+    for (int i = 0; i < K * K; ++i)
+        ws->Wv[i] = (i % (K + 1) == 0) ? 1 : 0;
+    for (int i = 0; i < K * M; ++i)
+        ws->B[i] = ws->GB[i] = 0;
+    ws->p = 0;
+    ws->factored = 0;
+    ws->n_valid = 0;
+    ws->ain_n_valid = 0;
+    ws->error = 0;
+    epa_reset(ws);
+}
+
+void epa_reset(epa_workspace *ws)
+{
+    ws->info.alpha = 0;
+    ws->info.status = WB_SOLVED;
+    ws->info.exterior_iterations = ws->info.gp_iterations = ws->info.newton_steps = 0;
+    for (int j = 0; j < NK; ++j)
+        ws->x_state[j] = 0;
+}
+
+/* G_B = Wv B, the matrix of the cost (6.33), and whether its singular values are equal (6.32). */
+static void weighted_B(epa_workspace *ws)
+{
+    for (int a = 0; a < K; ++a)
+        for (int i = 0; i < M; ++i) {
+            wb_real s = 0;
+            for (int b = 0; b < K; ++b)
+                s += ws->Wv[a * K + b] * ws->B[b * M + i];
+            ws->GB[a * M + i] = s;
+        }
+    /* G_B G_B' = s I up to equal_sv_tol * s */
+    wb_real s = 0;
+    for (int i = 0; i < K * M; ++i)
+        s += ws->GB[i] * ws->GB[i];
+    s /= (K > 0 ? K : 1);
+    ws->equal_sv = 1;
+    for (int a = 0; a < K && ws->equal_sv; ++a)
+        for (int b = a; b < K; ++b) {
+            wb_real dot = 0;
+            for (int i = 0; i < M; ++i)
+                dot += ws->GB[a * M + i] * ws->GB[b * M + i];
+            if (a == b)
+                dot -= s;
+            if (WB_FABS(dot) > ws->opt.equal_sv_tol * s) {
+                ws->equal_sv = 0;
+                break;
+            }
+        }
+}
+
+void epa_set_weights(epa_workspace *ws, const wb_real *W, const wb_real *c_u, const wb_real *Wv)
+{
+    for (int i = 0; i < M * M; ++i)
+        ws->W[i] = W[i];
+    epa_set_linear(ws, c_u);
+    for (int i = 0; i < K * K; ++i)
+        ws->Wv[i] = Wv ? Wv[i] : ((i % (K + 1) == 0) ? 1 : 0);
+    weighted_B(ws);
+    ws->factored = 0;
+}
+
+void epa_set_linear(epa_workspace *ws, const wb_real *c_u)
+{
+    for (int i = 0; i < M; ++i)
+        ws->cu[i] = c_u ? c_u[i] : 0;
+}
+
+void epa_set_B(epa_workspace *ws, const wb_real *B)
+{
+    for (int i = 0; i < K * M; ++i)
+        ws->B[i] = B[i];
+    weighted_B(ws);
+    ws->factored = 0;
+}
+
+void epa_set_bounds(epa_workspace *ws, const wb_real *umin, const wb_real *umax)
+{
+    for (int i = 0; i < M; ++i) {
+        ws->lb[i] = umin[i];
+        ws->ub[i] = umax[i];
+    }
+}
+
+int epa_set_inequalities(epa_workspace *ws, int p, const wb_real *A_in, const wb_real *b_in)
+{
+    if (p < 0 || p > WB_P)
+        return WB_BAD_ARGUMENT;
+    ws->p = p;
+    for (int i = 0; i < p * M; ++i)
+        ws->Ain[i] = A_in[i];
+    for (int q = 0; q < p; ++q)
+        ws->bin[q] = b_in[q];
+    ws->ain_n_valid = 0;
+    return WB_SOLVED;
+}
+
+unsigned long epa_workspace_size(void) { return (unsigned long)sizeof(epa_workspace); }
+
+/* --- 6.3.2: factorisations and the initial solution ------------------------------------------------ */
+
+/* Householder QR of B_W' (m x k, in BWT) in LAPACK's convention: R above the diagonal, reflectors
+ * v_j = [1; BWT[j+1:, j]] below, factors tau (6.37). 0 if B_W' is rank deficient. */
+static int householder_qr(epa_workspace *ws)
+{
+    wb_real *A = ws->BWT, *w = ws->tmp;
+    wb_real rmax = 0, rmin = WB_INF;
+    for (int j = 0; j < K; ++j) {
+        wb_real alpha = A[j * K + j], xnorm = 0, beta;
+        for (int i = j + 1; i < M; ++i)
+            xnorm += A[i * K + j] * A[i * K + j];
+        xnorm = WB_SQRT(xnorm);
+        if (xnorm == 0) {
+            ws->tau[j] = 0;
+            beta = alpha;
+        } else {
+            beta = -WB_COPYSIGN(WB_HYPOT(alpha, xnorm), alpha);
+            ws->tau[j] = (beta - alpha) / beta;
+            wb_real scal = 1 / (alpha - beta);
+            for (int i = j + 1; i < M; ++i)
+                A[i * K + j] *= scal;
+        }
+        A[j * K + j] = beta;
+        if (ws->tau[j] != 0 && j + 1 < K) { /* apply H_j to the remaining columns */
+            for (int c = j + 1; c < K; ++c)
+                w[c] = A[j * K + c];
+            for (int i = j + 1; i < M; ++i)
+                for (int c = j + 1; c < K; ++c)
+                    w[c] += A[i * K + j] * A[i * K + c];
+            for (int c = j + 1; c < K; ++c)
+                A[j * K + c] -= ws->tau[j] * w[c];
+            for (int i = j + 1; i < M; ++i) {
+                wb_real f = ws->tau[j] * A[i * K + j];
+                for (int c = j + 1; c < K; ++c)
+                    A[i * K + c] -= f * w[c];
+            }
+        }
+        rmax = WB_MAX(rmax, WB_FABS(beta));
+        rmin = WB_MIN(rmin, WB_FABS(beta));
+    }
+    return !(K > 0 && rmin <= ws->opt.rank_tol * WB_MAX(rmax, WB_TINY));
+}
+
+/* Cholesky of W = What'What and the QR of B_W' = What^-T B' (6.35), (6.37). */
+static int factorize(epa_workspace *ws)
+{
+    if (!wb_cholesky(ws->W, ws->L, M, M))
+        return WB_NOT_POSITIVE_DEFINITE;
+    wb_real dmax = 0, dmin = WB_INF;
+    for (int i = 0; i < M; ++i) {
+        dmax = WB_MAX(dmax, ws->L[i * M + i]);
+        dmin = WB_MIN(dmin, ws->L[i * M + i]);
+    }
+    if ((dmin / dmax) * (dmin / dmax) <= ws->opt.rank_tol)
+        return WB_NOT_POSITIVE_DEFINITE;
+    for (int c = 0; c < K; ++c) { /* B_W' = L^-1 B', column by column */
+        for (int i = 0; i < M; ++i)
+            ws->tmp[i] = ws->B[c * M + i];
+        wb_forward(ws->L, ws->tmp, M, M);
+        for (int i = 0; i < M; ++i)
+            ws->BWT[i * K + c] = ws->tmp[i];
+    }
+    if (!householder_qr(ws))
+        return WB_RANK_DEFICIENT;
+    ws->n_valid = 0;
+    ws->ain_n_valid = 0;
+    return WB_SOLVED;
+}
+
+/* z[j:] = H_j z[j:] with reflector j of the QR. */
+static void reflect(const epa_workspace *ws, int j, wb_real *z)
+{
+    wb_real acc = z[j];
+    for (int i = j + 1; i < M; ++i)
+        acc += ws->BWT[i * K + j] * z[i];
+    acc *= ws->tau[j];
+    z[j] -= acc;
+    for (int i = j + 1; i < M; ++i)
+        z[i] -= acc * ws->BWT[i * K + j];
+}
+
+/* u0 (6.39)-(6.40) and c0 = f_u(u0) = ||What u0||^2 + c_u'u0. */
+static wb_real initial_solution(epa_workspace *ws, const wb_real *v)
+{
+    wb_real *z = ws->z, *winvc = ws->winvc, *tmp = ws->tmp;
+    for (int i = 0; i < M; ++i)
+        z[i] = ws->cu[i];
+    wb_forward(ws->L, z, M, M); /* z = L^-1 c_u */
+    for (int i = 0; i < M; ++i)
+        winvc[i] = z[i];
+    wb_backward(ws->L, winvc, M, M); /* W^-1 c_u */
+    for (int c = 0; c < K; ++c) {    /* (6.39): Rhat' y = v + 1/2 B W^-1 c_u */
+        wb_real s = v[c];
+        for (int i = 0; i < M; ++i)
+            s += (wb_real)0.5 * ws->B[c * M + i] * winvc[i];
+        for (int q = 0; q < c; ++q)
+            s -= ws->BWT[q * K + c] * ws->y[q];
+        ws->y[c] = s / ws->BWT[c * K + c];
+    }
+    for (int i = 0; i < M; ++i) /* Qhat y = H_0 ... H_{k-1} [y; 0] */
+        tmp[i] = i < K ? ws->y[i] : 0;
+    for (int j = K - 1; j >= 0; --j)
+        reflect(ws, j, tmp);
+    wb_real c0 = 0;
+    for (int i = 0; i < M; ++i) {
+        wb_real s = tmp[i] - (wb_real)0.5 * z[i];
+        c0 += s * s;
+    }
+    wb_backward(ws->L, tmp, M, M); /* What^-1 Qhat y */
+    for (int i = 0; i < M; ++i) {
+        ws->u0[i] = tmp[i] - (wb_real)0.5 * winvc[i];
+        c0 += ws->cu[i] * ws->u0[i];
+    }
+    return c0;
+}
+
+/* N = What^-1 Qbar (6.38), Qbar = H_0 ... H_{k-1} [0; I]. */
+static void nullspace_matrix(epa_workspace *ws)
+{
+    wb_real *Qf = ws->Qf, *w = ws->tmp;
+    for (int i = 0; i < M; ++i)
+        for (int c = K; c < M; ++c)
+            Qf[i * M + c] = (i == c) ? 1 : 0;
+    for (int j = K - 1; j >= 0; --j) {
+        if (ws->tau[j] == 0)
+            continue;
+        for (int c = K; c < M; ++c)
+            w[c] = Qf[j * M + c];
+        for (int i = j + 1; i < M; ++i)
+            for (int c = K; c < M; ++c)
+                w[c] += ws->BWT[i * K + j] * Qf[i * M + c];
+        for (int c = K; c < M; ++c)
+            Qf[j * M + c] -= ws->tau[j] * w[c];
+        for (int i = j + 1; i < M; ++i) {
+            wb_real f = ws->tau[j] * ws->BWT[i * K + j];
+            for (int c = K; c < M; ++c)
+                Qf[i * M + c] -= f * w[c];
+        }
+    }
+    for (int c = 0; c < NK; ++c) { /* L' N = Qbar, column by column */
+        for (int i = 0; i < M; ++i)
+            w[i] = Qf[i * M + K + c];
+        wb_backward(ws->L, w, M, M);
+        for (int i = 0; i < M; ++i)
+            ws->N[i * NK + c] = w[i];
+    }
+    ws->n_valid = 1;
+}
+
+static void inequalities_in_nullspace(epa_workspace *ws)
+{
+    for (int q = 0; q < P_IN(ws); ++q)
+        for (int j = 0; j < NK; ++j) {
+            wb_real s = 0;
+            for (int i = 0; i < M; ++i)
+                s += ws->Ain[q * M + i] * ws->N[i * NK + j];
+            ws->AinN[q * NK + j] = s;
+        }
+    ws->ain_n_valid = 1;
+}
+
+/* --- 6.2.3: penalty function (6.10)-(6.12) ------------------------------------------------------------ */
+
+/* u = u0 + N x, the residuals r of (6.9c) and v(x) (6.10). */
+static wb_real residuals(epa_workspace *ws, const wb_real *x)
+{
+    wb_real pen = 0;
+    wb_real *r = ws->r;
+    for (int i = 0; i < M; ++i) {
+        wb_real s = ws->u0[i];
+        for (int j = 0; j < NK; ++j)
+            s += ws->N[i * NK + j] * x[j];
+        ws->u[i] = s;
+        wb_real ri = s - ws->ub[i];
+        r[i] = ri;
+        if (ri > 0)
+            pen += ri * ri;
+        ri = ws->lb[i] - s;
+        r[M + i] = ri;
+        if (ri > 0)
+            pen += ri * ri;
+    }
+    for (int q = 0; q < P_IN(ws); ++q) {
+        wb_real s = -ws->bnull[q];
+        for (int j = 0; j < NK; ++j)
+            s += ws->AinN[q * NK + j] * x[j];
+        r[2 * M + q] = s;
+        if (s > 0)
+            pen += s * s;
+    }
+    return pen;
+}
+
+/* The same at x = 0 without N. */
+static wb_real residuals_at_u0(epa_workspace *ws)
+{
+    wb_real pen = 0;
+    wb_real *r = ws->r;
+    for (int i = 0; i < M; ++i) {
+        ws->u[i] = ws->u0[i];
+        wb_real ri = ws->u0[i] - ws->ub[i];
+        r[i] = ri;
+        if (ri > 0)
+            pen += ri * ri;
+        ri = ws->lb[i] - ws->u0[i];
+        r[M + i] = ri;
+        if (ri > 0)
+            pen += ri * ri;
+    }
+    for (int q = 0; q < P_IN(ws); ++q) {
+        wb_real s = -ws->bnull[q];
+        r[2 * M + q] = s;
+        if (s > 0)
+            pen += s * s;
+    }
+    return pen;
+}
+
+/* grad P_alpha = 2 A'V(Ax - b) + 2 alpha x (6.58); returns its 2-norm. */
+static wb_real gradient(epa_workspace *ws, const wb_real *x, wb_real alpha)
+{
+    wb_real *grad = ws->grad;
+    const wb_real *r = ws->r;
+    for (int j = 0; j < NK; ++j)
+        grad[j] = 2 * alpha * x[j];
+    for (int i = 0; i < M; ++i) {
+        if (r[i] > 0)
+            for (int j = 0; j < NK; ++j)
+                grad[j] += 2 * r[i] * ws->N[i * NK + j];
+        if (r[M + i] > 0)
+            for (int j = 0; j < NK; ++j)
+                grad[j] -= 2 * r[M + i] * ws->N[i * NK + j];
+    }
+    for (int q = 0; q < P_IN(ws); ++q)
+        if (r[2 * M + q] > 0)
+            for (int j = 0; j < NK; ++j)
+                grad[j] += 2 * r[2 * M + q] * ws->AinN[q * NK + j];
+    wb_real s = 0;
+    for (int j = 0; j < NK; ++j)
+        s += grad[j] * grad[j];
+    return WB_SQRT(s);
+}
+
+/* H_P = 2 (A'VA + alpha I) (6.60) of the violated rows. */
+static void hessian(epa_workspace *ws, wb_real alpha)
+{
+    wb_real *H = ws->Hp;
+    const wb_real *r = ws->r;
+    for (int a = 0; a < NK; ++a) {
+        for (int b = 0; b < NK; ++b)
+            H[a * NK + b] = 0;
+        H[a * NK + a] = 2 * alpha;
+    }
+    for (int i = 0; i < M + P_IN(ws); ++i) {
+        const wb_real *row;
+        if (i < M) {
+            if (!(r[i] > 0 || r[M + i] > 0))
+                continue;
+            row = ws->N + i * NK;
+        } else {
+            if (!(r[M + i] > 0))
+                continue;
+            row = ws->AinN + (i - M) * NK;
+        }
+        for (int a = 0; a < NK; ++a) {
+            wb_real ra = 2 * row[a];
+            for (int b = a; b < NK; ++b)
+                H[a * NK + b] += ra * row[b];
+        }
+    }
+    for (int a = 0; a < NK; ++a)
+        for (int b = 0; b < a; ++b)
+            H[a * NK + b] = H[b * NK + a];
+}
+
+/* Cholesky factor of H or, when (max L_ii / min L_ii)^2 reaches kappa_max or it fails, of
+ * H + gamma_H I, gamma_H = max_i H_ii / kappa_max (6.42). 0 if both fail. */
+static int modified_cholesky(wb_real *H, wb_real *L, int n, wb_real kappa_max)
+{
+    if (wb_cholesky(H, L, n, n)) {
+        wb_real dmax = 0, dmin = WB_INF;
+        for (int i = 0; i < n; ++i) {
+            dmax = WB_MAX(dmax, WB_FABS(L[i * n + i]));
+            dmin = WB_MIN(dmin, WB_FABS(L[i * n + i]));
+        }
+        if ((dmax / dmin) * (dmax / dmin) < kappa_max)
+            return 1;
+    }
+    wb_real hmax = -WB_INF;
+    for (int i = 0; i < n; ++i)
+        hmax = WB_MAX(hmax, H[i * n + i]);
+    wb_real gamma = hmax / kappa_max;
+    for (int i = 0; i < n; ++i)
+        H[i * n + i] += gamma;
+    int ok = wb_cholesky(H, L, n, n);
+    for (int i = 0; i < n; ++i)
+        H[i * n + i] -= gamma;
+    return ok;
+}
+
+static int shifted_cholesky(wb_real *Kmat, wb_real *L, int n, wb_real shift)
+{
+    for (int a = 0; a < n; ++a)
+        Kmat[a * n + a] += shift;
+    int ok = wb_cholesky(Kmat, L, n, n);
+    for (int a = 0; a < n; ++a)
+        Kmat[a * n + a] -= shift;
+    return ok;
+}
+
+/* Newton point x + p of (6.41)-(6.42) from the nv violated rows Av (few of them): the minimiser of
+ * alpha ||x||^2 + ||Av x - bv||^2, x = Av' (alpha I + Av Av')^-1 bv (see the Python reference,
+ * low_rank_newton_point). Overwrites x; 0 if both factorisations fail. */
+static int low_rank_point(epa_workspace *ws, wb_real *x, wb_real alpha, int nv)
+{
+    wb_real *Av = ws->Av, *c = ws->c, *Kmat = ws->Hp, *LK = ws->Lh;
+    const wb_real *r = ws->r;
+    wb_real kappa_max = ws->opt.kappa_max;
+    int n = 0;
+    for (int i = 0; i < M; ++i) { /* the violated rows of (6.9c), signed, and their b */
+        if (r[i] > 0) {
+            for (int j = 0; j < NK; ++j)
+                Av[n * NK + j] = ws->N[i * NK + j];
+            c[n++] = ws->ub[i] - ws->u0[i];
+        }
+        if (r[M + i] > 0) {
+            for (int j = 0; j < NK; ++j)
+                Av[n * NK + j] = -ws->N[i * NK + j];
+            c[n++] = ws->u0[i] - ws->lb[i];
+        }
+    }
+    for (int q = 0; q < P_IN(ws); ++q)
+        if (r[2 * M + q] > 0) {
+            for (int j = 0; j < NK; ++j)
+                Av[n * NK + j] = ws->AinN[q * NK + j];
+            c[n++] = ws->bnull[q];
+        }
+    (void)nv;
+    wb_real kmax = 0;
+    for (int a = 0; a < n; ++a) { /* K = Av Av' (lower triangle) */
+        for (int b = 0; b <= a; ++b) {
+            wb_real acc = 0;
+            for (int j = 0; j < NK; ++j)
+                acc += Av[a * NK + j] * Av[b * NK + j];
+            Kmat[a * n + b] = acc;
+        }
+        kmax = WB_MAX(kmax, Kmat[a * n + a]);
+    }
+    wb_real shift = alpha, s = 0;
+    int ok = 0;
+    if (alpha + kmax < kappa_max * alpha)
+        ok = shifted_cholesky(Kmat, LK, n, shift);
+    if (!ok) { /* (6.42): gamma_H = max_j H_jj / kappa_max, H_jj = 2 (alpha + sum_a Av_aj^2) */
+        wb_real hmax = 0;
+        for (int j = 0; j < NK; ++j) {
+            wb_real acc = 0;
+            for (int a = 0; a < n; ++a)
+                acc += Av[a * NK + j] * Av[a * NK + j];
+            hmax = WB_MAX(hmax, acc);
+        }
+        wb_real gamma = 2 * (alpha + hmax) / kappa_max;
+        shift = alpha + (wb_real)0.5 * gamma;
+        s = (wb_real)0.5 * gamma / shift;
+        if (!shifted_cholesky(Kmat, LK, n, shift))
+            return 0;
+        for (int a = 0; a < n; ++a) {
+            wb_real acc = 0;
+            for (int j = 0; j < NK; ++j)
+                acc += Av[a * NK + j] * x[j];
+            c[a] -= s * acc;
+        }
+    }
+    wb_chol_solve(LK, c, c, n, n);
+    for (int j = 0; j < NK; ++j)
+        x[j] *= s;
+    for (int a = 0; a < n; ++a)
+        for (int j = 0; j < NK; ++j)
+            x[j] += c[a] * Av[a * NK + j];
+    return 1;
+}
+
+/* One Newton step from xn for alpha (6.41); 0 on failure of the factorisations. */
+static int newton_step(epa_workspace *ws, wb_real alpha)
+{
+    int nv = 0;
+    for (int i = 0; i < 2 * M + P_IN(ws); ++i)
+        nv += ws->r[i] > 0;
+    if (2 * nv <= NK)
+        return low_rank_point(ws, ws->xn, alpha, nv);
+    gradient(ws, ws->xn, alpha);
+    hessian(ws, alpha);
+    if (!modified_cholesky(ws->Hp, ws->Lh, NK, ws->opt.kappa_max))
+        return 0;
+    wb_chol_solve(ws->Lh, ws->grad, ws->step, NK, NK);
+    for (int j = 0; j < NK; ++j)
+        ws->xn[j] -= ws->step[j];
+    return 1;
+}
+
+/* --- 6.3.6: gradient projection for min_{u in Omega} 1/2 u'Gu + cG'u (6.33) ------------------------- */
+
+static void gp_gradient(const epa_workspace *ws, const wb_real *u, wb_real *g)
+{
+    for (int i = 0; i < M; ++i) {
+        wb_real s = ws->cG[i];
+        for (int j = 0; j < M; ++j)
+            s += ws->G[i * M + j] * u[j];
+        g[i] = s;
+    }
+}
+
+/* (6.45)-(6.46): the first local minimiser along proj[u - l g(u)], into uc. */
+static void cauchy_point(epa_workspace *ws, const wb_real *u)
+{
+    wb_real *g = ws->g, *t = ws->t, *d = ws->d, *uc = ws->uc, *gc = ws->gc, *Gd = ws->Gd;
+    const wb_real *lb = ws->lb, *ub = ws->ub, *G = ws->G;
+    gp_gradient(ws, u, g);
+    for (int i = 0; i < M; ++i) {
+        uc[i] = u[i];
+        gc[i] = g[i];
+        if (g[i] > 0)
+            t[i] = (u[i] - lb[i]) / g[i];
+        else if (g[i] < 0)
+            t[i] = (u[i] - ub[i]) / g[i];
+        else
+            t[i] = WB_INF;
+        if (t[i] != t[i])
+            t[i] = WB_INF;
+        d[i] = t[i] > 0 ? -g[i] : 0;
+    }
+    for (int i = 0; i < M; ++i) {
+        wb_real s = 0;
+        for (int j = 0; j < M; ++j)
+            s += G[i * M + j] * d[j];
+        Gd[i] = s;
+    }
+    wb_real t_prev = 0;
+    for (;;) {
+        wb_real t_next = WB_INF;
+        for (int i = 0; i < M; ++i)
+            if (t[i] > t_prev && t[i] < t_next)
+                t_next = t[i];
+        wb_real slope = 0, curvature = 0;
+        for (int i = 0; i < M; ++i) {
+            slope += gc[i] * d[i];
+            curvature += d[i] * Gd[i];
+        }
+        if (slope >= 0)
+            return;
+        wb_real step = t_next - t_prev;
+        if (curvature > 0 && -slope / curvature < step) {
+            wb_real lam = -slope / curvature;
+            for (int i = 0; i < M; ++i)
+                uc[i] += lam * d[i];
+            return;
+        }
+        if (!(step < WB_INF))
+            return;
+        for (int i = 0; i < M; ++i) {
+            uc[i] += step * d[i];
+            gc[i] += step * Gd[i];
+        }
+        for (int i = 0; i < M; ++i)
+            if (t[i] == t_next) {
+                wb_real bound = g[i] > 0 ? lb[i] : ub[i];
+                wb_real delta = bound - uc[i], di = d[i];
+                uc[i] = bound;
+                d[i] = 0;
+                for (int j = 0; j < M; ++j) { /* G symmetric: row i is column i */
+                    gc[j] += G[i * M + j] * delta;
+                    Gd[j] -= G[i * M + j] * di;
+                }
+            }
+        t_prev = t_next;
+    }
+}
+
+/* (6.47)-(6.53): a (modified) Newton step on the free variables of uc, shortened to stay in the box
+ * (the largest feasible length <= 1); result in uH. */
+static void subspace_step(epa_workspace *ws, wb_real shift)
+{
+    const wb_real *uc = ws->uc, *lb = ws->lb, *ub = ws->ub;
+    wb_real *uH = ws->uH, *Gs = ws->Gs, *Ls = ws->Ls, *cs = ws->cs, *ps = ws->ps;
+    int *idx = ws->free_idx;
+    int nf = 0;
+    for (int i = 0; i < M; ++i) {
+        uH[i] = uc[i];
+        if (uc[i] > lb[i] && uc[i] < ub[i])
+            idx[nf++] = i;
+    }
+    if (nf == 0)
+        return;
+    gp_gradient(ws, uc, ws->gc);
+    for (int a = 0; a < nf; ++a)
+        cs[a] = ws->gc[idx[a]];
+    for (int a = 0; a < nf; ++a)
+        for (int b = 0; b < nf; ++b)
+            Gs[a * nf + b] = ws->G[idx[a] * M + idx[b]];
+    if (nf > K)
+        for (int a = 0; a < nf; ++a)
+            Gs[a * nf + a] += shift; /* (6.52) */
+    if (!wb_cholesky(Gs, Ls, nf, nf)) {
+        for (int a = 0; a < nf; ++a)
+            Gs[a * nf + a] += shift;
+        if (!wb_cholesky(Gs, Ls, nf, nf))
+            return;
+    }
+    wb_chol_solve(Ls, cs, ps, nf, nf); /* (6.51) */
+    wb_real lH = 1;
+    for (int a = 0; a < nf; ++a) {
+        wb_real pa = -ps[a];
+        int i = idx[a];
+        ps[a] = pa;
+        if (pa > 0)
+            lH = WB_MIN(lH, (ub[i] - uc[i]) / pa);
+        else if (pa < 0)
+            lH = WB_MIN(lH, (lb[i] - uc[i]) / pa);
+    }
+    for (int a = 0; a < nf; ++a) { /* (6.53) */
+        int i = idx[a];
+        uH[i] = WB_CLIP(uc[i] + lH * ps[a], lb[i], ub[i]);
+    }
+}
+
+/* min over the box of 1/2 ||G_B u - G_v||^2 (6.33) from u (in/out); returns 1 when (6.54) was met. */
+static int gradient_projection(epa_workspace *ws, wb_real *u)
+{
+    for (int i = 0; i < M; ++i) {
+        wb_real s = 0;
+        for (int q = 0; q < K; ++q)
+            s -= ws->GB[q * M + i] * ws->Gv[q];
+        ws->cG[i] = s;
+    }
+    wb_real gmax = 0;
+    for (int i = 0; i < M; ++i)
+        for (int j = i; j < M; ++j) {
+            wb_real s = 0;
+            for (int q = 0; q < K; ++q)
+                s += ws->GB[q * M + i] * ws->GB[q * M + j];
+            ws->G[i * M + j] = ws->G[j * M + i] = s;
+            if (i == j)
+                gmax = WB_MAX(gmax, s);
+        }
+    wb_real shift = ws->opt.gp_shift * WB_MAX(gmax, WB_TINY);
+    for (int it = 1; it <= ws->opt.gp_max_iter; ++it) {
+        cauchy_point(ws, u);
+        subspace_step(ws, shift);
+        wb_real dmax = 0, umax_abs = 0;
+        for (int i = 0; i < M; ++i) {
+            dmax = WB_MAX(dmax, WB_FABS(ws->uH[i] - u[i]));
+            umax_abs = WB_MAX(umax_abs, WB_FABS(ws->uH[i]));
+            u[i] = ws->uH[i];
+        }
+        if (dmax < ws->opt.gp_tol * (1 + umax_abs)) {
+            ws->info.gp_iterations = it;
+            return 1;
+        }
+    }
+    ws->info.gp_iterations = ws->opt.gp_max_iter;
+    return 0;
+}
+
+/* --- Algorithm 1 -------------------------------------------------------------------------------------- */
+
+static wb_real largest_residual(const epa_workspace *ws)
+{
+    wb_real worst = 0;
+    for (int i = 0; i < 2 * M + P_IN(ws); ++i)
+        if (ws->r[i] > worst)
+            worst = ws->r[i];
+    return worst;
+}
+
+/* 1 when the last window + 1 successful iterates moved by at most progress_tol * scale (6.3.1). */
+static int little_progress(const epa_workspace *ws, int n_hist, wb_real scale)
+{
+    if (n_hist <= WB_EPA_WINDOW)
+        return 0;
+    int old = ((n_hist - 1 - WB_EPA_WINDOW) % (WB_EPA_WINDOW + 1)) * NK;
+    wb_real dmax = 0;
+    for (int j = 0; j < NK; ++j)
+        dmax = WB_MAX(dmax, WB_FABS(ws->x[j] - ws->hist[old + j]));
+    return dmax <= ws->opt.progress_tol * scale;
+}
+
+static void record_done(epa_workspace *ws, int status, int it, int newton)
+{
+    ws->info.status = status;
+    ws->info.exterior_iterations = it;
+    ws->info.newton_steps = newton;
+}
+
+int epa_solve(epa_workspace *ws, const wb_real *v, wb_real *u_out)
+{
+    const epa_options *o = &ws->opt;
+    ws->info.gp_iterations = 0;
+    if (!ws->factored) {
+        int code = factorize(ws);
+        if (code != WB_SOLVED) {
+            record_done(ws, code, 0, 0);
+            return code;
+        }
+        ws->factored = 1;
+    }
+    /* steps 1)-2): u0 (6.40); N (6.38) and A_in N only when the iterations need them */
+    wb_real c0 = initial_solution(ws, v);
+    for (int q = 0; q < P_IN(ws); ++q) {
+        wb_real s = ws->bin[q];
+        for (int i = 0; i < M; ++i)
+            s -= ws->Ain[q * M + i] * ws->u0[i];
+        ws->bnull[q] = s;
+    }
+    wb_real pen = residuals_at_u0(ws);
+    if (pen == 0) { /* u0 feasible (6.2.1) */
+        for (int i = 0; i < M; ++i)
+            u_out[i] = WB_CLIP(ws->u0[i], ws->lb[i], ws->ub[i]);
+        epa_reset(ws);
+        return WB_SOLVED;
+    }
+    if (!ws->n_valid)
+        nullspace_matrix(ws);
+    if (!ws->ain_n_valid)
+        inequalities_in_nullspace(ws);
+    wb_real scale = 0;
+    for (int i = 0; i < M; ++i) {
+        if (WB_FABS(ws->ub[i]) < WB_INF)
+            scale = WB_MAX(scale, WB_FABS(ws->ub[i] - ws->u0[i]));
+        if (WB_FABS(ws->lb[i]) < WB_INF)
+            scale = WB_MAX(scale, WB_FABS(ws->u0[i] - ws->lb[i]));
+    }
+    for (int q = 0; q < P_IN(ws); ++q)
+        if (WB_FABS(ws->bnull[q]) < WB_INF)
+            scale = WB_MAX(scale, WB_FABS(ws->bnull[q]));
+    scale += 1;
+    wb_real f_offset = WB_MAX((wb_real)0, -c0) + o->f_offset;
+
+    /* step 3): initial values (6.3.5) */
+    wb_real alpha, alpha_ok;
+    wb_real alpha_start = o->hot_start ? ws->info.alpha : 0;
+    if (alpha_start > 0) {
+        for (int j = 0; j < NK; ++j)
+            ws->x[j] = o->hot_shrink * ws->x_state[j];
+        alpha = WB_MAX(o->hot_alpha_factor * alpha_start, o->hot_alpha_min);
+        alpha_ok = WB_MAX(o->alpha_init, 2 * alpha);
+        pen = residuals(ws, ws->x);
+    } else {
+        for (int j = 0; j < NK; ++j)
+            ws->x[j] = 0;
+        alpha_ok = o->alpha_init;
+        alpha = WB_MIN((wb_real)0.5 * alpha_ok, pen / (c0 + f_offset));
+    }
+    for (int j = 0; j < NK; ++j)
+        ws->hist[j] = ws->x[j];
+    int n_hist = 1, newton_total = 0, converged = 0, it = 0, r_is_x = 1;
+
+    /* step 4): exterior iterations */
+    for (it = 1; it <= o->max_iter; ++it) {
+        for (int j = 0; j < NK; ++j)
+            ws->xn[j] = ws->x[j];
+        int success = 0;
+        if (!r_is_x)
+            pen = residuals(ws, ws->xn);
+        for (int s = 0; s < o->newton_steps; ++s) { /* 4.1) Newton steps for this alpha */
+            ++newton_total;
+            if (!newton_step(ws, alpha))
+                break;
+            pen = residuals(ws, ws->xn);
+            if (gradient(ws, ws->xn, alpha) < o->grad_tol * scale) {
+                success = 1;
+                break;
+            }
+        }
+        r_is_x = success;
+        if (success) { /* 4.2) reduce alpha (6.43) */
+            wb_real xx = 0;
+            for (int j = 0; j < NK; ++j) {
+                ws->x[j] = ws->xn[j];
+                xx += ws->x[j] * ws->x[j];
+            }
+            alpha_ok = alpha;
+            alpha = WB_MAX(WB_MIN((wb_real)0.5 * alpha, pen / (xx + c0 + f_offset)), WB_TINY);
+        } else { /* 4.2) back towards the last successful alpha (6.44) */
+            alpha = (wb_real)0.5 * (alpha_ok + alpha);
+        }
+        if (success) { /* 4.3) stopping criteria after a successful iteration */
+            int slot = (n_hist % (WB_EPA_WINDOW + 1)) * NK;
+            for (int j = 0; j < NK; ++j)
+                ws->hist[slot + j] = ws->x[j];
+            ++n_hist;
+            if (largest_residual(ws) <= o->violation_tol * scale || little_progress(ws, n_hist, scale)) {
+                converged = 1;
+                break;
+            }
+        }
+    }
+    if (it > o->max_iter)
+        it = o->max_iter;
+
+    /* step 5): result and infeasibility handling (6.15), (6.33) */
+    if (!r_is_x)
+        residuals(ws, ws->x);
+    wb_real worst = largest_residual(ws);
+    for (int i = 0; i < M; ++i)
+        u_out[i] = WB_CLIP(ws->u[i], ws->lb[i], ws->ub[i]);
+    for (int j = 0; j < NK; ++j)
+        ws->x_state[j] = ws->x[j];
+    int status;
+    if (worst <= o->feas_tol * scale) {
+        status = converged ? WB_SOLVED : WB_MAX_ITER;
+    } else {
+        status = converged ? WB_INFEASIBLE : WB_MAX_ITER;
+        if (K > 0 && (o->infeasible == EPA_GRADIENT_PROJECTION || (o->infeasible == EPA_AUTO && !ws->equal_sv))) {
+            for (int a = 0; a < K; ++a) {
+                wb_real s = 0;
+                for (int b = 0; b < K; ++b)
+                    s += ws->Wv[a * K + b] * v[b];
+                ws->Gv[a] = s;
+            }
+            if (!gradient_projection(ws, u_out))
+                status = WB_MAX_ITER;
+        }
+    }
+    ws->info.alpha = alpha_ok;
+    record_done(ws, status, it, newton_total);
+    return status;
+}
+
+#ifdef WB_TIMING
+typedef struct {
+    epa_workspace *ws;
+    const wb_real *v;
+    wb_real *u;
+} epa_timed;
+
+static void epa_cold_call(void *ctx)
+{
+    epa_timed *c = (epa_timed *)ctx;
+    c->ws->factored = 0; /* a new problem: factorisations (6.35)-(6.38) and a cold start */
+    epa_reset(c->ws);
+    epa_solve(c->ws, c->v, c->u);
+}
+
+double epa_time_solve(epa_workspace *ws, const wb_real *v, wb_real *u, int samples, int batch)
+{
+    epa_timed c = {ws, v, u};
+    return wb_median_ns(epa_cold_call, &c, samples, batch);
+}
+#endif
