@@ -6,6 +6,7 @@
                         [--scheduler ADDRESS|local:N] [--resume]
     workbench report DIR                   re-render DIR/report.md from DIR's results database
     workbench codegen MODEL --out DIR      C code of a model's functions, compiled and verified
+    workbench codegen allocator --method M --m M --k K --out DIR   portable C99 allocator
 
 Errors the user can fix (unknown names, bad values, unreachable scheduler, unwritable folder) end
 with a one-line message on stderr and exit status 2, never a traceback.
@@ -94,8 +95,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_delegate("workbench.report", "cli_report"))
 
     p = sub.add_parser("codegen", help="generate, compile and verify C code of a model")
-    p.add_argument("model", help="model name (hover, hev, clutch, ...)")
+    p.add_argument("model", help="model name (hover, hev, clutch, ...) or a code generator (allocator)")
     p.add_argument("--out", type=Path, required=True, help="output directory")
+    # options of `codegen allocator` (a generator of the entry-point group workbench.codegen_targets)
+    p.add_argument("--method", help="allocator: epa, wpinv, rpinv or erpinv")
+    p.add_argument("--m", type=int, help="allocator: number of actuators (variables)")
+    p.add_argument("--k", type=int, help="allocator: number of virtual controls (equalities)")
+    p.add_argument("--p", type=int, default=0, help="allocator epa: room for general inequality rows (default 0)")
+    p.add_argument("--no-build", action="store_true", help="allocator: write the sources only")
     p.set_defaults(func=_delegate("workbench.codegen", "cli_codegen"))
     return parser
 

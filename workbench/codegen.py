@@ -243,7 +243,11 @@ def load_model(name: str) -> Model:
 
 
 def cli_codegen(args) -> int:
-    """``workbench codegen MODEL --out DIR``: generate, compile, verify; print a summary."""
+    """``workbench codegen MODEL --out DIR``: generate, compile, verify; print a summary. A name of the
+    entry-point group ``workbench.codegen_targets`` (e.g. ``allocator``) is handed to that generator."""
+    targets = {ep.name: ep for ep in entry_points(group="workbench.codegen_targets")}
+    if args.model in targets:
+        return int(targets[args.model].load()(args) or 0)
     model = load_model(args.model)
     result = generate_model_code(model, Path(args.out))
     print(f"{model.name}: {result.source} {result.header} {result.library}")

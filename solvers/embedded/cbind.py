@@ -20,7 +20,7 @@ from solvers.embedded.generate import build_library
 from solvers.epa.options import STATUS_NAMES, EPAOptions, infeasible_code
 from workbench.errors import DimensionError, NotConvexError, RankError, WorkbenchError
 
-__all__ = ["CEPA", "c_status"]
+__all__ = ["CEPA", "CPinv", "c_status"]
 
 _ERRORS = {10: NotConvexError, 11: RankError}
 
@@ -185,3 +185,76 @@ class CEPA:
         v = self._arrays("v", v, (self.k,))
         return 1e-9 * self._lib.epa_time_solve(self._ws, self._arrays.ptr(v), self._arrays.ptr(self._u),
                                                samples, batch)
+
+
+class CPinv:
+    """The generated C WPINV / RPINV / ERPINV (``pinv.h``) for m actuators and k virtual controls.
+
+    ``method``: "wpinv", "rpinv" or "erpinv"; ``priority`` (ERPINV): 0-based components, most important
+    first (default 0..k-2, as :func:`solvers.pinv.erpinv`); ``max_iter``: pseudoinverses (default m + 1).
+    """
+
+    _CODES = {"wpinv": 0, "rpinv": 1, "erpinv": 2}
+
+    def __init__(self, method: str, m: int, k: int, precision: str = "double", priority=None,
+                 max_iter: int | None = None) -> None:
+        if method not in self._CODES:
+            raise ValueError(f"method: expected one of {sorted(self._CODES)}, got {method!r}")
+        self.method, self.m, self.k, self.precision = method, m, k, precision
+        self.library = build_library(method, m, k, 0, precision)
+        lib = self._lib = ctypes.CDLL(str(self.library))
+        self._arrays = _CArrays(precision)
+        ptr = self._arrays.pointer
+        lib.pinv_workspace_size.restype = ctypes.c_ulong
+        self._ws = ctypes.create_string_buffer(lib.pinv_workspace_size())
+        for name, args, res in (("pinv_init", [], None), ("pinv_set_weights", [ptr], None),
+                                ("pinv_set_B", [ptr], None), ("pinv_set_bounds", [ptr, ptr], None),
+                                ("pinv_set_preferred", [ptr], None),
+                                ("pinv_set_priority", [ctypes.c_int, ctypes.POINTER(ctypes.c_int)], ctypes.c_int),
+                                (f"{method}_solve", [ptr, ptr], ctypes.c_int),
+                                ("pinv_time_solve", [ctypes.c_int, ptr, ptr, ctypes.c_int, ctypes.c_int],
+                                 ctypes.c_double)):
+            fn = getattr(lib, name)
+            fn.argtypes = [ctypes.c_void_p, *args]
+            fn.restype = res
+        self._solve = getattr(lib, f"{method}_solve")
+        lib.pinv_init(self._ws)
+        # max_iter is the first int of the workspace (pinv_workspace.max_iter)
+        self._head = ctypes.c_int.from_buffer(self._ws)
+        self._iterations = ctypes.c_int.from_buffer(self._ws, ctypes.sizeof(ctypes.c_int))
+        if max_iter is not None:
+            self._head.value = int(max_iter)
+        if priority is not None:
+            prio = (ctypes.c_int * len(priority))(*[int(p) for p in priority])
+            if lib.pinv_set_priority(self._ws, len(priority), prio) != 0:
+                raise ValueError(f"priority: expected distinct 0-based indices below k = {k}, got {priority!r}")
+        self._u = np.zeros(m, dtype=self._arrays.dtype)
+
+    @property
+    def iterations(self) -> int:
+        """Pseudoinverses computed by the last RPINV / ERPINV solve."""
+        return self._iterations.value
+
+    def set_problem(self, W, B, umin, umax, up=None) -> None:
+        m, k, a = self.m, self.k, self._arrays
+        W = a("W", W, (m, m))
+        B = a("B", B, (k, m))
+        lb, ub = a("umin", umin, (m,)), a("umax", umax, (m,))
+        up = a("up", np.zeros(m) if up is None else up, (m,))
+        lib = self._lib
+        lib.pinv_set_weights(self._ws, a.ptr(W))
+        lib.pinv_set_B(self._ws, a.ptr(B))
+        lib.pinv_set_bounds(self._ws, a.ptr(lb), a.ptr(ub))
+        lib.pinv_set_preferred(self._ws, a.ptr(up))
+
+    def solve(self, v):
+        """(u, status) for the demand v (k,)."""
+        v = self._arrays("v", v, (self.k,))
+        code = self._solve(self._ws, self._arrays.ptr(v), self._arrays.ptr(self._u))
+        return self._u.astype(np.float64), c_status(code, self.method)
+
+    def time_solve(self, v, samples: int = 201, batch: int = 10) -> float:
+        """Median time in seconds of one C solve with the current data (clock_gettime in C)."""
+        v = self._arrays("v", v, (self.k,))
+        return 1e-9 * self._lib.pinv_time_solve(self._ws, self._CODES[self.method], self._arrays.ptr(v),
+                                                self._arrays.ptr(self._u), samples, batch)

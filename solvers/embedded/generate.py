@@ -36,7 +36,6 @@ METHODS = {
     "wpinv": (("pinv.c",), "pinv.h"),
     "rpinv": (("pinv.c",), "pinv.h"),
     "erpinv": (("pinv.c",), "pinv.h"),
-    "wls": (("wls.c",), "wls.h"),
 }
 PRECISIONS = ("double", "float")
 _COMMON = ("wb_common.h", "wb_timing.h")
@@ -176,8 +175,12 @@ def build_library(method: str, m: int, k: int, p: int = 0, precision: str = "dou
 
 
 def cli_codegen_allocator(args) -> int:
-    """``workbench codegen allocator --method M --m M --k K --out DIR``: write the sources, build the
+    """``workbench codegen allocator --method NAME --m M --k K --out DIR``: write the sources, build the
     demo with the system compiler and run it once (its timing line is printed)."""
+    missing = [f"--{name}" for name in ("method", "m", "k") if getattr(args, name, None) is None]
+    if missing:
+        raise ValueError(f"codegen allocator: {', '.join(missing)} required "
+                         f"(--method one of {', '.join(sorted(METHODS))})")
     paths = write_sources(args.method, args.m, args.k, args.out, p=args.p)
     out = Path(args.out)
     print(f"{args.method} for m = {args.m}, k = {args.k}" + (f", p = {args.p}" if args.p else "") + f": {out}")
