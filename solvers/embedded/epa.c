@@ -189,11 +189,47 @@ static int householder_qr(epa_workspace *ws)
     return !(K > 0 && rmin <= ws->opt.rank_tol * WB_MAX(rmax, WB_TINY));
 }
 
+/* z = L^-1 z and z = L'^-1 z; O(m) for a diagonal W (the same numbers: the skipped products are zeros). */
+static void lower_solve(const epa_workspace *ws, wb_real *z)
+{
+    if (ws->diagonal)
+        for (int i = 0; i < M; ++i)
+            z[i] /= ws->L[i * M + i];
+    else
+        wb_forward(ws->L, z, M, M);
+}
+
+static void upper_solve(const epa_workspace *ws, wb_real *z)
+{
+    if (ws->diagonal)
+        for (int i = 0; i < M; ++i)
+            z[i] /= ws->L[i * M + i];
+    else
+        wb_backward(ws->L, z, M, M);
+}
+
+static int is_diagonal(const wb_real *W)
+{
+    for (int i = 0; i < M; ++i)
+        for (int j = 0; j < M; ++j)
+            if (i != j && W[i * M + j] != 0)
+                return 0;
+    return 1;
+}
+
 /* Cholesky of W = What'What and the QR of B_W' = What^-T B' (6.35), (6.37). */
 static int factorize(epa_workspace *ws)
 {
-    if (!wb_cholesky(ws->W, ws->L, M, M))
+    ws->diagonal = is_diagonal(ws->W);
+    if (ws->diagonal) { /* L = W^1/2, what the Cholesky factorisation gives, at O(m) */
+        for (int i = 0; i < M; ++i) {
+            if (!(ws->W[i * M + i] > 0))
+                return WB_NOT_POSITIVE_DEFINITE;
+            ws->L[i * M + i] = WB_SQRT(ws->W[i * M + i]);
+        }
+    } else if (!wb_cholesky(ws->W, ws->L, M, M)) {
         return WB_NOT_POSITIVE_DEFINITE;
+    }
     wb_real dmax = 0, dmin = WB_INF;
     for (int i = 0; i < M; ++i) {
         dmax = WB_MAX(dmax, ws->L[i * M + i]);
@@ -204,7 +240,7 @@ static int factorize(epa_workspace *ws)
     for (int c = 0; c < K; ++c) { /* B_W' = L^-1 B', column by column */
         for (int i = 0; i < M; ++i)
             ws->tmp[i] = ws->B[c * M + i];
-        wb_forward(ws->L, ws->tmp, M, M);
+        lower_solve(ws, ws->tmp);
         for (int i = 0; i < M; ++i)
             ws->BWT[i * K + c] = ws->tmp[i];
     }
@@ -233,10 +269,10 @@ static wb_real initial_solution(epa_workspace *ws, const wb_real *v)
     wb_real *z = ws->z, *winvc = ws->winvc, *tmp = ws->tmp;
     for (int i = 0; i < M; ++i)
         z[i] = ws->cu[i];
-    wb_forward(ws->L, z, M, M); /* z = L^-1 c_u */
+    lower_solve(ws, z); /* z = L^-1 c_u */
     for (int i = 0; i < M; ++i)
         winvc[i] = z[i];
-    wb_backward(ws->L, winvc, M, M); /* W^-1 c_u */
+    upper_solve(ws, winvc); /* W^-1 c_u */
     for (int c = 0; c < K; ++c) {    /* (6.39): Rhat' y = v + 1/2 B W^-1 c_u */
         wb_real s = v[c];
         for (int i = 0; i < M; ++i)
@@ -254,7 +290,7 @@ static wb_real initial_solution(epa_workspace *ws, const wb_real *v)
         wb_real s = tmp[i] - (wb_real)0.5 * z[i];
         c0 += s * s;
     }
-    wb_backward(ws->L, tmp, M, M); /* What^-1 Qhat y */
+    upper_solve(ws, tmp); /* What^-1 Qhat y */
     for (int i = 0; i < M; ++i) {
         ws->u0[i] = tmp[i] - (wb_real)0.5 * winvc[i];
         c0 += ws->cu[i] * ws->u0[i];
@@ -288,7 +324,7 @@ static void nullspace_matrix(epa_workspace *ws)
     for (int c = 0; c < NK; ++c) { /* L' N = Qbar, column by column */
         for (int i = 0; i < M; ++i)
             w[i] = Qf[i * M + K + c];
-        wb_backward(ws->L, w, M, M);
+        upper_solve(ws, w);
         for (int i = 0; i < M; ++i)
             ws->N[i * NK + c] = w[i];
     }

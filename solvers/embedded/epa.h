@@ -46,7 +46,7 @@ typedef struct {
     wb_real W[WB_M * WB_M], cu[WB_M], B[WB_DIM(WB_K * WB_M)], Wv[WB_DIM(WB_K * WB_K)];
     wb_real GB[WB_DIM(WB_K * WB_M)], lb[WB_M], ub[WB_M];
     wb_real Ain[WB_DIM(WB_P * WB_M)], bin[WB_DIM(WB_P)];
-    int p, factored, ain_n_valid, n_valid, equal_sv, error;
+    int p, factored, ain_n_valid, n_valid, equal_sv, error, diagonal;
     /* factorisations (6.35)-(6.38) */
     wb_real L[WB_M * WB_M], BWT[WB_DIM(WB_M * WB_K)], tau[WB_DIM(WB_K)], Qf[WB_M * WB_M];
     wb_real N[WB_DIM(WB_M * EPA_NK)], AinN[WB_DIM(WB_P * EPA_NK)];
