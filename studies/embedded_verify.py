@@ -13,6 +13,12 @@ through ctypes and run on the same problems as the Python allocator (``solvers.a
 
 The thesis ran its C implementations at 1 kHz on the plant (8.3.4, 8.5.3); the goals here are at most
 1 us for EPA at hover size (4 x 3) and 3 us at (10, 5) for attainable v.
+
+The hover controller in C (:func:`write_hover_controller`): the generated B_u(x) and a(x) of the
+hover model, an LQR (2.44)-(2.51) on the virtual accelerations v and the generated EPA allocating
+B_u(x) u = v - a_acc(x) over the squared voltages 0 <= u <= 16 V^2 (8.30), in one ``hover_step``;
+its demo runs the loop at 1 kHz against the generated plant model. The task ``hover`` compares that
+C closed loop with the same loop in Python (CasADi functions, the Python EPA allocator).
 """
 
 from __future__ import annotations
@@ -39,9 +45,12 @@ class Config:
     chunk: int = 500
     timed: int = 20
     seed: int = 0
+    hover_seconds: float = 2.0
 
 
 def tasks(config: Config):
+    if config.hover_seconds > 0:
+        yield {"id": "hover-closed-loop", "hover": True, "seconds": config.hover_seconds}
     for method in config.methods:
         for m, k in config.sizes:
             for kind in config.kinds:
@@ -70,7 +79,136 @@ def _c_load(c, method: str, prob) -> None:
         c.set_problem(prob.W, prob.B, prob.umin, prob.umax, up=prob.up)
 
 
+# --- the hover controller in C ---------------------------------------------------------------------------
+
+HOVER_DT = 1e-3
+HOVER_LOG = 10
+#: reference step of the demo (rad): phi +5 deg, theta +5 deg, psi +10 deg
+HOVER_STEP = (np.deg2rad(5.0), np.deg2rad(5.0), np.deg2rad(10.0))
+HOVER_Q = (100.0, 100.0, 50.0, 1.0, 1.0, 1.0)
+HOVER_R = 0.05
+
+
+def hover_design():
+    """LQR of the virtual accelerations: the allocation makes the attitude dynamics double integrators
+    x'' = v, designed with Q = diag(HOVER_Q), R = HOVER_R I and the prefilter (2.51) for the angles."""
+    from workbench.lqr import lqr
+
+    A = np.block([[np.zeros((3, 3)), np.eye(3)], [np.zeros((3, 6))]])
+    B = np.vstack([np.zeros((3, 3)), np.eye(3)])
+    C = np.hstack([np.eye(3), np.zeros((3, 3))])
+    return lqr(A, B, np.diag(HOVER_Q), HOVER_R * np.eye(3), C=C)
+
+
+def _c_array(values) -> str:
+    return "{" + ", ".join(repr(float(v)) for v in np.ravel(values)) + "}"
+
+
+def write_hover_controller(out) -> dict:
+    """Write and build the C hover controller and its demo in ``out``: the hover model's generated C
+    (``workbench codegen hover``), the generated EPA for (4, 3), ``hover_controller.{c,h}`` with the
+    gains in ``hover_controller_config.h``, and ``hover_demo``. Returns the paths."""
+    import subprocess
+    from importlib.resources import files as package_files
+    from pathlib import Path
+
+    from problems.hover import SQUARED_VOLTAGE_BOUNDS, Hover, hover_model
+    from solvers.embedded.generate import CCompilerError, compiler, write_sources
+    from workbench.codegen import generate_model_code
+
+    out = Path(out)
+    model = hover_model()
+    generate_model_code(model, out, verify_points=2)
+    write_sources("epa", 4, 3, out)
+    here = package_files("solvers.embedded")
+    for name in ("hover_controller.h", "hover_controller.c", "hover_demo.c"):
+        (out / name).write_text(here.joinpath(name).read_text())
+    design = hover_design()
+    hv = Hover()
+    params = model.parameter_vector()
+    defines = {"HC_K": _c_array(design.K), "HC_V": _c_array(design.V), "HC_XE": _c_array(hv.x_equilibrium),
+               "HC_UP": _c_array(np.full(4, 1.5**2)), "HC_NP": len(params), "HC_PARAMS": _c_array(params),
+               "HC_UMIN": repr(SQUARED_VOLTAGE_BOUNDS[0]), "HC_UMAX": repr(SQUARED_VOLTAGE_BOUNDS[1]),
+               "HC_DT": repr(HOVER_DT), "HC_LOG": HOVER_LOG, "HC_STEP": _c_array(HOVER_STEP),
+               "HC_SZ_W": "WB_MAX(hover_input_matrix_SZ_W, hover_drift_SZ_W)",
+               "HC_SZ_IW": "WB_MAX(hover_input_matrix_SZ_IW, hover_drift_SZ_IW)"}
+    config = out / "hover_controller_config.h"
+    lines = [f"#define {name} {value}" for name, value in defines.items()]
+    config.write_text("\n".join(["/* Generated: gains and data of the hover controller. */", "#ifndef HC_CONFIG_H",
+                                 "#define HC_CONFIG_H", *lines, "#endif", ""]))
+    demo = out / "hover_demo"
+    cmd = [compiler(), "-std=c99", "-O2", "-DWB_TIMING", "-I", str(out), "-o", str(demo),
+           *(str(out / f) for f in ("hover_demo.c", "hover_controller.c", "epa.c", "hover.c")), "-lm"]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise CCompilerError(f"{' '.join(cmd)} failed: {proc.stderr.strip()[:600]}")
+    return {"demo": demo, "config": config, "directory": out}
+
+
+def hover_python_loop(seconds: float):
+    """The demo's closed loop in Python: CasADi hover functions, the Python EPA (hot start), RK4.
+    Returns the logged rows (t, phi, theta, psi, U1..U4) like the demo's output."""
+    from problems.hover import SQUARED_VOLTAGE_BOUNDS, Hover, hover_model
+    from solvers import make_allocator
+    from workbench.allocation import AllocationProblem
+
+    model = hover_model()
+    p = model.parameter_vector()
+    f, Bu, drift = (model.function(kind) for kind in ("f", "input_matrix", "drift"))
+    design = hover_design()
+    xe = Hover().x_equilibrium
+    lo, hi = np.full(4, SQUARED_VOLTAGE_BOUNDS[0]), np.full(4, SQUARED_VOLTAGE_BOUNDS[1])
+    up = np.full(4, 1.5**2)
+    alloc = make_allocator("epa", AllocationProblem(np.array(Bu(xe, p))[3:], lo, hi, up=up), hot_start=True)
+    x = xe.copy()
+    rows = []
+    h = HOVER_DT
+    for n in range(int(round(seconds / h))):
+        t = n * h
+        r = xe[:3] + (np.array(HOVER_STEP) if t >= 0.5 else 0.0)
+        B = np.array(Bu(x, p))[3:]
+        v = -design.K @ (x - xe) + design.V @ (r - xe[:3]) - np.array(drift(x, p)).ravel()[3:]
+        res = alloc(v, B=B)
+        U = np.sqrt(res.u)
+        if n % HOVER_LOG == 0:
+            rows.append([t, *x[:3], *U])
+        u2 = U * U
+
+        def rhs(state, u2=u2):
+            return np.array(f(state, u2, p)).ravel()
+
+        k1 = rhs(x)
+        k2 = rhs(x + 0.5 * h * k1)
+        k3 = rhs(x + 0.5 * h * k2)
+        k4 = rhs(x + h * k3)
+        x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return np.array(rows)
+
+
+def _run_hover(spec: dict) -> dict:
+    import subprocess
+    import tempfile
+    import time
+
+    built = write_hover_controller(tempfile.mkdtemp(prefix="wb_hover_ctrl_"))
+    run = subprocess.run([str(built["demo"]), repr(spec["seconds"])], capture_output=True, text=True, timeout=300)
+    c_rows = np.array([[float(v) for v in line.split()] for line in run.stdout.strip().splitlines()])
+    step_us = float(run.stderr.split("median")[1].split("us")[0])
+    t0 = time.perf_counter()
+    py_rows = hover_python_loop(spec["seconds"])
+    py_step_us = 1e6 * (time.perf_counter() - t0) / (spec["seconds"] / HOVER_DT)
+    deviation = float(np.abs(c_rows[:, 1:8] - py_rows[:, 1:8]).max())
+    from problems.hover import Hover
+
+    final_error = np.rad2deg(c_rows[-1, 1:4] - (Hover().x_equilibrium[:3] + np.array(HOVER_STEP)))
+    return {"hover": True, "rows": c_rows[:, :8].tolist(), "max_deviation": deviation,
+            "statuses": sorted({int(s) for s in c_rows[:, 8]}), "c_step_us": step_us,
+            "py_loop_step_us": py_step_us, "final_error_deg": final_error.tolist()}
+
+
 def run_task(spec: dict) -> dict:
+    if spec.get("hover"):
+        return _run_hover(spec)
     from problems.ca_sets import random_cases
     from solvers import allocate
 
@@ -109,6 +247,8 @@ def run_task(spec: dict) -> dict:
 def _cells(records: list[dict]) -> dict:
     cells: dict[tuple, dict] = {}
     for r in records:
+        if r.get("hover"):
+            continue
         key = (r["method"], r["m"], r["k"], r["kind"], r["precision"])
         cell = cells.setdefault(key, {"problems": 0, "within": 0, "same_status": 0, "max_error": 0.0,
                                       "c": [], "py": [], "call": []})
@@ -140,6 +280,8 @@ def summarize(records: list[dict], config: Config) -> dict:
                            "Python solve_time [us]": py_us, "Python allocate() [us]": call_us,
                            "Python / C": py_us / c_us})
     for (method, m, k), goal in GOALS_US.items():
+        if not timing:
+            break
         kinds = ("interior", "boundary", "unattainable") if (m, k) == (4, 3) else ("interior", "boundary")
         times = [1e6 * float(np.median(cells[(method, m, k, kind, "double")]["c"])) for kind in kinds
                  if (method, m, k, kind, "double") in cells and cells[(method, m, k, kind, "double")]["c"]]
@@ -154,6 +296,35 @@ def summarize(records: list[dict], config: Config) -> dict:
     notes.append("EPA stops a feasible v on the AMS boundary at its own accuracy (the gradient test 1e-10 and the "
                  "violation test 1e-12 relative): there the Python core and the Python NumPy reference differ by "
                  "up to ~1e-8 as well, so u within 1e-9 is a rounding-level statement only away from the boundary.")
+    figures = {}
+    hover = [r for r in records if r.get("hover")]
+    tables = {"Agreement of the C and Python allocators": agreement,
+              "Per-call time, C beside Python (double build)": timing}
+    if hover:
+        h = hover[0]
+        tables["Hover controller in C (B_u(x), a(x), LQR, EPA in hover_step) against the Python loop"] = [{
+            "simulated [s]": h["rows"][-1][0] + HOVER_DT * HOVER_LOG,
+            "max |C - Python| (angles, voltages)": h["max_deviation"],
+            "allocation statuses": ", ".join(str(s) for s in h["statuses"]),
+            "C hover_step [us]": h["c_step_us"], "Python loop step incl. plant [us]": h["py_loop_step_us"],
+            "final error phi, theta, psi [deg]": ", ".join(f"{e:.3f}" for e in h["final_error_deg"])}]
+        rows = np.array(h["rows"])
+        fig, ax = plt.subplots(2, 1, figsize=(6, 4.5), sharex=True)
+        for j, name in enumerate(("phi", "theta", "psi")):
+            ax[0].plot(rows[:, 0], np.rad2deg(rows[:, 1 + j]), label=name)
+        ax[0].set_ylabel("angle [deg]")
+        ax[0].legend()
+        for j in range(4):
+            ax[1].plot(rows[:, 0], rows[:, 4 + j], label=f"U{j + 1}")
+        ax[1].set_ylabel("voltage [V]")
+        ax[1].set_xlabel("time [s]")
+        ax[1].legend(ncol=4, fontsize=7)
+        fig.tight_layout()
+        figures["hover_closed_loop"] = (fig, [{"t": r[0], "phi": r[1], "theta": r[2], "psi": r[3]} for r in h["rows"]])
+        notes.append("Hover: the C demo (generated model functions, LQR on the virtual accelerations, C EPA, RK4 "
+                     "plant at 1 kHz) and the same loop in Python agree to the maximum deviation in the table; "
+                     "status 1 marks steps where the demanded accelerations were not attainable within 0..4 V "
+                     "(the allocation's compromise, 6.2.4).")
     figure, axes = plt.subplots(figsize=(7, 3.5))
     labels = [f"{r['method']} {r['m x k']}\n{r['v']}" for r in timing]
     x = np.arange(len(timing))
@@ -164,9 +335,8 @@ def summarize(records: list[dict], config: Config) -> dict:
     axes.set_ylabel("median time per call [us]")
     axes.legend()
     figure.tight_layout()
-    return {"tables": {"Agreement of the C and Python allocators": agreement,
-                       "Per-call time, C beside Python (double build)": timing},
-            "figures": {"times": (figure, timing)}, "notes": notes}
+    figures["times"] = (figure, timing)
+    return {"tables": tables, "figures": figures, "notes": notes}
 
 
 if __name__ == "__main__":

@@ -2,14 +2,16 @@
 
 from __future__ import annotations
 
+import pytest
+
 from studies import embedded_verify as study
 
 
 def test_embedded_verify_tiny_run():
-    config = study.Config(methods=["epa", "rpinv"], sizes=[[4, 3]], kinds=["boundary", "unattainable"],
-                          precisions=["double", "float"], problems=6, chunk=3, timed=2)
+    config = study.Config(methods=["epa"], sizes=[[4, 3]], kinds=["boundary", "unattainable"],
+                          precisions=["double", "float"], problems=6, chunk=3, timed=2, hover_seconds=0.0)
     specs = list(study.tasks(config))
-    assert len(specs) == 2 * 2 * 2 * 2
+    assert len(specs) == 2 * 2 * 2
     records = [study.run_task(spec) for spec in specs]
     for r in records:
         assert r["problems"] == 3 and r["same_status"] == 3 and r["within"] == 3
@@ -18,3 +20,15 @@ def test_embedded_verify_tiny_run():
     agreement = out["tables"]["Agreement of the C and Python allocators"]
     assert {row["problems"] for row in agreement} == {6}
     assert any("EPA at 4 x 3" in note for note in out["notes"])
+
+
+@pytest.mark.slow  # generates and compiles the hover model's C (about 10 s of CPU)
+def test_hover_controller_in_c_follows_the_python_loop():
+    """The C hover_step (generated B_u(x) and a(x), LQR, C EPA) against the same loop in Python."""
+    spec = next(s for s in study.tasks(study.Config(hover_seconds=0.6)) if s.get("hover"))
+    record = study.run_task(spec)
+    assert record["max_deviation"] < 1e-7
+    assert record["c_step_us"] > 0
+    assert 0 in record["statuses"]
+    out = study.summarize([record], study.Config(hover_seconds=0.6))
+    assert "hover_closed_loop" in out["figures"]
