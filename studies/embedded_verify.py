@@ -42,6 +42,7 @@ class Config:
     kinds: list[str] = field(default_factory=lambda: list(KINDS))
     precisions: list[str] = field(default_factory=lambda: ["double"])
     problems: int = 60
+    boundary_problems: int = 0
     chunk: int = 500
     timed: int = 20
     seed: int = 0
@@ -56,12 +57,12 @@ def tasks(config: Config):
             for kind in config.kinds:
                 if kind not in KINDS:
                     raise ValueError(f"kinds: expected entries of {KINDS}, got {kind!r}")
-                for precision in config.precisions:
-                    for start in range(0, config.problems, config.chunk):
-                        stop = min(start + config.chunk, config.problems)
-                        yield {"id": f"{method}-{m}x{k}-{kind}-{precision}-{start:06d}", "method": method,
-                               "m": m, "k": k, "kind": kind, "precision": precision, "start": start,
-                               "stop": stop, "timed": config.timed, "seed": config.seed}
+                count = config.boundary_problems if kind == "boundary" and config.boundary_problems else config.problems
+                for start in range(0, count, config.chunk):
+                    stop = min(start + config.chunk, count)
+                    yield {"id": f"{method}-{m}x{k}-{kind}-{start:06d}", "method": method, "m": m, "k": k,
+                           "kind": kind, "precisions": list(config.precisions), "start": start, "stop": stop,
+                           "timed": config.timed, "seed": config.seed}
 
 
 def _c_allocator(method: str, m: int, k: int, precision: str):
@@ -212,11 +213,13 @@ def run_task(spec: dict) -> dict:
     from problems.ca_sets import random_cases
     from solvers import allocate
 
-    method, m, k, kind, precision = spec["method"], spec["m"], spec["k"], spec["kind"], spec["precision"]
-    c = _c_allocator(method, m, k, precision)
+    method, m, k, kind = spec["method"], spec["m"], spec["k"], spec["kind"]
+    builds = {precision: _c_allocator(method, m, k, precision) for precision in spec["precisions"]}
     feasible = kind != "unattainable"
     placement = "boundary" if kind == "boundary" else "interior"
-    errors, same, c_times, py_solve, py_call = [], 0, [], [], []
+    errors = {precision: [] for precision in builds}
+    same = dict.fromkeys(builds, 0)
+    c_times, py_solve, py_call = [], [], []
     cases = random_cases(spec["seed"], m, k, spec["stop"], feasible=feasible, placement=placement,
                          wu="diagonal", up="random")
     for case in cases:
@@ -226,39 +229,46 @@ def run_task(spec: dict) -> dict:
         t0 = time.perf_counter()
         py = allocate(prob, v, method=method)
         call = time.perf_counter() - t0
-        _c_load(c, method, prob)
-        u, status = c.solve(v)
-        error = float(np.abs(u - py.u).max())
-        if precision == "float":
-            error /= max(1.0, float(np.abs(py.u).max()))
-        errors.append(error)
-        same += status == py.status
-        if case.index - spec["start"] < spec["timed"]:
-            c_times.append(c.time_solve(v, samples=51, batch=5))
+        for precision, c in builds.items():
+            _c_load(c, method, prob)
+            u, status = c.solve(v)
+            error = float(np.abs(u - py.u).max())
+            if precision == "float":
+                error /= max(1.0, float(np.abs(py.u).max()))
+            errors[precision].append(error)
+            same[precision] += status == py.status
+        if case.index - spec["start"] < spec["timed"] and "double" in builds:
+            c_times.append(builds["double"].time_solve(v, samples=51, batch=5))
             py_solve.append(py.solve_time)
             py_call.append(call)
-    errors = np.array(errors)
-    return {"method": method, "m": m, "k": k, "kind": kind, "precision": precision, "problems": int(errors.size),
-            "within": int((errors <= TOLERANCE[precision]).sum()), "same_status": int(same),
-            "max_error": float(errors.max()), "median_error": float(np.median(errors)),
-            "c_time": c_times, "py_solve_time": py_solve, "py_call_time": py_call}
+    cells = []
+    for precision, errs in errors.items():
+        e = np.array(errs)
+        cells.append({"precision": precision, "problems": int(e.size), "within": int((e <= TOLERANCE[precision]).sum()),
+                      "same_status": int(same[precision]), "max_error": float(e.max()),
+                      "median_error": float(np.median(e))})
+    return {"method": method, "m": m, "k": k, "kind": kind, "cells": cells, "c_time": c_times,
+            "py_solve_time": py_solve, "py_call_time": py_call}
 
 
 def _cells(records: list[dict]) -> dict:
+    """(method, m, k, kind, precision) -> counts, worst error and the times (double build only)."""
     cells: dict[tuple, dict] = {}
     for r in records:
         if r.get("hover"):
             continue
-        key = (r["method"], r["m"], r["k"], r["kind"], r["precision"])
-        cell = cells.setdefault(key, {"problems": 0, "within": 0, "same_status": 0, "max_error": 0.0,
-                                      "c": [], "py": [], "call": []})
-        cell["problems"] += r["problems"]
-        cell["within"] += r["within"]
-        cell["same_status"] += r["same_status"]
-        cell["max_error"] = max(cell["max_error"], r["max_error"])
-        cell["c"] += r["c_time"]
-        cell["py"] += r["py_solve_time"]
-        cell["call"] += r["py_call_time"]
+        for part in r["cells"]:
+            key = (r["method"], r["m"], r["k"], r["kind"], part["precision"])
+            cell = cells.setdefault(key, {"problems": 0, "within": 0, "same_status": 0, "max_error": 0.0,
+                                          "c": [], "py": [], "call": []})
+            cell["problems"] += part["problems"]
+            cell["within"] += part["within"]
+            cell["same_status"] += part["same_status"]
+            cell["max_error"] = max(cell["max_error"], part["max_error"])
+            if part["precision"] == "double":
+                cell["c"] += r["c_time"]
+                cell["py"] += r["py_solve_time"]
+                cell["call"] += r["py_call_time"]
     return cells
 
 
