@@ -563,15 +563,17 @@ static int low_rank_point(epa_workspace *ws, wb_real *x, wb_real alpha, int nv)
     return 1;
 }
 
-/* One Newton step from xn for alpha (6.41); 0 on failure of the factorisations. */
-static int newton_step(epa_workspace *ws, wb_real alpha)
+/* One Newton step from xn for alpha (6.41); 0 on failure of the factorisations. have_gradient: ws->grad
+ * already holds grad P_alpha(xn) (the previous step's stopping test computed it). */
+static int newton_step(epa_workspace *ws, wb_real alpha, int have_gradient)
 {
     int nv = 0;
     for (int i = 0; i < 2 * M + P_IN(ws); ++i)
         nv += ws->r[i] > 0;
     if (2 * nv <= NK)
         return low_rank_point(ws, ws->xn, alpha, nv);
-    gradient(ws, ws->xn, alpha);
+    if (!have_gradient)
+        gradient(ws, ws->xn, alpha);
     hessian(ws, alpha);
     if (!modified_cholesky(ws->Hp, ws->Lh, NK, ws->opt.kappa_max))
         return 0;
@@ -846,7 +848,7 @@ int epa_solve(epa_workspace *ws, const wb_real *v, wb_real *u_out)
             pen = residuals(ws, ws->xn);
         for (int s = 0; s < o->newton_steps; ++s) { /* 4.1) Newton steps for this alpha */
             ++newton_total;
-            if (!newton_step(ws, alpha))
+            if (!newton_step(ws, alpha, s > 0))
                 break;
             pen = residuals(ws, ws->xn);
             if (gradient(ws, ws->xn, alpha) < o->grad_tol * scale) {
