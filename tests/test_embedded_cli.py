@@ -20,4 +20,4 @@ def test_codegen_allocator_errors(tmp_path, capsys):
     assert main(["codegen", "allocator", "--method", "nope", "--m", "4", "--k", "3", "--out", str(tmp_path)]) == 2
     assert "method: expected one of" in capsys.readouterr().err
     assert main(["codegen", "allocator", "--method", "rpinv", "--m", "3", "--k", "3", "--out", str(tmp_path)]) == 2
-    assert "0 < k < m" in capsys.readouterr().err
+    assert "1 <= k < m" in capsys.readouterr().err

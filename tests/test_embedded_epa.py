@@ -140,16 +140,18 @@ def test_missing_compiler_is_a_clear_error(monkeypatch, tmp_path):
         build_library("epa", 5, 2, directory=tmp_path)
 
 
-def test_sources_have_no_allocation_and_build_with_strict_flags(tmp_path):
+@pytest.mark.parametrize("method, p", [("epa", 2), ("rpinv", 0), ("wls", 0)])
+def test_sources_have_no_allocation_and_build_with_strict_flags(tmp_path, method, p):
     import subprocess
 
-    from solvers.embedded.generate import compiler
+    from solvers.embedded.generate import METHODS, compiler
 
-    paths = write_sources("epa", 6, 3, tmp_path, p=2)
-    text = "".join(p.read_text() for p in paths if p.suffix in (".c", ".h"))
+    paths = write_sources(method, 6, 3, tmp_path, p=p)
+    text = "".join(path.read_text() for path in paths if path.suffix in (".c", ".h"))
     for word in ("malloc", "calloc", "realloc", "free("):
         assert word not in text
+    source = tmp_path / METHODS[method][0][0]
     for flags in ([], ["-DWB_FLOAT"]):
         proc = subprocess.run([compiler(), "-std=c99", "-pedantic", "-Wall", "-Wextra", "-Werror", "-c", *flags,
-                               "-o", str(tmp_path / "epa.o"), str(tmp_path / "epa.c")], capture_output=True, text=True)
+                               "-o", str(tmp_path / "x.o"), str(source)], capture_output=True, text=True)
         assert proc.returncode == 0, proc.stderr

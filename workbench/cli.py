@@ -98,7 +98,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("model", help="model name (hover, hev, clutch, ...) or a code generator (allocator)")
     p.add_argument("--out", type=Path, required=True, help="output directory")
     # options of `codegen allocator` (a generator of the entry-point group workbench.codegen_targets)
-    p.add_argument("--method", help="allocator: epa, wpinv, rpinv or erpinv")
+    p.add_argument("--method", help="allocator: epa, wpinv, rpinv, erpinv or wls")
     p.add_argument("--m", type=int, help="allocator: number of actuators (variables)")
     p.add_argument("--k", type=int, help="allocator: number of virtual controls (equalities)")
     p.add_argument("--p", type=int, default=0, help="allocator epa: room for general inequality rows (default 0)")

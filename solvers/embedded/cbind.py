@@ -20,7 +20,7 @@ from solvers.embedded.generate import build_library
 from solvers.epa.options import STATUS_NAMES, EPAOptions, infeasible_code
 from workbench.errors import DimensionError, NotConvexError, RankError, WorkbenchError
 
-__all__ = ["CEPA", "CPinv", "c_status"]
+__all__ = ["CEPA", "CPinv", "CWLS", "c_status"]
 
 _ERRORS = {10: NotConvexError, 11: RankError}
 
@@ -95,8 +95,9 @@ class CEPA:
                  infeasible: str = "auto", **options) -> None:
         self.m, self.k, self.p, self.precision = m, k, p, precision
         opts = EPAOptions.build(**options)
-        window = {"progress_window": opts.progress_window} if opts.progress_window != 2 else {}
-        self.library = build_library("epa", m, k, p, precision, EPAOptions(**window) if window else None)
+        # the progress window sizes a buffer: a non-default one is a build of its own
+        build_options = None if opts.progress_window == EPAOptions().progress_window else opts
+        self.library = build_library("epa", m, k, p, precision, build_options)
         lib = ctypes.CDLL(str(self.library))
         self._lib = lib
         self._arrays = _CArrays(precision)
@@ -115,7 +116,6 @@ class CEPA:
         self._head = _epa_structs(precision).from_buffer(self._ws)
         self._set_options(opts, hot_start, infeasible)
         self._u = np.zeros(m, dtype=self._arrays.dtype)
-        self._keep: list[np.ndarray] = []
 
     def _set_options(self, opts: EPAOptions, hot_start: bool, infeasible: str) -> None:
         o = self._head.opt
@@ -258,3 +258,62 @@ class CPinv:
         v = self._arrays("v", v, (self.k,))
         return 1e-9 * self._lib.pinv_time_solve(self._ws, self._CODES[self.method], self._arrays.ptr(v),
                                                 self._arrays.ptr(self._u), samples, batch)
+
+
+class CWLS:
+    """The generated C active-set WLS (``wls.h``) for m actuators and k virtual controls; ``hot_start``
+    as :class:`solvers.wls.WLSAllocator` (off: every solve starts at the box centre, as
+    :func:`solvers.wls.wls`)."""
+
+    def __init__(self, m: int, k: int, precision: str = "double", hot_start: bool = False,
+                 max_iter: int | None = None) -> None:
+        self.m, self.k, self.precision = m, k, precision
+        self.library = build_library("wls", m, k, 0, precision)
+        lib = self._lib = ctypes.CDLL(str(self.library))
+        self._arrays = _CArrays(precision)
+        ptr, real = self._arrays.pointer, _real(precision)
+        lib.wls_workspace_size.restype = ctypes.c_ulong
+        self._ws = ctypes.create_string_buffer(lib.wls_workspace_size())
+        for name, args, res in (("wls_init", [], None), ("wls_set_weights", [ptr, ptr, real], None),
+                                ("wls_set_B", [ptr], None), ("wls_set_bounds", [ptr, ptr], None),
+                                ("wls_set_preferred", [ptr], None), ("wls_reset", [], None),
+                                ("wls_solve", [ptr, ptr], ctypes.c_int),
+                                ("wls_time_solve", [ptr, ptr, ctypes.c_int, ctypes.c_int], ctypes.c_double)):
+            fn = getattr(lib, name)
+            fn.argtypes = [ctypes.c_void_p, *args]
+            fn.restype = res
+        lib.wls_init(self._ws)
+        # the head of wls_workspace: int max_iter, hot_start, iterations
+        ints = (ctypes.c_int * 3).from_buffer(self._ws)
+        self._ints = ints
+        ints[1] = 1 if hot_start else 0
+        if max_iter is not None:
+            ints[0] = int(max_iter)
+        self._u = np.zeros(m, dtype=self._arrays.dtype)
+
+    @property
+    def iterations(self) -> int:
+        return self._ints[2]
+
+    def set_problem(self, Wu, Wv, gamma: float, B, umin, umax, up=None) -> None:
+        m, k, a = self.m, self.k, self._arrays
+        Wu, Wv, B = a("Wu", Wu, (m, m)), a("Wv", Wv, (k, k)), a("B", B, (k, m))
+        lb, ub = a("umin", umin, (m,)), a("umax", umax, (m,))
+        up = a("up", np.zeros(m) if up is None else up, (m,))
+        lib = self._lib
+        lib.wls_set_weights(self._ws, a.ptr(Wu), a.ptr(Wv), float(gamma))
+        lib.wls_set_B(self._ws, a.ptr(B))
+        lib.wls_set_bounds(self._ws, a.ptr(lb), a.ptr(ub))
+        lib.wls_set_preferred(self._ws, a.ptr(up))
+        lib.wls_reset(self._ws)
+
+    def solve(self, v):
+        v = self._arrays("v", v, (self.k,))
+        code = self._lib.wls_solve(self._ws, self._arrays.ptr(v), self._arrays.ptr(self._u))
+        return self._u.astype(np.float64), c_status(code, "wls")
+
+    def time_solve(self, v, samples: int = 201, batch: int = 10) -> float:
+        """Median time in seconds of a cold C solve with the current data (clock_gettime in C)."""
+        v = self._arrays("v", v, (self.k,))
+        return 1e-9 * self._lib.wls_time_solve(self._ws, self._arrays.ptr(v), self._arrays.ptr(self._u),
+                                               samples, batch)

@@ -495,7 +495,7 @@ static int shifted_cholesky(wb_real *Kmat, wb_real *L, int n, wb_real shift)
 /* Newton point x + p of (6.41)-(6.42) from the nv violated rows Av (few of them): the minimiser of
  * alpha ||x||^2 + ||Av x - bv||^2, x = Av' (alpha I + Av Av')^-1 bv (see the Python reference,
  * low_rank_newton_point). Overwrites x; 0 if both factorisations fail. */
-static int low_rank_point(epa_workspace *ws, wb_real *x, wb_real alpha, int nv)
+static int low_rank_point(epa_workspace *ws, wb_real *x, wb_real alpha)
 {
     wb_real *Av = ws->Av, *c = ws->c, *Kmat = ws->Hp, *LK = ws->Lh;
     const wb_real *r = ws->r;
@@ -519,7 +519,6 @@ static int low_rank_point(epa_workspace *ws, wb_real *x, wb_real alpha, int nv)
                 Av[n * NK + j] = ws->AinN[q * NK + j];
             c[n++] = ws->bnull[q];
         }
-    (void)nv;
     wb_real kmax = 0;
     for (int a = 0; a < n; ++a) { /* K = Av Av' (lower triangle) */
         for (int b = 0; b <= a; ++b) {
@@ -571,7 +570,7 @@ static int newton_step(epa_workspace *ws, wb_real alpha, int have_gradient)
     for (int i = 0; i < 2 * M + P_IN(ws); ++i)
         nv += ws->r[i] > 0;
     if (2 * nv <= NK)
-        return low_rank_point(ws, ws->xn, alpha, nv);
+        return low_rank_point(ws, ws->xn, alpha);
     if (!have_gradient)
         gradient(ws, ws->xn, alpha);
     hessian(ws, alpha);

@@ -36,9 +36,12 @@ METHODS = {
     "wpinv": (("pinv.c",), "pinv.h"),
     "rpinv": (("pinv.c",), "pinv.h"),
     "erpinv": (("pinv.c",), "pinv.h"),
+    "wls": (("wls.c",), "wls.h"),
 }
 PRECISIONS = ("double", "float")
 _COMMON = ("wb_common.h", "wb_timing.h")
+#: gamma of (6.1) when the problem gives none (QCAT's default, as workbench.allocation)
+WLS_GAMMA = 1e6
 
 #: Tolerances of the float build: the double defaults are below single-precision rounding (a
 #: gradient norm of 1e-10 relative is never reached with eps = 1.2e-7), so the float build uses
@@ -65,8 +68,10 @@ def compiler() -> str:
 def _check_size(method: str, m: int, k: int, p: int) -> None:
     if method not in METHODS:
         raise ValueError(f"method: expected one of {sorted(METHODS)}, got {method!r}")
-    if not (isinstance(m, int) and isinstance(k, int) and 0 < k < m) and not (method == "epa" and 0 <= k < m):
-        raise ValueError(f"m, k: expected integers 0 < k < m, got m = {m!r}, k = {k!r}")
+    smallest_k = 0 if method == "epa" else 1  # EPA also solves problems without equalities
+    if not (isinstance(m, int) and isinstance(k, int) and smallest_k <= k < m):
+        raise ValueError(f"m, k: expected integers {smallest_k} <= k < m (0 < k < m for {method}: over-actuated), "
+                         f"got m = {m!r}, k = {k!r}")
     if not isinstance(p, int) or p < 0:
         raise ValueError(f"p: expected a non-negative number of inequality rows, got {p!r}")
     if p and method != "epa":
@@ -95,10 +100,11 @@ def config_header(m: int, k: int, p: int = 0, options: EPAOptions | None = None)
     lines += ["#else"]
     lines += [_define(f"WB_EPA_{name.upper()}", getattr(opts, name)) for name in floats]
     lines += ["#endif", "",
-              "/* pseudoinverse family and WLS (solvers.pinv, solvers.wls) */",
+              "/* pseudoinverse family (solvers.pinv); float: thresholds above single-precision rounding */",
               _define("WB_STATUS_RTOL", STATUS_RTOL), _define("WB_RANK_RTOL", RANK_RTOL),
-              _define("WB_WLS_MAX_ITER", WLS_MAX_ITER), _define("WB_WLS_GAMMA", 1e6),
-              "#ifdef WB_FLOAT", "#define WB_STATUS_RTOL_FLOAT 1e-4f", "#define WB_RANK_RTOL_FLOAT 1e-6f", "#endif",
+              "#define WB_STATUS_RTOL_FLOAT 1e-4f", "#define WB_RANK_RTOL_FLOAT 1e-6f",
+              "/* WLS (solvers.wls): QCAT's iteration limit and gamma */",
+              _define("WB_WLS_MAX_ITER", WLS_MAX_ITER), _define("WB_WLS_GAMMA", WLS_GAMMA),
               "", "#endif", ""]
     return "\n".join(lines)
 
