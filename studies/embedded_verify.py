@@ -41,12 +41,12 @@ class Config:
     sizes: list[list[int]] = field(default_factory=lambda: [[4, 3], [10, 5], [50, 25]])
     kinds: list[str] = field(default_factory=lambda: list(KINDS))
     precisions: list[str] = field(default_factory=lambda: ["double"])
-    problems: int = 60
+    problems: int = 30
     boundary_problems: int = 0
     chunk: int = 500
     timed: int = 20
     seed: int = 0
-    hover_seconds: float = 2.0
+    hover_seconds: float = 1.5
 
 
 def tasks(config: Config):
