@@ -143,19 +143,22 @@ static void residual(wls_workspace *ws)
     }
 }
 
-/* p[free] = argmin ||A[:, free] p - d|| (Householder QR, full column rank since Wu is regular). */
+/* p[free] = argmin ||A[:, free] p - d|| (Householder QR, full column rank since Wu is regular). The
+ * free columns are stored contiguously (column f at QR + f * R) so that the reflections run along
+ * contiguous memory. */
 static void free_least_squares(wls_workspace *ws, int nf)
 {
     wb_real *Q = ws->QR, *y = ws->rhs;
-    for (int a = 0; a < R; ++a) {
-        for (int f = 0; f < nf; ++f)
-            Q[a * nf + f] = ws->A[a * M + ws->free_idx[f]];
+    for (int f = 0; f < nf; ++f)
+        for (int a = 0; a < R; ++a)
+            Q[f * R + a] = ws->A[a * M + ws->free_idx[f]];
+    for (int a = 0; a < R; ++a)
         y[a] = ws->d[a];
-    }
     for (int j = 0; j < nf; ++j) {
-        wb_real alpha = Q[j * nf + j], xnorm = 0;
+        wb_real *v = Q + j * R;
+        wb_real alpha = v[j], xnorm = 0;
         for (int a = j + 1; a < R; ++a)
-            xnorm += Q[a * nf + j] * Q[a * nf + j];
+            xnorm += v[a] * v[a];
         xnorm = WB_SQRT(xnorm);
         if (xnorm == 0) {
             ws->tau[j] = 0;
@@ -164,31 +167,32 @@ static void free_least_squares(wls_workspace *ws, int nf)
         wb_real beta = -WB_COPYSIGN(WB_HYPOT(alpha, xnorm), alpha);
         wb_real tau = (beta - alpha) / beta, scal = 1 / (alpha - beta);
         for (int a = j + 1; a < R; ++a)
-            Q[a * nf + j] *= scal;
-        Q[j * nf + j] = beta;
+            v[a] *= scal;
+        v[j] = beta;
         ws->tau[j] = tau;
         for (int c = j + 1; c < nf; ++c) { /* H_j on the remaining columns */
-            wb_real w = Q[j * nf + c];
+            wb_real *col = Q + c * R;
+            wb_real w = col[j];
             for (int a = j + 1; a < R; ++a)
-                w += Q[a * nf + j] * Q[a * nf + c];
+                w += v[a] * col[a];
             w *= tau;
-            Q[j * nf + c] -= w;
+            col[j] -= w;
             for (int a = j + 1; a < R; ++a)
-                Q[a * nf + c] -= w * Q[a * nf + j];
+                col[a] -= w * v[a];
         }
         wb_real w = y[j]; /* H_j on the right-hand side */
         for (int a = j + 1; a < R; ++a)
-            w += Q[a * nf + j] * y[a];
+            w += v[a] * y[a];
         w *= tau;
         y[j] -= w;
         for (int a = j + 1; a < R; ++a)
-            y[a] -= w * Q[a * nf + j];
+            y[a] -= w * v[a];
     }
     for (int j = nf - 1; j >= 0; --j) {
         wb_real s = y[j];
         for (int c = j + 1; c < nf; ++c)
-            s -= Q[j * nf + c] * y[c];
-        y[j] = s / Q[j * nf + j];
+            s -= Q[c * R + j] * y[c];
+        y[j] = s / Q[j * R + j];
     }
     for (int i = 0; i < M; ++i)
         ws->p[i] = 0;
