@@ -310,9 +310,14 @@ def _cli_codegen_mpc(args) -> int:
 
 
 def cli_codegen(args) -> int:
-    """``workbench codegen MODEL --out DIR``: generate, compile, verify; print a summary."""
+    """``workbench codegen MODEL --out DIR``: generate, compile, verify; print a summary. ``mpc`` (with
+    ``--config``) generates an MPC's QP data; a name of the entry-point group
+    ``workbench.codegen_targets`` (e.g. ``allocator``) is handed to that generator."""
     if args.model == "mpc":
         return _cli_codegen_mpc(args)
+    targets = {ep.name: ep for ep in entry_points(group="workbench.codegen_targets")}
+    if args.model in targets:
+        return int(targets[args.model].load()(args) or 0)
     model = load_model(args.model)
     result = generate_model_code(model, Path(args.out), prefix=args.model)  # files named as on the command line
     print(f"{args.model}: {result.source} {result.header} {result.library}")
