@@ -86,3 +86,8 @@ def test_write_atomic_respects_the_umask(tmp_path):
         assert stat.S_IMODE(target.stat().st_mode) == 0o600
     finally:
         os.umask(old)
+
+
+def test_a_bar_in_a_column_name_is_escaped():
+    text = markdown_table([{"|Bu - v|": 1.0, "b": 2}])
+    assert text.splitlines()[0] == "| \\|Bu - v\\| | b |"

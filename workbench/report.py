@@ -68,7 +68,8 @@ def markdown_table(rows: list[dict]) -> str:
     if not rows:
         return "(no rows)\n"
     columns = _columns(rows)
-    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+    header = [str(c).replace("|", "\\|") for c in columns]  # a '|' in a header would split the column
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(columns)]
     lines += ["| " + " | ".join(_cell(row.get(c)) for c in columns) + " |" for row in rows]
     return "\n".join(lines) + "\n"
 
