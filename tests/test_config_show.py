@@ -45,4 +45,5 @@ def test_a_shipped_config_is_found_by_name_from_anywhere(tmp_path, monkeypatch):
 def test_list_prints_whole_first_sentences(capsys):
     assert main(["list"]) == 0
     for line in capsys.readouterr().out.splitlines():
-        assert line.rstrip().endswith((".", ")")), line
+        name, summary = line.split(None, 1)
+        assert summary.rstrip().endswith((".", ")", "?")) and not summary.startswith(name + ":"), line

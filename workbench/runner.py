@@ -118,7 +118,9 @@ class Study:
         """The docstring's first sentence (its first paragraph joined, up to the first full stop)."""
         paragraph = " ".join((self.module.__doc__ or "").strip().split("\n\n")[0].split())
         sentence, stop, _ = paragraph.partition(". ")
-        return sentence + "." if stop else paragraph
+        sentence = sentence + "." if stop else paragraph
+        prefix = f"{self.name}: "
+        return sentence[len(prefix):] if sentence.startswith(prefix) else sentence  # the list shows the name
 
     @property
     def config_directory(self) -> Path | None:
