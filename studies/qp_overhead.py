@@ -319,9 +319,8 @@ class _NativeCvxpy(_Native):
     def start(self, qp):
         import cvxpy as cp
 
-        options = dict(self.options)
-        self.solver = options.pop("__solver__")
-        self.solve_options = options
+        self.solver = get_backend("cvxpy").solver_name
+        self.solve_options = self.options
         x = cp.Variable(qp.n)
         cons = [qp.A_eq @ x == qp.b_eq] if qp.n_eq else []
         cons += [x <= qp.ub, x >= qp.lb]

@@ -153,7 +153,7 @@ def test_capabilities_are_declared_as_data(solver):
     # data_update <=> the session drives the solver's own update path; the others re-solve from
     # scratch, through ResolveSession or (quadprog: no solver state to keep) a session that keeps
     # only the solver's input arrays built
-    resolves = isinstance(session, ResolveSession) or type(session).__name__ == "_QuadprogSession"
+    resolves = isinstance(session, ResolveSession) or type(session).__name__ == "QuadprogSession"
     assert resolves != backend.capabilities.data_update
     assert backend.available() == (True, "")
     assert backend.version()

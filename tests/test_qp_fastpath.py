@@ -214,13 +214,13 @@ def test_osqp_sessions_agree_with_and_without_the_c_extension_shortcut(monkeypat
     """OSQP sessions call the wrapper's C extension object directly when it is there; the fallback
     through the public wrapper (another OSQP version) must give the same solves, with infinite
     bounds clipped to OSQP_INFTY either way."""
-    from solvers import external
+    from solvers.qp import osqp as osqp_backend
 
     case, qp = _allocation_qp("equality")
     qp = qp.replace(ub=np.where(np.arange(qp.n) % 3 == 0, np.inf, qp.ub))  # some infinite bounds
     direct = QPSolver("osqp", qp)
     assert direct._session._ext is not None
-    monkeypatch.setattr(external, "_osqp_extension", lambda solver: None)
+    monkeypatch.setattr(osqp_backend, "osqp_extension", lambda solver: None)
     wrapped = QPSolver("osqp", qp)
     assert wrapped._session._ext is None
     for field, value in _moves(case, "equality", 2) + [("g", qp.g + 0.3), ("lb", qp.lb * 1.1)]:

@@ -1,0 +1,185 @@
+"""OSQP (ADMM, sparse) behind the workbench QP interface."""
+
+from __future__ import annotations
+
+import functools
+from time import perf_counter
+
+import numpy as np
+
+from solvers.qp._base import (
+    DUAL,
+    FAILED,
+    INFEASIBLE,
+    MATRICES,
+    MAX_ITER,
+    ONLY_B_EQ,
+    ONLY_G,
+    RHS,
+    SOLVED,
+    BackendBase,
+    NativeSession,
+    failed_solution,
+    keyed_status_map,
+    solved,
+)
+from workbench.qp import Capabilities
+
+#: OSQP's status names -> (Status, info).
+STATUS = {
+    "OSQP_SOLVED": (SOLVED, None),
+    "OSQP_SOLVED_INACCURATE": (MAX_ITER, None),  # only at the iteration / time limit
+    "OSQP_PRIMAL_INFEASIBLE": (INFEASIBLE, None),
+    "OSQP_PRIMAL_INFEASIBLE_INACCURATE": (INFEASIBLE, None),
+    "OSQP_DUAL_INFEASIBLE": (INFEASIBLE, DUAL),
+    "OSQP_DUAL_INFEASIBLE_INACCURATE": (INFEASIBLE, DUAL),
+    "OSQP_MAX_ITER_REACHED": (MAX_ITER, None),
+    "OSQP_TIME_LIMIT_REACHED": (MAX_ITER, None),
+}
+
+
+@functools.cache
+def status_map() -> dict:
+    """:data:`STATUS` keyed by the int codes OSQP's info reports."""
+    import osqp
+
+    return keyed_status_map(STATUS, lambda name: int(getattr(osqp.SolverStatus, name)))
+
+
+def osqp_extension(solver):
+    """OSQP's C extension object behind ``solver`` (the ``osqp.OSQP`` wrapper), or None if this
+    OSQP version has none with the methods used. Sessions call it directly: per solve the wrapper
+    copies its ~25 info fields into a new SimpleNamespace and per update it clips l and u again,
+    ~10 us of Python at n = 10 (more than the adapter's own overhead). Private in OSQP 1.x, hence
+    the check and the fallback to the wrapper."""
+    ext = getattr(solver, "_solver", None)
+    needed = ("update_data_vec", "solve", "info", "solution")
+    return ext if ext is not None and all(hasattr(ext, name) for name in needed) else None
+
+
+class OSQPSession(NativeSession):
+    """OSQP on ``l <= [A_eq; A_in; I] x <= u`` with P = triu(H), both in the sparsity pattern of
+    the data (a dense pattern of a diagonal H makes OSQP's factorisation ~10x slower). An update
+    of H or A whose nonzeros stay in the pattern goes through ``update(Px=/Ax=)``; one that leaves
+    it rebuilds the solver, warm-started from the last x."""
+
+    def __init__(self, backend, qp, options, warm_start):
+        super().__init__(backend, qp, options, warm_start)
+        import osqp
+
+        self._osqp = osqp
+        settings = dict(options)
+        self._algebra = settings.pop("algebra", "builtin")
+        self._settings = settings
+        # infinite bounds as OSQP's +-OSQP_INFTY (its wrapper clips them; its C extension needs them clipped)
+        self._inf = osqp.constant("OSQP_INFTY", algebra=self._algebra)
+        self._l = np.maximum(np.concatenate([qp.b_eq, np.full(qp.n_in, -np.inf), qp.lb]), -self._inf)
+        self._u = np.minimum(np.concatenate([qp.b_eq, qp.b_in, qp.ub]), self._inf)
+        ne, ni = qp.n_eq, qp.n_in
+        # views of the blocks that updates overwrite (no index arithmetic on the hot path)
+        self._l_eq, self._u_eq, self._u_in = self._l[:ne], self._u[:ne], self._u[ne:ne + ni]
+        self._l_x, self._u_x = self._l[ne + ni:], self._u[ne + ni:]
+        self._status_map = status_map()
+        self._x_last = None
+        self._setup(qp, warm_start)
+
+    @staticmethod
+    def _stacked(qp) -> np.ndarray:
+        return np.vstack([qp.A_eq, qp.A_in, np.eye(qp.n)])
+
+    def _setup(self, qp, warm_start):
+        import scipy.sparse as sp
+
+        P = sp.csc_matrix(np.triu(qp.H))
+        A = sp.csc_matrix(self._stacked(qp))
+        self._P_index = (P.indices, np.repeat(np.arange(qp.n), np.diff(P.indptr)))
+        self._A_index = (A.indices, np.repeat(np.arange(qp.n), np.diff(A.indptr)))
+        self.solver = self._osqp.OSQP(algebra=self._algebra)
+        self.solver.setup(P, qp.g, A, self._l, self._u, **self._settings)
+        if warm_start is not None:
+            self.solver.warm_start(x=warm_start)
+        self._ext = osqp_extension(self.solver)
+
+    @staticmethod
+    def _in_pattern(dense: np.ndarray, index) -> np.ndarray | None:
+        """The values of ``dense`` at ``index`` (CSC order), or None if it has nonzeros elsewhere."""
+        values = dense[index]
+        return values if np.count_nonzero(values) == np.count_nonzero(dense) else None
+
+    def update(self, qp, changed):
+        self.qp = qp
+        ext = self._ext
+        if changed is ONLY_B_EQ and ext is not None:  # finite (validated): _l, _u stay clipped
+            self._l_eq[...] = qp.b_eq
+            self._u_eq[...] = qp.b_eq
+            ext.update_data_vec(None, self._l, self._u)
+            return
+        if changed is ONLY_G and ext is not None:
+            ext.update_data_vec(qp.g, None, None)
+            return
+        data = {}
+        if "g" in changed:
+            data["q"] = qp.g
+        if not changed.isdisjoint(RHS):
+            self._l_eq[...] = self._u_eq[...] = qp.b_eq
+            self._u_in[...] = qp.b_in
+            self._l_x[...], self._u_x[...] = qp.lb, qp.ub
+            np.maximum(self._l, -self._inf, out=self._l)
+            np.minimum(self._u, self._inf, out=self._u)
+            data["l"], data["u"] = self._l, self._u
+        if "H" in changed:
+            data["Px"] = self._in_pattern(np.triu(qp.H), self._P_index)
+        if not changed.isdisjoint(MATRICES):
+            data["Ax"] = self._in_pattern(self._stacked(qp), self._A_index)
+        if data.get("Px", 0) is None or data.get("Ax", 0) is None:  # the pattern changed
+            self._setup(qp, self._x_last)
+            return
+        self.solver.update(**data)
+
+    def solve(self):
+        ext = self._ext
+        start = perf_counter()
+        if ext is not None:
+            ext.solve()
+            solve_time = perf_counter() - start
+            info, x = ext.info, ext.solution.x  # solution.x: a new array at every access
+        else:
+            res = self.solver.solve(raise_error=False)
+            solve_time = perf_counter() - start
+            info, x = res.info, res.x
+        status, _ = self._status_map.get(info.status_val, FAILED)
+        if status is SOLVED:
+            self._x_last = x
+            return solved(x, info.iter, solve_time, self.name, info, self.qp)
+        self._x_last = None
+        return failed_solution(x, info.status_val, self._status_map, info.iter, solve_time, 0.0, self.name, info,
+                               self.qp)
+
+
+class OSQPBackend(BackendBase):
+    """OSQP (ADMM, sparse), ``osqp.OSQP(algebra="builtin")``.
+
+    Defaults: ``eps_abs = eps_rel = 1e-7``, ``polishing = True``, ``max_iter = 100000``,
+    ``verbose = False`` (OSQP's own eps 1e-3 leaves residuals up to 1e-2). Options: OSQP's settings,
+    plus ``algebra`` (default "builtin": ~5 us to construct instead of ~85 us). Sessions (and the
+    one-shot solve) drive OSQP's C extension object directly where this OSQP version has it (see
+    :func:`osqp_extension`: ~2x faster than the ``osqp.OSQP`` wrapper at n = 10); ``Solution.raw``
+    is OSQP's info object (status, iter, obj_val, residuals).
+
+    Measured limitation: on (6.1) at QCAT's gamma = 1e6 (cond(H) ~ 1e7) these defaults stop
+    "solved" up to 0.3 away from the minimiser (the relative criterion scales with |g| ~ 1e6, and
+    polishing is skipped when no bound is active); ``eps_rel=0, eps_abs=1e-6`` reaches 5e-7 at
+    ~50 000 iterations.
+    """
+
+    name, module, distribution = "osqp", "osqp", "osqp"
+    capabilities = Capabilities(dense=True, sparse=True, warm_start=True, hot_start=True, data_update=True,
+                                infeasibility_detection=True)
+    defaults = {"eps_abs": 1e-7, "eps_rel": 1e-7, "polishing": True, "max_iter": 100000, "verbose": False}
+    session_class = OSQPSession
+
+    def _known_options(self):
+        import osqp
+
+        names = {k for k in osqp.OSQP(algebra="builtin").ext.OSQPSettings.__dict__ if not k.startswith("_")}
+        return frozenset(names | {"algebra", "solver_type", "cg_preconditioner"})

@@ -1,0 +1,143 @@
+"""proxsuite's ProxQP (proximal augmented Lagrangian, dense) behind the workbench QP interface."""
+
+from __future__ import annotations
+
+import functools
+from time import perf_counter
+
+import numpy as np
+
+from solvers.qp._base import (
+    DUAL,
+    INFEASIBLE,
+    MAX_ITER,
+    ONLY_B_EQ,
+    ONLY_G,
+    SOLVED,
+    BackendBase,
+    NativeSession,
+    attribute_names,
+    failed_solution,
+    keyed_status_map,
+    solved,
+)
+from workbench.qp import Capabilities
+
+#: proxsuite's status names -> (Status, info).
+STATUS = {
+    "PROXQP_SOLVED": (SOLVED, None),
+    "PROXQP_PRIMAL_INFEASIBLE": (INFEASIBLE, None),
+    "PROXQP_SOLVED_CLOSEST_PRIMAL_FEASIBLE": (INFEASIBLE, None),
+    "PROXQP_DUAL_INFEASIBLE": (INFEASIBLE, DUAL),
+    "PROXQP_MAX_ITER_REACHED": (MAX_ITER, None),
+}
+
+
+@functools.cache
+def status_map() -> dict:
+    """:data:`STATUS` keyed by proxsuite's QPSolverOutput members."""
+    import proxsuite
+
+    return keyed_status_map(STATUS, lambda name: getattr(proxsuite.proxqp.QPSolverOutput, name))
+
+
+class ProxQPSession(NativeSession):
+    """proxsuite's dense ProxQP with box constraints: ``A_eq x = b_eq, -inf <= A_in x <= b_in,
+    lb <= x <= ub``. Sessions warm-start from the previous result."""
+
+    def __init__(self, backend, qp, options, warm_start):
+        super().__init__(backend, qp, options, warm_start)
+        import proxsuite  # `from proxsuite.proxqp import dense` does not work
+
+        proxqp = proxsuite.proxqp
+        self._status_map = status_map()
+        self._solved = proxqp.QPSolverOutput.PROXQP_SOLVED
+        self.solver = proxqp.dense.QP(qp.n, qp.n_eq, qp.n_in, True)
+        settings = self.solver.settings
+        for key, value in options.items():
+            setattr(settings, key, value)
+        self._l_in = np.full(qp.n_in, -np.inf)
+        self.solver.init(qp.H, qp.g, qp.A_eq, qp.b_eq, qp.A_in, self._l_in, qp.b_in, qp.lb, qp.ub)
+        # fetched once: views of proxsuite's own memory, which solves overwrite in place (each
+        # fetch of results / info / x builds a new wrapper: ~0.4 us of a solve at n = 10)
+        results = self._results = self.solver.results
+        self._info, self._x = results.info, results.x
+        self._warm_start = warm_start
+        # WARM_START_WITH_PREVIOUS_RESULT before any result exists segfaults (proxsuite 0.8): set
+        # it after the first solve, unless the caller chose an initial guess
+        self._previous = None if "initial_guess" in options else proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+        if warm_start is not None:
+            settings.initial_guess = proxqp.InitialGuess.WARM_START
+        self._first = True
+
+    # update(H, g, A, b, C, l, u, l_box, u_box), positional (keywords cost ~0.8 us more); None = unchanged
+    def update(self, qp, changed):
+        self.qp = qp
+        if changed is ONLY_B_EQ:
+            self.solver.update(None, None, None, qp.b_eq)
+            return
+        if changed is ONLY_G:
+            self.solver.update(None, qp.g)
+            return
+        box = "lb" in changed or "ub" in changed  # proxsuite's update needs both box sides together
+        b_in = "b_in" in changed
+        self.solver.update(
+            qp.H if "H" in changed else None,
+            qp.g if "g" in changed else None,
+            qp.A_eq if "A_eq" in changed else None,
+            qp.b_eq if "b_eq" in changed else None,
+            qp.A_in if "A_in" in changed else None,
+            self._l_in if b_in else None,
+            qp.b_in if b_in else None,
+            qp.lb if box else None,
+            qp.ub if box else None)
+
+    def solve(self):
+        if self._first:
+            solve_time = self._first_solve()
+        else:
+            start = perf_counter()
+            self.solver.solve()
+            solve_time = perf_counter() - start
+        info = self._info
+        if info.status is self._solved:  # an enum.Enum member (hashing one runs Python code: ~0.2 us)
+            # self._x is proxsuite's own memory, overwritten by the next solve
+            return solved(self._x.copy(), info.iter, solve_time, self.name, self._results, self.qp)
+        return failed_solution(self._x, info.status, self._status_map, info.iter, solve_time, 0.0, self.name,
+                               self._results, self.qp)
+
+    def _first_solve(self) -> float:
+        """The first solve (from the caller's warm start, if any); then warm starts from the previous result."""
+        start = perf_counter()
+        if self._warm_start is not None:
+            self.solver.solve(self._warm_start, None, None)
+        else:
+            self.solver.solve()
+        solve_time = perf_counter() - start
+        if self._previous is not None:
+            self.solver.settings.initial_guess = self._previous
+        self._first, self._warm_start = False, None
+        return solve_time
+
+
+class ProxQPBackend(BackendBase):
+    """ProxQP (proximal augmented Lagrangian), ``proxsuite.proxqp.dense.QP`` with box constraints.
+
+    Defaults: ``eps_abs = 1e-7`` (proxsuite's 1e-5 is loose; x then agrees with an exact
+    active-set solution to ~5e-8, also on (6.1) with gamma = 1e6, where 1e-8 is out of reach and
+    runs into max_iter), ``eps_rel = 0``, ``check_duality_gap = True`` (without it a warm start
+    whose constraints were relaxed stops at once with the old, now suboptimal x: primal and dual
+    residuals alone do not see the stale multipliers), ``verbose = False``, ``max_iter = 10000``.
+    Options: the attributes of ``proxsuite.proxqp.Settings``.
+    """
+
+    name, module, distribution = "proxqp", "proxsuite", "proxsuite"
+    capabilities = Capabilities(dense=True, sparse=False, warm_start=True, hot_start=False, data_update=True,
+                                infeasibility_detection=True)
+    defaults = {"eps_abs": 1e-7, "eps_rel": 0.0, "check_duality_gap": True, "verbose": False, "max_iter": 10000}
+    session_class = ProxQPSession
+
+    def _known_options(self):
+        import proxsuite
+
+        return attribute_names(proxsuite.proxqp.dense.QP(1, 0, 0).settings)

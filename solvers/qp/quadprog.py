@@ -1,0 +1,80 @@
+"""quadprog (Goldfarb-Idnani dual active set) behind the workbench QP interface."""
+
+from __future__ import annotations
+
+from time import perf_counter
+from typing import Any
+
+import numpy as np
+
+from solvers.qp._base import INFEASIBLE, NUMERICAL_ERROR, ONLY_B_EQ, ONLY_G, BackendBase, NativeSession, solved
+from workbench.qp import Capabilities, Solution
+
+#: quadprog reports failures only by raising ValueError; its message containing this phrase means
+#: the constraints are inconsistent (infeasible), any other failure is a numerical error.
+INFEASIBLE_PHRASE = "inconsistent"
+
+
+class QuadprogSession(NativeSession):
+    """quadprog: ``min 1/2 x'Gx - a'x s.t. C'x >= b`` with ``C = [A_eq; -A_in; -I; I]'`` and
+    ``b = [b_eq; -b_in; -ub; lb]``, the first ``meq`` rows equalities; rows with an infinite
+    right-hand side are left out. quadprog keeps no state between calls (each solve starts from
+    scratch), so a session only keeps C, b and -g built: an update of b_eq or g writes that block
+    alone, any other rebuilds them (~10 us at n = 10)."""
+
+    def __init__(self, backend, qp, options, warm_start):
+        super().__init__(backend, qp, options, warm_start)
+        import quadprog
+
+        self._solve_qp = quadprog.solve_qp
+        self._factorized = options.get("factorized", False)
+        self._meq = qp.n_eq
+        self._assemble(qp)
+
+    def _assemble(self, qp):
+        fin_in, fin_ub, fin_lb = np.isfinite(qp.b_in), np.isfinite(qp.ub), np.isfinite(qp.lb)
+        eye = np.eye(qp.n)
+        self._C = np.vstack([qp.A_eq, -qp.A_in[fin_in], -eye[fin_ub], eye[fin_lb]]).T
+        self._b = np.concatenate([qp.b_eq, -qp.b_in[fin_in], -qp.ub[fin_ub], qp.lb[fin_lb]])
+        self._b_eq = self._b[:qp.n_eq]  # the view that b_eq updates overwrite
+        self._neg_g = -qp.g
+        self._H = qp.H  # kept: qp.H is a property reading the QP's shared part
+
+    def update(self, qp, changed):
+        self.qp = qp
+        if changed is ONLY_B_EQ:
+            self._b_eq[...] = qp.b_eq
+        elif changed is ONLY_G:
+            self._neg_g = -qp.g
+        else:
+            self._assemble(qp)
+
+    def solve(self):
+        qp = self.qp
+        start = perf_counter()
+        try:
+            x, _, _, iterations, _, _ = self._solve_qp(self._H, self._neg_g, self._C, self._b, self._meq,
+                                                       self._factorized)
+        except ValueError as exc:  # quadprog reports failures only by raising
+            solve_time = perf_counter() - start
+            status = INFEASIBLE if INFEASIBLE_PHRASE in str(exc) else NUMERICAL_ERROR
+            return Solution(None, status, -1, solve_time, 0.0, self.name, str(exc), qp=qp)
+        solve_time = perf_counter() - start
+        return solved(x, iterations.item(0), solve_time, self.name, None, qp)  # item: a Python int
+
+
+class QuadprogBackend(BackendBase):
+    """quadprog (Goldfarb-Idnani). Needs H positive definite (else status numerical_error).
+
+    Defaults: none (an exact active-set method). Options: ``factorized`` (H holds R^-1 of H = R'R).
+    "constraints are inconsistent" -> infeasible.
+    """
+
+    name, module, distribution = "quadprog", "quadprog", "quadprog"
+    capabilities = Capabilities(dense=True, sparse=False, warm_start=False, hot_start=False, data_update=False,
+                                infeasibility_detection=True)
+    defaults: dict[str, Any] = {}
+    session_class = QuadprogSession
+
+    def _known_options(self):
+        return frozenset({"factorized"})
