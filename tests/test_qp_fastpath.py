@@ -15,6 +15,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from problems.ca_sets import random_cases
+from workbench import qp_fastpath
 from workbench.errors import DimensionError, NonFiniteError
 from workbench.qp import CHANGED_ONE, QP, QPSolver, Status, get_backend, solve_qp
 
@@ -272,7 +273,7 @@ def test_solution_fast_constructor_matches_the_full_one():
 
     _, qp = _allocation_qp("equality")
     x = solve_qp(qp, solver="daqp").x
-    fast, full = Solution.solved(x, 3, 1e-6, "s", "raw", qp), Solution(x, "solved", 3, 1e-6, 0.0, "s", "raw", qp=qp)
+    fast, full = qp_fastpath.solved(x, 3, 1e-6, "s", "raw", qp), Solution(x, "solved", 3, 1e-6, 0.0, "s", "raw", qp=qp)
     for name in ("x", "status", "iterations", "solve_time", "setup_time", "solver", "raw", "info", "objective",
                  "primal_residual"):
         assert getattr(fast, name) == getattr(full, name) if name != "x" else getattr(fast, name) is x, name

@@ -20,7 +20,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from workbench.errors import BoundsError, DimensionError, NonFiniteError, NotConvexError
-from workbench.qp import QP, Status, _all_finite
+from workbench.qp import QP, Status
+from workbench.qp_fastpath import all_finite
 
 __all__ = [
     "AllocationProblem",
@@ -44,7 +45,7 @@ def _vector(name: str, value, size: int) -> np.ndarray:
         arr = np.full(size, float(arr))
     if arr.shape != (size,):
         raise DimensionError(f"{name}: expected shape ({size},), got {arr.shape}")
-    if not _all_finite(arr):  # the QP interface's byte test: ~0.3 us instead of ~1 us (every v of a loop)
+    if not all_finite(arr):  # the QP interface's byte test: ~0.3 us instead of ~1 us (every v of a loop)
         raise NonFiniteError(f"{name}: expected finite entries, found NaN or inf")
     return arr
 

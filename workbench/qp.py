@@ -13,14 +13,17 @@ implementation. A backend is an object with the :class:`Backend` interface.
 
 The allocation problems (6.1) and (6.2) of the thesis become QPs through
 :meth:`workbench.allocation.AllocationProblem.to_qp`.
+
+What is hand-tuned for the closed loop (the cheap finiteness test, the update of g or b_eq alone,
+the adapters' Solution constructor) lives in :mod:`workbench.qp_fastpath`; this module is the
+plain, validated path.
 """
 
 from __future__ import annotations
 
 import enum
-import math
-import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from importlib.metadata import entry_points
 from operator import attrgetter
@@ -35,7 +38,9 @@ from workbench.errors import (
     NotConvexError,
     SolverUnavailableError,
     UnknownNameError,
+    UnknownOptionError,
 )
+from workbench.qp_fastpath import all_finite, with_vector
 
 __all__ = [
     "QP",
@@ -61,11 +66,6 @@ _FIELDS = ("H", "g", "A_eq", "b_eq", "A_in", "b_in", "lb", "ub")
 _FIELD_SET = frozenset(_FIELDS)
 _FINITE_FIELDS = frozenset(("H", "g", "A_eq", "b_eq", "A_in"))
 _FLOAT64 = np.dtype(np.float64)
-#: The strides of a C-contiguous 1-D float64 array (tested instead of ``.flags.c_contiguous``,
-#: which builds a flags object: ~0.1 us of an update right after a solve). A 1-element array may
-#: be contiguous with other strides; it is then copied, harmlessly.
-_UNIT_STRIDE = (8,)
-_ndarray = np.ndarray  # a module global: one dictionary lookup less than np.ndarray
 _VECTOR_FIELDS = frozenset(("g", "b_eq"))  # checked for finiteness only (no bound order, no PSD)
 #: The ``changed`` set of a one-field update, built once (QPSolver.update passes these very objects,
 #: so sessions can dispatch on them by identity or as cheap dict keys: a frozenset caches its hash).
@@ -124,33 +124,6 @@ def _check_finite(name: str, arr: np.ndarray) -> None:
         raise NonFiniteError(f"{name}: expected finite entries, found NaN or inf")
 
 
-#: The byte of a native float64 that holds its sign and the 7 high exponent bits.
-_TOP_BYTE = 7 if sys.byteorder == "little" else 0
-_BYTE_TEST_MAX = 256  # up to this many entries the byte test beats the BLAS dot
-
-
-def _maybe_not_finite(arr: np.ndarray) -> bool:
-    """False if every entry of the float64 array ``arr`` is certainly finite; True if one may not
-    be (then the caller runs the exact ``np.isfinite`` test). A NaN or inf has all 11 exponent bits
-    set, so its top byte is 0x7F or 0xFF; a finite entry has that top byte only if |x| >= 2^1009
-    (~5e303). Up to 256 entries the top bytes are searched in ``arr.tobytes()`` (two C copies and
-    two memchr, no Python object per entry), else NaN and inf propagate into the BLAS dot
-    ``arr . arr`` (which overflows to inf beyond |x| ~ 1e154: the exact test then decides).
-    Measured in the qp-overhead study's closed loop (cold caches after each DAQP solve), over an
-    update of 5 / 25 / 50 entries: 0.3 / 0.26 / 0.37 us, against 0.36 / 0.7 / 1.0 us for a Python
-    sum of ``tolist()``, 0.7 / 0.5 / 0.85 us for the dot and ~1 us for ``np.add.reduce``."""
-    if arr.size <= _BYTE_TEST_MAX:
-        top = arr.tobytes()[_TOP_BYTE::8]
-        return 0x7F in top or 0xFF in top
-    flat = arr.reshape(-1)
-    return not math.isfinite(flat.dot(flat))
-
-
-def _all_finite(arr: np.ndarray) -> bool:
-    """True if every entry of the float64 array ``arr`` is finite (the cheap test, then the exact one)."""
-    return not _maybe_not_finite(arr) or bool(np.isfinite(arr).all())
-
-
 def _check_no_nan(name: str, arr: np.ndarray) -> None:
     if np.isnan(arr).any():
         raise NonFiniteError(f"{name}: expected numbers, found NaN")
@@ -176,6 +149,12 @@ class _Rest:
 _REST_FIELDS = _Rest.__slots__
 
 
+def _shared(name: str, doc: str) -> property:
+    """A read-only QP field kept in the shared part (an attrgetter property reads it in C: ~0.04 us
+    less per read than a Python-level property, and the adapters read several per solve)."""
+    return property(attrgetter(f"_rest.{name}"), doc=doc)
+
+
 class QP:
     """Dense convex QP ``min 1/2 x'Hx + g'x  s.t.  A_eq x = b_eq, A_in x <= b_in, lb <= x <= ub``.
 
@@ -196,13 +175,12 @@ class QP:
 
     __slots__ = ("g", "b_eq", "n", "_rest")
 
-    # read-only views of the shared part (a property read costs ~0.04 us more than a slot)
-    H = property(attrgetter("_rest.H"), doc="Hessian (n, n).")
-    A_eq = property(attrgetter("_rest.A_eq"), doc="Equality constraint matrix (n_eq, n).")
-    A_in = property(attrgetter("_rest.A_in"), doc="Inequality constraint matrix (n_in, n).")
-    b_in = property(attrgetter("_rest.b_in"), doc="Inequality right-hand side (n_in,), +inf allowed.")
-    lb = property(attrgetter("_rest.lb"), doc="Lower bounds (n,), -inf allowed.")
-    ub = property(attrgetter("_rest.ub"), doc="Upper bounds (n,), +inf allowed.")
+    H = _shared("H", "Hessian (n, n).")
+    A_eq = _shared("A_eq", "Equality constraint matrix (n_eq, n).")
+    A_in = _shared("A_in", "Inequality constraint matrix (n_in, n).")
+    b_in = _shared("b_in", "Inequality right-hand side (n_in,), +inf allowed.")
+    lb = _shared("lb", "Lower bounds (n,), -inf allowed.")
+    ub = _shared("ub", "Upper bounds (n,), +inf allowed.")
 
     def __init__(
         self,
@@ -242,7 +220,7 @@ class QP:
         for name in names:
             arr = getattr(self, name)
             if name in _FINITE_FIELDS:
-                if not _all_finite(arr):
+                if not all_finite(arr):
                     _check_finite(name, arr)
             elif name == "b_in":
                 if arr.size and not arr.min() > -np.inf:  # False for NaN and -inf
@@ -308,24 +286,18 @@ class QP:
     def replace(self, **fields) -> QP:
         """A new QP with some fields changed (same shapes); checks only the changed fields, the
         PSD test only if H changed. A float64 array of the right shape, C-contiguous, is taken as
-        it is (no copy) and checked by one cheap test (``QPSolver.update`` of g or b_eq alone
-        repeats these checks inline)."""
+        it is (no copy) and checked by one cheap test."""
         return self._replaced(fields)
-
-    def _copy(self) -> QP:
-        """A shallow copy (the arrays and the shared part shared): the snapshot a replace changes."""
-        new = object.__new__(QP)
-        new.g, new.b_eq, new.n, new._rest = self.g, self.b_eq, self.n, self._rest
-        return new
 
     def _replaced(self, fields: dict) -> QP:
         """:meth:`replace` with the fields as a dict (saves re-packing keyword arguments)."""
-        new = self._copy()
+        new = object.__new__(QP)  # a shallow copy: the arrays and the shared part shared
+        new.g, new.b_eq, new.n, new._rest = self.g, self.b_eq, self.n, self._rest
         rest = None  # a new shared part, made when one of its fields changes
         for name, value in fields.items():
             if name not in _FIELD_SET:
                 unknown = sorted(set(fields) - _FIELD_SET)
-                raise TypeError(f"QP.replace: unknown field(s) {unknown}; expected some of {_FIELDS}")
+                raise UnknownOptionError(f"QP.replace: unknown field(s) {unknown}; expected some of {_FIELDS}")
             old = getattr(self, name)
             if type(value) is np.ndarray and value.dtype is _FLOAT64 and value.flags.c_contiguous:
                 arr = value
@@ -344,7 +316,7 @@ class QP:
         if _VECTOR_FIELDS.issuperset(fields):  # the closed-loop case: finiteness is all to check
             for name in fields:
                 arr = getattr(new, name)
-                if not _all_finite(arr):
+                if not all_finite(arr):
                     _check_finite(name, arr)
         else:
             new._check_values(fields)
@@ -371,10 +343,6 @@ class QP:
 # ---------------------------------------------------------------------------------------------
 # The solution
 # ---------------------------------------------------------------------------------------------
-
-
-_new_object = object.__new__
-_SOLVED = Status.SOLVED
 
 
 class Solution:
@@ -418,24 +386,6 @@ class Solution:
         self._qp = qp
         self._objective = objective
         self._residual = None
-
-    @staticmethod
-    def solved(x, iterations: int, solve_time: float, solver: str, raw, qp: QP) -> Solution:
-        """``Solution(x, "solved", iterations, solve_time, 0.0, solver, raw, qp=qp)`` without the
-        argument normalisation of ``__init__`` (the adapters' hot path: ~0.15 us instead of 0.3);
-        ``iterations`` must be an int."""
-        sol = _new_object(Solution)
-        # one store per statement: a multiple assignment of more than three builds and unpacks a tuple
-        sol.x = x
-        sol.status = _SOLVED
-        sol.iterations = iterations
-        sol.solve_time = solve_time
-        sol.setup_time = 0.0
-        sol.solver = solver
-        sol.raw = raw
-        sol._info = sol._objective = sol._residual = None
-        sol._qp = qp
-        return sol
 
     @property
     def info(self) -> dict:
@@ -499,7 +449,7 @@ class Session(Protocol):
 
 
 class Backend(Protocol):
-    """The interface every QP backend offers (see solvers/external.py for the adapters)."""
+    """The interface every QP backend offers (see solvers/qp/ for the adapters)."""
 
     name: str
     capabilities: Capabilities
@@ -673,7 +623,18 @@ class QPSolver:
 
     ``update`` validates only what changed: shapes and finiteness always, the PSD test of H only
     when H changes; the sparsity / size structure may not change (build a new QPSolver for that).
+
+    Attributes
+    ----------
+    solve : callable
+        ``solve() -> Solution`` with the current data, warm-started where the solver can: the
+        backend session's own ``solve`` (bound in ``__init__``: one Python call less per
+        closed-loop step than a method forwarding to it).
+    setup_time : float
+        Seconds the backend took to build the session.
     """
+
+    solve: Callable[[], Solution]
 
     def __init__(self, solver: str, qp: QP, **options) -> None:
         if not isinstance(qp, QP):
@@ -681,12 +642,11 @@ class QPSolver:
         self.solver = solver
         self.backend = get_backend(solver)
         self.qp = qp
-        self._n_eq = qp.n_eq  # fixed, like every size: update compares with it instead of reading qp.b_eq
+        self._n, self._n_eq = qp.n, qp.n_eq  # fixed, like every size
         start = time.perf_counter()
         self._session = self.backend.session(qp, **options)
         self.setup_time = time.perf_counter() - start
         self._session_update = self._session.update  # bound once
-        # the instance's solve is the session's own: one Python call less per closed-loop step
         self.solve = self._session.solve
 
     @property
@@ -698,55 +658,25 @@ class QPSolver:
 
         The new data is validated into a new :class:`QP` (the arrays of the unchanged fields
         shared), so a Solution returned earlier keeps the data it was solved with. A float64 array
-        of the right shape is taken as it is (if C-contiguous), not copied: do not change it in place afterwards.
-        g and b_eq are named parameters only to make the closed-loop updates (v enters (6.1)
-        through g, (6.2) through b_eq) cheap: no keyword dict, no set algebra, and the checks of
-        :meth:`QP.replace` for one vector (shape, finiteness) written out here, not called."""
-        if fields:
-            self._update_fields(g, b_eq, fields)
-            return
-        qp = self.qp
-        if g is _KEEP:
+        of the right shape is taken as it is (if C-contiguous), not copied: do not change it in
+        place afterwards. g and b_eq are named parameters so that the closed-loop update of one of
+        them takes :func:`workbench.qp_fastpath.with_vector` (no keyword dict, no set algebra);
+        a value it does not take as it is goes through :meth:`QP.replace`, as every other update."""
+        if not fields and (g is _KEEP) != (b_eq is _KEEP):  # one vector: the closed loop
             if b_eq is _KEEP:
+                new, changed = with_vector(self.qp, g, self._n, True), _ONLY_G
+            else:
+                new, changed = with_vector(self.qp, b_eq, self._n_eq, False), _ONLY_B_EQ
+            if new is not None:
+                self._session_update(new, changed)
+                self.qp = new
                 return
-            name, value, changed = "b_eq", b_eq, _ONLY_B_EQ  # (up to three: no tuple built)
-            size = self._n_eq
-        elif b_eq is _KEEP:
-            name, value, changed = "g", g, _ONLY_G
-            size = qp.n
-        else:
-            self._update_fields(g, b_eq, fields)
-            return
-        if not (type(value) is _ndarray and value.dtype is _FLOAT64 and value.strides == _UNIT_STRIDE):
-            value = _as_float_array(name, value, 1)  # 1-D (strides (8,) is: cheaper than .flags)
-        if len(value) != size:
-            raise DimensionError(f"{name}: expected shape ({size},) (the structure is fixed), got {value.shape}")
-        if size <= _BYTE_TEST_MAX:  # _maybe_not_finite, inlined
-            top = value.tobytes()[_TOP_BYTE::8]
-            if 0x7F in top or 0xFF in top:
-                _check_finite(name, value)  # the exact test: NaN, inf, or a finite entry beyond 5e303
-        elif _maybe_not_finite(value):
-            _check_finite(name, value)
-        new = _new_object(QP)  # qp._copy(), inlined
-        if changed is _ONLY_G:
-            new.g, new.b_eq = value, qp.b_eq
-        else:
-            new.g, new.b_eq = qp.g, value
-        new.n, new._rest = qp.n, qp._rest
-        self._session_update(new, changed)
-        self.qp = new
-
-    def _update_fields(self, g, b_eq, fields: dict) -> None:
-        """:meth:`update` of anything but g or b_eq alone: through :meth:`QP.replace`."""
         if g is not _KEEP:
             fields["g"] = g
         if b_eq is not _KEEP:
             fields["b_eq"] = b_eq
+        if not fields:
+            return
         qp = self.qp._replaced(fields)  # validates the changed fields and keeps the shapes
         self._session_update(qp, CHANGED_ONE[next(iter(fields))] if len(fields) == 1 else frozenset(fields))
         self.qp = qp
-
-    def solve(self) -> Solution:
-        """Solve with the current data, warm-started where the solver can. (``__init__`` binds the
-        instance's ``solve`` to the backend session's directly; this method says what it does.)"""
-        return self._session.solve()

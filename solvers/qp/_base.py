@@ -12,6 +12,7 @@ import numpy as np
 
 from workbench.errors import UnknownOptionError
 from workbench.qp import CHANGED_ONE, QP, Capabilities, ResolveSession, Solution, Status
+from workbench.qp_fastpath import solved  # noqa: F401 - the adapters' constructor of a solved Solution
 
 SOLVED, INFEASIBLE, MAX_ITER = Status.SOLVED, Status.INFEASIBLE, Status.MAX_ITER
 NUMERICAL_ERROR = Status.NUMERICAL_ERROR
@@ -23,7 +24,6 @@ RHS = frozenset(("b_eq", "b_in", "lb", "ub"))
 MATRICES = frozenset(("A_eq", "A_in"))
 #: The closed loop's one-field updates, by identity (see :class:`workbench.qp.Session`).
 ONLY_B_EQ, ONLY_G = CHANGED_ONE["b_eq"], CHANGED_ONE["g"]
-solved = Solution.solved  # bound once: a class attribute lookup less per solve
 
 
 class BackendBase:

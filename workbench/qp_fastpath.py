@@ -1,0 +1,104 @@
+"""The hand-tuned hot path of the QP interface, behind one boundary.
+
+A closed loop changes one vector per step (v enters (6.2) as b_eq, (6.1) through g) and solves; at
+an update + solve of ~3-15 us at n = 10, each Python call, attribute read or temporary object
+costs a measurable share. What is tuned for that lives here, and only here:
+
+* :func:`all_finite`: the finiteness test of every validated array (a byte test, see
+  :func:`maybe_not_finite`), ~0.3 us instead of ~1 us for ``np.isfinite(a).all()``;
+* :func:`with_vector`: the snapshot of a QP with one vector replaced, for
+  ``QPSolver.update(g=...)`` / ``update(b_eq=...)``, made only when the value can be taken as it
+  is (a C-contiguous float64 vector of the right length, certainly finite); otherwise it returns
+  None and the caller takes the validated path of :meth:`workbench.qp.QP.replace`;
+* :func:`solved`: the Solution of a successful solve without the argument normalisation of
+  ``Solution.__init__`` (~0.15 us instead of 0.3), for the adapters.
+
+The plain path is :mod:`workbench.qp`; tests/test_qp_fastpath.py checks that both validate and
+solve alike. This module knows the slots of :class:`workbench.qp.QP` and :class:`workbench.qp.Solution`.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+
+import numpy as np
+
+from workbench import qp as _qp  # a cycle: workbench.qp imports all_finite from here; names are read at call time
+
+__all__ = ["all_finite", "maybe_not_finite", "with_vector", "solved"]
+
+#: The byte of a native float64 that holds its sign and the 7 high exponent bits.
+_TOP_BYTE = 7 if sys.byteorder == "little" else 0
+BYTE_TEST_MAX = 256  # up to this many entries the byte test beats the BLAS dot
+_FLOAT64 = np.dtype(np.float64)
+#: The strides of a C-contiguous 1-D float64 array (tested instead of ``.flags.c_contiguous``,
+#: which builds a flags object: ~0.1 us of an update right after a solve). A 1-element array may
+#: be contiguous with other strides; it then takes the validated path, harmlessly.
+_UNIT_STRIDE = (8,)
+_new_object = object.__new__
+
+
+def maybe_not_finite(arr: np.ndarray) -> bool:
+    """False if every entry of the float64 array ``arr`` is certainly finite; True if one may not
+    be (then the caller runs the exact ``np.isfinite`` test). A NaN or inf has all 11 exponent bits
+    set, so its top byte is 0x7F or 0xFF; a finite entry has that top byte only if |x| >= 2^1009
+    (~5e303). Up to 256 entries the top bytes are searched in ``arr.tobytes()`` (two C copies and
+    two memchr, no Python object per entry), else NaN and inf propagate into the BLAS dot
+    ``arr . arr`` (which overflows to inf beyond |x| ~ 1e154: the exact test then decides).
+    Measured in the qp-overhead study's closed loop (cold caches after each DAQP solve), over an
+    update of 5 / 25 / 50 entries: 0.3 / 0.26 / 0.37 us, against 0.36 / 0.7 / 1.0 us for a Python
+    sum of ``tolist()``, 0.7 / 0.5 / 0.85 us for the dot and ~1 us for ``np.add.reduce``."""
+    if arr.size <= BYTE_TEST_MAX:
+        top = arr.tobytes()[_TOP_BYTE::8]
+        return 0x7F in top or 0xFF in top
+    flat = arr.reshape(-1)
+    return not math.isfinite(flat.dot(flat))
+
+
+def all_finite(arr: np.ndarray) -> bool:
+    """True if every entry of the float64 array ``arr`` is finite (the cheap test, then the exact one)."""
+    return not maybe_not_finite(arr) or bool(np.isfinite(arr).all())
+
+
+def with_vector(qp, value, size: int, replaces_g: bool):
+    """``qp`` with g (``replaces_g``) or b_eq replaced by ``value``, sharing every other array; or
+    None if ``value`` is not a C-contiguous float64 vector of ``size`` certainly finite entries, so
+    that the caller takes the validated path (conversion, or a diagnosis of its shape or entries).
+    One call with the checks written out: each call more costs ~0.07 us of a ~3 us closed-loop step."""
+    if not (type(value) is np.ndarray and value.dtype is _FLOAT64 and value.strides == _UNIT_STRIDE
+            and len(value) == size):
+        return None
+    if size <= BYTE_TEST_MAX:  # maybe_not_finite, written out
+        top = value.tobytes()[_TOP_BYTE::8]
+        if 0x7F in top or 0xFF in top:
+            return None
+    elif maybe_not_finite(value):
+        return None
+    new = _new_object(_qp.QP)
+    if replaces_g:
+        new.g = value
+        new.b_eq = qp.b_eq
+    else:
+        new.g = qp.g
+        new.b_eq = value
+    new.n = qp.n
+    new._rest = qp._rest
+    return new
+
+
+def solved(x, iterations: int, solve_time: float, solver: str, raw, qp):
+    """``Solution(x, "solved", iterations, solve_time, 0.0, solver, raw, qp=qp)`` without the
+    argument normalisation of ``__init__``; ``iterations`` must be an int."""
+    sol = _new_object(_qp.Solution)
+    # one store per statement: a multiple assignment of more than three builds and unpacks a tuple
+    sol.x = x
+    sol.status = _qp.Status.SOLVED
+    sol.iterations = iterations
+    sol.solve_time = solve_time
+    sol.setup_time = 0.0
+    sol.solver = solver
+    sol.raw = raw
+    sol._info = sol._objective = sol._residual = None
+    sol._qp = qp
+    return sol
