@@ -15,8 +15,8 @@ import time
 
 import numpy as np
 
-from solvers.epa.engine import EPAEngine, cold_engine
-from solvers.epa.options import NOT_POSITIVE_DEFINITE, STATUS_NAMES, EPAOptions
+from solvers.epa.engine import EPAEngine, cold_engine, counts_info
+from solvers.epa.options import INFO_EXTERIOR, INFO_GP, STATUS_NAMES, EPAOptions
 from workbench.allocation import AllocationProblem, AllocationResult
 from workbench.errors import DimensionError
 
@@ -92,29 +92,26 @@ class EPAAllocator:
         elapsed = time.perf_counter() - start
         self._changed = _NOTHING
         if engine.core is not None:
-            engine._iopt[4] = 0  # what _solve_fast's calls refactorise: nothing
-        info = {"exterior_iterations": out.exterior_iterations, "gp_iterations": out.gp_iterations,
-                "newton_steps": out.newton_steps, "alpha": out.alpha, "x": out.x}
+            engine.prepare_direct(1.0, refactor_each_call=False)  # _solve_fast's calls: W as given, no refactorisation
+        info = counts_info((out.alpha, None, out.exterior_iterations, out.gp_iterations, out.newton_steps))
+        info["x"] = out.x
         return AllocationResult.build(prob, v, out.u, method="epa", status=out.status,
                                       iterations=out.exterior_iterations + out.gp_iterations, solve_time=elapsed,
                                       info=info)
 
     def _solve_fast(self, prob: AllocationProblem, v, A_in, b_in) -> AllocationResult:
-        """A call with B, W and the weights unchanged: the engine's core on its factored workspace (whose
-        W scale, 1, and refactor flag, 0, the last engine solve left), without the outcome record."""
+        """A call with B, W and the weights unchanged: the engine's direct call on its factored workspace,
+        without the outcome record."""
         engine = self.engine
         start = time.perf_counter()
-        u = np.empty(prob.m)
-        code = engine._run(self._W, self._c_u, self._B, v, prob.umin, prob.umax, A_in, b_in, self._WvB,
-                           self._Wv @ v, engine._ws, engine._iws, u)
+        u, code, counts = engine.direct(self._W, self._c_u, self._B, v, prob.umin, prob.umax, A_in, b_in,
+                                        self._WvB, self._Wv @ v)
         elapsed = time.perf_counter() - start
-        if code >= NOT_POSITIVE_DEFINITE:  # cannot happen without a refactorisation; kept as a guard
-            engine._raise(code)
-        alpha, _, ext, gp, newton = engine._info.tolist()
-        info = {"exterior_iterations": int(ext), "gp_iterations": int(gp), "newton_steps": int(newton),
-                "alpha": alpha, "x": engine._x.copy()}
+        info = counts_info(counts)
+        info["x"] = engine.x.copy()
         return AllocationResult.build(prob, v, u, method="epa", status=STATUS_NAMES[code],
-                                      iterations=int(ext + gp), solve_time=elapsed, info=info)
+                                      iterations=int(counts[INFO_EXTERIOR] + counts[INFO_GP]), solve_time=elapsed,
+                                      info=info)
 
 
 def epa_allocate(prob: AllocationProblem, v, *, infeasible: str = "auto", **options) -> AllocationResult:

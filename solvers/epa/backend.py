@@ -20,8 +20,8 @@ import time
 
 import numpy as np
 
-from solvers.epa.engine import EPAEngine, cold_engine, core_available
-from solvers.epa.options import DEFAULT_OPTIONS, NOT_POSITIVE_DEFINITE, STATUS_NAMES, EPAOptions
+from solvers.epa.engine import EPAEngine, cold_engine, core_available, counts_info
+from solvers.epa.options import DEFAULT_OPTIONS, INFO_EXTERIOR, INFO_GP, STATUS_NAMES, EPAOptions
 from workbench.qp import CHANGED_ONE, QP, Capabilities, Solution
 
 __all__ = ["EPABackend", "EPASession"]
@@ -68,7 +68,9 @@ class EPABackend:
             if engine is None:
                 engine = self._plain[size] = _plain_engine(size[1], size[0], size[2])
             if engine.core is not None:
-                return _run_core(engine._run, qp, qp.H, qp.A_eq, qp.lb, qp.ub, qp.A_in, qp.b_in, engine, start)
+                A_eq, b_eq = qp.A_eq, qp.b_eq
+                u, code, counts = engine.direct(qp.H, qp.g, A_eq, b_eq, qp.lb, qp.ub, qp.A_in, qp.b_in, A_eq, b_eq)
+                return _lazy_solution(u, code, counts, time.perf_counter() - start, qp)
         else:
             engine = cold_engine(qp.n, qp.A_eq.shape[0], qp.A_in.shape[0], *_split_options(options))
         out = engine.solve(qp.H, 0.5, qp.g, qp.A_eq, qp.b_eq, qp.lb, qp.ub, qp.A_in, qp.b_in, qp.A_eq, qp.b_eq)
@@ -79,31 +81,18 @@ class EPABackend:
 
 
 def _plain_engine(m: int, k: int, p: int) -> EPAEngine:
-    """A cold engine with the default options, set up once for _run_core: W = 0.5 H, refactorise all."""
+    """A cold engine with the default options whose direct calls refactorise all, W = 0.5 H."""
     engine = EPAEngine(m, k, p, DEFAULT_OPTIONS)
     if engine.core is not None:
-        engine._ws[engine._wscale_at] = 0.5
-        engine._iopt[4] = 3
+        engine.prepare_direct(0.5, refactor_each_call=True)
     return engine
 
 
-def _run_core(run, qp: QP, H, A_eq, lb, ub, A_in, b_in, engine: EPAEngine, start: float) -> Solution:
-    """One call of the compiled core on the engine's workspace, whose head (wscale, refactor flags) the
-    caller has set, and its Solution; ``start``: perf_counter at the call's start."""
-    u = np.empty(qp.n)
-    code = run(H, qp.g, A_eq, qp.b_eq, lb, ub, A_in, b_in, A_eq, qp.b_eq, engine._ws, engine._iws, u)
-    return _lazy_solution(u, code, time.perf_counter() - start, qp, engine)
-
-
-def _lazy_solution(u, code: int, solve_time: float, qp: QP, engine: EPAEngine) -> Solution:
-    """The :class:`_LazySolution` of a core call (raises for the error codes of a factorisation)."""
-    if code >= NOT_POSITIVE_DEFINITE:
-        engine._factored = False
-        engine._raise(code)
-    counts = engine._info.tolist()
+def _lazy_solution(u, code: int, counts: list, solve_time: float, qp: QP) -> Solution:
+    """The :class:`_LazySolution` of a direct core call."""
     sol = _new_solution(_LazySolution)
     sol.x, sol.status, sol.iterations, sol.solve_time, sol.setup_time = (
-        u, _STATUS_OF_CODE[code], int(counts[2] + counts[3]), solve_time, 0.0)
+        u, _STATUS_OF_CODE[code], int(counts[INFO_EXTERIOR] + counts[INFO_GP]), solve_time, 0.0)
     sol.solver, sol.raw, sol._info, sol._qp, sol._objective, sol._residual = "epa", None, None, qp, None, None
     sol._counts = counts
     return sol
@@ -112,8 +101,7 @@ def _lazy_solution(u, code: int, solve_time: float, qp: QP, engine: EPAEngine) -
 def _solution(out, qp: QP, solve_time: float) -> Solution:
     """The Solution of an engine outcome (the plain constructor: measured 0.43 us against 0.54 through
     ``Solution.solved`` plus setting status and info)."""
-    info = {"exterior_iterations": out.exterior_iterations, "gp_iterations": out.gp_iterations,
-            "newton_steps": out.newton_steps, "alpha": out.alpha}
+    info = counts_info((out.alpha, None, out.exterior_iterations, out.gp_iterations, out.newton_steps))
     return Solution(out.u, out.status, out.exterior_iterations + out.gp_iterations, solve_time, 0.0, "epa", out,
                     info, None, qp)
 
@@ -128,9 +116,7 @@ class _LazySolution(Solution):
     @property
     def info(self) -> dict:
         if self._info is None:
-            alpha, _, ext, gp, newton = self._counts
-            self._info = {"exterior_iterations": int(ext), "gp_iterations": int(gp), "newton_steps": int(newton),
-                          "alpha": alpha}
+            self._info = counts_info(self._counts)
         return self._info
 
     @info.setter
@@ -151,9 +137,8 @@ class EPASession:
         self.qp = qp
         self.engine = EPAEngine(qp.n, qp.A_eq.shape[0], qp.A_in.shape[0], opts, infeasible, hot_start=hot_start)
         self._changed: frozenset[str] = _NOTHING  # engine names ("W", "B", "A_in") since the last solve
-        self._fast = False  # set after a successful engine solve: the workspace is factored, iopt[4] = 0
-        self._run = self.engine._run if self.engine.core is not None else None
-        self._n = qp.n
+        self._fast = False  # set after a successful engine solve: the workspace is factored for direct calls
+        self._direct = self.engine.direct if self.engine.core is not None else None
         self._fixed = self._fixed_arrays(qp)  # the arrays other than g and b_eq, read once per structural update
 
     def update(self, qp: QP, changed: frozenset[str]) -> None:
@@ -164,28 +149,27 @@ class EPASession:
         if not changed.isdisjoint(_ENGINE_NAMES):  # vectors need no refactorisation
             self._changed = self._changed.union(_ENGINE_NAMES[c] for c in changed if c in _ENGINE_NAMES)
 
-    def _fixed_arrays(self, qp: QP) -> tuple:
-        """What the fast path reads besides g and b_eq: the QP's other arrays and the engine's workspaces."""
-        engine = self.engine
-        return qp.H, qp.A_eq, qp.lb, qp.ub, qp.A_in, qp.b_in, engine._ws, engine._iws
+    @staticmethod
+    def _fixed_arrays(qp: QP) -> tuple:
+        """What the fast path reads besides g and b_eq: the QP's other arrays."""
+        return qp.H, qp.A_eq, qp.lb, qp.ub, qp.A_in, qp.b_in
 
     def solve(self) -> Solution:
         qp = self.qp
-        if self._fast and not self._changed:  # _run_core inlined: measured 0.15-0.2 us of a 3.8 us step at (10, 5)
-            H, A_eq, lb, ub, A_in, b_in, ws, iws = self._fixed
+        if self._fast and not self._changed:  # the closed loop: the engine's direct call
+            H, A_eq, lb, ub, A_in, b_in = self._fixed
             start = time.perf_counter()
-            u = np.empty(self._n)
             b_eq = qp.b_eq
-            code = self._run(H, qp.g, A_eq, b_eq, lb, ub, A_in, b_in, A_eq, b_eq, ws, iws, u)
-            return _lazy_solution(u, code, time.perf_counter() - start, qp, self.engine)
+            u, code, counts = self._direct(H, qp.g, A_eq, b_eq, lb, ub, A_in, b_in, A_eq, b_eq)
+            return _lazy_solution(u, code, counts, time.perf_counter() - start, qp)
         self._fast = False
         start = time.perf_counter()
         out = self.engine.solve(qp.H, 0.5, qp.g, qp.A_eq, qp.b_eq, qp.lb, qp.ub, qp.A_in, qp.b_in, qp.A_eq,
                                 qp.b_eq, self._changed)
         solve_time = time.perf_counter() - start
         self._changed = _NOTHING
-        if self._run is not None:  # the next solves refactorise nothing unless told: the fast path's state
-            self.engine._iopt[4] = 0
+        if self._direct is not None:  # the next solves refactorise nothing unless told: the fast path's state
+            self.engine.prepare_direct(0.5, refactor_each_call=False)
             self._fast = True
         return _solution(out, qp, solve_time)
 

@@ -24,9 +24,57 @@ update of v (b_eq), c_u (g) or the bounds costs u0 (O(m^2)) plus the iterations,
 
 from __future__ import annotations
 
+from collections import namedtuple
+
 import numpy as np
 from numba import njit, types
 from numba.np.linalg import _BLAS, _LAPACK
+
+from solvers.epa.options import (
+    F_ALPHA_INIT,
+    F_EQUAL_SV_TOL,
+    F_F_OFFSET,
+    F_FEAS_TOL,
+    F_GP_SHIFT,
+    F_GP_TOL,
+    F_GRAD_TOL,
+    F_HOT_ALPHA_FACTOR,
+    F_HOT_ALPHA_MIN,
+    F_HOT_SHRINK,
+    F_KAPPA_MAX,
+    F_PROGRESS_TOL,
+    F_RANK_TOL,
+    F_VIOLATION_TOL,
+    FOPT_LEN,
+    HEAD,
+    I_C_VALID,
+    I_DIAGONAL,
+    I_GP_MAX_ITER,
+    I_GP_MODE,
+    I_HOT,
+    I_M_VALID,
+    I_MAX_ITER,
+    I_N_VALID,
+    I_NEWTON_STEPS,
+    I_REFACTOR,
+    I_S_VALID,
+    I_WINDOW,
+    INFEASIBLE,
+    INFO,
+    INFO_ALPHA,
+    INFO_EXTERIOR,
+    INFO_GP,
+    INFO_LEN,
+    INFO_NEWTON,
+    INFO_STATUS,
+    IOPT_LEN,
+    MAX_ITER,
+    NOT_POSITIVE_DEFINITE,
+    RANK_DEFICIENT,
+    REFACTOR_INEQUALITIES,
+    SOLVED,
+    WSCALE,
+)
 
 #: Nullspace dimension from which Hessian products and Cholesky factorisations go through BLAS/LAPACK
 #: (measured at (50, 25) infeasible: 268, 261 us with 24 against 287, 310 us with 48).
@@ -66,14 +114,6 @@ GRAM_BLOCK = 64
 GEMV_FROM = 32
 
 
-#: Layout of the head of the float workspace: EPAOptions.pack()[1], W's scale, info, then x (m - k).
-FOPT_LEN = 14
-WSCALE = FOPT_LEN
-INFO = WSCALE + 1
-HEAD = INFO + 5
-#: Length of iopt at the head of the integer workspace (then the 2 m + 2 of the gradient projection and
-#: the m marks of the lazy nullspace's formed rows).
-IOPT_LEN = 12
 #: Number of variables from which a problem without general inequalities never forms N (6.38): the
 #: iterations read N only through the rows of violated bounds, formed one by one when first violated
 #: (_nullspace_row), and u0 + N x is applied through the QR's reflectors (_residuals_lazy).
@@ -88,17 +128,89 @@ SESSION_U0_FROM = 20
 LAZY_ROWS = 0.25
 
 
-def int_workspace_size(m: int) -> int:
-    """Length of the int64 workspace (iws) for m variables."""
-    return IOPT_LEN + 3 * m + 2
+#: Where each array of the float workspace starts (the head's slots are in solvers.epa.options: fopt,
+#: wscale, info, then x at HEAD); ``size`` is its length. Three regions follow the head: what the setup
+#: (steps 1-2) and the state kept between calls use, from ``L`` to ``zz``; the iterations' arrays from
+#: ``iterations`` (also the setup's scratch for N) on; the gradient projection's (6.33) from ``free``
+#: (also the iterations' scratch) on, whose G shares ``gather`` with the iterations.
+Layout = namedtuple("Layout", [
+    "L", "Qf", "BWT", "RVt", "tau", "N", "AinN", "winvc", "u0", "u", "tmp", "y", "bnull", "r", "x", "Mt", "zc",
+    "csave", "qz", "bw", "zz", "iterations", "xn", "grad", "step", "Hp", "Lh", "hist", "S", "violated", "gather",
+    "free", "Gs", "Ls", "cG", "uc", "uH", "g", "gd", "gt", "gc", "cs", "ps", "size"])
+#: The int64 workspace: iopt (IOPT_LEN slots), the gradient projection's 2 m + 2, the lazy N's m row marks.
+IntLayout = namedtuple("IntLayout", ["gp", "rowok", "size"])
+
+
+@njit(cache=True)
+def workspace_layout(m, k, p, window):
+    """The :data:`Layout` of the float workspace for m variables, k equalities, p inequalities and a
+    progress window of ``window`` iterates: one function sizes the workspace and carves it."""
+    nk = m - k
+    rows = 2 * m + p
+    L = HEAD + nk
+    Qf = L + m * m
+    BWT = Qf + m * m
+    RVt = BWT + m * k  # BWT' after the QR: Rhat's columns and the reflectors as rows
+    tau = RVt + m * k
+    N = tau + k
+    AinN = N + m * nk
+    winvc = AinN + p * nk
+    u0 = winvc + m
+    u = u0 + m
+    tmp = u + m
+    y = tmp + m
+    bnull = y + k
+    r = bnull + p
+    x = r + rows
+    Mt = x + nk  # the session's u0 (see SESSION_U0_FROM), kept across calls
+    zc = Mt + m * k
+    csave = zc + m
+    qz = csave + m
+    bw = qz + k
+    zz = bw + k
+    iterations = zz + 1
+    xn = iterations
+    grad = xn + nk
+    step = grad + nk
+    Hp = step + nk
+    Lh = Hp + nk * nk
+    hist = Lh + nk * nk  # ring buffer of the last window + 1 iterates, row-major
+    S = hist + (window + 1) * nk  # 2 A'VA for the violated set marked in `violated` (1.0)
+    violated = S + nk * nk
+    gather = violated + rows  # violated rows for the BLAS path; Av of _low_rank_point; G of (6.33)
+    free = gather + max(m * m, (m + p) * nk)
+    Gs = free
+    Ls = Gs + m * m
+    cG = Ls + m * m
+    uc = cG + m
+    uH = uc + m
+    g = uH + m
+    gd = g + m
+    gt = gd + m
+    gc = gt + m
+    cs = gc + m
+    ps = cs + m
+    return Layout(L, Qf, BWT, RVt, tau, N, AinN, winvc, u0, u, tmp, y, bnull, r, x, Mt, zc, csave, qz, bw, zz,
+                  iterations, xn, grad, step, Hp, Lh, hist, S, violated, gather, free, Gs, Ls, cG, uc, uH, g, gd, gt,
+                  gc, cs, ps, ps + m)
+
+
+@njit(cache=True)
+def int_workspace_layout(m):
+    """The :data:`IntLayout` of the int64 workspace for m variables."""
+    gp = IOPT_LEN
+    rowok = gp + 2 * m + 2
+    return IntLayout(gp, rowok, rowok + m)
 
 
 def workspace_size(m: int, k: int, p: int, window: int) -> int:
-    """Length of the flat float workspace for m variables, k equalities, p inequalities."""
-    nk = m - k
-    rows = 2 * m + p
-    return (HEAD + nk + 4 * m * m + max(m * m, (m + p) * nk) + 2 * m * k + 2 * k + m * nk + p * nk + 13 * m + p
-            + rows + 4 * nk + 3 * nk * nk + (window + 1) * nk + rows + m * k + 2 * m + 2 * k + 1)
+    """Length of the flat float workspace (see :func:`workspace_layout`)."""
+    return int(workspace_layout(m, k, p, window).size)
+
+
+def int_workspace_size(m: int) -> int:
+    """Length of the int64 workspace (see :func:`int_workspace_layout`)."""
+    return int(int_workspace_layout(m).size)
 
 
 @njit(cache=True, fastmath=REASSOC)
@@ -469,20 +581,20 @@ def _factor_problem(H, wscale, Aeq, L, BWT, RVt, tau, Qf, rank_tol, w):
         for i in range(m):
             wii = wscale * H[i, i]
             if not wii > 0.0:
-                return 10
+                return NOT_POSITIVE_DEFINITE
             L[i, i] = np.sqrt(wii)
     else:
         for i in range(m):
             for j in range(m):
                 Qf[i, j] = wscale * H[i, j]  # W, temporarily
         if not _factor_plain(Qf, m, L):
-            return 10
+            return NOT_POSITIVE_DEFINITE
     dmax, dmin = 0.0, np.inf
     for i in range(m):
         dmax = max(dmax, L[i, i])
         dmin = min(dmin, L[i, i])
     if (dmin / dmax) ** 2 <= rank_tol:  # numerically singular: positive semidefinite only
-        return 10
+        return NOT_POSITIVE_DEFINITE
     if diagonal and m >= QR_LAPACK_FROM:  # B_W' = L^-1 B' straight into LAPACK's layout
         for c in range(k):
             row, a = RVt[c], Aeq[c]
@@ -511,7 +623,7 @@ def _factor_problem(H, wscale, Aeq, L, BWT, RVt, tau, Qf, rank_tol, w):
             for i in range(m):
                 RVt[c, i] = BWT[i, c]
     if not ok:
-        return 11
+        return RANK_DEFICIENT
     return 1 if diagonal else 0
 
 
@@ -742,12 +854,12 @@ def _violations_at_u0(u0, lb, ub, bnull, u, r):
 @njit(cache=True)
 def _nullspace(L, BWT, RVt, tau, Qf, N, Ain, AinN, w, scratch, iopt):
     """Form what only the iterations use and the last factorisation has not yet given: N (6.38) and
-    A_in N (the rows of (6.9c) for (6.65)); iopt[7] marks them current (bits 1 and 2)."""
+    A_in N (the rows of (6.9c) for (6.65)); iopt[I_N_VALID] marks them current (bits 1 and 2)."""
     m, nk = N.shape
     p = Ain.shape[0]
-    if not iopt[7] & 1:
-        _nullspace_matrix(L, iopt[9] == 1, BWT, RVt, tau, Qf, N, w, scratch)
-        iopt[7] = iopt[7] | 1
+    if not iopt[I_N_VALID] & 1:
+        _nullspace_matrix(L, iopt[I_DIAGONAL] == 1, BWT, RVt, tau, Qf, N, w, scratch)
+        iopt[I_N_VALID] = iopt[I_N_VALID] | 1
     for q in range(p):
         for j in range(nk):
             AinN[q, j] = 0.0
@@ -756,7 +868,7 @@ def _nullspace(L, BWT, RVt, tau, Qf, N, Ain, AinN, w, scratch, iopt):
             if a != 0.0:
                 for j in range(nk):
                     AinN[q, j] += a * N[i, j]
-    iopt[7] = 3
+    iopt[I_N_VALID] = 3
 
 
 @njit(cache=True, fastmath=REASSOC)
@@ -1275,19 +1387,11 @@ def _equal_singular_values(GB, tol):
 def epa_core(H, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, u_out):
     """EPA (Algorithm 1) for min u'Wu + c_u'u, W = wscale H, s.t. Aeq u = beq, lb <= u <= ub,
     Ain u <= bin_; gradient projection on 1/2 ||GB u - Gv||^2 (6.33) when unattainable; u_out: result.
-    ws: float workspace of ``workspace_size``, whose head holds (at FOPT_LEN, WSCALE, INFO, HEAD)
-    fopt = EPAOptions.pack()[1], wscale, info and x; iws: int64 workspace of ``int_workspace_size``
-    whose head is iopt. (The state lives in the workspaces because every argument of a jitted call costs about
-    60 ns of dispatch, measured: 18 arguments 1.06 us, 12 0.69 us.)
-
-    iopt = [max_iter, newton_steps, window, gp_max_iter, refactor, gp_mode, s_valid, n_valid, hot, diagonal,
-    m_valid, c_valid],
-    refactor: bit 1 W/Aeq changed, bit 2 Ain changed; gp_mode 0 projection, 1 gradient projection, 2 auto;
-    s_valid (in/out) 1 when the workspace holds S = 2 A'VA for the violated set it marks; n_valid (in/out)
-    bit 1 when it holds N of the current factorisation, bit 2 A_in N (both set by the core, 0
-    initially); hot 1: hot start (6.3.5) from x and info[0] as the last call left them; diagonal (out)
-    1 when W is diagonal (set at the factorisation); m_valid, c_valid (in/out) 1 when the workspace holds
-    the session's M and c_u parts of u0 (see SESSION_U0_FROM).
+    ws: float workspace carved by ``workspace_layout``, whose head holds fopt (the float options,
+    EPAOptions.pack()[1]), wscale, info and x; iws: int64 workspace (``int_workspace_layout``) whose head
+    is iopt. Every slot is named in :mod:`solvers.epa.options` (I_*, F_*, INFO_*), where the in/out
+    meaning of each state slot is documented. (The state lives in the workspaces because every
+    argument of a jitted call costs about 60 ns of dispatch, measured: 18 arguments 1.06 us, 12 0.69 us.)
 
     Deferred setup: the thesis forms N (6.38) with u0 from the same QR "at no extra cost"; here the QR
     is kept as Householder reflectors, u0 (6.40) needs only Rhat and Qhat y (the reflectors applied to
@@ -1295,99 +1399,81 @@ def epa_core(H, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, u_out):
     the iterations start, so a problem whose u0 is feasible (6.2.1) never pays for them.
     Without general inequalities (p = 0) and from LAZY_FROM variables on, N is never formed whole:
     only its rows of violated bounds, when first needed (_ensure_rows), kept while W and A_eq stay.
-    x: hot-start x in, final x out. info[0]: the final alpha (the hot start's alpha_start when it is
-    > 0); info[1..4] out: status, exterior iterations, gp iterations, Newton solves. Returns the status code.
+    x: hot-start x in, final x out. info[INFO_ALPHA]: the final alpha (the hot start's alpha_start when
+    it is > 0); out: info[INFO_STATUS], [INFO_EXTERIOR], [INFO_GP], [INFO_NEWTON]: status, exterior
+    iterations, gp iterations, Newton solves. Returns the status code (solvers.epa.options).
     """
     m = H.shape[0]
     k = Aeq.shape[0]
     p = Ain.shape[0]
     nk = m - k
     rows = 2 * m + p
-    iopt, fopt, info, x_io = iws[:IOPT_LEN], ws[:FOPT_LEN], ws[INFO:HEAD], ws[HEAD:HEAD + nk]
+    lay = workspace_layout(m, k, p, iws[I_WINDOW])
+    iopt, fopt, info, x_io = iws[:IOPT_LEN], ws[:FOPT_LEN], ws[INFO:INFO + INFO_LEN], ws[HEAD:HEAD + nk]
     wscale = ws[WSCALE]
-    max_iter, newton_steps, window, gp_max_iter, refactor, gp_mode = (
-        iopt[0], iopt[1], iopt[2], iopt[3], iopt[4], iopt[5])
-    grad_tol, progress_tol, kappa_max, alpha_init, f_offset_opt = fopt[0], fopt[1], fopt[2], fopt[3], fopt[4]
-    hot_shrink, hot_alpha, feas_tol, gp_tol, gp_shift, rank_tol = fopt[5], fopt[6], fopt[7], fopt[8], fopt[9], fopt[10]
-    hot_alpha_min, violation_tol, equal_sv_tol = fopt[11], fopt[12], fopt[13]
+    max_iter, newton_steps, window, gp_max_iter = iopt[I_MAX_ITER], iopt[I_NEWTON_STEPS], iopt[I_WINDOW], iopt[
+        I_GP_MAX_ITER]
+    refactor, gp_mode = iopt[I_REFACTOR], iopt[I_GP_MODE]
+    grad_tol, progress_tol, kappa_max = fopt[F_GRAD_TOL], fopt[F_PROGRESS_TOL], fopt[F_KAPPA_MAX]
+    alpha_init, f_offset_opt, hot_shrink = fopt[F_ALPHA_INIT], fopt[F_F_OFFSET], fopt[F_HOT_SHRINK]
+    hot_alpha, feas_tol, gp_tol, gp_shift = fopt[F_HOT_ALPHA_FACTOR], fopt[F_FEAS_TOL], fopt[F_GP_TOL], fopt[F_GP_SHIFT]
+    rank_tol, hot_alpha_min = fopt[F_RANK_TOL], fopt[F_HOT_ALPHA_MIN]
+    violation_tol, equal_sv_tol = fopt[F_VIOLATION_TOL], fopt[F_EQUAL_SV_TOL]
 
-    # carve the workspace
-    o = HEAD + nk
-    L = ws[o:o + m * m].reshape(m, m)
-    o += m * m
-    o_qf = o  # Qf, BWT, N and A_in N are reshaped only where used (~20 ns a 2-D view; a call ending at u0 uses none)
-    o += m * m
-    o_bwt = o
-    o += m * k
-    RVt = ws[o:o + m * k].reshape(k, m)  # BWT' after the QR: Rhat's columns and the reflectors as rows
-    o += m * k
-    tau = ws[o:o + k]
-    o += k
-    o_n = o
-    o += m * nk
-    o_ainn = o
-    o += p * nk
-    winvc = ws[o:o + m]
-    o += m
-    u0 = ws[o:o + m]
-    o += m
-    u = ws[o:o + m]
-    o += m
-    tmp = ws[o:o + m]
-    o += m
-    y = ws[o:o + k]
-    o += k
-    bnull = ws[o:o + p]
-    o += p
-    r = ws[o:o + rows]
-    o += rows
-    x = ws[o:o + nk]
-    o += nk
-    Mt = ws[o:o + m * k].reshape(k, m)  # the session's u0 (see SESSION_U0_FROM), kept across calls
-    o += m * k
-    zc = ws[o:o + m]
-    o += m
-    csave = ws[o:o + m]
-    o += m
-    qz = ws[o:o + k]
-    o += k
-    bw = ws[o:o + k]
-    o += k
-    zz_at = o
-    o += 1
+    # the setup's views (Qf, BWT, N and A_in N are reshaped only where used: ~20 ns a 2-D view, and a
+    # call ending at u0 uses none; the views of the iterations and of (6.33) likewise, ~30 ns a view)
+    L = ws[lay.L:lay.Qf].reshape(m, m)
+    RVt = ws[lay.RVt:lay.tau].reshape(k, m)
+    tau = ws[lay.tau:lay.N]
+    winvc = ws[lay.winvc:lay.u0]
+    u0 = ws[lay.u0:lay.u]
+    u = ws[lay.u:lay.tmp]
+    tmp = ws[lay.tmp:lay.y]
+    y = ws[lay.y:lay.bnull]
+    bnull = ws[lay.bnull:lay.r]
+    r = ws[lay.r:lay.x]
+    x = ws[lay.x:lay.Mt]
+    Mt = ws[lay.Mt:lay.zc].reshape(k, m)
+    zc = ws[lay.zc:lay.csave]
+    csave = ws[lay.csave:lay.qz]
+    qz = ws[lay.qz:lay.bw]
+    bw = ws[lay.bw:lay.zz]
+    zz_at = lay.zz
     # u0 + N x: explicit N in loops (0) or through BLAS (1), or the lazy N (2) of _residuals_lazy
     explicit = 1 if nk >= GEMV_FROM else 0
-    rowok = iws[IOPT_LEN + 2 * m + 2:IOPT_LEN + 3 * m + 2]  # rows of the lazy N that are formed
-    o_iter = o  # the views of the iterations and of (6.33) are carved only when used (~30 ns a view)
+    int_lay = int_workspace_layout(m)
+    rowok = iws[int_lay.rowok:int_lay.size]  # rows of the lazy N that are formed
+    o_iter = lay.iterations
 
     # steps 1)-2): factorisations (only when W or Aeq changed) and u0. N (6.38) and A_in N are formed
-    # only when the iterations need them (see _nullspace): iopt[7] bit 1 marks N, bit 2 A_in N current
+    # only when the iterations need them (see _nullspace): iopt[I_N_VALID] bit 1 marks N, bit 2 A_in N current
     if refactor & 3:
-        iopt[6] = 0  # S belongs to the old N / A_in N
-        iopt[7] &= 1 if refactor == 2 else 0
+        iopt[I_S_VALID] = 0  # S belongs to the old N / A_in N
+        iopt[I_N_VALID] &= 1 if refactor == REFACTOR_INEQUALITIES else 0
     if refactor & 1:
-        code = _factor_problem(H, wscale, Aeq, L, ws[o_bwt:o_bwt + m * k].reshape(m, k), RVt, tau,
-                               ws[o_qf:o_qf + m * m].reshape(m, m), rank_tol, tmp)
-        if code >= 10:
-            info[1] = code
+        code = _factor_problem(H, wscale, Aeq, L, ws[lay.BWT:lay.RVt].reshape(m, k), RVt, tau,
+                               ws[lay.Qf:lay.BWT].reshape(m, m), rank_tol, tmp)
+        if code >= NOT_POSITIVE_DEFINITE:
+            info[INFO_STATUS] = code
             return code
-        iopt[9] = code  # 1: W (and L) diagonal
+        iopt[I_DIAGONAL] = code  # 1: W (and L) diagonal
         rowok[:] = 0
-        iopt[10] = 0  # M of the session's u0
-        iopt[11] = 0  # the c_u parts of the session's u0
+        iopt[I_M_VALID] = 0
+        iopt[I_C_VALID] = 0
     # lazy only right after a factorisation: a call reusing it (a session) forms N once and keeps it
-    mode = 2 if p == 0 and m >= LAZY_FROM and refactor & 1 and not iopt[7] & 1 else explicit
+    mode = 2 if p == 0 and m >= LAZY_FROM and refactor & 1 and not iopt[I_N_VALID] & 1 else explicit
+    diagonal = iopt[I_DIAGONAL] == 1
     if refactor == 0 and m >= SESSION_U0_FROM:  # a session: u0 from the kept M and c_u parts
-        if iopt[10] == 0:
-            _session_basis(L, iopt[9] == 1, RVt, tau, Mt, tmp)
-            iopt[10] = 1
-        if iopt[11] == 0 or not _same(cu, csave):
-            ws[zz_at] = _session_c(cu, Aeq, L, iopt[9] == 1, RVt, tau, winvc, zc, qz, bw, csave, tmp)
-            iopt[11] = 1
+        if iopt[I_M_VALID] == 0:
+            _session_basis(L, diagonal, RVt, tau, Mt, tmp)
+            iopt[I_M_VALID] = 1
+        if iopt[I_C_VALID] == 0 or not _same(cu, csave):
+            ws[zz_at] = _session_c(cu, Aeq, L, diagonal, RVt, tau, winvc, zc, qz, bw, csave, tmp)
+            iopt[I_C_VALID] = 1
         c0 = _session_u0(cu, beq, RVt, Mt, winvc, qz, bw, ws[zz_at], y, u0)
     else:
-        c0 = _initial_solution(cu, Aeq, beq, L, iopt[9] == 1, RVt, tau, winvc, y, u0, tmp, u)  # u: scratch here
-        iopt[11] = 0  # winvc is this call's
+        c0 = _initial_solution(cu, Aeq, beq, L, diagonal, RVt, tau, winvc, y, u0, tmp, u)  # u: scratch here
+        iopt[I_C_VALID] = 0  # winvc is this call's
     for q in range(p):  # b of the A_in rows: b_in - A_in u0
         s = bin_[q]
         for i in range(m):
@@ -1399,22 +1485,17 @@ def epa_core(H, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, u_out):
             u_out[i] = min(max(u0[i], lb[i]), ub[i])
         for j in range(nk):
             x_io[j] = 0.0
-        info[0] = 0.0
-        info[1] = 0.0
-        info[2] = 0.0
-        info[3] = 0.0
-        info[4] = 0.0
-        return 0
-    Qf = ws[o_qf:o_qf + m * m].reshape(m, m)
-    BWT = ws[o_bwt:o_bwt + m * k].reshape(m, k)
-    N = ws[o_n:o_n + m * nk].reshape(m, nk)
-    AinN = ws[o_ainn:o_ainn + p * nk].reshape(p, nk)
-    diagonal = iopt[9] == 1
+        info[:] = 0.0
+        return SOLVED
+    Qf = ws[lay.Qf:lay.BWT].reshape(m, m)
+    BWT = ws[lay.BWT:lay.RVt].reshape(m, k)
+    N = ws[lay.N:lay.AinN].reshape(m, nk)
+    AinN = ws[lay.AinN:lay.winvc].reshape(p, nk)
     rows_max = int(LAZY_ROWS * k) + 1
     if mode == 2:
         mode = _rows_or_whole(explicit, r, L, diagonal, RVt, tau, N, rowok, rows_max, BWT, Qf, Ain, AinN, tmp,
                               ws[o_iter:], iopt)
-    elif iopt[7] != 3:
+    elif iopt[I_N_VALID] != 3:
         _nullspace(L, BWT, RVt, tau, Qf, N, Ain, AinN, tmp, ws[o_iter:], iopt)
     scale = 0.0
     for i in range(m):
@@ -1429,32 +1510,21 @@ def epa_core(H, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, u_out):
 
     for j in range(nk):
         x[j] = 0.0
-    o = o_iter
-    xn = ws[o:o + nk]
-    o += nk
-    grad = ws[o:o + nk]
-    o += nk
-    step = ws[o:o + nk]
-    o += nk
-    Hp = ws[o:o + nk * nk].reshape(nk, nk)
-    o += nk * nk
-    Lh = ws[o:o + nk * nk].reshape(nk, nk)
-    o += nk * nk
-    hist = ws[o:o + (window + 1) * nk]  # ring buffer of the last window + 1 iterates, row-major
-    o += (window + 1) * nk
-    S = ws[o:o + nk * nk].reshape(nk, nk)  # 2 A'VA for the violated set marked in `violated` (1.0)
-    o += nk * nk
-    violated = ws[o:o + rows]
-    o += rows
-    o_gather = o  # violated rows for the BLAS path; G of (6.33) after the exterior stage
-    gather = ws[o:o + (m + p) * nk].reshape(m + p, nk) if nk >= BLAS_FROM else Hp
-    low_rows = ws[o:o + (m + p) * nk].reshape(m + p, nk)  # Av of _low_rank_point
-    o += max(m * m, (m + p) * nk)
-    o_free = o  # scratch during the iterations (the gradient projection's views after them)
+    xn = ws[lay.xn:lay.grad]
+    grad = ws[lay.grad:lay.step]
+    step = ws[lay.step:lay.Hp]
+    Hp = ws[lay.Hp:lay.Lh].reshape(nk, nk)
+    Lh = ws[lay.Lh:lay.hist].reshape(nk, nk)
+    hist = ws[lay.hist:lay.S]
+    S = ws[lay.S:lay.violated].reshape(nk, nk)
+    violated = ws[lay.violated:lay.gather]
+    gather = ws[lay.gather:lay.gather + (m + p) * nk].reshape(m + p, nk) if nk >= BLAS_FROM else Hp
+    low_rows = ws[lay.gather:lay.gather + (m + p) * nk].reshape(m + p, nk)  # Av of _low_rank_point
+    o_free = lay.free  # scratch during the iterations (the gradient projection's views after them)
     f_offset = max(0.0, -c0) + f_offset_opt
 
     # step 3): initial values (6.3.5)
-    alpha_start = info[0] if iopt[8] == 1 else 0.0
+    alpha_start = info[INFO_ALPHA] if iopt[I_HOT] == 1 else 0.0
     if alpha_start > 0.0:
         for j in range(nk):
             x[j] = hot_shrink * x_io[j]
@@ -1474,7 +1544,7 @@ def epa_core(H, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, u_out):
     newton_total = 0
     # S = 2 A'VA of the marked violated set survives a call while N and A_in N stay (the next call of
     # a closed loop then updates it by the rows whose violation changed instead of forming it anew)
-    s_valid = refactor == 0 and iopt[6] == 1
+    s_valid = refactor == 0 and iopt[I_S_VALID] == 1
     converged = False
     it = 0
     r_is_x = True  # r, u and pen belong to x (not to a discarded Newton point): no need to recompute them
@@ -1493,7 +1563,7 @@ def epa_core(H, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, u_out):
             nv = _violated_count(r)
             if 2 * nv <= nk:  # few violated rows: the nv x nv form of the same Newton point
                 s_valid = False  # S and its marks are not kept up to date on this path
-                iopt[6] = 0
+                iopt[I_S_VALID] = 0
                 if not _low_rank_point(xn, alpha, N, AinN, u0, lb, ub, bnull, r, kappa_max, low_rows,
                                        Hp[:nv, :nv], Lh[:nv, :nv], step):
                     break
@@ -1501,7 +1571,7 @@ def epa_core(H, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, u_out):
                 _gradient(xn, alpha, N, AinN, r, grad)
                 _penalty_curvature(N, AinN, r, violated, s_valid, S, gather)
                 s_valid = True
-                iopt[6] = 1
+                iopt[I_S_VALID] = 1
                 _shifted(S, alpha, Hp)
                 if not _factor(Hp, nk, Lh, kappa_max):
                     break
@@ -1562,41 +1632,24 @@ def epa_core(H, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, u_out):
         x_io[j] = x[j]
     gp_it = 0
     if worst <= feas_tol * scale:
-        status = 0 if converged else 2
+        status = SOLVED if converged else MAX_ITER
     else:
-        status = 1 if converged else 2
+        status = INFEASIBLE if converged else MAX_ITER
         if k > 0 and (gp_mode == 1 or (gp_mode == 2 and not _equal_singular_values(GB, equal_sv_tol))):
-            o_gp = o
-            o += 2 * m * m
-            cG = ws[o:o + m]
-            o += m
-            uc = ws[o:o + m]
-            o += m
-            uH = ws[o:o + m]
-            o += m
-            g = ws[o:o + m]
-            o += m
-            gd = ws[o:o + m]
-            o += m
-            gt = ws[o:o + m]
-            o += m
-            gc = ws[o:o + m]
-            o += m
-            cs = ws[o:o + m]
-            o += m
-            ps = ws[o:o + m]
-            o += m
-            G = ws[o_gather:o_gather + m * m].reshape(m, m)
-            Gs = ws[o_gp:o_gp + m * m].reshape(m, m)
-            Ls = ws[o_gp + m * m:o_gp + 2 * m * m].reshape(m, m)
-            gp_ints = iws[IOPT_LEN:IOPT_LEN + 2 * m + 2]
+            G = ws[lay.gather:lay.gather + m * m].reshape(m, m)
+            Gs = ws[lay.Gs:lay.Ls].reshape(m, m)
+            Ls = ws[lay.Ls:lay.cG].reshape(m, m)
+            cG, uc, uH, g = ws[lay.cG:lay.uc], ws[lay.uc:lay.uH], ws[lay.uH:lay.g], ws[lay.g:lay.gd]
+            gd, gt, gc = ws[lay.gd:lay.gt], ws[lay.gt:lay.gc], ws[lay.gc:lay.cs]
+            cs, ps = ws[lay.cs:lay.ps], ws[lay.ps:lay.size]
+            gp_ints = iws[int_lay.gp:int_lay.rowok]
             gp_it, gp_ok = _gradient_projection(GB, Gv, u_out, lb, ub, k, gp_max_iter, gp_tol, gp_shift, G,
                                                 cG, uc, uH, g, gd, gt, gc, gp_ints, Gs, Ls, cs, ps)
             if not gp_ok:
-                status = 2
-    info[0] = alpha_ok
-    info[1] = status
-    info[2] = it
-    info[3] = gp_it
-    info[4] = newton_total
+                status = MAX_ITER
+    info[INFO_ALPHA] = alpha_ok
+    info[INFO_STATUS] = status
+    info[INFO_EXTERIOR] = it
+    info[INFO_GP] = gp_it
+    info[INFO_NEWTON] = newton_total
     return status

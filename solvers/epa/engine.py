@@ -11,10 +11,29 @@ import warnings
 
 import numpy as np
 
-from solvers.epa.options import NOT_POSITIVE_DEFINITE, RANK_DEFICIENT, STATUS_NAMES, EPAOptions, infeasible_code
+from solvers.epa.options import (
+    FOPT_LEN,
+    HEAD,
+    I_GP_MODE,
+    I_HOT,
+    I_REFACTOR,
+    INFO,
+    INFO_ALPHA,
+    INFO_LEN,
+    IOPT_LEN,
+    NOT_POSITIVE_DEFINITE,
+    RANK_DEFICIENT,
+    REFACTOR_ALL,
+    REFACTOR_INEQUALITIES,
+    REFACTOR_NONE,
+    STATUS_NAMES,
+    WSCALE,
+    EPAOptions,
+    infeasible_code,
+)
 from workbench.errors import NotConvexError, RankError
 
-__all__ = ["EPAEngine", "cold_engine", "core_available", "EPAOutcome"]
+__all__ = ["EPAEngine", "cold_engine", "core_available", "EPAOutcome", "counts_info"]
 
 _CORE = None
 _CORE_ERROR = ""
@@ -40,6 +59,13 @@ def core_available() -> tuple[bool, str]:
     return _load_core() is not None, _CORE_ERROR
 
 
+def counts_info(counts) -> dict:
+    """The ``info`` dict of a solve from the core's info slots ``[alpha, status, exterior, gp, newton]``
+    (:data:`solvers.epa.options.INFO_ALPHA` ...)."""
+    alpha, _, ext, gp, newton = counts
+    return {"exterior_iterations": int(ext), "gp_iterations": int(gp), "newton_steps": int(newton), "alpha": alpha}
+
+
 class EPAOutcome:
     """Plain result record (cheap to build in the hot path)."""
 
@@ -58,6 +84,9 @@ class EPAEngine:
     ``solve`` takes W as ``wscale * H`` (the QP form passes H and 0.5, the allocation form W and 1)
     and refactorises only what ``changed`` names ("W", "B", "A_in"; everything on the first call).
     With ``hot_start`` the final x and alpha of the last solve initialise the next one (6.3.5).
+
+    :meth:`direct` is the closed loop's call: the compiled core on the workspace as it stands, after
+    :meth:`prepare_direct` has set W's scale and what each call refactorises.
     """
 
     def __init__(self, m: int, k: int, p: int, options: EPAOptions, infeasible: str = "auto",
@@ -75,43 +104,64 @@ class EPAEngine:
             self._run = core.epa_core
             self._ws = np.zeros(core.workspace_size(m, k, p, options.progress_window))
             self._iws = np.zeros(core.int_workspace_size(m), dtype=np.int64)
-            self._ws[:core.FOPT_LEN] = floats
-            self._info = self._ws[core.INFO:core.HEAD]  # the state the core keeps between calls (views)
-            self._x = self._ws[core.HEAD:core.HEAD + m - k]
-            self._iopt = self._iws[:core.IOPT_LEN]
-            self._wscale_at = core.WSCALE
+            self._ws[:FOPT_LEN] = floats
+            self._info = self._ws[INFO:INFO + INFO_LEN]  # the state the core keeps between calls (views)
+            self._x = self._ws[HEAD:HEAD + m - k]
+            self._iopt = self._iws[:IOPT_LEN]
         else:
-            self._info, self._x, self._iopt = np.zeros(5), np.zeros(m - k), np.zeros(10, dtype=np.int64)
+            self._info, self._x = np.zeros(INFO_LEN), np.zeros(m - k)
+            self._iopt = np.zeros(IOPT_LEN, dtype=np.int64)
             self._ws = self._iws = None  # the reference keeps its state in _info and _x
-        self._iopt[:4] = ints
-        self._iopt[5] = mode
-        self._iopt[8] = 1 if hot_start else 0
+        self._iopt[:len(ints)] = ints
+        self._iopt[I_GP_MODE] = mode
+        self._iopt[I_HOT] = 1 if hot_start else 0
+
+    @property
+    def x(self) -> np.ndarray:
+        """The nullspace point the last solve ended at (the hot start's x, 6.3.5): a view of the workspace."""
+        return self._x
 
     def reset(self) -> None:
         """Forget the hot-start state."""
-        self._info[0] = 0.0
+        self._info[INFO_ALPHA] = 0.0
         self._x[:] = 0.0
 
-    def solve(self, H, wscale, c_u, B, v, lb, ub, A_in, b_in, GB, Gv, changed=None) -> EPAOutcome:
-        if changed is None or not self._factored:
-            refactor = 3
-        elif not changed:
-            refactor = 0
-        else:
-            refactor = 3 if "W" in changed or "B" in changed else (2 if "A_in" in changed else 0)
-        if self.core is None:
-            return self._solve_reference(H, wscale, c_u, B, v, lb, ub, A_in, b_in, GB, Gv)
-        self._iopt[4] = refactor
-        ws = self._ws
-        ws[self._wscale_at] = wscale
+    def prepare_direct(self, wscale: float, refactor_each_call: bool) -> None:
+        """Set up the workspace for :meth:`direct`: W = ``wscale`` H, and each call refactorises
+        everything (a cold engine's one-shot solves) or nothing (the factorisation the last
+        :meth:`solve` left: a session or an allocator whose W and B stay). Compiled core only."""
+        self._ws[WSCALE] = wscale
+        self._iopt[I_REFACTOR] = REFACTOR_ALL if refactor_each_call else REFACTOR_NONE
+
+    def direct(self, H, c_u, B, v, lb, ub, A_in, b_in, GB, Gv) -> tuple[np.ndarray, int, list]:
+        """One call of the compiled core as :meth:`prepare_direct` set it up: (u, status code, counts),
+        counts the core's info slots ``[alpha, status, exterior, gp, newton]`` (:func:`counts_info`).
+        Raises NotConvexError / RankError for the error codes of a factorisation. The hot path: no
+        outcome record, no refactorisation logic."""
         u = np.empty(self.m)
-        code = self._run(H, c_u, B, v, lb, ub, A_in, b_in, GB, Gv, ws, self._iws, u)
+        code = self._run(H, c_u, B, v, lb, ub, A_in, b_in, GB, Gv, self._ws, self._iws, u)
         if code >= NOT_POSITIVE_DEFINITE:
             self._factored = False
             self._raise(code)
+        return u, code, self._info.tolist()
+
+    def solve(self, H, wscale, c_u, B, v, lb, ub, A_in, b_in, GB, Gv, changed=None) -> EPAOutcome:
+        if self.core is None:
+            return self._solve_reference(H, wscale, c_u, B, v, lb, ub, A_in, b_in, GB, Gv)
+        self._iopt[I_REFACTOR] = self._refactor_code(changed)
+        self._ws[WSCALE] = wscale
+        u, code, (alpha, _, ext, gp, newton) = self.direct(H, c_u, B, v, lb, ub, A_in, b_in, GB, Gv)
         self._factored = True
-        alpha, _, ext, gp, newton = self._info.tolist()
         return EPAOutcome(u, STATUS_NAMES[code], int(ext), int(gp), int(newton), alpha, self._x.copy())
+
+    def _refactor_code(self, changed) -> int:
+        """What the core refactorises: everything on the first call (``changed`` None or nothing
+        factored yet) or when W or B changed, A_in N when A_in changed, else nothing."""
+        if changed is None or not self._factored:
+            return REFACTOR_ALL
+        if "W" in changed or "B" in changed:
+            return REFACTOR_ALL
+        return REFACTOR_INEQUALITIES if "A_in" in changed else REFACTOR_NONE
 
     @staticmethod
     def _raise(code: int) -> None:
@@ -123,12 +173,12 @@ class EPAEngine:
     def _solve_reference(self, H, wscale, c_u, B, v, lb, ub, A_in, b_in, GB, Gv) -> EPAOutcome:
         from solvers.epa.reference import solve_reference
 
-        alpha_start = self._info[0] if self.hot_start else 0.0
+        alpha_start = self._info[INFO_ALPHA] if self.hot_start else 0.0
         res = solve_reference(wscale * np.asarray(H), c_u, B, v, lb, ub, A_in, b_in, G_B=GB, G_v=Gv,
                               infeasible=self.infeasible, x_start=self._x.copy(), alpha_start=alpha_start,
                               options=self.options)
         self._factored = True
-        self._info[0] = res.alpha
+        self._info[INFO_ALPHA] = res.alpha
         self._x[:] = res.x
         return EPAOutcome(res.u, res.status, res.exterior_iterations, res.gp_iterations, res.newton_steps,
                           res.alpha, res.x)

@@ -24,11 +24,43 @@ __all__ = ["DEFAULT_OPTIONS", "EPAOptions", "INFEASIBLE_MODES", "STATUS_NAMES"]
 #: Theorem 6.2.1 with the factorisation (6.32), Remark 6.2.2).
 INFEASIBLE_MODES = ("auto", "projection", "gradient_projection")
 
-#: Core status codes -> workbench.qp.Status members (str-valued; members, not strings, so that
-#: building a Solution needs no enum lookup). Codes >= 10 are input errors raised in Python.
-STATUS_NAMES = {0: Status.SOLVED, 1: Status.INFEASIBLE, 2: Status.MAX_ITER, 3: Status.NUMERICAL_ERROR}
+#: The compiled core's status codes (its return value and info[INFO_STATUS]); codes from
+#: NOT_POSITIVE_DEFINITE on are input errors, raised in Python by the engine.
 SOLVED, INFEASIBLE, MAX_ITER, NUMERICAL_ERROR = 0, 1, 2, 3
 NOT_POSITIVE_DEFINITE, RANK_DEFICIENT = 10, 11
+#: Core status codes -> workbench.qp.Status members (str-valued; members, not strings, so that
+#: building a Solution needs no enum lookup).
+STATUS_NAMES = {SOLVED: Status.SOLVED, INFEASIBLE: Status.INFEASIBLE, MAX_ITER: Status.MAX_ITER,
+                NUMERICAL_ERROR: Status.NUMERICAL_ERROR}
+
+# --- How Python talks to the compiled core: named slots of the heads of its two workspaces ----------
+#: Integer slots (iopt, the head of the int64 workspace). The first four hold options (pack()), the
+#: others state that the engine sets or the core keeps between calls.
+I_MAX_ITER, I_NEWTON_STEPS, I_WINDOW, I_GP_MAX_ITER = 0, 1, 2, 3
+I_REFACTOR = 4  # in: bit 1 W / A_eq changed, bit 2 A_in changed (REFACTOR_ALL: both, or the first call)
+I_GP_MODE = 5  # in: the infeasibility handling, infeasible_code()
+I_S_VALID = 6  # in/out: 1 when the workspace holds S = 2 A'VA for the violated set it marks
+I_N_VALID = 7  # in/out: bit 1 when it holds N of the current factorisation, bit 2 A_in N
+I_HOT = 8  # in: 1 hot start (6.3.5) from x and info[INFO_ALPHA] as the last call left them
+I_DIAGONAL = 9  # out: 1 when W is diagonal (set at the factorisation)
+I_M_VALID = 10  # in/out: 1 when the workspace holds the session's M of u0
+I_C_VALID = 11  # in/out: 1 when it holds the session's c_u parts of u0
+IOPT_LEN = 12
+REFACTOR_NONE, REFACTOR_INEQUALITIES, REFACTOR_ALL = 0, 2, 3
+#: Float slots (fopt, the head of the float workspace): the float options in pack()'s order ...
+(F_GRAD_TOL, F_PROGRESS_TOL, F_KAPPA_MAX, F_ALPHA_INIT, F_F_OFFSET, F_HOT_SHRINK, F_HOT_ALPHA_FACTOR, F_FEAS_TOL,
+ F_GP_TOL, F_GP_SHIFT, F_RANK_TOL, F_HOT_ALPHA_MIN, F_VIOLATION_TOL, F_EQUAL_SV_TOL) = range(14)
+FOPT_LEN = 14
+#: ... then W's scale (W = wscale H), the info the core reports (INFO_LEN slots), then x (m - k).
+WSCALE = FOPT_LEN
+INFO = WSCALE + 1
+INFO_ALPHA, INFO_STATUS, INFO_EXTERIOR, INFO_GP, INFO_NEWTON = range(5)
+INFO_LEN = 5
+HEAD = INFO + INFO_LEN
+#: The options in their slots (pack() writes them in this order).
+INT_OPTIONS = ("max_iter", "newton_steps", "progress_window", "gp_max_iter")
+FLOAT_OPTIONS = ("grad_tol", "progress_tol", "kappa_max", "alpha_init", "f_offset", "hot_shrink", "hot_alpha_factor",
+                 "feas_tol", "gp_tol", "gp_shift", "rank_tol", "hot_alpha_min", "violation_tol", "equal_sv_tol")
 
 
 @dataclass(frozen=True)
@@ -138,11 +170,10 @@ class EPAOptions:
             raise ValueError(f"kappa_max: expected a number > 1, got {self.kappa_max!r}")
 
     def pack(self) -> tuple[np.ndarray, np.ndarray]:
-        """(integer, float) parameter arrays in the order the compiled core reads them."""
-        ints = np.array([self.max_iter, self.newton_steps, self.progress_window, self.gp_max_iter], dtype=np.int64)
-        floats = np.array([self.grad_tol, self.progress_tol, self.kappa_max, self.alpha_init, self.f_offset,
-                           self.hot_shrink, self.hot_alpha_factor, self.feas_tol, self.gp_tol, self.gp_shift,
-                           self.rank_tol, self.hot_alpha_min, self.violation_tol, self.equal_sv_tol])
+        """(integer, float) parameter arrays for the slots I_MAX_ITER ... I_GP_MAX_ITER of iopt and
+        F_GRAD_TOL ... F_EQUAL_SV_TOL of fopt (INT_OPTIONS, FLOAT_OPTIONS)."""
+        ints = np.array([getattr(self, name) for name in INT_OPTIONS], dtype=np.int64)
+        floats = np.array([getattr(self, name) for name in FLOAT_OPTIONS], dtype=float)
         return ints, floats
 
 
