@@ -7,49 +7,41 @@
 
 Each method is a plain function ``fn(prob, v, **options) -> AllocationResult`` in its module; the
 stateful ones (EPA, WLS with hot start, dynamic allocation) also have a class whose instances are
-called as ``alloc(v, B=None, umin=None, umax=None)``. Modules are imported on first use, so a
-missing optional dependency of one method does not break the others.
+called as ``alloc(v, B=None, umin=None, umax=None)``. Methods are registered as entry points (groups
+``workbench.allocators`` and ``workbench.stateful_allocators`` in pyproject.toml), the mechanism of the
+QP backends; their modules are imported on first use, so a missing optional dependency of one method
+does not break the others.
 """
 
 from __future__ import annotations
 
 import importlib
 from collections.abc import Callable
+from importlib.metadata import entry_points
 
 import numpy as np
 
 from workbench.allocation import AllocationProblem, AllocationResult
-from workbench.errors import UnknownNameError
+from workbench.errors import ArgumentTypeError, UnknownNameError
 
 __all__ = ["ALLOCATORS", "STATEFUL", "allocate", "make_allocator", "StatelessAllocator"]
 
+#: The entry-point groups of the two forms (declared in pyproject.toml; a third-party package adds a
+#: method by declaring its own entry points in them, as it adds a QP solver to ``workbench.qp_solvers``).
+ONE_SHOT_GROUP = "workbench.allocators"
+STATEFUL_GROUP = "workbench.stateful_allocators"
+
+
+def _registered(group: str) -> dict[str, str]:
+    """method name -> "module:attribute" of the entry points in ``group``, in their declaration order."""
+    return {ep.name: ep.value for ep in entry_points(group=group)}
+
+
 #: method name -> "module:function" of the one-shot form fn(prob, v, **options).
-ALLOCATORS: dict[str, str] = {
-    "ganging": "solvers.pinv:ganging",
-    "wpinv": "solvers.pinv:wpinv",
-    "daisy": "solvers.pinv:daisy_chain",
-    "rpinv": "solvers.pinv:rpinv",
-    "erpinv": "solvers.pinv:erpinv",
-    "traditional": "solvers.pinv:traditional",
-    "da": "solvers.direct:direct_allocation",
-    "da_lp": "solvers.direct:direct_allocation_lp",
-    "da_nullspace": "solvers.direct:da_nullspace",
-    "ninv": "solvers.ninv:ninv_allocate",
-    "tinv": "solvers.ninv:tinv_allocate",
-    "wls": "solvers.wls:wls",
-    "sls": "solvers.wls:sls",
-    "fxp": "solvers.fxp:fxp",
-    "ip": "solvers.ip:ip",
-    "epa": "solvers.epa.allocator:epa_allocate",
-    "dynamic": "solvers.dynamic:dynamic_allocate",
-}
+ALLOCATORS: dict[str, str] = _registered(ONE_SHOT_GROUP)
 
 #: method name -> "module:Class" of the stateful form Class(prob, **options)(v, B=, umin=, umax=).
-STATEFUL: dict[str, str] = {
-    "epa": "solvers.epa.allocator:EPAAllocator",
-    "wls": "solvers.wls:WLSAllocator",
-    "dynamic": "solvers.dynamic:DynamicAllocator",
-}
+STATEFUL: dict[str, str] = _registered(STATEFUL_GROUP)
 
 
 def _resolve(target: str) -> Callable:
@@ -69,7 +61,7 @@ def _method(method: str) -> Callable:
 def allocate(prob: AllocationProblem, v, method: str = "wls", **options) -> AllocationResult:
     """Allocate the virtual control v with the named method (see ``ALLOCATORS``)."""
     if not isinstance(prob, AllocationProblem):
-        raise TypeError(f"prob: expected a workbench.allocation.AllocationProblem, got {type(prob).__name__}")
+        raise ArgumentTypeError(f"prob: expected a workbench.allocation.AllocationProblem, got {type(prob).__name__}")
     return _method(method)(prob, v, **options)
 
 
