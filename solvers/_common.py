@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from workbench.allocation import AllocationProblem
-from workbench.errors import DimensionError, NonFiniteError, UnknownOptionError
+from workbench.errors import ArgumentTypeError, DimensionError, InvalidValueError, NonFiniteError, UnknownOptionError
 
 __all__ = [
     "take_options",
@@ -29,20 +29,20 @@ def take_options(method: str, options: dict, defaults: dict) -> dict:
 
 def check_problem(method: str, prob) -> None:
     if not isinstance(prob, AllocationProblem):
-        raise TypeError(f"{method}: prob: expected a workbench.allocation.AllocationProblem, "
+        raise ArgumentTypeError(f"{method}: prob: expected a workbench.allocation.AllocationProblem, "
                         f"got {type(prob).__name__}")
 
 
 def positive_number(name: str, value) -> float:
     value = float(value)
     if not (np.isfinite(value) and value > 0):
-        raise ValueError(f"{name}: expected a finite positive number, got {value}")
+        raise InvalidValueError(f"{name}: expected a finite positive number, got {value}")
     return value
 
 
 def iteration_limit(value) -> int:
     if isinstance(value, bool) or int(value) != value or value < 1:
-        raise ValueError(f"max_iter: expected a positive integer, got {value!r}")
+        raise InvalidValueError(f"max_iter: expected a positive integer, got {value!r}")
     return int(value)
 
 
@@ -84,7 +84,7 @@ def start_point(prob: AllocationProblem, u0, ws0) -> tuple[np.ndarray, np.ndarra
     else:
         ws = np.asarray(ws0, dtype=float).copy()
         if ws.shape != (m,) or not np.isin(ws, (-1.0, 0.0, 1.0)).all():
-            raise ValueError(f"ws0: expected a working set of shape ({m},) with entries -1, 0, +1")
+            raise InvalidValueError(f"ws0: expected a working set of shape ({m},) with entries -1, 0, +1")
     ws[(ws == 0) & (prob.umin == prob.umax)] = 1.0  # stuck actuators start (and stay) in the working set
     u[ws < 0] = prob.umin[ws < 0]
     u[ws > 0] = prob.umax[ws > 0]

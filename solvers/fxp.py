@@ -39,6 +39,7 @@ from solvers._common import (
     take_options,
 )
 from workbench.allocation import AllocationProblem, AllocationResult
+from workbench.errors import InvalidValueError
 from workbench.qp import Status
 
 __all__ = ["fxp"]
@@ -72,7 +73,7 @@ def fxp(prob: AllocationProblem, v, **options) -> AllocationResult:
     max_iter = iteration_limit(opts["max_iter"])
     tol = float(opts["tol"])
     if not (np.isfinite(tol) and tol >= 0):
-        raise ValueError(f"tol: expected a finite number >= 0, got {tol}")
+        raise InvalidValueError(f"tol: expected a finite number >= 0, got {tol}")
     u, _ = start_point(prob, opts["u0"], None)
 
     t0 = time.perf_counter()

@@ -50,7 +50,14 @@ from scipy.optimize import minimize
 from scipy.spatial import ConvexHull, HalfspaceIntersection, QhullError
 
 from workbench.allocation import AllocationProblem, AllocationResult
-from workbench.errors import BoundsError, DimensionError, NonFiniteError, RankError, UnknownOptionError
+from workbench.errors import (
+    BoundsError,
+    DimensionError,
+    InvalidValueError,
+    NonFiniteError,
+    RankError,
+    UnknownOptionError,
+)
 from workbench.qp import Status
 
 __all__ = [
@@ -409,7 +416,7 @@ def offline_tables(m: int, k: int, search: str = "auto", cached: bool = True) ->
     elif k == 3:
         builder, args = _half_tables, (m,)
     else:
-        raise ValueError(f"search: 'fast' is available for k = 2, 3, got k = {k}; use 'candidates'")
+        raise InvalidValueError(f"search: 'fast' is available for k = 2, 3, got k = {k}; use 'candidates'")
     result = builder(*args) if cached else builder.__wrapped__(*args)
     return result if isinstance(result, tuple) else (result,)
 
@@ -450,7 +457,7 @@ def normalized_inverse(Bu, umax, *, search: str = "auto", baseline: bool = True,
     saturation number >= 1 (the representation (4.48) admits).
     """
     if search not in ("auto", "fast", "candidates"):
-        raise ValueError(f"search: expected 'auto', 'fast' or 'candidates', got {search!r}")
+        raise InvalidValueError(f"search: expected 'auto', 'fast' or 'candidates', got {search!r}")
     Bu, umax, rank = _check_data(Bu, umax, "ninv", k)
     if rank == 1 and search != "candidates":
         row = Bu[np.flatnonzero(np.abs(Bu).sum(1) > 0)[0]]
@@ -463,7 +470,7 @@ def normalized_inverse(Bu, umax, *, search: str = "auto", baseline: bool = True,
     if search == "auto":
         method = "fast" if rank in _SELECTORS["fast"] else "candidates"
     if method == "fast" and rank not in _SELECTORS["fast"]:
-        raise ValueError(f"search: 'fast' is available for k = 2, 3, got k = {rank}; use 'candidates'")
+        raise InvalidValueError(f"search: 'fast' is available for k = 2, 3, got k = {rank}; use 'candidates'")
     start = time.perf_counter()
     phi_volume = zonotope_volume(M)
     S, score, n_candidates = (_SELECTORS["fast"][rank] if method == "fast" else _select_candidates)(M)
@@ -592,11 +599,11 @@ def tailored_inverse(Bu, umax, *, start="pinv", split="first", maxiter: int = 40
     start ratio and the options.
     """
     if not isinstance(start, np.ndarray) and start not in TINV_STARTS:
-        raise ValueError(f"start: expected one of {TINV_STARTS} or an (m, k) array, got {start!r}")
+        raise InvalidValueError(f"start: expected one of {TINV_STARTS} or an (m, k) array, got {start!r}")
     if split not in TINV_SPLITS:
-        raise ValueError(f"split: expected one of {TINV_SPLITS}, got {split!r}")
+        raise InvalidValueError(f"split: expected one of {TINV_SPLITS}, got {split!r}")
     if optimizer not in TINV_OPTIMIZERS:
-        raise ValueError(f"optimizer: expected one of {TINV_OPTIMIZERS}, got {optimizer!r}")
+        raise InvalidValueError(f"optimizer: expected one of {TINV_OPTIMIZERS}, got {optimizer!r}")
     Bu, umax, rank = _check_data(Bu, umax, "tinv", k)
     m = Bu.shape[1]
     B0 = _initial_factor(Bu, rank)

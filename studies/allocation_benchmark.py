@@ -37,6 +37,7 @@ import numpy as np  # noqa: E402
 from problems.ca_sets import random_cases, thesis_example_664  # noqa: E402
 from solvers import ALLOCATORS, allocate  # noqa: E402
 from workbench.allocation import AllocationProblem  # noqa: E402
+from workbench.errors import InvalidValueError
 
 NAME = "allocation-benchmark"
 SETS = ("example_664", "hover", "random_10_5")
@@ -50,8 +51,8 @@ class Config:
     cases: int = 5  # attainable and as many unattainable v per set
     repeats: int = 30  # timed calls per case
     seed: int = 0
-    methods: tuple = ()  # empty: every method in solvers.ALLOCATORS
-    sets: tuple = SETS
+    methods: tuple[str, ...] = ()  # empty: every method in solvers.ALLOCATORS
+    sets: tuple[str, ...] = SETS
     #: seconds per (set, method) task; a slower method (TINV at k = 5 takes ~30 s per call, it is an
     #: offline design method) stops after the case that exceeds it and is timed on one call per case
     budget_s: float = 5.0
@@ -100,7 +101,7 @@ def problem_set(name: str, cases: int, seed: int) -> tuple[list[tuple[Allocation
             c /= np.linalg.norm(c)
             out.append((prob, c * rng.uniform(1.2, 2.0) * _support(B, umin, umax, c), False))
         return out, source
-    raise ValueError(f"set: expected one of {SETS}, got {name!r}")
+    raise InvalidValueError(f"set: expected one of {SETS}, got {name!r}")
 
 
 def tasks(config: Config) -> Iterable[dict]:
@@ -205,7 +206,7 @@ def summarize(records: list[dict], config: Config) -> dict:
                     for name in labels if name in values]
     ax.set_xticks([i + 0.4 - width / 2 for i in range(len(labels))], labels)
     ax.set_yscale("log")
-    ax.set_ylabel("median time per call [us]")
+    ax.set_ylabel("median wall time per call (perf_counter) [us]")
     ax.legend()
     fig.tight_layout()
     notes = [f"B of set `{name}`: {src}." for name, src in sources.items()]

@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from problems.ca_sets import PLACEMENTS, random_cases, random_inequality_qp
+from workbench.errors import InvalidValueError
 from workbench.qp import QP, QPSolver, available_solvers, solve_qp
 
 NAME = "epa-benchmark"
@@ -43,15 +44,15 @@ REL = 1e-4  # 6.5.1
 class Config:
     cases: int = 10
     seed: int = 0
-    sizes: list = field(default_factory=lambda: [[10, 5], [50, 25], [100, 50]])
-    weights: list = field(default_factory=lambda: ["identity", "diagonal", "dense"])
+    sizes: list[list[int]] = field(default_factory=lambda: [[10, 5], [50, 25], [100, 50]])
+    weights: list[str] = field(default_factory=lambda: ["identity", "diagonal", "dense"])
     #: where the feasible v lie (problems.ca_sets): "interior" cells "fea", "boundary" cells "bnd"
-    placements: list = field(default_factory=lambda: ["interior", "boundary"])
+    placements: list[str] = field(default_factory=lambda: ["interior", "boundary"])
     inequality_n: int = 100  # the Table 6.7 cell (the thesis: 500); 0 to skip
     inequality_cases: int = 2
     loop_steps: int = 30
     repeats: int = 5
-    solvers: list = field(default_factory=list)  # empty: every available solver
+    solvers: list[str] = field(default_factory=list)  # empty: every available solver
 
 
 def tasks(config: Config) -> Iterable[dict]:
@@ -59,7 +60,7 @@ def tasks(config: Config) -> Iterable[dict]:
     common = {"seed": config.seed, "solvers": solvers, "repeats": config.repeats, "loop_steps": config.loop_steps}
     unknown = sorted(set(config.placements) - set(PLACEMENTS))
     if unknown:
-        raise ValueError(f"placements: unknown {unknown}; expected some of {PLACEMENTS}")
+        raise InvalidValueError(f"placements: unknown {unknown}; expected some of {PLACEMENTS}")
     kinds = [(True, p) for p in config.placements] + [(False, "interior")]
     for m, k in config.sizes:
         for feasible, placement in kinds:

@@ -19,6 +19,7 @@ import casadi as ca
 import numpy as np
 
 from problems.hover import VOLTAGE_BOUNDS, Hover
+from workbench.errors import InvalidValueError
 from workbench.lqr import lqr
 from workbench.model import Model
 from workbench.simulate import Rollout
@@ -40,10 +41,10 @@ class Config:
     t_end: float = 30.0
     dt: float = 1e-3
     u0: float = 1.5
-    q: list = field(default_factory=lambda: [100.0, 100.0, 50.0, 0.0, 0.0, 0.0])
+    q: list[float] = field(default_factory=lambda: [100.0, 100.0, 50.0, 0.0, 0.0, 0.0])
     r: float = 1.0
     log_every: int = 20
-    runs: list = field(default_factory=lambda: [["linear", "steps"], ["nonlinear", "steps"],
+    runs: list[list[str]] = field(default_factory=lambda: [["linear", "steps"], ["nonlinear", "steps"],
                                                 ["nonlinear", "step_sequence"], ["nonlinear", "small_steps"],
                                                 ["nonlinear", "square"], ["nonlinear", "sine"]])
 
@@ -51,7 +52,7 @@ class Config:
 def tasks(config: Config) -> Iterable[dict]:
     for plant, scenario in config.runs:
         if scenario not in SCENARIOS or plant not in ("linear", "nonlinear"):
-            raise ValueError(f"runs: unknown plant/scenario {plant!r}/{scenario!r}; scenarios {list(SCENARIOS)}")
+            raise InvalidValueError(f"runs: unknown plant/scenario {plant!r}/{scenario!r}; scenarios {list(SCENARIOS)}")
         yield {"id": f"{plant}-{scenario}", "plant": plant, "scenario": scenario, "t_end": config.t_end,
                "dt": config.dt, "u0": config.u0, "q": list(config.q), "r": config.r, "log_every": config.log_every}
 

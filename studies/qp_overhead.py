@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import contextlib
 import io
+import sys
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from time import perf_counter, thread_time
@@ -53,13 +54,13 @@ SOLVERS = ["daqp", "quadprog", "piqp", "proxqp", "qpoases", "osqp", "clarabel", 
 @dataclass
 class Config:
     cases: int = 200
-    sizes: list = field(default_factory=lambda: [[10, 5], [50, 25], [100, 50]])
-    solvers: list = field(default_factory=lambda: list(SOLVERS))
+    sizes: list[list[int]] = field(default_factory=lambda: [[10, 5], [50, 25], [100, 50]])
+    solvers: list[str] = field(default_factory=lambda: list(SOLVERS))
     steps: int = 3  # v updates per case in the session sequence
     form: str = "equality"
     seed: int = 0
     #: fewer cases for the solvers whose calls take milliseconds (keeps the default run ~2 min)
-    case_limits: dict = field(default_factory=lambda: {"cvxpy": 20, "clarabel": 50, "qpoases": 50})
+    case_limits: dict[str, int] = field(default_factory=lambda: {"cvxpy": 20, "clarabel": 50, "qpoases": 50})
 
 
 def tasks(config: Config) -> Iterable[dict]:
@@ -549,24 +550,13 @@ def _figures(rows: list[dict], session_rows: list[dict]) -> dict:
         ax.set_xticks(np.arange(len(solvers)) + 0.4 - width / 2, solvers, rotation=45)
         ax.set_yscale("log")
         ax.set_title(title)
-    axes[0].set_ylabel("median wall time per call (us)")
+    axes[0].set_ylabel("median CPU time per call, ours (time.thread_time, us)")
     axes[0].legend()
     fig.tight_layout()
     return {"qp_overhead_times": (fig, data)}
 
 
-def _print_tables(summary: dict) -> None:
-    for title, rows in summary["tables"].items():
-        print(f"\n## {title}\n")
-        cols = list(rows[0])
-        print("| " + " | ".join(cols) + " |")
-        print("|" + "---|" * len(cols))
-        for row in rows:
-            print("| " + " | ".join(str(row[c]) for c in cols) + " |")
-    for note in summary["notes"]:
-        print(f"\n{note}")
-
-
 if __name__ == "__main__":
-    cfg = Config()
-    _print_tables(summarize([run_task(spec) for spec in tasks(cfg)], cfg))
+    from workbench.runner import print_serial_run
+
+    print_serial_run(sys.modules[__name__], Config())

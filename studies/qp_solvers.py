@@ -59,6 +59,7 @@ import numpy as np
 
 from problems.ca_sets import WEIGHT_KINDS, random_allocation_problem, random_inequality_qp
 from solvers import allocate
+from workbench.errors import InvalidValueError
 from workbench.qp import Solution, available_solvers, solve_qp
 
 NAME = "qp-solvers"
@@ -114,11 +115,11 @@ def _solvers(config: Config) -> list[str]:
     if not config.solvers:
         chosen = [s for s in available if s not in SLOW_SOLVERS]
         if not chosen:
-            raise ValueError("solvers: no QP solver is available here (see `workbench solvers`)")
+            raise InvalidValueError("solvers: no QP solver is available here (see `workbench solvers`)")
         return chosen
     missing = [s for s in config.solvers if s not in available]
     if missing:
-        raise ValueError(f"solvers: {missing} not available here; available: {', '.join(available) or 'none'}")
+        raise InvalidValueError(f"solvers: {missing} not available here; available: {', '.join(available) or 'none'}")
     return list(config.solvers)
 
 
@@ -126,7 +127,7 @@ def _cases_per_size(config: Config) -> list[int]:
     if isinstance(config.cases, int):
         return [config.cases] * len(config.sizes)
     if len(config.cases) != len(config.sizes):
-        raise ValueError(f"cases: expected one number or {len(config.sizes)} (one per size), got {config.cases}")
+        raise InvalidValueError(f"cases: expected one number or {len(config.sizes)} (one per size), got {config.cases}")
     return list(config.cases)
 
 
@@ -150,14 +151,14 @@ def _allocation_cells(config: Config):
 
 def tasks(config: Config):
     if config.cases_per_task < 1:
-        raise ValueError(f"cases_per_task: expected >= 1, got {config.cases_per_task}")
+        raise InvalidValueError(f"cases_per_task: expected >= 1, got {config.cases_per_task}")
     if config.epa_form not in EPA_FORMS:
-        raise ValueError(f"epa_form: expected one of {EPA_FORMS}, got {config.epa_form!r}")
+        raise InvalidValueError(f"epa_form: expected one of {EPA_FORMS}, got {config.epa_form!r}")
     common = {"seed": config.seed, "solvers": _solvers(config), "options": config.solver_options,
               "tolerance": config.tolerance}
     for part, group, m, k, feasible, wu, wv, up, count in _allocation_cells(config):
         if not 0 < k < m:
-            raise ValueError(f"sizes / nullspace_m: expected 0 < k < m, got m = {m}, k = {k}")
+            raise InvalidValueError(f"sizes / nullspace_m: expected 0 < k < m, got m = {m}, k = {k}")
         cell = {"kind": "allocation", "part": part, "group": group, "m": m, "k": k, "feasible": feasible,
                 "wu": wu, "wv": wv, "up": up, "gamma": config.gamma, "epa_form": config.epa_form}
         for first, n in _chunks(count, config.cases_per_task):

@@ -19,7 +19,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from workbench.errors import BoundsError, DimensionError, NonFiniteError, NotConvexError
+from workbench.errors import (
+    ArgumentTypeError,
+    BoundsError,
+    DimensionError,
+    InvalidValueError,
+    NonFiniteError,
+    NotConvexError,
+)
 from workbench.qp import QP, Status
 from workbench.qp_fastpath import all_finite
 
@@ -115,7 +122,7 @@ class AllocationProblem:
         self.up = np.zeros(m) if self.up is None else _vector("up", self.up, m)
         self.gamma = DEFAULT_GAMMA if self.gamma is None else float(self.gamma)
         if not (np.isfinite(self.gamma) and self.gamma > 0):
-            raise ValueError(f"gamma: expected a finite positive number, got {self.gamma}")
+            raise InvalidValueError(f"gamma: expected a finite positive number, got {self.gamma}")
         self.W = self.Wu.T @ self.Wu
 
     @property
@@ -183,7 +190,7 @@ class AllocationProblem:
         if form == "equality":
             return QP(2.0 * self.W, -2.0 * self.W @ self.up, A_eq=self.B, b_eq=v, lb=self.umin, ub=self.umax,
                       check_convexity=False)
-        raise ValueError(f"form: expected 'wls' (6.1) or 'equality' (6.2), got {form!r}")
+        raise InvalidValueError(f"form: expected 'wls' (6.1) or 'equality' (6.2), got {form!r}")
 
     def cost(self, u) -> float:
         """f_u(u) of (6.2a) without the constant: u'Wu - 2 up'W u."""
@@ -281,10 +288,10 @@ class AllocationResult:
 def _box_problem(prob_or_B, umin, umax) -> AllocationProblem:
     if isinstance(prob_or_B, AllocationProblem):
         if umin is not None or umax is not None:
-            raise TypeError("umin, umax: give them only with a matrix B, not with an AllocationProblem")
+            raise ArgumentTypeError("umin, umax: give them only with a matrix B, not with an AllocationProblem")
         return prob_or_B
     if umin is None or umax is None:
-        raise TypeError("attainable: with a matrix B, umin and umax are required")
+        raise ArgumentTypeError("attainable: with a matrix B, umin and umax are required")
     return AllocationProblem(prob_or_B, umin, umax)
 
 

@@ -7,8 +7,10 @@
     workbench report DIR                   re-render DIR/report.md from DIR's results database
     workbench codegen MODEL --out DIR      C code of a model's functions, compiled and verified
 
-Errors the user can fix (unknown names, bad values, unreachable scheduler, unwritable folder) end
-with a one-line message on stderr and exit status 2, never a traceback.
+Errors the user can fix (unknown names, bad values, unreachable scheduler, unwritable folder) are
+the package's own exception classes (:class:`workbench.errors.WorkbenchError`): they end with a
+one-line message on stderr and exit status 2, never a traceback. Any other exception is a bug and
+surfaces as one (traceback, exit status 1).
 """
 
 from __future__ import annotations
@@ -22,10 +24,6 @@ from workbench import __version__
 from workbench.errors import WorkbenchError
 
 EXIT_USAGE = 2
-
-
-class CLIError(WorkbenchError):
-    """A user-facing error: printed as one line, exit status 2."""
 
 
 def _cmd_solvers(args: argparse.Namespace) -> int:
@@ -111,7 +109,7 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("workbench: interrupted", file=sys.stderr)
         return 130
-    except (WorkbenchError, ValueError, TypeError, KeyError, OSError) as exc:
+    except WorkbenchError as exc:
         message = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         print(f"workbench: error: {message}", file=sys.stderr)
         return EXIT_USAGE

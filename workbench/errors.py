@@ -38,3 +38,12 @@ class SolverUnavailableError(WorkbenchError, RuntimeError):
 
 class UnknownOptionError(WorkbenchError, TypeError):
     """A keyword option is not accepted."""
+
+
+class InvalidValueError(WorkbenchError, ValueError):
+    """An argument or configuration value is outside what is accepted (a non-positive tolerance,
+    an unknown mode, an inconsistent combination)."""
+
+
+class ArgumentTypeError(WorkbenchError, TypeError):
+    """An argument has the wrong type (not a QP, not an AllocationProblem, not a Model, ...)."""

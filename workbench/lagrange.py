@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import casadi as ca
 
-from workbench.errors import DimensionError
+from workbench.errors import ArgumentTypeError, DimensionError
 from workbench.model import Model, Signal
 
 __all__ = ["EulerLagrange", "euler_lagrange", "lagrangian_model"]
@@ -61,7 +61,7 @@ def euler_lagrange(q: ca.SX, dq: ca.SX, T, V, tau) -> EulerLagrange:
         parameters).
     """
     if not (isinstance(q, ca.SX) and isinstance(dq, ca.SX)) or not (q.is_valid_input() and dq.is_valid_input()):
-        raise TypeError("q, dq: expected columns of casadi.SX symbols")
+        raise ArgumentTypeError("q, dq: expected columns of casadi.SX symbols")
     if q.numel() != dq.numel() or q.size2() != 1 or dq.size2() != 1:
         raise DimensionError(f"q, dq: expected two columns of equal length, got {q.shape} and {dq.shape}")
     T, V = _scalar("T", T), _scalar("V", V)

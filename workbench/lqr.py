@@ -18,7 +18,14 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg
 
-from workbench.errors import DimensionError, NonFiniteError, NotConvexError, RankError, WorkbenchError
+from workbench.errors import (
+    DimensionError,
+    InvalidValueError,
+    NonFiniteError,
+    NotConvexError,
+    RankError,
+    WorkbenchError,
+)
 
 __all__ = ["LQRDesign", "lqr", "prefilter", "RiccatiError"]
 
@@ -45,7 +52,7 @@ class LQRDesign:
         u = -self.K @ np.asarray(x, dtype=float)
         if r is not None:
             if self.V is None:
-                raise ValueError("r: this design has no prefilter (give C to lqr())")
+                raise InvalidValueError("r: this design has no prefilter (give C to lqr())")
             u = u + self.V @ np.asarray(r, dtype=float)
         return u
 
@@ -119,7 +126,7 @@ def lqr(A, B, Q, R, *, C=None, Ts: float | None = None) -> LQRDesign:
     Q = _weight("Q", Q, n, definite=False)
     R = _weight("R", R, m, definite=True)
     if Ts is not None and (not np.isfinite(Ts) or Ts <= 0):
-        raise ValueError(f"Ts: expected a positive sample time or None (continuous), got {Ts}")
+        raise InvalidValueError(f"Ts: expected a positive sample time or None (continuous), got {Ts}")
     try:
         if Ts is None:
             P = scipy.linalg.solve_continuous_are(A, B, Q, R)

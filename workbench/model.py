@@ -67,7 +67,15 @@ import casadi as ca
 import numpy as np
 import scipy.linalg
 
-from workbench.errors import DimensionError, NonFiniteError, UnknownNameError, UnknownOptionError, WorkbenchError
+from workbench.errors import (
+    ArgumentTypeError,
+    DimensionError,
+    InvalidValueError,
+    NonFiniteError,
+    UnknownNameError,
+    UnknownOptionError,
+    WorkbenchError,
+)
 
 __all__ = [
     "Signal",
@@ -120,7 +128,8 @@ def check_vector(name: str, value: Any, size: int) -> np.ndarray:
         try:
             arr = np.asarray(value, dtype=float)
         except (TypeError, ValueError) as exc:
-            raise TypeError(f"{name}: expected a numeric vector of length {size}, got {type(value).__name__}") from exc
+            raise ArgumentTypeError(f"{name}: expected a numeric vector of length {size}, "
+                                    f"got {type(value).__name__}") from exc
         if arr.ndim > 1 and arr.size == size and max(arr.shape) == size:
             arr = arr.reshape(size)  # accept column / row vectors
         if arr.ndim != 1 or arr.shape[0] != size:
@@ -144,16 +153,16 @@ def parameter_set(cls: type, params: Any, label: str):
         if unknown:
             raise UnknownNameError(f"params: unknown {label} parameter(s) {unknown}; known: {sorted(known)}")
         return dataclasses.replace(cls(), **params)
-    raise TypeError(f"params: expected None, a dict or {cls.__name__}, got {type(params).__name__}")
+    raise ArgumentTypeError(f"params: expected None, a dict or {cls.__name__}, got {type(params).__name__}")
 
 
 def check_positive(name: str, value: Any) -> float:
     try:
         val = float(value)
     except (TypeError, ValueError) as exc:
-        raise TypeError(f"{name}: expected a positive number, got {value!r}") from exc
+        raise ArgumentTypeError(f"{name}: expected a positive number, got {value!r}") from exc
     if not math.isfinite(val) or val <= 0:
-        raise ValueError(f"{name}: expected a positive finite number, got {value!r}")
+        raise InvalidValueError(f"{name}: expected a positive finite number, got {value!r}")
     return val
 
 
@@ -207,7 +216,7 @@ class FastFunction:
     def __call__(self, *args):
         """Evaluate; returns one array for a single-output Function, else a tuple."""
         if len(args) != len(self._args):
-            raise TypeError(f"{self.function.name()}: expected {len(self._args)} arguments, got {len(args)}")
+            raise ArgumentTypeError(f"{self.function.name()}: expected {len(self._args)} arguments, got {len(args)}")
         for dst, src, matrix in zip(self._args, args, self._matrix_in):
             dst[:] = np.ravel(src, order="F") if matrix else src
         self._eval()
@@ -233,14 +242,14 @@ def _as_signals(kind: str, items: Sequence[str | Signal] | None, size: int, pref
         raise DimensionError(f"{kind}: expected {size} names, got {len(signals)}")
     names = [s.name for s in signals]
     if len(set(names)) != len(names):
-        raise ValueError(f"{kind}: names must be unique, got {names}")
+        raise InvalidValueError(f"{kind}: names must be unique, got {names}")
     return signals
 
 
 def _as_parameters(items: Sequence[Parameter] | Mapping[str, float] | None, size: int) -> tuple[Parameter, ...]:
     if items is None:
         if size:
-            raise ValueError("parameters: p has entries, so their names and defaults are required")
+            raise InvalidValueError("parameters: p has entries, so their names and defaults are required")
         return ()
     if isinstance(items, Mapping):
         items = [Parameter(k, float(v)) for k, v in items.items()]
@@ -249,7 +258,7 @@ def _as_parameters(items: Sequence[Parameter] | Mapping[str, float] | None, size
         raise DimensionError(f"parameters: expected {size} parameters (size of p), got {len(params)}")
     names = [q.name for q in params]
     if len(set(names)) != len(names):
-        raise ValueError(f"parameters: names must be unique, got {names}")
+        raise InvalidValueError(f"parameters: names must be unique, got {names}")
     for q in params:
         if not math.isfinite(float(q.default)):
             raise NonFiniteError(f"parameters: default of {q.name!r} must be finite, got {q.default}")
@@ -262,7 +271,7 @@ def _column(name: str, value, allow_empty: bool = True) -> ca.SX:
     if isinstance(value, (list, tuple)):
         value = ca.vertcat(*value) if value else ca.SX(0, 1)
     if not isinstance(value, ca.SX):
-        raise TypeError(f"{name}: expected a casadi.SX column, got {type(value).__name__}")
+        raise ArgumentTypeError(f"{name}: expected a casadi.SX column, got {type(value).__name__}")
     if value.size2() != 1 and value.numel() > 0:
         raise DimensionError(f"{name}: expected a column vector, got shape {value.shape}")
     if not allow_empty and value.numel() == 0:
@@ -294,7 +303,7 @@ class Model:
     def __init__(self, name: str, x, u, f, *, p=None, h=None, states=None, inputs=None, outputs=None,
                  parameters=None, expressions: Mapping[str, Any] | None = None, description: str = ""):
         if not isinstance(name, str) or not name.isidentifier():
-            raise ValueError(f"name: expected an identifier (it names C symbols), got {name!r}")
+            raise InvalidValueError(f"name: expected an identifier (it names C symbols), got {name!r}")
         self.name = name
         self.description = description
         self.x = _column("x", x, allow_empty=False)
@@ -303,7 +312,7 @@ class Model:
         self.rhs = _column("f", f)
         for label, vec in (("x", self.x), ("u", self.u), ("p", self.p)):
             if not vec.is_valid_input():
-                raise TypeError(f"{label}: must consist of pure symbols (casadi.SX.sym)")
+                raise ArgumentTypeError(f"{label}: must consist of pure symbols (casadi.SX.sym)")
         if self.rhs.numel() != self.x.numel():
             raise DimensionError(f"f: expected {self.x.numel()} entries (one per state), got {self.rhs.numel()}")
         self.states = _as_signals("states", states, self.nx, "x")
@@ -315,7 +324,7 @@ class Model:
         else:
             self.out = _column("h", h)
             if self.nu and ca.depends_on(self.out, self.u):
-                raise ValueError("h: outputs must not depend on the inputs u")
+                raise InvalidValueError("h: outputs must not depend on the inputs u")
         self.outputs = _as_signals("outputs", outputs, self.out.numel(), "y")
         self.expressions = {str(k): ca.SX(v) for k, v in (expressions or {}).items()}
         self._p0 = np.array([q.default for q in self.parameters], dtype=float)
@@ -467,7 +476,7 @@ class Model:
             fun = self.function(kind, **options)
             if compiled:
                 if kind == "cvodes":
-                    raise ValueError("compiled: CasADi cannot generate C code of the CVODES integrator; use rk4")
+                    raise InvalidValueError("compiled: CasADi cannot generate C code of the CVODES integrator; use rk4")
                 from workbench.codegen import compile_function  # codegen builds on this module
 
                 fun = compile_function(_dense_outputs(fun))
@@ -532,7 +541,7 @@ class Model:
         if method == "taylor":
             return self.fast("discretize", method="taylor", order=_check_order(order))(x, u, p, Ts)
         if method != "exact":
-            raise ValueError(f"method: expected one of {DISCRETIZATION_METHODS}, got {method!r}")
+            raise InvalidValueError(f"method: expected one of {DISCRETIZATION_METHODS}, got {method!r}")
         A_c, B_c = self.linearize(x, u, p)
         z_c = self.f(x, u, p)
         n, m = self.nx, self.nu
@@ -549,7 +558,7 @@ class Model:
         if method == "exact":
             return self._build_discretize_exact()
         if method != "taylor":
-            raise ValueError(f"method: expected one of {DISCRETIZATION_METHODS}, got {method!r}")
+            raise InvalidValueError(f"method: expected one of {DISCRETIZATION_METHODS}, got {method!r}")
         order = _check_order(order)
         Ts = ca.SX.sym("Ts")
         n = self.nx
@@ -585,7 +594,7 @@ class Model:
         dt = check_positive("dt", dt)
         substeps = int(substeps)
         if substeps < 1:
-            raise ValueError(f"substeps: expected a positive integer, got {substeps}")
+            raise InvalidValueError(f"substeps: expected a positive integer, got {substeps}")
         f = self.function("f")
         h = dt / substeps
         xk = self.x
@@ -615,7 +624,7 @@ _MATRIX_OUTPUTS = {"jacobian": (True, True), "input_matrix": (True,), "output_ma
 
 def _check_order(order) -> int:
     if isinstance(order, bool) or not isinstance(order, (int, np.integer)) or order < 1:
-        raise ValueError(f"order: expected a positive integer n_d, got {order!r}")
+        raise InvalidValueError(f"order: expected a positive integer n_d, got {order!r}")
     return int(order)
 
 
@@ -645,7 +654,7 @@ class ModelBuilder:
 
     def _new(self, store, record, name):
         if any(r.name == name for r, _ in self._states + self._inputs + self._params):
-            raise ValueError(f"name {name!r} already declared in model {self.name!r}")
+            raise InvalidValueError(f"name {name!r} already declared in model {self.name!r}")
         sym = ca.SX.sym(name)
         store.append((record, sym))
         return sym

@@ -32,8 +32,10 @@ from typing import Any, Protocol
 import numpy as np
 
 from workbench.errors import (
+    ArgumentTypeError,
     BoundsError,
     DimensionError,
+    InvalidValueError,
     NonFiniteError,
     NotConvexError,
     SolverUnavailableError,
@@ -501,7 +503,7 @@ def register_solver(name: str, backend: Backend | Any, *, replace: bool = False)
     """Register a backend (or a zero-argument factory of one) under ``name``."""
     _read_entry_points()
     if name in _REGISTRY and not replace:
-        raise ValueError(f"solver {name!r} is already registered; pass replace=True to override")
+        raise InvalidValueError(f"solver {name!r} is already registered; pass replace=True to override")
     _RESOLVED.clear()
     if callable(backend) and not hasattr(backend, "solve"):
         _REGISTRY[name] = _Entry(factory=backend)
@@ -612,7 +614,7 @@ def solve_qp(qp: QP, solver: str = "daqp", warm_start=None, **options) -> Soluti
     rejected with a ``TypeError``). Never raises on an infeasible problem: returns status
     ``"infeasible"``."""
     if not isinstance(qp, QP):
-        raise TypeError(f"qp: expected a workbench.qp.QP, got {type(qp).__name__}")
+        raise ArgumentTypeError(f"qp: expected a workbench.qp.QP, got {type(qp).__name__}")
     backend = get_backend(solver)
     return backend.solve(qp, warm_start=_check_warm_start(qp, warm_start), **options)
 
@@ -638,7 +640,7 @@ class QPSolver:
 
     def __init__(self, solver: str, qp: QP, **options) -> None:
         if not isinstance(qp, QP):
-            raise TypeError(f"qp: expected a workbench.qp.QP, got {type(qp).__name__}")
+            raise ArgumentTypeError(f"qp: expected a workbench.qp.QP, got {type(qp).__name__}")
         self.solver = solver
         self.backend = get_backend(solver)
         self.qp = qp

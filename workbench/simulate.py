@@ -44,7 +44,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from workbench.errors import DimensionError, NonFiniteError, UnknownNameError
+from workbench.errors import ArgumentTypeError, DimensionError, InvalidValueError, NonFiniteError, UnknownNameError
 from workbench.model import Model, check_positive, check_vector
 
 __all__ = ["SimulationResult", "simulate", "saturate_commands", "Rollout", "STEP_METHODS"]
@@ -82,7 +82,7 @@ def _steps(name: str, total: float, dt: float) -> int:
     ratio = total / dt
     n = int(round(ratio))
     if n < 1 or abs(ratio - n) > 1e-9 * max(1.0, ratio):
-        raise ValueError(f"{name}: expected a positive integer multiple of dt = {dt}, got {total}")
+        raise InvalidValueError(f"{name}: expected a positive integer multiple of dt = {dt}, got {total}")
     return n
 
 
@@ -90,12 +90,12 @@ def _plants(plant, mode) -> tuple[dict[Any, Model], Any]:
     if isinstance(plant, Model):
         return {None: plant}, None
     if not isinstance(plant, Mapping) or not plant:
-        raise TypeError("plant: expected a Model or a non-empty mapping mode -> Model")
+        raise ArgumentTypeError("plant: expected a Model or a non-empty mapping mode -> Model")
     models = dict(plant)
     first = next(iter(models.values()))
     for key, m in models.items():
         if not isinstance(m, Model):
-            raise TypeError(f"plant[{key!r}]: expected a Model, got {type(m).__name__}")
+            raise ArgumentTypeError(f"plant[{key!r}]: expected a Model, got {type(m).__name__}")
         if (m.nx, m.nu, m.ny) != (first.nx, first.nu, first.ny):
             raise DimensionError(f"plant[{key!r}]: every mode needs the same nx, nu, ny as the first "
                                  f"({first.nx}, {first.nu}, {first.ny}), got ({m.nx}, {m.nu}, {m.ny})")
@@ -140,11 +140,11 @@ def simulate(plant, x0, t_end: float, dt: float, *, controller: Callable | None 
     n_steps = _steps("t_end", check_positive("t_end", t_end), dt)
     ratio = 1 if controller_dt is None else _steps("controller_dt", check_positive("controller_dt", controller_dt), dt)
     if method not in STEP_METHODS:
-        raise ValueError(f"method: expected one of {STEP_METHODS}, got {method!r}")
+        raise InvalidValueError(f"method: expected one of {STEP_METHODS}, got {method!r}")
     if controller is not None and not callable(controller):
-        raise TypeError("controller: expected a callable controller(t, x) -> u")
+        raise ArgumentTypeError("controller: expected a callable controller(t, x) -> u")
     if switch is not None and len(models) == 1 and None in models:
-        raise ValueError("switch: needs a hybrid plant (a mapping mode -> Model)")
+        raise InvalidValueError("switch: needs a hybrid plant (a mapping mode -> Model)")
     step_options = {"dt": dt, "substeps": int(substeps)} if method == "rk4" else {"dt": dt}
     steppers = {k: m.fast(method, compiled=compiled, **step_options) for k, m in models.items()}
     params = {k: m.parameter_vector(p) for k, m in models.items()}
@@ -206,7 +206,7 @@ def _call_controller(controller, t, x, nu, log) -> np.ndarray:
     info = None
     if isinstance(out, tuple):
         if len(out) != 2 or not isinstance(out[1], Mapping):
-            raise TypeError("controller: must return u or (u, info_dict)")
+            raise ArgumentTypeError("controller: must return u or (u, info_dict)")
         out, info = out
     u = check_vector("controller output u", out, nu)
     log["t"].append(t)
@@ -253,7 +253,7 @@ class Rollout:
                  substeps: int = 1, compiled: bool = False):
         dt = check_positive("dt", dt)
         if int(n_samples) < 1:
-            raise ValueError(f"n_samples: expected a positive integer, got {n_samples}")
+            raise InvalidValueError(f"n_samples: expected a positive integer, got {n_samples}")
         self.model, self.n_samples = model, int(n_samples)
         step = model.function("rk4", dt=dt, substeps=int(substeps))
         x = ca.SX.sym("x", model.nx)
@@ -264,7 +264,7 @@ class Rollout:
             u = r
         else:
             if controller.n_in() != 2 or controller.n_out() != 1:
-                raise TypeError("controller: expected a casadi.Function (x, r) -> u")
+                raise ArgumentTypeError("controller: expected a casadi.Function (x, r) -> u")
             if controller.nnz_in(0) != model.nx or controller.nnz_out(0) != model.nu:
                 raise DimensionError(f"controller: expected x of size {model.nx} in and u of size "
                                      f"{model.nu} out, got {controller.nnz_in(0)} and {controller.nnz_out(0)}")

@@ -18,7 +18,7 @@ import numpy as np
 from solvers.epa.engine import EPAEngine, cold_engine, counts_info
 from solvers.epa.options import INFO_EXTERIOR, INFO_GP, STATUS_NAMES, EPAOptions
 from workbench.allocation import AllocationProblem, AllocationResult
-from workbench.errors import DimensionError
+from workbench.errors import ArgumentTypeError, DimensionError
 
 __all__ = ["epa_allocate", "EPAAllocator"]
 
@@ -52,7 +52,8 @@ class EPAAllocator:
     def __init__(self, prob: AllocationProblem, hot_start: bool = True, infeasible: str = "auto",
                  _one_shot: bool = False, **options) -> None:
         if not isinstance(prob, AllocationProblem):
-            raise TypeError(f"prob: expected a workbench.allocation.AllocationProblem, got {type(prob).__name__}")
+            raise ArgumentTypeError(f"prob: expected a workbench.allocation.AllocationProblem, "
+                                    f"got {type(prob).__name__}")
         self.options = EPAOptions.build(**options)
         if _one_shot:  # a single cold solve: the process-wide engine of this size will do
             self.engine = cold_engine(prob.m, prob.k, 0, self.options, infeasible)

@@ -13,7 +13,7 @@ from dataclasses import dataclass, fields
 
 import numpy as np
 
-from workbench.errors import UnknownOptionError
+from workbench.errors import InvalidValueError, UnknownOptionError
 from workbench.qp import Status
 
 __all__ = ["DEFAULT_OPTIONS", "EPAOptions", "INFEASIBLE_MODES", "STATUS_NAMES"]
@@ -156,18 +156,18 @@ class EPAOptions:
         for name in ("max_iter", "newton_steps", "progress_window", "gp_max_iter"):
             value = getattr(self, name)
             if not isinstance(value, (int, np.integer)) or value < 1:
-                raise ValueError(f"{name}: expected a positive integer, got {value!r}")
+                raise InvalidValueError(f"{name}: expected a positive integer, got {value!r}")
         for name in ("grad_tol", "progress_tol", "kappa_max", "alpha_init", "f_offset", "hot_alpha_factor",
                      "hot_alpha_min", "feas_tol", "gp_tol", "gp_shift", "rank_tol", "violation_tol", "equal_sv_tol"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
-                raise ValueError(f"{name}: expected a finite positive number, got {value!r}")
+                raise InvalidValueError(f"{name}: expected a finite positive number, got {value!r}")
         if not 0 < self.hot_shrink <= 1:
-            raise ValueError(f"hot_shrink: expected delta_1 in (0, 1], got {self.hot_shrink!r}")
+            raise InvalidValueError(f"hot_shrink: expected delta_1 in (0, 1], got {self.hot_shrink!r}")
         if self.hot_alpha_factor < 1:
-            raise ValueError(f"hot_alpha_factor: expected delta_2 >= 1, got {self.hot_alpha_factor!r}")
+            raise InvalidValueError(f"hot_alpha_factor: expected delta_2 >= 1, got {self.hot_alpha_factor!r}")
         if self.kappa_max <= 1:
-            raise ValueError(f"kappa_max: expected a number > 1, got {self.kappa_max!r}")
+            raise InvalidValueError(f"kappa_max: expected a number > 1, got {self.kappa_max!r}")
 
     def pack(self) -> tuple[np.ndarray, np.ndarray]:
         """(integer, float) parameter arrays for the slots I_MAX_ITER ... I_GP_MAX_ITER of iopt and
@@ -185,7 +185,7 @@ DEFAULT_OPTIONS._check()
 def check_infeasible_mode(infeasible: str) -> str:
     """The mode, or a ValueError naming the known ones."""
     if infeasible not in INFEASIBLE_MODES:
-        raise ValueError(f"infeasible: expected one of {INFEASIBLE_MODES}, got {infeasible!r}")
+        raise InvalidValueError(f"infeasible: expected one of {INFEASIBLE_MODES}, got {infeasible!r}")
     return infeasible
 
 
