@@ -42,7 +42,7 @@ from workbench.errors import (
     UnknownNameError,
     UnknownOptionError,
 )
-from workbench.qp_fastpath import all_finite, with_vector
+from workbench.qp_fastpath import ONLY_B_EQ, ONLY_G, UNCHANGED, all_finite, solver_update
 
 __all__ = [
     "QP",
@@ -71,20 +71,10 @@ _FLOAT64 = np.dtype(np.float64)
 _VECTOR_FIELDS = frozenset(("g", "b_eq"))  # checked for finiteness only (no bound order, no PSD)
 #: The ``changed`` set of a one-field update, built once (QPSolver.update passes these very objects,
 #: so sessions can dispatch on them by identity or as cheap dict keys: a frozenset caches its hash).
-CHANGED_ONE = {name: frozenset((name,)) for name in _FIELDS}
-_ONLY_G, _ONLY_B_EQ = CHANGED_ONE["g"], CHANGED_ONE["b_eq"]
+CHANGED_ONE = {name: frozenset((name,)) for name in _FIELDS} | {"g": ONLY_G, "b_eq": ONLY_B_EQ}
 
 
-class _Unchanged:
-    """The default of QPSolver.update's named fields: "not given" (None would be a value)."""
-
-    __slots__ = ()
-
-    def __repr__(self) -> str:
-        return "<unchanged>"
-
-
-_KEEP: Any = _Unchanged()
+_KEEP: Any = UNCHANGED  # QPSolver.update's default: "not given"
 
 
 class Status(str, enum.Enum):
@@ -655,30 +645,18 @@ class QPSolver:
     def capabilities(self) -> Capabilities:
         return self.backend.capabilities
 
-    def update(self, *, g=_KEEP, b_eq=_KEEP, **fields) -> None:
-        """Change some of H, g, A_eq, b_eq, A_in, b_in, lb, ub (keywords; same shapes as before).
+    #: ``update(*, g=..., b_eq=..., **fields)``: see :func:`workbench.qp_fastpath.solver_update` (the
+    #: closed loop's update of one vector is hand-tuned there; every other update is _update_fields).
+    update = solver_update
 
-        The new data is validated into a new :class:`QP` (the arrays of the unchanged fields
-        shared), so a Solution returned earlier keeps the data it was solved with. A float64 array
-        of the right shape is taken as it is (if C-contiguous), not copied: do not change it in
-        place afterwards. g and b_eq are named parameters so that the closed-loop update of one of
-        them takes :func:`workbench.qp_fastpath.with_vector` (no keyword dict, no set algebra);
-        a value it does not take as it is goes through :meth:`QP.replace`, as every other update."""
-        if not fields and (g is _KEEP) != (b_eq is _KEEP):  # one vector: the closed loop
-            if b_eq is _KEEP:
-                new, changed = with_vector(self.qp, g, self._n, True), _ONLY_G
-            else:
-                new, changed = with_vector(self.qp, b_eq, self._n_eq, False), _ONLY_B_EQ
-            if new is not None:
-                self._session_update(new, changed)
-                self.qp = new
-                return
+    def _update_fields(self, g, b_eq, fields: dict) -> None:
+        """:meth:`update` through :meth:`QP.replace`, which validates the changed fields and keeps the shapes."""
         if g is not _KEEP:
             fields["g"] = g
         if b_eq is not _KEEP:
             fields["b_eq"] = b_eq
         if not fields:
             return
-        qp = self.qp._replaced(fields)  # validates the changed fields and keeps the shapes
+        qp = self.qp._replaced(fields)
         self._session_update(qp, CHANGED_ONE[next(iter(fields))] if len(fields) == 1 else frozenset(fields))
         self.qp = qp

@@ -6,10 +6,9 @@ costs a measurable share. What is tuned for that lives here, and only here:
 
 * :func:`all_finite`: the finiteness test of every validated array (a byte test, see
   :func:`maybe_not_finite`), ~0.3 us instead of ~1 us for ``np.isfinite(a).all()``;
-* :func:`with_vector`: the snapshot of a QP with one vector replaced, for
-  ``QPSolver.update(g=...)`` / ``update(b_eq=...)``, made only when the value can be taken as it
-  is (a C-contiguous float64 vector of the right length, certainly finite); otherwise it returns
-  None and the caller takes the validated path of :meth:`workbench.qp.QP.replace`;
+* :func:`solver_update`: ``QPSolver.update`` itself, whose closed-loop case (g or b_eq alone, a
+  value that can be taken as it is) is written out; every other case goes to the validated path
+  of :meth:`workbench.qp.QP.replace`;
 * :func:`solved`: the Solution of a successful solve without the argument normalisation of
   ``Solution.__init__`` (~0.15 us instead of 0.3), for the adapters.
 
@@ -21,12 +20,13 @@ from __future__ import annotations
 
 import math
 import sys
+from typing import Any
 
 import numpy as np
 
 from workbench import qp as _qp  # a cycle: workbench.qp imports all_finite from here; names are read at call time
 
-__all__ = ["all_finite", "maybe_not_finite", "with_vector", "solved"]
+__all__ = ["all_finite", "maybe_not_finite", "solver_update", "solved", "UNCHANGED", "ONLY_G", "ONLY_B_EQ"]
 
 #: The byte of a native float64 that holds its sign and the 7 high exponent bits.
 _TOP_BYTE = 7 if sys.byteorder == "little" else 0
@@ -61,30 +61,67 @@ def all_finite(arr: np.ndarray) -> bool:
     return not maybe_not_finite(arr) or bool(np.isfinite(arr).all())
 
 
-def with_vector(qp, value, size: int, replaces_g: bool):
-    """``qp`` with g (``replaces_g``) or b_eq replaced by ``value``, sharing every other array; or
-    None if ``value`` is not a C-contiguous float64 vector of ``size`` certainly finite entries, so
-    that the caller takes the validated path (conversion, or a diagnosis of its shape or entries).
-    One call with the checks written out: each call more costs ~0.07 us of a ~3 us closed-loop step."""
+class _Unchanged:
+    """The default of QPSolver.update's named fields: "not given" (None would be a value)."""
+
+    __slots__ = ()
+
+    def __repr__(self) -> str:
+        return "<unchanged>"
+
+
+UNCHANGED: Any = _Unchanged()
+#: The ``changed`` sets of the closed loop's updates (workbench.qp.CHANGED_ONE holds these very objects).
+ONLY_G, ONLY_B_EQ = frozenset(("g",)), frozenset(("b_eq",))
+
+
+def solver_update(self, *, g=UNCHANGED, b_eq=UNCHANGED, **fields) -> None:
+    """Change some of H, g, A_eq, b_eq, A_in, b_in, lb, ub (keywords; same shapes as before).
+
+    The new data is validated into a new :class:`~workbench.qp.QP` (the arrays of the unchanged
+    fields shared), so a Solution returned earlier keeps the data it was solved with. A float64
+    array of the right shape is taken as it is (if C-contiguous), not copied: do not change it in
+    place afterwards.
+
+    (``QPSolver.update``, defined here.) The closed loop's update of g or b_eq alone, with a value
+    that can be taken as it is (a C-contiguous float64 vector of the right length, certainly
+    finite), is written out below: no keyword dict, no set algebra, no call but the session's
+    update (each call costs ~0.07 us of a ~3 us closed-loop step). Anything else, and any value
+    that needs converting or a diagnosis, goes through ``self._update_fields``, the validated path
+    of :meth:`workbench.qp.QP.replace`."""
+    if fields or (g is UNCHANGED) is (b_eq is UNCHANGED):
+        self._update_fields(g, b_eq, fields)
+        return
+    qp = self.qp
+    if b_eq is UNCHANGED:
+        value, size = g, qp.n
+    else:
+        value, size = b_eq, self._n_eq
     if not (type(value) is np.ndarray and value.dtype is _FLOAT64 and value.strides == _UNIT_STRIDE
             and len(value) == size):
-        return None
+        self._update_fields(g, b_eq, fields)
+        return
     if size <= BYTE_TEST_MAX:  # maybe_not_finite, written out
         top = value.tobytes()[_TOP_BYTE::8]
         if 0x7F in top or 0xFF in top:
-            return None
+            self._update_fields(g, b_eq, fields)
+            return
     elif maybe_not_finite(value):
-        return None
-    new = _new_object(_qp.QP)
-    if replaces_g:
+        self._update_fields(g, b_eq, fields)
+        return
+    new = _new_object(qp.__class__)  # a snapshot sharing every other array
+    if b_eq is UNCHANGED:
         new.g = value
         new.b_eq = qp.b_eq
+        changed = ONLY_G
     else:
         new.g = qp.g
         new.b_eq = value
+        changed = ONLY_B_EQ
     new.n = qp.n
     new._rest = qp._rest
-    return new
+    self._session_update(new, changed)
+    self.qp = new
 
 
 def solved(x, iterations: int, solve_time: float, solver: str, raw, qp):

@@ -137,7 +137,11 @@ class DAQPSession(NativeSession):
                             qp=self.qp)
         start = perf_counter()
         result = self.model.solve()
-        return _solution(self.name, self.qp, result, perf_counter() - start, 0.0)
+        solve_time = perf_counter() - start
+        x, _, exitflag, info = result
+        if exitflag > 0:  # the hot path (a closed loop's step): no setup time to set, no status lookup
+            return solved(x, info["iterations"], solve_time, self.name, result, self.qp)
+        return failed_solution(x, exitflag, STATUS, info["iterations"], solve_time, 0.0, self.name, result, self.qp)
 
 
 class DAQPBackend(BackendBase):
