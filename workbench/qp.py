@@ -31,6 +31,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from workbench import qp_fastpath
 from workbench.errors import (
     ArgumentTypeError,
     BoundsError,
@@ -408,6 +409,9 @@ class Solution:
     def __repr__(self) -> str:
         return (f"Solution(solver={self.solver!r}, status={self.status.value!r}, iterations={self.iterations}, "
                 f"solve_time={self.solve_time:.3g})")
+
+
+qp_fastpath.bind(QP, Solution, Status.SOLVED)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -24,8 +24,6 @@ from typing import Any
 
 import numpy as np
 
-from workbench import qp as _qp  # a cycle: workbench.qp imports all_finite from here; names are read at call time
-
 __all__ = ["all_finite", "maybe_not_finite", "solver_update", "solved", "UNCHANGED", "ONLY_G", "ONLY_B_EQ"]
 
 #: The byte of a native float64 that holds its sign and the 7 high exponent bits.
@@ -37,6 +35,18 @@ _FLOAT64 = np.dtype(np.float64)
 #: be contiguous with other strides; it then takes the validated path, harmlessly.
 _UNIT_STRIDE = (8,)
 _new_object = object.__new__
+_NDARRAY = np.ndarray  # module globals: one lookup each on the hot path (np.ndarray is two)
+#: workbench.qp's QP and Solution classes and Status.SOLVED, set by :func:`bind` when workbench.qp
+#: has defined them (it imports this module first: the cycle is broken here, not by a lookup per call).
+_QP: Any = None
+_SOLUTION: Any = None
+_SOLVED: Any = None
+
+
+def bind(qp_class, solution_class, solved_status) -> None:
+    """Called once by workbench.qp with the classes this module builds instances of."""
+    global _QP, _SOLUTION, _SOLVED
+    _QP, _SOLUTION, _SOLVED = qp_class, solution_class, solved_status
 
 
 def maybe_not_finite(arr: np.ndarray) -> bool:
@@ -97,7 +107,7 @@ def solver_update(self, *, g=UNCHANGED, b_eq=UNCHANGED, **fields) -> None:
         value, size = g, qp.n
     else:
         value, size = b_eq, self._n_eq
-    if not (type(value) is np.ndarray and value.dtype is _FLOAT64 and value.strides == _UNIT_STRIDE
+    if not (type(value) is _NDARRAY and value.dtype is _FLOAT64 and value.strides == _UNIT_STRIDE
             and len(value) == size):
         self._update_fields(g, b_eq, fields)
         return
@@ -109,7 +119,7 @@ def solver_update(self, *, g=UNCHANGED, b_eq=UNCHANGED, **fields) -> None:
     elif maybe_not_finite(value):
         self._update_fields(g, b_eq, fields)
         return
-    new = _new_object(qp.__class__)  # a snapshot sharing every other array
+    new = _new_object(_QP)  # a snapshot sharing every other array
     if b_eq is UNCHANGED:
         new.g = value
         new.b_eq = qp.b_eq
@@ -127,10 +137,10 @@ def solver_update(self, *, g=UNCHANGED, b_eq=UNCHANGED, **fields) -> None:
 def solved(x, iterations: int, solve_time: float, solver: str, raw, qp):
     """``Solution(x, "solved", iterations, solve_time, 0.0, solver, raw, qp=qp)`` without the
     argument normalisation of ``__init__``; ``iterations`` must be an int."""
-    sol = _new_object(_qp.Solution)
+    sol = _new_object(_SOLUTION)
     # one store per statement: a multiple assignment of more than three builds and unpacks a tuple
     sol.x = x
-    sol.status = _qp.Status.SOLVED
+    sol.status = _SOLVED
     sol.iterations = iterations
     sol.solve_time = solve_time
     sol.setup_time = 0.0
