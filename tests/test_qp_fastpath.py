@@ -15,6 +15,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from problems.ca_sets import random_cases
+from workbench import qp_fastpath
 from workbench.errors import DimensionError, NonFiniteError
 from workbench.qp import CHANGED_ONE, QP, QPSolver, Status, get_backend, solve_qp
 
@@ -214,13 +215,13 @@ def test_osqp_sessions_agree_with_and_without_the_c_extension_shortcut(monkeypat
     """OSQP sessions call the wrapper's C extension object directly when it is there; the fallback
     through the public wrapper (another OSQP version) must give the same solves, with infinite
     bounds clipped to OSQP_INFTY either way."""
-    from solvers import external
+    from solvers.qp import osqp as osqp_backend
 
     case, qp = _allocation_qp("equality")
     qp = qp.replace(ub=np.where(np.arange(qp.n) % 3 == 0, np.inf, qp.ub))  # some infinite bounds
     direct = QPSolver("osqp", qp)
     assert direct._session._ext is not None
-    monkeypatch.setattr(external, "_osqp_extension", lambda solver: None)
+    monkeypatch.setattr(osqp_backend, "osqp_extension", lambda solver: None)
     wrapped = QPSolver("osqp", qp)
     assert wrapped._session._ext is None
     for field, value in _moves(case, "equality", 2) + [("g", qp.g + 0.3), ("lb", qp.lb * 1.1)]:
@@ -272,7 +273,7 @@ def test_solution_fast_constructor_matches_the_full_one():
 
     _, qp = _allocation_qp("equality")
     x = solve_qp(qp, solver="daqp").x
-    fast, full = Solution.solved(x, 3, 1e-6, "s", "raw", qp), Solution(x, "solved", 3, 1e-6, 0.0, "s", "raw", qp=qp)
+    fast, full = qp_fastpath.solved(x, 3, 1e-6, "s", "raw", qp), Solution(x, "solved", 3, 1e-6, 0.0, "s", "raw", qp=qp)
     for name in ("x", "status", "iterations", "solve_time", "setup_time", "solver", "raw", "info", "objective",
                  "primal_residual"):
         assert getattr(fast, name) == getattr(full, name) if name != "x" else getattr(fast, name) is x, name

@@ -10,8 +10,10 @@
     workbench codegen mpc --config F --out DIR   C code of an MPC's QP data (8.104), compiled and verified
     workbench codegen allocator --method M --m M --k K --out DIR   portable C99 allocator
 
-Errors the user can fix (unknown names, bad values, unreachable scheduler, unwritable folder) end
-with a one-line message on stderr and exit status 2, never a traceback.
+Errors the user can fix (unknown names, bad values, unreachable scheduler, unwritable folder) are
+the package's own exception classes (:class:`workbench.errors.WorkbenchError`): they end with a
+one-line message on stderr and exit status 2, never a traceback. Any other exception is a bug and
+surfaces as one (traceback, exit status 1).
 """
 
 from __future__ import annotations
@@ -25,10 +27,6 @@ from workbench import __version__
 from workbench.errors import WorkbenchError
 
 EXIT_USAGE = 2
-
-
-class CLIError(WorkbenchError):
-    """A user-facing error: printed as one line, exit status 2."""
 
 
 def _cmd_solvers(args: argparse.Namespace) -> int:
@@ -126,7 +124,7 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("workbench: interrupted", file=sys.stderr)
         return 130
-    except (WorkbenchError, ValueError, TypeError, KeyError, OSError) as exc:
+    except WorkbenchError as exc:
         message = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
         print(f"workbench: error: {message}", file=sys.stderr)
         return EXIT_USAGE
