@@ -32,6 +32,7 @@ from fractions import Fraction
 import numpy as np
 
 from workbench.allocation import AllocationProblem
+from workbench.errors import InvalidValueError
 from workbench.qp import QP
 
 __all__ = [
@@ -95,7 +96,7 @@ def random_weight(rng: np.random.Generator, size: int, kind: str) -> np.ndarray:
         Q, R = np.linalg.qr(rng.standard_normal((size, size)))
         Q = Q * np.sign(np.diag(R))
         return (Q * rng.uniform(0.5, 2.0, size)) @ Q.T
-    raise ValueError(f"kind: expected one of {WEIGHT_KINDS}, got {kind!r}")
+    raise InvalidValueError(f"kind: expected one of {WEIGHT_KINDS}, got {kind!r}")
 
 
 def _support(B: np.ndarray, umin: np.ndarray, umax: np.ndarray, c: np.ndarray) -> float:
@@ -121,7 +122,7 @@ def ams_radius(B: np.ndarray, umin: np.ndarray, umax: np.ndarray, c: np.ndarray)
     result = linprog(objective, A_eq=np.hstack([B, -c.reshape(k, 1)]), b_eq=np.zeros(k),
                      bounds=[*zip(umin, umax), (0.0, None)], method="highs")
     if result.status != 0:
-        raise ValueError(f"ams_radius: the LP did not solve ({result.message})")
+        raise InvalidValueError(f"ams_radius: the LP did not solve ({result.message})")
     return float(result.x[-1])
 
 
@@ -130,7 +131,7 @@ PLACEMENTS = ("interior", "boundary")
 
 def _check_placement(placement: str) -> None:
     if placement not in PLACEMENTS:
-        raise ValueError(f"placement: expected one of {PLACEMENTS}, got {placement!r}")
+        raise InvalidValueError(f"placement: expected one of {PLACEMENTS}, got {placement!r}")
 
 
 def random_allocation_problem(
@@ -148,7 +149,7 @@ def random_allocation_problem(
     """One random allocation problem (6.1)/(6.2) and its v, by the rules in the module docstring
     (``placement``: where a feasible v lies, "interior" or "boundary"; ignored for an infeasible v)."""
     if not 0 < k < m:
-        raise ValueError(f"m, k: expected 0 < k < m, got m = {m}, k = {k}")
+        raise InvalidValueError(f"m, k: expected 0 < k < m, got m = {m}, k = {k}")
     _check_placement(placement)
     B = rng.standard_normal((k, m))
     umax = rng.uniform(0.5, 2.0, m)
@@ -160,7 +161,7 @@ def random_allocation_problem(
     elif up == "random":
         u_pref = rng.uniform(umin, umax)
     else:
-        raise ValueError(f"up: expected 'zero' or 'random', got {up!r}")
+        raise InvalidValueError(f"up: expected 'zero' or 'random', got {up!r}")
     if feasible and placement == "interior":
         mid, half = 0.5 * (umax + umin), 0.5 * (umax - umin)
         v = B @ (mid + 0.9 * half * rng.uniform(-1.0, 1.0, m))

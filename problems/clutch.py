@@ -52,7 +52,7 @@ import casadi as ca
 import numpy as np
 import scipy.optimize
 
-from workbench.errors import DimensionError, NonFiniteError
+from workbench.errors import ArgumentTypeError, DimensionError, InvalidValueError, NonFiniteError
 from workbench.model import Model, ModelBuilder, check_vector, parameter_set
 from workbench.simulate import SimulationResult, saturate_commands, simulate
 
@@ -118,28 +118,28 @@ class ClutchParams:
         for f in fields(self):
             value = getattr(self, f.name)
             if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-                raise TypeError(f"ClutchParams.{f.name}: expected a real number, got {type(value).__name__}")
+                raise ArgumentTypeError(f"ClutchParams.{f.name}: expected a real number, got {type(value).__name__}")
             if not math.isfinite(value):
                 raise NonFiniteError(f"ClutchParams.{f.name}: expected a finite value, got {value}")
         for name in self._POSITIVE:
             if getattr(self, name) <= 0:
-                raise ValueError(f"ClutchParams.{name}: expected > 0, got {getattr(self, name)}")
+                raise InvalidValueError(f"ClutchParams.{name}: expected > 0, got {getattr(self, name)}")
         for name in self._NONNEGATIVE:
             if getattr(self, name) < 0:
-                raise ValueError(f"ClutchParams.{name}: expected >= 0, got {getattr(self, name)}")
+                raise InvalidValueError(f"ClutchParams.{name}: expected >= 0, got {getattr(self, name)}")
         if not self.s_kp < self.s1_max < self.air_gap:
-            raise ValueError(f"ClutchParams: expected s_kp < s1_max < air_gap, got {self.s_kp}, {self.s1_max}, "
+            raise InvalidValueError(f"ClutchParams: expected s_kp < s1_max < air_gap, got {self.s_kp}, {self.s1_max}, "
                              f"{self.air_gap}")
         if self.resistance <= 0:
-            raise ValueError(f"ClutchParams: resistance at T_coil={self.T_coil} C is not positive")
+            raise InvalidValueError(f"ClutchParams: resistance at T_coil={self.T_coil} C is not positive")
         if self.s2_max >= self.s1_max:
-            raise ValueError(f"ClutchParams: the main spring preload is reached at s2_max={self.s2_max:.6g} m, "
+            raise InvalidValueError(f"ClutchParams: the main spring preload is reached at s2_max={self.s2_max:.6g} m, "
                              f"beyond stop 2 s1_max={self.s1_max}; raise k_el or lower F1_pl")
         if self.s2_max <= self.s_kp:
-            raise ValueError("ClutchParams: F1_pl must exceed the return spring force at the kiss point")
+            raise InvalidValueError("ClutchParams: F1_pl must exceed the return spring force at the kiss point")
         for name in ("grid_positions", "grid_currents"):
             if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 4:
-                raise ValueError(f"ClutchParams.{name}: expected an integer >= 4, got {getattr(self, name)}")
+                raise InvalidValueError(f"ClutchParams.{name}: expected an integer >= 4, got {getattr(self, name)}")
 
     @property
     def resistance(self) -> float:
@@ -279,7 +279,7 @@ def _uniform_grid(name: str, grid) -> tuple[np.ndarray, float]:
         raise DimensionError(f"{name}: expected a 1-D grid of at least 4 points, got shape {grid.shape}")
     steps = np.diff(grid)
     if not (np.all(np.isfinite(grid)) and steps[0] > 0 and np.allclose(steps, steps[0], rtol=1e-9)):
-        raise ValueError(f"{name}: expected a uniform increasing grid")
+        raise InvalidValueError(f"{name}: expected a uniform increasing grid")
     return grid, float(steps[0])
 
 
@@ -302,7 +302,7 @@ class ClutchActuator:
     def __init__(self, params=None, *, lut: str = "interpolant") -> None:
         self.params = _params(params)
         if lut not in LUT_KINDS:
-            raise ValueError(f"lut: expected one of {LUT_KINDS}, got {lut!r}")
+            raise InvalidValueError(f"lut: expected one of {LUT_KINDS}, got {lut!r}")
         self.lut = lut
 
     # --- look-up tables ---------------------------------------------------------------------------
@@ -456,11 +456,11 @@ class ClutchActuator:
         """
         s1 = float(check_vector("s1", [s1], 1)[0])
         if not 0.0 <= s1 <= self.params.s1_max:
-            raise ValueError(f"s1: expected a position in [0, {self.params.s1_max}], got {s1}")
+            raise InvalidValueError(f"s1: expected a position in [0, {self.params.s1_max}], got {s1}")
         target = float(self.spring_force(s1))
         residual = lambda i: self.params.Fm_scale * float(self.magnetic_force(s1, i)) - target
         if residual(self.params.i_table) < 0:
-            raise ValueError(f"s1={s1}: the magnet cannot hold this position within {self.params.i_table} A")
+            raise InvalidValueError(f"s1={s1}: the magnet cannot hold this position within {self.params.i_table} A")
         i = scipy.optimize.brentq(residual, 0.0, self.params.i_table, xtol=1e-12, rtol=1e-12)
         return i, self.resistance * i
 

@@ -31,7 +31,7 @@ import casadi as ca
 import numpy as np
 
 from problems.clutch import ClutchActuator
-from workbench.errors import DimensionError
+from workbench.errors import ArgumentTypeError, DimensionError, InvalidValueError
 from workbench.model import FastFunction, check_positive, check_vector
 from workbench.simulate import SimulationResult
 
@@ -85,11 +85,11 @@ class ApproachReference:
     def __post_init__(self) -> None:
         check_positive("target", self.target)
         if not (math.isfinite(self.start) and 0.0 <= self.start < self.target):
-            raise ValueError(f"start: expected 0 <= start < target = {self.target}, got {self.start}")
+            raise InvalidValueError(f"start: expected 0 <= start < target = {self.target}, got {self.start}")
         for name in ("approach", "hold", "retract"):
             check_positive(name, getattr(self, name))
         if not (math.isfinite(self.delay) and self.delay >= 0):
-            raise ValueError(f"delay: expected a finite value >= 0, got {self.delay}")
+            raise InvalidValueError(f"delay: expected a finite value >= 0, got {self.delay}")
 
     @property
     def duration(self) -> float:
@@ -117,9 +117,9 @@ class _Controller:
 
     def __init__(self, model: ClutchActuator, reference: ApproachReference, sample_time: float) -> None:
         if not isinstance(model, ClutchActuator):
-            raise TypeError(f"model: expected a ClutchActuator, got {type(model).__name__}")
+            raise ArgumentTypeError(f"model: expected a ClutchActuator, got {type(model).__name__}")
         if not isinstance(reference, ApproachReference):
-            raise TypeError(f"reference: expected an ApproachReference, got {type(reference).__name__}")
+            raise ArgumentTypeError(f"reference: expected an ApproachReference, got {type(reference).__name__}")
         self.model, self.reference = model, reference
         self.sample_time = check_positive("sample_time", sample_time)
         self.u_max = model.params.u_max
@@ -253,13 +253,13 @@ class FeedbackLinearization(_Controller):
                  sample_time: float = CONTROLLER_DT) -> None:
         super().__init__(model, reference, sample_time)
         if variant not in (1, 2):
-            raise ValueError(f"variant: expected 1 or 2, got {variant!r}")
+            raise InvalidValueError(f"variant: expected 1 or 2, got {variant!r}")
         self.variant = variant
         poles = self.DEFAULT_POLES[variant] if poles is None else tuple(float(p) for p in poles)
         if len(poles) != 2 + variant:
             raise DimensionError(f"poles: variant {variant} needs {2 + variant} poles, got {len(poles)}")
         if not all(math.isfinite(p) and p < 0 for p in poles):
-            raise ValueError(f"poles: expected finite negative values, got {poles}")
+            raise InvalidValueError(f"poles: expected finite negative values, got {poles}")
         self.poles = poles
         # monic characteristic polynomial, highest power first: [1, c_{n-1}, ..., c_0]
         self.coefficients = np.real(np.poly(poles))[1:]
@@ -363,10 +363,10 @@ class FlatnessBasedController(_Controller):
         super().__init__(model, reference, sample_time)
         self.kp, self.kd = float(kp), float(kd)
         if not (self.kp >= 0 and self.kd >= 0):
-            raise ValueError(f"kp, kd: expected >= 0, got {kp}, {kd}")
+            raise InvalidValueError(f"kp, kd: expected >= 0, got {kp}, {kd}")
         self.u_sat, self.band = float(u_sat), check_positive("band", band)
         if not self.u_sat >= 0:
-            raise ValueError(f"u_sat: expected >= 0, got {u_sat}")
+            raise InvalidValueError(f"u_sat: expected >= 0, got {u_sat}")
         self.preload_cutoff = check_positive("preload_cutoff", preload_cutoff)
         self.feedforward_dt = check_positive("feedforward_dt", feedforward_dt)
         self.plan = self._plan(force_grid)

@@ -40,7 +40,7 @@ import casadi as ca
 import numpy as np
 import scipy.linalg
 
-from workbench.errors import BoundsError, NonFiniteError, UnknownNameError
+from workbench.errors import ArgumentTypeError, BoundsError, InvalidValueError, NonFiniteError, UnknownNameError
 from workbench.model import Model, ModelBuilder, check_vector, parameter_set
 from workbench.simulate import SimulationResult, saturate_commands, simulate
 
@@ -95,17 +95,17 @@ class HEVParams:
         for name in _PARAM_UNITS:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
-                raise TypeError(f"HEVParams.{name}: expected a real number, got {type(value).__name__}")
+                raise ArgumentTypeError(f"HEVParams.{name}: expected a real number, got {type(value).__name__}")
             if not math.isfinite(value):
                 raise NonFiniteError(f"HEVParams.{name}: expected a finite value, got {value}")
         for name in ("J1", "J2", "tau1", "tau2", "tau_ax", "r_a", "n_s"):
             if getattr(self, name) <= 0:
-                raise ValueError(f"HEVParams.{name}: expected > 0, got {getattr(self, name)}")
+                raise InvalidValueError(f"HEVParams.{name}: expected > 0, got {getattr(self, name)}")
         for name in ("k1", "k2", "mu_slip", "mu_stick"):
             if getattr(self, name) < 0:
-                raise ValueError(f"HEVParams.{name}: expected >= 0, got {getattr(self, name)}")
+                raise InvalidValueError(f"HEVParams.{name}: expected >= 0, got {getattr(self, name)}")
         if self.mu_stick < self.mu_slip:
-            raise ValueError(f"HEVParams: expected mu_stick >= mu_slip, got {self.mu_stick} < {self.mu_slip}")
+            raise InvalidValueError(f"HEVParams: expected mu_stick >= mu_slip, got {self.mu_stick} < {self.mu_slip}")
         umin = check_vector("HEVParams.umin", self.umin, 3)
         umax = check_vector("HEVParams.umax", self.umax, 3)
         if np.any(umin > umax):
@@ -217,12 +217,12 @@ class HEVDriveline:
         """
         if kind == "lock":
             if sign is not None:
-                raise TypeError("dc_gain: 'sign' is not used for kind='lock'")
+                raise ArgumentTypeError("dc_gain: 'sign' is not used for kind='lock'")
             return _dc_gain(self.model("lock"), np.zeros(3))
         if kind not in ("slip", "speed"):
             raise UnknownNameError(f"kind: expected 'slip', 'lock' or 'speed', got {kind!r}")
         if sign is None:
-            raise TypeError(f"dc_gain: kind={kind!r} needs sign=sign(omega1 - omega2)")
+            raise ArgumentTypeError(f"dc_gain: kind={kind!r} needs sign=sign(omega1 - omega2)")
         s = _check_sign(sign)
         # the models use sign(w1 - w2) of the state: linearise where it has the requested value
         x = np.array([0.0, 0.0, 0.0, s, 0.0])
@@ -288,7 +288,7 @@ class ClutchModeLogic:
 
     def __init__(self, driveline: HEVDriveline, *, tol: float = 1e-3, Tload: float = 0.0) -> None:
         if isinstance(tol, bool) or not isinstance(tol, (int, float)) or not math.isfinite(tol) or tol <= 0:
-            raise ValueError(f"tol: expected a finite value > 0, got {tol!r}")
+            raise InvalidValueError(f"tol: expected a finite value > 0, got {tol!r}")
         if not math.isfinite(float(Tload)):
             raise NonFiniteError(f"Tload: expected a finite value, got {Tload!r}")
         self.driveline, self.tol, self.Tload = driveline, float(tol), float(Tload)
@@ -332,9 +332,9 @@ def _check_sign(sign) -> float:
     try:
         s = float(sign)
     except (TypeError, ValueError) as exc:
-        raise TypeError(f"sign: expected -1, 0 or 1, got {sign!r}") from exc
+        raise ArgumentTypeError(f"sign: expected -1, 0 or 1, got {sign!r}") from exc
     if s not in (-1.0, 0.0, 1.0):
-        raise ValueError(f"sign: expected -1, 0 or 1, got {sign!r}")
+        raise InvalidValueError(f"sign: expected -1, 0 or 1, got {sign!r}")
     return s
 
 

@@ -36,7 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from problems.hev import HEVDriveline
-from workbench.errors import DimensionError, NonFiniteError
+from workbench.errors import ArgumentTypeError, DimensionError, InvalidValueError, NonFiniteError
 
 __all__ = [
     "SpeedReference",
@@ -59,7 +59,7 @@ LOCK_TOL = 1e-9  # rad/s: the controllers' "locked" test (the plant's lock makes
 
 def _finite(name: str, value) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
-        raise TypeError(f"{name}: expected a real number, got {type(value).__name__}")
+        raise ArgumentTypeError(f"{name}: expected a real number, got {type(value).__name__}")
     if not math.isfinite(value):
         raise NonFiniteError(f"{name}: expected a finite value, got {value}")
     return float(value)
@@ -68,7 +68,7 @@ def _finite(name: str, value) -> float:
 def _positive(name: str, value) -> float:
     value = _finite(name, value)
     if value <= 0:
-        raise ValueError(f"{name}: expected > 0, got {value}")
+        raise InvalidValueError(f"{name}: expected > 0, got {value}")
     return value
 
 
@@ -106,7 +106,7 @@ class SpeedReference:
         _finite("omega2", self.omega2)
         _finite("accel", self.accel)
         if _finite("t_start", self.t_start) < 0:
-            raise ValueError(f"t_start: expected >= 0, got {self.t_start}")
+            raise InvalidValueError(f"t_start: expected >= 0, got {self.t_start}")
         _positive("t_ramp", self.t_ramp)
 
     def __call__(self, t: float) -> np.ndarray:
@@ -141,7 +141,7 @@ class SpeedStateController:
     def design(cls, params, poles=(-10.0, -13.0)) -> SpeedStateController:
         poles = np.asarray(poles, dtype=float)
         if poles.shape != (2,) or not np.isfinite(poles).all() or np.any(poles >= 0):
-            raise ValueError(f"poles: expected two finite negative eigenvalues, got {poles.tolist()}")
+            raise InvalidValueError(f"poles: expected two finite negative eigenvalues, got {poles.tolist()}")
         A = np.diag([-params.k1 / params.J1, -params.k2 / params.J2])
         Bv = np.diag([1.0 / params.J1, 1.0 / params.J2])
         # A diagonal, Bv invertible: the diagonal gain (7.5) gives each shaft one pole, in the order given
@@ -173,7 +173,7 @@ class StartupWeights:
         for name in ("c11", "c12", "c2", "c31", "c32"):
             _positive(name, getattr(self, name))
         if self.c32 >= self.c31:
-            raise ValueError(f"c32: expected < c31 (a positive clutch weight), got {self.c32} >= {self.c31}")
+            raise InvalidValueError(f"c32: expected < c31 (a positive clutch weight), got {self.c32} >= {self.c31}")
 
     def matrix(self, omega1: float, omega2: float, t: float, t_start: float) -> np.ndarray:
         """``W = diag(c11 e^{c12 (w1 - w2)^2}, c2, c31 - c32 sigma(Tstart, t))`` (7.7)."""
@@ -233,13 +233,13 @@ class SpeedStartupController:
                  reference: SpeedReference, *, weights: StartupWeights | None = None, poles=(-10.0, -13.0),
                  lock_delta: float = 1.5, lock_min_force: float = 100.0, Tload: float = 0.0) -> None:
         if not callable(allocate) or not callable(nullspace_step):
-            raise TypeError("allocate, nullspace_step: expected callables")
+            raise ArgumentTypeError("allocate, nullspace_step: expected callables")
         self.driveline, self.allocate, self.nullspace_step = driveline, allocate, nullspace_step
         self.reference = reference
         self.weights = StartupWeights() if weights is None else weights
         self.law = SpeedStateController.design(driveline.params, poles)
         if _finite("lock_delta", lock_delta) < 1:
-            raise ValueError(f"lock_delta: expected >= 1 (7.25), got {lock_delta}")
+            raise InvalidValueError(f"lock_delta: expected >= 1 (7.25), got {lock_delta}")
         self.lock_delta, self.lock_min_force = lock_delta, _positive("lock_min_force", lock_min_force)
         self.Tload = _finite("Tload", Tload)
         self.umin, self.umax = driveline.umin, driveline.umax
@@ -295,13 +295,13 @@ class DynamicAllocatorParams:
                      "f_min"):
             _positive(name, getattr(self, name))
         if _finite("t_lag", self.t_lag) < 0:
-            raise ValueError(f"t_lag: expected >= 0, got {self.t_lag}")
+            raise InvalidValueError(f"t_lag: expected >= 0, got {self.t_lag}")
         if self.c12 >= self.c11 or self.c32 >= self.c31:
-            raise ValueError("c12 < c11 and c32 < c31 are needed for positive weights (7.30)")
+            raise InvalidValueError("c12 < c11 and c32 < c31 are needed for positive weights (7.30)")
         if self.eps_lock >= self.eps_trans:
-            raise ValueError(f"eps_lock: expected < eps_trans (7.27), got {self.eps_lock} >= {self.eps_trans}")
+            raise InvalidValueError(f"eps_lock: expected < eps_trans (7.27), got {self.eps_lock} >= {self.eps_trans}")
         if len(self.w_lock) != 2 or min(self.w_lock) <= 0:
-            raise ValueError(f"w_lock: expected two positive weights, got {self.w_lock}")
+            raise InvalidValueError(f"w_lock: expected two positive weights, got {self.w_lock}")
 
     def phase(self, slip: float) -> str:
         """The case of (7.27)-(7.30) for the speed difference ``slip = w1 - w2``."""
@@ -352,9 +352,9 @@ class PIGains:
 
     def __post_init__(self) -> None:
         if _finite("ki", self.ki) >= 0 or _finite("kp", self.kp) > 0:
-            raise ValueError("ki < 0 and kp <= 0 are needed (7.21): es < 0 must demand a positive ICE torque")
+            raise InvalidValueError("ki < 0 and kp <= 0 are needed (7.21): es < 0 must demand a positive ICE torque")
         if _finite("kp_torque", self.kp_torque) < 0 or _finite("ki_torque", self.ki_torque) <= 0:
-            raise ValueError("kp_torque >= 0 and ki_torque > 0 are needed")
+            raise InvalidValueError("kp_torque >= 0 and ki_torque > 0 are needed")
 
 
 @dataclass(frozen=True)
@@ -400,7 +400,7 @@ class DynamicStartupController:
                  dt: float = 1e-3, params: DynamicAllocatorParams | None = None, gains: PIGains | None = None,
                  Tload: float = 0.0, T2_init: float = 0.0) -> None:
         if not callable(allocator) or not callable(torque_reference):
-            raise TypeError("allocator, torque_reference: expected callables")
+            raise ArgumentTypeError("allocator, torque_reference: expected callables")
         self.driveline, self.allocator, self.torque_reference = driveline, allocator, torque_reference
         self.t_start, self.dt = _finite("t_start", t_start), _positive("dt", dt)
         self.params = DynamicAllocatorParams() if params is None else params

@@ -33,7 +33,7 @@ from collections.abc import Mapping
 import casadi as ca
 import numpy as np
 
-from workbench.errors import NonFiniteError, UnknownNameError
+from workbench.errors import ArgumentTypeError, InvalidValueError, NonFiniteError, UnknownNameError
 from workbench.lagrange import lagrangian_model
 from workbench.model import Model, Parameter, Signal, check_vector
 
@@ -206,7 +206,8 @@ def _parameter_values(variant: str, params) -> dict[str, float]:
     values = {**TABLE_8_5[column], **TABLE_8_2}
     if params is not None:
         if not isinstance(params, Mapping):
-            raise TypeError(f"params: expected None, a Table 8.5 column name or a mapping, got {type(params).__name__}")
+            raise ArgumentTypeError("params: expected None, a Table 8.5 column name or a mapping, "
+                                    f"got {type(params).__name__}")
         unknown = sorted(set(params) - set(values))
         if unknown:
             raise UnknownNameError(f"params: unknown hover parameter(s) {unknown}; known: {PARAMETER_NAMES}")
@@ -214,7 +215,7 @@ def _parameter_values(variant: str, params) -> dict[str, float]:
             try:
                 val = float(val)
             except (TypeError, ValueError) as exc:
-                raise TypeError(f"params[{key!r}]: expected a number, got {val!r}") from exc
+                raise ArgumentTypeError(f"params[{key!r}]: expected a number, got {val!r}") from exc
             if not np.isfinite(val):
                 raise NonFiniteError(f"params[{key!r}]: must be finite, got {val}")
             values[key] = val
@@ -331,7 +332,7 @@ class Hover:
         """u0 = sqrt(F / (4 k_f)) (8.54): the equal voltages that give the thrust F."""
         F, kf = float(F), float(kf)
         if not (np.isfinite(F) and np.isfinite(kf)) or F < 0 or kf <= 0:
-            raise ValueError(f"F, kf: expected F >= 0 and kf > 0 (finite), got F={F}, kf={kf}")
+            raise InvalidValueError(f"F, kf: expected F >= 0 and kf > 0 (finite), got F={F}, kf={kf}")
         return float(np.sqrt(F / (4 * kf)))
 
 

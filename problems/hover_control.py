@@ -61,7 +61,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from problems.hover import NULLSPACE, VOLTAGE_BOUNDS, Hover
-from workbench.errors import BoundsError, DimensionError, NonFiniteError, UnknownNameError
+from workbench.errors import (
+    ArgumentTypeError,
+    BoundsError,
+    DimensionError,
+    InvalidValueError,
+    NonFiniteError,
+    UnknownNameError,
+)
 
 __all__ = [
     "MAPPINGS",
@@ -100,7 +107,7 @@ class SuperTwistingGains:
         for name in ("c", "lam", "alpha"):
             value = np.asarray(getattr(self, name), dtype=float)
             if value.shape != (3,) or not np.isfinite(value).all() or (value <= 0).any():
-                raise ValueError(f"{name}: expected three finite positive numbers (phi, theta, psi), "
+                raise InvalidValueError(f"{name}: expected three finite positive numbers (phi, theta, psi), "
                                  f"got {getattr(self, name)!r}")
 
 
@@ -122,9 +129,9 @@ class DerivativeFilter:
 
     def __init__(self, n: int, Ts: float = 1e-3, pole: float = 0.95) -> None:
         if not (0.0 <= pole < 1.0):
-            raise ValueError(f"pole: expected 0 <= pole < 1, got {pole}")
+            raise InvalidValueError(f"pole: expected 0 <= pole < 1, got {pole}")
         if not (np.isfinite(Ts) and Ts > 0):
-            raise ValueError(f"Ts: expected a positive sample time, got {Ts}")
+            raise InvalidValueError(f"Ts: expected a positive sample time, got {Ts}")
         self.n, self.Ts, self.pole = int(n), float(Ts), float(pole)
         self._gain = (1.0 - self.pole) / self.Ts
         self.reset(np.zeros(self.n))
@@ -149,7 +156,7 @@ class EncoderMeasurement:
 
     def __init__(self, Ts: float = 1e-3, counts: int = ENCODER_COUNTS, pole: float = 0.95) -> None:
         if int(counts) != counts or counts < 1:
-            raise ValueError(f"counts: expected a positive integer, got {counts!r}")
+            raise InvalidValueError(f"counts: expected a positive integer, got {counts!r}")
         self.step = 2.0 * math.pi / int(counts)
         self.filter = DerivativeFilter(3, Ts, pole)
 
@@ -207,7 +214,7 @@ def allocation_bounds(mapping: str, u0: float) -> tuple[np.ndarray, np.ndarray]:
     if mapping == "symmetric_nullspace":
         return np.full(4, -_UMAX2 / 2), np.full(4, _UMAX2 / 2)
     if mapping == "traditional":
-        raise ValueError("mapping 'traditional' (8.50) has no allocator and no allocation box")
+        raise InvalidValueError("mapping 'traditional' (8.50) has no allocator and no allocation box")
     raise UnknownNameError(f"mapping: expected one of {MAPPINGS}, got {mapping!r}")
 
 
@@ -265,7 +272,7 @@ class HoverCAController:
         if mapping not in MAPPINGS:
             raise UnknownNameError(f"mapping: expected one of {MAPPINGS}, got {mapping!r}")
         if (allocator is None) != (mapping == "traditional"):
-            raise TypeError("allocator: required for every mapping except 'traditional', which has none")
+            raise ArgumentTypeError("allocator: required for every mapping except 'traditional', which has none")
         self.allocator, self.mapping = allocator, mapping
         self.u0 = _voltage("u0", u0)
         self.u0_squared = self.u0 * self.u0
@@ -300,11 +307,12 @@ class HoverCAController:
             return
         eta = np.asarray(effectiveness, dtype=float)
         if eta.shape != (4,) or not np.isfinite(eta).all() or (eta < 0).any() or (eta > 1).any():
-            raise ValueError(f"effectiveness: expected four values in [0, 1], got {effectiveness!r}")
+            raise InvalidValueError(f"effectiveness: expected four values in [0, 1], got {effectiveness!r}")
         if informed not in ("scale", "bounds"):
-            raise ValueError(f"informed: expected 'scale' or 'bounds', got {informed!r}")
+            raise InvalidValueError(f"informed: expected 'scale' or 'bounds', got {informed!r}")
         if self.mapping == "traditional":
-            raise ValueError("effectiveness: traditional allocation (8.50) has a fixed matrix and cannot be informed")
+            raise InvalidValueError("effectiveness: traditional allocation (8.50) has a fixed matrix and "
+                                    "cannot be informed")
         failed = eta == 0
         if informed == "bounds":
             self._eta = None
@@ -433,7 +441,7 @@ def closed_loop(controller: HoverCAController, reference, t_end: float, *, dt: f
     plant = plant or Hover()
     n = int(round(t_end / dt))
     if n < 1:
-        raise ValueError(f"t_end: expected at least one sample of dt = {dt}, got {t_end}")
+        raise InvalidValueError(f"t_end: expected at least one sample of dt = {dt}, got {t_end}")
     t = np.arange(n) * dt
     R, dR, ddR = (np.asarray(a, dtype=float) for a in reference(t))
     for name, arr in (("r", R), ("dr", dR), ("ddr", ddR)):
@@ -477,5 +485,5 @@ def _fault(fault):
     t_fault, eta, *rest = fault
     eta = np.asarray(eta, dtype=float)
     if eta.shape != (4,) or (eta < 0).any() or (eta > 1).any():
-        raise ValueError(f"fault: expected (t_fault, eta) with eta four values in [0, 1], got {fault!r}")
+        raise InvalidValueError(f"fault: expected (t_fault, eta) with eta four values in [0, 1], got {fault!r}")
     return float(t_fault), np.sqrt(eta), (rest[0] if rest else None)

@@ -21,7 +21,7 @@ from __future__ import annotations
 import numpy
 
 from problems.hover import SQUARED_VOLTAGE_BOUNDS, Hover
-from workbench.errors import UnknownNameError
+from workbench.errors import InvalidValueError, UnknownNameError
 from workbench.mpc import CondensedMPC, InputTracking
 
 __all__ = ["MPC_CONFIGURATIONS", "REFERENCES", "hover_mpc", "reference", "THRUST_VOLTAGE"]
@@ -60,7 +60,7 @@ def hover_mpc(config: int = 1, *, prediction: str = "small_angle", np: int | Non
     if config not in MPC_CONFIGURATIONS:
         raise UnknownNameError(f"config: expected one of {sorted(MPC_CONFIGURATIONS)} (Tables 8.7-8.9), got {config!r}")
     if prediction not in ("small_angle", "full"):
-        raise ValueError(f"prediction: expected 'small_angle' or 'full', got {prediction!r}")
+        raise InvalidValueError(f"prediction: expected 'small_angle' or 'full', got {prediction!r}")
     table = MPC_CONFIGURATIONS[config]
     n_p = table["np"] if np is None else np
     n_c = table["nc"] if nc is None else nc

@@ -71,6 +71,8 @@ from typing import Any
 
 import numpy as np
 
+from workbench.errors import InvalidValueError
+
 __all__ = [
     "QP_CLASSES",
     "ALLOCATION_CLASSES",
@@ -380,10 +382,10 @@ assert set(_QP_GENERATORS) == set(QP_CLASSES)  # a module invariant, not user in
 def _item_class(classes, index: int, known) -> str:
     classes = tuple(classes)
     if not classes:
-        raise ValueError("classes: expected at least one class name")
+        raise InvalidValueError("classes: expected at least one class name")
     unknown = sorted(set(classes) - set(known))
     if unknown:
-        raise ValueError(f"classes: unknown {unknown}; known: {', '.join(known)}")
+        raise InvalidValueError(f"classes: unknown {unknown}; known: {', '.join(known)}")
     return classes[index % len(classes)]
 
 
@@ -391,7 +393,7 @@ def qp_item(seed: int, index: int, classes=QP_CLASSES, max_n: int = 60, truth: b
     """Item ``index`` of the QP corpus of ``seed`` (with its ground truth unless ``truth=False``)."""
     cls = _item_class(classes, index, QP_CLASSES)
     if max_n < 2:
-        raise ValueError(f"max_n: expected at least 2, got {max_n}")
+        raise InvalidValueError(f"max_n: expected at least 2, got {max_n}")
     rng = np.random.default_rng((seed, _QP_KIND, index))
     n = int(rng.integers(2, max_n + 1))
     data = _QP_GENERATORS[cls](rng, n)
@@ -414,7 +416,7 @@ def qp_sequence(seed: int, index: int, length: int, classes=SEQUENCE_CLASSES, ma
     down as well as up): some are infeasible, and the session must say so and recover afterwards.
     Each has its own ground truth (its design is the LP's verdict)."""
     if length < 1:
-        raise ValueError(f"length: expected at least 1, got {length}")
+        raise InvalidValueError(f"length: expected at least 1, got {length}")
     first = qp_item(seed, index, classes, max_n)
     first.id = f"seq-{seed}-{index}.0"
     rng = np.random.default_rng((seed, _SEQUENCE_KIND, index))
@@ -576,7 +578,7 @@ def allocation_item(seed: int, index: int, classes=ALLOCATION_CLASSES, max_k: in
     """Item ``index`` of the allocation corpus of ``seed`` (with its ground truth unless ``truth=False``)."""
     cls = _item_class(classes, index, ALLOCATION_CLASSES)
     if not 1 <= max_k < max_m:
-        raise ValueError(f"max_k, max_m: expected 1 <= max_k < max_m, got {max_k}, {max_m}")
+        raise InvalidValueError(f"max_k, max_m: expected 1 <= max_k < max_m, got {max_k}, {max_m}")
     rng = np.random.default_rng((seed, _ALLOCATION_KIND, index))
     # a nearly rank-deficient B needs two singular values at least (with one, B itself is merely tiny)
     k = int(rng.integers(2 if cls == "nearly_rank_deficient" and max_k >= 2 else 1, max_k + 1))

@@ -22,6 +22,7 @@ from scipy.optimize import linprog
 
 from solvers.pinv import STATUS_RTOL, _check_full_rank, _inverse_sqrt, _start, _weight
 from workbench.allocation import AllocationProblem, AllocationResult
+from workbench.errors import InvalidValueError
 from workbench.factorization import facet_normals, support
 from workbench.qp import Status
 
@@ -132,7 +133,7 @@ def nullspace_modification(u0, N, W, umin, umax, *, up=None, line_search: float 
     W = np.asarray(W, dtype=float)
     lo, hi = np.asarray(umin, dtype=float), np.asarray(umax, dtype=float)
     if line_search is not None and not 0.0 < line_search < 1.0:
-        raise ValueError(f"line_search: expected None or a factor in (0, 1), got {line_search!r}")
+        raise InvalidValueError(f"line_search: expected None or a factor in (0, 1), got {line_search!r}")
     offset = u0 if up is None else u0 - np.asarray(up, dtype=float)
     x = -np.linalg.solve(N.T @ W @ N, N.T @ W @ offset)
     d = N @ x
@@ -166,7 +167,7 @@ def da_nullspace(prob: AllocationProblem, v, *, W=None, base: str = "geometric",
     v = _start(prob, v, "da_nullspace")
     _check_full_rank(prob.B, "da_nullspace")
     if base not in ("geometric", "lp"):
-        raise ValueError(f"base: expected 'geometric' or 'lp', got {base!r}")
+        raise InvalidValueError(f"base: expected 'geometric' or 'lp', got {base!r}")
     Wm = _weight(prob, W)
     _inverse_sqrt(Wm)  # validates W (positive definite)
     t_start = time.perf_counter()

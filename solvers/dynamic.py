@@ -46,7 +46,7 @@ from solvers._common import (
 )
 from solvers.wls import active_set_lsq, min_norm_lsq, sls_phase2
 from workbench.allocation import AllocationProblem, AllocationResult
-from workbench.errors import DimensionError, NonFiniteError, NotConvexError
+from workbench.errors import ArgumentTypeError, DimensionError, InvalidValueError, NonFiniteError, NotConvexError
 from workbench.qp import Status
 
 __all__ = ["DynamicAllocator", "dynamic_allocate", "NullspaceAllocator"]
@@ -107,7 +107,7 @@ class DynamicAllocator:
         opts = take_options("DynamicAllocator", options, _OPTIONS)
         m, k = prob.m, prob.k
         if opts["priority"] not in ("weighted", "exact"):
-            raise ValueError(f"priority: expected 'weighted' or 'exact', got {opts['priority']!r}")
+            raise InvalidValueError(f"priority: expected 'weighted' or 'exact', got {opts['priority']!r}")
         self.priority = opts["priority"]
         self.hot_start = bool(opts["hot_start"])
         self.gamma = prob.gamma if opts["gamma"] is None else positive_number("gamma", opts["gamma"])
@@ -117,9 +117,9 @@ class DynamicAllocator:
             raise NotConvexError("W1: expected a full-rank weighting matrix")
         if opts["K"] is not None or opts["T"] is not None:
             if opts["W2"] is not None:
-                raise TypeError("DynamicAllocator: give either W2 or (K, T), not both")
+                raise ArgumentTypeError("DynamicAllocator: give either W2 or (K, T), not both")
             if opts["K"] is None or opts["T"] is None:
-                raise TypeError("DynamicAllocator: K and T must be given together")
+                raise ArgumentTypeError("DynamicAllocator: K and T must be given together")
             T = positive_number("T", opts["T"])
             K = _gain("K", opts["K"], m - np.linalg.matrix_rank(prob.B))
             vals, vecs = np.linalg.eigh(K * T)

@@ -26,7 +26,14 @@ import numpy as np
 from scipy.linalg import null_space, solve_triangular
 
 from workbench.allocation import AllocationProblem, AllocationResult
-from workbench.errors import DimensionError, NonFiniteError, NotConvexError, RankError
+from workbench.errors import (
+    ArgumentTypeError,
+    DimensionError,
+    InvalidValueError,
+    NonFiniteError,
+    NotConvexError,
+    RankError,
+)
 from workbench.qp import Status
 
 __all__ = ["ganging", "wpinv", "daisy_chain", "rpinv", "erpinv", "traditional", "weighted_pinv"]
@@ -44,7 +51,8 @@ _VARIANTS = ("full", "svd", "regularized")
 def _start(prob: AllocationProblem, v, method: str) -> np.ndarray:
     """Common input checks: the problem type, over-actuation k < m, v."""
     if not isinstance(prob, AllocationProblem):
-        raise TypeError(f"{method}: prob must be a workbench.allocation.AllocationProblem, got {type(prob).__name__}")
+        raise ArgumentTypeError(f"{method}: prob must be a workbench.allocation.AllocationProblem, "
+                                f"got {type(prob).__name__}")
     if prob.k >= prob.m:
         raise DimensionError(f"{method}: needs an over-actuated problem k < m, got B of shape {prob.B.shape}")
     return prob.check_v(v)
@@ -171,10 +179,10 @@ def weighted_pinv(B, Winv_sqrt, *, variant: str = "full", eps: float = 1e-6, met
         inv_s = np.divide(1.0, s, out=np.zeros_like(s), where=s > RANK_RTOL * smax)
     elif variant == "regularized":
         if not (np.isfinite(eps) and eps > 0):
-            raise ValueError(f"eps: expected a small positive number for (2.9), got {eps}")
+            raise InvalidValueError(f"eps: expected a small positive number for (2.9), got {eps}")
         inv_s = s / (s * s + eps)
     else:
-        raise ValueError(f"variant: expected one of {_VARIANTS}, got {variant!r}")
+        raise InvalidValueError(f"variant: expected one of {_VARIANTS}, got {variant!r}")
     return Winv_sqrt @ ((Vt.T * inv_s) @ U.T), rank
 
 
@@ -191,7 +199,7 @@ def ganging(prob: AllocationProblem, v, *, G=None) -> AllocationResult:
     """
     v = _start(prob, v, "ganging")
     if G is None:
-        raise TypeError(f"ganging: the gang matrix G (m x k = {prob.m} x {prob.k}) is required, e.g. "
+        raise ArgumentTypeError(f"ganging: the gang matrix G (m x k = {prob.m} x {prob.k}) is required, e.g. "
                         "allocate(prob, v, method='ganging', G=G)")
     G = np.asarray(G, dtype=float)
     if G.shape != (prob.m, prob.k):
@@ -243,7 +251,7 @@ def _groups(groups, m: int, k: int) -> list[np.ndarray]:
     out = [np.asarray(g, dtype=int).ravel() for g in groups]
     flat = np.concatenate(out) if out else np.zeros(0, int)
     if any(g.size == 0 for g in out) or flat.size != m or set(flat.tolist()) != set(range(m)):
-        raise ValueError(f"groups: expected non-empty lists of 0-based actuator indices covering 0..{m - 1} "
+        raise InvalidValueError(f"groups: expected non-empty lists of 0-based actuator indices covering 0..{m - 1} "
                          f"exactly once, got {groups!r}")
     return out
 
@@ -363,7 +371,7 @@ def _redistribute(prob: AllocationProblem, v: np.ndarray, W, priority: list[int]
     free = np.ones(m, dtype=bool)  # all actuators free at the start: u^1 is the plain WPINV (2.8)
     limit = m + 1 if max_iter is None else int(max_iter)
     if limit < 1:
-        raise ValueError(f"max_iter: expected a positive integer, got {max_iter}")
+        raise InvalidValueError(f"max_iter: expected a positive integer, got {max_iter}")
     transforms, T_inv, status, iterations = 0, None, Status.SOLVED, 0
     lower, upper = _violation_limits(prob)
     if d is not None:
@@ -451,7 +459,7 @@ def _priority(priority, k: int) -> list[int]:
         return list(range(k - 1))
     out = [int(p) for p in priority]
     if len(set(out)) != len(out) or not all(0 <= p < k for p in out) or not 0 < len(out) <= k:
-        raise ValueError(f"priority: expected distinct 0-based virtual-control indices in 0..{k - 1} "
+        raise InvalidValueError(f"priority: expected distinct 0-based virtual-control indices in 0..{k - 1} "
                          f"(at most k = {k}, the thesis uses k - 1), got {priority!r}")
     return out
 
@@ -490,7 +498,7 @@ def traditional(prob: AllocationProblem, v, *, extra_rows=None, extra_v=None) ->
     solution, saturated). RankError when the stacked matrix is singular.
     """
     if not isinstance(prob, AllocationProblem):
-        raise TypeError("traditional: prob must be a workbench.allocation.AllocationProblem, "
+        raise ArgumentTypeError("traditional: prob must be a workbench.allocation.AllocationProblem, "
                         f"got {type(prob).__name__}")
     v = prob.check_v(v)
     k, m = prob.k, prob.m
@@ -501,7 +509,7 @@ def traditional(prob: AllocationProblem, v, *, extra_rows=None, extra_v=None) ->
                 raise RankError(f"traditional: B must have full row rank {k}, got rank {m - N.shape[1]}")
             extra_rows, extra_v = N.T, N.T @ prob.up
         elif extra_rows is None or extra_v is None:
-            raise TypeError(f"traditional: B is {k} x {m}; give both extra_rows ({m - k} x {m}) and extra_v "
+            raise ArgumentTypeError(f"traditional: B is {k} x {m}; give both extra_rows ({m - k} x {m}) and extra_v "
                             f"({m - k},), or neither (nullspace default)")
         C = np.asarray(extra_rows, dtype=float).reshape(-1, m) if np.size(extra_rows) % m == 0 else None
         w = np.atleast_1d(np.asarray(extra_v, dtype=float))
@@ -512,7 +520,7 @@ def traditional(prob: AllocationProblem, v, *, extra_rows=None, extra_v=None) ->
             raise NonFiniteError("extra_rows, extra_v: expected finite entries, found NaN or inf")
         M, rhs = np.vstack([prob.B, C]), np.concatenate([v, w])
     elif extra_rows is not None or extra_v is not None:
-        raise TypeError("traditional: extra_rows/extra_v only apply when k < m")
+        raise ArgumentTypeError("traditional: extra_rows/extra_v only apply when k < m")
     else:
         M, rhs = prob.B, v
     t0 = time.perf_counter()

@@ -37,6 +37,7 @@ from problems.clutch_control import (
     PIDController,
     closed_loop,
 )
+from workbench.errors import InvalidValueError
 
 NAME = "clutch-control"
 
@@ -68,12 +69,12 @@ def _case_id(wear: str, force_error: float) -> str:
 def tasks(config: Config) -> Iterable[dict]:
     unknown = [c for c in config.controllers if c not in CONTROLLERS]
     if unknown:
-        raise ValueError(f"controllers: unknown {unknown}; known {list(CONTROLLERS)}")
+        raise InvalidValueError(f"controllers: unknown {unknown}; known {list(CONTROLLERS)}")
     bad = [w for w in config.wear_cases if w not in WEAR_KISS_POINTS]
     if bad:
-        raise ValueError(f"wear_cases: unknown {bad}; known {list(WEAR_KISS_POINTS)}")
+        raise InvalidValueError(f"wear_cases: unknown {bad}; known {list(WEAR_KISS_POINTS)}")
     if any(not -0.9 < e < 1.0 for e in config.force_errors):
-        raise ValueError(f"force_errors: expected fractions in (-0.9, 1), got {config.force_errors}")
+        raise InvalidValueError(f"force_errors: expected fractions in (-0.9, 1), got {config.force_errors}")
     cases = [(w, 0.0) for w in config.wear_cases] + [("moderate", float(e)) for e in config.force_errors]
     common = {"margin": config.margin, "dt": config.dt, "settle_band": config.settle_band,
               "log_every": config.log_every}

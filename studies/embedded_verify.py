@@ -29,6 +29,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from workbench.errors import InvalidValueError
+
 NAME = "embedded-verify"
 KINDS = ("interior", "boundary", "unattainable")
 TOLERANCE = {"double": 1e-9, "float": 1e-4}
@@ -56,7 +58,7 @@ def tasks(config: Config):
         for m, k in config.sizes:
             for kind in config.kinds:
                 if kind not in KINDS:
-                    raise ValueError(f"kinds: expected entries of {KINDS}, got {kind!r}")
+                    raise InvalidValueError(f"kinds: expected entries of {KINDS}, got {kind!r}")
                 count = config.boundary_problems if kind == "boundary" and config.boundary_problems else config.problems
                 for start in range(0, count, config.chunk):
                     stop = min(start + config.chunk, count)

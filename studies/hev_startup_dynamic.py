@@ -31,6 +31,7 @@ from problems.hev_control import (
 from solvers.dynamic import NullspaceAllocator
 from studies.hev_startup_speed import metric_row, trajectory_figure
 from workbench.allocation import AllocationProblem
+from workbench.errors import InvalidValueError
 
 NAME = "hev-startup-dynamic"
 
@@ -66,7 +67,7 @@ _KEYS = ("t_end", "dt", "t_start", "level", "frequency", "t_vary", "ki", "kp", "
 def tasks(config: Config) -> Iterable[dict]:
     for scenario in config.scenarios:
         if scenario not in SCENARIOS:
-            raise ValueError(f"scenarios: unknown {scenario!r}; expected some of {list(SCENARIOS)}")
+            raise InvalidValueError(f"scenarios: unknown {scenario!r}; expected some of {list(SCENARIOS)}")
         yield {"id": f"dynamic-{scenario}", "scenario": scenario, **{k: getattr(config, k) for k in _KEYS},
                "amplitude": config.amplitude if scenario == "variable" else 0.0}
 

@@ -26,6 +26,7 @@ from problems.hev_control import SpeedReference, SpeedStartupController, startup
 from solvers.direct import da_nullspace, nullspace_modification
 from solvers.pinv import wpinv
 from workbench.allocation import AllocationProblem
+from workbench.errors import InvalidValueError
 
 NAME = "hev-startup-speed"
 
@@ -57,10 +58,10 @@ class Config:
 def tasks(config: Config) -> Iterable[dict]:
     for scenario in config.scenarios:
         if scenario not in SCENARIOS:
-            raise ValueError(f"scenarios: unknown {scenario!r}; expected some of {list(SCENARIOS)}")
+            raise InvalidValueError(f"scenarios: unknown {scenario!r}; expected some of {list(SCENARIOS)}")
         for method in config.methods:
             if method not in METHODS:
-                raise ValueError(f"methods: unknown {method!r}; expected some of {list(METHODS)}")
+                raise InvalidValueError(f"methods: unknown {method!r}; expected some of {list(METHODS)}")
             yield {"id": f"{method}-{scenario}", "method": method, "scenario": scenario,
                    **{k: getattr(config, k) for k in ("t_end", "dt", "controller_dt", "omega2", "t_start", "t_ramp",
                                                       "line_search", "lock_delta", "lock_min_force", "lock_tol",

@@ -38,6 +38,7 @@ from problems.hover import Hover
 from problems.hover_control import DEFAULT_GAINS, HoverCAController, LoopLog, allocation_bounds, closed_loop
 from solvers import make_allocator
 from workbench.allocation import AllocationProblem
+from workbench.errors import InvalidValueError
 
 NAME = "hover-allocation"
 
@@ -102,10 +103,10 @@ def reference(scenario: str, amplitude_deg, period: float, equilibrium: tuple[fl
     r0 = (phi_e, theta_e, 0), sign = (+1, -1, +1).
     """
     if scenario not in SCENARIOS:
-        raise ValueError(f"scenario: expected one of {SCENARIOS}, got {scenario!r}")
+        raise InvalidValueError(f"scenario: expected one of {SCENARIOS}, got {scenario!r}")
     A = np.radians(np.asarray(amplitude_deg, dtype=float)) * _SIGNS
     if A.shape != (3,) or not (np.isfinite(period) and period > 0):
-        raise ValueError(f"amplitude_deg, period: expected three amplitudes and a positive period, got "
+        raise InvalidValueError(f"amplitude_deg, period: expected three amplitudes and a positive period, got "
                          f"{amplitude_deg!r}, {period!r}")
     base = np.array([*equilibrium, 0.0])
     w = 2 * np.pi / period
@@ -123,7 +124,7 @@ def reference(scenario: str, amplitude_deg, period: float, equilibrium: tuple[fl
 def build_controller(method: str, u0: float, control: Hover | None = None) -> HoverCAController:
     """The CA controller of a :data:`METHODS` label: allocator built by make_allocator on its box."""
     if method not in METHODS:
-        raise ValueError(f"method: expected one of {list(METHODS)}, got {method!r}")
+        raise InvalidValueError(f"method: expected one of {list(METHODS)}, got {method!r}")
     name, options, mapping = METHODS[method]
     control = control or Hover(variant="small_angle_drift")
     if name is None:
@@ -180,7 +181,7 @@ def run_ca_loop(method: str, scenario: str, *, t_end: float, amplitude_deg, peri
 def tasks(config: Config) -> Iterable[dict]:
     unknown = sorted(set(config.methods) - set(METHODS)) + sorted(set(config.scenarios) - set(SCENARIOS))
     if unknown:
-        raise ValueError(f"methods/scenarios: unknown {unknown}; methods {list(METHODS)}, scenarios {SCENARIOS}")
+        raise InvalidValueError(f"methods/scenarios: unknown {unknown}; methods {list(METHODS)}, scenarios {SCENARIOS}")
     for scenario in config.scenarios:
         for method in config.methods:
             yield {"id": f"{scenario}-{method}", "method": method, "scenario": scenario, "t_end": config.t_end,

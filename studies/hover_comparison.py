@@ -52,7 +52,7 @@ from problems.hover_control import DEFAULT_GAINS, ControlStep, EncoderMeasuremen
 from problems.hover_mpc import THRUST_VOLTAGE, hover_mpc
 from studies import hover_allocation, hover_lqr
 from studies.hover_mpc import EPA_OPTIONS
-from workbench.errors import UnknownNameError
+from workbench.errors import InvalidValueError, UnknownNameError
 from workbench.lqr import lqr
 from workbench.mpc import MPCController
 
@@ -114,14 +114,14 @@ def validate(config: Config) -> None:
     for key, allowed in (("controllers", CONTROLLERS), ("references", REFERENCES)):
         unknown = sorted(set(getattr(config, key)) - set(allowed))
         if unknown:
-            raise ValueError(f"config key {key!r}: unknown {unknown}; expected entries of {list(allowed)}")
+            raise InvalidValueError(f"config key {key!r}: unknown {unknown}; expected entries of {list(allowed)}")
     if config.ca_method not in hover_allocation.METHODS:
-        raise ValueError(f"config key 'ca_method': expected one of {list(hover_allocation.METHODS)}, "
+        raise InvalidValueError(f"config key 'ca_method': expected one of {list(hover_allocation.METHODS)}, "
                          f"got {config.ca_method!r}")
     if config.measurement not in MEASUREMENTS:
-        raise ValueError(f"config key 'measurement': expected one of {MEASUREMENTS}, got {config.measurement!r}")
+        raise InvalidValueError(f"config key 'measurement': expected one of {MEASUREMENTS}, got {config.measurement!r}")
     if len(config.lqr_q) != 6:
-        raise ValueError(f"config key 'lqr_q': expected the six diagonal entries of Q, got {config.lqr_q}")
+        raise InvalidValueError(f"config key 'lqr_q': expected the six diagonal entries of Q, got {config.lqr_q}")
 
 
 def tasks(config: Config) -> Iterable[dict]:
@@ -181,7 +181,7 @@ class MPCHold:
         self.dt, self.floor = float(dt), float(yaw_rate_floor)
         self.hold = int(round(self.mpc.Ts / self.dt))
         if self.hold < 1 or abs(self.hold * self.dt - self.mpc.Ts) > 1e-9:
-            raise ValueError(f"dt: the MPC sample time {self.mpc.Ts} s must be a multiple of dt = {dt} s")
+            raise InvalidValueError(f"dt: the MPC sample time {self.mpc.Ts} s must be a multiple of dt = {dt} s")
         self._lo, self._hi = float(self.mpc.umin[0]), float(self.mpc.umax[0])
         self.reset(None)
 

@@ -29,6 +29,7 @@ import numpy as np
 from problems.hover import Hover
 from problems.hover_control import closed_loop
 from studies.hover_allocation import METHODS, build_controller, metrics, reference, timing
+from workbench.errors import InvalidValueError
 
 NAME = "hover-faults"
 
@@ -55,12 +56,13 @@ class Config:
 def tasks(config: Config) -> Iterable[dict]:
     unknown = sorted(set(config.methods) - set(METHODS)) + sorted(set(config.variants) - set(VARIANTS))
     if unknown:
-        raise ValueError(f"methods/variants: unknown {unknown}; methods {list(METHODS)}, variants {VARIANTS}")
+        raise InvalidValueError(f"methods/variants: unknown {unknown}; methods {list(METHODS)}, variants {VARIANTS}")
     if not 0 < config.fault_time < config.t_end:
-        raise ValueError(f"fault_time: expected 0 < fault_time < t_end = {config.t_end}, got {config.fault_time}")
+        raise InvalidValueError(f"fault_time: expected 0 < fault_time < t_end = {config.t_end}, "
+                                f"got {config.fault_time}")
     for rotor, eta in config.faults:
         if int(rotor) != rotor or not 1 <= rotor <= 4 or not 0 <= eta <= 1:
-            raise ValueError(f"faults: expected [rotor 1..4, effectiveness 0..1], got {[rotor, eta]}")
+            raise InvalidValueError(f"faults: expected [rotor 1..4, effectiveness 0..1], got {[rotor, eta]}")
         for method in config.methods:
             for variant in config.variants:
                 if (variant == "bounds" and eta > 0) or (method == "TA" and variant != "unaware"):

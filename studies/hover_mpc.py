@@ -35,6 +35,7 @@ from problems.hover_mpc import (
     hover_mpc,
     reference,
 )
+from workbench.errors import InvalidValueError
 from workbench.mpc import MPCController, StepInfo
 from workbench.qp import available_solvers
 from workbench.simulate import simulate
@@ -88,10 +89,10 @@ def _solvers(config: Config) -> list[str]:
 def tasks(config: Config) -> Iterable[dict]:
     for c in config.configurations:
         if c not in MPC_CONFIGURATIONS:
-            raise ValueError(f"configurations: expected entries of {sorted(MPC_CONFIGURATIONS)}, got {c}")
+            raise InvalidValueError(f"configurations: expected entries of {sorted(MPC_CONFIGURATIONS)}, got {c}")
     for r in config.references:
         if r not in REFERENCES:
-            raise ValueError(f"references: expected entries of {sorted(REFERENCES)}, got {r!r}")
+            raise InvalidValueError(f"references: expected entries of {sorted(REFERENCES)}, got {r!r}")
     base = {"t_end": config.t_end, "policy": config.policy, "log_every": config.log_every, "np": None,
             "yaw_rate_floor": config.yaw_rate_floor, "epa_options": dict(config.epa_options),
             "preview": "known", "prediction": "small_angle", "kind": "closed_loop"}

@@ -74,7 +74,7 @@ from problems.qp_corpus import (
 )
 from solvers import ALLOCATORS, allocate
 from workbench.allocation import AllocationProblem
-from workbench.errors import WorkbenchError
+from workbench.errors import InvalidValueError, WorkbenchError
 from workbench.qp import QP, QPSolver, available_solvers, solve_qp
 
 NAME = "qp-robustness"
@@ -140,9 +140,9 @@ def _chunks(count: int, per_task: int):
 
 def tasks(config: Config):
     if config.problems_per_task < 1:
-        raise ValueError(f"problems_per_task: expected >= 1, got {config.problems_per_task}")
+        raise InvalidValueError(f"problems_per_task: expected >= 1, got {config.problems_per_task}")
     if not config.time_limit > 0:
-        raise ValueError(f"time_limit: expected a positive number of seconds, got {config.time_limit}")
+        raise InvalidValueError(f"time_limit: expected a positive number of seconds, got {config.time_limit}")
     common = {"seed": config.seed, "time_limit": config.time_limit, "max_timeouts": config.max_timeouts_per_task,
               "objective_tolerance": config.objective_tolerance, "residual_tolerance": config.residual_tolerance}
     qp_corpus = {"classes": list(config.qp_classes), "max_n": config.max_n}

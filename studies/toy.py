@@ -19,6 +19,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from workbench.errors import InvalidValueError
+
 NAME = "toy"
 
 
@@ -37,7 +39,7 @@ def validate(config: Config) -> None:
     for key in ("fail", "crash"):
         missing = [index for index in getattr(config, key) if index >= config.tasks]
         if missing:
-            raise ValueError(f"config key {key!r}: task indices {missing} do not exist (tasks = {config.tasks})")
+            raise InvalidValueError(f"config key {key!r}: task indices {missing} do not exist (tasks = {config.tasks})")
 
 
 def tasks(config: Config):

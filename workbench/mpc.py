@@ -57,7 +57,15 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from workbench.errors import BoundsError, DimensionError, NonFiniteError, NotConvexError, UnknownNameError
+from workbench.errors import (
+    ArgumentTypeError,
+    BoundsError,
+    DimensionError,
+    InvalidValueError,
+    NonFiniteError,
+    NotConvexError,
+    UnknownNameError,
+)
 from workbench.model import FastFunction, Model, check_positive, check_vector
 from workbench.qp import QP, QPSolver
 
@@ -136,9 +144,9 @@ def _bounds(name_lo: str, lo, name_hi: str, hi, size: int) -> tuple[np.ndarray, 
 
 def _horizon(name: str, value, upper: int | None = None) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-        raise ValueError(f"{name}: expected a positive integer, got {value!r}")
+        raise InvalidValueError(f"{name}: expected a positive integer, got {value!r}")
     if upper is not None and value > upper:
-        raise ValueError(f"{name}: expected at most np = {upper}, got {value}")
+        raise InvalidValueError(f"{name}: expected at most np = {upper}, got {value}")
     return int(value)
 
 
@@ -232,11 +240,11 @@ class CondensedMPC:
                  x_lin=None, u_lin=None, p=None, discretization: str = "exact", order: int = 4,
                  scale_output_rows: bool = True, output_rows: str = "both"):
         if not isinstance(model, Model):
-            raise TypeError(f"model: expected a workbench.model.Model, got {type(model).__name__}")
+            raise ArgumentTypeError(f"model: expected a workbench.model.Model, got {type(model).__name__}")
         if linearization not in LINEARIZATIONS:
-            raise ValueError(f"linearization: expected one of {LINEARIZATIONS}, got {linearization!r}")
+            raise InvalidValueError(f"linearization: expected one of {LINEARIZATIONS}, got {linearization!r}")
         if discretization not in ("taylor", "exact"):
-            raise ValueError(f"discretization: expected 'taylor' or 'exact', got {discretization!r}")
+            raise InvalidValueError(f"discretization: expected 'taylor' or 'exact', got {discretization!r}")
         self.model = model
         self.Ts = check_positive("Ts", Ts)
         self.np = _horizon("np", np)
@@ -307,14 +315,14 @@ class CondensedMPC:
         if tracking is None:
             return None
         if not isinstance(tracking, InputTracking):
-            raise TypeError(f"tracking: expected an InputTracking, got {type(tracking).__name__}")
+            raise ArgumentTypeError(f"tracking: expected an InputTracking, got {type(tracking).__name__}")
         O = np.atleast_2d(np.asarray(tracking.O, dtype=float))
         if O.shape[1] != self.nu:
             raise DimensionError(f"tracking.O: expected {self.nu} columns (one per input), got shape {O.shape}")
         target = check_vector("tracking.target", np.atleast_1d(np.asarray(tracking.target, float)), O.shape[0])
         gamma = float(tracking.gamma)
         if not math.isfinite(gamma) or gamma < 0:
-            raise ValueError(f"tracking.gamma: expected a finite number >= 0, got {tracking.gamma!r}")
+            raise InvalidValueError(f"tracking.gamma: expected a finite number >= 0, got {tracking.gamma!r}")
         if not np.all(np.isfinite(O)):
             raise NonFiniteError("tracking.O: entries must be finite")
         return InputTracking(O, gamma, target)
@@ -533,9 +541,9 @@ class MPCController:
     def __init__(self, mpc: CondensedMPC, solver: str = "epa", *, policy: str = "send", compiled: bool = False,
                  p=None, **solver_options):
         if not isinstance(mpc, CondensedMPC):
-            raise TypeError(f"mpc: expected a CondensedMPC, got {type(mpc).__name__}")
+            raise ArgumentTypeError(f"mpc: expected a CondensedMPC, got {type(mpc).__name__}")
         if policy not in POLICIES:
-            raise ValueError(f"policy: expected one of {POLICIES}, got {policy!r}")
+            raise InvalidValueError(f"policy: expected one of {POLICIES}, got {policy!r}")
         self.mpc, self.solver, self.policy = mpc, solver, policy
         self.solver_options = solver_options
         self._fast = mpc.fast(compiled)

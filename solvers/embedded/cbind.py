@@ -18,7 +18,7 @@ import numpy as np
 
 from solvers.embedded.generate import build_library
 from solvers.epa.options import STATUS_NAMES, EPAOptions, infeasible_code
-from workbench.errors import DimensionError, NotConvexError, RankError, WorkbenchError
+from workbench.errors import DimensionError, InvalidValueError, NotConvexError, RankError, WorkbenchError
 
 __all__ = ["CEPA", "CPinv", "CWLS", "c_status"]
 
@@ -199,7 +199,7 @@ class CPinv:
     def __init__(self, method: str, m: int, k: int, precision: str = "double", priority=None,
                  max_iter: int | None = None) -> None:
         if method not in self._CODES:
-            raise ValueError(f"method: expected one of {sorted(self._CODES)}, got {method!r}")
+            raise InvalidValueError(f"method: expected one of {sorted(self._CODES)}, got {method!r}")
         self.method, self.m, self.k, self.precision = method, m, k, precision
         self.library = build_library(method, m, k, 0, precision)
         lib = self._lib = ctypes.CDLL(str(self.library))
@@ -227,7 +227,7 @@ class CPinv:
         if priority is not None:
             prio = (ctypes.c_int * len(priority))(*[int(p) for p in priority])
             if lib.pinv_set_priority(self._ws, len(priority), prio) != 0:
-                raise ValueError(f"priority: expected distinct 0-based indices below k = {k}, got {priority!r}")
+                raise InvalidValueError(f"priority: expected distinct 0-based indices below k = {k}, got {priority!r}")
         self._u = np.zeros(m, dtype=self._arrays.dtype)
 
     @property

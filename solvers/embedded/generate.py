@@ -25,7 +25,7 @@ from pathlib import Path
 from solvers.epa.options import EPAOptions
 from solvers.pinv import RANK_RTOL, STATUS_RTOL
 from solvers.wls import DEFAULT_MAX_ITER as WLS_MAX_ITER
-from workbench.errors import WorkbenchError
+from workbench.errors import InvalidValueError, WorkbenchError
 
 __all__ = ["METHODS", "PRECISIONS", "FLOAT_EPA_OPTIONS", "CCompilerError", "write_sources", "build_library",
            "compiler", "cli_codegen_allocator"]
@@ -67,15 +67,16 @@ def compiler() -> str:
 
 def _check_size(method: str, m: int, k: int, p: int) -> None:
     if method not in METHODS:
-        raise ValueError(f"method: expected one of {sorted(METHODS)}, got {method!r}")
+        raise InvalidValueError(f"method: expected one of {sorted(METHODS)}, got {method!r}")
     smallest_k = 0 if method == "epa" else 1  # EPA also solves problems without equalities
     if not (isinstance(m, int) and isinstance(k, int) and smallest_k <= k < m):
-        raise ValueError(f"m, k: expected integers {smallest_k} <= k < m (0 < k < m for {method}: over-actuated), "
+        raise InvalidValueError(f"m, k: expected integers {smallest_k} <= k < m "
+                                f"(0 < k < m for {method}: over-actuated), "
                          f"got m = {m!r}, k = {k!r}")
     if not isinstance(p, int) or p < 0:
-        raise ValueError(f"p: expected a non-negative number of inequality rows, got {p!r}")
+        raise InvalidValueError(f"p: expected a non-negative number of inequality rows, got {p!r}")
     if p and method != "epa":
-        raise ValueError(f"p: general inequalities are an EPA feature; {method} has none (use p = 0)")
+        raise InvalidValueError(f"p: general inequalities are an EPA feature; {method} has none (use p = 0)")
 
 
 def _define(name: str, value) -> str:
@@ -161,7 +162,7 @@ def build_library(method: str, m: int, k: int, p: int = 0, precision: str = "dou
     """Generate and compile ``method`` for (m, k, p) as a shared library (``-DWB_TIMING`` included);
     built once per process and configuration (in ``directory`` or a temporary one)."""
     if precision not in PRECISIONS:
-        raise ValueError(f"precision: expected one of {PRECISIONS}, got {precision!r}")
+        raise InvalidValueError(f"precision: expected one of {PRECISIONS}, got {precision!r}")
     key = (method, m, k, p, precision, options)
     if key in _BUILT and directory is None:
         return _BUILT[key]
@@ -185,7 +186,7 @@ def cli_codegen_allocator(args) -> int:
     demo with the system compiler and run it once (its timing line is printed)."""
     missing = [f"--{name}" for name in ("method", "m", "k") if getattr(args, name, None) is None]
     if missing:
-        raise ValueError(f"codegen allocator: {', '.join(missing)} required "
+        raise InvalidValueError(f"codegen allocator: {', '.join(missing)} required "
                          f"(--method one of {', '.join(sorted(METHODS))})")
     paths = write_sources(args.method, args.m, args.k, args.out, p=args.p)
     out = Path(args.out)
