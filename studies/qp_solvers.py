@@ -59,8 +59,8 @@ import numpy as np
 
 from problems.ca_sets import WEIGHT_KINDS, random_allocation_problem, random_inequality_qp
 from solvers import allocate
-from workbench.errors import InvalidValueError
-from workbench.qp import Solution, available_solvers, solve_qp
+from workbench.errors import InvalidValueError, WorkbenchError
+from workbench.qp import QP, Solution, available_solvers, registered_solvers, solve_qp
 
 NAME = "qp-solvers"
 
@@ -80,29 +80,68 @@ EPA_FORMS = ("thesis", "same")
 
 @dataclass
 class Config:
-    sizes: list[tuple[int, int]] = field(default_factory=lambda: [(10, 5), (50, 25), (100, 50)])
-    #: problems per cell: one number, or one per size
-    cases: int | list[int] = 10
-    cases_per_task: int = 50
-    #: solver names; empty = every available solver except SLOW_SOLVERS
-    solvers: list[str] = field(default_factory=list)
-    #: keyword options per solver, passed to solve_qp (see PROXQP_OPTIONS)
-    solver_options: dict[str, dict[str, Any]] = field(default_factory=lambda: {"proxqp": dict(PROXQP_OPTIONS)})
-    wu: list[str] = field(default_factory=lambda: list(WEIGHT_KINDS))
-    random_up: list[tuple[int, int]] = field(default_factory=lambda: [(100, 50)])
-    gamma: float = 1e6
-    #: Table 6.7 cell: problems per Wu kind (0 = off)
-    inequality_cases: int = 0
-    inequality_m: int = 500
-    inequality_rows: int = 500
-    #: Fig. 6.6: m values (k = m - 25) and problems per m (0 = off)
-    nullspace_m: list[int] = field(default_factory=lambda: [30, 50, 100])
-    nullspace_cases: int = 5
-    tolerance: float = 1e-4
-    #: what EPA solves on infeasible cells: "thesis" (6.2) + infeasibility handling, or "same" (6.1)
-    epa_form: str = "same"
-    sgm_shift: float = 1e-5
-    seed: int = 0
+    sizes: list[tuple[int, int]] = field(default_factory=lambda: [(10, 5), (50, 25), (100, 50)],
+                                         metadata={"help": "(m, k) cells: actuators m > virtual controls k >= 1"})
+    cases: int | list[int] = field(default=10, metadata={"help": "problems per cell: one number or one per size",
+                                                         "min": 1})
+    cases_per_task: int = field(default=50, metadata={"help": "problems per task (parallel granularity)", "min": 1})
+    solvers: list[str] = field(default_factory=list, metadata={
+        "help": "QP solvers to compare; empty = every available one except cvxpy (slow: >= 1 ms per solve)"})
+    solver_options: dict[str, dict[str, Any]] = field(
+        default_factory=lambda: {"proxqp": dict(PROXQP_OPTIONS)},
+        metadata={"help": "keyword options per solver, passed to solve_qp (checked by the backend)"})
+    wu: list[str] = field(default_factory=lambda: list(WEIGHT_KINDS),
+                          metadata={"help": "control weightings Wu of the cells", "choices": WEIGHT_KINDS})
+    random_up: list[tuple[int, int]] = field(default_factory=lambda: [(100, 50)],
+                                             metadata={"help": "sizes whose cells draw a random preferred up"})
+    gamma: float = field(default=1e6, metadata={"help": "weight of the virtual-control error in (6.1)"})
+    inequality_cases: int = field(default=0, metadata={
+        "help": "Table 6.7 cell: problems per Wu kind (0 = off)", "min": 0})
+    inequality_m: int = field(default=500, metadata={"help": "Table 6.7 cell: variables", "min": 1})
+    inequality_rows: int = field(default=500, metadata={"help": "Table 6.7 cell: general inequality rows", "min": 0})
+    nullspace_m: list[int] = field(default_factory=lambda: [30, 50, 100],
+                                   metadata={"help": "Fig. 6.6: values of m (k = m - 25)", "min": 26})
+    nullspace_cases: int = field(default=5, metadata={"help": "Fig. 6.6: problems per m (0 = off)", "min": 0})
+    tolerance: float = field(default=1e-4, metadata={
+        "help": "6.5.1 criterion: constraint violation and cost within this of the best"})
+    epa_form: str = field(default="same", metadata={
+        "help": "what EPA solves on infeasible cells: (6.2) with its infeasibility handling, or the peers' (6.1)",
+        "choices": ("thesis", "same")})
+    sgm_shift: float = field(default=1e-5, metadata={"help": "shift of the shifted geometric mean [s]"})
+    seed: int = field(default=0, metadata={"help": "seed of the random problem sets"})
+
+
+def validate(config: Config) -> None:
+    """Everything the field metadata cannot say, checked before any task runs: positive numbers,
+    (m, k) pairs, one ``cases`` per size, solver names, and every solver's options tried on a tiny QP
+    (so an unknown or bad option is refused here, not as "0 solved" in the report)."""
+    for key in ("gamma", "tolerance", "sgm_shift"):
+        if not getattr(config, key) > 0:
+            raise InvalidValueError(f"config key {key!r}: expected a positive number, got {getattr(config, key)!r}")
+    for key in ("sizes", "random_up"):
+        bad = [list(pair) for pair in getattr(config, key) if not 1 <= pair[1] < pair[0]]
+        if bad:
+            raise InvalidValueError(f"config key {key!r}: expected (m, k) with m > k >= 1, got {bad}")
+    if isinstance(config.cases, list) and len(config.cases) != len(config.sizes):
+        raise InvalidValueError(f"config key 'cases': {len(config.cases)} numbers for {len(config.sizes)} sizes")
+    chosen = _solvers(config)
+    unknown = sorted(set(config.solver_options) - set(registered_solvers()))
+    if unknown:
+        raise InvalidValueError(f"config key 'solver_options': unknown solvers {unknown}; "
+                                f"known: {', '.join(registered_solvers())}")
+    for name in chosen:
+        if config.solver_options.get(name):
+            _try_options(name, config.solver_options[name])
+
+
+def _try_options(solver: str, options: dict) -> None:
+    """Solve a 2-variable QP with ``options``: the backend itself rejects what it does not accept."""
+    qp = QP(np.eye(2), -np.ones(2), A_eq=np.ones((1, 2)), b_eq=[1.0], lb=-np.ones(2), ub=np.ones(2))
+    try:
+        solve_qp(qp, solver=solver, **options)
+    except (WorkbenchError, TypeError, ValueError) as exc:
+        raise InvalidValueError(f"config key 'solver_options': {solver} refuses {options}: "
+                                f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") from None
 
 
 # ---------------------------------------------------------------------------------------------

@@ -47,3 +47,25 @@ def test_list_prints_whole_first_sentences(capsys):
     for line in capsys.readouterr().out.splitlines():
         name, summary = line.split(None, 1)
         assert summary.rstrip().endswith((".", ")", "?")) and not summary.startswith(name + ":"), line
+
+
+@pytest.mark.parametrize("override, words", [
+    ("cases=-3", "below the minimum"),
+    ("cases=0", "below the minimum"),
+    ("tolerance=-1", "positive number"),
+    ('wu=["weird"]', "is not one of"),
+    ("solver_options={osqp={bogus=1}}", "osqp refuses"),
+    ('solvers=["nosuch"]', "not available"),
+    ("sizes=[[5, 5]]", "m > k >= 1"),
+])
+def test_qp_solvers_refuses_bad_values_before_any_task(override, words, tmp_path, capsys):
+    code = main(["run", "qp-solvers", "--set", override, "--workers", "1", "--out", str(tmp_path / "run")])
+    err = capsys.readouterr().err
+    assert code == 2 and words in err and len(err.strip().splitlines()) == 1, err
+    assert not (tmp_path / "run").exists()
+
+
+def test_qp_solvers_accepts_its_shipped_configs():
+    study = load_study("qp-solvers")
+    for name in ("medium", "thesis"):
+        build_config(study, resolve_config_file(study, name))

@@ -18,7 +18,7 @@ import quadprog
 
 from problems.ca_sets import random_cases
 from workbench.qp import Capabilities, ResolveSession, Solution, available_solvers, register_solver, solve_qp
-from workbench.runner import build_config, load_study, run_study
+from workbench.runner import ConfigError, build_config, load_study, run_study
 from workbench.store import Store
 
 TEST_SOLVERS = ["qpref", "qpclose", "qpoff", "qpbroken"]
@@ -269,5 +269,5 @@ def test_epa_solves_the_infeasible_cells_in_the_chosen_form(study, epa_form, wv)
 
 
 def test_epa_form_is_checked(study):
-    with pytest.raises(ValueError, match="epa_form"):
-        list(study.module.tasks(build_config(study, overrides=["epa_form='both'"])))
+    with pytest.raises(ConfigError, match="epa_form"):
+        build_config(study, overrides=["epa_form='both'"])
