@@ -1,0 +1,225 @@
+"""Parameter identification NLPs: recovery, uncertainty against closed forms, baseline, bad input."""
+
+import numpy as np
+import pytest
+
+from workbench.errors import BoundsError, DimensionError, NonFiniteError, UnknownNameError, UnknownOptionError
+from workbench.identify import (
+    Experiment,
+    ExperimentDataError,
+    estimate,
+    estimate_least_squares,
+    latin_hypercube,
+    load_csv,
+    load_npz,
+    save_npz,
+    simulate,
+    validate,
+)
+from workbench.model import ModelBuilder
+
+TRUTH = {"k": 4.0, "d": 0.8, "m": 1.3}
+BOUNDS = {"k": (0.1, 20.0), "d": (0.01, 5.0), "m": (0.1, 5.0)}
+
+
+def mass_spring_damper():
+    b = ModelBuilder("msd")
+    x, v = b.state("x", "m"), b.state("v", "m/s")
+    F = b.input("F", "N")
+    k, d, m = b.parameter("k", 2.0), b.parameter("d", 0.5), b.parameter("m", 1.0)
+    return b.build(f={"x": v, "v": (F - k * x - d * v) / m}, outputs={"pos": x})
+
+
+def linear_in_parameters():
+    """x1' = a u1, x2' = b u2, y = x: RK4 is exact for held inputs, so y is linear in (a, b)."""
+    bld = ModelBuilder("lip")
+    x1, x2 = bld.state("x1"), bld.state("x2")
+    u1, u2 = bld.input("u1"), bld.input("u2")
+    a, b = bld.parameter("a", 1.0), bld.parameter("b", 1.0)
+    return bld.build(f={"x1": a * u1, "x2": b * u2}, outputs={"y1": x1, "y2": x2})
+
+
+def experiment(model, params, seed=0, samples=600, dt=0.01, noise=0.0, x0=(0.1, 0.0), name="e"):
+    rng = np.random.default_rng(seed)
+    t = np.arange(samples) * dt
+    u = np.repeat(rng.normal(size=(samples // 20 + 1, model.nu)), 20, axis=0)[:samples]
+    template = Experiment(t, u, np.zeros((samples, model.ny)), x0=x0)
+    y = simulate(model, template, params)
+    return Experiment(t, u, y + noise * rng.normal(size=y.shape), x0=x0, name=name)
+
+
+@pytest.fixture(scope="module")
+def msd():
+    return mass_spring_damper()
+
+
+@pytest.mark.parametrize("method", ["single_shooting", "multiple_shooting"])
+def test_noise_free_recovery(msd, method):
+    exps = [experiment(msd, TRUTH, seed=s, name=f"e{s}") for s in range(2)]
+    res = estimate(msd, exps, params=list(TRUTH), bounds=BOUNDS, method=method, shooting_interval=40)
+    assert res.status == "solved"
+    for name, value in TRUTH.items():
+        assert abs(res.estimates[name] / value - 1) <= 1e-3, name
+    assert res.cost < 1e-12
+    assert all(m["outputs"]["pos"]["fit"] > 99.9 for m in res.metrics)
+
+
+def test_exact_hessian_and_free_initial_state(msd):
+    exp = experiment(msd, TRUTH, x0=(0.3, -0.2))
+    blind = Experiment(exp.t, exp.u, exp.y, x0=None)  # every initial state estimated
+    res = estimate(msd, [blind], params=list(TRUTH), bounds=BOUNDS, hessian="exact")
+    assert res.status == "solved"
+    np.testing.assert_allclose(res.x0["experiment"], [0.3, -0.2], rtol=1e-5)
+    np.testing.assert_allclose([res.estimates[n] for n in TRUTH], list(TRUTH.values()), rtol=1e-5)
+
+
+def _ols(exps):
+    """Closed-form least squares of y = [a S1, b S2], S the running sums of u dt."""
+    rows_a, rows_b, ys_a, ys_b = [], [], [], []
+    for e in exps:
+        dt = e.t[1] - e.t[0]
+        S = np.vstack([np.zeros((1, 2)), np.cumsum(e.u[:-1] * dt, axis=0)])
+        rows_a.append(S[:, 0]), rows_b.append(S[:, 1])
+        ys_a.append(e.y[:, 0]), ys_b.append(e.y[:, 1])
+    # the two parameters decouple; pooled residual variance over both outputs
+    Sa, Sb, ya, yb = (np.concatenate(v) for v in (rows_a, rows_b, ys_a, ys_b))
+    a, b = Sa @ ya / (Sa @ Sa), Sb @ yb / (Sb @ Sb)
+    sse = np.sum((ya - a * Sa) ** 2) + np.sum((yb - b * Sb) ** 2)
+    s2 = sse / (2 * Sa.size - 2)
+    return np.array([a, b]), np.sqrt(s2 / np.array([Sa @ Sa, Sb @ Sb])), sse
+
+
+@pytest.mark.parametrize("method", ["single_shooting", "multiple_shooting"])
+def test_stderr_matches_closed_form(method):
+    model = linear_in_parameters()
+    exps = [experiment(model, {"a": 2.0, "b": -0.5}, seed=s, noise=0.05, x0=(0.0, 0.0), name=f"e{s}")
+            for s in range(2)]
+    res = estimate(model, exps, params=["a", "b"], method=method, shooting_interval=100)
+    theta, stderr, sse = _ols(exps)
+    np.testing.assert_allclose([res.estimates["a"], res.estimates["b"]], theta, rtol=1e-7)
+    np.testing.assert_allclose([res.stderr["a"], res.stderr["b"]], stderr, rtol=1e-6)
+    np.testing.assert_allclose(res.cost, sse, rtol=1e-7)
+    lo, hi = res.intervals["a"]
+    assert lo < theta[0] < hi and hi - lo == pytest.approx(2 * 1.96 * stderr[0], rel=1e-3)
+
+
+def test_product_parameters_flagged_as_poorly_identifiable():
+    bld = ModelBuilder("product")
+    x = bld.state("x")
+    u = bld.input("u")
+    a, b = bld.parameter("a", 1.0), bld.parameter("b", 2.0)
+    model = bld.build(f={"x": a * b * u - x})
+    exp = experiment(model, {"a": 1.5, "b": 2.0}, noise=0.01, x0=(0.0,))
+    res = estimate(model, [exp], params=["a", "b"], bounds={"a": (0.1, 10), "b": (0.1, 10)})
+    assert [p[:2] for p in res.poorly_identifiable] == [("a", "b")]
+    assert res.estimates["a"] * res.estimates["b"] == pytest.approx(3.0, rel=1e-2)
+
+
+def test_multistart_keeps_every_start_and_the_best(msd):
+    exp = experiment(msd, TRUTH, noise=1e-3)
+    res = estimate(msd, [exp], params=list(TRUTH), bounds=BOUNDS, starts=3, seed=1)
+    assert len(res.starts) == 3
+    assert res.starts[0].start == {"k": 2.0, "d": 0.5, "m": 1.0}  # the model's defaults first
+    assert res.cost == pytest.approx(min(s.cost for s in res.starts), rel=1e-8)
+    for start in res.starts[1:]:
+        assert all(BOUNDS[n][0] <= v <= BOUNDS[n][1] for n, v in start.start.items())
+
+
+def test_latin_hypercube_strata():
+    points = latin_hypercube({"a": (0.0, 1.0), "b": (1.0, 100.0)}, 10, seed=3, log=["b"])
+    a = np.sort([p["a"] for p in points])
+    assert np.all(np.floor(a * 10) == np.arange(10))  # one point per stratum
+    b = np.sort(np.log10([p["b"] for p in points]))
+    assert np.all(np.floor(b / 0.2) == np.arange(10))  # one per stratum of log10(b) in [0, 2]
+
+
+def test_scipy_baseline_reaches_the_same_cost(msd):
+    exp = experiment(msd, TRUTH, noise=1e-3)
+    ours = estimate(msd, [exp], params=list(TRUTH), bounds=BOUNDS, method="single_shooting")
+    peer = estimate_least_squares(msd, [exp], params=list(TRUTH), bounds=BOUNDS)
+    assert peer.status == "solved"
+    assert peer.cost == pytest.approx(ours.cost, rel=1e-6)
+    np.testing.assert_allclose(list(peer.estimates.values()), list(ours.estimates.values()), rtol=1e-4)
+
+
+def test_validate_on_another_experiment(msd):
+    other = experiment(msd, TRUTH, seed=7)
+    good, bad = validate(msd, [other], TRUTH), validate(msd, [other], {"k": 3.0})
+    assert good[0]["outputs"]["pos"]["fit"] == pytest.approx(100.0)
+    assert bad[0]["outputs"]["pos"]["fit"] < 90.0 and bad[0]["outputs"]["pos"]["mse"] > 0
+
+
+def test_cvodes_integrator(msd):
+    exp = experiment(msd, TRUTH, samples=200)
+    res = estimate(msd, [exp], params=["k"], fixed={"d": 0.8, "m": 1.3}, integrator="cvodes",
+                   method="single_shooting")
+    assert res.estimates["k"] == pytest.approx(4.0, rel=1e-4)  # RK4 data, CVODES model: O(dt^4) apart
+
+
+def test_loaders_round_trip(tmp_path, msd):
+    exp = experiment(msd, TRUTH, samples=50)
+    save_npz(Experiment(exp.t, exp.u, exp.y, x0=exp.x0, name="run1", outputs=["pos"]), tmp_path / "a.npz")
+    back = load_npz(tmp_path / "a.npz")
+    assert back.name == "run1" and back.outputs == ("pos",)
+    np.testing.assert_array_equal(back.y, exp.y)
+    np.testing.assert_array_equal(back.x0, exp.x0)
+    table = np.column_stack([exp.t, exp.u, exp.y])
+    (tmp_path / "b.csv").write_text("t,F,pos\n" + "\n".join(",".join(f"{v:.17g}" for v in row) for row in table))
+    csv_exp = load_csv(tmp_path / "b.csv", inputs=["F"], outputs=["pos"], x0=exp.x0)
+    np.testing.assert_allclose(csv_exp.y, exp.y, rtol=1e-15)
+    res = estimate(msd, [csv_exp], params=["k"], fixed={"d": 0.8, "m": 1.3}, method="single_shooting")
+    assert res.estimates["k"] == pytest.approx(4.0)
+
+
+def test_loader_errors(tmp_path):
+    with pytest.raises(ExperimentDataError, match="no such file"):
+        load_npz(tmp_path / "missing.npz")
+    np.savez(tmp_path / "partial.npz", t=np.arange(3.0), u=np.zeros((3, 1)))
+    with pytest.raises(ExperimentDataError, match=r"missing key\(s\) \['y'\]"):
+        load_npz(tmp_path / "partial.npz")
+    (tmp_path / "bad.npz").write_text("not a zip")
+    with pytest.raises(ExperimentDataError, match="not a readable NPZ"):
+        load_npz(tmp_path / "bad.npz")
+    (tmp_path / "c.csv").write_text("t,F\n0,1\n1,2\n")
+    with pytest.raises(ExperimentDataError, match=r"missing column\(s\) \['pos'\]"):
+        load_csv(tmp_path / "c.csv", inputs=["F"], outputs=["pos"])
+    (tmp_path / "d.csv").write_text("t,F,pos\n0,1,x\n1,2,3\n")
+    with pytest.raises(ExperimentDataError, match="not numeric"):
+        load_csv(tmp_path / "d.csv", inputs=["F"], outputs=["pos"])
+
+
+def test_experiment_errors(msd):
+    t = np.arange(5.0)
+    with pytest.raises(ExperimentDataError, match="increase strictly"):
+        Experiment([0, 1, 1, 2, 3], np.zeros((5, 1)), np.zeros((5, 1)))
+    with pytest.raises(NonFiniteError, match="y"):
+        Experiment(t, np.zeros((5, 1)), [0, 1, np.nan, 0, 0])
+    with pytest.raises(DimensionError, match="expected 5 samples"):
+        Experiment(t, np.zeros((4, 1)), np.zeros((5, 1)))
+    uneven = Experiment([0, 1, 2, 4, 5], np.zeros((5, 1)), np.zeros((5, 1)), x0=[0, 0])
+    with pytest.raises(ExperimentDataError, match="uniform sampling"):
+        estimate(msd, [uneven], params=["k"])
+    named = Experiment(t, np.zeros((5, 1)), np.zeros((5, 1)), x0=[0, 0], outputs=["angle"])
+    with pytest.raises(UnknownNameError, match=r"unknown output name\(s\) \['angle'\]"):
+        estimate(msd, [named], params=["k"])
+    wrong_u = Experiment(t, np.zeros((5, 2)), np.zeros((5, 1)), x0=[0, 0])
+    with pytest.raises(DimensionError, match="input columns"):
+        estimate(msd, [wrong_u], params=["k"])
+
+
+def test_estimate_argument_errors(msd):
+    exp = experiment(msd, TRUTH, samples=50)
+    with pytest.raises(UnknownNameError, match="params"):
+        estimate(msd, [exp], params=["spring"])
+    with pytest.raises(BoundsError, match="bounds\\['k'\\]"):
+        estimate(msd, [exp], params=["k"], bounds={"k": (5.0, 1.0)})
+    with pytest.raises(BoundsError, match="outside their bounds"):
+        estimate(msd, [exp], params=["k"], bounds={"k": (5.0, 9.0)})  # default 2.0 outside
+    with pytest.raises(UnknownOptionError, match="solver"):
+        estimate(msd, [exp], params=["k"], solver="snopt")
+    with pytest.raises(ValueError, match="method"):
+        estimate(msd, [exp], params=["k"], method="collocation")
+    with pytest.raises(BoundsError, match="finite"):
+        estimate(msd, [exp], params=["k"], starts=2)  # Latin hypercube needs finite bounds
+    with pytest.raises(TypeError, match="experiments"):
+        estimate(msd, [exp.y], params=["k"])
