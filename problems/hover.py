@@ -343,3 +343,21 @@ def hover_model() -> Model:
 def small_angle_model() -> Model:
     """The small-angle hover (8.25)-(8.26), Table 8.5 small-angle column: a ``workbench.models`` entry."""
     return Hover(variant="small_angle").model
+
+
+def linear_model(params=None) -> Model:
+    """The linearised hover of 8.1.5: dx/dt = A (x - x_e) + B u, the exact Jacobians A = df/dx and
+    B = df/du of the full model (8.23) at x_e = [phi_e, theta_e, 0, 0, 0, 0] and u = 0, kept symbolic
+    in the parameters (for identification). The model is affine in the squared voltages u (8.21), so
+    B is B_u(x_e) of (D.1); the friction enters through its slopes at rest, d_phi,1, d_theta,1 and
+    d_psi,1 + d_psi,2+ (the exponents d_.,0 and d_psi,2- drop out)."""
+    full = Hover(params, variant="full").model
+    x_e = ca.vertcat(full.p[PARAMETER_NAMES.index("phi_e")], full.p[PARAMETER_NAMES.index("theta_e")],
+                     ca.SX.zeros(4))
+    symbols, at_rest = ca.vertcat(full.x, full.u), ca.vertcat(x_e, ca.SX.zeros(4))
+    A = ca.substitute(ca.jacobian(full.rhs, full.x), symbols, at_rest)
+    B = ca.substitute(ca.jacobian(full.rhs, full.u), symbols, at_rest)
+    rhs = ca.mtimes(A, full.x - x_e) + ca.mtimes(B, full.u)
+    return Model("hover_linear", full.x, full.u, rhs, p=full.p, h=full.out, states=STATES, inputs=SQUARED_INPUTS,
+                 outputs=OUTPUTS, parameters=full.parameters,
+                 description="Quanser 3-DOF hover, linearised at the equilibrium (8.1.5)")

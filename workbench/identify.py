@@ -392,7 +392,7 @@ class _Problem:
 
     def __init__(self, model: Model, experiments: Sequence[Experiment], params: Sequence[str], *,
                  fixed: Mapping[str, float] | None, bounds: Mapping | None, free_x0, weights, decimate: int,
-                 integrator: str, substeps: int):
+                 integrator: str, substeps: int, jit: bool = False):
         if not isinstance(model, Model):
             raise TypeError(f"model: expected a workbench.model.Model, got {type(model).__name__}")
         experiments = list(experiments) if not isinstance(experiments, Experiment) else [experiments]
@@ -422,7 +422,8 @@ class _Problem:
         self.steps = {}
         for dt in dts:
             options = {"dt": dt, "substeps": substeps} if integrator == "rk4" else {"dt": dt}
-            self.steps[dt] = model.function(integrator, **options)
+            step = model.function(integrator, **options)
+            self.steps[dt] = _compiled(step) if jit else step
         self.h = model.function("h")
 
     def _weights(self, weights) -> np.ndarray:
@@ -552,6 +553,22 @@ class _Problem:
         return x0[free]
 
 
+_COMPILED: dict[int, tuple[ca.Function, ca.Function]] = {}
+
+
+def _compiled(step: ca.Function) -> ca.Function:
+    """The one-step Function just-in-time compiled to C (its derivatives too, as CasADi builds them),
+    via the system compiler; kept per step Function so that later estimations reuse the binaries."""
+    if step.is_a("MXFunction"):
+        raise ValueError("jit: only the SX-based RK4 step can be compiled (not CVODES)")
+    if id(step) not in _COMPILED:
+        args = step.sx_in()
+        jitted = ca.Function(f"{step.name()}_jit", args, step.call(args), step.name_in(), step.name_out(),
+                             {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O1"], "verbose": False}})
+        _COMPILED[id(step)] = (step, jitted)  # the step itself is kept so that its id stays unique
+    return _COMPILED[id(step)][1]
+
+
 # ---------------------------------------------------------------------------------------------
 # the NLP formulations
 # ---------------------------------------------------------------------------------------------
@@ -607,7 +624,7 @@ class _NLP:
         f = ca.sumsqr(r) / self.n_res
         nlp = {"x": w, "f": f, "g": g}
         options = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.tol": 1e-10,
-                   "ipopt.max_iter": 200}
+                   "ipopt.max_iter": 200, "ipopt.mu_strategy": "adaptive"}
         if hessian == "gauss-newton":
             lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", g.numel())
             J = ca.jacobian(r, w)
@@ -773,7 +790,7 @@ def estimate(model: Model, experiments: Sequence[Experiment], params: Sequence[s
              weights: Mapping[str, float] | None = None, decimate: int = 1, integrator: str = "rk4",
              substeps: int = 1, shooting_interval: int = 50, hessian: str = "gauss-newton",
              state_guess: Callable[[Experiment], np.ndarray] | None = None, seed: int = 0,
-             covariance: bool = True, ipopt_options: Mapping[str, Any] | None = None,
+             covariance: bool = True, ipopt_options: Mapping[str, Any] | None = None, jit: bool = False,
              **unknown) -> IdentificationResult:
     """Estimate the free ``params`` of ``model`` from ``experiments`` (see the module docstring).
 
@@ -792,6 +809,8 @@ def estimate(model: Model, experiments: Sequence[Experiment], params: Sequence[s
     hessian : "gauss-newton" or "exact".
     state_guess : experiment -> (N, nx) states for node and initial-state guesses.
     ipopt_options : IPOPT options (``tol``, ``max_iter``, ...), with or without the "ipopt." prefix.
+    jit : compile the RK4 step and its derivatives to C first (a few times faster per iteration for
+        long experiments, at a compile time of tens of seconds).
 
     Returns
     -------
@@ -808,7 +827,7 @@ def estimate(model: Model, experiments: Sequence[Experiment], params: Sequence[s
             or shooting_interval < 1:
         raise ValueError(f"shooting_interval: expected a positive integer, got {shooting_interval!r}")
     problem = _Problem(model, experiments, params, fixed=fixed, bounds=bounds, free_x0=free_x0, weights=weights,
-                       decimate=decimate, integrator=integrator, substeps=substeps)
+                       decimate=decimate, integrator=integrator, substeps=substeps, jit=jit)
     points = _start_points(problem, starts, initial, seed)
     for point in points:
         outside = [n for n, v, lo, hi in zip(problem.params, point, problem.lower, problem.upper) if not lo <= v <= hi]
@@ -844,12 +863,13 @@ def estimate_least_squares(model: Model, experiments: Sequence[Experiment], para
                            decimate: int = 1, integrator: str = "rk4", substeps: int = 1,
                            state_guess: Callable[[Experiment], np.ndarray] | None = None,
                            ftol: float = 1e-12, xtol: float = 1e-12, gtol: float = 1e-12,
-                           max_nfev: int | None = None, covariance: bool = True) -> IdentificationResult:
+                           max_nfev: int | None = None, covariance: bool = True,
+                           jit: bool = False) -> IdentificationResult:
     """The peer baseline: scipy.optimize.least_squares (trust-region reflective, 2-point
     finite-difference Jacobians) on the same single-shooting residuals (the same simulation
     Function, evaluated numerically), scaled like :func:`estimate`."""
     problem = _Problem(model, experiments, params, fixed=fixed, bounds=bounds, free_x0=free_x0, weights=weights,
-                       decimate=decimate, integrator=integrator, substeps=substeps)
+                       decimate=decimate, integrator=integrator, substeps=substeps, jit=jit)
     theta0 = _start_points(problem, 1, initial, 0)[0]
     scales = _scales(theta0, problem.lower, problem.upper)
     x0_parts = [problem.x0_guess(k, state_guess) for k in range(len(problem.experiments))]
@@ -887,9 +907,10 @@ def estimate_least_squares(model: Model, experiments: Sequence[Experiment], para
 
 
 def simulate(model: Model, experiment: Experiment, params: Mapping[str, float] | None = None, x0=None, *,
-             integrator: str = "rk4", substeps: int = 1) -> np.ndarray:
+             integrator: str = "rk4", substeps: int = 1, states: bool = False) -> np.ndarray:
     """Outputs (N, ny) of ``model`` with parameters ``params`` (overrides of the defaults) driven by
-    the experiment's inputs from ``x0`` (default the experiment's x0)."""
+    the experiment's inputs from ``x0`` (default the experiment's x0); the states (N, nx) with
+    ``states=True``."""
     x0 = experiment.x0 if x0 is None else np.asarray(x0, dtype=float).ravel()
     if x0 is None:
         raise ValueError(f"x0: experiment {experiment.name!r} has no initial state; pass x0")
@@ -901,6 +922,8 @@ def simulate(model: Model, experiment: Experiment, params: Mapping[str, float] |
                        substeps=substeps)
     theta = model.parameter_vector(params)[[0]]
     X = np.array(problem.simulation_function(0)(theta, exp.x0))
+    if states:
+        return X.T
     p = model.parameter_vector(params)
     return np.array(problem.h.map(exp.samples)(X, p)).T
 

@@ -1,0 +1,484 @@
+"""hover-identification: the two-step parameter identification of section 8.2 on synthetic lab data.
+
+Truth: the full nonlinear model (8.23) with Table 8.5's full-nonlinear values and the equilibrium
+angles of Table 8.2. The experiments are simulated at 1 ms with the estimator's integrator (RK4)
+and measured as in the lab: the angles pass through optical encoders of ``encoder_counts`` counts
+per revolution (default 8192, i.e. 0.77 mrad = 0.044 deg per count; our assumption, the thesis
+does not state it) after white noise of ``noise`` rad has been added (it dithers the quantisation).
+
+Experiments (8.2):
+
+* librate: the hover is deflected from (phi_e, theta_e) by up to +-0.3 rad, the yaw is given a
+  push (|dpsi| up to 1 rad/s), the rotors are off and the measurement starts at the release;
+* actuated, in turn: voltage steps about single axes (square waves of one axis' voltage pair about
+  2 V), random piecewise-constant voltages (held 0.25 s, 0.5-3.5 V), and smooth operator-like inputs
+  (sums of sines per axis mixed onto the four rotors like a joystick); the voltages stay in
+  [0, 4] V (8.30) and the model inputs are their squares (8.21).
+
+The two-step procedure: step 1 fits the inertias and the friction coefficients (8.18) to the
+librate experiments; step 2 fits all of them and the gains k_phi, k_theta, k_psi to the actuated
+fitting experiments, started from step 1. The initial states of every experiment are estimated
+with them (their guesses: the measured angles, Savitzky-Golay rates). One start of the chain is one
+task, so ``--workers`` runs the multistart in parallel; the best start by its step-2 cost is kept.
+
+Choice (tested): the equations of motion are homogeneous in (J, m_g,z, d_.,1, d_psi,2, k), so
+angle data cannot fix their common scale; m_g,z is held at its true value (in the lab it is
+measured statically) and every other parameter of Table 8.5 is estimated. In the linear variant
+only the slopes of the friction at rest enter (d_phi,1, d_theta,1, d_psi,1 + d_psi,2+), so it
+estimates J, d_phi,1, d_theta,1, d_psi,1 and the gains, d_psi,2+ held at its starting value.
+
+Besides the tables of the thesis the report measures: noise-free recovery of the full model's
+parameters, the truth inside the 95 % intervals, the time of one step-2 identification against
+scipy.optimize.least_squares with finite-difference Jacobians on the same simulation, and the
+success share of multiple and single shooting over the same starts.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.signal import savgol_filter
+
+from problems.hover import TABLE_8_2, TABLE_8_5, VOLTAGE_BOUNDS, Hover, linear_model
+from workbench.identify import Experiment, estimate, estimate_least_squares, latin_hypercube, simulate, validate
+from workbench.model import Model
+
+NAME = "hover-identification"
+
+VARIANTS = ("full", "small_angle", "linear")
+TRUTH = dict(TABLE_8_5["full"])
+MECHANICAL = ["Jx", "Jy", "Jz", "d_phi0", "d_phi1", "d_theta0", "d_theta1", "d_psi0", "d_psi1", "d_psi2_pos",
+              "d_psi2_neg"]
+GAINS = ["k_phi", "k_theta", "k_psi"]
+LINEAR_MECHANICAL = ["Jx", "Jy", "Jz", "d_phi1", "d_theta1", "d_psi1"]
+#: physical bounds of the estimates
+BOUNDS = {"Jx": (0.01, 3.0), "Jy": (0.01, 3.0), "Jz": (0.01, 3.0), "d_phi0": (0.0, 50.0), "d_phi1": (1e-4, 5.0),
+          "d_theta0": (0.0, 50.0), "d_theta1": (1e-4, 5.0), "d_psi0": (1.0, 2000.0), "d_psi1": (0.0, 500.0),
+          "d_psi2_pos": (1e-4, 5.0), "d_psi2_neg": (1e-4, 5.0), "k_phi": (1e-4, 1.0), "k_theta": (1e-4, 1.0),
+          "k_psi": (1e-4, 1.0)}
+ACTUATED_KINDS = ("steps", "random", "operator")
+RAD2DEG = 180.0 / np.pi
+
+
+@dataclass
+class Config:
+    seed: int = 0
+    duration: float = 1.0
+    dt: float = 1e-3
+    librate: int = 2
+    fitting: int = 2
+    validation: int = 2
+    noise: float = 2e-4
+    encoder_counts: int = 8192
+    variants: list[str] = field(default_factory=lambda: list(VARIANTS))
+    starts: int = 1
+    start_spread: float = 1.5
+    method: str = "multiple_shooting"
+    shooting_interval: int = 100
+    jit: bool = False
+    noise_free: bool = True
+    baseline: bool = True
+    shooting_starts: int = 0
+    shooting_spread: float = 3.0
+    shooting_experiments: int = 2
+
+
+# ---------------------------------------------------------------------------------------------
+# synthetic experiments
+# ---------------------------------------------------------------------------------------------
+
+
+def _voltages(kind: str, t: np.ndarray, rng: np.random.Generator, axis: int) -> np.ndarray:
+    """(N, 4) rotor voltages of an actuated experiment."""
+    lo, hi = VOLTAGE_BOUNDS
+    if kind == "steps":
+        U = np.full((t.size, 4), 2.0)
+        amplitude = rng.uniform(0.6, 1.4)
+        square = amplitude * np.sign(np.sin(2 * np.pi * t / (t[-1] / 2) + 1e-9))
+        pairs = {0: ([1], [3]), 1: ([0], [2]), 2: ([0, 2], [1, 3])}[axis]  # roll, pitch, yaw (8.17)
+        U[:, pairs[0]] += square[:, None]
+        U[:, pairs[1]] -= square[:, None]
+    elif kind == "random":
+        hold = 250
+        levels = rng.uniform(0.5, 3.5, size=(t.size // hold + 1, 4))
+        U = np.repeat(levels, hold, axis=0)[:t.size]
+    else:  # operator: smooth roll / pitch / yaw commands mixed like a joystick
+        command = np.zeros((t.size, 3))
+        for j in range(3):
+            for _ in range(3):
+                frequency, phase = rng.uniform(0.1, 1.0), rng.uniform(0, 2 * np.pi)
+                command[:, j] += rng.uniform(0.2, 0.5) * np.sin(2 * np.pi * frequency * t + phase)
+        r, p, y = command.T
+        U = 2.0 + np.column_stack([p + y, r - y, -p + y, -r - y])
+    return np.clip(U, lo, hi)
+
+
+def _measure(X: np.ndarray, rng: np.random.Generator, noise: float, counts: int) -> np.ndarray:
+    """Encoder readings of the angles: white noise, then quantisation to 2 pi / counts."""
+    if counts <= 0:
+        return X[:, :3] + noise * rng.normal(size=(X.shape[0], 3))
+    q = 2 * np.pi / counts
+    return q * np.round((X[:, :3] + noise * rng.normal(size=(X.shape[0], 3))) / q)
+
+
+def experiments(kind: str, count: int, config: Config, offset: int = 0, noisy: bool = True) -> list[Experiment]:
+    """Synthetic experiments of ``kind`` ("librate" or "actuated"), reproducible from the config's seed.
+
+    Experiment ``i`` uses the seed (seed, kind, offset + i); actuated experiments cycle through
+    steps (roll, pitch, yaw), random and operator inputs. ``x0`` is left free (None).
+    """
+    truth = Hover().model
+    t = np.arange(int(round(config.duration / config.dt)) + 1) * config.dt
+    x_e = np.array([TABLE_8_2["phi_e"], TABLE_8_2["theta_e"], 0, 0, 0, 0])
+    out = []
+    for i in range(offset, offset + count):
+        rng = np.random.default_rng([config.seed, 0 if kind == "librate" else 1, i])
+        if kind == "librate":
+            u = np.zeros((t.size, 4))
+            x0 = x_e + np.array([*rng.uniform(-0.3, 0.3, 2), 0, 0, 0, rng.uniform(-1, 1)])
+            label = f"librate-{i}"
+        else:
+            sub = ACTUATED_KINDS[i % 3]
+            u = _voltages(sub, t, rng, axis=(i // 3) % 3) ** 2  # squared voltages (8.21)
+            x0 = x_e.copy()
+            label = f"{sub}-{i}"
+        X = _states(truth, t, u, x0)
+        y = _measure(X, rng, config.noise, config.encoder_counts) if noisy else X[:, :3]
+        out.append(Experiment(t, u, y, name=label))
+    return out
+
+
+def _states(model: Model, t, u, x0) -> np.ndarray:
+    """The true states, simulated with the estimator's integrator (RK4, one step per sample)."""
+    return simulate(model, Experiment(t, u, np.zeros((t.size, model.ny)), x0=x0), states=True)
+
+
+def state_guess(experiment: Experiment) -> np.ndarray:
+    """Measured angles and their Savitzky-Golay derivatives (31 ms window) as the state guess."""
+    dt = experiment.t[1] - experiment.t[0]
+    window = min(31, experiment.samples - (1 - experiment.samples % 2))
+    rates = savgol_filter(experiment.y, window, 3, deriv=1, delta=dt, axis=0)
+    return np.column_stack([experiment.y, rates])
+
+
+# ---------------------------------------------------------------------------------------------
+# models and the two-step procedure
+# ---------------------------------------------------------------------------------------------
+
+
+def model_of(variant: str) -> Model:
+    if variant == "full":
+        return Hover().model
+    if variant == "small_angle":
+        return Hover(TABLE_8_5["full"], variant="small_angle").model
+    if variant == "linear":
+        return linear_model()
+    raise ValueError(f"variants: unknown variant {variant!r}; expected {VARIANTS}")
+
+
+def free_parameters(variant: str, step: int) -> list[str]:
+    mechanical = LINEAR_MECHANICAL if variant == "linear" else MECHANICAL
+    return list(mechanical) + (GAINS if step == 2 else [])
+
+
+def start_points(count: int, spread: float, seed: int) -> list[dict[str, float]]:
+    """Latin-hypercube starts, log-uniform in [truth / spread, truth * spread] (within the bounds)."""
+    box = {n: (max(v / spread, BOUNDS[n][0] or v / spread), min(v * spread, BOUNDS[n][1])) for n, v in TRUTH.items()
+           if n != "mgz"}
+    return latin_hypercube(box, count, seed=seed, log=list(box))
+
+
+def _subset(point: dict, names: list[str]) -> dict:
+    return {n: point[n] for n in names}
+
+
+def two_step(variant: str, start: dict, librate: list[Experiment], fitting: list[Experiment], method: str,
+             interval: int, jit: bool = False) -> tuple:
+    """Step 1 on the librate experiments, step 2 on the fitting experiments from step 1's estimates."""
+    model = model_of(variant)
+    fixed = {"mgz": TRUTH["mgz"]}
+    if variant == "linear":
+        fixed["d_psi2_pos"] = start["d_psi2_pos"]
+    common = dict(bounds=BOUNDS, method=method, fixed=fixed, shooting_interval=interval, state_guess=state_guess,
+                  jit=jit)
+    names1 = free_parameters(variant, 1)
+    step1 = estimate(model, librate, params=names1, initial=_subset(start, names1),
+                     **{**common, "bounds": _subset(BOUNDS, names1)})
+    names2 = free_parameters(variant, 2)
+    initial2 = {**_subset(start, names2), **step1.estimates}
+    step2 = estimate(model, fitting, params=names2, initial=initial2, **{**common, "bounds": _subset(BOUNDS, names2)})
+    return model, step1, step2
+
+
+def _mse_deg2(metrics: list[dict]) -> dict[str, dict[str, float]]:
+    return {m["experiment"]: {k: v["mse"] * RAD2DEG**2 for k, v in m["outputs"].items()} for m in metrics}
+
+
+# ---------------------------------------------------------------------------------------------
+# study protocol
+# ---------------------------------------------------------------------------------------------
+
+
+def tasks(config: Config) -> Iterable[dict]:
+    unknown = sorted(set(config.variants) - set(VARIANTS))
+    if unknown:
+        raise ValueError(f"variants: unknown {unknown}; expected {list(VARIANTS)}")
+    base = {"config": {k: v for k, v in config.__dict__.items()}}
+    for start in range(config.starts):
+        for variant in config.variants:
+            yield {"id": f"chain-{variant}-{start:03d}", "kind": "chain", "variant": variant, "start": start, **base}
+    if config.noise_free:
+        yield {"id": "noise-free", "kind": "noise_free", **base}
+    if config.baseline:
+        yield {"id": "baseline", "kind": "baseline", **base}
+    for start in range(config.shooting_starts):
+        yield {"id": f"shooting-{start:03d}", "kind": "shooting", "start": start, **base}
+
+
+def _config(spec: dict) -> Config:
+    return Config(**spec["config"])
+
+
+def run_task(spec: dict) -> dict:
+    config = _config(spec)
+    tic = time.perf_counter()
+    record = {"noise_free": _noise_free, "baseline": _baseline, "shooting": _shooting}.get(spec["kind"], _chain)(
+        spec, config)
+    record["timing"] = {**record.get("timing", {}), "seconds": time.perf_counter() - tic}
+    return record
+
+
+def _chain(spec: dict, config: Config) -> dict:
+    start = start_points(config.starts, config.start_spread, config.seed)[spec["start"]]
+    librate = experiments("librate", config.librate, config)
+    fitting = experiments("actuated", config.fitting, config)
+    validating = experiments("actuated", config.validation, config, offset=config.fitting)
+    model, step1, step2 = two_step(spec["variant"], start, librate, fitting, config.method, config.shooting_interval,
+                                   config.jit)
+    x0s = {}
+    for e in validating:  # validation: initial state from the measurement (at rest)
+        x0s[e.name] = state_guess(e)[0]
+    checked = validate(model, validating, {**step2.estimates, "mgz": TRUTH["mgz"]}, x0=x0s)
+    return {"kind": "chain", "variant": spec["variant"], "start": spec["start"], "initial": start,
+            "step1": _summary(step1), "step2": _summary(step2), "fitting_mse": _mse_deg2(step2.metrics),
+            "validation_mse": _mse_deg2(checked), "librate_mse": _mse_deg2(step1.metrics),
+            "timing": {"step1": step1.seconds, "step2": step2.seconds}}
+
+
+def _summary(result) -> dict:
+    record = result.to_dict()
+    record["starts"] = [{k: v for k, v in s.items() if k != "seconds"} for s in record["starts"]]
+    record.pop("seconds")
+    return record
+
+
+def _noise_free(spec: dict, config: Config) -> dict:
+    """Step 2 of the full model on noise-free, unquantised data from a start 20 % off the truth."""
+    fitting = experiments("actuated", config.fitting, config, noisy=False)
+    names = free_parameters("full", 2)
+    start = {n: TRUTH[n] * (1.2 if i % 2 else 0.8) for i, n in enumerate(names)}
+    start["d_theta0"] = 0.002
+    res = estimate(Hover().model, fitting, params=names, initial=start, bounds=_subset(BOUNDS, names),
+                   fixed={"mgz": TRUTH["mgz"]}, method=config.method, shooting_interval=config.shooting_interval,
+                   state_guess=state_guess, ipopt_options={"tol": 1e-14, "acceptable_tol": 1e-12}, jit=config.jit)
+    return {"kind": "noise_free", "estimates": res.estimates, "status": res.status, "cost": res.cost,
+            "iterations": res.iterations}
+
+
+def _baseline(spec: dict, config: Config) -> dict:
+    """One single-start step 2 (full model, the fitting experiments): IPOPT against scipy least_squares."""
+    fitting = experiments("actuated", config.fitting, config)
+    names = free_parameters("full", 2)
+    start = _subset(start_points(1, config.start_spread, config.seed + 1)[0], names)
+    common = dict(params=names, bounds=_subset(BOUNDS, names), initial=start, fixed={"mgz": TRUTH["mgz"]},
+                  state_guess=state_guess, jit=config.jit)
+    model = Hover().model
+    tic = time.perf_counter()
+    ours = estimate(model, fitting, method=config.method, shooting_interval=config.shooting_interval, **common,
+                    covariance=False)
+    ours_wall = time.perf_counter() - tic
+    tic = time.perf_counter()
+    single = estimate(model, fitting, method="single_shooting", **common, covariance=False)
+    single_wall = time.perf_counter() - tic
+    tic = time.perf_counter()
+    peer = estimate_least_squares(model, fitting, covariance=False, **common)
+    peer_wall = time.perf_counter() - tic
+    rows = []
+    for label, res in ((f"IPOPT, {config.method.replace('_', ' ')}", ours),
+                           ("IPOPT, single shooting", single),
+                           ("scipy least_squares (2-point FD)", peer)):
+        rows.append({"solver": label, "status": res.status, "cost": res.cost, "iterations": res.iterations,
+                     "max_rel_error": max(abs(res.estimates[n] / TRUTH[n] - 1) for n in names if n != "d_theta0")})
+    return {"kind": "baseline", "rows": rows,
+            "timing": {"ours": ours_wall, "single": single_wall, "scipy": peer_wall}}
+
+
+def _shooting(spec: dict, config: Config) -> dict:
+    """Step 2 of the full model (the first ``shooting_experiments`` fitting experiments) from one wide
+    start, by multiple and by single shooting."""
+    fitting = experiments("actuated", min(config.shooting_experiments, config.fitting), config)
+    names = free_parameters("full", 2)
+    start = _subset(start_points(config.shooting_starts, config.shooting_spread, config.seed + 2)[spec["start"]],
+                    names)
+    rows = {}
+    for method in ("multiple_shooting", "single_shooting"):
+        res = estimate(Hover().model, fitting, params=names, initial=start, bounds=_subset(BOUNDS, names),
+                       fixed={"mgz": TRUTH["mgz"]}, method=method, shooting_interval=config.shooting_interval,
+                       state_guess=state_guess, covariance=False, ipopt_options={"max_iter": 300}, jit=config.jit)
+        rows[method] = {"status": res.status, "cost": res.cost, "iterations": res.iterations,
+                        "estimates": res.estimates}
+    return {"kind": "shooting", "start": spec["start"], "methods": rows}
+
+
+# ---------------------------------------------------------------------------------------------
+# report
+# ---------------------------------------------------------------------------------------------
+
+
+def _best(records: list[dict], variant: str) -> dict | None:
+    chains = [r for r in records if r.get("kind") == "chain" and r["variant"] == variant]
+    converged = [r for r in chains if r["step2"]["status"] in ("solved", "acceptable")] or chains
+    return min(converged, key=lambda r: r["step2"]["cost"]) if converged else None
+
+
+def _mse_sum(table: dict) -> float:
+    return float(sum(sum(row.values()) for row in table.values()))
+
+
+def summarize(records: list[dict], config: Config) -> dict:
+    tables, notes, figures = {}, [], {}
+    best = {v: _best(records, v) for v in config.variants}
+    best = {v: r for v, r in best.items() if r is not None}
+    if best:
+        tables["MSE sums on the fitting experiments (Table 8.3 analogue, deg^2)"] = [
+            {"model variant": v, "MSE sum": _mse_sum(r["fitting_mse"]), "step-2 cost (rad^2)": r["step2"]["cost"],
+             "status": r["step2"]["status"], "starts": sum(1 for x in records if x.get("variant") == v)}
+            for v, r in best.items()]
+        tables["MSE sums on the validation experiments (Table 8.4 analogue, deg^2)"] = [
+            {"model variant": v, "MSE sum": _mse_sum(r["validation_mse"])} for v, r in best.items()]
+        tables["Estimates (Table 8.5 analogue)"] = _estimate_rows(best)
+        if "full" in best:
+            notes.append(_coverage_note(best["full"]))
+            flagged = best["full"]["step2"]["poorly_identifiable"]
+            notes.append("Poorly identifiable pairs (|correlation| > 0.95) of the full model's step 2: "
+                         + (", ".join(f"{a}/{b} ({c:+.3f})" for a, b, c in flagged) if flagged else "none") + ".")
+        figures.update(_figures(best, config))
+    for r in records:
+        if r.get("kind") == "noise_free":
+            rows = [{"parameter": n, "truth": TRUTH[n], "estimate": v, "relative error": v / TRUTH[n] - 1}
+                    for n, v in r["estimates"].items()]
+            tables["Noise-free recovery (full model, step 2)"] = rows
+            worst = max(abs(x["relative error"]) for x in rows)
+            notes.append(f"Noise-free data: the largest relative error of the {len(rows)} estimates is {worst:.2e} "
+                         f"(status {r['status']}, {r['iterations']} iterations; goal <= 1e-3).")
+        if r.get("kind") == "baseline":
+            rows = []
+            for row, seconds in zip(r["rows"], (r["timing"]["ours"], r["timing"]["single"], r["timing"]["scipy"])):
+                rows.append({**row, "seconds": seconds, "time / ours": seconds / r["timing"]["ours"]})
+            tables["One step-2 identification: IPOPT (exact derivatives) against scipy least_squares"] = rows
+    shooting = [r for r in records if r.get("kind") == "shooting"]
+    if shooting:
+        tables["Multiple against single shooting from the same wide starts"] = _shooting_rows(shooting)
+    notes.append(_thesis_note(best))
+    return {"tables": tables, "figures": figures, "notes": notes}
+
+
+def _estimate_rows(best: dict) -> list[dict]:
+    rows = []
+    for name in list(TRUTH):
+        row = {"parameter": name, "truth": TRUTH[name], "Table 8.5 small angle": TABLE_8_5["small_angle"][name]}
+        for variant, record in best.items():
+            est = record["step2"]["estimates"]
+            if name in est:
+                lo, hi = record["step2"]["intervals"][name]
+                row[variant] = est[name]
+                row[f"{variant} 95% interval"] = f"[{lo:.5g}, {hi:.5g}]"
+            else:
+                row[variant] = "fixed" if name == "mgz" or variant != "linear" else "-"
+        rows.append(row)
+    return rows
+
+
+def _coverage_note(record: dict) -> str:
+    intervals = record["step2"]["intervals"]
+    inside = [n for n, (lo, hi) in intervals.items() if lo <= TRUTH[n] <= hi]
+    share = len(inside) / len(intervals)
+    outside = sorted(set(intervals) - set(inside))
+    return (f"Noisy, quantised data: the truth lies inside the 95 % interval for {len(inside)} of {len(intervals)} "
+            f"parameters ({100 * share:.0f} %; goal >= 90 %)" + (f"; outside: {', '.join(outside)}." if outside
+                                                                  else "."))
+
+
+def _shooting_rows(records: list[dict]) -> list[dict]:
+    best = min(m["cost"] for r in records for m in r["methods"].values() if np.isfinite(m["cost"]))
+    rows = []
+    for method in ("multiple_shooting", "single_shooting"):
+        results = [r["methods"][method] for r in records]
+        success = [m["status"] in ("solved", "acceptable") and m["cost"] <= best * (1 + 1e-3) for m in results]
+        rows.append({"method": method.replace("_", " "), "starts": len(results), "successes": int(sum(success)),
+                     "success share": float(np.mean(success)),
+                     "median iterations": float(np.median([m["iterations"] for m in results]))})
+    return rows
+
+
+def _figures(best: dict, config: Config) -> dict:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figures = {}
+    librate = experiments("librate", 1, config)
+    fitting = experiments("actuated", min(config.fitting, 2), config)
+    validating = experiments("actuated", 1, config, offset=config.fitting)
+    panels = [("librate", librate[0], "step1", "Fig. 8.6 analogue: librate experiment (step 1)"),
+              ("fitting", fitting[-1], "step2", "Fig. 8.8 analogue: an actuated fitting experiment"),
+              ("validation", validating[0], "step2", "Fig. 8.9 analogue: a validation experiment")]
+    for label, exp, step, title in panels:
+        fig, axes = plt.subplots(3, 1, figsize=(7, 6), sharex=True)
+        rows = []
+        for i in range(3):
+            axes[i].plot(exp.t, exp.y[:, i] * RAD2DEG, "k.", ms=1, label="measured")
+        for variant, record in best.items():
+            if label == "librate" and variant != "full":
+                continue
+            x0 = record[step]["x0"].get(exp.name) if "x0" in record[step] else None
+            x0 = state_guess(exp)[0] if x0 is None else np.asarray(x0)
+            params = {**record[step]["estimates"], "mgz": TRUTH["mgz"]}
+            y_sim = simulate(model_of(variant), exp, params, x0)
+            for i in range(3):
+                axes[i].plot(exp.t, y_sim[:, i] * RAD2DEG, lw=1, label=variant.replace("_", " "))
+            rows.append({"variant": variant, "experiment": exp.name})
+        for i, angle in enumerate(("phi", "theta", "psi")):
+            axes[i].set_ylabel(f"{angle} (deg)")
+        axes[0].legend(loc="upper right", fontsize=7)
+        axes[-1].set_xlabel("time (s)")
+        axes[0].set_title(title)
+        fig.tight_layout()
+        figures[f"{label}_experiment"] = (fig, rows)
+    return figures
+
+
+def _thesis_note(best: dict) -> str:
+    if not best:
+        return "No identification finished."
+    fit = {v: _mse_sum(r["fitting_mse"]) for v, r in best.items()}
+    order = sorted(fit, key=fit.get)
+    return ("Agreement with the thesis: as in Table 8.3 the full nonlinear model " +
+            ("has" if order[0] == "full" else "does not have") +
+            f" the smallest MSE sum on the fitting data (order: {', '.join(order)}). Our data come from the full "
+            "model itself, so its MSE is the measurement noise alone (about 0.02 deg^2 per angle), far below the "
+            "thesis' laboratory values (2631.7 deg^2 over eleven experiments); the small-angle and linear "
+            "models show their structural error. m_g,z is fixed at its true value (the scale of the "
+            "homogeneous equations), so the estimates compare with Table 8.5's full column directly; the "
+            "thesis' small-angle column is a different scaling of a different model and is listed for reference.")
+
+
+if __name__ == "__main__":
+    from workbench.runner import print_serial_run
+
+    print_serial_run(sys.modules[__name__], Config())

@@ -1,0 +1,61 @@
+"""hover-identification: synthetic lab data, the linear variant, and the study at a tiny size."""
+
+import numpy as np
+import pytest
+
+import studies.hover_identification as study
+from problems.hover import Hover, linear_model
+
+
+def test_linear_variant_has_the_full_models_jacobians_at_rest():
+    hover, linear = Hover(), linear_model()
+    A_full, B_full = hover.model.linearize(hover.x_equilibrium, np.zeros(4))
+    A_lin, B_lin = linear.linearize(np.zeros(6), np.ones(4))  # constant Jacobians
+    np.testing.assert_allclose(A_lin, A_full, atol=1e-14)
+    np.testing.assert_allclose(B_lin, B_full, atol=1e-14)
+    np.testing.assert_allclose(linear.f(hover.x_equilibrium, np.zeros(4)), 0.0, atol=1e-15)
+    # friction slopes at rest only: d_psi,2- and the exponents do not enter
+    assert np.allclose(linear.linearize(np.zeros(6), np.zeros(4), {"d_psi2_neg": 9.0, "d_phi0": 3.0})[0], A_lin)
+
+
+def test_measurements_are_quantised_and_inputs_within_the_voltage_limits():
+    config = study.Config(duration=0.5)
+    exps = study.experiments("actuated", 3, config) + study.experiments("librate", 1, config)
+    q = 2 * np.pi / config.encoder_counts
+    for exp in exps:
+        counts = exp.y / q
+        np.testing.assert_allclose(counts, np.round(counts), atol=1e-9)
+        assert exp.u.min() >= 0.0 and exp.u.max() <= 16.0  # (0..4 V)^2
+        assert exp.sample_time() == pytest.approx(1e-3)
+    assert np.all(exps[-1].u == 0)  # librate: rotors off
+    again = study.experiments("actuated", 3, config)
+    np.testing.assert_array_equal(again[1].y, exps[1].y)  # reproducible from the seed
+
+
+def test_start_points_lie_in_the_bounds():
+    for point in study.start_points(5, 3.0, seed=1):
+        for name, value in point.items():
+            lo, hi = study.BOUNDS[name]
+            assert lo <= value <= hi
+
+
+@pytest.mark.slow
+def test_study_at_a_tiny_size():
+    config = study.Config(duration=0.25, librate=1, fitting=1, validation=1, variants=["full", "linear"],
+                          shooting_interval=50, shooting_starts=1, baseline=True, noise_free=True)
+    specs = list(study.tasks(config))
+    assert [s["id"] for s in specs] == ["chain-full-000", "chain-linear-000", "noise-free", "baseline",
+                                        "shooting-000"]
+    records = [study.run_task(s) for s in specs]
+    full = records[0]
+    assert full["step2"]["status"] in ("solved", "acceptable")
+    assert set(full["step2"]["estimates"]) == set(study.free_parameters("full", 2))
+    assert "mgz" not in records[1]["step2"]["estimates"] and "d_phi0" not in records[1]["step2"]["estimates"]
+    assert records[2]["cost"] < 1e-12  # noise-free data: the truth is a zero-residual minimiser
+    report = study.summarize(records, config)
+    titles = " ".join(report["tables"])
+    for key in ("Table 8.3", "Table 8.4", "Table 8.5", "Noise-free", "scipy", "Multiple against single"):
+        assert key in titles
+    assert {"librate_experiment", "fitting_experiment", "validation_experiment"} <= set(report["figures"])
+    fitting = report["tables"]["MSE sums on the fitting experiments (Table 8.3 analogue, deg^2)"]
+    assert {row["model variant"] for row in fitting} == {"full", "linear"}
