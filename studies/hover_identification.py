@@ -143,7 +143,7 @@ def experiments(kind: str, count: int, config: Config, offset: int = 0, noisy: b
             label = f"librate-{i}"
         else:
             sub = ACTUATED_KINDS[i % 3]
-            u = _voltages(sub, t, rng, axis=(i // 3) % 3) ** 2  # squared voltages (8.21)
+            u = _voltages(sub, t, rng, axis=(i // 3 + 2) % 3) ** 2  # squared voltages (8.21); yaw first
             x0 = x_e.copy()
             label = f"{sub}-{i}"
         X = _states(truth, t, u, x0)
