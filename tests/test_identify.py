@@ -139,6 +139,8 @@ def test_scipy_baseline_reaches_the_same_cost(msd):
     peer = estimate_least_squares(msd, [exp], params=list(TRUTH), bounds=BOUNDS)
     assert peer.status == "solved"
     assert peer.cost == pytest.approx(ours.cost, rel=1e-6)
+    quick = estimate(msd, [exp], params=list(TRUTH), bounds=BOUNDS, covariance=False)
+    assert quick.cost == pytest.approx(ours.cost, rel=1e-6) and np.isnan(quick.stderr["k"])
     np.testing.assert_allclose(list(peer.estimates.values()), list(ours.estimates.values()), rtol=1e-4)
 
 

@@ -754,8 +754,9 @@ def _result(problem: _Problem, theta, x0s, status, iterations, seconds, method, 
     names = problem.params
     if covariance:
         cov, cost, dof = _covariance(problem, theta, x0s)
-    else:
-        cov, cost, dof = np.full((len(names),) * 2, np.nan), float("nan"), 0
+    else:  # the cost of the single-shooting simulation, as with the covariance
+        r = np.array(problem.single_shooting_function()(theta, np.concatenate(x0s) if x0s else np.zeros(0)))
+        cov, cost, dof = np.full((len(names),) * 2, np.nan), float(np.sum(r**2)), 0
     stderr, intervals, corr, flagged = _uncertainty(names, theta, cov, max(dof, 1))
     return IdentificationResult(
         estimates={n: float(v) for n, v in zip(names, theta)}, stderr=stderr, intervals=intervals,
