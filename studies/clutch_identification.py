@@ -368,7 +368,7 @@ def summarize(records: list[dict], config: Config) -> dict:
         d = parts["damping"]
         tables["Damping coefficient by a simulation-based NLP (C.5.4)"] = [
             {"parameter": "d2 (N s/m)", "start": d["start"], "estimate": d["estimate"], "truth": d["truth"],
-             "95% interval": f"[{d['interval'][0]:.4g}, {d['interval'][1]:.4g}]", "status": d["status"],
+             "95% interval": f"[{d['interval'][0]:.6g}, {d['interval'][1]:.6g}]", "status": d["status"],
              "fit %": d["fit"]}]
         if not d["stays_below_s2_max"]:
             notes.append("The damping test signal left [0, s2_max]; d2 is then not the only damping.")
@@ -377,7 +377,57 @@ def summarize(records: list[dict], config: Config) -> dict:
                  "RMSE in % of max Fm, since an MSE has units N^2). Our synthetic map is smooth, so the fit error "
                  "is the sensor noise plus the polynomial's misfit of the saturation. The inductance split (C.48) "
                  "is determined only through its constraints; step 1 recovers the incremental inductance L~.")
-    return {"tables": tables, "figures": {}, "notes": notes}
+    figures = _figures(config, parts)
+    return {"tables": tables, "figures": figures, "notes": notes}
+
+
+def _figures(config: Config, parts: dict) -> dict:
+    """Figs C.22 and C.24 analogues, recomputed from the config (the data are reproducible)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figures = {}
+    if "force" in parts:
+        data = stationary_points(config)
+        fit = polynomial_fit(data["s_meas"], data["i_meas"], data["F_meas"], config.force_degree)
+        fig, ax = plt.subplots(figsize=(6, 4))
+        rows = []
+        positions = np.unique(np.repeat(np.linspace(0.0, ClutchActuator().params.s1_max, config.positions),
+                                        duty_sequence(config).size))
+        for s in positions[:: max(1, positions.size // 4)]:
+            mask = np.isclose(data["s"] - data["F"] / config.fixation_stiffness, s, atol=1e-9)
+            currents = np.linspace(0, data["i"].max(), 100)
+            line = ax.plot(currents, fit(np.full(100, s), currents), lw=1, label=f"fit, s1 = {1e3 * s:.2f} mm")
+            ax.plot(data["i_meas"][mask], data["F_meas"][mask], ".", ms=3, color=line[0].get_color())
+            rows.append({"s1_mm": float(1e3 * s), "points": int(mask.sum())})
+        ax.set_xlabel("current i (A)")
+        ax.set_ylabel("magnetic force Fm (N)")
+        ax.set_title("Fig. C.22 analogue: stationary points (dots, at the positions the yielding\n"
+                     "fixation reaches) and the degree-9 fit at the blocked position (lines)", fontsize=9)
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        figures["force_map"] = (fig, rows)
+    if "springs" in parts:
+        clutch = ClutchActuator()
+        s = np.linspace(0.0, clutch.params.s1_max, config.spring_points)
+        est = parts["springs"]["estimates"]
+        p = clutch.params
+        s2_max = (est["k_el"] * p.s_kp + est["F1_pl"] - est["F2_pl"]) / (est["k_el"] + est["k2"])
+        fitted = np.where(s < s2_max, est["F2_pl"] + est["k2"] * s + np.where(s >= p.s_kp, est["k_el"] * (s - p.s_kp),
+                                                                                0.0),
+                          est["F1_pl"] + est["k1"] * (s - s2_max))
+        fig, ax = plt.subplots(figsize=(6, 4))
+        ax.semilogy(1e3 * s, clutch.spring_force(s), "k", lw=2, alpha=0.4, label="truth")
+        ax.semilogy(1e3 * s, fitted, "r--", lw=1, label="identified (one line per region)")
+        ax.set_xlabel("armature position s1 (mm)")
+        ax.set_ylabel("spring force (N)")
+        ax.set_title("Fig. C.24 analogue: return spring, elasticity and main spring")
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        figures["springs"] = (fig, [{"s2_max_identified_mm": float(1e3 * s2_max), "s2_max_true_mm": 1e3 * p.s2_max}])
+    return figures
 
 
 if __name__ == "__main__":

@@ -69,3 +69,4 @@ def test_study_at_a_tiny_size():
     assert records[1]["qp_status"] == ["solved"] and records[1]["steps"] == 2 * 76
     report = study.summarize(records, config)
     assert len(report["tables"]) == 4 and report["notes"]
+    assert set(report["figures"]) == {"force_map", "springs"}
