@@ -383,7 +383,10 @@ def summarize(records: list[dict], config: Config) -> dict:
     shooting = [r for r in records if r.get("kind") == "shooting"]
     if shooting:
         tables["Multiple against single shooting from the same wide starts"] = _shooting_rows(shooting)
-    notes.append(_thesis_note(best))
+        notes.append("A start succeeds when IPOPT reports solved or acceptable and the cost is within 0.1 % of the "
+                     "lowest cost of all starts and both methods.")
+    if best:
+        notes.append(_thesis_note(best))
     return {"tables": tables, "figures": figures, "notes": notes}
 
 
@@ -464,8 +467,6 @@ def _figures(best: dict, config: Config) -> dict:
 
 
 def _thesis_note(best: dict) -> str:
-    if not best:
-        return "No identification finished."
     fit = {v: _mse_sum(r["fitting_mse"]) for v, r in best.items()}
     order = sorted(fit, key=fit.get)
     return ("Agreement with the thesis: as in Table 8.3 the full nonlinear model " +
