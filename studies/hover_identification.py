@@ -44,6 +44,7 @@ import numpy as np
 from scipy.signal import savgol_filter
 
 from problems.hover import TABLE_8_2, TABLE_8_5, VOLTAGE_BOUNDS, Hover, linear_model
+from workbench.errors import InvalidValueError
 from workbench.identify import Experiment, estimate, estimate_least_squares, latin_hypercube, simulate, validate
 from workbench.model import Model
 
@@ -177,7 +178,7 @@ def model_of(variant: str) -> Model:
         return Hover(TABLE_8_5["full"], variant="small_angle").model
     if variant == "linear":
         return linear_model()
-    raise ValueError(f"variants: unknown variant {variant!r}; expected {VARIANTS}")
+    raise InvalidValueError(f"variants: unknown variant {variant!r}; expected {VARIANTS}")
 
 
 def free_parameters(variant: str, step: int) -> list[str]:
@@ -226,7 +227,7 @@ def _mse_deg2(metrics: list[dict]) -> dict[str, dict[str, float]]:
 def tasks(config: Config) -> Iterable[dict]:
     unknown = sorted(set(config.variants) - set(VARIANTS))
     if unknown:
-        raise ValueError(f"variants: unknown {unknown}; expected {list(VARIANTS)}")
+        raise InvalidValueError(f"variants: unknown {unknown}; expected {list(VARIANTS)}")
     base = {"config": {k: v for k, v in config.__dict__.items()}}
     for start in range(config.starts):
         for variant in config.variants:

@@ -64,8 +64,10 @@ import scipy.stats
 from scipy.stats import qmc
 
 from workbench.errors import (
+    ArgumentTypeError,
     BoundsError,
     DimensionError,
+    InvalidValueError,
     NonFiniteError,
     UnknownNameError,
     UnknownOptionError,
@@ -113,7 +115,7 @@ def _matrix(label: str, value: Any, rows: int | None) -> np.ndarray:
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError) as exc:
-        raise TypeError(f"{label}: expected a numeric array, got {type(value).__name__}") from exc
+        raise ArgumentTypeError(f"{label}: expected a numeric array, got {type(value).__name__}") from exc
     if arr.ndim == 1:
         arr = arr[:, None]
     if arr.ndim != 2:
@@ -277,7 +279,7 @@ def _check_names(label: str, names: Sequence[str], known: Sequence[str]) -> list
     if unknown:
         raise UnknownNameError(f"{label}: unknown name(s) {unknown}; known: {list(known)}")
     if len(set(names)) != len(names):
-        raise ValueError(f"{label}: names must be unique, got {names}")
+        raise InvalidValueError(f"{label}: names must be unique, got {names}")
     return names
 
 
@@ -292,7 +294,8 @@ def _bounds(params: list[str], bounds: Mapping | None) -> tuple[np.ndarray, np.n
             try:
                 lo, hi = (float(v) for v in bounds[name])
             except (TypeError, ValueError) as exc:
-                raise TypeError(f"bounds[{name!r}]: expected a pair (lower, upper), got {bounds[name]!r}") from exc
+                raise ArgumentTypeError(f"bounds[{name!r}]: expected a pair (lower, upper), "
+                                        f"got {bounds[name]!r}") from exc
             if math.isnan(lo) or math.isnan(hi) or lo >= hi:
                 raise BoundsError(f"bounds[{name!r}]: expected lower < upper, got ({lo}, {hi})")
             lower[i], upper[i] = lo, hi
@@ -394,26 +397,26 @@ class _Problem:
                  fixed: Mapping[str, float] | None, bounds: Mapping | None, free_x0, weights, decimate: int,
                  integrator: str, substeps: int, jit: bool = False):
         if not isinstance(model, Model):
-            raise TypeError(f"model: expected a workbench.model.Model, got {type(model).__name__}")
+            raise ArgumentTypeError(f"model: expected a workbench.model.Model, got {type(model).__name__}")
         experiments = list(experiments) if not isinstance(experiments, Experiment) else [experiments]
         if not experiments or not all(isinstance(e, Experiment) for e in experiments):
-            raise TypeError("experiments: expected a non-empty sequence of Experiment")
+            raise ArgumentTypeError("experiments: expected a non-empty sequence of Experiment")
         self.model = model
         self.experiments = experiments
         self.params = _check_names("params", params, model.parameter_names)
         if not self.params:
-            raise ValueError("params: name at least one free parameter")
+            raise InvalidValueError("params: name at least one free parameter")
         fixed = dict(fixed or {})
         clash = sorted(set(fixed) & set(self.params))
         if clash:
-            raise ValueError(f"fixed: {clash} are also free params")
+            raise InvalidValueError(f"fixed: {clash} are also free params")
         self.base = model.parameter_vector(fixed)
         self.index = [model.parameter_names.index(n) for n in self.params]
         self.lower, self.upper = _bounds(self.params, bounds)
         if integrator not in INTEGRATORS:
-            raise ValueError(f"integrator: expected one of {INTEGRATORS}, got {integrator!r}")
+            raise InvalidValueError(f"integrator: expected one of {INTEGRATORS}, got {integrator!r}")
         if isinstance(decimate, bool) or not isinstance(decimate, (int, np.integer)) or decimate < 1:
-            raise ValueError(f"decimate: expected a positive integer, got {decimate!r}")
+            raise InvalidValueError(f"decimate: expected a positive integer, got {decimate!r}")
         self.decimate = int(decimate)
         self.weights = self._weights(weights)
         self._check_experiments()
@@ -435,7 +438,7 @@ class _Problem:
             raise UnknownNameError(f"weights: unknown output(s) {unknown}; outputs: {names}")
         values = np.array([float(weights.get(n, 1.0)) for n in names])
         if np.any(~np.isfinite(values)) or np.any(values < 0):
-            raise ValueError(f"weights: expected finite non-negative weights, got {dict(weights)}")
+            raise InvalidValueError(f"weights: expected finite non-negative weights, got {dict(weights)}")
         return values
 
     def _check_experiments(self) -> None:
@@ -560,7 +563,7 @@ def _compiled(step: ca.Function) -> ca.Function:
     """The one-step Function just-in-time compiled to C (its derivatives too, as CasADi builds them),
     via the system compiler; kept per step Function so that later estimations reuse the binaries."""
     if step.is_a("MXFunction"):
-        raise ValueError("jit: only the SX-based RK4 step can be compiled (not CVODES)")
+        raise InvalidValueError("jit: only the SX-based RK4 step can be compiled (not CVODES)")
     if id(step) not in _COMPILED:
         args = step.sx_in()
         jitted = ca.Function(f"{step.name()}_jit", args, step.call(args), step.name_in(), step.name_out(),
@@ -778,7 +781,7 @@ def _start_points(problem: _Problem, starts: int, initial, seed: int) -> list[np
             vectors.append(np.array([float(point.get(n, d)) for n, d in zip(problem.params, defaults)]))
         return vectors
     if isinstance(starts, bool) or not isinstance(starts, (int, np.integer)) or starts < 1:
-        raise ValueError(f"starts: expected a positive integer, got {starts!r}")
+        raise InvalidValueError(f"starts: expected a positive integer, got {starts!r}")
     extra = latin_hypercube({n: (lo, hi) for n, lo, hi in zip(problem.params, problem.lower, problem.upper)},
                             starts - 1, seed) if starts > 1 else []
     return [defaults] + [np.array([p[n] for n in problem.params]) for p in extra]
@@ -821,12 +824,12 @@ def estimate(model: Model, experiments: Sequence[Experiment], params: Sequence[s
     if unknown:
         raise UnknownOptionError(f"estimate: unknown option(s) {sorted(unknown)}")
     if method not in METHODS:
-        raise ValueError(f"method: expected one of {METHODS}, got {method!r}")
+        raise InvalidValueError(f"method: expected one of {METHODS}, got {method!r}")
     if hessian not in HESSIANS:
-        raise ValueError(f"hessian: expected one of {HESSIANS}, got {hessian!r}")
+        raise InvalidValueError(f"hessian: expected one of {HESSIANS}, got {hessian!r}")
     if isinstance(shooting_interval, bool) or not isinstance(shooting_interval, (int, np.integer)) \
             or shooting_interval < 1:
-        raise ValueError(f"shooting_interval: expected a positive integer, got {shooting_interval!r}")
+        raise InvalidValueError(f"shooting_interval: expected a positive integer, got {shooting_interval!r}")
     problem = _Problem(model, experiments, params, fixed=fixed, bounds=bounds, free_x0=free_x0, weights=weights,
                        decimate=decimate, integrator=integrator, substeps=substeps, jit=jit)
     points = _start_points(problem, starts, initial, seed)
@@ -914,7 +917,7 @@ def simulate(model: Model, experiment: Experiment, params: Mapping[str, float] |
     ``states=True``."""
     x0 = experiment.x0 if x0 is None else np.asarray(x0, dtype=float).ravel()
     if x0 is None:
-        raise ValueError(f"x0: experiment {experiment.name!r} has no initial state; pass x0")
+        raise InvalidValueError(f"x0: experiment {experiment.name!r} has no initial state; pass x0")
     exp = Experiment(experiment.t, experiment.u, experiment.y, x0=x0, name=experiment.name,
                      outputs=experiment.outputs)
     name = model.parameter_names[0]
