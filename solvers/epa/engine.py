@@ -7,7 +7,10 @@ reference (:mod:`solvers.epa.reference`) after a one-time warning.
 
 from __future__ import annotations
 
+import os
+import sys
 import warnings
+from pathlib import Path
 
 import numpy as np
 
@@ -39,10 +42,22 @@ _CORE = None
 _CORE_ERROR = ""
 
 
+def _core_cache_is_empty() -> bool:
+    """True if numba has no cached machine code of the core yet (its index files ``core.*.nbi`` live
+    in ``__pycache__`` beside the source, or under ``NUMBA_CACHE_DIR``)."""
+    folders = [Path(__file__).with_name("__pycache__")]
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        folders.append(Path(os.environ["NUMBA_CACHE_DIR"]))
+    return not any(any(folder.rglob("core.*.nbi")) for folder in folders if folder.is_dir())
+
+
 def _load_core():
     """The compiled core function, or None (with a warning once) if it cannot be built/loaded."""
     global _CORE, _CORE_ERROR
     if _CORE is None and not _CORE_ERROR:
+        if _core_cache_is_empty():  # the first call compiles for tens of seconds: say so, even without a terminal
+            print("workbench: compiling the EPA core with numba (first use only: about 25 s on 2 cores; "
+                  "cached afterwards)", file=sys.stderr, flush=True)
         try:
             from solvers.epa import core
 
