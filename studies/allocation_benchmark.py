@@ -42,6 +42,8 @@ from workbench.errors import InvalidValueError
 NAME = "allocation-benchmark"
 SETS = ("example_664", "hover", "random_10_5")
 #: iterations of QCAT's / the thesis' implementations on (6.64), Tables 6.1, 6.2, 6.3 (None: not run)
+#: Options that make a method follow the thesis' tolerances (its iteration counts are compared).
+THESIS_OPTIONS = {"epa": {"preset": "thesis"}}
 THESIS_ITERATIONS = {"wls": (3, 4, 6), "fxp": (200, 200, 200), "ip": (11, 10, None), "epa": (6, 11, 11)}
 HOVER_BOX = (0.0, 4.0)  # (8.30)
 
@@ -136,7 +138,7 @@ def run_task(spec: dict) -> dict:
             break
         try:
             t0 = time.perf_counter()
-            res = allocate(prob, v, method=method)
+            res = allocate(prob, v, method=method, **THESIS_OPTIONS.get(method, {}))
             first_call = time.perf_counter() - t0
         except Exception as exc:  # noqa: BLE001 - a benchmark records any method's failure and goes on
             record["cases"].append({"index": index, "attainable": attainable, "error": f"{type(exc).__name__}: {exc}"})
@@ -144,7 +146,7 @@ def run_task(spec: dict) -> dict:
         calls, solves = [first_call], [res.solve_time]
         for _ in range(spec["repeats"] if first_call * spec["repeats"] < budget else 0):
             t0 = time.perf_counter()
-            r = allocate(prob, v, method=method)
+            r = allocate(prob, v, method=method, **THESIS_OPTIONS.get(method, {}))
             calls.append(time.perf_counter() - t0)
             solves.append(r.solve_time)
         record["cases"].append({

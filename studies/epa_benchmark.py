@@ -1,4 +1,4 @@
-"""EPA vs every available QP solver, side by side on the same problems (Tables 6.4-6.7).
+"""EPA (its accurate defaults) vs every available QP solver, side by side on the problem sets of Tables 6.4-6.7.
 
 What is timed is what a user pays: for a new problem the whole ``solve_qp`` call (conversion, setup
 and solve), for a closed-loop sequence ``QPSolver.update`` + ``solve``. Solvers are measured

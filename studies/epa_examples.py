@@ -14,6 +14,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from problems.ca_sets import thesis_example_664  # noqa: E402
+from solvers.epa.options import EPAOptions  # noqa: E402
 from solvers.epa.reference import initial_solution, nullspace_qp, penalty, solve_reference  # noqa: E402
 
 NAME = "epa-examples"
@@ -43,7 +44,7 @@ def run_task(spec: dict) -> dict:
     prob, v, infeasible = _setup(spec["id"])
     c_u = -2.0 * prob.W @ prob.up
     res = solve_reference(prob.W, c_u, prob.B, v, prob.umin, prob.umax, G_B=prob.Wv @ prob.B, G_v=prob.Wv @ v,
-                          infeasible=infeasible, record_path=True)
+                          infeasible=infeasible, record_path=True, options=EPAOptions.build(preset="thesis"))
     u = res.u
     violation = max(prob.box_violation(u), float(np.abs(prob.B @ u - v).max()) if res.status == "solved" else 0.0)
     return {"id": spec["id"], "u": u.tolist(), "status": res.status, "f_u": prob.cost(u), "max_violation": violation,
@@ -101,7 +102,8 @@ def summarize(records: list[dict], config: Config) -> dict:
               "u": " ".join(f"{x:.6g}" for x in r["u"])} for r in records]
     figures = {f"exterior_path_{r['id']}": _figure(r, config.grid) for r in records}
     notes = ["Thesis: EPA 6 iterations (Table 6.1), 11 (Table 6.2), 11 + 2 gradient-projection iterations "
-             "(Table 6.3). Our counts follow from our tolerances (EPAOptions defaults, chosen for these counts): "
+             "(Table 6.3). Our counts follow from EPA's preset='thesis' (tolerances chosen for these counts; "
+             "the default preset is accurate and takes more iterations on unattainable v): "
              "for an unattainable v alpha only halves by (6.43), so the minimum-progress criterion "
              "(progress_tol = 5e-4) ends the exterior stage."]
     return {"tables": {"Tables 6.1-6.3: problem (6.64)": table}, "figures": figures, "notes": notes}

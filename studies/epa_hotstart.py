@@ -69,7 +69,7 @@ def run_task(spec: dict) -> dict:
     if spec["method"] == "wls":
         alloc, iterations = _wls_allocator(prob), None
     else:
-        epa = make_allocator("epa", prob, hot_start=spec["method"] == "epa-hs")
+        epa = make_allocator("epa", prob, hot_start=spec["method"] == "epa-hs", preset="thesis")
         iterations = []
 
         def alloc(v):
@@ -125,9 +125,11 @@ def summarize(records: list[dict], config: Config) -> dict:
     figures["iterations"] = (fig2, fig_rows)
     return {"tables": {"(6.66) closed loop: EPA and EPA-HS vs WLS": rows}, "figures": figures,
             "notes": ["EPA and EPA with hot start should reproduce the WLS trajectory; hot start reduces the "
-                      "iterations per step (Fig 6.9). With the default progress_tol (5e-4, chosen for the thesis' "
-                      "iteration counts) the saturated steps stop while u is still up to ~1.5e-2 from u_WLS "
-                      "(d(u, v) within 0.01 %); progress_tol = 1e-5 gives ~3e-4 (EPAOptions.progress_tol)."]}
+                      "iterations per step (Fig 6.9). EPA runs with preset='thesis' (progress_tol 5e-4, "
+                      "chosen for the thesis' iteration counts): the saturated steps stop while u is still up to "
+                      "~1.5e-2 from u_WLS "
+                      "(d(u, v) within 0.01 %); EPA's default (the accurate preset, progress_tol 1e-9) "
+                      "removes that gap at the price of more iterations (EPAOptions.progress_tol)."]}
 
 
 if __name__ == "__main__":

@@ -53,7 +53,7 @@ METHODS: dict[str, tuple[str | None, dict, str]] = {
     "ERPINV23": ("erpinv", {"priority": [1, 2]}, "offset"),
     "ERPINV13": ("erpinv", {"priority": [0, 2]}, "offset"),
     "WLS": ("wls", {}, "offset"),
-    "EPA": ("epa", {"infeasible": "projection"}, "offset"),
+    "EPA": ("epa", {"infeasible": "projection", "preset": "thesis"}, "offset"),  # as in 8.3.7
     "SLS": ("sls", {}, "offset"),
     "DYNAMIC": ("dynamic", {}, "offset"),
 }

@@ -88,7 +88,7 @@ class Config:
     solvers: list[str] = field(default_factory=list, metadata={
         "help": "QP solvers to compare; empty = every available one except cvxpy (slow: >= 1 ms per solve)"})
     solver_options: dict[str, dict[str, Any]] = field(
-        default_factory=lambda: {"proxqp": dict(PROXQP_OPTIONS)},
+        default_factory=lambda: {"proxqp": dict(PROXQP_OPTIONS), "epa": {"preset": "thesis"}},
         metadata={"help": "keyword options per solver, passed to solve_qp (checked by the backend)"})
     wu: list[str] = field(default_factory=lambda: list(WEIGHT_KINDS),
                           metadata={"help": "control weightings Wu of the cells", "choices": WEIGHT_KINDS})

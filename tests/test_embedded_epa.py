@@ -113,7 +113,7 @@ def test_c_epa_float_build_relative_agreement():
     errors = []
     for feasible in (True, False):
         for case in random_cases(4, 10, 5, 25, feasible=feasible, placement="boundary" if feasible else "interior"):
-            py = allocate(case.problem, case.v, method="epa")
+            py = allocate(case.problem, case.v, method="epa", preset="thesis")  # the float build's progress stop
             u, status = _c_solve(c, case)
             assert status == py.status
             errors.append(np.abs(u - py.u).max() / max(1.0, np.abs(py.u).max()))

@@ -97,7 +97,7 @@ def test_664_infeasible_projection_is_wls_optimal_because_singular_values_are_eq
     default ("auto") skips the gradient projection, as in Table 6.2."""
     prob, _, v_inf = thesis_example_664()
     assert np.ptp(np.linalg.svd(prob.B, compute_uv=False)) < 1e-3 * np.linalg.norm(prob.B, 2)
-    res = allocate(prob, v_inf, method="epa")
+    res = allocate(prob, v_inf, method="epa", preset="thesis")
     assert res.status == "infeasible" and res.info["gp_iterations"] == 0
     assert abs(res.info["exterior_iterations"] - THESIS_664["inf"][0]) <= 1
     assert prob.virtual_error(res.u, v_inf) <= best_virtual_error(prob, v_inf) * (1 + 1e-6)
@@ -107,9 +107,9 @@ def test_664_weighted_wv_needs_gradient_projection():
     """Table 6.3: Wv = diag(100, 3, 52) makes the singular values of Wv B unequal, so "auto" runs the
     gradient projection after the projection; it is what "gradient_projection" gives."""
     prob, _, v_inf = thesis_example_664(Wv=np.diag([100.0, 3.0, 52.0]))
-    projected = allocate(prob, v_inf, method="epa", infeasible="projection")
-    res = allocate(prob, v_inf, method="epa")
-    forced = allocate(prob, v_inf, method="epa", infeasible="gradient_projection")
+    projected = allocate(prob, v_inf, method="epa", infeasible="projection", preset="thesis")
+    res = allocate(prob, v_inf, method="epa", preset="thesis")
+    forced = allocate(prob, v_inf, method="epa", infeasible="gradient_projection", preset="thesis")
     best = best_virtual_error(prob, v_inf)
     assert res.status == "infeasible" and res.info["gp_iterations"] >= 1
     assert abs(res.info["exterior_iterations"] - THESIS_664["inf_wv"][0]) <= 1
@@ -122,7 +122,7 @@ def test_664_weighted_wv_needs_gradient_projection():
 @pytest.mark.parametrize("wu", ["identity", "diagonal", "dense"])
 def test_random_infeasible_iterations_near_table_64(wu):
     """Mean exterior iterations of 40 random (10, 5) infeasible cells (Wv = I) against Table 6.4."""
-    its = [allocate(c.problem, c.v, method="epa").info["exterior_iterations"]
+    its = [allocate(c.problem, c.v, method="epa", preset="thesis").info["exterior_iterations"]
            for c in random_cases(7, 10, 5, 40, feasible=False, wu=wu)]
     thesis = THESIS_TABLE_64_INFEASIBLE[wu]
     assert 0.6 * thesis <= np.mean(its) <= 1.1 * thesis, np.mean(its)
@@ -593,3 +593,18 @@ def test_one_shot_allocations_sharing_an_engine_equal_fresh_allocators():
         assert shared.status == fresh.status and shared.iterations == fresh.iterations
         assert np.array_equal(shared.u, fresh.u)
     assert EPAOptions.build() is EPAOptions.build()
+
+
+def test_accurate_default_and_thesis_preset_on_unattainable_v():
+    """The default stops where u is accurate (the (6.3) optimum of the projection to 1e-6 relative,
+    against the thesis preset's coarser stop); the preset reproduces the thesis' 11 iterations on (6.64)."""
+    prob, _, v_inf = thesis_example_664()
+    accurate = allocate(prob, v_inf, method="epa")
+    thesis = allocate(prob, v_inf, method="epa", preset="thesis")
+    tight = allocate(prob, v_inf, method="epa", progress_tol=1e-13)
+    assert abs(thesis.info["exterior_iterations"] - THESIS_664["inf"][0]) <= 1
+    assert accurate.info["exterior_iterations"] > thesis.info["exterior_iterations"]
+    scale = max(1.0, np.abs(tight.u).max())
+    assert np.abs(accurate.u - tight.u).max() <= 1e-6 * scale < np.abs(thesis.u - tight.u).max()
+    with pytest.raises(ValueError, match="preset"):
+        allocate(prob, v_inf, method="epa", preset="fast")

@@ -46,7 +46,7 @@ WLS_GAMMA = 1e6
 #: Tolerances of the float build: the double defaults are below single-precision rounding (a
 #: gradient norm of 1e-10 relative is never reached with eps = 1.2e-7), so the float build uses
 #: thresholds a few hundred eps wide; the iteration limits are the same.
-FLOAT_EPA_OPTIONS = {"grad_tol": 2e-5, "violation_tol": 1e-6, "feas_tol": 2e-5, "gp_tol": 2e-6,
+FLOAT_EPA_OPTIONS = {"progress_tol": 5e-4, "grad_tol": 2e-5, "violation_tol": 1e-6, "feas_tol": 2e-5, "gp_tol": 2e-6,
                      "rank_tol": 1e-6, "kappa_max": 1e6, "hot_alpha_min": 2e-2, "gp_shift": 1e-5,
                      "equal_sv_tol": 1e-4}
 

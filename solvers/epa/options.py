@@ -16,7 +16,7 @@ import numpy as np
 from workbench.errors import InvalidValueError, UnknownOptionError
 from workbench.qp import Status
 
-__all__ = ["DEFAULT_OPTIONS", "EPAOptions", "INFEASIBLE_MODES", "STATUS_NAMES"]
+__all__ = ["DEFAULT_OPTIONS", "EPAOptions", "INFEASIBLE_MODES", "PRESETS", "STATUS_NAMES"]
 
 #: Infeasibility handlings of 6.2.4: projection onto the box (6.15), gradient projection (6.33) after it,
 #: or "auto", the thesis' path: the projection, followed by gradient projection only when the
@@ -81,8 +81,11 @@ class EPAOptions:
         feasible m = 500 problem of Table 6.7 as "infeasible" with newton_steps = 6). This criterion is what ends
         an unattainable v: v(x_alpha) stays positive, so (6.43) only halves alpha and x_alpha - x* =
         O(alpha) converges linearly (x_i - x_{i-2} is about three times the remaining error). The
-        default 5e-4 is chosen to meet the thesis' iteration counts: (6.64) with v_inf takes 11
-        exterior iterations (Tables 6.2, 6.3: 11), the random (10, 5) infeasible cells 11-13 on average
+        default 1e-9 gives accurate solutions (the QP interface's 1e-6 agreement; a coarse stop
+        also ended feasible QPs with general inequalities short of Psi, reported "infeasible"). The
+        preset ``preset="thesis"`` (:data:`PRESETS`) sets 5e-4, chosen to meet the thesis' iteration
+        counts: (6.64) with v_inf takes 11 exterior iterations (Tables 6.2, 6.3: 11), the random
+        (10, 5) infeasible cells 11-13 on average
         (Table 6.4: 12.6-18.5); the remaining error of u*_E costs at most 5e-7 relative in d(u, v)
         (6.3) after the projection (measured on 200 random (10, 5) cells with equal singular values,
         2e-9 on (6.64)), far inside the 0.01 % of 6.5.1, and the gradient projection, when it follows,
@@ -122,7 +125,7 @@ class EPAOptions:
     max_iter: int = 100
     newton_steps: int = 10
     grad_tol: float = 1e-10
-    progress_tol: float = 5e-4
+    progress_tol: float = 1e-9
     progress_window: int = 2
     violation_tol: float = 1e-12
     kappa_max: float = 1e12
@@ -141,7 +144,15 @@ class EPAOptions:
     @classmethod
     def build(cls, **options) -> EPAOptions:
         """Options from keywords; unknown names are a TypeError naming them, bad values a ValueError.
-        Without keywords, :data:`DEFAULT_OPTIONS` (frozen, so it can be shared)."""
+        ``preset`` names a set of defaults (:data:`PRESETS`: "accurate", the default, or "thesis",
+        the tolerances that reproduce the thesis' iteration counts); keywords override it. Without
+        keywords, :data:`DEFAULT_OPTIONS` (frozen, so it can be shared)."""
+        if not options:
+            return DEFAULT_OPTIONS
+        preset = options.pop("preset", "accurate")
+        if preset not in PRESETS:
+            raise InvalidValueError(f"preset: expected one of {sorted(PRESETS)}, got {preset!r}")
+        options = {**PRESETS[preset], **options}
         if not options:
             return DEFAULT_OPTIONS
         names = {f.name for f in fields(cls)}
@@ -178,6 +189,9 @@ class EPAOptions:
 
 
 #: The defaults, built and checked once (``EPAOptions.build()`` without keywords returns them).
+#: Named option sets: "accurate" (the defaults) and "thesis" (the coarser minimum-progress stop of
+#: 6.3.1 that reproduces the thesis' iteration counts, e.g. (6.64): 6 / 11 / 11 (2)).
+PRESETS: dict[str, dict] = {"accurate": {}, "thesis": {"progress_tol": 5e-4}}
 DEFAULT_OPTIONS = EPAOptions()
 DEFAULT_OPTIONS._check()
 
