@@ -240,6 +240,7 @@ ITERATION_LIMITS = {"osqp": {"max_iter": 1, "polishing": False}, "piqp": {"max_i
 
 
 @pytest.mark.parametrize("solver", sorted(ITERATION_LIMITS))
+@pytest.mark.filterwarnings("ignore:Solution may be inaccurate")  # cvxpy warns besides the status
 def test_options_pass_through_and_iteration_limit_maps_to_max_iter(solver):
     qp = random_qp(np.random.default_rng(2), 40, 5, 30)
     sol = solve_qp(qp, solver=solver, **ITERATION_LIMITS[solver])

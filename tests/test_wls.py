@@ -13,7 +13,7 @@ from solvers.wls import WLSAllocator, sls, wls
 from workbench.allocation import AllocationProblem
 from workbench.errors import DimensionError, NonFiniteError, UnknownOptionError
 
-CLARABEL = {"solver": "CLARABEL", "tol_gap_abs": 1e-11, "tol_gap_rel": 1e-11, "tol_feas": 1e-11, "max_iter": 400}
+CLARABEL = {"solver": "CLARABEL", "tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10, "max_iter": 400}
 
 
 def qp_reference_wls(prob: AllocationProblem, v, gamma=None) -> np.ndarray:

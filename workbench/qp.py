@@ -220,7 +220,8 @@ class QP:
                     _check_no_nan("b_in", arr)
                     raise NonFiniteError("b_in: expected finite or +inf entries, found -inf (infeasible row)")
         if "lb" in names or "ub" in names:
-            gap = self.ub - self.lb  # >= 0 everywhere unless NaN, lb = +inf, ub = -inf or lb > ub
+            with np.errstate(invalid="ignore"):  # inf - inf is NaN, diagnosed below
+                gap = self.ub - self.lb  # >= 0 everywhere unless NaN, lb = +inf, ub = -inf or lb > ub
             if gap.size and not gap.min() >= 0.0:
                 self._diagnose_bounds()
         if "H" in names:
