@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import enum
 import time
-from collections.abc import Callable
 from dataclasses import dataclass
 from importlib.metadata import entry_points
 from operator import attrgetter
@@ -42,7 +41,7 @@ from workbench.errors import (
     UnknownNameError,
     UnknownOptionError,
 )
-from workbench.qp_fastpath import all_finite, with_vector
+from workbench.qp_fastpath import all_finite, check_pack, relative_violation, with_vector
 
 __all__ = [
     "QP",
@@ -63,6 +62,11 @@ __all__ = [
 #: Relative tolerance of the symmetry and positive-semidefiniteness checks of H.
 SYMMETRY_TOL = 1e-9
 PSD_TOL = 1e-10
+#: The post-solve check of every backend's "solved" (and of the x it returns with "infeasible"):
+#: x finite and its largest constraint violation (equalities, inequalities, bounds) at most
+#: RESIDUAL_TOL times the data's scale, ``max(|b_eq|, |b_in|, |lb|, |ub|, max_i sum_j |a_ij x_j|)``
+#: over the finite entries (so the check is invariant to a common scaling of the constraints).
+RESIDUAL_TOL = 1e-6
 
 _FIELDS = ("H", "g", "A_eq", "b_eq", "A_in", "b_in", "lb", "ub")
 _FIELD_SET = frozenset(_FIELDS)
@@ -88,7 +92,16 @@ _KEEP: Any = _Unchanged()
 
 
 class Status(str, enum.Enum):
-    """Outcome of a solve, common to all backends."""
+    """Outcome of a solve, common to all backends (the rules every backend is held to are those of
+    :func:`checked`):
+
+    * ``SOLVED``: x is finite and satisfies the constraints to :data:`RESIDUAL_TOL` of the data's
+      scale (checked by the interface, whatever the backend says);
+    * ``INFEASIBLE``: the backend certified (primal or dual) infeasibility; x is None;
+    * ``MAX_ITER``: an iteration or time limit was reached; x is the last iterate if finite;
+    * ``NUMERICAL_ERROR``: anything else, including a backend's "solved" or "infeasible" that the
+      check refuted (``info["backend_status"]`` then holds the claim); x as for MAX_ITER.
+    """
 
     SOLVED = "solved"
     INFEASIBLE = "infeasible"
@@ -99,6 +112,9 @@ class Status(str, enum.Enum):
         return self.value
 
 
+_SOLVED = Status.SOLVED
+
+
 # ---------------------------------------------------------------------------------------------
 # The problem
 # ---------------------------------------------------------------------------------------------
@@ -107,7 +123,10 @@ class Status(str, enum.Enum):
 def _as_float_array(name: str, value: Any, ndim: int) -> np.ndarray:
     """``value`` as a C-contiguous float64 array of ``ndim`` dimensions (a copy if it was not one):
     backends hand the arrays to C code, some of which ignores strides (OSQP's update reads a
-    strided vector as if it were contiguous)."""
+    strided vector as if it were contiguous). Complex data is refused (NumPy would drop the
+    imaginary part with a warning)."""
+    if np.iscomplexobj(value):
+        raise ArgumentTypeError(f"{name}: expected a real array, got complex entries")
     try:
         arr = np.ascontiguousarray(value, dtype=float)
     except (TypeError, ValueError) as exc:
@@ -145,10 +164,13 @@ class _Rest:
     matters on the hot path: every reference taken or dropped touches the referenced object, and
     after a solve those are out of cache (measured: ~1 us of a DAQP update + solve at n = 10)."""
 
-    __slots__ = ("H", "A_eq", "A_in", "b_in", "lb", "ub")
+    __slots__ = ("H", "A_eq", "A_in", "b_in", "lb", "ub", "check_pack")
+
+    def __init__(self) -> None:
+        self.check_pack = None  # the constraints packed for the post-solve check, made at the first check
 
 
-_REST_FIELDS = _Rest.__slots__
+_REST_FIELDS = ("H", "A_eq", "A_in", "b_in", "lb", "ub")
 
 
 def _shared(name: str, doc: str) -> property:
@@ -353,7 +375,8 @@ class Solution:
     Attributes
     ----------
     x : ndarray or None
-        The primal solution (the best iterate the solver returned; None if it returned none).
+        The primal solution when "solved"; None when "infeasible" (on every backend); the last
+        iterate, if finite, for "max_iter" and "numerical_error" (see :func:`checked`).
     status : Status
     objective : float
         1/2 x'Hx + g'x at ``x`` (computed on first access if the solver did not report it).
@@ -609,14 +632,78 @@ def _check_warm_start(qp: QP, warm_start) -> np.ndarray | None:
     return x0
 
 
+def _violation(qp: QP, x) -> float:
+    """:func:`workbench.qp_fastpath.relative_violation` of ``x`` (inf if x is not a finite vector of
+    length n); the packed constraints are made once per shared part of the QP."""
+    rest = qp._rest
+    pack = rest.check_pack
+    if pack is None:
+        pack = rest.check_pack = check_pack(qp)
+    if not (type(x) is np.ndarray and x.dtype is _FLOAT64 and x.ndim == 1):
+        x = np.asarray(x, dtype=float) if x is not None else np.full(qp.n, np.nan)
+    if x.shape != (qp.n,):
+        return np.inf
+    return relative_violation(pack, qp.b_eq, x)
+
+
+def _demoted(sol: Solution, qp: QP, violation: float) -> Solution:
+    """``sol`` as a numerical error: the backend's claim and the measured violation go to ``info``;
+    x is kept if it is a finite vector (the best iterate the backend returned), else None."""
+    info = dict(sol.info)
+    info.update(backend_status=sol.status.value, relative_violation=violation)
+    finite = violation < np.inf
+    if finite:
+        info["primal_residual"] = qp.primal_residual(np.asarray(sol.x, dtype=float))
+    sol.info = info
+    sol.status = Status.NUMERICAL_ERROR
+    if not finite:
+        sol.x = None
+    sol._objective = sol._residual = None
+    return sol
+
+
+def checked(sol: Solution, qp: QP) -> Solution:
+    """The interface's rules applied to a backend's Solution of ``qp`` (every path returns through
+    this, or its inlined copy in :meth:`QPSolver.solve`):
+
+    * "solved" is kept only if x passes the check of :data:`RESIDUAL_TOL` (finite, constraint
+      violation at most 1e-6 of the data's scale); otherwise the status is "numerical_error" with
+      ``info["backend_status"] = "solved"`` and the measured ``info["relative_violation"]`` (and the
+      absolute ``info["primal_residual"]`` when x is finite);
+    * "infeasible" comes with ``x = None`` on every backend; a backend that claims it while the x it
+      returned passes the same check (a feasible point: the claim is false) gets "numerical_error"
+      instead, with ``info["backend_status"] = "infeasible"`` and x kept;
+    * "max_iter" and "numerical_error" keep the backend's last iterate if it is finite, else None.
+    """
+    status = sol.status
+    if status is Status.SOLVED:
+        violation = _violation(qp, sol.x)
+        return sol if violation <= RESIDUAL_TOL else _demoted(sol, qp, violation)
+    if sol.x is None:
+        return sol
+    violation = _violation(qp, sol.x)
+    if status is Status.INFEASIBLE:
+        if violation <= RESIDUAL_TOL:
+            return _demoted(sol, qp, violation)
+        sol.x = None
+        sol._objective = sol._residual = None
+    elif not violation < np.inf:
+        sol.x = None
+    return sol
+
+
 def solve_qp(qp: QP, solver: str = "daqp", warm_start=None, **options) -> Solution:
     """Solve ``qp`` with the named backend. Options pass through to the solver (unknown ones are
-    rejected with a ``TypeError``). Never raises on an infeasible problem: returns status
-    ``"infeasible"``."""
+    rejected with a ``TypeError``, invalid values with a ``ValueError``, both the package's named
+    errors). Never raises on an infeasible problem: returns status ``"infeasible"`` with x None.
+    Every backend's result passes the post-solve check (:func:`checked`): "solved" means x is finite
+    and satisfies the constraints to :data:`RESIDUAL_TOL` of the data's scale."""
     if not isinstance(qp, QP):
         raise ArgumentTypeError(f"qp: expected a workbench.qp.QP, got {type(qp).__name__}")
+    if not isinstance(solver, str):
+        raise ArgumentTypeError(f"solver: expected a solver name (str), got {type(solver).__name__}")
     backend = get_backend(solver)
-    return backend.solve(qp, warm_start=_check_warm_start(qp, warm_start), **options)
+    return checked(backend.solve(qp, warm_start=_check_warm_start(qp, warm_start), **options), qp)
 
 
 class QPSolver:
@@ -626,21 +713,20 @@ class QPSolver:
     ``update`` validates only what changed: shapes and finiteness always, the PSD test of H only
     when H changes; the sparsity / size structure may not change (build a new QPSolver for that).
 
+    ``solve()`` returns the Solution with the current data, warm-started where the solver can, after
+    the post-solve check of :func:`checked` (the same rules as :func:`solve_qp`).
+
     Attributes
     ----------
-    solve : callable
-        ``solve() -> Solution`` with the current data, warm-started where the solver can: the
-        backend session's own ``solve`` (bound in ``__init__``: one Python call less per
-        closed-loop step than a method forwarding to it).
     setup_time : float
         Seconds the backend took to build the session.
     """
 
-    solve: Callable[[], Solution]
-
     def __init__(self, solver: str, qp: QP, **options) -> None:
         if not isinstance(qp, QP):
             raise ArgumentTypeError(f"qp: expected a workbench.qp.QP, got {type(qp).__name__}")
+        if not isinstance(solver, str):
+            raise ArgumentTypeError(f"solver: expected a solver name (str), got {type(solver).__name__}")
         self.solver = solver
         self.backend = get_backend(solver)
         self.qp = qp
@@ -649,7 +735,22 @@ class QPSolver:
         self._session = self.backend.session(qp, **options)
         self.setup_time = time.perf_counter() - start
         self._session_update = self._session.update  # bound once
-        self.solve = self._session.solve
+        self._session_solve = self._session.solve
+
+    def solve(self) -> Solution:
+        """Solve with the current data; the result passes :func:`checked` (the case of a solved x,
+        the closed loop's, written out here: one compiled call on the shared packed constraints)."""
+        sol = self._session_solve()
+        qp = self.qp
+        if sol.status is _SOLVED:
+            pack = qp._rest.check_pack
+            if pack is not None:
+                try:
+                    violation = relative_violation(pack, qp.b_eq, sol.x)
+                except Exception:  # x not a 1-D numeric array (numba cannot type it): the general path
+                    return checked(sol, qp)
+                return sol if violation <= RESIDUAL_TOL else _demoted(sol, qp, violation)
+        return checked(sol, qp)
 
     @property
     def capabilities(self) -> Capabilities:

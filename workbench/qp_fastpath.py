@@ -11,7 +11,11 @@ costs a measurable share. What is tuned for that lives here, and only here:
   is (a C-contiguous float64 vector of the right length, certainly finite); otherwise it returns
   None and the caller takes the validated path of :meth:`workbench.qp.QP.replace`;
 * :func:`solved`: the Solution of a successful solve without the argument normalisation of
-  ``Solution.__init__`` (~0.15 us instead of 0.3), for the adapters.
+  ``Solution.__init__`` (~0.15 us instead of 0.3), for the adapters;
+* :func:`check_pack` and :func:`relative_violation`: the post-solve check of every "solved"
+  (x finite, constraint violation relative to the data), one compiled call on a packed copy of the
+  constraints that closed-loop snapshots share (the numerical rule is documented in
+  :data:`workbench.qp.RESIDUAL_TOL`).
 
 The plain path is :mod:`workbench.qp`; tests/test_qp_fastpath.py checks that both validate and
 solve alike. This module knows the slots of :class:`workbench.qp.QP` and :class:`workbench.qp.Solution`.
@@ -22,11 +26,12 @@ from __future__ import annotations
 import math
 import sys
 
+import numba
 import numpy as np
 
 from workbench import qp as _qp  # a cycle: workbench.qp imports all_finite from here; names are read at call time
 
-__all__ = ["all_finite", "maybe_not_finite", "with_vector", "solved"]
+__all__ = ["all_finite", "maybe_not_finite", "with_vector", "solved", "check_pack", "relative_violation"]
 
 #: The byte of a native float64 that holds its sign and the 7 high exponent bits.
 _TOP_BYTE = 7 if sys.byteorder == "little" else 0
@@ -102,3 +107,60 @@ def solved(x, iterations: int, solve_time: float, solver: str, raw, qp):
     sol._info = sol._objective = sol._residual = None
     sol._qp = qp
     return sol
+
+
+def check_pack(qp) -> np.ndarray:
+    """The constraints of ``qp`` other than b_eq in one float64 array of n + 1 columns, for
+    :func:`relative_violation`: row 0 is lb (column n: the largest finite magnitude among lb, ub and
+    b_in), row 1 ub, then the rows of A_eq (column n unused: b_eq changes in a closed loop and is
+    passed apart), then the rows of A_in with a finite b_in (b_in in column n). Built once per
+    shared part of a QP (closed-loop snapshots share it)."""
+    n, ne = qp.n, qp.A_eq.shape[0]
+    keep = np.isfinite(qp.b_in)
+    pack = np.zeros((2 + ne + int(keep.sum()), n + 1))
+    pack[0, :n], pack[1, :n] = qp.lb, qp.ub
+    pack[2:2 + ne, :n] = qp.A_eq
+    pack[2 + ne:, :n], pack[2 + ne:, n] = qp.A_in[keep], qp.b_in[keep]
+    finite = [a[np.isfinite(a)] for a in (qp.lb, qp.ub, qp.b_in)]
+    pack[0, n] = max((float(np.abs(a).max()) for a in finite if a.size), default=0.0)
+    return pack
+
+
+@numba.njit(cache=True)
+def relative_violation(pack, b_eq, x):  # pragma: no cover - compiled (tested through QPSolver / solve_qp)
+    """The largest constraint violation at ``x`` (equalities, inequalities, bounds) divided by the
+    data's scale ``max(|b_eq|, |b_in|, |lb|, |ub| (finite ones), max_i sum_j |a_ij x_j|, 1e-300)``;
+    inf if x has not n entries or one is not finite. ``pack`` is :func:`check_pack` of the QP. One
+    compiled call with three arrays (~0.35 us at n = 10 against ~1 us for the same test in NumPy
+    calls; each array argument costs ~0.05 us of numba's dispatch)."""
+    n = pack.shape[1] - 1
+    ne = b_eq.shape[0]
+    if x.shape[0] != n:
+        return np.inf
+    scale = pack[0, n]
+    worst = 0.0
+    for j in range(n):
+        xj = x[j]
+        if not abs(xj) <= 1.7976931348623157e308:  # NaN or inf
+            return np.inf
+        worst = max(worst, pack[0, j] - xj, xj - pack[1, j])
+    for i in range(ne):
+        s = 0.0
+        a = 0.0
+        row = 2 + i
+        for j in range(n):
+            t = pack[row, j] * x[j]
+            s += t
+            a += abs(t)
+        scale = max(scale, abs(b_eq[i]), a)
+        worst = max(worst, abs(s - b_eq[i]))
+    for row in range(2 + ne, pack.shape[0]):
+        s = 0.0
+        a = 0.0
+        for j in range(n):
+            t = pack[row, j] * x[j]
+            s += t
+            a += abs(t)
+        scale = max(scale, a)
+        worst = max(worst, s - pack[row, n])
+    return worst / max(scale, 1e-300)

@@ -4,13 +4,14 @@ solver's own option list, the one-shot solve through a session, status maps as d
 from __future__ import annotations
 
 import importlib
+import math
 from importlib.metadata import PackageNotFoundError, version
 from time import perf_counter
 from typing import Any
 
 import numpy as np
 
-from workbench.errors import UnknownOptionError
+from workbench.errors import InvalidValueError, UnknownOptionError
 from workbench.qp import CHANGED_ONE, QP, Capabilities, ResolveSession, Solution, Status
 from workbench.qp_fastpath import solved  # noqa: F401 - the adapters' constructor of a solved Solution
 
@@ -24,6 +25,27 @@ RHS = frozenset(("b_eq", "b_in", "lb", "ub"))
 MATRICES = frozenset(("A_eq", "A_in"))
 #: The closed loop's one-field updates, by identity (see :class:`workbench.qp.Session`).
 ONLY_B_EQ, ONLY_G = CHANGED_ONE["b_eq"], CHANGED_ONE["g"]
+#: The per-call time limit (seconds) every backend's defaults set where the solver has a limit of
+#: its own (a degenerate QP must not hang a closed loop); pass the backend's option to change it.
+DEFAULT_TIME_LIMIT = 10.0
+
+#: Kinds of numeric option values (see BackendBase.value_rules): the test and what it expects.
+_VALUE_KINDS = {
+    "positive": (lambda v: v > 0 and math.isfinite(v), "a positive finite number"),
+    "nonnegative": (lambda v: v >= 0 and math.isfinite(v), "a finite number >= 0"),
+    "positive_int": (lambda v: float(v).is_integer() and v >= 1, "a positive integer"),
+    "time": (lambda v: v >= 0 and not math.isnan(v), "a number of seconds >= 0"),
+}
+
+
+def check_value(solver: str, name: str, value, kind: str) -> None:
+    """Raise InvalidValueError unless ``value`` is a real number of ``kind`` (see _VALUE_KINDS)."""
+    test, expected = _VALUE_KINDS[kind]
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or (kind == "positive_int"
+                                                                          and not float(value).is_integer()):
+        raise InvalidValueError(f"{solver}: option {name}: expected {expected}, got {value!r}")
+    if not test(value):
+        raise InvalidValueError(f"{solver}: option {name}: expected {expected}, got {value!r}")
 
 
 class BackendBase:
@@ -36,6 +58,9 @@ class BackendBase:
     distribution = ""  # PyPI name, for version()
     capabilities = Capabilities()
     defaults: dict[str, Any] = {}
+    #: option name -> kind of value it takes ("positive", "nonnegative", "positive_int", "time"):
+    #: checked before the solver sees it (several solvers accept a negative tolerance or a NaN silently)
+    value_rules: dict[str, str] = {}
     session_class: type  # the session class that drives the solver
     native_session = True  # False: sessions re-solve through workbench.qp.ResolveSession
 
@@ -78,6 +103,10 @@ class BackendBase:
         if unknown:
             raise UnknownOptionError(f"{self.name}: unknown option(s) {sorted(unknown)}; "
                                      f"known: {', '.join(sorted(self.known_options()))}")
+        for name, value in options.items():
+            kind = self.value_rules.get(name)
+            if kind is not None:
+                check_value(self.name, name, value, kind)
         return {**self.defaults, **options}
 
     def solve(self, qp: QP, warm_start: np.ndarray | None = None, **options) -> Solution:

@@ -8,6 +8,7 @@ from time import perf_counter
 import numpy as np
 
 from solvers.qp._base import (
+    DEFAULT_TIME_LIMIT,
     DUAL,
     FAILED,
     INFEASIBLE,
@@ -109,15 +110,17 @@ class ClarabelBackend(BackendBase):
 
     Defaults: ``tol_gap_abs = tol_gap_rel = 1e-12``, ``tol_feas = 1e-10`` (the default gaps 1e-8 leave
     errors of ~1e-6 in x on (6.1) with cond(H) ~ 1e3), ``direct_solve_method = "qdldl"``
-    (the automatic choice can be 4x slower), ``verbose = False``. "AlmostSolved" (only the reduced
-    tolerances met) -> numerical_error. Options: the attributes of ``clarabel.DefaultSettings``.
+    (the automatic choice can be 4x slower), ``verbose = False``, ``time_limit = 10`` s. "AlmostSolved"
+    (only the reduced tolerances met) -> numerical_error. Options: the attributes of ``clarabel.DefaultSettings``.
     """
 
     name, module, distribution = "clarabel", "clarabel", "clarabel"
     capabilities = Capabilities(dense=True, sparse=True, warm_start=False, hot_start=False, data_update=True,
                                 infeasibility_detection=True)
     defaults = {"tol_gap_abs": 1e-12, "tol_gap_rel": 1e-12, "tol_feas": 1e-10, "direct_solve_method": "qdldl",
-                "verbose": False}
+                "verbose": False, "time_limit": DEFAULT_TIME_LIMIT}
+    value_rules = {"tol_gap_abs": "positive", "tol_gap_rel": "positive", "tol_feas": "positive",
+                   "max_iter": "positive_int", "time_limit": "time"}
     session_class = ClarabelSession
 
     def _known_options(self):

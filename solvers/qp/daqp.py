@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 
 from solvers.qp._base import (
+    DEFAULT_TIME_LIMIT,
     DUAL,
     INFEASIBLE,
     MATRICES,
@@ -143,8 +144,9 @@ class DAQPSession(NativeSession):
 class DAQPBackend(BackendBase):
     """DAQP (dual active set), ``daqp.Model``.
 
-    Defaults: DAQP's own (primal_tol 1e-6 on the constraints, exact active-set solution otherwise).
-    Options: the keys of ``daqp.Model().settings``. exitflag > 0 -> solved, -1 -> infeasible,
+    Defaults: DAQP's own (primal_tol 1e-6 on the constraints, exact active-set solution otherwise)
+    and ``time_limit = 10`` s. Options: the keys of ``daqp.Model().settings`` (tolerances, iter_limit
+    and time_limit checked: DAQP itself accepts negative ones). exitflag > 0 -> solved, -1 -> infeasible,
     -3 (unbounded) -> infeasible (dual), -4 -> max_iter, other -> numerical_error.
     ``Solution.raw`` is DAQP's own return value ``(x, fval, exitflag, info)`` (kept as returned:
     adding the exitflag to its 5-key info dict made the dict grow, ~0.2 us of a session solve).
@@ -153,7 +155,9 @@ class DAQPBackend(BackendBase):
     name, module, distribution = "daqp", "daqp", "daqp"
     capabilities = Capabilities(dense=True, sparse=False, warm_start=True, hot_start=True, data_update=True,
                                 infeasibility_detection=True)
-    defaults: dict[str, Any] = {}
+    defaults: dict[str, Any] = {"time_limit": DEFAULT_TIME_LIMIT}
+    value_rules = {"primal_tol": "positive", "dual_tol": "positive", "zero_tol": "positive", "pivot_tol": "positive",
+                   "progress_tol": "positive", "iter_limit": "positive_int", "time_limit": "time"}
     session_class = DAQPSession
 
     def solve(self, qp, warm_start=None, **options):

@@ -3,16 +3,20 @@
 from __future__ import annotations
 
 import functools
+import io
+import sys
 from time import perf_counter
 
 import numpy as np
 
 from solvers.qp._base import (
+    DEFAULT_TIME_LIMIT,
     DUAL,
     FAILED,
     INFEASIBLE,
     MATRICES,
     MAX_ITER,
+    NUMERICAL_ERROR,
     ONLY_B_EQ,
     ONLY_G,
     RHS,
@@ -23,7 +27,12 @@ from solvers.qp._base import (
     keyed_status_map,
     solved,
 )
-from workbench.qp import Capabilities
+from workbench.qp import Capabilities, Solution
+
+#: The relative tolerance of our own test of OSQP's primal infeasibility certificate (see
+#: :func:`certificate_holds`).
+CERTIFICATE_TOL = 1e-6
+_SINK = io.StringIO()  # where OSQP's unconditional "Polishing not needed" line goes when not verbose
 
 #: OSQP's status names -> (Status, info).
 STATUS = {
@@ -57,6 +66,25 @@ def osqp_extension(solver):
     return ext if ext is not None and all(hasattr(ext, name) for name in needed) else None
 
 
+def certificate_holds(y, A: np.ndarray, l: np.ndarray, u: np.ndarray, inf: float) -> bool:
+    """Whether ``y`` certifies that ``l <= A x <= u`` has no solution (Farkas): ``A'y = 0`` and
+    ``u'y+ + l'y- < 0``, both relative to the data. OSQP's own test uses absolute tolerances
+    (``eps_prim_inf``) on an ADMM iterate, and at tight eps it has claimed infeasibility on
+    feasible problems; this test rejects such a certificate (the status becomes numerical_error)."""
+    y = np.asarray(y, dtype=float)
+    if y.shape != (A.shape[0],) or not np.isfinite(y).all() or not np.abs(y).max(initial=0.0) > 0:
+        return False
+    y = y / np.abs(y).max()
+    pos, neg = np.maximum(y, 0.0), np.minimum(y, 0.0)
+    if (pos[u >= inf].any()) or (neg[l <= -inf].any()):  # a certificate cannot use an infinite side
+        return False
+    scale = max(1.0, float(np.abs(A).max(initial=0.0)))
+    support = float(u[u < inf] @ pos[u < inf] + l[l > -inf] @ neg[l > -inf])
+    rhs_scale = max(1.0, float(np.abs(np.concatenate([u[u < inf], l[l > -inf]])).max(initial=0.0)))
+    return (float(np.abs(A.T @ y).max(initial=0.0)) <= CERTIFICATE_TOL * scale * A.shape[0]
+            and support < -CERTIFICATE_TOL * rhs_scale)
+
+
 class OSQPSession(NativeSession):
     """OSQP on ``l <= [A_eq; A_in; I] x <= u`` with P = triu(H), both in the sparsity pattern of
     the data (a dense pattern of a diagonal H makes OSQP's factorisation ~10x slower). An update
@@ -80,6 +108,7 @@ class OSQPSession(NativeSession):
         self._l_eq, self._u_eq, self._u_in = self._l[:ne], self._u[:ne], self._u[ne:ne + ni]
         self._l_x, self._u_x = self._l[ne + ni:], self._u[ne + ni:]
         self._status_map = status_map()
+        self._quiet = not settings.get("verbose", False)
         self._x_last = None
         self._setup(qp, warm_start)
 
@@ -138,29 +167,54 @@ class OSQPSession(NativeSession):
 
     def solve(self):
         ext = self._ext
+        if self._quiet:  # OSQP prints "Polishing not needed ..." through Python's stdout whatever verbose says
+            stdout, sys.stdout = sys.stdout, _SINK
         start = perf_counter()
-        if ext is not None:
-            ext.solve()
-            solve_time = perf_counter() - start
-            info, x = ext.info, ext.solution.x  # solution.x: a new array at every access
-        else:
-            res = self.solver.solve(raise_error=False)
-            solve_time = perf_counter() - start
-            info, x = res.info, res.x
+        try:
+            if ext is not None:
+                ext.solve()
+                solve_time = perf_counter() - start
+                info, solution = ext.info, ext.solution
+            else:
+                solution = self.solver.solve(raise_error=False)
+                solve_time = perf_counter() - start
+                info = solution.info
+        finally:
+            if self._quiet:
+                sys.stdout = stdout
+                _SINK.seek(0)
+                _SINK.truncate()
+        x = solution.x  # ext.solution.x: a new array at every access
         status, _ = self._status_map.get(info.status_val, FAILED)
         if status is SOLVED:
             self._x_last = x
             return solved(x, info.iter, solve_time, self.name, info, self.qp)
         self._x_last = None
+        if status is INFEASIBLE and info.status_val == self._primal_infeasible and not self._certified(solution):
+            return Solution(None, NUMERICAL_ERROR, info.iter, solve_time, 0.0, self.name, info,
+                            {"backend_status": "infeasible", "certificate": "rejected"}, qp=self.qp)
         return failed_solution(x, info.status_val, self._status_map, info.iter, solve_time, 0.0, self.name, info,
                                self.qp)
+
+    @property
+    def _primal_infeasible(self) -> int:
+        return int(self._osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE)
+
+    def _certified(self, solution) -> bool:
+        """:func:`certificate_holds` for OSQP's primal infeasibility certificate of the current data."""
+        return certificate_holds(getattr(solution, "prim_inf_cert", None), self._stacked(self.qp), self._l, self._u,
+                                 self._inf)
 
 
 class OSQPBackend(BackendBase):
     """OSQP (ADMM, sparse), ``osqp.OSQP(algebra="builtin")``.
 
     Defaults: ``eps_abs = eps_rel = 1e-7``, ``polishing = True``, ``max_iter = 100000``,
-    ``verbose = False`` (OSQP's own eps 1e-3 leaves residuals up to 1e-2). Options: OSQP's settings,
+    ``verbose = False`` (OSQP's own eps 1e-3 leaves residuals up to 1e-2; its "Polishing not
+    needed" line is then discarded too), ``time_limit = 10`` s. A primal infeasibility claim is
+    kept only if OSQP's certificate passes our own relative test (:func:`certificate_holds`; at
+    tight eps OSQP has claimed infeasibility on feasible MPC QPs), else numerical_error.
+    Tolerances, max_iter and time_limit are checked before OSQP sees them. Options: OSQP's settings,
     plus ``algebra`` (default "builtin": ~5 us to construct instead of ~85 us). Sessions (and the
     one-shot solve) drive OSQP's C extension object directly where this OSQP version has it (see
     :func:`osqp_extension`: ~2x faster than the ``osqp.OSQP`` wrapper at n = 10); ``Solution.raw``
@@ -175,7 +229,11 @@ class OSQPBackend(BackendBase):
     name, module, distribution = "osqp", "osqp", "osqp"
     capabilities = Capabilities(dense=True, sparse=True, warm_start=True, hot_start=True, data_update=True,
                                 infeasibility_detection=True)
-    defaults = {"eps_abs": 1e-7, "eps_rel": 1e-7, "polishing": True, "max_iter": 100000, "verbose": False}
+    defaults = {"eps_abs": 1e-7, "eps_rel": 1e-7, "polishing": True, "max_iter": 100000, "verbose": False,
+                "time_limit": DEFAULT_TIME_LIMIT}
+    value_rules = {"eps_abs": "nonnegative", "eps_rel": "nonnegative", "eps_prim_inf": "positive",
+                   "eps_dual_inf": "positive", "max_iter": "positive_int", "time_limit": "time", "rho": "positive",
+                   "sigma": "positive"}
     session_class = OSQPSession
 
     def _known_options(self):

@@ -112,7 +112,8 @@ class PIQPBackend(BackendBase):
     Defaults: ``eps_abs = eps_duality_gap_abs = 1e-10``, ``eps_rel = eps_duality_gap_rel = 1e-12``
     (PIQP's 1e-8 / 1e-9 leave errors of ~6e-6 in x on (6.1) with cond(H) ~ 1e3), ``verbose = False``,
     ``compute_timings = False``.
-    Options: the attributes of ``piqp.Settings``.
+    Options: the attributes of ``piqp.Settings`` (tolerances and max_iter checked). PIQP has no
+    time limit of its own: an interior-point method, bounded by ``max_iter`` (PIQP's default 250).
     """
 
     name, module, distribution = "piqp", "piqp", "piqp"
@@ -120,6 +121,9 @@ class PIQPBackend(BackendBase):
                                 infeasibility_detection=True)
     defaults = {"eps_abs": 1e-10, "eps_rel": 1e-12, "eps_duality_gap_abs": 1e-10, "eps_duality_gap_rel": 1e-12,
                 "verbose": False, "compute_timings": False}
+    value_rules = {"eps_abs": "positive", "eps_rel": "nonnegative", "eps_duality_gap_abs": "positive",
+                   "eps_duality_gap_rel": "nonnegative", "eps_primal_inf": "positive", "eps_dual_inf": "positive",
+                   "max_iter": "positive_int"}
     session_class = PIQPSession
 
     def _known_options(self):

@@ -135,6 +135,8 @@ class ProxQPBackend(BackendBase):
     capabilities = Capabilities(dense=True, sparse=False, warm_start=True, hot_start=False, data_update=True,
                                 infeasibility_detection=True)
     defaults = {"eps_abs": 1e-7, "eps_rel": 0.0, "check_duality_gap": True, "verbose": False, "max_iter": 10000}
+    value_rules = {"eps_abs": "positive", "eps_rel": "nonnegative", "eps_primal_inf": "positive",
+                   "eps_dual_inf": "positive", "max_iter": "positive_int", "max_iter_in": "positive_int"}
     session_class = ProxQPSession
 
     def _known_options(self):

@@ -8,12 +8,19 @@ from time import perf_counter
 
 import numpy as np
 
-from solvers.qp._base import INFEASIBLE, MAX_ITER, NUMERICAL_ERROR, SOLVED, BackendBase, NativeSession
+from solvers.qp._base import (
+    DEFAULT_TIME_LIMIT,
+    INFEASIBLE,
+    MAX_ITER,
+    NUMERICAL_ERROR,
+    SOLVED,
+    BackendBase,
+    NativeSession,
+)
 from workbench.qp import Capabilities, Solution
 
 #: qpOASES reports its status as a message (CasADi's unified status is UNKNOWN on infeasible
-#: problems). A message starting with SUCCESS is "solved" once the residual of the linear
-#: constraints is checked (see QPOASESSession._status); else the first of STATUS_PHRASES found in
+#: problems). A message starting with SUCCESS is "solved"; else the first of STATUS_PHRASES found in
 #: the lower-cased message decides, and none found is a numerical error.
 SUCCESS = "successful return"
 STATUS_PHRASES = (
@@ -101,14 +108,11 @@ class QPOASESSession(NativeSession):
                         stats, qp=self.qp)
 
     def _status(self, message: str):
-        """The Status of qpOASES' return message; a "successful return" whose linear constraints are
-        violated (one matrix-vector product; the bounds are kept exactly by the active set) is a
-        numerical error."""
+        """The Status of qpOASES' return message (a "successful return" is then checked by the
+        interface, like every backend's "solved": workbench.qp.checked)."""
         text = message.lower()
         if text.startswith(SUCCESS):
-            ax = self._x @ self._a
-            worst = max(float((self._lba - ax).max()), float((ax - self._uba).max()))
-            return SOLVED if worst <= 1e-6 * (1.0 + float(np.abs(ax).max())) else NUMERICAL_ERROR
+            return SOLVED
         return next((mapped for phrase, mapped in STATUS_PHRASES if phrase in text), NUMERICAL_ERROR)
 
 
@@ -118,7 +122,8 @@ class QPOASESBackend(BackendBase):
 
     Defaults: ``printLevel = "none"``, ``initialStatusBounds = "inactive"`` (the default initial
     bound status costs ~20x more iterations on MPC problems), ``error_on_fail = False`` (status is
-    mapped from qpOASES' own message), ``nWSR = 100000``. Options: CasADi's qpoases conic options.
+    mapped from qpOASES' own message), ``nWSR = 100000``, ``CPUtime = 10`` s (per solve).
+    Options: CasADi's qpoases conic options (nWSR, CPUtime and the tolerances checked).
     A singular (semidefinite) H needs ``enableRegularisation=True``; without it qpOASES fails to
     initialise ("numerical_error").
     """
@@ -126,7 +131,10 @@ class QPOASESBackend(BackendBase):
     name, module, distribution = "qpoases", "casadi", "casadi"
     capabilities = Capabilities(dense=True, sparse=False, warm_start=False, hot_start=True, data_update=True,
                                 infeasibility_detection=True)
-    defaults = {"printLevel": "none", "initialStatusBounds": "inactive", "error_on_fail": False, "nWSR": 100000}
+    defaults = {"printLevel": "none", "initialStatusBounds": "inactive", "error_on_fail": False, "nWSR": 100000,
+                "CPUtime": DEFAULT_TIME_LIMIT}
+    value_rules = {"nWSR": "positive_int", "CPUtime": "positive", "terminationTolerance": "positive",
+                   "boundTolerance": "positive"}
     session_class = QPOASESSession
     #: CasADi's options of every conic Function (not listed by conic_options("qpoases")).
     GENERIC_OPTIONS = frozenset({"error_on_fail", "print_time", "print_problem", "record_time", "verbose", "dump_in",

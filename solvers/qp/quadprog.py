@@ -36,6 +36,8 @@ class QuadprogSession(NativeSession):
         eye = np.eye(qp.n)
         self._C = np.vstack([qp.A_eq, -qp.A_in[fin_in], -eye[fin_ub], eye[fin_lb]]).T
         self._b = np.concatenate([qp.b_eq, -qp.b_in[fin_in], -qp.ub[fin_ub], qp.lb[fin_lb]])
+        if not self._b.size:  # quadprog indexes C's first column even without constraints: one 0'x >= -1
+            self._C, self._b = np.zeros((qp.n, 1)), np.array([-1.0])
         self._b_eq = self._b[:qp.n_eq]  # the view that b_eq updates overwrite
         self._neg_g = -qp.g
         self._H = qp.H  # kept: qp.H is a property reading the QP's shared part
