@@ -120,11 +120,13 @@ def test_a_solved_within_the_tolerance_stays_solved():
     assert solve_qp(BOX, name).status is Status.SOLVED
 
 
-def test_an_infeasible_claim_with_a_feasible_x_is_refuted_and_x_is_none_otherwise():
+def test_an_infeasible_claim_with_a_feasible_x_is_refuted_and_x_outside_the_bounds_dropped():
     sol = solve_qp(BOX, _liar("infeasible", [0.25, 0.25]))
     assert sol.status is Status.NUMERICAL_ERROR and sol.info["backend_status"] == "infeasible"
     sol = solve_qp(BOX, _liar("infeasible", [3.0, 3.0]))
     assert sol.status is Status.INFEASIBLE and sol.x is None
+    sol = QPSolver(_liar("infeasible", [1.0, 1.0]), BOX).solve()  # inside the bounds: the compromise is kept
+    assert sol.status is Status.INFEASIBLE and np.array_equal(sol.x, [1.0, 1.0])
 
 
 def test_the_violation_is_relative_to_the_data_scale():
@@ -144,12 +146,13 @@ INFEASIBLE = QP(np.eye(3), -np.ones(3), A_eq=np.array([[1.0, 1.0, 1.0]]), b_eq=n
 
 
 @pytest.mark.parametrize("solver", SOLVERS)
-def test_every_backend_returns_x_none_on_an_infeasible_qp(solver):
+def test_every_backend_returns_none_or_a_point_in_the_bounds_on_an_infeasible_qp(solver):
     assert _clarabel_reference(INFEASIBLE)[0] == "infeasible"
     for sol in (solve_qp(INFEASIBLE, solver), QPSolver(solver, INFEASIBLE).solve()):
-        assert sol.status in (Status.INFEASIBLE, Status.NUMERICAL_ERROR, Status.MAX_ITER)
-        if sol.status is Status.INFEASIBLE:
-            assert sol.x is None
+        assert sol.status is Status.INFEASIBLE
+        assert sol.x is None or (np.isfinite(sol.x).all() and np.all(np.abs(sol.x) <= 1 + 1e-9))
+    if solver == "epa":  # EPA's compromise of (6.2): the point of the box closest to A_eq x = b_eq, x = (1, 1, 1)
+        np.testing.assert_allclose(solve_qp(INFEASIBLE, solver).x, np.ones(3), atol=1e-9)
 
 
 @pytest.mark.parametrize("solver", SOLVERS)
@@ -182,7 +185,7 @@ def test_osqp_certificates_are_tested_against_the_data():
     A = np.array([[1.0, 1.0], [1.0, 1.0]])
     l, u = np.array([-np.inf, 2.0]), np.array([1.0, np.inf])  # x1 + x2 <= 1 and >= 2: infeasible
     assert certificate_holds(np.array([1.0, -1.0]), A, l, u, np.inf)
-    assert not certificate_holds(np.array([1.0, -0.9]), A, l, u, np.inf)  # A'y != 0
+    assert not certificate_holds(np.array([1.0, -0.99]), A, l, u, np.inf)  # A'y != 0
     assert not certificate_holds(np.array([1.0, -1.0]), A, np.array([-np.inf, 0.5]), u, np.inf)  # feasible
 
 
@@ -220,3 +223,13 @@ def test_invalid_option_values_get_a_named_error(solver, options):
         solve_qp(BOX, solver, **options)
     with pytest.raises(InvalidValueError):
         QPSolver(solver, BOX, **options)
+
+
+def test_osqp_keeps_a_true_infeasibility_claim_on_a_corpus_problem():
+    from problems.qp_corpus import qp_item
+
+    item = qp_item(0, 27, max_n=16, truth=False)  # infeasible equalities; OSQP's certificate has |A'y| ~ 1e-4
+    qp = QP(item.H, item.g, item.A_eq, item.b_eq, item.A_in, item.b_in, item.lb, item.ub)
+    assert item.cls == "infeasible_equalities" and _clarabel_reference(qp)[0] == "infeasible"
+    sol = solve_qp(qp, "osqp")
+    assert sol.status is Status.INFEASIBLE and sol.x is None

@@ -97,7 +97,8 @@ class Status(str, enum.Enum):
 
     * ``SOLVED``: x is finite and satisfies the constraints to :data:`RESIDUAL_TOL` of the data's
       scale (checked by the interface, whatever the backend says);
-    * ``INFEASIBLE``: the backend certified (primal or dual) infeasibility; x is None;
+    * ``INFEASIBLE``: the backend certified (primal or dual) infeasibility; x is None or a point
+      inside the bounds (the backend's compromise);
     * ``MAX_ITER``: an iteration or time limit was reached; x is the last iterate if finite;
     * ``NUMERICAL_ERROR``: anything else, including a backend's "solved" or "infeasible" that the
       check refuted (``info["backend_status"]`` then holds the claim); x as for MAX_ITER.
@@ -375,8 +376,9 @@ class Solution:
     Attributes
     ----------
     x : ndarray or None
-        The primal solution when "solved"; None when "infeasible" (on every backend); the last
-        iterate, if finite, for "max_iter" and "numerical_error" (see :func:`checked`).
+        The primal solution when "solved"; when "infeasible" None or a point inside the bounds (the
+        backend's compromise, e.g. EPA's), never one outside; the last iterate, if finite, for
+        "max_iter" and "numerical_error" (see :func:`checked`).
     status : Status
     objective : float
         1/2 x'Hx + g'x at ``x`` (computed on first access if the solver did not report it).
@@ -670,9 +672,11 @@ def checked(sol: Solution, qp: QP) -> Solution:
       violation at most 1e-6 of the data's scale); otherwise the status is "numerical_error" with
       ``info["backend_status"] = "solved"`` and the measured ``info["relative_violation"]`` (and the
       absolute ``info["primal_residual"]`` when x is finite);
-    * "infeasible" comes with ``x = None`` on every backend; a backend that claims it while the x it
-      returned passes the same check (a feasible point: the claim is false) gets "numerical_error"
-      instead, with ``info["backend_status"] = "infeasible"`` and x kept;
+    * "infeasible" comes with x None or with the backend's compromise inside the bounds (EPA's
+      least-squares point of (6.2), thesis 6.3), on every backend: a point outside the bounds (OSQP's
+      ~2e9, DAQP's last iterate) is replaced by None. A backend that claims infeasibility while the x
+      it returned passes the check of "solved" (a feasible point: the claim is false) gets
+      "numerical_error" instead, with ``info["backend_status"] = "infeasible"`` and x kept;
     * "max_iter" and "numerical_error" keep the backend's last iterate if it is finite, else None.
     """
     status = sol.status
@@ -685,17 +689,29 @@ def checked(sol: Solution, qp: QP) -> Solution:
     if status is Status.INFEASIBLE:
         if violation <= RESIDUAL_TOL:
             return _demoted(sol, qp, violation)
-        sol.x = None
-        sol._objective = sol._residual = None
+        if not _inside_bounds(qp, sol.x):
+            sol.x = None
+            sol._objective = sol._residual = None
     elif not violation < np.inf:
         sol.x = None
     return sol
 
 
+def _inside_bounds(qp: QP, x) -> bool:
+    """Whether x is a finite vector with ``lb <= x <= ub`` to RESIDUAL_TOL of the bounds' scale."""
+    x = np.asarray(x, dtype=float)
+    if x.shape != (qp.n,) or not np.isfinite(x).all():
+        return False
+    finite = np.concatenate((qp.lb[np.isfinite(qp.lb)], qp.ub[np.isfinite(qp.ub)]))
+    tol = RESIDUAL_TOL * max(float(np.abs(finite).max(initial=0.0)), 1e-300)
+    return bool((qp.lb - x <= tol).all() and (x - qp.ub <= tol).all())
+
+
 def solve_qp(qp: QP, solver: str = "daqp", warm_start=None, **options) -> Solution:
     """Solve ``qp`` with the named backend. Options pass through to the solver (unknown ones are
     rejected with a ``TypeError``, invalid values with a ``ValueError``, both the package's named
-    errors). Never raises on an infeasible problem: returns status ``"infeasible"`` with x None.
+    errors). Never raises on an infeasible problem: returns status ``"infeasible"`` (x None or a
+    point inside the bounds).
     Every backend's result passes the post-solve check (:func:`checked`): "solved" means x is finite
     and satisfies the constraints to :data:`RESIDUAL_TOL` of the data's scale."""
     if not isinstance(qp, QP):

@@ -30,8 +30,8 @@ from solvers.qp._base import (
 from workbench.qp import Capabilities, Solution
 
 #: The relative tolerance of our own test of OSQP's primal infeasibility certificate (see
-#: :func:`certificate_holds`).
-CERTIFICATE_TOL = 1e-6
+#: :func:`certificate_holds`): OSQP's default eps_prim_inf, applied relative to the data.
+CERTIFICATE_TOL = 1e-4
 _SINK = io.StringIO()  # where OSQP's unconditional "Polishing not needed" line goes when not verbose
 
 #: OSQP's status names -> (Status, info).
@@ -67,10 +67,11 @@ def osqp_extension(solver):
 
 
 def certificate_holds(y, A: np.ndarray, l: np.ndarray, u: np.ndarray, inf: float) -> bool:
-    """Whether ``y`` certifies that ``l <= A x <= u`` has no solution (Farkas): ``A'y = 0`` and
-    ``u'y+ + l'y- < 0``, both relative to the data. OSQP's own test uses absolute tolerances
-    (``eps_prim_inf``) on an ADMM iterate, and at tight eps it has claimed infeasibility on
-    feasible problems; this test rejects such a certificate (the status becomes numerical_error)."""
+    """Whether ``y`` certifies that ``l <= A x <= u`` has no solution (Farkas): with y scaled to
+    ``|y|_inf = 1``, ``|A'y|_inf <= CERTIFICATE_TOL max|A|`` and ``u'y+ + l'y- < -CERTIFICATE_TOL
+    max(1, |l|, |u|)`` (finite entries), and y uses no infinite side. OSQP's own test is the same
+    with absolute tolerances (``eps_prim_inf``) on an ADMM iterate, so it does not follow the data's
+    scale; a certificate that fails this one is not trusted (the status becomes numerical_error)."""
     y = np.asarray(y, dtype=float)
     if y.shape != (A.shape[0],) or not np.isfinite(y).all() or not np.abs(y).max(initial=0.0) > 0:
         return False
@@ -81,7 +82,7 @@ def certificate_holds(y, A: np.ndarray, l: np.ndarray, u: np.ndarray, inf: float
     scale = max(1.0, float(np.abs(A).max(initial=0.0)))
     support = float(u[u < inf] @ pos[u < inf] + l[l > -inf] @ neg[l > -inf])
     rhs_scale = max(1.0, float(np.abs(np.concatenate([u[u < inf], l[l > -inf]])).max(initial=0.0)))
-    return (float(np.abs(A.T @ y).max(initial=0.0)) <= CERTIFICATE_TOL * scale * A.shape[0]
+    return (float(np.abs(A.T @ y).max(initial=0.0)) <= CERTIFICATE_TOL * scale
             and support < -CERTIFICATE_TOL * rhs_scale)
 
 
