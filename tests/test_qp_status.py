@@ -233,3 +233,14 @@ def test_osqp_keeps_a_true_infeasibility_claim_on_a_corpus_problem():
     assert item.cls == "infeasible_equalities" and _clarabel_reference(qp)[0] == "infeasible"
     sol = solve_qp(qp, "osqp")
     assert sol.status is Status.INFEASIBLE and sol.x is None
+
+
+def test_quadprog_reaches_the_optimum_of_a_badly_scaled_qp():
+    from problems.qp_corpus import qp_item
+
+    item = qp_item(0, 23, max_n=16)  # cond(H) ~ 8e12; reference: the well-scaled problem's, mapped exactly
+    qp, truth = QP(**item.fields()), item.truth
+    assert item.cls == "badly_scaled" and truth["feasible"]
+    for sol in (solve_qp(qp, "quadprog"), QPSolver("quadprog", qp).solve()):
+        assert sol.status is Status.SOLVED
+        assert qp.objective(sol.x) - truth["objective"] <= 1e-9 * truth["objective_scale"]

@@ -13,6 +13,11 @@ from workbench.qp import Capabilities, Solution
 #: quadprog reports failures only by raising ValueError; its message containing this phrase means
 #: the constraints are inconsistent (infeasible), any other failure is a numerical error.
 INFEASIBLE_PHRASE = "inconsistent"
+#: Above this ratio of the largest to the smallest diagonal entry of H the session solves in
+#: y = x / d, d = diag(H)^-1/2 (Jacobi scaling): Goldfarb-Idnani loses accuracy with cond(H), and on
+#: a badly scaled corpus QP (cond 8e12) stopped "solved" 1e-3 (relative) above the optimum,
+#: against 1e-11 scaled.
+SCALING_SPREAD = 1e4
 
 
 class QuadprogSession(NativeSession):
@@ -20,7 +25,8 @@ class QuadprogSession(NativeSession):
     ``b = [b_eq; -b_in; -ub; lb]``, the first ``meq`` rows equalities; rows with an infinite
     right-hand side are left out. quadprog keeps no state between calls (each solve starts from
     scratch), so a session only keeps C, b and -g built: an update of b_eq or g writes that block
-    alone, any other rebuilds them (~10 us at n = 10)."""
+    alone, any other rebuilds them (~10 us at n = 10). A badly scaled H (see SCALING_SPREAD) is
+    solved in the Jacobi-scaled variables y = x / d: H -> dHd, g -> dg, C -> diag(d) C, x = d y."""
 
     def __init__(self, backend, qp, options, warm_start):
         super().__init__(backend, qp, options, warm_start)
@@ -39,15 +45,29 @@ class QuadprogSession(NativeSession):
         if not self._b.size:  # quadprog indexes C's first column even without constraints: one 0'x >= -1
             self._C, self._b = np.zeros((qp.n, 1)), np.array([-1.0])
         self._b_eq = self._b[:qp.n_eq]  # the view that b_eq updates overwrite
-        self._neg_g = -qp.g
         self._H = qp.H  # kept: qp.H is a property reading the QP's shared part
+        self._d = self._jacobi(qp.H) if not self._factorized else None
+        if self._d is not None:
+            d = self._d
+            self._H, self._C = qp.H * d[:, None] * d, self._C * d[:, None]
+        self._neg_g = self._scaled_neg_g(qp.g)
+
+    @staticmethod
+    def _jacobi(H):
+        """diag(H)^-1/2 if H's diagonal is positive and spread by more than SCALING_SPREAD, else None."""
+        diag = np.diag(H)
+        low = diag.min(initial=np.inf)
+        return 1.0 / np.sqrt(diag) if low > 0 and diag.max() > SCALING_SPREAD * low else None
+
+    def _scaled_neg_g(self, g):
+        return -g if self._d is None else -(g * self._d)
 
     def update(self, qp, changed):
         self.qp = qp
         if changed is ONLY_B_EQ:
             self._b_eq[...] = qp.b_eq
         elif changed is ONLY_G:
-            self._neg_g = -qp.g
+            self._neg_g = self._scaled_neg_g(qp.g)
         else:
             self._assemble(qp)
 
@@ -62,13 +82,16 @@ class QuadprogSession(NativeSession):
             status = INFEASIBLE if INFEASIBLE_PHRASE in str(exc) else NUMERICAL_ERROR
             return Solution(None, status, -1, solve_time, 0.0, self.name, str(exc), qp=qp)
         solve_time = perf_counter() - start
+        if self._d is not None:
+            x = x * self._d
         return solved(x, iterations.item(0), solve_time, self.name, None, qp)  # item: a Python int
 
 
 class QuadprogBackend(BackendBase):
     """quadprog (Goldfarb-Idnani). Needs H positive definite (else status numerical_error).
 
-    Defaults: none (an exact active-set method). Options: ``factorized`` (H holds R^-1 of H = R'R).
+    Defaults: none (an exact active-set method; a badly scaled H is Jacobi-scaled, see
+    :class:`QuadprogSession`). Options: ``factorized`` (H holds R^-1 of H = R'R; never scaled).
     "constraints are inconsistent" -> infeasible.
     """
 
