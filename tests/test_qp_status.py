@@ -244,3 +244,15 @@ def test_quadprog_reaches_the_optimum_of_a_badly_scaled_qp():
     for sol in (solve_qp(qp, "quadprog"), QPSolver("quadprog", qp).solve()):
         assert sol.status is Status.SOLVED
         assert qp.objective(sol.x) - truth["objective"] <= 1e-9 * truth["objective_scale"]
+
+
+def test_quadprog_solves_corpus_qps_with_a_zero_width_box():
+    from problems.qp_corpus import qp_item
+
+    for index in (36, 612):  # zero-width boxes with equalities and inequalities; exact references
+        item = qp_item(0, index, max_n=60)
+        qp, truth = QP(**item.fields()), item.truth
+        assert item.cls == "zero_width_box" and truth["feasible"]
+        for sol in (solve_qp(qp, "quadprog"), QPSolver("quadprog", qp).solve()):
+            assert sol.status is Status.SOLVED
+            assert abs(qp.objective(sol.x) - truth["objective"]) <= 1e-6 * truth["objective_scale"]

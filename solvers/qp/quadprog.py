@@ -21,9 +21,11 @@ SCALING_SPREAD = 1e4
 
 
 class QuadprogSession(NativeSession):
-    """quadprog: ``min 1/2 x'Gx - a'x s.t. C'x >= b`` with ``C = [A_eq; -A_in; -I; I]'`` and
-    ``b = [b_eq; -b_in; -ub; lb]``, the first ``meq`` rows equalities; rows with an infinite
-    right-hand side are left out. quadprog keeps no state between calls (each solve starts from
+    """quadprog: ``min 1/2 x'Gx - a'x s.t. C'x >= b`` with ``C = [A_eq; I_fixed; -A_in; -I; I]'`` and
+    ``b = [b_eq; lb_fixed; -b_in; -ub; lb]``, the first ``meq`` rows equalities (a variable with
+    lb = ub is one equality row: Goldfarb-Idnani needs linearly independent active constraints and
+    reported two bound rows of it as "inconsistent"); rows with an infinite right-hand side are
+    left out. quadprog keeps no state between calls (each solve starts from
     scratch), so a session only keeps C, b and -g built: an update of b_eq or g writes that block
     alone, any other rebuilds them (~10 us at n = 10). A badly scaled H (see SCALING_SPREAD) is
     solved in the Jacobi-scaled variables y = x / d: H -> dHd, g -> dg, C -> diag(d) C, x = d y."""
@@ -34,14 +36,16 @@ class QuadprogSession(NativeSession):
 
         self._solve_qp = quadprog.solve_qp
         self._factorized = options.get("factorized", False)
-        self._meq = qp.n_eq
         self._assemble(qp)
 
     def _assemble(self, qp):
-        fin_in, fin_ub, fin_lb = np.isfinite(qp.b_in), np.isfinite(qp.ub), np.isfinite(qp.lb)
+        fixed = qp.lb == qp.ub  # one equality row each: the two bound rows would be linearly dependent
+        fin_in = np.isfinite(qp.b_in)
+        fin_ub, fin_lb = np.isfinite(qp.ub) & ~fixed, np.isfinite(qp.lb) & ~fixed
         eye = np.eye(qp.n)
-        self._C = np.vstack([qp.A_eq, -qp.A_in[fin_in], -eye[fin_ub], eye[fin_lb]]).T
-        self._b = np.concatenate([qp.b_eq, -qp.b_in[fin_in], -qp.ub[fin_ub], qp.lb[fin_lb]])
+        self._C = np.vstack([qp.A_eq, eye[fixed], -qp.A_in[fin_in], -eye[fin_ub], eye[fin_lb]]).T
+        self._b = np.concatenate([qp.b_eq, qp.lb[fixed], -qp.b_in[fin_in], -qp.ub[fin_ub], qp.lb[fin_lb]])
+        self._meq = qp.n_eq + int(fixed.sum())
         if not self._b.size:  # quadprog indexes C's first column even without constraints: one 0'x >= -1
             self._C, self._b = np.zeros((qp.n, 1)), np.array([-1.0])
         self._b_eq = self._b[:qp.n_eq]  # the view that b_eq updates overwrite
