@@ -7,7 +7,7 @@
                         [--scheduler ADDRESS|local:N] [--resume]
     workbench report DIR                   re-render DIR/report.md from DIR's results database
     workbench codegen MODEL --out DIR      C code of a model's functions, compiled and verified
-    workbench codegen mpc --config F --out DIR   C code of an MPC's QP data (8.104), compiled and verified
+    workbench codegen mpc --config F --out DIR   C code of an MPC's QP data (8.104) and mpc_step (QP data + C EPA)
     workbench codegen allocator --method M --m M --k K --out DIR   portable C99 allocator
 
 Errors the user can fix (unknown names, bad values, unreachable scheduler, unwritable folder) end
@@ -105,6 +105,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("model", help="model name (hover, hev, clutch, ...), mpc (with --config) or allocator")
     p.add_argument("--out", type=Path, required=True, help="output directory")
     p.add_argument("--config", type=Path, help="for `codegen mpc`: TOML description of the MPC")
+    p.add_argument("--solver", default="epa",
+                   help="for `codegen mpc`: QP solver joined with the QP data in one C step (default epa; "
+                        "none: the QP data alone)")
     # options of `codegen allocator` (a generator of the entry-point group workbench.codegen_targets)
     p.add_argument("--method", help="allocator: epa, wpinv, rpinv, erpinv or wls")
     p.add_argument("--m", type=int, help="allocator: number of actuators (variables)")

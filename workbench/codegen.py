@@ -21,7 +21,9 @@ and prints it is written and compiled as well: a real client of the generated co
 
 CLI: ``workbench codegen MODEL --out DIR`` (models from the entry-point group ``workbench.models``);
 ``workbench codegen mpc --config F.toml --out DIR``: the QP-data Function of an MPC described in F
-(:func:`workbench.mpc.mpc_from_description`), by :func:`generate_mpc_code`.
+(:func:`workbench.mpc.mpc_from_description`), by :func:`generate_mpc_code`, joined with the C EPA
+in one ``mpc_step`` (the generator ``mpc-epa`` of the group ``workbench.codegen_targets``;
+``--solver none``: the QP data alone).
 Per-call timings of the symbolic and the compiled Functions: ``python -m workbench.codegen MODEL``.
 """
 
@@ -46,7 +48,7 @@ from workbench.model import Model
 __all__ = ["CodegenError", "CodegenResult", "generate_model_code", "model_functions", "compile_shared",
            "compile_function",
            "compile_client", "verify", "available_models", "load_model", "cli_codegen", "TAYLOR_ORDER",
-           "generate_mpc_code"]
+           "generate_mpc_code", "read_mpc_description", "print_mpc_result", "SOLVER_TABLES"]
 
 #: n_d of the generated Taylor discretisation (8.74), the thesis' choice.
 TAYLOR_ORDER = 4
@@ -286,26 +288,54 @@ def generate_mpc_code(mpc, out: Path, *, verify_points: int = 10, seed: int = 0)
                          max_relative_error=worst)
 
 
-def _cli_codegen_mpc(args) -> int:
-    """``workbench codegen mpc --config F.toml --out DIR``: F describes the MPC (see workbench.mpc)."""
+#: Tables of an MPC description that configure a solver of the joined step, not the MPC.
+SOLVER_TABLES = ("epa",)
+
+
+def read_mpc_description(path) -> tuple:
+    """(CondensedMPC, solver options) of the TOML file ``path``: the MPC description
+    (:func:`workbench.mpc.mpc_from_description`, optionally under ``[mpc]``) and the tables of
+    :data:`SOLVER_TABLES` ({"epa": {option: value}}: the options of the joined step's QP solver)."""
     from workbench.mpc import mpc_from_description
     from workbench.runner import tomllib
 
-    if args.config is None:
+    if path is None:
         raise CodegenError("codegen mpc: --config F.toml (the MPC description) is required")
     try:
-        values = tomllib.loads(Path(args.config).read_text())
+        values = tomllib.loads(Path(path).read_text())
     except tomllib.TOMLDecodeError as exc:
-        raise CodegenError(f"--config {args.config}: not valid TOML: {exc}") from exc
+        raise CodegenError(f"--config {path}: not valid TOML: {exc}") from exc
+    solver_options = {name: dict(values.pop(name, {})) for name in SOLVER_TABLES}
     values = values.get("mpc", values)
     if "model" not in values:
-        raise CodegenError(f"--config {args.config}: the MPC description needs a 'model' key "
+        raise CodegenError(f"--config {path}: the MPC description needs a 'model' key "
                            f"(one of {', '.join(sorted(available_models()))})")
-    mpc = mpc_from_description(values, load_model(values["model"]))
-    result = generate_mpc_code(mpc, Path(args.out))
+    return mpc_from_description(values, load_model(values["model"])), solver_options
+
+
+def print_mpc_result(mpc, result: CodegenResult) -> None:
+    """The summary lines of ``workbench codegen mpc`` for the QP-data code."""
     print(f"{mpc!r}: {result.source} {result.header} {result.library}")
     for label, err in result.max_relative_error.items():
         print(f"  {label:<6s} compiled vs symbolic: max relative error {err:.1e}")
+
+
+def _cli_codegen_mpc(args) -> int:
+    """``workbench codegen mpc --config F.toml --out DIR [--solver epa|none]``: F describes the MPC (see
+    :func:`read_mpc_description`). With a solver (default epa) the generator ``mpc-SOLVER`` of the
+    entry-point group ``workbench.codegen_targets`` writes the QP data joined with that solver in one
+    C step function; ``--solver none`` writes the QP data alone."""
+    solver = getattr(args, "solver", None) or "none"
+    if solver != "none":
+        targets = {ep.name: ep for ep in entry_points(group="workbench.codegen_targets")}
+        name = f"mpc-{solver}"
+        if name not in targets:
+            known = sorted(t[4:] for t in targets if t.startswith("mpc-"))
+            raise UnknownNameError(f"--solver: no C step generator for {solver!r}; known: "
+                                   f"{', '.join([*known, 'none'])}")
+        return int(targets[name].load()(args) or 0)
+    mpc, _ = read_mpc_description(args.config)
+    print_mpc_result(mpc, generate_mpc_code(mpc, Path(args.out)))
     return 0
 
 
