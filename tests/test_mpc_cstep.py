@@ -145,3 +145,33 @@ def test_c_step_speed_against_python_pipeline(configuration, tmp_path, capsys):
               f"{len(log['x'])} steps: C mpc_step {c_time * 1e6:.0f} us/step, Python MPCController.step "
               f"{py_time * 1e6:.0f} us/step, ratio {py_time / c_time:.1f}; statuses {sorted(set(log['status_c']))}, "
               f"iterations C {log['iterations_c'].mean():.1f} / Python {log['iterations_py'].mean():.1f} mean")
+
+
+def test_c_epa_without_equalities_forms_rows_on_demand_and_matches_python():
+    """k = 0 from EPA_LAZY_FROM variables on (the MPC QPs): rows of A_in N formed when first violated, N
+    only when a bound is; with finite bounds and inequalities both are exercised, hot start included."""
+    from solvers.embedded.cbind import CEPA
+    from workbench.qp import QP, QPSolver, Status
+
+    rng = np.random.default_rng(3)
+    m, p = 24, 30
+    c = CEPA(m, 0, p=p, hot_start=True)
+    session = None
+    active_rows = active_bounds = 0
+    for _ in range(15):
+        R = rng.standard_normal((m, m))
+        qp = QP(R @ R.T + m * np.eye(m), 40 * rng.standard_normal(m), A_in=rng.standard_normal((p, m)),
+                b_in=rng.uniform(0.5, 2.0, p), lb=-np.full(m, 0.3), ub=np.full(m, 0.3))
+        if session is None:
+            session = QPSolver("epa", qp)
+        else:
+            session.update(H=qp.H, g=qp.g, A_in=qp.A_in, b_in=qp.b_in)
+        sol = session.solve()
+        c.set_problem(qp.H / 2, np.zeros((0, m)), qp.lb, qp.ub, c_u=qp.g)
+        c.set_inequalities(qp.A_in, qp.b_in)
+        u, status = c.solve(np.zeros(0))
+        assert status == sol.status == Status.SOLVED
+        np.testing.assert_allclose(u, sol.x, atol=1e-8)
+        active_rows += int(np.sum(qp.A_in @ u > qp.b_in - 1e-7))
+        active_bounds += int(np.sum(np.abs(u) > 0.3 - 1e-9))
+    assert active_rows >= 5 and active_bounds >= 5

@@ -350,10 +350,18 @@ static wb_real residuals(epa_workspace *ws, const wb_real *x)
 {
     wb_real pen = 0;
     wb_real *r = ws->r;
+    if (EPA_LAZY) { /* N x = L'^-1 x without N */
+        for (int i = 0; i < M; ++i)
+            ws->tmp[i] = x[i];
+        upper_solve(ws, ws->tmp);
+    }
     for (int i = 0; i < M; ++i) {
         wb_real s = ws->u0[i];
-        for (int j = 0; j < NK; ++j)
-            s += ws->N[i * NK + j] * x[j];
+        if (EPA_LAZY)
+            s += ws->tmp[i];
+        else
+            for (int j = 0; j < NK; ++j)
+                s += ws->N[i * NK + j] * x[j];
         ws->u[i] = s;
         wb_real ri = s - ws->ub[i];
         r[i] = ri;
@@ -365,9 +373,16 @@ static wb_real residuals(epa_workspace *ws, const wb_real *x)
             pen += ri * ri;
     }
     for (int q = 0; q < P_IN(ws); ++q) {
-        wb_real s = -ws->bnull[q];
-        for (int j = 0; j < NK; ++j)
-            s += ws->AinN[q * NK + j] * x[j];
+        wb_real s;
+        if (EPA_LAZY) { /* A_in N x - (b_in - A_in u0) = A_in u - b_in */
+            s = -ws->bin[q];
+            for (int i = 0; i < M; ++i)
+                s += ws->Ain[q * M + i] * ws->u[i];
+        } else {
+            s = -ws->bnull[q];
+            for (int j = 0; j < NK; ++j)
+                s += ws->AinN[q * NK + j] * x[j];
+        }
         r[2 * M + q] = s;
         if (s > 0)
             pen += s * s;
@@ -401,8 +416,31 @@ static wb_real residuals_at_u0(epa_workspace *ws)
 }
 
 /* grad P_alpha = 2 A'V(Ax - b) + 2 alpha x (6.58); returns its 2-norm. */
+/* EPA_LAZY: the rows the violated set needs (see epa.h); N when a bound is violated. */
+static void lazy_rows(epa_workspace *ws)
+{
+    if (!EPA_LAZY)
+        return;
+    const wb_real *r = ws->r;
+    if (!ws->n_valid)
+        for (int i = 0; i < 2 * M; ++i)
+            if (r[i] > 0) {
+                nullspace_matrix(ws);
+                break;
+            }
+    for (int q = 0; q < P_IN(ws); ++q)
+        if (r[2 * M + q] > 0 && !ws->ain_row[q]) {
+            wb_real *row = ws->AinN + q * NK;
+            for (int i = 0; i < M; ++i)
+                row[i] = ws->Ain[q * M + i];
+            lower_solve(ws, row); /* (A_in N)_q' = N' a_q = L^-1 a_q */
+            ws->ain_row[q] = 1;
+        }
+}
+
 static wb_real gradient(epa_workspace *ws, const wb_real *x, wb_real alpha)
 {
+    lazy_rows(ws);
     wb_real *grad = ws->grad;
     const wb_real *r = ws->r;
     for (int j = 0; j < NK; ++j)
@@ -566,6 +604,7 @@ static int low_rank_point(epa_workspace *ws, wb_real *x, wb_real alpha)
  * already holds grad P_alpha(xn) (the previous step's stopping test computed it). */
 static int newton_step(epa_workspace *ws, wb_real alpha, int have_gradient)
 {
+    lazy_rows(ws);
     int nv = 0;
     for (int i = 0; i < 2 * M + P_IN(ws); ++i)
         nv += ws->r[i] > 0;
@@ -802,10 +841,17 @@ int epa_solve(epa_workspace *ws, const wb_real *v, wb_real *u_out)
         epa_reset(ws);
         return WB_SOLVED;
     }
-    if (!ws->n_valid)
-        nullspace_matrix(ws);
-    if (!ws->ain_n_valid)
-        inequalities_in_nullspace(ws);
+    if (EPA_LAZY) { /* rows formed on demand (lazy_rows) */
+        if (!ws->ain_n_valid)
+            for (int q = 0; q < P_IN(ws); ++q)
+                ws->ain_row[q] = 0;
+        ws->ain_n_valid = 1;
+    } else {
+        if (!ws->n_valid)
+            nullspace_matrix(ws);
+        if (!ws->ain_n_valid)
+            inequalities_in_nullspace(ws);
+    }
     wb_real scale = 0;
     for (int i = 0; i < M; ++i) {
         if (WB_FABS(ws->ub[i]) < WB_INF)

@@ -20,6 +20,11 @@
 
 #define EPA_NK (WB_M - WB_K)
 #define EPA_ROWS (2 * WB_M + WB_P)
+/* Problems without equalities from this many variables on (MPC QPs: n moves, many rows) never form
+ * A_in N whole: N = W^-1/2 (6.38), so row q of A_in N is L^-1 a_q, formed when row q is first violated,
+ * u = u0 + L'^-1 x, and N itself only when a bound is violated (the Python core's LAZY_FROM). */
+#define EPA_LAZY_FROM 20
+#define EPA_LAZY (WB_K == 0 && WB_M >= EPA_LAZY_FROM)
 
 /* Infeasibility handling of 6.2.4 (the Python option `infeasible`). */
 #define EPA_PROJECTION 0
@@ -60,6 +65,7 @@ typedef struct {
     wb_real G[WB_M * WB_M], cG[WB_M], uc[WB_M], uH[WB_M], g[WB_M], d[WB_M], t[WB_M], gc[WB_M], Gd[WB_M];
     wb_real Gs[WB_M * WB_M], Ls[WB_M * WB_M], cs[WB_M], ps[WB_M];
     int free_idx[WB_M];
+    unsigned char ain_row[WB_DIM(WB_P)]; /* EPA_LAZY: row q of A_in N formed */
 } epa_workspace;
 
 /* Default options (those of solvers.epa.options.EPAOptions, written into wb_config.h), no data. */

@@ -44,9 +44,11 @@ from workbench.qp import Status
 __all__ = ["MPCStepBuild", "CMPCStep", "epa_data_function", "write_mpc_step", "cli_codegen_mpc_epa",
            "BUILD_FLAGS"]
 
-#: Compiler flags of the step's shared library. Reassociation lets the compiler vectorise the dot
-#: products (rounding changes only); inf and NaN keep their meaning (no -ffinite-math-only).
-BUILD_FLAGS = ("-std=c99", "-O3", "-fassociative-math", "-fno-signed-zeros", "-fno-trapping-math", "-fPIC")
+#: Compiler flags of the step's shared library (a host build, for this machine: -march=native).
+#: Reassociation lets the compiler vectorise the dot products (rounding changes only); inf and NaN
+#: keep their meaning (no -ffinite-math-only). A target build chooses its own flags.
+BUILD_FLAGS = ("-std=c99", "-O3", "-march=native", "-fassociative-math", "-fno-signed-zeros",
+               "-fno-trapping-math", "-fPIC")
 _VERIFY_TOLERANCE = 1e-12
 
 
