@@ -3,6 +3,7 @@
 import shutil
 import time
 
+import casadi as ca
 import numpy as np
 import pytest
 
@@ -11,6 +12,7 @@ from problems.hover_mpc import hover_mpc, reference
 from solvers.embedded.mpc_step import CMPCStep, write_mpc_step
 from studies.hover_mpc import EPA_OPTIONS, PLANT_DT, _measured_state
 from workbench.cli import main
+from workbench.model import FastFunction
 from workbench.mpc import MPCController
 from workbench.simulate import simulate
 
@@ -140,10 +142,20 @@ def test_c_step_speed_against_python_pipeline(configuration, tmp_path, capsys):
             ctrl.step(x, u, r)
         python.append((time.perf_counter() - start) / len(log["x"]))
     py_time = float(np.median(python))
+    data = FastFunction(ca.external(built.data_function, str(built.library)))   # the QP data alone, in C
+    for buf, value in zip(data.args, (log["x"][0], log["u_prev"][0], log["r"][0].T, mpc.model.parameter_vector())):
+        buf[:] = np.ravel(value, order="F")
+    data_time = []
+    for _ in range(5):
+        start = time.perf_counter()
+        for _ in range(50):
+            data.evaluate()
+        data_time.append((time.perf_counter() - start) / 50)
     with capsys.disabled():
         print(f"\nconfiguration {configuration} ({mpc.n_variables} variables, {mpc.n_inequalities} rows), "
               f"{len(log['x'])} steps: C mpc_step {c_time * 1e6:.0f} us/step, Python MPCController.step "
-              f"{py_time * 1e6:.0f} us/step, ratio {py_time / c_time:.1f}; statuses {sorted(set(log['status_c']))}, "
+              f"{py_time * 1e6:.0f} us/step, ratio {py_time / c_time:.1f}; of the C step the QP data alone "
+              f"{np.median(data_time) * 1e6:.0f} us; statuses {sorted(set(log['status_c']))}, "
               f"iterations C {log['iterations_c'].mean():.1f} / Python {log['iterations_py'].mean():.1f} mean")
 
 
