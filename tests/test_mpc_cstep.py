@@ -187,3 +187,24 @@ def test_c_epa_without_equalities_forms_rows_on_demand_and_matches_python():
         active_rows += int(np.sum(qp.A_in @ u > qp.b_in - 1e-7))
         active_bounds += int(np.sum(np.abs(u) > 0.3 - 1e-9))
     assert active_rows >= 5 and active_bounds >= 5
+
+
+def test_c_step_sends_the_clipped_input_when_the_qp_is_not_solved(config3):
+    """Roll angle beyond its limit: the output rows cannot hold, the QP is infeasible. Both send the first
+    input clipped to the bounds (policy "send"). The statuses may differ between "infeasible" and
+    "max_iter": on inconsistent rows the exterior path converges linearly and where the progress stop
+    fires (64-100 iterations here) depends on rounding."""
+    mpc, built = config3
+    step = CMPCStep(built.library)
+    x = Hover().x_equilibrium.copy()
+    x[5] = 0.06
+    for phi, dphi in ((0.9, 0.0), (0.9, 3.0), (1.2, 0.0)):
+        x[0], x[3] = phi, dphi
+        ctrl = MPCController(mpc, solver="epa", policy="send", **EPA_OPTIONS)
+        step.reset()
+        u_py = ctrl.step(x, np.full(4, 2.25), np.zeros(3))
+        u_c, status = step(x, np.full(4, 2.25), np.zeros(3))
+        assert ctrl.last.infeasible and ctrl.last.applied == "send"
+        assert ctrl.last.status in ("infeasible", "max_iter") and status in ("infeasible", "max_iter")
+        np.testing.assert_allclose(u_c, u_py, atol=1e-6)
+        assert np.all((u_c >= 0) & (u_c <= 16))
