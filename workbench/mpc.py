@@ -610,11 +610,12 @@ def mpc_from_description(values: Mapping[str, Any], model: Model) -> CondensedMP
     """A CondensedMPC from a plain description (a parsed TOML table), as ``workbench codegen mpc`` reads it.
 
     Keys: Ts, np, nc, ni, Q, Ru, Rdelta, umin, umax, outputs, output_bounds ({name: [low, high]}),
-    tracking ({O, gamma, target}), linearization, discretization, order; ``model`` names the model
+    tracking ({O, gamma, target}), linearization, discretization, order, output_rows ("both" or
+    "facing"); ``model`` names the model
     and is read by the caller.
     """
     allowed = {"model", "Ts", "np", "nc", "ni", "Q", "Ru", "Rdelta", "umin", "umax", "outputs", "output_bounds",
-               "tracking", "linearization", "discretization", "order", "x_lin", "u_lin"}
+               "tracking", "linearization", "discretization", "order", "x_lin", "u_lin", "output_rows"}
     unknown = sorted(set(values) - allowed)
     if unknown:
         raise UnknownNameError(f"MPC description: unknown key(s) {unknown}; allowed {sorted(allowed)}")
