@@ -143,15 +143,31 @@ def write_sources(method: str, m: int, k: int, out, p: int = 0, options: EPAOpti
     sources, header = METHODS[method]
     here = package_files("solvers.embedded")
     written = []
-    for name in (*_COMMON, header, *sources, f"{method}_demo.c"):
+    for name in (*_COMMON, header, *sources):
         target = out / name
         target.write_text(here.joinpath(name).read_text())
         written.append(target)
+    demo = out / f"{method}_demo.c"
+    demo.write_text(_demo_source(method, here))
+    written.append(demo)
     config = out / "wb_config.h"
     config.write_text(config_header(m, k, p, options))
     makefile = out / "Makefile"
     makefile.write_text(_MAKEFILE.format(method=method, sources=" ".join(sources)))
     return [config, *written, makefile]
+
+
+#: The pseudoinverse family shares one demo template (pinv_demo.c.in): method -> its code in pinv.h.
+_PINV_DEMO_CODES = {"wpinv": 0, "rpinv": 1, "erpinv": 2}
+
+
+def _demo_source(method: str, here) -> str:
+    """The demo main of ``method``: its own file, or the pseudoinverse family's template filled in."""
+    if method not in _PINV_DEMO_CODES:
+        return here.joinpath(f"{method}_demo.c").read_text()
+    template = here.joinpath("pinv_demo.c.in").read_text()
+    return (template.replace("@NAME@", method.upper()).replace("@METHOD@", method)
+            .replace("@CODE@", str(_PINV_DEMO_CODES[method])))
 
 
 _BUILT: dict[tuple, Path] = {}
