@@ -28,6 +28,11 @@ ONLY_B_EQ, ONLY_G = CHANGED_ONE["b_eq"], CHANGED_ONE["g"]
 #: The per-call time limit (seconds) every backend's defaults set where the solver has a limit of
 #: its own (a degenerate QP must not hang a closed loop); pass the backend's option to change it.
 DEFAULT_TIME_LIMIT = 10.0
+#: Above this ratio of the largest to the smallest diagonal entry of H an adapter that calls
+#: :func:`jacobi_scaling` solves in y = x / d, d = diag(H)^-1/2: the active-set solvers lose
+#: accuracy with cond(H) and stopped "solved" up to 1e-3 (relative) above the optimum of badly
+#: scaled corpus QPs (cond ~1e12), against ~1e-11 scaled.
+SCALING_SPREAD = 1e4
 
 #: Kinds of numeric option values (see BackendBase.value_rules): the test and what it expects.
 _VALUE_KINDS = {
@@ -46,6 +51,21 @@ def check_value(solver: str, name: str, value, kind: str) -> None:
         raise InvalidValueError(f"{solver}: option {name}: expected {expected}, got {value!r}")
     if not test(value):
         raise InvalidValueError(f"{solver}: option {name}: expected {expected}, got {value!r}")
+
+
+def jacobi_scaling(H: np.ndarray) -> np.ndarray | None:
+    """d = diag(H)^-1/2 (Jacobi scaling, x = d y: the QP in y has the unit-diagonal Hessian dHd,
+    gradient d g, constraint matrices with columns times d, bounds lb / d and ub / d, and the same
+    b_eq and b_in) if H's diagonal is positive and spread by more than SCALING_SPREAD, else None
+    (no scaling: a well-scaled or semidefinite H is solved as given)."""
+    diag = np.diag(H)
+    low = diag.min(initial=np.inf)
+    return 1.0 / np.sqrt(diag) if low > 0 and diag.max() > SCALING_SPREAD * low else None
+
+
+def scaled_hessian(H: np.ndarray, d: np.ndarray) -> np.ndarray:
+    """dHd, the Hessian in the Jacobi-scaled variables y = x / d (see :func:`jacobi_scaling`)."""
+    return H * d[:, None] * d
 
 
 class BackendBase:

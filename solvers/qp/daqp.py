@@ -20,6 +20,8 @@ from solvers.qp._base import (
     BackendBase,
     NativeSession,
     failed_solution,
+    jacobi_scaling,
+    scaled_hessian,
     solved,
 )
 from workbench.qp import QP, Capabilities, Solution
@@ -65,9 +67,20 @@ def oneshot_arrays(qp: QP):
     return A, np.concatenate((qp.ub, qp.b_eq, qp.b_in)), bl, sense.copy()
 
 
-def _solution(name: str, qp: QP, result, solve_time: float, setup_time: float) -> Solution:
-    """The Solution of DAQP's return value ``(x, fval, exitflag, info)``."""
+def scaled_arrays(qp: QP, d: np.ndarray, A, bu, bl):
+    """DAQP's (H, g, A, bupper, blower) in the Jacobi-scaled variables y = x / d (see
+    :func:`solvers.qp._base.jacobi_scaling`): new arrays, the rows' bounds unchanged."""
+    n = qp.n
+    bu, bl = bu.copy(), bl.copy()
+    bu[:n], bl[:n] = qp.ub / d, qp.lb / d
+    return scaled_hessian(qp.H, d), qp.g * d, A * d, bu, bl
+
+
+def _solution(name: str, qp: QP, result, solve_time: float, setup_time: float, d=None) -> Solution:
+    """The Solution of DAQP's return value ``(x, fval, exitflag, info)`` (x = d y if solved in y = x / d)."""
     x, _, exitflag, info = result
+    if d is not None and x is not None:
+        x = x * d
     if exitflag > 0:  # the hot path: x as returned (a new array per solve), no status lookup
         sol = solved(x, info["iterations"], solve_time, name, result, qp)
         sol.setup_time = setup_time
@@ -77,23 +90,37 @@ def _solution(name: str, qp: QP, result, solve_time: float, setup_time: float) -
 
 class DAQPSession(NativeSession):
     """DAQP's ``Model`` (see :func:`session_arrays`). A problem without linear constraints gets one
-    zero row with infinite bounds, because ``Model.update`` raises IndexError on a 0-row matrix."""
+    zero row with infinite bounds, because ``Model.update`` raises IndexError on a 0-row matrix.
+
+    A badly scaled H (see :func:`solvers.qp._base.jacobi_scaling`) is solved in y = x / d, decided
+    when the session is made and again only when an update changes H: DAQP then holds dHd, d g, the
+    matrices' columns times d and the simple bounds divided by d; b_eq and b_in are unchanged, so
+    the closed loop's update of b_eq costs the same scaled or not."""
 
     def __init__(self, backend, qp, options, warm_start):
         super().__init__(backend, qp, options, warm_start)
+        self._setup(qp, warm_start)
+
+    def _setup(self, qp, warm_start):
+        """Build DAQP's arrays (scaled if H is badly scaled) and a model set up with them."""
         import daqp
 
+        self.model = daqp.Model()
+        if self.options:
+            self.model.settings = self.options
         self._A, self._bu, self._bl, sense = session_arrays(qp, 1)
+        self._d = d = jacobi_scaling(qp.H)
+        H, g = qp.H, qp.g
+        if d is not None:
+            H, g, self._A, self._bu, self._bl = scaled_arrays(qp, d, self._A, self._bu, self._bl)
+            warm_start = None if warm_start is None else warm_start / d
         n, ne, ni = qp.n, qp.n_eq, qp.n_in
         # views of the blocks that updates overwrite (no index arithmetic on the hot path)
         self._bu_x, self._bl_x = self._bu[:n], self._bl[:n]
         self._bu_eq, self._bl_eq = self._bu[n:n + ne], self._bl[n:n + ne]
         self._bu_in = self._bu[n + ne:n + ne + ni]
         self._A_eq, self._A_in = self._A[:ne], self._A[ne:ne + ni]
-        self.model = daqp.Model()
-        if options:
-            self.model.settings = options
-        exitflag = self.model.setup(qp.H, qp.g, self._A, self._bu, self._bl, sense,
+        exitflag = self.model.setup(H, g, self._A, self._bu, self._bl, sense,
                                     **({} if warm_start is None else {"primal_start": warm_start}))[0]
         self._setup_flag = exitflag  # < 0: setup failed (e.g. H not positive definite)
 
@@ -104,18 +131,29 @@ class DAQPSession(NativeSession):
             self._bu_eq[...] = self._bl_eq[...] = qp.b_eq
             flag = self.model.update(None, None, None, self._bu, self._bl)
         elif changed is ONLY_G:
-            flag = self.model.update(None, qp.g, None, None, None)
+            flag = self.model.update(None, qp.g if self._d is None else qp.g * self._d, None, None, None)
+        elif "H" in changed and (self._d is not None or jacobi_scaling(qp.H) is not None):
+            self._setup(qp, None)  # the scaling decided anew: every field changes in y = x / d
+            return
         else:
-            flag = self.model.update(qp.H if "H" in changed else None, qp.g if "g" in changed else None,
+            flag = self.model.update(qp.H if "H" in changed else None, self._gradient(qp, changed),
                                      self._matrix(qp, changed), *self._bounds(qp, changed))
         if flag < 0:
             self._setup_flag = flag
 
+    def _gradient(self, qp, changed):
+        """DAQP's (scaled) g if it changed, else None."""
+        if "g" not in changed:
+            return None
+        return qp.g if self._d is None else qp.g * self._d
+
     def _matrix(self, qp, changed):
-        """DAQP's A with the changed matrices written, or None if none changed."""
+        """DAQP's A with the changed matrices written (columns scaled), or None if none changed."""
         if changed.isdisjoint(MATRICES):
             return None
         self._A_eq[...], self._A_in[...] = qp.A_eq, qp.A_in
+        if self._d is not None:
+            self._A *= self._d
         return self._A
 
     def _bounds(self, qp, changed):
@@ -126,10 +164,11 @@ class DAQPSession(NativeSession):
             self._bu_eq[...] = self._bl_eq[...] = qp.b_eq
         if "b_in" in changed:
             self._bu_in[...] = qp.b_in
+        d = 1.0 if self._d is None else self._d
         if "ub" in changed:
-            self._bu_x[...] = qp.ub
+            self._bu_x[...] = qp.ub / d
         if "lb" in changed:
-            self._bl_x[...] = qp.lb
+            self._bl_x[...] = qp.lb / d
         return self._bu, self._bl
 
     def solve(self):
@@ -140,6 +179,8 @@ class DAQPSession(NativeSession):
         result = self.model.solve()
         solve_time = perf_counter() - start
         x, _, exitflag, info = result
+        if self._d is not None and x is not None:
+            x = x * self._d
         if exitflag > 0:  # the hot path (a closed loop's step): no setup time to set, no status lookup
             return solved(x, info["iterations"], solve_time, self.name, result, self.qp)
         return failed_solution(x, exitflag, STATUS, info["iterations"], solve_time, 0.0, self.name, result, self.qp)
@@ -171,10 +212,14 @@ class DAQPBackend(BackendBase):
         settings = self.options(options)
         start = perf_counter()
         A, bu, bl, sense = oneshot_arrays(qp)
+        H, g, d = qp.H, qp.g, jacobi_scaling(qp.H)
+        if d is not None:
+            H, g, A, bu, bl = scaled_arrays(qp, d, A, bu, bl)
+            warm_start = None if warm_start is None else warm_start / d
         setup_time = perf_counter() - start
         start = perf_counter()
-        result = daqp.solve(qp.H, qp.g, A, bu, bl, sense, primal_start=warm_start, **settings)
-        return _solution(self.name, qp, result, perf_counter() - start, setup_time)
+        result = daqp.solve(H, g, A, bu, bl, sense, primal_start=warm_start, **settings)
+        return _solution(self.name, qp, result, perf_counter() - start, setup_time, d)
 
     def _known_options(self):
         import daqp

@@ -7,17 +7,22 @@ from typing import Any
 
 import numpy as np
 
-from solvers.qp._base import INFEASIBLE, NUMERICAL_ERROR, ONLY_B_EQ, ONLY_G, BackendBase, NativeSession, solved
+from solvers.qp._base import (
+    INFEASIBLE,
+    NUMERICAL_ERROR,
+    ONLY_B_EQ,
+    ONLY_G,
+    BackendBase,
+    NativeSession,
+    jacobi_scaling,
+    scaled_hessian,
+    solved,
+)
 from workbench.qp import Capabilities, Solution
 
 #: quadprog reports failures only by raising ValueError; its message containing this phrase means
 #: the constraints are inconsistent (infeasible), any other failure is a numerical error.
 INFEASIBLE_PHRASE = "inconsistent"
-#: Above this ratio of the largest to the smallest diagonal entry of H the session solves in
-#: y = x / d, d = diag(H)^-1/2 (Jacobi scaling): Goldfarb-Idnani loses accuracy with cond(H), and on
-#: a badly scaled corpus QP (cond 8e12) stopped "solved" 1e-3 (relative) above the optimum,
-#: against 1e-11 scaled.
-SCALING_SPREAD = 1e4
 
 
 class QuadprogSession(NativeSession):
@@ -27,7 +32,7 @@ class QuadprogSession(NativeSession):
     reported two bound rows of it as "inconsistent"); rows with an infinite right-hand side are
     left out. quadprog keeps no state between calls (each solve starts from
     scratch), so a session only keeps C, b and -g built: an update of b_eq or g writes that block
-    alone, any other rebuilds them (~10 us at n = 10). A badly scaled H (see SCALING_SPREAD) is
+    alone, any other rebuilds them (~10 us at n = 10). A badly scaled H (see :func:`solvers.qp._base.jacobi_scaling`) is
     solved in the Jacobi-scaled variables y = x / d: H -> dHd, g -> dg, C -> diag(d) C, x = d y."""
 
     def __init__(self, backend, qp, options, warm_start):
@@ -50,18 +55,10 @@ class QuadprogSession(NativeSession):
             self._C, self._b = np.zeros((qp.n, 1)), np.array([-1.0])
         self._b_eq = self._b[:qp.n_eq]  # the view that b_eq updates overwrite
         self._H = qp.H  # kept: qp.H is a property reading the QP's shared part
-        self._d = self._jacobi(qp.H) if not self._factorized else None
+        self._d = jacobi_scaling(qp.H) if not self._factorized else None
         if self._d is not None:
-            d = self._d
-            self._H, self._C = qp.H * d[:, None] * d, self._C * d[:, None]
+            self._H, self._C = scaled_hessian(qp.H, self._d), self._C * self._d[:, None]
         self._neg_g = self._scaled_neg_g(qp.g)
-
-    @staticmethod
-    def _jacobi(H):
-        """diag(H)^-1/2 if H's diagonal is positive and spread by more than SCALING_SPREAD, else None."""
-        diag = np.diag(H)
-        low = diag.min(initial=np.inf)
-        return 1.0 / np.sqrt(diag) if low > 0 and diag.max() > SCALING_SPREAD * low else None
 
     def _scaled_neg_g(self, g):
         return -g if self._d is None else -(g * self._d)
