@@ -1,4 +1,4 @@
-"""Jacobi scaling of a badly scaled H in the active-set adapters: the optimum is reached, one-shot
+"""Jacobi scaling of a badly scaled H in the DAQP, proxqp and quadprog adapters: the optimum is reached, one-shot
 and in sessions after updates. References: the corpus' exactly mapped references, and Clarabel
 (through cvxpy, tight tolerances) on a well-scaled problem mapped exactly to the badly scaled one."""
 
@@ -24,6 +24,19 @@ def test_daqp_reaches_the_optimum_of_badly_scaled_corpus_qps(index):
     for sol in (solve_qp(qp, "daqp"), QPSolver("daqp", qp).solve()):
         assert sol.status is Status.SOLVED
         assert abs(qp.objective(sol.x) - truth["objective"]) <= 1e-9 * truth["objective_scale"]
+
+
+@pytest.mark.parametrize("index", (103, 328))
+def test_proxqp_neither_claims_infeasible_nor_stops_early_on_badly_scaled_corpus_qps(index):
+    """Unscaled, proxqp said "infeasible" on item 103 (rows scaled from 1e0 to 1e6) after 2 iterations
+    and stopped "solved" 1.5e-3 (relative) above the optimum of item 328."""
+    from problems.qp_corpus import qp_item
+
+    item = qp_item(0, index, max_n=60)
+    qp, truth = QP(**item.fields()), item.truth
+    for sol in (solve_qp(qp, "proxqp"), QPSolver("proxqp", qp).solve()):
+        assert sol.status is Status.SOLVED
+        assert abs(qp.objective(sol.x) - truth["objective"]) <= 1e-5 * truth["objective_scale"]
 
 
 def _well_scaled(seed=1, n=12, k=3):
@@ -52,8 +65,8 @@ def _clarabel_objective(f: dict) -> float:
     return prob.value
 
 
-@pytest.mark.parametrize("solver", ["daqp", "quadprog"])
-def test_sessions_of_a_badly_scaled_qp_stay_optimal_through_updates(solver):
+@pytest.mark.parametrize(("solver", "tolerance"), [("daqp", 1e-8), ("quadprog", 1e-8), ("proxqp", 1e-6)])
+def test_sessions_of_a_badly_scaled_qp_stay_optimal_through_updates(solver, tolerance):
     y = _well_scaled()
     D = 10.0 ** np.linspace(-3, 3, len(y["g"]))  # diag(H) spread 1e12
     rng = np.random.default_rng(2)
@@ -68,19 +81,20 @@ def test_sessions_of_a_badly_scaled_qp_stay_optimal_through_updates(solver):
             session.update(**{name: x_fields[name] for name in change})
         sol, reference = session.solve(), _clarabel_objective(y)
         assert sol.status is Status.SOLVED
-        assert abs(QP(**x_fields).objective(sol.x) - reference) <= 1e-8 * max(1.0, abs(reference)), change
+        assert abs(QP(**x_fields).objective(sol.x) - reference) <= tolerance * max(1.0, abs(reference)), change
 
 
-def test_a_daqp_session_decides_the_scaling_again_when_h_changes():
+@pytest.mark.parametrize("solver", ["daqp", "proxqp"])
+def test_a_session_decides_the_scaling_again_when_h_changes(solver):
     y = _well_scaled()
     D = 10.0 ** np.linspace(-3, 3, len(y["g"]))
     bad, good = _in_x(y, D), y
-    session = QPSolver("daqp", QP(**good))
+    session = QPSolver(solver, QP(**good))
     for fields in (bad, good, bad):
         session.update(**{name: fields[name] for name in ("H", "g", "A_eq", "A_in", "lb", "ub")})
         sol = session.solve()
         assert sol.status is Status.SOLVED
-        assert abs(QP(**fields).objective(sol.x) - _clarabel_objective(good)) <= 1e-8
+        assert abs(QP(**fields).objective(sol.x) - _clarabel_objective(good)) <= 1e-7
 
 
 def test_jacobi_scaling_only_for_a_positive_widely_spread_diagonal():

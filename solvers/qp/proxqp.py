@@ -18,7 +18,9 @@ from solvers.qp._base import (
     NativeSession,
     attribute_names,
     failed_solution,
+    jacobi_scaling,
     keyed_status_map,
+    scaled_hessian,
     solved,
 )
 from workbench.qp import Capabilities
@@ -41,9 +43,22 @@ def status_map() -> dict:
     return keyed_status_map(STATUS, lambda name: getattr(proxsuite.proxqp.QPSolverOutput, name))
 
 
+def _row_scaling(A: np.ndarray) -> np.ndarray:
+    """1 / the largest magnitude in each row of A (1 for a zero row)."""
+    top = np.abs(A).max(axis=1, initial=0.0)
+    return 1.0 / np.where(top > 0, top, 1.0)
+
+
 class ProxQPSession(NativeSession):
     """proxsuite's dense ProxQP with box constraints: ``A_eq x = b_eq, -inf <= A_in x <= b_in,
-    lb <= x <= ub``. Sessions warm-start from the previous result."""
+    lb <= x <= ub``. Sessions warm-start from the previous result.
+
+    A badly scaled H (see :func:`solvers.qp._base.jacobi_scaling`) is solved in y = x / d, with the
+    rows of A_eq d and A_in d divided by their largest entries (and b_eq, b_in with them): proxsuite
+    then holds dHd, d g, the scaled rows and the box divided by d. The Jacobi scaling alone left
+    proxsuite claiming "infeasible" after 2 iterations on corpus QPs whose rows differ in scale by
+    1e6. Decided when the session is made and again when an update changes H; an update of b_eq
+    then costs one product more."""
 
     def __init__(self, backend, qp, options, warm_start):
         super().__init__(backend, qp, options, warm_start)
@@ -52,32 +67,56 @@ class ProxQPSession(NativeSession):
         proxqp = proxsuite.proxqp
         self._status_map = status_map()
         self._solved = proxqp.QPSolverOutput.PROXQP_SOLVED
-        self.solver = proxqp.dense.QP(qp.n, qp.n_eq, qp.n_in, True)
-        settings = self.solver.settings
-        for key, value in options.items():
-            setattr(settings, key, value)
         self._l_in = np.full(qp.n_in, -np.inf)
-        self.solver.init(qp.H, qp.g, qp.A_eq, qp.b_eq, qp.A_in, self._l_in, qp.b_in, qp.lb, qp.ub)
-        # fetched once: views of proxsuite's own memory, which solves overwrite in place (each
-        # fetch of results / info / x builds a new wrapper: ~0.4 us of a solve at n = 10)
-        results = self._results = self.solver.results
-        self._info, self._x = results.info, results.x
-        self._warm_start = warm_start
+        self._init(qp)
+        self._warm_start = warm_start if warm_start is None or self._d is None else warm_start / self._d
         # WARM_START_WITH_PREVIOUS_RESULT before any result exists segfaults (proxsuite 0.8): set
         # it after the first solve, unless the caller chose an initial guess
         self._previous = None if "initial_guess" in options else proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
         if warm_start is not None:
-            settings.initial_guess = proxqp.InitialGuess.WARM_START
+            self.solver.settings.initial_guess = proxqp.InitialGuess.WARM_START
         self._first = True
+
+    def _init(self, qp):
+        """A proxsuite solver set up with the QP (in y = x / d if H is badly scaled)."""
+        import proxsuite
+
+        self.solver = proxsuite.proxqp.dense.QP(qp.n, qp.n_eq, qp.n_in, True)
+        settings = self.solver.settings
+        for key, value in self.options.items():
+            setattr(settings, key, value)
+        self._d = jacobi_scaling(qp.H)
+        if self._d is None:
+            self._r_eq = self._r_in = None
+            self.solver.init(qp.H, qp.g, qp.A_eq, qp.b_eq, qp.A_in, self._l_in, qp.b_in, qp.lb, qp.ub)
+        else:
+            self._init_scaled(qp, self._d)
+        # fetched once: views of proxsuite's own memory, which solves overwrite in place (each
+        # fetch of results / info / x builds a new wrapper: ~0.4 us of a solve at n = 10)
+        results = self._results = self.solver.results
+        self._info, self._x = results.info, results.x
+
+    def _init_scaled(self, qp, d):
+        A_eq, A_in = qp.A_eq * d, qp.A_in * d
+        self._r_eq, self._r_in = _row_scaling(A_eq), _row_scaling(A_in)
+        self.solver.init(scaled_hessian(qp.H, d), qp.g * d, A_eq * self._r_eq[:, None], qp.b_eq * self._r_eq,
+                         A_in * self._r_in[:, None], self._l_in, qp.b_in * self._r_in, qp.lb / d, qp.ub / d)
 
     # update(H, g, A, b, C, l, u, l_box, u_box), positional (keywords cost ~0.8 us more); None = unchanged
     def update(self, qp, changed):
         self.qp = qp
         if changed is ONLY_B_EQ:
-            self.solver.update(None, None, None, qp.b_eq)
+            self.solver.update(None, None, None, qp.b_eq if self._r_eq is None else qp.b_eq * self._r_eq)
             return
         if changed is ONLY_G:
-            self.solver.update(None, qp.g)
+            self.solver.update(None, qp.g if self._d is None else qp.g * self._d)
+            return
+        d = self._d
+        if "H" in changed and (d is not None or jacobi_scaling(qp.H) is not None):
+            self._reinit(qp)  # the scaling decided anew: every field changes in y = x / d
+            return
+        if d is not None:
+            self._scaled_update(qp, changed, d)
             return
         box = "lb" in changed or "ub" in changed  # proxsuite's update needs both box sides together
         b_in = "b_in" in changed
@@ -92,6 +131,28 @@ class ProxQPSession(NativeSession):
             qp.lb if box else None,
             qp.ub if box else None)
 
+    def _scaled_update(self, qp, changed, d):
+        """The general update in y = x / d (the box, the gradient, the matrices and their rows scaled;
+        the row scaling kept from the setup)."""
+        box = "lb" in changed or "ub" in changed
+        b_in = "b_in" in changed
+        r_eq, r_in = self._r_eq[:, None], self._r_in[:, None]
+        self.solver.update(
+            None,
+            qp.g * d if "g" in changed else None,
+            qp.A_eq * d * r_eq if "A_eq" in changed else None,
+            qp.b_eq * self._r_eq if "b_eq" in changed else None,
+            qp.A_in * d * r_in if "A_in" in changed else None,
+            self._l_in if b_in else None,
+            qp.b_in * self._r_in if b_in else None,
+            qp.lb / d if box else None,
+            qp.ub / d if box else None)
+
+    def _reinit(self, qp):
+        """A new solver for the changed H; its first solve starts cold, as a new session's."""
+        self._init(qp)
+        self._first, self._warm_start = True, None
+
     def solve(self):
         if self._first:
             solve_time = self._first_solve()
@@ -100,10 +161,11 @@ class ProxQPSession(NativeSession):
             self.solver.solve()
             solve_time = perf_counter() - start
         info = self._info
+        # self._x is proxsuite's own memory, overwritten by the next solve: copied (or scaled to x)
+        x = self._x.copy() if self._d is None else self._x * self._d
         if info.status is self._solved:  # an enum.Enum member (hashing one runs Python code: ~0.2 us)
-            # self._x is proxsuite's own memory, overwritten by the next solve
-            return solved(self._x.copy(), info.iter, solve_time, self.name, self._results, self.qp)
-        return failed_solution(self._x, info.status, self._status_map, info.iter, solve_time, 0.0, self.name,
+            return solved(x, info.iter, solve_time, self.name, self._results, self.qp)
+        return failed_solution(x, info.status, self._status_map, info.iter, solve_time, 0.0, self.name,
                                self._results, self.qp)
 
     def _first_solve(self) -> float:
