@@ -53,14 +53,27 @@ def check_value(solver: str, name: str, value, kind: str) -> None:
         raise InvalidValueError(f"{solver}: option {name}: expected {expected}, got {value!r}")
 
 
+#: (H, jacobi_scaling(H)) of the last H decided: one-shot solves in a loop share H (QP.replace), so
+#: they decide once (an identity test, against ~1.4 us for the diagonal's min and max at n = 10).
+#: One tuple, rebound whole, so that a reader never pairs one H with another's d.
+_LAST_SCALING: tuple = (None, None)
+
+
 def jacobi_scaling(H: np.ndarray) -> np.ndarray | None:
     """d = diag(H)^-1/2 (Jacobi scaling, x = d y: the QP in y has the unit-diagonal Hessian dHd,
     gradient d g, constraint matrices with columns times d, bounds lb / d and ub / d, and the same
     b_eq and b_in) if H's diagonal is positive and spread by more than SCALING_SPREAD, else None
-    (no scaling: a well-scaled or semidefinite H is solved as given)."""
-    diag = np.diag(H)
-    low = diag.min(initial=np.inf)
-    return 1.0 / np.sqrt(diag) if low > 0 and diag.max() > SCALING_SPREAD * low else None
+    (no scaling: a well-scaled or semidefinite H is solved as given). H must not be written into
+    afterwards (as for any QP field): the decision is kept for the same array."""
+    global _LAST_SCALING
+    last = _LAST_SCALING
+    if H is last[0]:
+        return last[1]
+    diag = H.diagonal()
+    low = diag.min() if diag.size else 0.0
+    d = 1.0 / np.sqrt(diag) if low > 0 and diag.max() > SCALING_SPREAD * low else None
+    _LAST_SCALING = (H, d)
+    return d
 
 
 def scaled_hessian(H: np.ndarray, d: np.ndarray) -> np.ndarray:
