@@ -18,6 +18,8 @@ Conventions shared by the weighted methods (our choices, documented here once):
 
 from __future__ import annotations
 
+import copy
+import inspect
 import math
 import time
 from collections.abc import Sequence
@@ -33,10 +35,13 @@ from workbench.errors import (
     NonFiniteError,
     NotConvexError,
     RankError,
+    UnknownOptionError,
 )
 from workbench.qp import Status
+from workbench.qp_fastpath import all_finite
 
-__all__ = ["ganging", "wpinv", "daisy_chain", "rpinv", "erpinv", "traditional", "weighted_pinv"]
+__all__ = ["ganging", "wpinv", "daisy_chain", "rpinv", "erpinv", "traditional", "weighted_pinv",
+           "WPINVAllocator", "RPINVAllocator", "ERPINVAllocator"]
 
 #: ||B u - v|| <= STATUS_RTOL * max(1, ||v||) counts as "solved".
 STATUS_RTOL = 1e-8
@@ -534,3 +539,70 @@ def traditional(prob: AllocationProblem, v, *, extra_rows=None, extra_v=None) ->
     if k < m:
         res.info["extra_achieved"] = C @ res.u
     return res
+
+
+# --- stateful form: a new B every call without rebuilding the problem ------------------------------------
+
+
+class _PinvAllocator:
+    """``alloc(v, B=None, umin=None, umax=None)`` for a one-shot pseudoinverse method (class attribute
+    ``method``), for loops whose B changes every step (the hover's B_u(x), (8.24b)).
+
+    The allocator keeps its own copy of the problem. A new B (same shape) is checked for shape and
+    finiteness and put into that copy in place, instead of ``AllocationProblem.with_data`` making a new
+    problem every call; new bounds go through ``with_data`` (checked for order as well). The numerical
+    work is the one-shot function's, so results equal ``allocate(prob.with_data(B=B), v, method)``
+    exactly. The options are those of the one-shot function, checked by name here."""
+
+    method: str = ""
+    _function = None  # the one-shot function, set by the subclasses
+
+    def __init__(self, prob: AllocationProblem, **options) -> None:
+        if not isinstance(prob, AllocationProblem):
+            raise ArgumentTypeError(f"prob: expected a workbench.allocation.AllocationProblem, "
+                                    f"got {type(prob).__name__}")
+        fn = type(self)._function
+        try:
+            inspect.signature(fn).bind(prob, None, **options)
+        except TypeError as exc:
+            raise UnknownOptionError(f"{self.method}: {exc}") from None
+        self._fn, self.options = fn, options
+        self._prob = copy.copy(prob)  # private: B is replaced in place below
+
+    @property
+    def prob(self) -> AllocationProblem:
+        """The problem of the last call (the latest B and bounds)."""
+        return self._prob
+
+    def _new_B(self, B) -> np.ndarray:
+        B = np.asarray(B, dtype=float)
+        if B.shape != self._prob.B.shape:
+            raise DimensionError(f"B: expected shape {self._prob.B.shape} (fixed by the allocator), got {B.shape}")
+        if not all_finite(B):
+            raise NonFiniteError("B: expected finite entries, found NaN or inf")
+        return B
+
+    def __call__(self, v, B=None, umin=None, umax=None) -> AllocationResult:
+        if umin is not None or umax is not None:
+            self._prob = self._prob.with_data(umin=umin, umax=umax)
+        if B is not None:
+            self._prob.B = self._new_B(B)
+        return self._fn(self._prob, v, **self.options)
+
+
+class WPINVAllocator(_PinvAllocator):
+    """Stateful form of :func:`wpinv` (2.8), (2.9); options as there."""
+
+    method, _function = "wpinv", staticmethod(wpinv)
+
+
+class RPINVAllocator(_PinvAllocator):
+    """Stateful form of :func:`rpinv` (2.15)-(2.21); options as there."""
+
+    method, _function = "rpinv", staticmethod(rpinv)
+
+
+class ERPINVAllocator(_PinvAllocator):
+    """Stateful form of :func:`erpinv` (section 5.2.1); options as there."""
+
+    method, _function = "erpinv", staticmethod(erpinv)
