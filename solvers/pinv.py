@@ -129,7 +129,7 @@ def _free_step3(B: np.ndarray, d: np.ndarray, target: np.ndarray) -> np.ndarray 
     """W^-1/2 B_W'(B_W B_W')^-1 target with B_W = B W^-1/2 (diagonal W, k = 3): (2.8b) / the free rows of
     (3.51) applied to target without forming the inverse; None when B_W B_W' is nearly singular."""
     BW = B * d
-    y = _solve3(BW @ BW.T, target)
+    y = _solve3(np.dot(BW, BW.T), target)  # np.dot: less call overhead than @ on 3 x 4
     return None if y is None else d * (BW.T @ y)
 
 
@@ -317,6 +317,25 @@ def _free_inverse(B: np.ndarray, Winv_sqrt: np.ndarray, free: np.ndarray) -> np.
     return rows @ np.linalg.pinv(BW, rcond=RANK_RTOL)
 
 
+#: (k, prioritised components) -> the data of steps 1 and 3 of section 5.2.1, which depend on nothing else.
+_PRIORITY_BASES: dict[tuple[int, tuple[int, ...]], tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
+
+
+def _priority_basis(k: int, rows: tuple[int, ...]):
+    """(rows, rest, T_{k-j}, N_T) for the prioritised components ``rows``: T_{k-j} (our choice: the unit
+    vectors of the non-prioritised components ``rest``) and N_T (j x k) its left nullspace, N_T T_{k-j} = 0.
+    Computed once per (k, rows) (the SVD of null_space cost more than the rest of an ERPINV step)."""
+    key = (k, rows)
+    if key not in _PRIORITY_BASES:
+        rest = np.array([i for i in range(k) if i not in rows], dtype=np.intp)
+        T_rest = np.eye(k)[:, rest]
+        basis = (np.array(rows, dtype=np.intp), rest, T_rest, null_space(T_rest.T).T)
+        for arr in basis:  # shared between calls
+            arr.setflags(write=False)
+        _PRIORITY_BASES[key] = basis
+    return _PRIORITY_BASES[key]
+
+
 def _priority_step(B: np.ndarray, free: np.ndarray, target: np.ndarray, priority: list[int]):
     """ERPINV steps 1-5 for j = |free| < k: the free actuators' part of (5.20), or None when B~_j is
     singular (step 2: fall back to RPINV).
@@ -326,15 +345,11 @@ def _priority_step(B: np.ndarray, free: np.ndarray, target: np.ndarray, priority
     k, j = B.shape[0], free.size
     if j > len(priority):
         return None
-    rows = np.asarray(priority[:j])  # step 1
-    rest = np.setdiff1d(np.arange(k), rows)
+    rows, rest, T_rest, N_T = _priority_basis(k, tuple(priority[:j]))  # steps 1 and 3
     Bt = B[:, free]  # B~ (3.46)
     Bj = Bt[rows]
     if np.linalg.cond(Bj) > 1.0 / RANK_RTOL:  # step 2
         return None
-    # Step 3: T_{k-j} (our choice: the unit vectors of the non-prioritised components), N_T its left nullspace.
-    T_rest = np.eye(k)[:, rest]
-    N_T = null_space(T_rest.T).T  # (j, k), N_T T_rest = 0
     # Step 4: T_j = (N_T - B~_{k-j}' T_{k-j}')' B~_j^-1 (5.16); T^-1 = [T_j T_{k-j}] in component order.
     T_inv = np.empty((k, k))
     T_inv[:, rest] = T_rest
