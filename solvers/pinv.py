@@ -38,7 +38,6 @@ from workbench.errors import (
     UnknownOptionError,
 )
 from workbench.qp import Status
-from workbench.qp_fastpath import all_finite
 
 __all__ = ["ganging", "wpinv", "daisy_chain", "rpinv", "erpinv", "traditional", "weighted_pinv",
            "WPINVAllocator", "RPINVAllocator", "ERPINVAllocator"]
@@ -589,19 +588,11 @@ class _PinvAllocator:
         """The problem of the last call (the latest B and bounds)."""
         return self._prob
 
-    def _new_B(self, B) -> np.ndarray:
-        B = np.asarray(B, dtype=float)
-        if B.shape != self._prob.B.shape:
-            raise DimensionError(f"B: expected shape {self._prob.B.shape} (fixed by the allocator), got {B.shape}")
-        if not all_finite(B):
-            raise NonFiniteError("B: expected finite entries, found NaN or inf")
-        return B
-
     def __call__(self, v, B=None, umin=None, umax=None) -> AllocationResult:
         if umin is not None or umax is not None:
             self._prob = self._prob.with_data(umin=umin, umax=umax)
         if B is not None:
-            self._prob.B = self._new_B(B)
+            self._prob.B = self._prob.check_B(B)
         return self._fn(self._prob, v, **self.options)
 
 

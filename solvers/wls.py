@@ -41,6 +41,7 @@ most the cost of any exact solution). Inside that band the status is ``"solved"`
 
 from __future__ import annotations
 
+import copy
 import time
 
 import numpy as np
@@ -262,7 +263,7 @@ class WLSAllocator:
         self.gamma = prob.gamma if opts["gamma"] is None else positive_number("gamma", opts["gamma"])
         self.max_iter = iteration_limit(opts["max_iter"])
         self._start = (opts["u0"], opts["ws0"])
-        self._set_problem(prob)
+        self._set_problem(copy.copy(prob))  # its own copy: a new B replaces the copy's B in place
         self.u, self.ws = start_point(prob, *self._start)
 
     def _set_problem(self, prob: AllocationProblem, bounds_changed: bool = True) -> None:
@@ -286,8 +287,11 @@ class WLSAllocator:
         self._consistent = True
 
     def __call__(self, v, B=None, umin=None, umax=None) -> AllocationResult:
-        if B is not None or umin is not None or umax is not None:
-            self._set_problem(self.prob.with_data(B, umin, umax), umin is not None or umax is not None)
+        if umin is not None or umax is not None:
+            self._set_problem(self.prob.with_data(B, umin, umax))
+        elif B is not None:  # only B: replaced in the allocator's own problem, no new problem each call
+            self.prob.B = self.prob.check_B(B)
+            self._set_problem(self.prob, bounds_changed=False)
         prob = self.prob
         v = prob.check_v(v)
         if not self.hot_start:

@@ -95,3 +95,43 @@ def test_pinv_allocator_rejects_bad_B_and_unknown_options():
     assert np.isfinite(alloc.prob.B).all()  # a rejected B is not kept
     with pytest.raises(UnknownOptionError, match="rpinv"):
         make_allocator("rpinv", prob, priority=[0, 1])
+
+
+@pytest.mark.parametrize("hot_start", [False, True])
+def test_wls_allocator_with_a_new_B_each_call_solves_the_rebuilt_problem(hot_start):
+    rng = np.random.default_rng(5)
+    seq = _hover_like_sequence(rng, 40)
+    B, lo, hi, _ = seq[0]
+    prob = AllocationProblem(B, lo, hi)
+    alloc = make_allocator("wls", prob, hot_start=hot_start)
+    for i, (B, lo, hi, v) in enumerate(seq):
+        box = (lo, hi) if i % 7 == 3 else (None, None)  # bounds passed only when they change
+        res = alloc(v, B=B, umin=box[0], umax=box[1])
+        ref = allocate(prob.with_data(B=B, umin=lo, umax=hi), v, "wls")
+        if hot_start:  # the same strictly convex QP (6.1) from another start: the same minimiser
+            np.testing.assert_allclose(res.u, ref.u, rtol=1e-9, atol=1e-9)
+            assert res.status == ref.status
+        else:
+            _same(res, ref)
+    assert alloc.prob.B is not prob.B  # the caller's problem keeps its B
+
+
+def test_epa_allocator_with_a_new_B_each_call_equals_a_fresh_cold_solve_when_attainable():
+    rng = np.random.default_rng(6)
+    seq = _hover_like_sequence(rng, 40)
+    B, lo, hi, _ = seq[0]
+    prob = AllocationProblem(B, lo, hi)
+    alloc = make_allocator("epa", prob, infeasible="projection", preset="thesis")
+    solved = 0
+    for i, (B, lo, hi, v) in enumerate(seq):
+        box = (lo, hi) if i % 7 == 3 else (None, None)
+        res = alloc(v, B=B, umin=box[0], umax=box[1])
+        ref = allocate(prob.with_data(B=B, umin=lo, umax=hi), v, "epa", infeasible="projection", preset="thesis")
+        assert res.status == ref.status
+        np.testing.assert_allclose(res.achieved, B @ res.u, rtol=0, atol=0)  # B u of the new B
+        if ref.status == "solved":  # the unique minimiser of (6.2)
+            solved += 1
+            np.testing.assert_allclose(res.u, ref.u, rtol=1e-8, atol=1e-8)
+    assert solved > 5
+    with pytest.raises(DimensionError, match="B"):
+        alloc(np.ones(3), B=np.ones((3, 5)))

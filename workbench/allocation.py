@@ -148,6 +148,17 @@ class AllocationProblem:
                                                 *_saturation_limits(self.umin, self.umax, SATURATION_TOL))
         return _flags(u, cached[2], cached[3])
 
+    def check_B(self, B) -> np.ndarray:
+        """B as a float matrix of this problem's shape with finite entries, or a clear error: the check of
+        a new B in :meth:`with_data`, for stateful allocators that keep their own problem and replace
+        only its B when only B changes."""
+        B = np.asarray(B, dtype=float)
+        if B.shape != self.B.shape:
+            raise DimensionError(f"B: expected shape {self.B.shape}, got {B.shape}")
+        if not all_finite(B):
+            raise NonFiniteError("B: expected finite entries, found NaN or inf")
+        return B
+
     def with_data(self, B=None, umin=None, umax=None) -> AllocationProblem:
         """The same weights with a new B and/or bounds (same shapes), for allocators whose plant
         changes between calls. Checks only what changed (shapes, finiteness, bound order): the
@@ -155,12 +166,7 @@ class AllocationProblem:
         cost more than the allocation itself."""
         new = copy.copy(self)
         if B is not None:
-            B = np.asarray(B, dtype=float)
-            if B.shape != self.B.shape:
-                raise DimensionError(f"B: expected shape {self.B.shape}, got {B.shape}")
-            if not np.isfinite(B).all():
-                raise NonFiniteError("B: expected finite entries, found NaN or inf")
-            new.B = B
+            new.B = self.check_B(B)
         if umin is not None:
             new.umin = _vector("umin", umin, self.m)
         if umax is not None:

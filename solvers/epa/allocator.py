@@ -11,6 +11,7 @@ the projection (``"projection"``) or always both (``"gradient_projection"``). u 
 
 from __future__ import annotations
 
+import copy
 import time
 
 import numpy as np
@@ -18,7 +19,7 @@ import numpy as np
 from solvers.epa.engine import EPAEngine, cold_engine, counts_info
 from solvers.epa.options import INFO_EXTERIOR, INFO_GP, STATUS_NAMES, EPAOptions
 from workbench.allocation import AllocationProblem, AllocationResult
-from workbench.errors import ArgumentTypeError, DimensionError
+from workbench.errors import ArgumentTypeError
 
 __all__ = ["epa_allocate", "EPAAllocator"]
 
@@ -26,6 +27,7 @@ _NO_INEQUALITIES: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
 
 _NOTHING: frozenset = frozenset()
+_B_CHANGED: frozenset = frozenset({"B"})
 
 
 def _no_inequalities(m: int) -> tuple[np.ndarray, np.ndarray]:
@@ -60,7 +62,7 @@ class EPAAllocator:
         else:
             self.engine = EPAEngine(prob.m, prob.k, 0, self.options, infeasible, hot_start=hot_start)
         self.infeasible = infeasible
-        self._set_problem(prob)
+        self._set_problem(copy.copy(prob))  # its own copy: a new B replaces the copy's B in place
         self._changed: frozenset | None = None  # None until the first solve has factorised
 
     def _set_problem(self, prob: AllocationProblem) -> None:
@@ -73,14 +75,14 @@ class EPAAllocator:
 
     def __call__(self, v, B=None, umin=None, umax=None) -> AllocationResult:
         changed = self._changed
-        if B is not None or umin is not None or umax is not None:
-            new = self.prob.with_data(B=B, umin=umin, umax=umax)
-            if new.B.shape != self.prob.B.shape:
-                raise DimensionError(f"B: expected shape {self.prob.B.shape} (fixed by the allocator), "
-                                     f"got {new.B.shape}")
-            self._set_problem(new)
-            if B is not None:
-                changed = frozenset({"B"})
+        if umin is not None or umax is not None:
+            self._set_problem(self.prob.with_data(B=B, umin=umin, umax=umax))
+        elif B is not None:  # only B: replaced in the allocator's own problem, no new problem each call
+            self.prob.B = B = self.prob.check_B(B)
+            self._B = np.ascontiguousarray(B)
+            self._WvB = np.ascontiguousarray(self._Wv @ B)
+        if B is not None:
+            changed = _B_CHANGED
         prob = self.prob
         v = prob.check_v(v)
         A_in, b_in = _no_inequalities(prob.m)
