@@ -380,7 +380,7 @@ def _redistribute(prob: AllocationProblem, v: np.ndarray, W, priority: list[int]
     """The RPINV iteration (2.15)-(2.19), optionally with the ERPINV steps for j < k. The first step is
     the full-rank WPINV (2.8b), so B must have full row rank."""
     B, umin, umax, up = prob.B, prob.umin, prob.umax, prob.up
-    d = _closed_form_data(prob)[0] if W is None else None  # the closed-form path (k = 3, diagonal W)
+    d, zero_up = _closed_form_data(prob) if W is None else (None, False)  # the closed form: k = 3, diagonal W
     Winv_sqrt, rank_checked = None, d is None
     if d is None:
         _check_full_rank(B, method)
@@ -396,10 +396,13 @@ def _redistribute(prob: AllocationProblem, v: np.ndarray, W, priority: list[int]
     if d is not None:
         # First step (all free, the WPINV (2.8b)) without the index bookkeeping of the loop: it is the
         # whole call whenever nothing saturates.
-        delta = _free_step3(B, d, v - B @ up)
+        delta = _free_step3(B, d, v if zero_up else v - B @ up)
         if delta is not None:  # a regular B_W B_W': B has full row rank
             rank_checked = True
-            u += delta
+            if zero_up:  # u = up + delta without the addition of zeros
+                u = delta
+            else:
+                u += delta
             iterations = 1
             over, under = u > upper, u < lower
             if not (over.any() or under.any()):
