@@ -335,6 +335,23 @@ def _priority_basis(k: int, rows: tuple[int, ...]):
     return _PRIORITY_BASES[key]
 
 
+def _condition(M: np.ndarray) -> float:
+    """The 2-norm condition number of a square M; closed forms for 1 x 1 and 2 x 2 (ERPINV's B~_j for k = 3),
+    where np.linalg.cond's SVD costs more than the rest of the test: for 2 x 2, s1^2 + s2^2 = ||M||_F^2 and
+    s1 s2 = |det M| give cond = s1 / s2 = s1^2 / |det M|."""
+    if M.shape == (1, 1):
+        return 1.0 if M[0, 0] != 0.0 else math.inf
+    if M.shape == (2, 2):
+        (a, b), (c, d) = M.tolist()
+        det = abs(a * d - b * c)
+        if det == 0.0:
+            return math.inf
+        f = a * a + b * b + c * c + d * d
+        s1_squared = 0.5 * (f + math.sqrt(max(f * f - 4.0 * det * det, 0.0)))
+        return s1_squared / det
+    return float(np.linalg.cond(M))
+
+
 def _priority_step(B: np.ndarray, free: np.ndarray, target: np.ndarray, priority: list[int]):
     """ERPINV steps 1-5 for j = |free| < k: the free actuators' part of (5.20), or None when B~_j is
     singular (step 2: fall back to RPINV).
@@ -347,7 +364,7 @@ def _priority_step(B: np.ndarray, free: np.ndarray, target: np.ndarray, priority
     rows, rest, T_rest, N_T = _priority_basis(k, tuple(priority[:j]))  # steps 1 and 3
     Bt = B[:, free]  # B~ (3.46)
     Bj = Bt[rows]
-    if np.linalg.cond(Bj) > 1.0 / RANK_RTOL:  # step 2
+    if _condition(Bj) > 1.0 / RANK_RTOL:  # step 2
         return None
     # Step 4: T_j = (N_T - B~_{k-j}' T_{k-j}')' B~_j^-1 (5.16); T^-1 = [T_j T_{k-j}] in component order.
     T_inv = np.empty((k, k))
@@ -417,7 +434,9 @@ def _redistribute(prob: AllocationProblem, v: np.ndarray, W, priority: list[int]
         idx = np.flatnonzero(free)
         fixed = ~free
         # c of (2.15): -bound on saturated actuators, -up on free ones (the offset of (2.8a)).
-        target = v - B[:, fixed] @ u[fixed] - B[:, idx] @ up[idx]
+        target = v - B[:, fixed] @ u[fixed]
+        if not zero_up:
+            target -= B[:, idx] @ up[idx]
         step = None
         if priority is not None and 0 < idx.size < prob.k:
             step = _priority_step(B, idx, target, priority)
@@ -433,11 +452,10 @@ def _redistribute(prob: AllocationProblem, v: np.ndarray, W, priority: list[int]
                 if Winv_sqrt is None:
                     Winv_sqrt = np.diag(d)
                 delta = _free_inverse(B, Winv_sqrt, idx) @ target
-            u[idx] = up[idx] + delta
         else:
             delta, T_inv = step
-            u[idx] = up[idx] + delta
             transforms += 1
+        u[idx] = delta if zero_up else up[idx] + delta
         over, under = (u > upper) & free, (u < lower) & free
         if not (over.any() or under.any()):
             break

@@ -135,3 +135,14 @@ def test_epa_allocator_with_a_new_B_each_call_equals_a_fresh_cold_solve_when_att
     assert solved > 5
     with pytest.raises(DimensionError, match="B"):
         alloc(np.ones(3), B=np.ones((3, 5)))
+
+
+def test_closed_form_condition_number_matches_the_svd():
+    from solvers.pinv import _condition
+
+    rng = np.random.default_rng(7)
+    for n in (1, 2, 3):
+        for _ in range(50):
+            M = rng.normal(size=(n, n)) * 10.0 ** rng.uniform(-3, 3)
+            assert _condition(M) == pytest.approx(np.linalg.cond(M), rel=1e-9)
+    assert _condition(np.zeros((1, 1))) == np.inf and _condition(np.array([[1.0, 2.0], [2.0, 4.0]])) == np.inf
