@@ -371,8 +371,9 @@ def _priority_step(B: np.ndarray, free: np.ndarray, target: np.ndarray, priority
     T_inv[:, rest] = T_rest
     T_inv[:, rows] = np.linalg.solve(Bj.T, N_T - Bt[rest].T @ T_rest.T).T
     # Step 5: (5.20) with the transformed B, B0 and v (3.11), (3.21); W has no influence for j < k (Lemma 3.6.1).
-    Bt_T = T_inv @ Bt
-    return np.linalg.pinv(Bt_T, rcond=RANK_RTOL) @ (T_inv @ target), T_inv
+    # By (5.16) the transformed B~ is T^-1 B~ = T_j B~_j + T_{k-j} B~_{k-j} = N_T' (orthonormal columns), so
+    # its MPP is N_T itself: no pseudoinverse (SVD) is computed; the rounding of forming T^-1 B~ is avoided too.
+    return N_T @ (T_inv @ target), T_inv
 
 
 def _check_full_rank(B: np.ndarray, method: str) -> None:
