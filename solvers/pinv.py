@@ -393,6 +393,11 @@ def _violation_limits(prob: AllocationProblem) -> tuple[np.ndarray, np.ndarray]:
     return cached[2], cached[3]
 
 
+#: The number of True entries: the loop's "any violation?" tests without ndarray.any's reduction machinery
+#: (about 0.15 us instead of 0.8 us on the hover's four actuators).
+_count = np.count_nonzero
+
+
 def _redistribute(prob: AllocationProblem, v: np.ndarray, W, priority: list[int] | None, max_iter: int | None,
                   method: str):
     """The RPINV iteration (2.15)-(2.19), optionally with the ERPINV steps for j < k. The first step is
@@ -423,11 +428,11 @@ def _redistribute(prob: AllocationProblem, v: np.ndarray, W, priority: list[int]
                 u += delta
             iterations = 1
             over, under = u > upper, u < lower
-            if not (over.any() or under.any()):
+            if not (_count(over) or _count(under)):
                 return u, 1, status, {"free": list(range(m)), "transformed_steps": 0}
             u[over], u[under] = umax[over], umin[under]
             free &= ~(over | under)
-    while free.any():
+    while _count(free):
         if iterations == limit:
             status = Status.MAX_ITER
             break
@@ -458,7 +463,7 @@ def _redistribute(prob: AllocationProblem, v: np.ndarray, W, priority: list[int]
             transforms += 1
         u[idx] = delta if zero_up else up[idx] + delta
         over, under = (u > upper) & free, (u < lower) & free
-        if not (over.any() or under.any()):
+        if not (_count(over) or _count(under)):
             break
         u[over], u[under] = umax[over], umin[under]
         free &= ~(over | under)
