@@ -168,7 +168,7 @@ def active_set_lsq(A, b, lb, ub, u, ws, max_iter, lsq=_full_rank_lsq, ptol=None,
         if idx.size:
             p[idx] = lsq(A[:, idx], d)
         u_new = u + p  # fixed variables sit exactly on their bounds with p = 0
-        if ((u_new < lb) | (u_new > ub)).any():
+        if np.count_nonzero(u_new < lb) or np.count_nonzero(u_new > ub):  # cheaper than (... | ...).any() at m = 4
             alpha, j, side = _ratio_test(u, p, lb, ub, idx, ptol)
             if j >= 0:  # move to the first bound met and add it to the working set
                 zero_steps += alpha == 0.0
