@@ -18,6 +18,8 @@ Conventions shared by the weighted methods (our choices, documented here once):
 
 from __future__ import annotations
 
+import copy
+import inspect
 import math
 import time
 from collections.abc import Sequence
@@ -33,10 +35,12 @@ from workbench.errors import (
     NonFiniteError,
     NotConvexError,
     RankError,
+    UnknownOptionError,
 )
 from workbench.qp import Status
 
-__all__ = ["ganging", "wpinv", "daisy_chain", "rpinv", "erpinv", "traditional", "weighted_pinv"]
+__all__ = ["ganging", "wpinv", "daisy_chain", "rpinv", "erpinv", "traditional", "weighted_pinv",
+           "WPINVAllocator", "RPINVAllocator", "ERPINVAllocator"]
 
 #: ||B u - v|| <= STATUS_RTOL * max(1, ||v||) counts as "solved".
 STATUS_RTOL = 1e-8
@@ -124,7 +128,7 @@ def _free_step3(B: np.ndarray, d: np.ndarray, target: np.ndarray) -> np.ndarray 
     """W^-1/2 B_W'(B_W B_W')^-1 target with B_W = B W^-1/2 (diagonal W, k = 3): (2.8b) / the free rows of
     (3.51) applied to target without forming the inverse; None when B_W B_W' is nearly singular."""
     BW = B * d
-    y = _solve3(BW @ BW.T, target)
+    y = _solve3(np.dot(BW, BW.T), target)  # np.dot: less call overhead than @ on 3 x 4
     return None if y is None else d * (BW.T @ y)
 
 
@@ -312,6 +316,42 @@ def _free_inverse(B: np.ndarray, Winv_sqrt: np.ndarray, free: np.ndarray) -> np.
     return rows @ np.linalg.pinv(BW, rcond=RANK_RTOL)
 
 
+#: (k, prioritised components) -> the data of steps 1 and 3 of section 5.2.1, which depend on nothing else.
+_PRIORITY_BASES: dict[tuple[int, tuple[int, ...]], tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = {}
+
+
+def _priority_basis(k: int, rows: tuple[int, ...]):
+    """(rows, rest, T_{k-j}, N_T) for the prioritised components ``rows``: T_{k-j} (our choice: the unit
+    vectors of the non-prioritised components ``rest``) and N_T (j x k) its left nullspace, N_T T_{k-j} = 0.
+    Computed once per (k, rows) (the SVD of null_space cost more than the rest of an ERPINV step)."""
+    key = (k, rows)
+    if key not in _PRIORITY_BASES:
+        rest = np.array([i for i in range(k) if i not in rows], dtype=np.intp)
+        T_rest = np.eye(k)[:, rest]
+        basis = (np.array(rows, dtype=np.intp), rest, T_rest, null_space(T_rest.T).T)
+        for arr in basis:  # shared between calls
+            arr.setflags(write=False)
+        _PRIORITY_BASES[key] = basis
+    return _PRIORITY_BASES[key]
+
+
+def _condition(M: np.ndarray) -> float:
+    """The 2-norm condition number of a square M; closed forms for 1 x 1 and 2 x 2 (ERPINV's B~_j for k = 3),
+    where np.linalg.cond's SVD costs more than the rest of the test: for 2 x 2, s1^2 + s2^2 = ||M||_F^2 and
+    s1 s2 = |det M| give cond = s1 / s2 = s1^2 / |det M|."""
+    if M.shape == (1, 1):
+        return 1.0 if M[0, 0] != 0.0 else math.inf
+    if M.shape == (2, 2):
+        (a, b), (c, d) = M.tolist()
+        det = abs(a * d - b * c)
+        if det == 0.0:
+            return math.inf
+        f = a * a + b * b + c * c + d * d
+        s1_squared = 0.5 * (f + math.sqrt(max(f * f - 4.0 * det * det, 0.0)))
+        return s1_squared / det
+    return float(np.linalg.cond(M))
+
+
 def _priority_step(B: np.ndarray, free: np.ndarray, target: np.ndarray, priority: list[int]):
     """ERPINV steps 1-5 for j = |free| < k: the free actuators' part of (5.20), or None when B~_j is
     singular (step 2: fall back to RPINV).
@@ -321,22 +361,19 @@ def _priority_step(B: np.ndarray, free: np.ndarray, target: np.ndarray, priority
     k, j = B.shape[0], free.size
     if j > len(priority):
         return None
-    rows = np.asarray(priority[:j])  # step 1
-    rest = np.setdiff1d(np.arange(k), rows)
+    rows, rest, T_rest, N_T = _priority_basis(k, tuple(priority[:j]))  # steps 1 and 3
     Bt = B[:, free]  # B~ (3.46)
     Bj = Bt[rows]
-    if np.linalg.cond(Bj) > 1.0 / RANK_RTOL:  # step 2
+    if _condition(Bj) > 1.0 / RANK_RTOL:  # step 2
         return None
-    # Step 3: T_{k-j} (our choice: the unit vectors of the non-prioritised components), N_T its left nullspace.
-    T_rest = np.eye(k)[:, rest]
-    N_T = null_space(T_rest.T).T  # (j, k), N_T T_rest = 0
     # Step 4: T_j = (N_T - B~_{k-j}' T_{k-j}')' B~_j^-1 (5.16); T^-1 = [T_j T_{k-j}] in component order.
     T_inv = np.empty((k, k))
     T_inv[:, rest] = T_rest
     T_inv[:, rows] = np.linalg.solve(Bj.T, N_T - Bt[rest].T @ T_rest.T).T
     # Step 5: (5.20) with the transformed B, B0 and v (3.11), (3.21); W has no influence for j < k (Lemma 3.6.1).
-    Bt_T = T_inv @ Bt
-    return np.linalg.pinv(Bt_T, rcond=RANK_RTOL) @ (T_inv @ target), T_inv
+    # By (5.16) the transformed B~ is T^-1 B~ = T_j B~_j + T_{k-j} B~_{k-j} = N_T' (orthonormal columns), so
+    # its MPP is N_T itself: no pseudoinverse (SVD) is computed; the rounding of forming T^-1 B~ is avoided too.
+    return N_T @ (T_inv @ target), T_inv
 
 
 def _check_full_rank(B: np.ndarray, method: str) -> None:
@@ -356,12 +393,17 @@ def _violation_limits(prob: AllocationProblem) -> tuple[np.ndarray, np.ndarray]:
     return cached[2], cached[3]
 
 
+#: The number of True entries: the loop's "any violation?" tests without ndarray.any's reduction machinery
+#: (about 0.15 us instead of 0.8 us on the hover's four actuators).
+_count = np.count_nonzero
+
+
 def _redistribute(prob: AllocationProblem, v: np.ndarray, W, priority: list[int] | None, max_iter: int | None,
                   method: str):
     """The RPINV iteration (2.15)-(2.19), optionally with the ERPINV steps for j < k. The first step is
     the full-rank WPINV (2.8b), so B must have full row rank."""
     B, umin, umax, up = prob.B, prob.umin, prob.umax, prob.up
-    d = _closed_form_data(prob)[0] if W is None else None  # the closed-form path (k = 3, diagonal W)
+    d, zero_up = _closed_form_data(prob) if W is None else (None, False)  # the closed form: k = 3, diagonal W
     Winv_sqrt, rank_checked = None, d is None
     if d is None:
         _check_full_rank(B, method)
@@ -377,17 +419,20 @@ def _redistribute(prob: AllocationProblem, v: np.ndarray, W, priority: list[int]
     if d is not None:
         # First step (all free, the WPINV (2.8b)) without the index bookkeeping of the loop: it is the
         # whole call whenever nothing saturates.
-        delta = _free_step3(B, d, v - B @ up)
+        delta = _free_step3(B, d, v if zero_up else v - B @ up)
         if delta is not None:  # a regular B_W B_W': B has full row rank
             rank_checked = True
-            u += delta
+            if zero_up:  # u = up + delta without the addition of zeros
+                u = delta
+            else:
+                u += delta
             iterations = 1
             over, under = u > upper, u < lower
-            if not (over.any() or under.any()):
+            if not (_count(over) or _count(under)):
                 return u, 1, status, {"free": list(range(m)), "transformed_steps": 0}
             u[over], u[under] = umax[over], umin[under]
             free &= ~(over | under)
-    while free.any():
+    while _count(free):
         if iterations == limit:
             status = Status.MAX_ITER
             break
@@ -395,7 +440,9 @@ def _redistribute(prob: AllocationProblem, v: np.ndarray, W, priority: list[int]
         idx = np.flatnonzero(free)
         fixed = ~free
         # c of (2.15): -bound on saturated actuators, -up on free ones (the offset of (2.8a)).
-        target = v - B[:, fixed] @ u[fixed] - B[:, idx] @ up[idx]
+        target = v - B[:, fixed] @ u[fixed]
+        if not zero_up:
+            target -= B[:, idx] @ up[idx]
         step = None
         if priority is not None and 0 < idx.size < prob.k:
             step = _priority_step(B, idx, target, priority)
@@ -411,13 +458,12 @@ def _redistribute(prob: AllocationProblem, v: np.ndarray, W, priority: list[int]
                 if Winv_sqrt is None:
                     Winv_sqrt = np.diag(d)
                 delta = _free_inverse(B, Winv_sqrt, idx) @ target
-            u[idx] = up[idx] + delta
         else:
             delta, T_inv = step
-            u[idx] = up[idx] + delta
             transforms += 1
+        u[idx] = delta if zero_up else up[idx] + delta
         over, under = (u > upper) & free, (u < lower) & free
-        if not (over.any() or under.any()):
+        if not (_count(over) or _count(under)):
             break
         u[over], u[under] = umax[over], umin[under]
         free &= ~(over | under)
@@ -534,3 +580,62 @@ def traditional(prob: AllocationProblem, v, *, extra_rows=None, extra_v=None) ->
     if k < m:
         res.info["extra_achieved"] = C @ res.u
     return res
+
+
+# --- stateful form: a new B every call without rebuilding the problem ------------------------------------
+
+
+class _PinvAllocator:
+    """``alloc(v, B=None, umin=None, umax=None)`` for a one-shot pseudoinverse method (class attribute
+    ``method``), for loops whose B changes every step (the hover's B_u(x), (8.24b)).
+
+    The allocator keeps its own copy of the problem. A new B (same shape) is checked for shape and
+    finiteness and put into that copy in place, instead of ``AllocationProblem.with_data`` making a new
+    problem every call; new bounds go through ``with_data`` (checked for order as well). The numerical
+    work is the one-shot function's, so results equal ``allocate(prob.with_data(B=B), v, method)``
+    exactly. The options are those of the one-shot function, checked by name here."""
+
+    method: str = ""
+    _function = None  # the one-shot function, set by the subclasses
+
+    def __init__(self, prob: AllocationProblem, **options) -> None:
+        if not isinstance(prob, AllocationProblem):
+            raise ArgumentTypeError(f"prob: expected a workbench.allocation.AllocationProblem, "
+                                    f"got {type(prob).__name__}")
+        fn = type(self)._function
+        try:
+            inspect.signature(fn).bind(prob, None, **options)
+        except TypeError as exc:
+            raise UnknownOptionError(f"{self.method}: {exc}") from None
+        self._fn, self.options = fn, options
+        self._prob = copy.copy(prob)  # private: B is replaced in place below
+
+    @property
+    def prob(self) -> AllocationProblem:
+        """The problem of the last call (the latest B and bounds)."""
+        return self._prob
+
+    def __call__(self, v, B=None, umin=None, umax=None) -> AllocationResult:
+        if umin is not None or umax is not None:
+            self._prob = self._prob.with_data(umin=umin, umax=umax)
+        if B is not None:
+            self._prob.B = self._prob.check_B(B)
+        return self._fn(self._prob, v, **self.options)
+
+
+class WPINVAllocator(_PinvAllocator):
+    """Stateful form of :func:`wpinv` (2.8), (2.9); options as there."""
+
+    method, _function = "wpinv", staticmethod(wpinv)
+
+
+class RPINVAllocator(_PinvAllocator):
+    """Stateful form of :func:`rpinv` (2.15)-(2.21); options as there."""
+
+    method, _function = "rpinv", staticmethod(rpinv)
+
+
+class ERPINVAllocator(_PinvAllocator):
+    """Stateful form of :func:`erpinv` (section 5.2.1); options as there."""
+
+    method, _function = "erpinv", staticmethod(erpinv)
