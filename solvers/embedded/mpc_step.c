@@ -117,15 +117,6 @@ double mpc_time_steps(int steps, const double *X, const double *U, const double 
             mpc_step(X + k * MPC_NX, U + k * MPC_NU, R + k * MPC_NP * MPC_NY, U_out + k * MPC_NU);
         t[s] = (wb_now_ns() - t0) / steps;
     }
-    for (int i = 1; i < repeats; ++i) { /* insertion sort, as wb_median_ns */
-        double key = t[i];
-        int j = i - 1;
-        while (j >= 0 && t[j] > key) {
-            t[j + 1] = t[j];
-            --j;
-        }
-        t[j + 1] = key;
-    }
-    return repeats % 2 ? t[repeats / 2] : 0.5 * (t[repeats / 2 - 1] + t[repeats / 2]);
+    return wb_median_of(t, repeats);
 }
 #endif

@@ -18,6 +18,20 @@ static inline double wb_now_ns(void)
 
 /* Median of `samples` measurements (at most WB_TIMING_MAX_SAMPLES), each the mean time of `batch`
  * calls of call(ctx), in nanoseconds per call. */
+/* Median of t[0..n-1] (sorts t in place; insertion sort: small arrays, no qsort callback needed). */
+static inline double wb_median_of(double *t, int n) {
+    for (int i = 1; i < n; ++i) {
+        double key = t[i];
+        int j = i - 1;
+        while (j >= 0 && t[j] > key) {
+            t[j + 1] = t[j];
+            --j;
+        }
+        t[j + 1] = key;
+    }
+    return n % 2 ? t[n / 2] : 0.5 * (t[n / 2 - 1] + t[n / 2]);
+}
+
 static inline double wb_median_ns(void (*call)(void *), void *ctx, int samples, int batch)
 {
     static double t[WB_TIMING_MAX_SAMPLES];
@@ -33,16 +47,7 @@ static inline double wb_median_ns(void (*call)(void *), void *ctx, int samples, 
             call(ctx);
         t[s] = (wb_now_ns() - t0) / batch;
     }
-    for (int i = 1; i < samples; ++i) { /* insertion sort: small arrays, no qsort callback needed */
-        double key = t[i];
-        int j = i - 1;
-        while (j >= 0 && t[j] > key) {
-            t[j + 1] = t[j];
-            --j;
-        }
-        t[j + 1] = key;
-    }
-    return samples % 2 ? t[samples / 2] : 0.5 * (t[samples / 2 - 1] + t[samples / 2]);
+    return wb_median_of(t, samples);
 }
 
 #endif
