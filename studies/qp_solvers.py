@@ -44,6 +44,12 @@ mean iterations over the correctly solved cases, the solved count, each solver's
 time to the fastest solver's in the cell, and the shifted geometric mean
 ``exp(mean(log(t + s))) - s`` (shift ``sgm_shift`` seconds) of the wall times of the correctly
 solved cases of a size (shown beside the solved count).
+
+The report opens with a verdict per cell: the fastest (median wall time) of the solvers that solved
+every case of the cell, and its ratio to the next such solver. Its notes name the registered solvers
+that did not take part and why (not installed, ``SLOW_SOLVERS``, not configured), and explain every
+solver's misses per problem form from the records: how many, in which cells, and whether the answer
+violated the constraints, missed the best merit (by how much) or was not returned.
 """
 
 from __future__ import annotations
@@ -60,7 +66,7 @@ import numpy as np
 from problems.ca_sets import WEIGHT_KINDS, random_allocation_problem, random_inequality_qp
 from solvers import allocate
 from workbench.errors import InvalidValueError, WorkbenchError
-from workbench.qp import QP, Solution, available_solvers, registered_solvers, solve_qp
+from workbench.qp import QP, Solution, available_solvers, registered_solvers, solve_qp, solver_info
 
 NAME = "qp-solvers"
 
@@ -360,19 +366,21 @@ def shifted_geometric_mean(times, shift: float) -> float:
     return float(np.exp(np.log(t + shift).mean()) - shift) if t.size else math.nan
 
 
+POOLED = ("wall", "solve", "setup", "iterations", "correct", "status", "violation", "merit")
+
+
 def _pool(records: list[dict]) -> dict[tuple, dict[str, dict[str, list]]]:
-    """(part, group, m, k, wu) -> solver -> {"wall", "iterations", "correct", "solve", "setup"} lists."""
+    """(part, group, m, k, wu) -> solver -> lists of POOLED, case i of a cell at index i for every solver."""
     cells: dict[tuple, dict[str, dict[str, list]]] = {}
     for rec in records:
         key = (rec["part"], rec["group"], rec["m"], rec["k"], rec["wu"])
         cell = cells.setdefault(key, {})
         for s in rec["solvers"]:
-            data = cell.setdefault(s, {"wall": [], "iterations": [], "correct": [], "solve": [], "setup": []})
-            data["wall"] += rec["timing"]["wall"][s]
-            data["solve"] += rec["timing"]["solve"][s]
-            data["setup"] += rec["timing"]["setup"][s]
-            data["iterations"] += rec["iterations"][s]
-            data["correct"] += rec["correct"][s]
+            data = cell.setdefault(s, {key: [] for key in POOLED})
+            for key in ("wall", "solve", "setup"):
+                data[key] += rec["timing"][key][s]
+            for key in ("iterations", "correct", "status", "violation", "merit"):
+                data[key] += rec[key][s]
     return cells
 
 
@@ -419,7 +427,8 @@ def _size_tables(cells, solvers, config: Config) -> dict[str, list[dict]]:
         if rows:
             counts = sorted({len(d["correct"]) for key, cell in cells.items() if key[0] == "table"
                              and key[2:4] == (m, k) for d in cell.values()})
-            tables[f"m = {m}, k = {k}: median wall time, mean iterations, solved of {counts} cases per cell"] = rows
+            cases = str(counts[0]) if len(counts) == 1 else f"{counts[0]}-{counts[-1]}"
+            tables[f"m = {m}, k = {k}: median wall time, mean iterations, solved of {cases} cases per cell"] = rows
     return tables
 
 
@@ -502,6 +511,147 @@ def _nullspace_figure(cells, solvers, config: Config):
     return figure, rows
 
 
+def _table_cells(config: Config):
+    """((size label, v, Wu), cell key) of the cells of Tables 6.4-6.7, in table order."""
+    for m, k in config.sizes:
+        for group, _, _ in GROUPS:
+            for wu in config.wu:
+                yield (f"({m},{k})", group, wu), ("table", group, m, k, wu)
+    for wu in config.wu if config.inequality_cases else ():
+        yield ("Table 6.7", "inequality", wu), ("table6.7", "inequality", config.inequality_m, 0, wu)
+
+
+def _verdict_table(cells, solvers) -> list[dict]:
+    """Per cell: the fastest (median wall time) of the solvers that solved every case, and its
+    ratio to the next such solver."""
+    rows = []
+    for (size, group, wu), cell in cells:
+        stats = {s: _cell_stats(data) for s, data in cell.items() if s in solvers}
+        complete = sorted((st["time_ms"], s) for s, st in stats.items() if st["cases"] and st["solved"] == st["cases"])
+        row = {"size": size, "v": group, "Wu": wu, "fastest": None, "t [ms]": None, "next": None, "ratio": None,
+               "solved every case": len(complete), "of solvers": len(stats)}
+        if complete:
+            row.update({"fastest": complete[0][1], "t [ms]": complete[0][0]})
+        if len(complete) > 1:
+            row.update({"next": complete[1][1], "ratio": complete[1][0] / complete[0][0]})
+        rows.append(row)
+    return rows
+
+
+def _verdict_note(rows: list[dict]) -> str:
+    wins: dict[str, list[float]] = {}
+    for row in rows:
+        if row["fastest"]:
+            wins.setdefault(row["fastest"], []).append(row["ratio"] or math.nan)
+    none = sum(1 for row in rows if not row["fastest"])
+    parts = [f"{s} in {len(r)}" + (f" (median lead {np.nanmedian(r):.2f}x over the next)"
+                                   if any(math.isfinite(x) for x in r) else "")
+             for s, r in sorted(wins.items(), key=lambda item: -len(item[1]))]
+    text = (f"Verdict: fastest of the solvers that solved every case of a cell (median wall time), over "
+            f"{len(rows)} cells: " + ("; ".join(parts) or "none") + ".")
+    return text + (f" In {none} cells no solver solved every case." if none else "")
+
+
+def _form(group: str, gamma: float) -> str:
+    if group == "feasible":
+        return "the equality form (6.2) ('feasible' rows)"
+    if group == "inequality":
+        return "the inequality QP (6.65) (Table 6.7)"
+    return f"the weighted least-squares form (6.1) with gamma {gamma:g} ('infeasible-*' rows)"
+
+
+def _failures(cells, solvers, tolerance: float) -> dict[tuple[str, str], dict]:
+    """(solver, group kind) -> cases, misses, the cells with misses and why each case missed:
+    an error, a constraint violation above ``tolerance``, or a merit above the case's best."""
+    out: dict[tuple[str, str], dict] = {}
+    for (size, group, wu), cell in cells:
+        kind = "infeasible" if group.startswith("infeasible") else group
+        n = len(next(iter(cell.values()))["correct"]) if cell else 0
+        best = []
+        for i in range(n):
+            merits = [d["merit"][i] for d in cell.values()
+                      if d["merit"][i] is not None and d["violation"][i] <= tolerance and math.isfinite(d["merit"][i])]
+            best.append(min(merits) if merits else math.nan)
+        for s in solvers:
+            if s not in cell:
+                continue
+            d, entry = cell[s], out.setdefault((s, kind), {"cases": 0, "cells": [], "error": 0, "violation": [],
+                                                            "excess": [], "status": set()})
+            entry["cases"] += n
+            missed = [i for i in range(n) if not d["correct"][i]]
+            if missed:
+                entry["cells"].append(f"{size} {group} Wu {wu}: {n - len(missed)}/{n}")
+            for i in missed:
+                entry["status"].add(d["status"][i])
+                if d["merit"][i] is None or not math.isfinite(d["merit"][i]):
+                    entry["error"] += 1
+                elif d["violation"][i] > tolerance:
+                    entry["violation"].append(d["violation"][i])
+                else:
+                    entry["excess"].append((d["merit"][i] - best[i]) / max(abs(best[i]), 1e-12))
+    return {key: e for key, e in out.items() if e["cells"]}
+
+
+def _failure_notes(cells, solvers, config: Config) -> list[str]:
+    """One note per solver and form with misses: how many, where, and why (from the records)."""
+    notes = []
+    for (s, kind), e in _failures(cells, solvers, config.tolerance).items():
+        missed = len(e["violation"]) + len(e["excess"]) + e["error"]
+        share = missed / e["cases"]
+        why = []
+        if e["excess"]:
+            merit = "cost (6.2a)" if kind == "feasible" else "objective" if kind == "inequality" else "error (6.3)"
+            why.append(f"{len(e['excess'])} met the constraints but their {merit} is above the best solver's by a "
+                       f"median {np.median(e['excess']):.2g} (relative; the criterion allows {config.tolerance:g})")
+        if e["violation"]:
+            why.append(f"{len(e['violation'])} violate the constraints by a median {np.median(e['violation']):.2g} "
+                       f"(scaled; allowed {config.tolerance:g})")
+        if e["error"]:
+            why.append(f"{e['error']} returned no solution (see the errors below)")
+        reported = ", ".join(sorted(e["status"]))
+        text = (f"{s} missed {missed} of {e['cases']} cases ({share:.0%}, "
+                f"{'systematic' if share >= 0.25 else 'occasional'}) on {_form(kind, config.gamma)}: "
+                + "; ".join(why) + f"; its reported status there: {reported}. Cells: " + ", ".join(e["cells"]) + ".")
+        if kind == "infeasible" and e["excess"]:
+            text += (f" In (6.1) the error is weighted gamma = {config.gamma:g} times the control cost, so the QP's "
+                     "Hessian is ill-conditioned (condition of order gamma): rounding in a solver's "
+                     "factorisations then leaves the error measurably above the optimum.")
+        notes.append(text)
+    return notes
+
+
+def _left_out_note(solvers: list[str], config: Config) -> str:
+    """Which registered solvers did not take part, and why."""
+    reasons = []
+    for row in solver_info():
+        name = row["name"]
+        if name in solvers:
+            continue
+        if row["available"] != "yes":
+            reasons.append(f"{name} (not installed here: {row['reason']})")
+        elif config.solvers:
+            reasons.append(f"{name} (not in the configured `solvers`)")
+        elif name in SLOW_SOLVERS:
+            reasons.append(f"{name} (left out by default as slow: its modelling layer costs >= 1 ms per solve; "
+                           f"`--set solvers=[...]` with its name includes it)")
+        else:
+            reasons.append(f"{name} (installed after this run)")
+    return "Solvers left out: " + ("; ".join(reasons) if reasons else "none") + "."
+
+
+def _timing_note(config: Config) -> str:
+    epa = ("EPA on the 'infeasible-*' rows is timed around `solvers.allocate` instead (its checks and "
+           "result metrics included). " if config.epa_form == "thesis" else "")
+    return ("How the study times: in-process, in the task's own Python (serial run or one pool/Dask worker "
+            "per task), `time.perf_counter()` around one whole `solve_qp` call per solver and case: the "
+            "adapter's conversion of the QP, the solver's setup and solve, and the result's wrapping; building "
+            "the random case and its QP, and judging the answer, are outside the timer. " + epa
+            + "No warm start is passed. Warm-up: each task solves its first case once with every solver, "
+            "untimed, so imports and first-call costs (numba compiles, lazy loading) stay out. Solvers run "
+            "one after the other on the same case; other processes on the machine add "
+            "noise, so compare ratios within a cell.")
+
+
 def summarize(records: list[dict], config: Config) -> dict:
     cells = _pool(records)
     solvers = _solver_order(records)
@@ -512,9 +662,17 @@ def summarize(records: list[dict], config: Config) -> dict:
     if config.inequality_cases:
         tables[f"Table 6.7: m = {config.inequality_m}, k = 0, {config.inequality_rows} inequalities"] = \
             _inequality_table(cells, solvers, config)
+    table_cells = [(label, cells[key]) for label, key in _table_cells(config) if key in cells]
+    verdict = _verdict_table(table_cells, solvers)
+    tables = {"Verdict per cell: fastest of the solvers that solved every case, ratio to the next": verdict,
+              **tables}
     figures = {"fig6.6-nullspace": _nullspace_figure(cells, solvers, config)} if config.nullspace_cases else {}
     errors = sorted({(s, msg) for rec in records for s, msg in rec["errors"].items()})
     notes = [
+        _verdict_note(verdict),
+        *_failure_notes(table_cells, solvers, config),
+        _left_out_note(solvers, config),
+        _timing_note(config),
         "Time = median wall time of the whole `solve_qp` call over the correctly solved cases (QP built "
         "before timing); iter = mean solver-reported iterations over those cases; solved = count correct by "
         f"the criterion of 6.5.1 with tolerance {config.tolerance:g} (scaling: see the study docstring); "

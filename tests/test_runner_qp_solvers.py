@@ -271,3 +271,52 @@ def test_epa_solves_the_infeasible_cells_in_the_chosen_form(study, epa_form, wv)
 def test_epa_form_is_checked(study):
     with pytest.raises(ConfigError, match="epa_form"):
         build_config(study, overrides=["epa_form='both'"])
+
+
+# --- the report's verdict and notes ---------------------------------------------------------------
+
+
+def test_verdict_is_the_fastest_solver_that_solved_every_case(study):
+    def data(wall, correct):
+        return {"wall": wall, "iterations": [1] * len(wall), "correct": correct}
+
+    cell = {"fast_but_wrong_once": data([1e-6, 1e-6, 1e-6], [True, False, True]),
+            "slow": data([4e-6, 4e-6, 5e-6], [True, True, True]),
+            "middle": data([2e-6, 3e-6, 2e-6], [True, True, True])}
+    (row,) = study.module._verdict_table([(("(6,3)", "feasible", "dense"), cell)], list(cell))
+    assert (row["fastest"], row["next"]) == ("middle", "slow")
+    assert row["ratio"] == pytest.approx(2.0) and row["t [ms]"] == pytest.approx(2e-3)
+    assert row["solved every case"] == 2 and row["of solvers"] == 3
+    assert "middle in 1 (median lead 2.00x" in study.module._verdict_note([row])
+
+
+def test_report_gives_verdicts_failures_timing_and_plain_counts(study, serial_run):
+    _, records = serial_run
+    config = build_config(study, overrides=TINY)
+    summary = study.module.summarize([rec for _, rec in records], config)
+    verdict = next(rows for t, rows in summary["tables"].items() if t.startswith("Verdict per cell"))
+    assert len(verdict) == 2 * 3 * 3 + 3  # Tables 6.4-6.6 cells and the three Table 6.7 cells
+    assert all(r["fastest"] in ("qpref", "qpclose") and {r["fastest"], r["next"]} == {"qpref", "qpclose"}
+               and r["ratio"] >= 1 and r["solved every case"] == 2 for r in verdict)
+    titles = [t for t in summary["tables"] if t.startswith("m = ")]
+    assert [t.split("solved of ")[1] for t in titles] == ["4 cases per cell", "3 cases per cell"]
+    notes = summary["notes"]
+    assert notes[0].startswith("Verdict:") and "over 21 cells" in notes[0]
+    broken = [n for n in notes if n.startswith("qpbroken missed")]
+    assert len(broken) == 3 and all("returned no solution" in n and "systematic" in n for n in broken)
+    offset = next(n for n in notes if n.startswith("qpoff missed") and "(6.1)" in n)
+    assert "missed 42 of 42 cases" in offset and "(12,6) infeasible-wv_dense Wu dense: 0/3" in offset
+    assert not any(n.startswith(("qpref missed", "qpclose missed")) for n in notes)
+    timing = next(n for n in notes if n.startswith("How the study times"))
+    assert "perf_counter" in timing and "Warm-up" in timing and "untimed" in timing
+
+
+def test_left_out_solvers_are_named_with_the_reason(study, monkeypatch):
+    rows = [{"name": "cvxpy", "available": "yes", "reason": ""}, {"name": "daqp", "available": "yes", "reason": ""},
+            {"name": "gurobi", "available": "no", "reason": "module gurobipy not found"}]
+    monkeypatch.setattr(study.module, "solver_info", lambda: rows)
+    note = study.module._left_out_note(["daqp"], study.module.Config())
+    assert "cvxpy (left out by default as slow" in note and ">= 1 ms per solve" in note
+    assert "gurobi (not installed here: module gurobipy not found)" in note and "daqp" not in note
+    chosen = study.module._left_out_note(["daqp"], study.module.Config(solvers=["daqp"]))
+    assert "cvxpy (not in the configured `solvers`)" in chosen
