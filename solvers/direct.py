@@ -105,13 +105,14 @@ def direct_allocation_lp(prob: AllocationProblem, v) -> AllocationResult:
         return _scale_result(prob, v, np.zeros(m), 1.0, du, "da_lp", t0, {"boundary": np.zeros(m) - du})
     c = np.zeros(m + 1)
     c[-1] = -1.0
-    res = linprog(c, A_eq=np.column_stack([prob.B, -v_shift]), b_eq=np.zeros(prob.k),
+    size = float(np.abs(v_shift).max())  # the LP sees only v's direction: a huge v must not overflow HiGHS
+    res = linprog(c, A_eq=np.column_stack([prob.B, -v_shift / size]), b_eq=np.zeros(prob.k),
                   bounds=list(zip(lo, hi)) + [(0.0, None)], method="highs")
     if res.status != 0:
         u = prob.clip(-du)
         return AllocationResult.build(prob, v, u, method="da_lp", status=Status.NUMERICAL_ERROR,
                                       solve_time=time.perf_counter() - t0, info={"linprog": res.message})
-    rho, u_star = float(res.x[-1]), np.clip(res.x[:m], lo, hi)
+    rho, u_star = float(res.x[-1]) / size, np.clip(res.x[:m], lo, hi)
     out = _scale_result(prob, v, u_star, rho, du, "da_lp", t0, {"boundary": u_star - du})
     out.iterations = int(getattr(res, "nit", 0))
     return out

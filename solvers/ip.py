@@ -120,6 +120,18 @@ def _box_qp_interior_point(H, g, lb, ub, tol, max_iter):
     return u, max_iter, converged, mu
 
 
+def _scaled_objective(H, prob: AllocationProblem, gamma_BtQ, v) -> tuple[np.ndarray, np.ndarray]:
+    """(H, g) of (6.1) divided by max(max diag H, ||g||_inf): the same minimiser, with entries at most 1.
+    g = -2 (W up + gamma B'Wv'Wv v) is formed as c (g / c) with c = max(1, ||v||_inf), so that a v near
+    the float range overflows neither g nor the duals and complementarity products to inf/NaN."""
+    c = max(1.0, float(np.abs(v).max()))
+    g_c = -2.0 * (prob.W @ (prob.up / c) + gamma_BtQ @ (v / c))
+    d, g_c_max = float(np.max(np.diag(H))), float(np.abs(g_c).max())
+    if d >= c * g_c_max:
+        return H / d, (c / d) * g_c
+    return H / c / g_c_max, g_c / g_c_max
+
+
 def ip(prob: AllocationProblem, v, **options) -> AllocationResult:
     """Primal-dual interior-point solution of (6.1) [35] (module docstring).
 
@@ -145,9 +157,7 @@ def ip(prob: AllocationProblem, v, **options) -> AllocationResult:
     t0 = time.perf_counter()
     BtQ = prob.B.T @ (prob.Wv.T @ prob.Wv)
     H = 2.0 * (prob.W + gamma * BtQ @ prob.B)
-    g = -2.0 * (prob.W @ prob.up + gamma * BtQ @ v)
-    scale = 1.0 / float(np.max(np.diag(H)))
-    H, g = scale * 0.5 * (H + H.T), scale * g
+    H, g = _scaled_objective(0.5 * (H + H.T), prob, gamma * BtQ, v)
     u = prob.umin.copy()
     movable = prob.umax > prob.umin
     iterations, converged, mu = 0, True, 0.0

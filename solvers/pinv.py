@@ -70,7 +70,8 @@ def _finish(prob, v, u, method, t0, iterations=0, info=None) -> AllocationResult
     unallocated = v - achieved
     error = math.sqrt(unallocated @ unallocated)
     solved = error <= STATUS_RTOL * max(1.0, math.sqrt(v @ v))
-    return AllocationResult(u=u, status=Status.SOLVED if solved else Status.INFEASIBLE, iterations=int(iterations),
+    status = prob.checked_status(v, unallocated, Status.SOLVED) if solved else Status.INFEASIBLE
+    return AllocationResult(u=u, status=status, iterations=int(iterations),
                             solve_time=time.perf_counter() - t0, achieved=achieved, unallocated=unallocated,
                             saturation=prob.saturation(u), method=method, info=info or {})
 

@@ -19,7 +19,7 @@ def test_build_derives_what_the_definitions_give_on_every_box(seed, at_bounds):
         u = rng.uniform(prob.umin, prob.umax)
         pinned = rng.random(prob.m) < at_bounds
         u[pinned] = np.where(rng.random(pinned.sum()) < 0.5, prob.umin[pinned], prob.umax[pinned])
-        v = rng.standard_normal(prob.k)
+        v = prob.B @ u + 1e-12 * rng.standard_normal(prob.k)  # "solved" claims B u = v: the build checks it
         res = AllocationResult.build(prob, v, u, method="test", status="solved")
         np.testing.assert_array_equal(res.saturation, saturation_flags(u, prob.umin, prob.umax))
         np.testing.assert_allclose(res.achieved, prob.B @ u)

@@ -46,8 +46,16 @@ __all__ = [
 DEFAULT_GAMMA = 1e6
 
 
+def _real(name: str, value) -> np.ndarray:
+    """value as a float array; complex input is refused (NumPy would silently drop the imaginary part)."""
+    arr = np.asarray(value)
+    if arr.dtype.kind == "c":
+        raise ArgumentTypeError(f"{name}: expected real entries, got a complex array")
+    return arr if arr.dtype == np.float64 else arr.astype(float)
+
+
 def _vector(name: str, value, size: int) -> np.ndarray:
-    arr = np.asarray(value, dtype=float)
+    arr = _real(name, value)
     if arr.ndim == 0:
         arr = np.full(size, float(arr))
     if arr.shape != (size,):
@@ -60,7 +68,7 @@ def _vector(name: str, value, size: int) -> np.ndarray:
 def _weight(name: str, value, size: int) -> np.ndarray:
     if value is None:
         return np.eye(size)
-    W = np.asarray(value, dtype=float)
+    W = _real(name, value)
     if W.ndim == 1:
         W = np.diag(W)
     if W.shape != (size, size):
@@ -99,11 +107,11 @@ class AllocationProblem:
     W: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
-        B = np.asarray(self.B, dtype=float)
+        B = _real("B", self.B)
         if B.ndim == 1:
             B = B.reshape(1, -1)
-        if B.ndim != 2:
-            raise DimensionError(f"B: expected a (k, m) matrix, got shape {B.shape}")
+        if B.ndim != 2 or 0 in B.shape:
+            raise DimensionError(f"B: expected a (k, m) matrix with k, m >= 1, got shape {B.shape}")
         if not np.isfinite(B).all():
             raise NonFiniteError("B: expected finite entries, found NaN or inf")
         k, m = B.shape
@@ -148,11 +156,45 @@ class AllocationProblem:
                                                 *_saturation_limits(self.umin, self.umax, SATURATION_TOL))
         return _flags(u, cached[2], cached[3])
 
+    def reach(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lo, hi): the range of each row of B u over the box, lo_i <= (B u)_i <= hi_i. Every v of the
+        AMS (1.34) lies in it, so a v outside it is certainly unattainable. Cached like
+        :meth:`saturation` (by the identity of B, umin and umax)."""
+        cached = getattr(self, "_reach", None)
+        if cached is None or cached[0] is not self.B or cached[1] is not self.umin or cached[2] is not self.umax:
+            at_min, at_max = self.B * self.umin, self.B * self.umax
+            lo, hi = np.minimum(at_min, at_max).sum(axis=1), np.maximum(at_min, at_max).sum(axis=1)
+            scale = float(max(np.abs(lo).max(), np.abs(hi).max()))
+            cached = self._reach = (self.B, self.umin, self.umax, lo, hi, scale)
+        return cached[3], cached[4]
+
+    def checked_status(self, v: np.ndarray, unallocated: np.ndarray, status: Status) -> Status:
+        """The method's claimed status, checked against the residual (overflow-safe: max norms only).
+
+        - v outside :meth:`reach` is certainly unattainable: a claimed "solved" or "max_iter" becomes
+          "infeasible" (the method's u is its compromise in the box).
+        - "solved" must satisfy ||B u - v||_inf <= SOLVED_RTOL * max(||v||_inf, max_i max(|lo_i|, |hi_i|))
+          (relative to v and to the size of the attainable set); otherwise it becomes "numerical_error".
+        """
+        if status is not Status.SOLVED and status is not Status.MAX_ITER:
+            return status
+        self.reach()
+        _, _, _, lo, hi, reach_scale = self._reach
+        v_scale = float(np.abs(v).max())
+        scale = max(v_scale, reach_scale)
+        margin = REACH_RTOL * scale
+        if (v < lo - margin).any() or (v > hi + margin).any():
+            return Status.INFEASIBLE
+        if status is Status.MAX_ITER:
+            return status
+        residual = float(np.abs(unallocated).max())
+        return Status.SOLVED if residual <= SOLVED_RTOL * scale else Status.NUMERICAL_ERROR
+
     def check_B(self, B) -> np.ndarray:
         """B as a float matrix of this problem's shape with finite entries, or a clear error: the check of
         a new B in :meth:`with_data`, for stateful allocators that keep their own problem and replace
         only its B when only B changes."""
-        B = np.asarray(B, dtype=float)
+        B = _real("B", B)
         if B.shape != self.B.shape:
             raise DimensionError(f"B: expected shape {self.B.shape}, got {B.shape}")
         if not all_finite(B):
@@ -217,6 +259,13 @@ class AllocationProblem:
         return np.clip(u, self.umin, self.umax)
 
 
+#: "solved" means ||B u - v||_inf <= SOLVED_RTOL times the scale of v and of the attainable set
+#: (:meth:`AllocationProblem.checked_status`): a net under every method's own, tighter test.
+SOLVED_RTOL = 1e-5
+
+#: Rounding margin of the row-range test of :meth:`AllocationProblem.reach`, relative to the same scale.
+REACH_RTOL = 1e-9
+
 #: Relative tolerance of "at a bound" in saturation flags.
 SATURATION_TOL = 1e-9
 
@@ -276,12 +325,32 @@ class AllocationResult:
     @classmethod
     def build(cls, prob: AllocationProblem, v, u, *, method: str, status=Status.SOLVED, iterations: int = 0,
               solve_time: float = 0.0, info: dict | None = None, B=None) -> AllocationResult:
-        """Assemble a result; ``B`` overrides ``prob.B`` for the achieved moment (e.g. a true plant)."""
+        """Assemble a result; ``B`` overrides ``prob.B`` for the achieved moment (e.g. a true plant).
+
+        The claimed status is checked (:meth:`AllocationProblem.checked_status`). A non-finite u is a
+        "numerical_error", replaced by the preferred u clipped into the box. A changed claim keeps the
+        method's own in ``info["method_status"]``. With ``B`` given, the residual check is skipped: the
+        residual then measures the plant's mismatch, not the method.
+        """
         u = np.asarray(u, dtype=float)
+        v = np.asarray(v, dtype=float)
         achieved = (prob.B if B is None else B) @ u
-        return cls(u=u, status=status if type(status) is Status else Status(status), iterations=int(iterations),
-                   solve_time=float(solve_time), achieved=achieved, unallocated=np.asarray(v, dtype=float) - achieved,
-                   saturation=prob.saturation(u), method=method, info=info or {})
+        unallocated = v - achieved
+        claimed = status if type(status) is Status else Status(status)
+        info = info or {}
+        if not all_finite(u):  # a failed method: still a command inside the box, the clipped preferred one
+            u = prob.clip(prob.up)
+            achieved = (prob.B if B is None else B) @ u
+            unallocated = v - achieved
+            status = Status.NUMERICAL_ERROR
+        elif B is None:
+            status = prob.checked_status(v, unallocated, claimed)
+        else:
+            status = claimed
+        if status is not claimed:
+            info = {**info, "method_status": claimed.value}
+        return cls(u=u, status=status, iterations=int(iterations), solve_time=float(solve_time), achieved=achieved,
+                   unallocated=unallocated, saturation=prob.saturation(u), method=method, info=info)
 
     @property
     def allocation_error(self) -> float:
