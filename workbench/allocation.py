@@ -158,37 +158,40 @@ class AllocationProblem:
 
     def reach(self) -> tuple[np.ndarray, np.ndarray]:
         """(lo, hi): the range of each row of B u over the box, lo_i <= (B u)_i <= hi_i. Every v of the
-        AMS (1.34) lies in it, so a v outside it is certainly unattainable. Cached like
-        :meth:`saturation` (by the identity of B, umin and umax)."""
-        cached = getattr(self, "_reach", None)
+        AMS (1.34) lies in it, so a v outside it is certainly unattainable."""
+        return self._reach()[:2]
+
+    def _reach(self) -> tuple[np.ndarray, np.ndarray, float]:
+        """(lo, hi, max |lo|, |hi|), kept like the saturation thresholds (by the identity of B, umin, umax)."""
+        cached = getattr(self, "_reach_cache", None)
         if cached is None or cached[0] is not self.B or cached[1] is not self.umin or cached[2] is not self.umax:
             at_min, at_max = self.B * self.umin, self.B * self.umax
             lo, hi = np.minimum(at_min, at_max).sum(axis=1), np.maximum(at_min, at_max).sum(axis=1)
-            scale = float(max(np.abs(lo).max(), np.abs(hi).max()))
-            cached = self._reach = (self.B, self.umin, self.umax, lo, hi, scale)
-        return cached[3], cached[4]
+            cached = self._reach_cache = (self.B, self.umin, self.umax,
+                                          lo, hi, float(max(np.abs(lo).max(), np.abs(hi).max())))
+        return cached[3:]
 
     def checked_status(self, v: np.ndarray, unallocated: np.ndarray, status: Status) -> Status:
         """The method's claimed status, checked against the residual (overflow-safe: max norms only).
 
-        - v outside :meth:`reach` is certainly unattainable: a claimed "solved" or "max_iter" becomes
-          "infeasible" (the method's u is its compromise in the box).
-        - "solved" must satisfy ||B u - v||_inf <= SOLVED_RTOL * max(||v||_inf, max_i max(|lo_i|, |hi_i|))
-          (relative to v and to the size of the attainable set); otherwise it becomes "numerical_error".
+        With scale = max(||v||_inf, max_i max(|lo_i|, |hi_i|)) (v and the size of the attainable set,
+        :meth:`reach`):
+
+        - "solved" stands when ||B u - v||_inf <= SOLVED_RTOL * scale;
+        - otherwise, a v outside the range of :meth:`reach` (by more than REACH_RTOL * scale) is certainly
+          unattainable: "solved" or "max_iter" becomes "infeasible" (u is the method's compromise in the box);
+        - a "solved" that fails both becomes "numerical_error".
         """
         if status is not Status.SOLVED and status is not Status.MAX_ITER:
             return status
-        self.reach()
-        _, _, _, lo, hi, reach_scale = self._reach
-        v_scale = float(np.abs(v).max())
-        scale = max(v_scale, reach_scale)
+        lo, hi, reach_scale = self._reach()
+        scale = max(float(np.abs(v).max()), reach_scale)
+        if status is Status.SOLVED and float(np.abs(unallocated).max()) <= SOLVED_RTOL * scale:
+            return status
         margin = REACH_RTOL * scale
         if (v < lo - margin).any() or (v > hi + margin).any():
             return Status.INFEASIBLE
-        if status is Status.MAX_ITER:
-            return status
-        residual = float(np.abs(unallocated).max())
-        return Status.SOLVED if residual <= SOLVED_RTOL * scale else Status.NUMERICAL_ERROR
+        return Status.NUMERICAL_ERROR if status is Status.SOLVED else status
 
     def check_B(self, B) -> np.ndarray:
         """B as a float matrix of this problem's shape with finite entries, or a clear error: the check of
