@@ -61,7 +61,9 @@ def test_tol_zero_runs_every_iteration():
     qcat = fxp(prob, v_fea, gamma=1.0, max_iter=3000, tol=0.0)
     assert qcat.iterations == 3000 and qcat.status == "max_iter"
     early = fxp(prob, v_fea, gamma=1.0, max_iter=3000)
-    assert early.iterations < 3000 and early.status == "solved"
+    # fxp converged (its own claim), but gamma = 1 leaves B u 1.06 away from the attainable v: not "solved"
+    assert early.iterations < 3000 and early.info["method_status"] == "solved"
+    assert early.status == "numerical_error" and np.abs(early.unallocated).max() > 1.0
     np.testing.assert_allclose(early.u, qcat.u, atol=1e-10)
 
 

@@ -263,8 +263,10 @@ class AllocationProblem:
 
 
 #: "solved" means ||B u - v||_inf <= SOLVED_RTOL times the scale of v and of the attainable set
-#: (:meth:`AllocationProblem.checked_status`): a net under every method's own, tighter test.
-SOLVED_RTOL = 1e-5
+#: (:meth:`AllocationProblem.checked_status`): a net under every method's own, tighter test. Loose
+#: enough for the finite-gamma miss of (6.1) at QCAT's gamma = 1e6 (about 1e-4 of the scale on the
+#: hover's B), tight enough to catch a small gamma's (1.5e-2 with gamma = 1 on (6.64)).
+SOLVED_RTOL = 1e-3
 
 #: Rounding margin of the row-range test of :meth:`AllocationProblem.reach`, relative to the same scale.
 REACH_RTOL = 1e-9
