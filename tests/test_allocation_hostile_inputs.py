@@ -14,6 +14,9 @@ from workbench.allocation import AllocationProblem, AllocationResult, attainable
 from workbench.errors import ArgumentTypeError, DimensionError, NonFiniteError
 from workbench.qp import Status
 
+# the methods' own arithmetic overflows on demands near the float range; what is tested is the status
+pytestmark = pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")
+
 #: Methods that need more than (prob, v): ganging needs its gang matrix G.
 NEEDS_OPTIONS = {"ganging"}
 #: fxp's default 100 iterations stop short of its 1e-12 tolerance (an honest "max_iter"): give it room.

@@ -184,8 +184,11 @@ class AllocationProblem:
         """
         if status is not Status.SOLVED and status is not Status.MAX_ITER:
             return status
+        v_scale = float(np.abs(v).max())
+        if status is Status.SOLVED and float(np.abs(unallocated).max()) <= SOLVED_RTOL * v_scale:
+            return status  # passes with the smaller scale, so with the full one: no reach needed (a new B every step)
         lo, hi, reach_scale = self._reach()
-        scale = max(float(np.abs(v).max()), reach_scale)
+        scale = max(v_scale, reach_scale)
         if status is Status.SOLVED and float(np.abs(unallocated).max()) <= SOLVED_RTOL * scale:
             return status
         margin = REACH_RTOL * scale
