@@ -236,7 +236,6 @@ def _apply(study: Study, config: Any, values: dict[str, Any], source: str) -> An
             raise ConfigError(f"unknown config key {key!r} ({source}) for study {study.name!r}; "
                               f"known: {', '.join(sorted(fields))}")
         changes[key] = _coerce(value, hints[key], key)
-        _check_field_metadata(study.module.Config, key, changes[key])
     return dataclasses.replace(config, **changes)
 
 
