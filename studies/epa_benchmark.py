@@ -1,8 +1,12 @@
-"""EPA (its accurate defaults) vs every available QP solver, side by side on the problem sets of Tables 6.4-6.7.
+"""Benchmark of the workbench: EPA (its accurate defaults) vs every available QP solver, side by side on
+problems drawn by the generators of the thesis' Tables 6.4-6.7 (the tables themselves are the study
+qp-solvers').
 
 What is timed is what a user pays: for a new problem the whole ``solve_qp`` call (conversion, setup
 and solve), for a closed-loop sequence ``QPSolver.update`` + ``solve``. Solvers are measured
-interleaved in one process on the same problems; each time is the median of ``repeats`` calls.
+interleaved in one process on the same problems, the way qp-solvers times (:mod:`studies.timing`):
+``repeats`` rounds over the task's problems, every solver on a problem before the next problem, so no
+solver meets the same data twice in a row (EPA would reuse the factorisation of an unchanged H).
 Feasible cells solve the equality form (6.2) with every solver, in two kinds (``placements``, see
 :mod:`problems.ca_sets`): "fea", v = B u* with u* inside the box, mostly solved by the generalised
 inverse alone (EPA: about 1 exterior iteration); "bnd", v near the boundary of the attainable set,
@@ -32,6 +36,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from problems.ca_sets import PLACEMENTS, random_cases, random_inequality_qp
+from studies.timing import describe as describe_timing
+from studies.timing import timed_in_turn
 from workbench.errors import InvalidValueError
 from workbench.qp import QP, QPSolver, available_solvers, solve_qp
 
@@ -74,15 +80,6 @@ def tasks(config: Config) -> Iterable[dict]:
 
 
 _CELL_KIND = {(True, "interior"): "fea", (True, "boundary"): "bnd", (False, "interior"): "inf"}
-
-
-def _median_time(fn, repeats: int) -> tuple[float, object]:
-    times, out = [], None
-    for _ in range(repeats):
-        start = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - start)
-    return float(np.median(times)), out
 
 
 def _daqp_native(qp):
@@ -136,33 +133,55 @@ def _reference_value(spec, prob, v, qp) -> float:
     return prob.virtual_error(np.clip(sol.x, prob.umin, prob.umax), v) if sol.status == "solved" else np.inf
 
 
+def _entrant_call(name: str, qp):
+    """A call returning (x, iterations, gp iterations) of one entrant on ``qp``."""
+    if name == "daqp-native":
+        solve = _daqp_native(qp)
+        return lambda: (solve()[0], -1, 0)
+
+    def call():
+        sol = solve_qp(qp, solver="epa" if name == "epa-wls" else name)
+        return sol.x, sol.iterations, int(sol.info.get("gp_iterations", 0))
+
+    return call
+
+
+def _guarded(call):
+    """``call`` that returns its exception instead of raising it: a solver failing on a problem is a
+    result, not a crash."""
+    def run():
+        try:
+            return call()
+        except Exception as exc:  # noqa: BLE001
+            return exc
+    return run
+
+
 def run_task(spec: dict) -> dict:
     names = list(spec["solvers"]) + ["daqp-native"]
     if not spec["feasible"] and "epa" in names:
         names.append("epa-wls")
     rows = {name: {"time": [], "loop_time": [], "iterations": [], "gp_iterations": [], "value": [], "violation": []}
             for name in names}
-    references = []
-    for prob, v, eq_qp, peer_qp in _problems(spec):
-        references.append(_reference_value(spec, prob, v, eq_qp))
-        for name in names:
-            qp = eq_qp if name == "epa" else peer_qp
-            solver = "epa" if name == "epa-wls" else name
-            try:
-                if name == "daqp-native":
-                    t, (x, _flag) = _median_time(_daqp_native(qp), spec["repeats"])
-                    its = -1
-                else:
-                    t, sol = _median_time(lambda qp=qp, solver=solver: solve_qp(qp, solver=solver), spec["repeats"])
-                    x, its = sol.x, sol.iterations
-                    rows[name]["gp_iterations"].append(int(sol.info.get("gp_iterations", 0)))
-            except Exception as exc:  # a solver failing on a problem is a result, not a crash  # noqa: BLE001
-                t, x, its = np.nan, None, -1
-                rows[name].setdefault("errors", []).append(f"{type(exc).__name__}: {exc}"[:200])
-            value, violation = _quality(spec, prob, v, qp if spec["feasible"] else eq_qp, x)
-            row = rows[name]
+    problems = list(_problems(spec))
+    references = [_reference_value(spec, prob, v, eq_qp) for prob, v, eq_qp, _ in problems]
+    calls = [_guarded(_entrant_call(name, eq_qp if name == "epa" else peer_qp))
+             for _, _, eq_qp, peer_qp in problems for name in names]
+    for call in calls[:len(names)]:  # warm-up, untimed: imports and first-call costs
+        call()
+    outcomes, times = timed_in_turn(calls, spec["repeats"])
+    for p, (prob, v, eq_qp, _) in enumerate(problems):
+        for e, name in enumerate(names):
+            out, t, row = outcomes[p * len(names) + e], times[p * len(names) + e], rows[name]
+            if isinstance(out, Exception):
+                out, t = (None, -1, 0), np.nan
+                row.setdefault("errors", []).append(f"{type(outcomes[p * len(names) + e]).__name__}: "
+                                                    f"{outcomes[p * len(names) + e]}"[:200])
+            x, its, gp = out
+            value, violation = _quality(spec, prob, v, eq_qp, x)  # feasible: eq_qp is peer_qp
             row["time"].append(t)
             row["iterations"].append(its)
+            row["gp_iterations"].append(gp)
             row["value"].append(float(value))
             row["violation"].append(float(violation))
         if prob is not None and spec["feasible"] and spec["placement"] == "interior":
@@ -259,9 +278,13 @@ def summarize(records: list[dict], config: Config) -> dict:
              "Fastest solver that solved every case, per cell: "
              + ", ".join(f"{c}: {s} ({t:.1f} us)" for c, (s, t) in winners.items())]
     notes.append("mean_iterations of EPA: exterior + gradient-projection iterations (the latter also as "
-                 "mean_gp_iterations). Times: median over the cell's cases of each case's median of `repeats` "
-                 f"calls; sgm = shifted geometric mean, shift {SHIFT * 1e6:g} us.")
-    return {"tables": {"solve_qp wall time per cell (Tables 6.4-6.7)": rows, "EPA against the best peer": versus},
+                 "mean_gp_iterations). Times per new problem: median over the cell's cases of each case's time; "
+                 + describe_timing(config.repeats) + f" sgm = shifted geometric mean, shift {SHIFT * 1e6:g} us. "
+                 "Closed loop: median of the `QPSolver.update` + `solve` times over `loop_steps` steps.")
+    notes.append("This is a benchmark of the workbench (EPA at its accurate defaults), on the problem "
+                 "generators of the thesis' Tables 6.4-6.7; the thesis' tables themselves, with its protocol "
+                 "and allocation methods, are reproduced by the study qp-solvers, which times the same way.")
+    return {"tables": {"solve_qp wall time per cell": rows, "EPA against the best peer": versus},
             "figures": {}, "notes": notes}
 
 

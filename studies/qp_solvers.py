@@ -57,7 +57,6 @@ from __future__ import annotations
 import functools
 import math
 import sys
-import time
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -65,6 +64,9 @@ import numpy as np
 
 from problems.ca_sets import WEIGHT_KINDS, random_allocation_problem, random_inequality_qp
 from solvers import allocate
+from studies.timing import describe as describe_timing
+from studies.timing import timed_in_turn
+from workbench.allocation import AllocationProblem
 from workbench.errors import InvalidValueError, WorkbenchError
 from workbench.qp import QP, Solution, available_solvers, registered_solvers, solve_qp, solver_info
 
@@ -82,6 +84,9 @@ NULLSPACE_DIMENSION = 25
 #: tolerance lets it stop at ~22 iterations with the same answer (merit within 1e-12 of PIQP's).
 PROXQP_OPTIONS = {"eps_rel": 1e-9}
 EPA_FORMS = ("thesis", "same")
+#: The allocation methods of the thesis' rows of Tables 6.4-6.6 (WLA, FXP, IPA), ours by name.
+ALLOCATION_METHODS = ("wls", "fxp", "ip")
+THESIS_NAMES = {"wls": "WLA", "fxp": "FXP", "ip": "IPA"}
 
 
 @dataclass
@@ -114,6 +119,15 @@ class Config:
         "help": "what EPA solves on infeasible cells: (6.2) with its infeasibility handling, or the peers' (6.1)",
         "choices": ("thesis", "same")})
     sgm_shift: float = field(default=1e-5, metadata={"help": "shift of the shifted geometric mean [s]"})
+    methods: list[str] = field(default_factory=lambda: list(ALLOCATION_METHODS), metadata={
+        "help": "allocation methods timed beside the solvers (the thesis' WLA, FXP, IPA rows), through allocate()",
+        "choices": ALLOCATION_METHODS})
+    method_options: dict[str, dict[str, Any]] = field(
+        default_factory=lambda: {"fxp": {"max_iter": 400}},
+        metadata={"help": "keyword options per allocation method, passed to allocate (the thesis: FXP at 300-400 "
+                          "iterations)"})
+    repeats: int = field(default=1, metadata={
+        "help": "timing rounds per case (median; the calls of a task run in turn, see studies.timing)", "min": 1})
     seed: int = field(default=0, metadata={"help": "seed of the random problem sets"})
 
 
@@ -138,6 +152,12 @@ def validate(config: Config) -> None:
     for name in chosen:
         if config.solver_options.get(name):
             _try_options(name, config.solver_options[name])
+    unknown = sorted(set(config.method_options) - set(ALLOCATION_METHODS))
+    if unknown:
+        raise InvalidValueError(f"config key 'method_options': unknown methods {unknown}; "
+                                f"known: {', '.join(ALLOCATION_METHODS)}")
+    for name, options in config.method_options.items():
+        _try_method_options(name, options)
 
 
 def _try_options(solver: str, options: dict) -> None:
@@ -147,6 +167,16 @@ def _try_options(solver: str, options: dict) -> None:
         solve_qp(qp, solver=solver, **options)
     except (WorkbenchError, TypeError, ValueError) as exc:
         raise InvalidValueError(f"config key 'solver_options': {solver} refuses {options}: "
+                                f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") from None
+
+
+def _try_method_options(method: str, options: dict) -> None:
+    """Allocate on a 2 x 3 problem with ``options``: the method itself rejects what it does not accept."""
+    prob = AllocationProblem(np.array([[1.0, 0.0, 1.0], [0.0, 1.0, 1.0]]), -np.ones(3), np.ones(3))
+    try:
+        allocate(prob, np.array([0.5, 0.5]), method=method, **options)
+    except (WorkbenchError, TypeError, ValueError) as exc:
+        raise InvalidValueError(f"config key 'method_options': {method} refuses {options}: "
                                 f"{str(exc).splitlines()[0] if str(exc) else type(exc).__name__}") from None
 
 
@@ -199,13 +229,15 @@ def tasks(config: Config):
         raise InvalidValueError(f"cases_per_task: expected >= 1, got {config.cases_per_task}")
     if config.epa_form not in EPA_FORMS:
         raise InvalidValueError(f"epa_form: expected one of {EPA_FORMS}, got {config.epa_form!r}")
-    common = {"seed": config.seed, "solvers": _solvers(config), "options": config.solver_options,
-              "tolerance": config.tolerance}
+    common = {"seed": config.seed, "solvers": _solvers(config),
+              "options": {**config.solver_options, **config.method_options},
+              "tolerance": config.tolerance, "repeats": config.repeats}
     for part, group, m, k, feasible, wu, wv, up, count in _allocation_cells(config):
         if not 0 < k < m:
             raise InvalidValueError(f"sizes / nullspace_m: expected 0 < k < m, got m = {m}, k = {k}")
         cell = {"kind": "allocation", "part": part, "group": group, "m": m, "k": k, "feasible": feasible,
-                "wu": wu, "wv": wv, "up": up, "gamma": config.gamma, "epa_form": config.epa_form}
+                "wu": wu, "wv": wv, "up": up, "gamma": config.gamma, "epa_form": config.epa_form,
+                "methods": list(config.methods) if part == "table" else []}
         for first, n in _chunks(count, config.cases_per_task):
             yield {"id": f"{part}/{group}/m{m}-k{k}/wu_{wu}-up_{up}/{first:05d}", **cell, **common,
                    "first": first, "count": n}
@@ -270,18 +302,18 @@ def judge(measures: dict[str, tuple[float, float] | None], tolerance: float) -> 
     return {name: m is not None and m[0] <= tolerance and m[1] <= bound for name, m in measures.items()}
 
 
-def _solve(qp, solver: str, options: dict, epa_solve=None):
-    """(solution or None, wall seconds, error message or None); ``epa_solve`` replaces EPA's
-    ``solve_qp`` call (see ``epa_form``)."""
-    start = time.perf_counter()
+def _solve(qp, solver: str, options: dict, epa_solve=None, prob=None, v=None):
+    """(solution or None, error message or None) of one entrant: a QP solver on ``qp`` (``epa_solve``
+    replaces EPA's ``solve_qp`` call, see ``epa_form``) or an allocation method on (prob, v)."""
     try:
+        if solver in ALLOCATION_METHODS:
+            res = allocate(prob, v, method=solver, **options)
+            return Solution(res.u, res.status, res.iterations, res.solve_time, 0.0, solver), None
         if solver == "epa" and epa_solve is not None:
-            solution = epa_solve(**options)
-        else:
-            solution = solve_qp(qp, solver=solver, **options)
+            return epa_solve(**options), None
+        return solve_qp(qp, solver=solver, **options), None
     except Exception as exc:  # a solver that crashes on one case is recorded, not fatal to the study
-        return None, time.perf_counter() - start, f"{type(exc).__name__}: {exc}"
-    return solution, time.perf_counter() - start, None
+        return None, f"{type(exc).__name__}: {exc}"
 
 
 #: Violations below this are recorded as 0: some solvers (proxsuite) differ from run to run at the
@@ -298,15 +330,17 @@ def _round(value: float, digits: int = 6) -> float | None:
 
 
 def _case(spec: dict, index: int):
-    """(QP, EPA's QP, function x -> (violation, merit)) of case ``index`` of the task's cell."""
+    """(call of an entrant on case ``index``: name, options -> (solution, error); function x -> (violation,
+    merit)) of the task's cell."""
     if spec["kind"] == "allocation":
         prob, v = allocation_case(spec, index)
         qp = prob.to_qp(v, "equality" if spec["feasible"] else "wls")
         thesis_way = not spec["feasible"] and spec.get("epa_form", "same") == "thesis"
         epa_solve = functools.partial(_epa_allocation, prob, v) if thesis_way else None
-        return qp, epa_solve, functools.partial(allocation_measures, prob, v, feasible=spec["feasible"])
+        solve = functools.partial(_solve, qp, epa_solve=epa_solve, prob=prob, v=v)
+        return solve, functools.partial(allocation_measures, prob, v, feasible=spec["feasible"])
     qp = inequality_case(spec, index)
-    return qp, None, functools.partial(inequality_measures, qp)
+    return functools.partial(_solve, qp), functools.partial(inequality_measures, qp)
 
 
 def _epa_allocation(prob, v, **options) -> Solution:
@@ -314,43 +348,47 @@ def _epa_allocation(prob, v, **options) -> Solution:
     ``solvers.allocate`` (which knows Wv: ``solve_qp`` on the (6.2) QP would minimise ||B u - v||),
     with its infeasibility handling; the AllocationResult as a Solution."""
     res = allocate(prob, v, method="epa", **options)
-    return Solution(res.u, res.status, res.iterations, res.solve_time, 0.0, "epa")
+    return Solution(res.u, res.status, res.iterations, res.solve_time, 0.0, "epa", info=res.info)
 
 
 def run_task(spec: dict) -> dict:
-    solvers, options = spec["solvers"], spec["options"]
+    entrants, options = spec["solvers"] + spec.get("methods", []), spec["options"]
     record: dict[str, Any] = {k: spec[k] for k in ("kind", "part", "group", "m", "k", "wu", "first", "count")}
     record.update({"wv": spec.get("wv", "identity"), "up": spec.get("up", "random"), "feasible": spec.get("feasible")})
-    per = {key: {s: [] for s in solvers} for key in ("status", "iterations", "correct", "violation", "merit")}
-    timing = {key: {s: [] for s in solvers} for key in ("wall", "solve", "setup")}
+    per = {key: {s: [] for s in entrants}
+           for key in ("status", "iterations", "gp_iterations", "correct", "violation", "merit")}
+    timing = {key: {s: [] for s in entrants} for key in ("wall", "solve", "setup")}
     errors: dict[str, str] = {}
-    for index in range(spec["first"], spec["first"] + spec["count"]):
-        qp, epa_solve, measure = _case(spec, index)
-        if index == spec["first"]:
-            for solver in solvers:  # warm-up, untimed: imports and first-call costs
-                _solve(qp, solver, options.get(solver, {}), epa_solve)
+    cases = [_case(spec, index) for index in range(spec["first"], spec["first"] + spec["count"])]
+    for name in entrants:  # warm-up, untimed: imports and first-call costs
+        cases[0][0](name, options.get(name, {}))
+    calls = [functools.partial(solve, name, options.get(name, {})) for solve, _ in cases for name in entrants]
+    outcomes, walls = timed_in_turn(calls, spec.get("repeats", 1))
+    for c, (_, measure) in enumerate(cases):
         measures = {}
-        for solver in solvers:
-            solution, wall, error = _solve(qp, solver, options.get(solver, {}), epa_solve)
-            timing["wall"][solver].append(wall)
-            timing["solve"][solver].append(solution.solve_time if solution else math.nan)
-            timing["setup"][solver].append(solution.setup_time if solution else math.nan)
+        for e, name in enumerate(entrants):
+            (solution, error), wall = outcomes[c * len(entrants) + e], walls[c * len(entrants) + e]
+            timing["wall"][name].append(wall)
+            timing["solve"][name].append(solution.solve_time if solution else math.nan)
+            timing["setup"][name].append(solution.setup_time if solution else math.nan)
             if solution is None or solution.x is None:
-                errors.setdefault(solver, error or "no solution returned")
-                per["status"][solver].append("error" if error else str(solution.status))
-                per["iterations"][solver].append(-1)
-                measures[solver] = None
+                errors.setdefault(name, error or "no solution returned")
+                per["status"][name].append("error" if error else str(solution.status))
+                per["iterations"][name].append(-1)
+                per["gp_iterations"][name].append(-1)
+                measures[name] = None
                 continue
-            per["status"][solver].append(str(solution.status))
-            per["iterations"][solver].append(int(solution.iterations))
-            measures[solver] = measure(np.asarray(solution.x, dtype=float))
+            per["status"][name].append(str(solution.status))
+            per["iterations"][name].append(int(solution.iterations))
+            per["gp_iterations"][name].append(int(solution.info.get("gp_iterations", 0)))
+            measures[name] = measure(np.asarray(solution.x, dtype=float))
         verdict = judge(measures, spec["tolerance"])
-        for solver in solvers:
-            violation, merit = measures[solver] or (math.inf, math.inf)
-            per["correct"][solver].append(bool(verdict[solver]))
-            per["violation"][solver].append(0.0 if violation < VIOLATION_FLOOR else _round(violation, 3))
-            per["merit"][solver].append(_round(merit))
-    record.update(per, solvers=solvers, errors=errors, timing=timing)
+        for name in entrants:
+            violation, merit = measures[name] or (math.inf, math.inf)
+            per["correct"][name].append(bool(verdict[name]))
+            per["violation"][name].append(0.0 if violation < VIOLATION_FLOOR else _round(violation, 3))
+            per["merit"][name].append(_round(merit))
+    record.update(per, solvers=entrants, errors=errors, timing=timing)
     return record
 
 
@@ -366,7 +404,7 @@ def shifted_geometric_mean(times, shift: float) -> float:
     return float(np.exp(np.log(t + shift).mean()) - shift) if t.size else math.nan
 
 
-POOLED = ("wall", "solve", "setup", "iterations", "correct", "status", "violation", "merit")
+POOLED = ("wall", "solve", "setup", "iterations", "gp_iterations", "correct", "status", "violation", "merit")
 
 
 def _pool(records: list[dict]) -> dict[tuple, dict[str, dict[str, list]]]:
@@ -379,17 +417,23 @@ def _pool(records: list[dict]) -> dict[tuple, dict[str, dict[str, list]]]:
             data = cell.setdefault(s, {key: [] for key in POOLED})
             for key in ("wall", "solve", "setup"):
                 data[key] += rec["timing"][key][s]
-            for key in ("iterations", "correct", "status", "violation", "merit"):
-                data[key] += rec[key][s]
+            for key in ("iterations", "gp_iterations", "correct", "status", "violation", "merit"):
+                data[key] += rec.get(key, {}).get(s, [0] * len(rec["correct"][s]))
     return cells
 
 
-def _cell_stats(data: dict[str, list]) -> dict[str, float | int | None]:
+def _cell_stats(data: dict[str, list]) -> dict[str, float | int | str | None]:
+    """Median wall time, mean iterations (EPA's as the thesis prints them: exterior iterations with the
+    gradient-projection ones in parentheses), solved count of one solver's cases in a cell."""
     ok = np.asarray(data["correct"], dtype=bool)
     wall = np.asarray(data["wall"], dtype=float)[ok]
     iters = np.asarray(data["iterations"], dtype=float)[ok]
+    gp = np.asarray(data.get("gp_iterations") or [0] * ok.size, dtype=float)[ok]  # records without it: none
+    iterations: float | str | None = float(iters.mean()) if ok.any() else None
+    if ok.any() and gp.mean() > 0:
+        iterations = f"{iters.mean() - gp.mean():.3g} ({gp.mean():.2g})"
     return {"time_ms": float(np.median(wall) * 1e3) if ok.any() else None,
-            "iterations": float(iters.mean()) if ok.any() else None, "solved": int(ok.sum()), "cases": int(ok.size)}
+            "iterations": iterations, "solved": int(ok.sum()), "cases": int(ok.size)}
 
 
 def _cell_columns(cell: dict[str, dict[str, list]], solvers: list[str], prefix: str) -> dict[str, dict]:
@@ -642,14 +686,17 @@ def _left_out_note(solvers: list[str], config: Config) -> str:
 def _timing_note(config: Config) -> str:
     epa = ("EPA on the 'infeasible-*' rows is timed around `solvers.allocate` instead (its checks and "
            "result metrics included). " if config.epa_form == "thesis" else "")
+    names = ", ".join(f"{m} = the thesis' {THESIS_NAMES[m]}" for m in config.methods)
+    methods = (f"The allocation methods ({names}) "
+               "are timed around `solvers.allocate(prob, v, method=...)` on the allocation problem itself "
+               "(its input checks and result metrics included), as a user calls them. " if config.methods else "")
     return ("How the study times: in-process, in the task's own Python (serial run or one pool/Dask worker "
-            "per task), `time.perf_counter()` around one whole `solve_qp` call per solver and case: the "
-            "adapter's conversion of the QP, the solver's setup and solve, and the result's wrapping; building "
-            "the random case and its QP, and judging the answer, are outside the timer. " + epa
-            + "No warm start is passed. Warm-up: each task solves its first case once with every solver, "
-            "untimed, so imports and first-call costs (numba compiles, lazy loading) stay out. Solvers run "
-            "one after the other on the same case; other processes on the machine add "
-            "noise, so compare ratios within a cell.")
+            "per task), around one whole `solve_qp` call per solver and case: the adapter's conversion of the "
+            "QP, the solver's setup and solve, and the result's wrapping. " + describe_timing(config.repeats)
+            + " " + epa + methods + "No warm start is passed. Warm-up: each task solves its first case once with "
+            "every solver, untimed, so imports and first-call costs (numba compiles, lazy loading) stay out. "
+            "epa-benchmark times the same way. Other processes on the machine add noise, so compare ratios "
+            "within a cell.")
 
 
 def summarize(records: list[dict], config: Config) -> dict:
@@ -673,8 +720,10 @@ def summarize(records: list[dict], config: Config) -> dict:
         *_failure_notes(table_cells, solvers, config),
         _left_out_note(solvers, config),
         _timing_note(config),
-        "Time = median wall time of the whole `solve_qp` call over the correctly solved cases (QP built "
-        "before timing); iter = mean solver-reported iterations over those cases; solved = count correct by "
+        "Time = median wall time of the whole `solve_qp` (or `allocate`) call over the correctly solved cases "
+        "(QP built before timing); iter = mean solver-reported iterations over those cases (EPA with "
+        "gradient projection as the thesis prints it: exterior (gradient-projection) iterations); "
+        "solved = count correct by "
         f"the criterion of 6.5.1 with tolerance {config.tolerance:g} (scaling: see the study docstring); "
         "ratio = median time / the fastest solver's median time in the cell.",
         f"Shifted geometric mean with shift {config.sgm_shift:g} s over each solver's correctly solved cases of "

@@ -65,7 +65,7 @@ def test_epa_benchmark_study_small():
                        loop_steps=3, repeats=1, solvers=["epa"])
     records = [study.run_task(spec) for spec in study.tasks(cfg)]
     json.dumps(records)
-    rows = study.summarize(records, cfg)["tables"]["solve_qp wall time per cell (Tables 6.4-6.7)"]
+    rows = study.summarize(records, cfg)["tables"]["solve_qp wall time per cell"]
     epa_rows = {row["cell"]: row for row in rows if row["solver"] == "epa"}
     assert set(epa_rows) == {"10x5-fea-identity", "10x5-bnd-identity", "10x5-inf-identity", "ineq20-identity"}
     assert all(row["solved"] == row["cases"] for row in epa_rows.values())
@@ -100,7 +100,7 @@ def test_epa_benchmark_judges_each_solver_against_the_reference_not_the_loosest_
                        "loose": {"iterations": [1], "gp_iterations": [], "value": [loose], "violation": [5e-5]},
                        "wrong": {"iterations": [1], "gp_iterations": [], "value": [exact * 1.01], "violation": [0.0]}},
            "reference": [exact]}
-    rows = study.summarize([rec], study.Config())["tables"]["solve_qp wall time per cell (Tables 6.4-6.7)"]
+    rows = study.summarize([rec], study.Config())["tables"]["solve_qp wall time per cell"]
     solved = {row["solver"]: row["solved"] for row in rows}
     assert solved == {"exact": 1, "loose": 1, "wrong": 0}
 

@@ -9,6 +9,7 @@ through a ``sitecustomize`` module on PYTHONPATH (:func:`registered_everywhere`)
 import contextlib
 import math
 import os
+import re
 import time
 from pathlib import Path
 
@@ -23,7 +24,7 @@ from workbench.store import Store
 
 TEST_SOLVERS = ["qpref", "qpclose", "qpoff", "qpbroken"]
 TINY = ["sizes=[[6, 3], [12, 6]]", "cases=[4, 3]", "cases_per_task=3", "nullspace_m=[27, 30]", "nullspace_cases=2",
-        "inequality_cases=2", "inequality_m=20", "inequality_rows=15", f"solvers={TEST_SOLVERS}"]
+        "inequality_cases=2", "inequality_m=20", "inequality_rows=15", f"solvers={TEST_SOLVERS}", "methods=[]"]
 
 
 class QuadprogBackend:
@@ -257,15 +258,41 @@ def test_epa_solves_the_infeasible_cells_in_the_chosen_form(study, epa_form, wv)
     spec = {"kind": "allocation", "m": 10, "k": 5, "feasible": False, "wu": "identity", "wv": wv, "up": "zero",
             "seed": 3, "gamma": 1e6, "epa_form": epa_form}
     for index in range(3):
-        qp, epa_solve, measure = study.module._case(spec, index)
+        solve, measure = study.module._case(spec, index)
+        qp, epa_solve = solve.args[0], solve.keywords["epa_solve"]
         assert qp.n_eq == 0 and (epa_solve is None) == (epa_form == "same")
-        solution, _, error = study.module._solve(qp, "epa", {}, epa_solve)
+        solution, error = solve("epa", {})
         assert error is None and solution.solver == "epa"
         if epa_form == "thesis":  # the allocation path: (6.2) and its infeasibility handling, Wv included
             assert solution.status == "infeasible"
         # either way EPA's u passes the 6.5.1 criterion against an independent (6.1) answer
         reference = measure(solve_qp(qp, solver="quadprog").x)
         assert study.module.judge({"reference": reference, "epa": measure(solution.x)}, 1e-4)["epa"]
+
+
+def test_allocation_methods_are_rows_judged_by_the_same_criterion(study):
+    """wls / fxp / ip (the thesis' WLA, FXP, IPA) run through allocate() on the cell's problem; on an
+    infeasible cell wls and ip reach the (6.1) optimum of an independent solver, and EPA's iterations are
+    printed as exterior (gradient projection) when it projects."""
+    spec = {"kind": "allocation", "part": "table", "group": "infeasible-wv_identity", "m": 10, "k": 5,
+            "feasible": False, "wu": "identity", "wv": "identity", "up": "zero", "seed": 3, "gamma": 1e6,
+            "epa_form": "thesis", "solvers": ["quadprog", "epa"], "methods": ["wls", "ip", "fxp"],
+            "options": {"fxp": {"max_iter": 400}}, "tolerance": 1e-4, "first": 0, "count": 3, "repeats": 2}
+    rec = study.module.run_task(spec)
+    assert rec["solvers"] == ["quadprog", "epa", "wls", "ip", "fxp"]
+    assert all(rec["correct"]["wls"]) and all(rec["correct"]["ip"]) and all(rec["correct"]["quadprog"])
+    assert all(w > 0 for w in rec["timing"]["wall"]["fxp"]) and max(rec["iterations"]["fxp"]) <= 400
+    assert min(rec["gp_iterations"]["epa"]) > 0  # the thesis' way projects: (6.33) iterations are counted
+    cells = study.module._pool([rec])
+    stats = study.module._cell_stats(cells[("table", "infeasible-wv_identity", 10, 5, "identity")]["epa"])
+    assert re.fullmatch(r"[\d.]+ \([\d.]+\)", stats["iterations"])
+
+
+def test_method_options_are_checked_before_any_task(study):
+    with pytest.raises(ConfigError, match="fxp refuses"):
+        build_config(study, overrides=["method_options={fxp={bogus=1}}"])
+    with pytest.raises(ConfigError, match="unknown methods"):
+        build_config(study, overrides=["method_options={daqp={max_iter=1}}"])
 
 
 def test_epa_form_is_checked(study):
