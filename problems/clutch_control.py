@@ -149,24 +149,31 @@ class PIDController(_Controller):
 
     ``u = kp e + ki int e dt + kd de/dt`` with ``e = r - x1`` and ``de/dt = dr/dt - x2f``, where x2f
     is the measured speed through a first-order low pass of time constant ``derivative_filter``
-    (the usual filtered derivative of a PID; the thesis does not give its PID's structure, and
-    without a filter a perfect, noise-free speed makes any high-gain PID look ideal). As in the
+    (the usual filtered derivative of a PID; the thesis does not give its PID's structure). As in the
     thesis it is modified not to drive negative currents: ``u = 0`` while ``x3 < -eps_current``
     (the force is even in the current, so a negative current would pull the armature towards the
-    magnet). Our addition: the integrator stops while the command saturates
-    (anti-windup). The default gains are tuned on the moderate-wear reference of C.3 (target 50 um
-    before the kiss point) by Nelder-Mead over the log-gains: the least ``RMS(e) + 3 RMS(e over the
-    hold)`` (the hold matters most: from there the clutch switches to force control) among the gains
-    that keep the armature at least 25 um away from the kiss point (no contact in the nominal case,
-    the thesis' main requirement) and never saturate the supply (higher gains chatter between
-    +-10 V). ``tests/test_clutch_control`` checks that no single gain change of +-20 % improves that
-    objective without breaking a constraint.
+    magnet). Our addition: the integrator stops while the command saturates (anti-windup).
 
-    Gains in V/m, V/(m s), V s/m.
+    Tuning rule (the thesis: "parameters tuned in simulation", "specifically tuned for this reference
+    signal", moderate wear): the gains minimise the RMS tracking error ``RMS(r - x1)`` over the active
+    phase of the moderate-wear reference of C.3 (target 50 um before the kiss point at 1.75 mm), the
+    error the comparison reports, by Nelder-Mead over the log-gains, subject to (i) a clearance of at
+    least 25 um to the kiss point (no contact in the nominal case, the thesis' main requirement) and
+    (ii) no demand at the supply limit (the PID stays a linear controller; at three times these
+    gains it limit-cycles between +-10 V). The derivative filter is fixed at two controller samples
+    (0.2 ms; tuned as a fourth parameter it runs to whatever lower bound it is given: a faster
+    derivative is a faster loop). Result: ``kp = 4.785e4 V/m, ki = 1.163e6 V/(m s), kd = 539.2 V s/m``,
+    RMS error 17.5 um, overshoot past the target 17 um, 33 um clearance to the kiss point; constraint
+    (ii) is active (largest demand 9.99 V; +20 % on kp, ki or kd would lower the error by 1-7 % but
+    saturates). The approach is faster than the feedback linearisation's with poles at -1000 1/s
+    (55 um) and slower than the flatness-based one's (2 um). ``tests/test_clutch_control`` checks that
+    no single gain change of +-20 % improves the objective by more than 1 % without breaking a constraint.
+
+    Gains in V/m, V/(m s), V s/m; ``derivative_filter`` in s.
     """
 
-    def __init__(self, model: ClutchActuator, reference: ApproachReference, *, kp: float = 9.7e3,
-                 ki: float = 6.45e4, kd: float = 154.0, derivative_filter: float = 1e-3, eps_current: float = 0.05,
+    def __init__(self, model: ClutchActuator, reference: ApproachReference, *, kp: float = 4.785e4,
+                 ki: float = 1.163e6, kd: float = 539.2, derivative_filter: float = 2e-4, eps_current: float = 0.05,
                  sample_time: float = CONTROLLER_DT) -> None:
         super().__init__(model, reference, sample_time)
         self.kp, self.ki, self.kd = (check_positive(n, v) for n, v in (("kp", kp), ("ki", ki), ("kd", kd)))

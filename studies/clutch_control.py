@@ -44,10 +44,17 @@ NAME = "clutch-control"
 #: Controllers: key -> (label, thesis figures for wear, thesis figure for force errors).
 CONTROLLERS = {
     "pid": ("PID", "C.8-C.10", "C.17"),
+    "pid-1ms": ("PID, 1 ms derivative filter", "C.8-C.10", "C.17"),
     "flatness": ("flatness-based", "C.11-C.13", "C.18"),
     "fbl1": ("feedback linearisation, state controller (variant 1)", "C.14-C.16", "C.19"),
     "fbl2": ("feedback linearisation, integrating state controller (variant 2)", "C.14-C.16", "C.20"),
 }
+
+
+#: The PID tuned by the same rule as the default (PIDController) with its derivative filter at 1 ms instead
+#: of 0.2 ms: a slower PID (RMS error 70.6 um at moderate wear, like feedback linearisation variant 2),
+#: whose clearance constraint (25 um to the kiss point) is active at moderate wear.
+PID_1MS = {"kp": 1.248e4, "ki": 5.417e4, "kd": 197.6, "derivative_filter": 1e-3}
 
 
 @dataclass
@@ -75,13 +82,15 @@ def tasks(config: Config) -> Iterable[dict]:
         raise InvalidValueError(f"wear_cases: unknown {bad}; known {list(WEAR_KISS_POINTS)}")
     if any(not -0.9 < e < 1.0 for e in config.force_errors):
         raise InvalidValueError(f"force_errors: expected fractions in (-0.9, 1), got {config.force_errors}")
-    cases = [(w, 0.0) for w in config.wear_cases] + [("moderate", float(e)) for e in config.force_errors]
+    wear = [(w, 0.0) for w in config.wear_cases]
+    cases = wear + [("moderate", float(e)) for e in config.force_errors]
     common = {"margin": config.margin, "dt": config.dt, "settle_band": config.settle_band,
               "log_every": config.log_every}
     for controller in config.controllers:
-        for wear, error in cases:
-            yield {"id": f"{controller}-{_case_id(wear, error)}", "kind": "run", "controller": controller,
-                   "wear": wear, "force_error": error, **common}
+        # the second PID tuning is evidence for the wear comparison only
+        for wear_case, error in (wear if controller == "pid-1ms" else cases):
+            yield {"id": f"{controller}-{_case_id(wear_case, error)}", "kind": "run", "controller": controller,
+                   "wear": wear_case, "force_error": error, **common}
     if config.integrator_check:
         yield {"id": "integrator-check", "kind": "integrator_check", "wear": "moderate", **common}
 
@@ -89,6 +98,8 @@ def tasks(config: Config) -> Iterable[dict]:
 def _controller(kind: str, model: ClutchActuator, reference: ApproachReference):
     if kind == "pid":
         return PIDController(model, reference)
+    if kind == "pid-1ms":
+        return PIDController(model, reference, **PID_1MS)
     if kind == "flatness":
         return FlatnessBasedController(model, reference)
     return FeedbackLinearization(model, reference, variant=int(kind[-1]))
@@ -196,25 +207,70 @@ def _case_order(config: Config) -> list[str]:
     return list(config.wear_cases) + [_case_id("moderate", float(e)) for e in config.force_errors]
 
 
+#: Error metrics of the wear comparison: record key -> column label.
+_WEAR_METRICS = {"rms_error_um": "RMS error", "peak_error_um": "peak error", "hold_rms_error_um": "hold RMS",
+                 "overshoot_target_um": "overshoot past target"}
+
+
+def _ratio(values: dict, moderate: float):
+    """Worst over moderate; None when the moderate value is zero (no overshoot to compare with)."""
+    return round(max(values.values()) / moderate, 2) if moderate > 0 else None
+
+
+def _compact(row: dict, wear_cases: list[str]) -> dict:
+    """A robustness row for the report: each metric's wear cases in one cell, then its ratio."""
+    out = {"controller": row["controller"]}
+    for label in [*_WEAR_METRICS.values(), "overshoot past kiss point"]:
+        out[f"{label} {' / '.join(wear_cases)} [um]"] = " / ".join(f"{row[f'{label} {w} [um]']:g}"
+                                                                   for w in wear_cases)
+        if f"{label} max / moderate" in row:
+            out[f"{label}: max / moderate"] = _fmt(row[f"{label} max / moderate"], 2)
+    return out | {k: row[k] for k in ("within a factor 2", "closest to the kiss point [um]", "contact (wear cases)")}
+
+
 def _wear_robustness(runs: dict, config: Config) -> list[dict]:
-    """Per controller: RMS errors (whole run and hold phase) and overshoots across the wear cases,
-    with the largest RMS error relative to moderate wear (the factor-two criterion)."""
+    """Per controller: RMS and peak error, hold-phase RMS error, overshoots past the target and the kiss
+    point across the wear cases, each with its worst value relative to moderate wear (the factor-two
+    criterion is read on the RMS error)."""
     rows = []
     for controller in config.controllers:
         recs = {w: runs[(controller, w)] for w in config.wear_cases if (controller, w) in runs}
         if "moderate" not in recs:
             continue
-        ratio = max(r["rms_error_um"] for r in recs.values()) / recs["moderate"]["rms_error_um"]
-        hold_ratio = max(r["hold_rms_error_um"] for r in recs.values()) / recs["moderate"]["hold_rms_error_um"]
-        rows.append({"controller": CONTROLLERS[controller][0],
-                     **{f"RMS error {w} [um]": round(r["rms_error_um"], 2) for w, r in recs.items()},
-                     "max / moderate": round(ratio, 2), "within a factor 2": ratio <= 2.0,
-                     **{f"hold RMS {w} [um]": round(r["hold_rms_error_um"], 2) for w, r in recs.items()},
-                     "hold max / moderate": round(hold_ratio, 2),
-                     **{f"overshoot {w} [um]": round(r["overshoot_target_um"], 1) for w, r in recs.items()},
-                     "closest to the kiss point [um]": round(min(r["kiss_point_mm"] - r["max_position_mm"]
-                                                                 for r in recs.values()) * 1e3, 1),
-                     "contact (wear cases)": ", ".join(w for w, r in recs.items() if r["contact"]) or "none"})
+        row = {"controller": CONTROLLERS[controller][0]}
+        for key, label in _WEAR_METRICS.items():
+            values = {w: r[key] for w, r in recs.items()}
+            row |= {f"{label} {w} [um]": round(v, 2) for w, v in values.items()}
+            row[f"{label} max / moderate"] = _ratio(values, values["moderate"])
+        row |= {f"overshoot past kiss point {w} [um]": round(r["overshoot_kiss_point_um"], 1) for w, r in recs.items()}
+        row["within a factor 2"] = row["RMS error max / moderate"] <= 2.0
+        row["closest to the kiss point [um]"] = round(min(r["kiss_point_mm"] - r["max_position_mm"]
+                                                          for r in recs.values()) * 1e3, 1)
+        row["contact (wear cases)"] = ", ".join(w for w, r in recs.items() if r["contact"]) or "none"
+        rows.append(row)
+    return rows
+
+
+def wear_characteristics(wear_cases: list[str], margin: float) -> list[dict]:
+    """What a wear case changes in the plant (C.1): the kiss point, and with it the air gap at the target,
+    the onset of the elasticity and of the main spring (s2_max); and what that does to the linearised
+    plant at the target: holding current, force gain dFm/di, magnetic stiffness dFm/ds1 against the
+    return spring's k2, and the unstable open-loop pole."""
+    rows = []
+    for wear in wear_cases:
+        plant = ClutchActuator({"s_kp": WEAR_KISS_POINTS[wear]})
+        p, target = plant.params, WEAR_KISS_POINTS[wear] - margin
+        current, voltage = plant.equilibrium(target)
+        A, _ = plant.model.linearize([target, 0.0, current], [voltage])
+        mass = p.m1 + p.m2
+        rows.append({"wear": wear, "kiss point [mm]": round(p.s_kp * 1e3, 3), "target [mm]": round(target * 1e3, 3),
+                     "air gap at the target [mm]": round((p.air_gap - target) * 1e3, 3),
+                     "s2_max [mm]": round(p.s2_max * 1e3, 4),
+                     "spring force at the target [N]": round(float(plant.spring_force(target)), 2),
+                     "holding current [A]": round(current, 3),
+                     "dFm/di [N/A]": round(A[1, 2] * mass, 1),
+                     "dFm/ds1 [kN/m]": round((A[1, 0] * mass + p.k2) * 1e-3, 1),
+                     "unstable pole [1/s]": round(float(np.max(np.linalg.eigvals(A).real)), 1)})
     return rows
 
 
@@ -256,11 +312,12 @@ def _agreement(runs: dict, robustness: list[dict], config: Config) -> str:
         force_text = "" if worst is None else (
             f"; worst force error case {worst['case']}: RMS {worst['rms_error_um']:.1f} um; contact under force "
             f"errors: {', '.join(touching) or 'none'}")
-        overshoots = "/".join(f"{row[f'overshoot {w} [um]']:g}" for w in config.wear_cases
-                              if f"overshoot {w} [um]" in row)
-        parts.append(f"{row['controller']}: wear max/moderate RMS ratio {row['max / moderate']:.2f} "
-                     f"({'within' if row['within a factor 2'] else 'beyond'} a factor 2; hold phase "
-                     f"{row['hold max / moderate']:.2f}), overshoot past the target {overshoots} um "
+        overshoots = "/".join(f"{row[f'overshoot past target {w} [um]']:g}" for w in config.wear_cases
+                              if f"overshoot past target {w} [um]" in row)
+        parts.append(f"{row['controller']}: wear max/moderate RMS ratio {row['RMS error max / moderate']:.2f} "
+                     f"({'within' if row['within a factor 2'] else 'beyond'} a factor 2; peak error "
+                     f"{row['peak error max / moderate']:.2f}, hold phase {row['hold RMS max / moderate']:.2f}), "
+                     f"overshoot past the target {overshoots} um "
                      f"({'/'.join(config.wear_cases)}), closest approach to the kiss point "
                      f"{row['closest to the kiss point [um]']:g} um, contact in wear cases: "
                      f"{row['contact (wear cases)']}{force_text}")
@@ -272,6 +329,23 @@ def _agreement(runs: dict, robustness: list[dict], config: Config) -> str:
             "Here: " + "; ".join(parts) + ".")
 
 
+def _wear_note(plant: list[dict]) -> str:
+    """Why the moderate-wear PID keeps its error across wear here: how much the plant changes."""
+    if len(plant) < 2:
+        return ""
+    span = lambda key: (min(r[key] for r in plant), max(r[key] for r in plant))
+    gap, gain, pole = span("air gap at the target [mm]"), span("dFm/di [N/A]"), span("unstable pole [1/s]")
+    return (f"Wear here moves the kiss point, the elasticity onset and s2_max together (the main spring's "
+            f"preload is reached at the same compression of the discs); at the target the air gap spans "
+            f"{gap[0]:g}-{gap[1]:g} mm, the force gain dFm/di {gain[0]:g}-{gain[1]:g} N/A (x{gain[1] / gain[0]:.2f}) "
+            f"and the unstable open-loop pole {pole[0]:g}-{pole[1]:g} 1/s. The synthetic magnet is far from "
+            "saturation at the holding currents, so the force is nearly c i^2 / gap^2 and a PID tuned for "
+            "moderate wear to approach as fast as the model-based controllers keeps its tracking error across "
+            "the wear cases; what grows with wear is its overshoot past the target. The thesis' PID lags by "
+            "about 50 ms at moderate wear (Fig C.8) and its plant is the FEM map of a real actuator, which is "
+            "not published: its degradation (Figs C.9-C.10) is not reproduced on this plant.")
+
+
 def _verdicts(runs: dict, robustness: list[dict], config: Config) -> str:
     """The thesis' findings of C.3, each marked as reproduced here or not (from the records)."""
     rows = {key: row for key in CONTROLLERS for row in robustness if row["controller"] == CONTROLLERS[key][0]}
@@ -281,20 +355,27 @@ def _verdicts(runs: dict, robustness: list[dict], config: Config) -> str:
     def claim(text: str, holds: bool, evidence: str) -> None:
         claims.append(f"{text}: {'agrees' if holds else 'does not agree'} ({evidence})")
 
-    if "pid" in rows:
-        pid = rows["pid"]
-        worn = [w for w in config.wear_cases if w != "moderate" and (("pid", w) in runs)]
-        claim("PID degrades with wear, up to contact at high wear (Figs C.9-C.10)",
-              pid["max / moderate"] > 2.0 or pid["contact (wear cases)"] != "none",
-              f"RMS ratio {pid['max / moderate']:.2f}, hold-phase ratio {pid['hold max / moderate']:.2f}, "
-              f"overshoot past the target " + ", ".join(f"{w} {pid[f'overshoot {w} [um]']:g} um"
-                                                        for w in ["moderate"] + worn)
-              + f", closest approach to the kiss point {pid['closest to the kiss point [um]']:g} um")
+    for key in ("pid", "pid-1ms"):
+        if key not in rows:
+            continue
+        pid, label = rows[key], CONTROLLERS[key][0]
+        claim(f"{label}: the position error grows with wear beyond a factor 2 of its moderate-wear value "
+              "(Fig C.9)", not pid["within a factor 2"],
+              f"worst over moderate: RMS {pid['RMS error max / moderate']:.2f}, peak "
+              f"{pid['peak error max / moderate']:.2f}, hold-phase RMS {pid['hold RMS max / moderate']:.2f}, "
+              f"overshoot past the target {pid['overshoot past target max / moderate']}")
+        if "high" in config.wear_cases:
+            claim(f"{label}: hits the kiss point at high wear (Fig C.10)", "high" in pid["contact (wear cases)"],
+                  "overshoot past the target " + ", ".join(f"{w} {pid[f'overshoot past target {w} [um]']:g} um"
+                                                           for w in config.wear_cases)
+                  + f", margin {config.margin * 1e6:g} um, closest approach to the kiss point "
+                  f"{pid['closest to the kiss point [um]']:g} um")
     model_based = [k for k in ("flatness", "fbl1", "fbl2") if k in rows]
     if model_based:
         claim("flatness-based and feedback-linearising control stay accurate across wear (Figs C.11-C.16)",
               all(rows[k]["within a factor 2"] for k in model_based),
-              ", ".join(f"{CONTROLLERS[k][0]} RMS ratio {rows[k]['max / moderate']:.2f}" for k in model_based))
+              ", ".join(f"{CONTROLLERS[k][0]} RMS ratio {rows[k]['RMS error max / moderate']:.2f}"
+                        for k in model_based))
     strong = "force+25%"
     if ("flatness", strong) in runs:
         rec = runs[("flatness", strong)]
@@ -364,10 +445,13 @@ def summarize(records: list[dict], config: Config) -> dict:
         if len(force) > 1:
             figures[f"clutch-{controller}-force-error"] = _figure(
                 plt, force, f"{label}, magnetic-force errors at moderate wear (cf. Fig {force_fig})")
+    plant = wear_characteristics(config.wear_cases, config.margin)
     tables = {"Controller x case (C.3)": rows, "RMS position error [um], controller x case": pivot,
-              "Robustness to wear: RMS error relative to moderate wear": robustness}
+              "Robustness to wear: errors relative to moderate wear":
+                  [_compact(row, [w for w in config.wear_cases if f"RMS error {w} [um]" in row]) for row in robustness],
+              "What the wear cases change in the plant (at the target)": plant}
     check = [rec for rec in records if rec.get("id") == "integrator-check"]
-    notes = [_agreement(runs, robustness, config), _verdicts(runs, robustness, config)]
+    notes = [_agreement(runs, robustness, config), _verdicts(runs, robustness, config), _wear_note(plant)]
     if check:
         c = check[0]
         tables["Integrator check"] = [{k: (round(v, 4) if isinstance(v, float) else v)

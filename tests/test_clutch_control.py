@@ -240,22 +240,20 @@ def test_model_based_controllers_track_the_nominal_plant():
 
 
 def test_pid_is_tuned_at_moderate_wear():
-    """No single gain change of +-20 % improves the tuning objective RMS(e) + 3 RMS(e in the hold) at
-    moderate wear by more than 1 % while keeping the armature 25 um from the kiss point and the
-    command unsaturated (the tuning's constraints)."""
+    """The tuning rule of PIDController: no single gain change of +-20 % lowers the RMS tracking error at
+    moderate wear by more than 1 % while keeping the armature 25 um from the kiss point and the demand
+    inside the supply limit (the tuning's constraints); the tuned PID approaches as fast as the
+    feedback linearisation does (its RMS error is below variant 1's)."""
     model, reference = _clutch(), _reference()
     base = PIDController(model, reference)
     gains = {"kp": base.kp, "ki": base.ki, "kd": base.kd}
     clearance = model.params.s_kp - 25e-6
-    hold_from, hold_to = reference.approach, reference.approach + reference.hold
 
     def run(**changed):
         res = closed_loop(model, PIDController(model, reference, **(gains | changed)))
-        t, error = res.log["t"], res.log["error"]
-        hold = (t >= hold_from) & (t < hold_to)
-        objective = np.sqrt(np.mean(error[t < reference.duration] ** 2)) + 3 * np.sqrt(np.mean(error[hold] ** 2))
-        feasible = res.x[:, 0].max() <= clearance + 0.5e-6 and np.all(np.abs(res.log["duty"]) < 1.0)
-        return float(objective), feasible
+        error = res.log["error"][res.log["t"] < reference.duration]
+        feasible = res.x[:, 0].max() <= clearance and np.all(np.abs(res.log["u_demand"]) < model.params.u_max)
+        return float(np.sqrt(np.mean(error**2))), feasible
 
     nominal, feasible = run()
     assert feasible
@@ -263,6 +261,8 @@ def test_pid_is_tuned_at_moderate_wear():
         for factor in (0.8, 1.2):
             objective, feasible = run(**{name: factor * value})
             assert objective > 0.99 * nominal or not feasible, (name, factor)
+    fbl = closed_loop(model, FeedbackLinearization(model, reference, variant=1))
+    assert nominal < np.sqrt(np.mean(fbl.log["error"][fbl.log["t"] < reference.duration] ** 2))
 
 
 def test_bad_arguments_are_rejected():
