@@ -8,7 +8,10 @@ kiss point from mechanical stop 1 in 100 ms, holds for 80 ms and returns in 100 
 plant's parameters, as in the thesis), the PID keeps the gains tuned for moderate wear. Force-error
 cases scale the plant's magnetic force by 1 + error at moderate wear, unknown to every controller
 (Figs C.17-C.20). Plant (C.13) with the synthetic maps of ``problems.clutch``; controllers from
-``problems.clutch_control`` at 10 kHz.
+``problems.clutch_control`` at 10 kHz. Two PIDs, both tuned by the rule of ``PIDController`` (least RMS
+tracking error at moderate wear): the default with a 0.2 ms derivative filter, and ``pid-1ms`` with a
+1 ms filter (wear cases only), a slower one. The report adds what the wear cases change in the plant at
+the target (air gap, s2_max, force gain, unstable pole) and the damping of the PIDs' linearised loops.
 
 Integration: fixed-step RK4 with the plant step ``dt`` = the controller's sample time 0.1 ms by
 default (the input is held over a sample anyway). The steep spring force beyond the kiss point
@@ -251,6 +254,28 @@ def _wear_robustness(runs: dict, config: Config) -> list[dict]:
     return rows
 
 
+def pid_closed_loop_poles(plant: ClutchActuator, target: float, pid: PIDController) -> np.ndarray:
+    """Eigenvalues (1/s) of the PID loop linearised at the equilibrium at ``target`` (continuous time):
+    states [x1, x2, x3, integral of e, filtered speed], ``u = -kp x1 + ki int e - kd x2f`` for a
+    constant reference (deviations from the equilibrium)."""
+    current, voltage = plant.equilibrium(target)
+    A, B = plant.model.linearize([target, 0.0, current], [voltage])
+    tau = -pid.sample_time / math.log1p(-pid.filter_gain)  # the filter's time constant
+    closed = np.zeros((5, 5))
+    closed[:3, :3] = A
+    closed[:3, :] += np.outer(B[:, 0], [-pid.kp, 0.0, 0.0, pid.ki, -pid.kd])
+    closed[3, 0] = -1.0
+    closed[4, 1], closed[4, 4] = 1.0 / tau, -1.0 / tau
+    return np.linalg.eigvals(closed)
+
+
+def _least_damped(poles: np.ndarray) -> tuple[float, float]:
+    """(damping ratio, natural frequency in rad/s) of the least damped pole."""
+    damping = -poles.real / np.abs(poles)
+    k = int(np.argmin(damping))
+    return float(damping[k]), float(abs(poles[k]))
+
+
 def wear_characteristics(wear_cases: list[str], margin: float) -> list[dict]:
     """What a wear case changes in the plant (C.1): the kiss point, and with it the air gap at the target,
     the onset of the elasticity and of the main spring (s2_max); and what that does to the linearised
@@ -268,9 +293,14 @@ def wear_characteristics(wear_cases: list[str], margin: float) -> list[dict]:
                      "s2_max [mm]": round(p.s2_max * 1e3, 4),
                      "spring force at the target [N]": round(float(plant.spring_force(target)), 2),
                      "holding current [A]": round(current, 3),
-                     "dFm/di [N/A]": round(A[1, 2] * mass, 1),
-                     "dFm/ds1 [kN/m]": round((A[1, 0] * mass + p.k2) * 1e-3, 1),
+                     "dFm/di [N/A]": round(float(A[1, 2]) * mass, 1),
+                     "dFm/ds1 [kN/m]": round((float(A[1, 0]) * mass + p.k2) * 1e-3, 1),
                      "unstable pole [1/s]": round(float(np.max(np.linalg.eigvals(A).real)), 1)})
+        reference = ApproachReference(target)
+        for key in ("pid", "pid-1ms"):
+            damping, frequency = _least_damped(pid_closed_loop_poles(plant, target, _controller(key, plant, reference)))
+            rows[-1][f"{key}: least damping (linearised loop)"] = round(damping, 3)
+            rows[-1][f"{key}: at [rad/s]"] = round(frequency)
     return rows
 
 
@@ -341,7 +371,12 @@ def _wear_note(plant: list[dict]) -> str:
             f"and the unstable open-loop pole {pole[0]:g}-{pole[1]:g} 1/s. The synthetic magnet is far from "
             "saturation at the holding currents, so the force is nearly c i^2 / gap^2 and a PID tuned for "
             "moderate wear to approach as fast as the model-based controllers keeps its tracking error across "
-            "the wear cases; what grows with wear is its overshoot past the target. The thesis' PID lags by "
+            "the wear cases; what grows with wear is its overshoot past the target, and the damping of its "
+            "linearised loop's least damped pole pair falls (" + "; ".join(
+                f"{key}: " + "/".join(f"{r[f'{key}: least damping (linearised loop)']:g}" for r in plant)
+                for key in ("pid", "pid-1ms")) + f" for {'/'.join(r['wear'] for r in plant)} wear): a PID "
+            "tuned this fast at moderate wear has little margin left, but within these cases it keeps it. "
+            "The thesis' PID lags by "
             "about 50 ms at moderate wear (Fig C.8) and its plant is the FEM map of a real actuator, which is "
             "not published: its degradation (Figs C.9-C.10) is not reproduced on this plant.")
 

@@ -5,7 +5,8 @@ import json
 import numpy as np
 import pytest
 
-from problems.clutch_control import ApproachReference
+from problems.clutch import WEAR_KISS_POINTS, ClutchActuator
+from problems.clutch_control import ApproachReference, PIDController, closed_loop
 from studies import clutch_control
 from workbench.simulate import SimulationResult
 
@@ -69,6 +70,22 @@ def test_wear_cases_change_kiss_point_air_gap_and_springs():
     # unsaturated magnet: dFm/di ~ 1/gap at the same spring force (within the spring's 10 % change)
     ratio = rows["high"]["dFm/di [N/A]"] / rows["low"]["dFm/di [N/A]"]
     assert ratio == pytest.approx(gap["low"] / gap["high"], rel=0.1)
+
+
+def test_pid_linearised_loop_predicts_the_ringing_in_the_hold():
+    """The least damped pole pair of the linearised PID loop is the voltage ringing of the simulated hold."""
+    plant = ClutchActuator({"s_kp": WEAR_KISS_POINTS["moderate"]})
+    reference = ApproachReference(WEAR_KISS_POINTS["moderate"] - 50e-6)
+    pid = PIDController(plant, reference)
+    poles = clutch_control.pid_closed_loop_poles(plant, reference.target, pid)
+    damping, frequency = clutch_control._least_damped(poles)
+    assert 0 < damping < 0.1
+    res = closed_loop(plant, pid)
+    hold = (res.t >= 0.12) & (res.t < 0.18)
+    u = res.u[hold, 0] - res.u[hold, 0].mean()
+    spectrum = np.abs(np.fft.rfft(u * np.hanning(u.size)))
+    ringing = np.fft.rfftfreq(u.size, res.t[1] - res.t[0])[np.argmax(spectrum)]
+    assert 2 * np.pi * ringing == pytest.approx(frequency, rel=0.1)
 
 
 def test_metrics_of_a_known_trajectory():
