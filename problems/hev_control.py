@@ -5,9 +5,10 @@ Two schemes, both run against :meth:`problems.hev.HEVDriveline.simulate` (plant 
 * pure speed control (7.1): the state controller (7.4)-(7.6) on the virtual-control model (7.3), its
   virtual controls v allocated to ``u = [T1, T2, Fax]`` through B of (7.2) by an allocator given as
   an argument (WPINV with the weighting (7.7), Table 7.2, or DA with the weighted nullspace
-  modification (7.8)-(7.11)); once the clutch is locked the same state controller stays on
-  (appendix B) and only the allocation changes: u0 = [v1, v2] (7.13), the nullspace step
-  (7.14)-(7.15) between ICE and EM, and the clutch force from the estimated torque (1.9), (7.25);
+  modification (7.8)-(7.11)); from the synchronisation of the speeds on (the lock-up phase) the same
+  state controller stays on (appendix B) and only the allocation changes: u0 = [v1, v2] (7.13), the
+  nullspace step (7.14)-(7.15) between ICE and EM, and the clutch force from the estimated torque
+  (1.9): matched to it while the clutch still slips (:func:`synchronising_force`), (7.25) once locked;
 * combined torque and speed control (7.2, Fig 7.9): a PI-like speed controller (7.20)-(7.21) on
   the ICE speed and a PI torque controller on Teff (1.6), their outputs (7.22), (7.26) shaped by the
   dynamic allocator (7.27)-(7.30) (Table 7.3), whose integrator is an allocator given as an argument
@@ -45,6 +46,7 @@ __all__ = [
     "virtual_input_matrix",
     "lock_force",
     "transition_force",
+    "synchronising_force",
     "SpeedStartupController",
     "DynamicAllocatorParams",
     "PIGains",
@@ -204,6 +206,44 @@ def transition_force(driveline: HEVDriveline, x, delta: float, Tload: float = 0.
     return float(min(delta * abs(demand) / (p.mu_slip * p.friction_radius), driveline.umax[2]))
 
 
+def _locked_demand_rate(driveline: HEVDriveline, x, torque_commands, Tload: float) -> float:
+    """d/dt of Tc_bar (1.9) along the plant: PT1 actuators (1.12) driven by ``torque_commands``, shafts (1.5)."""
+    T1, T2, Fax, w1, w2 = x
+    p = driveline.params
+    Tc = driveline.clutch_torque_slip(Fax, float(np.sign(w1 - w2)))
+    dT1, dT2 = (torque_commands[0] - T1) / p.tau1, (torque_commands[1] - T2) / p.tau2
+    dw1, dw2 = (T1 - p.k1 * w1 - Tc) / p.J1, (T2 - p.k2 * w2 + Tc - Tload) / p.J2
+    return (p.J2 * (dT1 - p.k1 * dw1) - p.J1 * (dT2 - p.k2 * dw2)) / (p.J1 + p.J2)
+
+
+def synchronising_force(driveline: HEVDriveline, x, sync_time: float, torque_commands, Tload: float = 0.0) -> float:
+    """Fax that closes the slip with matched torques: ``d' = -k sqrt|d| sign(d)``, ``k = 2 / sync_time``.
+
+    With ``d = w1 - w2``, (1.5) gives ``d' = (Tc_bar - Tc) / m``, ``m = J1 J2 / (J1 + J2)`` and Tc_bar the
+    locked-torque estimate (1.9); so the slip torque (1.7) is set to ``Tc_bar + sign(d) m k sqrt|d|``:
+    the locked torque plus a synchronising part that vanishes with the slip. A slip of d0 closes within
+    ``sync_time sqrt(d0)`` and the relative acceleration at the lock, hence the step of Teff when (1.7)
+    hands over to (1.9), is ``k sqrt(tol)`` (``tol`` the plant's lock tolerance). The command leads by
+    ``tau_ax`` times the rate of that target torque (Tc_bar moving as the ICE and EM torques follow
+    ``torque_commands`` through their PT1s (1.12); the synchronising part falling at ``m k^2 / 2``), so
+    the clutch actuator's own PT1 lag does not leave an excess torque at the lock. 0 when the locked
+    torque alone closes the slip faster; at most umax.
+    """
+    x = _state(x)
+    T1, T2, _, w1, w2 = x
+    p = driveline.params
+    sign = float(np.sign(w1 - w2))
+    demand = driveline.locked_torque_demand(T1, T2, w1, w2, Tload)
+    m, k = p.J1 * p.J2 / (p.J1 + p.J2), 2.0 / _positive("sync_time", sync_time)
+    root = math.sqrt(abs(w1 - w2))
+    slip_rate = (demand - driveline.clutch_torque_slip(x[2], sign)) / m  # d' of (1.5) at the actual Fax
+    closing = m * k * root
+    closing_rate = m * k * sign * slip_rate / (2.0 * root) if root > 0 else 0.0
+    lead = p.tau_ax * (sign * _locked_demand_rate(driveline, x, torque_commands, Tload) + closing_rate)
+    torque = sign * demand + closing + lead
+    return float(np.clip(torque / (p.mu_slip * p.friction_radius), 0.0, driveline.umax[2]))
+
+
 #: allocate(B, v, W, umin, umax) -> u inside the box
 Allocate = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 
@@ -222,16 +262,33 @@ class SpeedStartupController:
     weights : :class:`StartupWeights` (7.7); the lock-up phase uses its top-left 2 x 2 block (7.14).
     poles : closed-loop eigenvalues of (7.4) (-10, -13 in the thesis).
     lock_delta, lock_min_force : delta_lock and F_min of (7.25) for the locked clutch.
+    sync_time : time (s) the lock-up phase takes to close a 1 rad/s slip (:func:`synchronising_force`).
+    sync_tol : speed difference (rad/s) counted as synchronous (the plant's lock tolerance).
     Tload : the driving resistance the (1.9) estimate assumes.
 
-    Called as ``controller(t, x) -> (u, info)`` (the :func:`workbench.simulate.simulate` form).
-    Locked (``|w1 - w2| <= LOCK_TOL``): the state controller is not switched (appendix B); B's last
-    column is zero there, so u0 = [v1, v2] (7.13), then (7.14)-(7.15), and Fax = F_lock (7.25).
+    Called as ``controller(t, x) -> (u, info)`` (the :func:`workbench.simulate.simulate` form), once per
+    sample and in time order (it remembers whether the speeds have met). Phases:
+
+    * speed matching, until the speeds meet after Tstart (``|w1 - w2| <= sync_tol`` or a sign change
+      since the last sample): u from ``allocate`` with B of (7.2);
+    * lock-up (7.1.3), from the first synchronisation on: the state controller is not switched
+      (appendix B); B's last column is zero there, so u0 = [v1, v2] (7.13), then (7.14)-(7.15). The
+      clutch force comes from the estimate (1.9), not from the allocation: F_lock (7.25) once locked,
+      and, while the clutch still slips (the ICE overshot an open clutch and the speeds crossed), the
+      synchronising force (:func:`synchronising_force`): slip torque = (1.9) plus a part that vanishes
+      with the slip, so the slip always closes and the slip torque (1.7) meets the locked torque (1.9)
+      at the lock, with no step of Teff.
+      The thesis states the (1.9) force for the locked clutch only; using (1.9) from the
+      synchronisation on is our reading of its lock-up phase. A clutch force from the allocation there
+      bites at whatever the nullspace step (7.9) asks for B(w) of the crossed speeds, closes the slip
+      fast and locks with a Teff step of J1 J2 / (J1 + J2) times the relative acceleration; 7.2's
+      transition force (7.24) would leave a step of (delta_trans - 1) |Tc_bar|.
     """
 
     def __init__(self, driveline: HEVDriveline, allocate: Allocate, nullspace_step: Callable,
                  reference: SpeedReference, *, weights: StartupWeights | None = None, poles=(-10.0, -13.0),
-                 lock_delta: float = 1.5, lock_min_force: float = 100.0, Tload: float = 0.0) -> None:
+                 lock_delta: float = 1.5, lock_min_force: float = 100.0, sync_time: float = 0.05,
+                 sync_tol: float = 1e-3, Tload: float = 0.0) -> None:
         if not callable(allocate) or not callable(nullspace_step):
             raise ArgumentTypeError("allocate, nullspace_step: expected callables")
         self.driveline, self.allocate, self.nullspace_step = driveline, allocate, nullspace_step
@@ -241,8 +298,25 @@ class SpeedStartupController:
         if _finite("lock_delta", lock_delta) < 1:
             raise InvalidValueError(f"lock_delta: expected >= 1 (7.25), got {lock_delta}")
         self.lock_delta, self.lock_min_force = lock_delta, _positive("lock_min_force", lock_min_force)
+        self.sync_time, self.sync_tol = _positive("sync_time", sync_time), _positive("sync_tol", sync_tol)
         self.Tload = _finite("Tload", Tload)
         self.umin, self.umax = driveline.umin, driveline.umax
+        self.synchronised = False  # the speeds have met after Tstart: the lock-up phase has begun
+        self._slip_prev: float | None = None
+
+    def _update_synchronised(self, t: float, slip: float) -> bool:
+        """Latch the lock-up phase once the speeds meet after Tstart (within sync_tol or crossed)."""
+        crossed = self._slip_prev is not None and slip * self._slip_prev <= 0.0
+        self._slip_prev = slip
+        if t >= self.reference.t_start and (abs(slip) <= self.sync_tol or crossed):
+            self.synchronised = True
+        return self.synchronised
+
+    def _lockup_force(self, x, locked: bool, torques) -> float:
+        """Fax of the lock-up phase from (1.9): (7.25) when locked, synchronising while the clutch still slips."""
+        if locked:
+            return lock_force(self.driveline, x, self.lock_delta, self.lock_min_force, self.Tload)
+        return synchronising_force(self.driveline, x, self.sync_time, torques, self.Tload)
 
     def __call__(self, t: float, x) -> tuple[np.ndarray, dict]:
         x = _state(x)
@@ -251,16 +325,17 @@ class SpeedStartupController:
         v = self.law(x[3:], r)
         W = self.weights.matrix(w1, w2, t, self.reference.t_start)
         locked = abs(w1 - w2) <= LOCK_TOL
-        if locked:
+        if self._update_synchronised(t, w1 - w2) or locked:
             u0 = np.clip(v, self.umin[:2], self.umax[:2])  # B# v of (7.13), inside the box
             torques, alpha, _ = self.nullspace_step(u0, np.array([[1.0], [-1.0]]), W[:2, :2],
                                                     self.umin[:2], self.umax[:2])
-            u = np.append(torques, lock_force(self.driveline, x, self.lock_delta, self.lock_min_force, self.Tload))
+            u = np.append(torques, self._lockup_force(x, locked, torques))
         else:
             B = virtual_input_matrix(self.driveline, w1, w2)
             u, alpha = np.asarray(self.allocate(B, v, W, self.umin, self.umax), dtype=float), float("nan")
         u = np.clip(u, self.umin, self.umax)
-        return u, {"v1": v[0], "v2": v[1], "r1": r[0], "r2": r[1], "locked": float(locked), "alpha_lock": alpha,
+        return u, {"v1": v[0], "v2": v[1], "r1": r[0], "r2": r[1], "locked": float(locked),
+                   "lockup_phase": float(self.synchronised or locked), "alpha_lock": alpha,
                    "W_ice": W[0, 0], "W_clutch": W[2, 2]}
 
 
@@ -479,8 +554,11 @@ def startup_metrics(result, demand, *, t_start: float, commands, umin, umax, sam
       |Teff(t + h) - Teff(t)| / h over ``jerk_window`` = h seconds (what a driveline filtering on that
       time scale feels: a short step of a few N m weighs less than a fast swing of tens of N m);
       ``teff_step_at_lock``: the jump of Teff in the plant step where the clutch first locks;
-    * ``clutch_torque_variation`` (N m): the total variation sum |dTc| from ``t_start`` on (how smooth
-      the clutch torque is); ``slip_energy`` (J): the integral of |Tc (w1 - w2)|; ``mode_changes``;
+    * ``clutch_torque_variation`` (N m): the total variation sum |dTc| from ``t_start`` on;
+      ``clutch_torque_peak_rate`` (N m/s): the largest |dTc/dt| between controller samples from
+      ``t_start`` on (how smooth the clutch torque is: the variation is mostly the swing every start-up
+      makes, from pulling the ICE up to passing its torque on); ``slip_energy`` (J): the integral of
+      |Tc (w1 - w2)|; ``mode_changes``;
       ``command_violation``: the largest excess of a command over its bound (0: every command inside (7.1)); ``status``.
     """
     from problems.hev import mode_changes
@@ -501,6 +579,8 @@ def startup_metrics(result, demand, *, t_start: float, commands, umin, umax, sam
     jerk = np.abs(np.diff(teff_sampled)) / period if teff_sampled.size > 1 else np.zeros(1)
     h = max(int(round(jerk_window / (t[1] - t[0]))), 1) if t.size > 1 else 1
     swing = np.abs(teff[h:] - teff[:-h]) / (h * (t[1] - t[0])) if t.size > h else np.zeros(1)
+    tc_sampled = tc[after][::max(int(sample), 1)]
+    tc_rate = np.abs(np.diff(tc_sampled)) / period if tc_sampled.size > 1 else np.zeros(1)
     power = np.abs(tc * (x[:, 3] - x[:, 4]))
     commands = np.asarray(commands, dtype=float).reshape(-1, 3)
     violation = np.maximum(commands - np.asarray(umax), np.asarray(umin) - commands).max(initial=-np.inf)
@@ -516,6 +596,7 @@ def startup_metrics(result, demand, *, t_start: float, commands, umin, umax, sam
         "peak_jerk_window": float(swing.max(initial=0.0)),
         "teff_step_at_lock": float(abs(teff[first_lock] - teff[first_lock - 1])) if first_lock > 0 else float("nan"),
         "clutch_torque_variation": float(np.abs(np.diff(tc[after])).sum()),
+        "clutch_torque_peak_rate": float(tc_rate.max(initial=0.0)),
         "slip_energy": float(np.sum(0.5 * (power[1:] + power[:-1]) * np.diff(t))),
         "mode_changes": mode_changes(modes),
         "command_violation": float(max(violation, 0.0)),

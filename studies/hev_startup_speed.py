@@ -6,10 +6,11 @@ to ``[T1, T2, Fax]`` by WPINV with the weighting (7.7)/Table 7.2 (``solvers.pinv
 the box) or by DA with the weighted nullspace modification (7.8)-(7.11) (``solvers.direct.da_nullspace``
 with the thesis' line search on alpha, alpha = 1, rho, rho^2, ...; rho = 0.98 by default: a coarse
 factor such as 0.9 makes alpha, and with it the clutch force, saw-tooth from sample to sample;
-``line_search = 0`` takes alpha exactly). Once locked, both use u0 = [v1, v2] (7.13), the nullspace step
-(7.14)-(7.15) and the clutch force (7.25). The plant is :class:`problems.hev.HEVDriveline` ((1.5)-(1.10),
-(1.12), Table 7.1) with its slip/lock logic. The references' numbers (EM speed, gradient, Tstart,
-Tramp) are our choice: the thesis gives them only as plots.
+``line_search = 0`` takes alpha exactly). From the synchronisation of the speeds on (the lock-up phase),
+both use u0 = [v1, v2] (7.13), the nullspace step (7.14)-(7.15) and a clutch force from (1.9): matched
+to it while the clutch still slips (``sync_time``), (7.25) once locked. The plant is
+:class:`problems.hev.HEVDriveline` ((1.5)-(1.10), (1.12), Table 7.1) with its slip/lock logic. The
+references' numbers (EM speed, gradient, Tstart, Tramp) are our choice: the thesis gives them only as plots.
 """
 
 from __future__ import annotations
@@ -48,6 +49,7 @@ class Config:
     line_search: float = 0.98
     lock_delta: float = 1.5
     lock_min_force: float = 100.0
+    sync_time: float = 0.05
     lock_tol: float = 1e-3
     jerk_window: float = 0.01
     log_every: int = 5
@@ -64,7 +66,8 @@ def tasks(config: Config) -> Iterable[dict]:
                 raise InvalidValueError(f"methods: unknown {method!r}; expected some of {list(METHODS)}")
             yield {"id": f"{method}-{scenario}", "method": method, "scenario": scenario,
                    **{k: getattr(config, k) for k in ("t_end", "dt", "controller_dt", "omega2", "t_start", "t_ramp",
-                                                      "line_search", "lock_delta", "lock_min_force", "lock_tol",
+                                                      "line_search", "lock_delta", "lock_min_force",
+                                                      "sync_time", "lock_tol",
                                                       "jerk_window", "log_every")},
                    "accel": config.accel if scenario == "acceleration" else 0.0}
 
@@ -82,7 +85,8 @@ def run_task(spec: dict) -> dict:
     plant = HEVDriveline()
     ref = SpeedReference(omega2=spec["omega2"], accel=spec["accel"], t_start=spec["t_start"], t_ramp=spec["t_ramp"])
     ctrl = SpeedStartupController(plant, _allocator(spec["method"], spec["line_search"]), nullspace_modification,
-                                  ref, lock_delta=spec["lock_delta"], lock_min_force=spec["lock_min_force"])
+                                  ref, lock_delta=spec["lock_delta"], lock_min_force=spec["lock_min_force"],
+                                  sync_time=spec["sync_time"], sync_tol=spec["lock_tol"])
     commands = []
 
     def controller(t, x):
@@ -123,6 +127,7 @@ def metric_row(rec: dict) -> dict:
             "peak jerk over the window [N m/s]": _fmt(rec["peak_jerk_window"], 0),
             "Teff step at lock-up [N m]": _fmt(rec.get("teff_step_at_lock"), 2),
             "clutch torque variation [N m]": _fmt(rec["clutch_torque_variation"], 1),
+            "peak clutch torque rate [N m/s]": _fmt(rec.get("clutch_torque_peak_rate"), 0),
             "slip energy [J]": _fmt(rec["slip_energy"], 1),
             "mode changes": rec["mode_changes"],
             "max command excess over (7.1)": _fmt(rec["command_violation"], 6)}
@@ -198,6 +203,7 @@ def _ratios(by: dict) -> list[dict]:
                      "peak jerk DA / WPINV": ratio("peak_jerk"),
                      "peak jerk over the window DA / WPINV": ratio("peak_jerk_window"),
                      "clutch torque variation DA / WPINV": ratio("clutch_torque_variation"),
+                     "peak clutch torque rate DA / WPINV": ratio("clutch_torque_peak_rate"),
                      "peak |Teff - demand| DA / WPINV": ratio("teff_peak_deviation"),
                      "RMS DA / WPINV": ratio("teff_rms_deviation"),
                      "slip energy DA / WPINV": ratio("slip_energy"),
@@ -235,9 +241,10 @@ def _agreement(by: dict) -> list[str]:
             f"{SCENARIOS[scenario][1]}: modified DA reaches synchronous speed {a['sync_duration']:.3f} s after Tstart, "
             f"WPINV {b['sync_duration']:.3f} s ({_verdict(a['sync_duration'] > b['sync_duration'])} with 'slightly "
             f"longer'); modified DA locks at {a['t_lock']:.3f} s ({_verdict(abs(a['t_lock'] - THESIS_LOCK_DA) <= 0.1)} "
-            f"with about {THESIS_LOCK_DA} s), WPINV at {b['t_lock']:.3f} s{_late_lock(b)}; clutch torque "
-            f"variation ratio {ratio('clutch_torque_variation'):.2f} "
-            f"({_verdict(ratio('clutch_torque_variation') < 1)} with 'much smoother'); peak Teff deviation ratio "
+            f"with about {THESIS_LOCK_DA} s), WPINV at {b['t_lock']:.3f} s{_late_lock(b)}; peak clutch torque "
+            f"rate ratio {ratio('clutch_torque_peak_rate'):.2f} ({_verdict(ratio('clutch_torque_peak_rate') < 1)} "
+            f"with 'much smoother'; the total variation ratio is {ratio('clutch_torque_variation'):.2f}, set by "
+            f"the swing both make); peak Teff deviation ratio "
             f"{ratio('teff_peak_deviation'):.2f}, peak jerk ratio over "
             f"{1e3 * a.get('jerk_window', 0.01):g} ms {ratio('peak_jerk_window'):.2f} "
             f"({_verdict(ratio('peak_jerk_window') < 1)} with 'significantly smaller torque jerks'), between "
@@ -267,18 +274,25 @@ def summarize(records: list[dict], config: Config) -> dict:
         f"rad/s^2), ICE reference from Tstart = {config.t_start:g} s over Tramp = {config.t_ramp:g} s; "
         f"the clutch locks when |w1 - w2| <= {config.lock_tol:g} rad/s (or the speeds cross) and the locked "
         "torque (1.9) is within (1.8). The driver's demand is the Teff that holds the EM on its reference "
-        "(J2 r2' + k2 r2). Deviations count from Tstart; the peak jerk is |dTeff/dt| between controller "
-        "samples, so a jump of Teff at the lock-up counts as jump / controller period; the windowed jerk is "
-        f"|Teff(t + h) - Teff(t)| / h with h = {config.jerk_window * 1e3:g} ms.",
+        "(J2 r2' + k2 r2). Deviations count from Tstart; the peak jerk is the largest |Teff(t + T) - Teff(t)| / T "
+        f"between consecutive controller samples (T = {config.controller_dt * 1e3:g} ms), so a jump of Teff at the "
+        "lock-up counts as jump / T; the windowed jerk is the same with T replaced by "
+        f"h = {config.jerk_window * 1e3:g} ms. The peak clutch torque rate is the largest |Tc(t + T) - Tc(t)| / T "
+        "from Tstart on; the clutch torque variation is the sum of |Tc(t + dt) - Tc(t)| from Tstart on.",
         "Agreement with the thesis (7.1.2: modified DA slightly longer start-up, lock-up at about 1.8 s, much "
         "smoother clutch torque, smaller torque jerks in Figs 7.7-7.8): " + " ".join(_agreement(by)),
         "Why the two methods coincide for much of the run: while WPINV's answer lies inside the box, DA followed "
         "by the full nullspace step (alpha = 1) is that same weighted least-norm solution, so both command the "
         "same torques during the acceleration of the ICE; they part where WPINV asks for a negative clutch force "
         "near synchronisation (clipped to 0, so the virtual control is no longer met and the ICE overshoots) "
-        "and DA keeps B u = v inside the box. The peak jerk between controller samples is set by the step of Teff "
-        "at the lock-up instant (slip torque (1.7) to locked torque (1.9)); the 10 ms window weighs the fast "
-        "torque swings that Figs 7.7-7.8 show.",
+        "and DA keeps B u = v inside the box. In both, the ICE torque lags its command (PT1, 0.12 s), so the ICE "
+        "reaches the EM speed still accelerating, with an open clutch that cannot hold: the speeds cross. The "
+        "lock-up phase starts there: the torques follow (7.13)-(7.15) and the clutch force comes from the "
+        "locked-torque estimate (1.9), matched while the clutch still slips (slip torque = (1.9) plus a part "
+        f"that closes the slip within {config.sync_time:g} s x sqrt(slip in rad/s) and vanishes with it), so "
+        "the slip torque (1.7) meets the locked torque (1.9) at the lock and Teff does not step there. The peak "
+        "jerks are then the clutch's bite after the crossing: WPINV crosses later in its overshoot, with more "
+        "ICE torque, and bites harder.",
         "Reproduce: `workbench run hev-startup-speed --out runs/hev-startup-speed` (the default, under a minute "
         "on 2 cores); `--config studies/configs/hev-startup-speed-full.toml` runs a 4x finer step; "
         "`workbench report DIR` re-renders.",
