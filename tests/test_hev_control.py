@@ -14,7 +14,9 @@ from problems.hev_control import (
     SpeedStateController,
     StartupWeights,
     TorqueReference,
+    lock_force,
     startup_nullspace,
+    synchronising_force,
     virtual_input_matrix,
 )
 from solvers.direct import da_nullspace, nullspace_modification
@@ -128,11 +130,50 @@ def test_speed_startup_locks_once_inside_the_limits(allocate):
     assert np.all(raw >= DL.umin) and np.all(raw <= DL.umax)
     modes = list(res.mode)
     assert modes[-1] == "lock" and mode_changes(modes) <= 2  # at most one slip-direction change, one lock
-    t_lock = res.t[modes.index("lock")]
-    assert 1.5 < t_lock < 2.0  # the thesis: about 1.8 s
+    k = modes.index("lock")
+    assert 1.5 < res.t[k] < 2.0  # the thesis: about 1.8 s
+    teff = res.y[:, list(res.output_names).index("Teff")]
+    assert abs(teff[k] - teff[k - 1]) < 0.5  # N m: the lock-up phase matches the slip torque to (1.9)
     # before Tstart the EM alone drives: no clutch force, (almost) no ICE torque
     before = res.t < 1.0
     assert np.all(raw[before][:, 0] < 0.01) and np.all(raw[before][:, 2] == 0.0)
+
+
+@pytest.mark.parametrize("slip, torques", [(0.5, (80.0, 20.0)), (-0.5, (20.0, 80.0)), (2.0, (60.0, 40.0))],
+                         ids=["ice-ahead-pushes", "ice-behind-pulled", "wide-slip"])
+def test_synchronising_force_locks_without_a_step_of_teff(slip, torques):
+    """Where the clutch must close the slip (Tc_bar (1.9) of the slip's sign), it does so within about
+    sync_time sqrt|slip|, and the slip torque (1.7) meets the locked torque at the lock: Teff (1.6) steps
+    by J1 J2 / (J1 + J2) times the relative acceleration there, which vanishes with the slip."""
+    x0 = np.array([*torques, 0.0, 100.0 + slip, 100.0])
+    demand = DL.locked_torque_demand(*torques, x0[3], x0[4])
+    assert np.sign(demand) == np.sign(slip)
+    x0[2] = abs(demand) / (P.mu_slip * P.friction_radius)  # slipping at the locked torque: no closing yet
+
+    def controller(t, x):
+        if x[3] == x[4]:  # locked: (7.25)
+            return np.array([*torques, lock_force(DL, x, 1.5, 100.0)])
+        return np.array([*torques, synchronising_force(DL, x, 0.05, torques)])
+
+    res = DL.simulate(x0, 0.3, 1e-3, controller=controller, mode="slip+" if slip > 0 else "slip-")
+    modes = list(res.mode)
+    assert modes[-1] == "lock" and mode_changes(modes) == 1
+    k = modes.index("lock")
+    assert res.t[k] < 2 * 0.05 * np.sqrt(abs(slip))
+    teff = res.y[:, list(res.output_names).index("Teff")]
+    # a clutch closing the slip at a constant rate in the same time steps by m |slip| / t at the lock
+    constant_rate_step = P.J1 * P.J2 / (P.J1 + P.J2) * abs(slip) / res.t[k]
+    assert abs(teff[k] - teff[k - 1]) < 0.25 * constant_rate_step
+    assert np.all(np.sign(res.x[:k, 3] - res.x[:k, 4]) == np.sign(slip))  # closes from its side
+
+
+def test_synchronising_force_opens_when_the_locked_torque_alone_closes_the_slip():
+    """The ICE behind and pushing (Tc_bar > 0): any clutch force would speed the closing up, so Fax = 0."""
+    x = np.array([80.0, 20.0, 50.0, 99.5, 100.0])
+    assert DL.locked_torque_demand(80.0, 20.0, 99.5, 100.0) > 0
+    assert synchronising_force(DL, x, 0.05, (80.0, 20.0)) == 0.0
+    with pytest.raises(ValueError, match="sync_time"):
+        synchronising_force(DL, x, 0.0, (80.0, 20.0))
 
 
 def test_lockup_phase_splits_the_torque_by_the_top_left_weights():

@@ -33,14 +33,21 @@ def test_speed_study_short_run_before_lock_up():
 
 def test_speed_study_default_run_locks_and_reports_the_comparison():
     """The default scenario of Fig 7.1 to lock-up: modified DA locks near the thesis' 1.8 s."""
-    config = speed.Config(t_end=1.9, scenarios=["constant"], methods=["modified-da"], log_every=50)
-    (rec,), summary = _run(speed, config)
+    config = speed.Config(t_end=1.9, scenarios=["constant"], log_every=50)
+    (wp, rec), summary = _run(speed, config)
+    assert rec["method"] == "modified-da" and wp["method"] == "wpinv"
     assert rec["locked_at_end"] and abs(rec["t_lock"] - speed.THESIS_LOCK_DA) < 0.1
-    assert rec["mode_changes"] <= 2 and rec["command_violation"] == 0.0
-    assert 0 < rec["teff_step_at_lock"] <= rec["peak_jerk"] * config.controller_dt + 1e-9
+    for r in (wp, rec):
+        assert r["mode_changes"] <= 2 and r["command_violation"] == 0.0
+        assert 0 < r["teff_step_at_lock"] < 0.5  # N m: the slip torque meets (1.9) at the lock
+    # the thesis (7.1.2): slightly longer start-up, smaller torque jerks, much smoother clutch torque
+    assert wp["startup_duration"] < rec["startup_duration"] < wp["startup_duration"] + 0.1
+    assert rec["peak_jerk"] < wp["peak_jerk"] and rec["peak_jerk_window"] < wp["peak_jerk_window"]
+    assert rec["clutch_torque_peak_rate"] < wp["clutch_torque_peak_rate"]
     # the driver's demand is J2 r2' + k2 r2 = 50 N m for a constant 100 rad/s
     np.testing.assert_allclose(rec["demand"], 50.0)
-    assert summary["tables"]["Modified DA against WPINV"] == []
+    (ratios,) = summary["tables"]["Modified DA against WPINV"]
+    assert ratios["peak jerk DA / WPINV"] < 1 and ratios["peak clutch torque rate DA / WPINV"] < 1
 
 
 def test_dynamic_study_short_runs_both_references():
@@ -58,8 +65,8 @@ def test_dynamic_study_short_runs_both_references():
 def test_a_diverged_run_is_reported_as_such():
     rec = {"status": "diverged", "finite": False, "t_sync": None, "t_lock": None, "startup_duration": None,
            "locked_at_end": False, "teff_peak_deviation": 1.0, "teff_rms_deviation": 1.0, "peak_jerk": 1.0,
-           "peak_jerk_window": 1.0, "clutch_torque_variation": 1.0, "slip_energy": 1.0, "mode_changes": 0,
-           "command_violation": 0.0}
+           "peak_jerk_window": 1.0, "clutch_torque_variation": 1.0, "clutch_torque_peak_rate": 1.0,
+           "slip_energy": 1.0, "mode_changes": 0, "command_violation": 0.0}
     row = speed.metric_row(rec)
     assert row["status"] == "diverged" and row["lock-up at [s]"] == "n/a"
     other = {**rec, "status": "ok", "finite": True, "t_sync": 1.7, "t_lock": 1.8, "startup_duration": 0.8}
