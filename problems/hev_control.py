@@ -24,8 +24,12 @@ their low-level controllers report them, the two speeds) and return commands ins
   gradient, Tstart and Tramp (:class:`SpeedReference`);
 * the "driver's demand" of the pure speed control is the effective torque that keeps the EM shaft
   on its reference without start-up, ``J2 r2' + k2 r2 + Tload`` (:meth:`SpeedReference.demand`);
+* the lock-up phase of the pure speed control begins when the speeds first meet after Tstart (not
+  when the plant locks: an open clutch cannot lock), and while the clutch still slips its force is
+  :func:`synchronising_force` (the thesis gives the (1.9)-based force for the locked clutch only);
 * the tuning values the thesis names but does not give: the lock force factor ``delta_lock`` and
-  minimum ``F_min`` (7.25), ``delta_trans`` (7.24), the PI gains of Fig 7.9 (:class:`PIGains`).
+  minimum ``F_min`` (7.25), ``delta_trans`` (7.24), the PI gains of Fig 7.9 (:class:`PIGains`); and
+  ``sync_time`` of :func:`synchronising_force`, which the thesis does not have.
 """
 
 from __future__ import annotations
