@@ -45,7 +45,6 @@ from solvers.epa.options import (
     F_PROGRESS_TOL,
     F_RANK_TOL,
     F_VIOLATION_TOL,
-    FOPT_LEN,
     HEAD,
     I_C_VALID,
     I_DIAGONAL,
@@ -1380,7 +1379,10 @@ def _equal_singular_values(GB, tol):
     return True
 
 
-# --- Algorithm 1 -------------------------------------------------------------------------------------------
+# --- Algorithm 1, by phase as in solvers.epa.reference: setup (steps 1-2), the exterior-point iterations
+# (steps 3-4), the result (step 5). Each phase carves the views it uses from the workspaces: an array
+# passed into a function (inlined or not) costs its reference counting, about 12 ns an array, measured
+# on _rows_or_whole, so the phases take the workspaces and the caller's arrays, not each other's views.
 
 
 @njit(cache=True)
@@ -1398,167 +1400,164 @@ def epa_core(H, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, u_out):
     [y; 0]), and Qbar, N and A_in N (and scale) are formed only when u0 violates the constraints and
     the iterations start, so a problem whose u0 is feasible (6.2.1) never pays for them.
     Without general inequalities (p = 0) and from LAZY_FROM variables on, N is never formed whole:
-    only its rows of violated bounds, when first needed (_ensure_rows), kept while W and A_eq stay.
+    only its rows of violated bounds, when first needed (_rows_or_whole), kept while W and A_eq stay.
     x: hot-start x in, final x out. info[INFO_ALPHA]: the final alpha (the hot start's alpha_start when
     it is > 0); out: info[INFO_STATUS], [INFO_EXTERIOR], [INFO_GP], [INFO_NEWTON]: status, exterior
     iterations, gp iterations, Newton solves. Returns the status code (solvers.epa.options).
     """
-    m = H.shape[0]
+    lay = workspace_layout(H.shape[0], Aeq.shape[0], Ain.shape[0], iws[I_WINDOW])
+    code, c0, pen = _setup(H, cu, Aeq, beq, lb, ub, Ain, bin_, ws, iws, lay)  # steps 1-2
+    if code >= NOT_POSITIVE_DEFINITE:
+        ws[INFO + INFO_STATUS] = code
+        return code
+    if pen == 0.0:  # u0 feasible (6.2.1): done after step 2
+        return _finish_at_u0(lb, ub, ws, lay, u_out)
     k = Aeq.shape[0]
-    p = Ain.shape[0]
-    nk = m - k
-    rows = 2 * m + p
-    lay = workspace_layout(m, k, p, iws[I_WINDOW])
-    iopt, fopt, info, x_io = iws[:IOPT_LEN], ws[:FOPT_LEN], ws[INFO:INFO + INFO_LEN], ws[HEAD:HEAD + nk]
-    wscale = ws[WSCALE]
-    max_iter, newton_steps, window, gp_max_iter = iopt[I_MAX_ITER], iopt[I_NEWTON_STEPS], iopt[I_WINDOW], iopt[
-        I_GP_MAX_ITER]
-    refactor, gp_mode = iopt[I_REFACTOR], iopt[I_GP_MODE]
-    grad_tol, progress_tol, kappa_max = fopt[F_GRAD_TOL], fopt[F_PROGRESS_TOL], fopt[F_KAPPA_MAX]
-    alpha_init, f_offset_opt, hot_shrink = fopt[F_ALPHA_INIT], fopt[F_F_OFFSET], fopt[F_HOT_SHRINK]
-    hot_alpha, feas_tol, gp_tol, gp_shift = fopt[F_HOT_ALPHA_FACTOR], fopt[F_FEAS_TOL], fopt[F_GP_TOL], fopt[F_GP_SHIFT]
-    rank_tol, hot_alpha_min = fopt[F_RANK_TOL], fopt[F_HOT_ALPHA_MIN]
-    violation_tol, equal_sv_tol = fopt[F_VIOLATION_TOL], fopt[F_EQUAL_SV_TOL]
+    mode, scale = _iteration_setup(lb, ub, Ain, ws, iws, lay, k)
+    state = _exterior_iterations(lb, ub, Ain, ws, iws, lay, k, mode, scale, c0, pen)  # steps 3-4
+    return _finish(GB, Gv, lb, ub, ws, iws, lay, k, state, scale, u_out)  # step 5
 
-    # the setup's views (Qf, BWT, N and A_in N are reshaped only where used: ~20 ns a 2-D view, and a
-    # call ending at u0 uses none; the views of the iterations and of (6.33) likewise, ~30 ns a view)
-    L = ws[lay.L:lay.Qf].reshape(m, m)
-    RVt = ws[lay.RVt:lay.tau].reshape(k, m)
-    tau = ws[lay.tau:lay.N]
-    winvc = ws[lay.winvc:lay.u0]
-    u0 = ws[lay.u0:lay.u]
-    u = ws[lay.u:lay.tmp]
-    tmp = ws[lay.tmp:lay.y]
-    y = ws[lay.y:lay.bnull]
-    bnull = ws[lay.bnull:lay.r]
-    r = ws[lay.r:lay.x]
-    x = ws[lay.x:lay.Mt]
-    Mt = ws[lay.Mt:lay.zc].reshape(k, m)
-    zc = ws[lay.zc:lay.csave]
-    csave = ws[lay.csave:lay.qz]
-    qz = ws[lay.qz:lay.bw]
-    bw = ws[lay.bw:lay.zz]
-    zz_at = lay.zz
-    # u0 + N x: explicit N in loops (0) or through BLAS (1), or the lazy N (2) of _residuals_lazy
-    explicit = 1 if nk >= GEMV_FROM else 0
-    int_lay = int_workspace_layout(m)
-    rowok = iws[int_lay.rowok:int_lay.size]  # rows of the lazy N that are formed
-    o_iter = lay.iterations
 
-    # steps 1)-2): factorisations (only when W or Aeq changed) and u0. N (6.38) and A_in N are formed
-    # only when the iterations need them (see _nullspace): iopt[I_N_VALID] bit 1 marks N, bit 2 A_in N current
+@njit(cache=True, inline="always")
+def _setup(H, cu, Aeq, beq, lb, ub, Ain, bin_, ws, iws, lay):
+    """Steps 1-2: the factorisations that iopt[I_REFACTOR] asks for (W, A_eq: Cholesky of W and the QR
+    (6.35)-(6.37), _factor_problem; the state built on them invalidated), u0 (6.40), b_in - A_in u0 of the
+    rows (6.9c), and the residuals r, u = u0 and penalty v of x = 0. A session (nothing refactorised, m >=
+    SESSION_U0_FROM) takes u0 from the kept M and c_u parts. N (6.38) and A_in N wait for the iterations
+    (_iteration_setup): iopt[I_N_VALID] bit 1 marks N, bit 2 A_in N current. Returns (code, c0, v(0))."""
+    m, k = H.shape[0], Aeq.shape[0]
+    iopt = iws[:IOPT_LEN]
+    L, RVt = ws[lay.L:lay.Qf].reshape(m, m), ws[lay.RVt:lay.tau].reshape(k, m)
+    tau, winvc, u0, u, tmp = ws[lay.tau:lay.N], ws[lay.winvc:lay.u0], ws[lay.u0:lay.u], ws[lay.u:lay.tmp], ws[
+        lay.tmp:lay.y]
+    y, bnull, r = ws[lay.y:lay.bnull], ws[lay.bnull:lay.r], ws[lay.r:lay.x]
+    refactor = iopt[I_REFACTOR]
     if refactor & 3:
         iopt[I_S_VALID] = 0  # S belongs to the old N / A_in N
         iopt[I_N_VALID] &= 1 if refactor == REFACTOR_INEQUALITIES else 0
     if refactor & 1:
-        code = _factor_problem(H, wscale, Aeq, L, ws[lay.BWT:lay.RVt].reshape(m, k), RVt, tau,
-                               ws[lay.Qf:lay.BWT].reshape(m, m), rank_tol, tmp)
+        code = _factor_problem(H, ws[WSCALE], Aeq, L, ws[lay.BWT:lay.RVt].reshape(m, k), RVt, tau,
+                               ws[lay.Qf:lay.BWT].reshape(m, m), ws[F_RANK_TOL], tmp)
         if code >= NOT_POSITIVE_DEFINITE:
-            info[INFO_STATUS] = code
-            return code
+            return code, 0.0, 0.0
         iopt[I_DIAGONAL] = code  # 1: W (and L) diagonal
-        rowok[:] = 0
+        int_lay = int_workspace_layout(m)
+        iws[int_lay.rowok:int_lay.size] = 0  # no row of the lazy N is formed
         iopt[I_M_VALID] = 0
         iopt[I_C_VALID] = 0
-    # lazy only right after a factorisation: a call reusing it (a session) forms N once and keeps it
-    mode = 2 if p == 0 and m >= LAZY_FROM and refactor & 1 and not iopt[I_N_VALID] & 1 else explicit
     diagonal = iopt[I_DIAGONAL] == 1
     if refactor == 0 and m >= SESSION_U0_FROM:  # a session: u0 from the kept M and c_u parts
+        Mt, csave = ws[lay.Mt:lay.zc].reshape(k, m), ws[lay.csave:lay.qz]
+        qz, bw = ws[lay.qz:lay.bw], ws[lay.bw:lay.zz]
         if iopt[I_M_VALID] == 0:
             _session_basis(L, diagonal, RVt, tau, Mt, tmp)
             iopt[I_M_VALID] = 1
         if iopt[I_C_VALID] == 0 or not _same(cu, csave):
-            ws[zz_at] = _session_c(cu, Aeq, L, diagonal, RVt, tau, winvc, zc, qz, bw, csave, tmp)
+            ws[lay.zz] = _session_c(cu, Aeq, L, diagonal, RVt, tau, winvc, ws[lay.zc:lay.csave], qz, bw, csave, tmp)
             iopt[I_C_VALID] = 1
-        c0 = _session_u0(cu, beq, RVt, Mt, winvc, qz, bw, ws[zz_at], y, u0)
+        c0 = _session_u0(cu, beq, RVt, Mt, winvc, qz, bw, ws[lay.zz], y, u0)
     else:
         c0 = _initial_solution(cu, Aeq, beq, L, diagonal, RVt, tau, winvc, y, u0, tmp, u)  # u: scratch here
         iopt[I_C_VALID] = 0  # winvc is this call's
-    for q in range(p):  # b of the A_in rows: b_in - A_in u0
+    for q in range(Ain.shape[0]):  # b of the A_in rows: b_in - A_in u0
         s = bin_[q]
         for i in range(m):
             s -= Ain[q, i] * u0[i]
         bnull[q] = s
-    pen = _violations_at_u0(u0, lb, ub, bnull, u, r)  # r and u = u0 + N x of x = 0
-    if pen == 0.0:  # u0 feasible (6.2.1): done after step 1
-        for i in range(m):
-            u_out[i] = min(max(u0[i], lb[i]), ub[i])
-        for j in range(nk):
-            x_io[j] = 0.0
-        info[:] = 0.0
-        return SOLVED
-    Qf = ws[lay.Qf:lay.BWT].reshape(m, m)
-    BWT = ws[lay.BWT:lay.RVt].reshape(m, k)
-    N = ws[lay.N:lay.AinN].reshape(m, nk)
-    AinN = ws[lay.AinN:lay.winvc].reshape(p, nk)
-    rows_max = int(LAZY_ROWS * k) + 1
-    if mode == 2:
-        mode = _rows_or_whole(explicit, r, L, diagonal, RVt, tau, N, rowok, rows_max, BWT, Qf, Ain, AinN, tmp,
-                              ws[o_iter:], iopt)
-    elif iopt[I_N_VALID] != 3:
-        _nullspace(L, BWT, RVt, tau, Qf, N, Ain, AinN, tmp, ws[o_iter:], iopt)
+    return 0, c0, _violations_at_u0(u0, lb, ub, bnull, u, r)
+
+
+@njit(cache=True, inline="always")
+def _finish_at_u0(lb, ub, ws, lay, u_out):
+    """The result of a call whose u0 is feasible: u0 (clipped to the box by rounding), x = 0, no counts."""
+    for i in range(u_out.shape[0]):
+        u_out[i] = min(max(ws[lay.u0 + i], lb[i]), ub[i])
+    for j in range(lay.L - HEAD):  # x, the head's last slots
+        ws[HEAD + j] = 0.0
+    for j in range(INFO_LEN):
+        ws[INFO + j] = 0.0
+    return SOLVED
+
+
+@njit(cache=True, inline="always")
+def _iteration_setup(lb, ub, Ain, ws, iws, lay, k):
+    """What the iterations read of the nullspace (6.38): N and A_in N formed (_nullspace) unless current,
+    or in the lazy mode only the rows of N that the violations at x = 0 need; and the scale of the
+    relative tolerances, 1 + max |b_i| over the finite rows of (6.9d) (EPAOptions). Returns (residual mode,
+    scale); the mode: explicit N in loops (0) or through BLAS (1), or the lazy N (2), used only right
+    after a factorisation (a call reusing it, a session, forms N once and keeps it). The views are
+    carved only where used (a session's N is current) and u0, b are read by offset (~15 ns a view)."""
+    m, p = lb.shape[0], Ain.shape[0]
+    nk = m - k
+    iopt = iws[:IOPT_LEN]
+    mode = 1 if nk >= GEMV_FROM else 0
+    lazy = p == 0 and m >= LAZY_FROM and iopt[I_REFACTOR] & 1 and not iopt[I_N_VALID] & 1
+    if lazy or iopt[I_N_VALID] != 3:
+        L, RVt, tau = ws[lay.L:lay.Qf].reshape(m, m), ws[lay.RVt:lay.tau].reshape(k, m), ws[lay.tau:lay.N]
+        Qf, BWT = ws[lay.Qf:lay.BWT].reshape(m, m), ws[lay.BWT:lay.RVt].reshape(m, k)
+        N, AinN = ws[lay.N:lay.AinN].reshape(m, nk), ws[lay.AinN:lay.winvc].reshape(p, nk)
+        tmp, scratch = ws[lay.tmp:lay.y], ws[lay.iterations:]
+        if lazy:
+            int_lay = int_workspace_layout(m)
+            mode = _rows_or_whole(mode, ws[lay.r:lay.x], L, iopt[I_DIAGONAL] == 1, RVt, tau, N,
+                                  iws[int_lay.rowok:int_lay.size], int(LAZY_ROWS * k) + 1, BWT, Qf, Ain, AinN, tmp,
+                                  scratch, iopt)
+        else:
+            _nullspace(L, BWT, RVt, tau, Qf, N, Ain, AinN, tmp, scratch, iopt)
     scale = 0.0
     for i in range(m):
         if np.isfinite(ub[i]):
-            scale = max(scale, abs(ub[i] - u0[i]))
+            scale = max(scale, abs(ub[i] - ws[lay.u0 + i]))
         if np.isfinite(lb[i]):
-            scale = max(scale, abs(u0[i] - lb[i]))
+            scale = max(scale, abs(ws[lay.u0 + i] - lb[i]))
     for q in range(p):
-        if np.isfinite(bnull[q]):
-            scale = max(scale, abs(bnull[q]))
-    scale += 1.0
+        if np.isfinite(ws[lay.bnull + q]):
+            scale = max(scale, abs(ws[lay.bnull + q]))
+    return mode, scale + 1.0
 
-    for j in range(nk):
-        x[j] = 0.0
-    xn = ws[lay.xn:lay.grad]
-    grad = ws[lay.grad:lay.step]
-    step = ws[lay.step:lay.Hp]
-    Hp = ws[lay.Hp:lay.Lh].reshape(nk, nk)
-    Lh = ws[lay.Lh:lay.hist].reshape(nk, nk)
-    hist = ws[lay.hist:lay.S]
-    S = ws[lay.S:lay.violated].reshape(nk, nk)
-    violated = ws[lay.violated:lay.gather]
+
+@njit(cache=True, inline="always")
+def _exterior_iterations(lb, ub, Ain, ws, iws, lay, k, mode, scale, c0, pen):
+    """Steps 3-4 of Algorithm 1 from x = 0 or the hot start (x in the workspace's x; u, r and pen belong to
+    x = 0 on entry). The Newton steps of 4.1) are written in the loop (no function boundary on every
+    step). Returns (exterior iterations, converged, alpha_ok, Newton solves, residual mode, whether r
+    holds x's residuals)."""
+    m, p = lb.shape[0], Ain.shape[0]
+    nk = m - k
+    iopt, int_lay = iws[:IOPT_LEN], int_workspace_layout(m)
+    diagonal, rowok = iopt[I_DIAGONAL] == 1, iws[int_lay.rowok:int_lay.size]
+    explicit, rows_max = (1 if nk >= GEMV_FROM else 0), int(LAZY_ROWS * k) + 1
+    L, RVt, tau = ws[lay.L:lay.Qf].reshape(m, m), ws[lay.RVt:lay.tau].reshape(k, m), ws[lay.tau:lay.N]
+    Qf, BWT = ws[lay.Qf:lay.BWT].reshape(m, m), ws[lay.BWT:lay.RVt].reshape(m, k)
+    N, AinN = ws[lay.N:lay.AinN].reshape(m, nk), ws[lay.AinN:lay.winvc].reshape(p, nk)
+    u0, u, tmp, bnull, r = ws[lay.u0:lay.u], ws[lay.u:lay.tmp], ws[lay.tmp:lay.y], ws[lay.bnull:lay.r], ws[
+        lay.r:lay.x]
+    x, xn, hist, grad, step = ws[lay.x:lay.Mt], ws[lay.xn:lay.grad], ws[lay.hist:lay.S], ws[lay.grad:lay.step], ws[
+        lay.step:lay.Hp]
+    Hp, Lh = ws[lay.Hp:lay.Lh].reshape(nk, nk), ws[lay.Lh:lay.hist].reshape(nk, nk)
+    S, violated = ws[lay.S:lay.violated].reshape(nk, nk), ws[lay.violated:lay.gather]
     gather = ws[lay.gather:lay.gather + (m + p) * nk].reshape(m + p, nk) if nk >= BLAS_FROM else Hp
     low_rows = ws[lay.gather:lay.gather + (m + p) * nk].reshape(m + p, nk)  # Av of _low_rank_point
-    o_free = lay.free  # scratch during the iterations (the gradient projection's views after them)
-    f_offset = max(0.0, -c0) + f_offset_opt
-
-    # step 3): initial values (6.3.5)
-    alpha_start = info[INFO_ALPHA] if iopt[I_HOT] == 1 else 0.0
-    if alpha_start > 0.0:
-        for j in range(nk):
-            x[j] = hot_shrink * x_io[j]
-        alpha = max(hot_alpha * alpha_start, hot_alpha_min)
-        alpha_ok = max(alpha_init, 2.0 * alpha)
-        pen = _residuals_of(mode, x, u0, N, lb, ub, AinN, bnull, u, r, L, diagonal, RVt, tau)
-        if mode == 2:
-            mode = _rows_or_whole(explicit, r, L, diagonal, RVt, tau, N, rowok, rows_max, BWT, Qf, Ain, AinN,
-                                  tmp, ws[o_free:], iopt)
-    else:
-        alpha_ok = alpha_init
-        alpha = min(0.5 * alpha_ok, pen / (c0 + f_offset))
-    for j in range(nk):
-        hist[j] = x[j]
-    n_hist = 1
-
-    newton_total = 0
+    scratch = ws[lay.free:]  # free during the iterations (the gradient projection's views after them)
+    kappa_max, grad_stop = ws[F_KAPPA_MAX], ws[F_GRAD_TOL] * scale
+    f_offset = max(0.0, -c0) + ws[F_F_OFFSET]  # f+(x) = f(x) + f_offset of (6.43), EPAOptions.f_offset
+    alpha, alpha_ok, hot = _initial_alpha(x, ws, iopt, c0 + f_offset, pen)  # step 3)
     # S = 2 A'VA of the marked violated set survives a call while N and A_in N stay (the next call of
     # a closed loop then updates it by the rows whose violation changed instead of forming it anew)
-    s_valid = refactor == 0 and iopt[I_S_VALID] == 1
-    converged = False
-    it = 0
-    r_is_x = True  # r, u and pen belong to x (not to a discarded Newton point): no need to recompute them
-    for it in range(1, max_iter + 1):  # noqa: B007 - the count is read after the loop
-        # 4.1) Newton steps from x for the current alpha; x's residuals are in r
-        for j in range(nk):
+    s_valid = iopt[I_REFACTOR] == 0 and iopt[I_S_VALID] == 1
+    n_hist, newton_total, converged, it = 1, 0, False, 0
+    _copy(x, hist)
+    r_is_x = not hot  # r, u and pen belong to x (not to a discarded Newton point, nor x = 0 before a hot start)
+    for it in range(1, iopt[I_MAX_ITER] + 1):  # noqa: B007 - the count is read after the loop
+        for j in range(nk):  # 4.1) Newton steps (6.41)-(6.42) from x for the current alpha
             xn[j] = x[j]
-        success = False
         if not r_is_x:
             pen = _residuals_of(mode, xn, u0, N, lb, ub, AinN, bnull, u, r, L, diagonal, RVt, tau)
             if mode == 2:  # (see _rows_or_whole)
-                mode = _rows_or_whole(explicit, r, L, diagonal, RVt, tau, N, rowok, rows_max, BWT, Qf, Ain,
-                                      AinN, tmp, ws[o_free:], iopt)
-        for _s in range(newton_steps):
+                mode = _rows_or_whole(explicit, r, L, diagonal, RVt, tau, N, rowok, rows_max, BWT, Qf, Ain, AinN,
+                                      tmp, scratch, iopt)
+        r_is_x = False
+        for _s in range(iopt[I_NEWTON_STEPS]):
             newton_total += 1
             nv = _violated_count(r)
             if 2 * nv <= nk:  # few violated rows: the nv x nv form of the same Newton point
@@ -1580,76 +1579,136 @@ def epa_core(H, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, u_out):
                     xn[j] -= step[j]
             pen = _residuals_of(mode, xn, u0, N, lb, ub, AinN, bnull, u, r, L, diagonal, RVt, tau)
             if mode == 2:  # (see _rows_or_whole)
-                mode = _rows_or_whole(explicit, r, L, diagonal, RVt, tau, N, rowok, rows_max, BWT, Qf, Ain,
-                                      AinN, tmp, ws[o_free:], iopt)
-            if _gradient(xn, alpha, N, AinN, r, grad) < grad_tol * scale:
-                success = True
+                mode = _rows_or_whole(explicit, r, L, diagonal, RVt, tau, N, rowok, rows_max, BWT, Qf, Ain, AinN,
+                                      tmp, scratch, iopt)
+            if _gradient(xn, alpha, N, AinN, r, grad) < grad_stop:  # xn minimises P_alpha: success
+                r_is_x = True
                 break
-        r_is_x = success
-        # 4.2) penalty parameter (6.43) / (6.44)
-        if success:
-            for j in range(nk):
-                x[j] = xn[j]
+        if r_is_x:  # 4.2) penalty parameter (6.43), then 4.3) the stopping criteria on x's residuals in r
             alpha_ok = alpha
-            xx = 0.0
-            for j in range(nk):
-                xx += x[j] * x[j]
-            alpha = max(min(0.5 * alpha, pen / (xx + c0 + f_offset)), 2.2250738585072014e-308)
-        else:
-            alpha = 0.5 * (alpha_ok + alpha)
-        # 4.3) stopping criteria (see reference._converged); r holds x's residuals after a success
-        if success:
-            slot = (n_hist % (window + 1)) * nk  # ring buffer of the successful iterates
-            for j in range(nk):
-                hist[slot + j] = x[j]
             n_hist += 1
-            worst = 0.0
-            for i in range(rows):
-                if r[i] > worst:
-                    worst = r[i]
-            if worst <= violation_tol * scale:
-                converged = True
+            alpha, converged = _accept(ws, lay, nk, alpha, pen, c0, f_offset, n_hist, iopt[I_WINDOW], scale)
+            if converged:
                 break
-            if n_hist > window:
-                old = ((n_hist - 1 - window) % (window + 1)) * nk
-                dmax = 0.0
-                for j in range(nk):
-                    dmax = max(dmax, abs(x[j] - hist[old + j]))
-                if dmax <= progress_tol * scale:
-                    converged = True
-                    break
+        else:  # 4.2) (6.44)
+            alpha = 0.5 * (alpha_ok + alpha)
+    return it, converged, alpha_ok, newton_total, mode, r_is_x
 
-    # step 5): result and infeasibility handling
-    if not r_is_x:
-        pen = _residuals_of(mode, x, u0, N, lb, ub, AinN, bnull, u, r, L, diagonal, RVt, tau)
+
+@njit(cache=True, inline="always")
+def _initial_alpha(x, ws, iopt, f_plus, pen):
+    """Step 3) (6.3.5): the hot start from the last call, x = delta_1 x_last and alpha_1 = max(delta_2
+    alpha_last, hot_alpha_min), or the cold start x = 0, alpha_1 = min(alpha_0 / 2, v(0) / f+(0)).
+    Returns (alpha_1, alpha_ok, whether x is the hot start's)."""
+    nk = x.shape[0]
+    alpha_last = ws[INFO + INFO_ALPHA] if iopt[I_HOT] == 1 else 0.0
+    if alpha_last > 0.0:
+        shrink = ws[F_HOT_SHRINK]
+        for j in range(nk):
+            x[j] = shrink * ws[HEAD + j]
+        alpha = max(ws[F_HOT_ALPHA_FACTOR] * alpha_last, ws[F_HOT_ALPHA_MIN])
+        return alpha, max(ws[F_ALPHA_INIT], 2.0 * alpha), True
+    _fill(x, 0.0)
+    alpha_ok = ws[F_ALPHA_INIT]
+    return min(0.5 * alpha_ok, pen / f_plus), alpha_ok, False
+
+
+@njit(cache=True, inline="always")
+def _accept(ws, lay, nk, alpha, pen, c0, f_offset, n_hist, window, scale):
+    """4.2)-4.3) after a successful iteration, on the workspace by offset (no views: this runs on every
+    iteration): x = xn; alpha = min(alpha / 2, v(x) / f+(x)) (6.43), f+(x) = x'x + c0 + f_offset (Q = I, c = 0),
+    kept above the smallest normal number; x, the n_hist-th success, into the ring buffer of the last
+    window + 1; the stop (see reference._converged): x violates (6.9b) by at most violation_tol * scale,
+    or moved at most progress_tol * scale (max norm) over the last window successes (6.3.1).
+    Returns (alpha, stop)."""
+    slot = lay.hist + ((n_hist - 1) % (window + 1)) * nk
+    xx = 0.0
+    for j in range(nk):
+        xj = ws[lay.xn + j]
+        ws[lay.x + j] = xj
+        ws[slot + j] = xj
+        xx += xj * xj
+    alpha = max(min(0.5 * alpha, pen / (xx + c0 + f_offset)), 2.2250738585072014e-308)
     worst = 0.0
-    for i in range(rows):
+    for i in range(lay.r, lay.x):
+        if ws[i] > worst:
+            worst = ws[i]
+    if worst <= ws[F_VIOLATION_TOL] * scale:
+        return alpha, True
+    if n_hist <= window:
+        return alpha, False
+    old = lay.hist + ((n_hist - 1 - window) % (window + 1)) * nk
+    dmax = 0.0
+    for j in range(nk):
+        dmax = max(dmax, abs(ws[lay.x + j] - ws[old + j]))
+    return alpha, dmax <= ws[F_PROGRESS_TOL] * scale
+
+
+@njit(cache=True, inline="always")
+def _finish(GB, Gv, lb, ub, ws, iws, lay, k, state, scale, u_out):
+    """Step 5): u_out = x's u projected onto the box (6.15), x kept for a hot start, and the status: solved
+    when u is feasible to feas_tol * scale and the iterations converged; for an unattainable v the
+    gradient projection (6.33) to the box-feasible minimiser of ||GB u - Gv||^2 when iopt[I_GP_MODE]
+    asks for it (always, or "auto": unless GB has equal singular values). Writes the info slots."""
+    it, converged, alpha_ok, newton_total, mode, r_is_x = state
+    m = lb.shape[0]
+    nk, p = m - k, lay.r - lay.bnull
+    iopt = iws[:IOPT_LEN]
+    x, u, r = ws[lay.x:lay.Mt], ws[lay.u:lay.tmp], ws[lay.r:lay.x]
+    if not r_is_x:
+        _residuals_of(mode, x, ws[lay.u0:lay.u], ws[lay.N:lay.AinN].reshape(m, nk), lb, ub,
+                      ws[lay.AinN:lay.winvc].reshape(p, nk), ws[lay.bnull:lay.r], u, r, ws[lay.L:lay.Qf].reshape(m, m),
+                      iopt[I_DIAGONAL] == 1, ws[lay.RVt:lay.tau].reshape(k, m), ws[lay.tau:lay.N])
+    worst = 0.0
+    for i in range(r.shape[0]):
         if r[i] > worst:
             worst = r[i]
     for i in range(m):
         u_out[i] = min(max(u[i], lb[i]), ub[i])  # (6.15)
-    for j in range(nk):
-        x_io[j] = x[j]
+    _copy(x, ws[HEAD:HEAD + nk])
     gp_it = 0
-    if worst <= feas_tol * scale:
+    if worst <= ws[F_FEAS_TOL] * scale:
         status = SOLVED if converged else MAX_ITER
     else:
         status = INFEASIBLE if converged else MAX_ITER
-        if k > 0 and (gp_mode == 1 or (gp_mode == 2 and not _equal_singular_values(GB, equal_sv_tol))):
-            G = ws[lay.gather:lay.gather + m * m].reshape(m, m)
-            Gs = ws[lay.Gs:lay.Ls].reshape(m, m)
-            Ls = ws[lay.Ls:lay.cG].reshape(m, m)
-            cG, uc, uH, g = ws[lay.cG:lay.uc], ws[lay.uc:lay.uH], ws[lay.uH:lay.g], ws[lay.g:lay.gd]
-            gd, gt, gc = ws[lay.gd:lay.gt], ws[lay.gt:lay.gc], ws[lay.gc:lay.cs]
-            cs, ps = ws[lay.cs:lay.ps], ws[lay.ps:lay.size]
-            gp_ints = iws[int_lay.gp:int_lay.rowok]
-            gp_it, gp_ok = _gradient_projection(GB, Gv, u_out, lb, ub, k, gp_max_iter, gp_tol, gp_shift, G,
-                                                cG, uc, uH, g, gd, gt, gc, gp_ints, Gs, Ls, cs, ps)
+        gp_mode = iopt[I_GP_MODE]
+        if k > 0 and (gp_mode == 1 or (gp_mode == 2 and not _equal_singular_values(GB, ws[F_EQUAL_SV_TOL]))):
+            int_lay = int_workspace_layout(m)
+            gp_it, gp_ok = _unattainable(GB, Gv, lb, ub, ws, lay, iws[int_lay.gp:int_lay.rowok], iopt[I_GP_MAX_ITER],
+                                         u_out)
             if not gp_ok:
                 status = MAX_ITER
+    info = ws[INFO:INFO + INFO_LEN]
     info[INFO_ALPHA] = alpha_ok
     info[INFO_STATUS] = status
     info[INFO_EXTERIOR] = it
     info[INFO_GP] = gp_it
     info[INFO_NEWTON] = newton_total
     return status
+
+
+@njit(cache=True, inline="always")
+def _unattainable(GB, Gv, lb, ub, ws, lay, gp_ints, gp_max_iter, u):
+    """The gradient projection (6.33) from u (in/out) in its region of the workspace; (iterations, converged)."""
+    m = u.shape[0]
+    G = ws[lay.gather:lay.gather + m * m].reshape(m, m)
+    Gs, Ls = ws[lay.Gs:lay.Ls].reshape(m, m), ws[lay.Ls:lay.cG].reshape(m, m)
+    cG, uc, uH, g = ws[lay.cG:lay.uc], ws[lay.uc:lay.uH], ws[lay.uH:lay.g], ws[lay.g:lay.gd]
+    gd, gt, gc = ws[lay.gd:lay.gt], ws[lay.gt:lay.gc], ws[lay.gc:lay.cs]
+    cs, ps = ws[lay.cs:lay.ps], ws[lay.ps:lay.size]
+    return _gradient_projection(GB, Gv, u, lb, ub, GB.shape[0], gp_max_iter, ws[F_GP_TOL], ws[F_GP_SHIFT], G, cG,
+                                uc, uH, g, gd, gt, gc, gp_ints, Gs, Ls, cs, ps)
+
+
+@njit(cache=True, inline="always")
+def _copy(src, dst):
+    """dst[:n] = src, n = len(src), as a loop (a slice assignment between views of one workspace also
+    tests them for overlap)."""
+    for j in range(src.shape[0]):
+        dst[j] = src[j]
+
+
+@njit(cache=True, inline="always")
+def _fill(a, value):
+    for j in range(a.shape[0]):
+        a[j] = value
