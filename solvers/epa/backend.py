@@ -1,8 +1,11 @@
 """EPA as a backend of :mod:`workbench.qp` (entry point ``epa``).
 
 The QP ``min 1/2 x'Hx + g'x s.t. A_eq x = b_eq, A_in x <= b_in, lb <= x <= ub`` is (6.2) with
-(6.65) for W = H/2 and c_u = g. EPA needs H positive definite (a strictly convex QP) and A_eq of
-full row rank; otherwise it raises NotConvexError / RankError. Equalities + box + general
+(6.65) for W = H/2 and c_u = g. EPA needs H positive definite (a strictly convex QP): a
+semidefinite H raises NotConvexError (EPA's nullspace method needs the Cholesky factor of W, (6.35);
+a proximal-point loop around it was not built), and so does a badly scaled H unless Jacobi scaling
+makes it well conditioned. Dependent equality rows are dropped when consistent ("infeasible" when
+not, one-shot solves; a session raises RankError). Equalities + box + general
 inequalities are handled; when the constraints are inconsistent the status is "infeasible" and x is
 the compromise of 6.2.4: x*_E projected onto the box (6.15), followed by the gradient projection
 (6.33) to the box-feasible x minimising ||A_eq x - b_eq||^2 (Wv = I) when the singular values of A_eq
@@ -19,10 +22,13 @@ from __future__ import annotations
 import time
 
 import numpy as np
+import scipy.linalg
 
 from solvers.epa.engine import EPAEngine, cold_engine, core_available, counts_info
 from solvers.epa.options import DEFAULT_OPTIONS, INFO_EXTERIOR, INFO_GP, STATUS_NAMES, EPAOptions
-from workbench.qp import CHANGED_ONE, QP, Capabilities, Solution
+from solvers.qp._base import jacobi_scaling, scaled_hessian
+from workbench.errors import NotConvexError, RankError
+from workbench.qp import CHANGED_ONE, QP, Capabilities, Solution, Status
 
 __all__ = ["EPABackend", "EPASession"]
 
@@ -60,8 +66,26 @@ class EPABackend:
 
     def solve(self, qp: QP, warm_start: np.ndarray | None = None, **options) -> Solution:
         """One cold solve (the workspace of this size is reused, nothing else). ``warm_start`` is
-        accepted and ignored: EPA starts from its own initial solution (6.36)."""
+        accepted and ignored: EPA starts from its own initial solution (6.36). Two inputs that the
+        core rejects are solved after a transformation (no cost on the other calls): a positive H whose
+        Cholesky factor the core finds numerically singular, after Jacobi scaling (x = d y,
+        :func:`solvers.qp._base.jacobi_scaling`), for QPs without general inequalities only (with them,
+        the scaled solve stopped "solved" above the optimum on 10 of 60 badly scaled corpus QPs: the
+        penalty's rows keep their scale, so NotConvexError is the honest answer there); dependent
+        equality rows, without the dependent rows when they are consistent, else "infeasible"
+        (:func:`independent_rows`)."""
         start = time.perf_counter()
+        try:
+            return self._solve(qp, options, start)
+        except NotConvexError:
+            d = jacobi_scaling(qp.H) if qp.A_in.shape[0] == 0 else None
+            if d is None:  # not positive, not badly scaled, or with general inequalities (see above)
+                raise
+            return _unscaled(self._solve(_jacobi_scaled(qp, d), options, start), d, qp)
+        except RankError:
+            return self._solve_independent(qp, options, start)
+
+    def _solve(self, qp: QP, options: dict, start: float) -> Solution:
         if not options:
             size = qp.A_eq.shape + qp.A_in.shape  # (k, n, p, n)
             engine = self._plain.get(size)
@@ -76,8 +100,60 @@ class EPABackend:
         out = engine.solve(qp.H, 0.5, qp.g, qp.A_eq, qp.b_eq, qp.lb, qp.ub, qp.A_in, qp.b_in, qp.A_eq, qp.b_eq)
         return _solution(out, qp, time.perf_counter() - start)
 
+    def _solve_independent(self, qp: QP, options: dict, start: float) -> Solution:
+        """The QP without its dependent equality rows (RankError from the core): solved when the rows
+        dropped are consistent with the kept ones, "infeasible" (with the reduced problem's point, in
+        the box) when they are not; a RankError again if no row can be dropped."""
+        keep, consistent = independent_rows(qp.A_eq, qp.b_eq)
+        if keep.size == qp.A_eq.shape[0]:
+            raise RankError("A_eq: expected full row rank; the equality constraints are linearly dependent "
+                            "at the core's tolerance but not at the rank-revealing QR's")
+        reduced = QP(qp.H, qp.g, qp.A_eq[keep], qp.b_eq[keep], qp.A_in, qp.b_in, qp.lb, qp.ub, check_convexity=False)
+        sol = self.solve(reduced, **options)
+        status = sol.status if consistent else Status.INFEASIBLE
+        return Solution(sol.x, status, sol.iterations, time.perf_counter() - start, 0.0, "epa", sol.raw,
+                        {**sol.info, "dropped_equality_rows": int(qp.A_eq.shape[0] - keep.size)}, None, qp)
+
     def session(self, qp: QP, **options) -> EPASession:
         return EPASession(qp, **options)
+
+
+#: Relative tolerances of :func:`independent_rows`: a row of A_eq is dependent when its pivot in the
+#: rank-revealing QR is below DEPENDENT_ROW_TOL of the largest; the dropped rows are consistent when
+#: their right-hand side is the combination of the kept ones' to CONSISTENT_ROW_TOL of its magnitude.
+DEPENDENT_ROW_TOL = 1e-10
+CONSISTENT_ROW_TOL = 1e-9
+
+
+def independent_rows(A_eq: np.ndarray, b_eq: np.ndarray) -> tuple[np.ndarray, bool]:
+    """(indices of a maximal set of independent rows of A_eq, in their order; whether the other rows'
+    b_eq agree). The rows come from the column-pivoted QR of A_eq' (rank-revealing: |R_jj| decrease);
+    a dropped row a_d = C A_k (least squares) is consistent when |b_d - C b_k| <= CONSISTENT_ROW_TOL
+    (|b_d| + |C| |b_k|), i.e. to rounding of the data, whatever its scale."""
+    _, R, pivots = scipy.linalg.qr(A_eq.T, mode="economic", pivoting=True)
+    pivot_size = np.abs(np.diagonal(R))
+    rank = int(np.sum(pivot_size > DEPENDENT_ROW_TOL * pivot_size[0])) if pivot_size.size else 0
+    keep, drop = np.sort(pivots[:rank]), np.sort(pivots[rank:])
+    if drop.size == 0:
+        return keep, True
+    C = np.linalg.lstsq(A_eq[keep].T, A_eq[drop].T, rcond=None)[0].T
+    miss = np.abs(b_eq[drop] - C @ b_eq[keep])
+    size = np.abs(b_eq[drop]) + np.abs(C) @ np.abs(b_eq[keep])
+    return keep, bool(np.all(miss <= CONSISTENT_ROW_TOL * np.maximum(size, np.finfo(float).tiny)))
+
+
+def _jacobi_scaled(qp: QP, d: np.ndarray) -> QP:
+    """The QP in y = x / d (d from jacobi_scaling): Hessian dHd, gradient d g, columns of the constraint
+    matrices times d, bounds divided by d."""
+    return QP(scaled_hessian(qp.H, d), d * qp.g, qp.A_eq * d, qp.b_eq, qp.A_in * d, qp.b_in, qp.lb / d, qp.ub / d,
+              check_convexity=False)
+
+
+def _unscaled(sol: Solution, d: np.ndarray, qp: QP) -> Solution:
+    """The Solution of the Jacobi-scaled QP mapped back to x = d y (for the original qp)."""
+    x = None if sol.x is None else d * sol.x
+    return Solution(x, sol.status, sol.iterations, sol.solve_time, 0.0, "epa", sol.raw,
+                    {**sol.info, "jacobi_scaled": True}, None, qp)
 
 
 def _plain_engine(m: int, k: int, p: int) -> EPAEngine:
