@@ -9,6 +9,12 @@ Origin: DA scales about u = 0 and therefore needs 0 in the box. When 0 is outsid
 forms use the shift (8.47)-(8.49) to the box centre (u' = u + du, du = -(umax + umin)/2,
 v' = v + B du); then the direction of v - B u_c (u_c the centre) is what is preserved. Our choice,
 documented and tested.
+
+Statuses (``AllocationProblem.checked_status``): DA claims "solved" for t >= 1 (B u = v by construction;
+a miss is a "numerical_error") and "infeasible" for t < 1, with its certificate: the facet normal n
+with n'v > h(n) (geometric form) or the LP's dual direction (LP form); the check verifies it, and the
+LP form falls back to the attainability LP. A t < 1 nothing confirms (a nearly rank-deficient B, whose
+facet normals are ill-determined) is "inexact", never a false "infeasible".
 """
 
 from __future__ import annotations
@@ -20,7 +26,7 @@ import numpy as np
 from scipy.linalg import null_space
 from scipy.optimize import linprog
 
-from solvers.pinv import STATUS_RTOL, _check_full_rank, _inverse_sqrt, _start, _weight
+from solvers.pinv import _check_full_rank, _inverse_sqrt, _start, _weight
 from workbench.allocation import AllocationProblem, AllocationResult
 from workbench.errors import InvalidValueError
 from workbench.factorization import facet_normals, support
@@ -47,11 +53,17 @@ def boundary_scale(B, umin, umax, v) -> tuple[float, np.ndarray]:
     column is not parallel to the facet at the bound picked by sign(n'b_i); the k - 1 (or more, for
     degenerate B) remaining ones solve B_S u_S = t v - B_F u_F. Returns (inf, 0) for v = 0.
     """
+    return _boundary(B, umin, umax, v)[:2]
+
+
+def _boundary(B, umin, umax, v) -> tuple[float, np.ndarray, np.ndarray | None]:
+    """:func:`boundary_scale` and the facet normal n it stopped at (None for v = 0): with t < 1,
+    n'v > h(n) is the certificate that v is unattainable (verified by the status check)."""
     normals = facet_normals(B)
     nv = normals @ v
     pos = nv > 1e-14 * max(1.0, float(np.abs(nv).max(initial=0.0)))
     if not pos.any():
-        return np.inf, np.zeros(B.shape[1])
+        return np.inf, np.zeros(B.shape[1]), None
     cand = np.flatnonzero(pos)
     h = support(B, umin, umax, normals[cand])
     ratios = h / nv[cand]
@@ -64,18 +76,20 @@ def boundary_scale(B, umin, umax, v) -> tuple[float, np.ndarray]:
     if on_facet.any():
         rhs = t * v - B[:, ~on_facet] @ u_star[~on_facet]
         u_star[on_facet] = np.linalg.lstsq(B[:, on_facet], rhs, rcond=None)[0]
-    return t, np.clip(u_star, umin, umax)
+    return t, np.clip(u_star, umin, umax), normals[cand[best]]
 
 
-def _scale_result(prob, v, u_star, t, du, method, t0, info):
-    """(2.24): u = u*/t if t >= 1 else u*, undo the shift, build the result."""
+def _scale_result(prob, v, u_star, t, du, method, t0, info, certificate=None, lp=None):
+    """(2.24): u = u*/t if t >= 1 else u*, undo the shift, build the result. The claim is "solved" for
+    t >= 1 (B u = v by construction) and "infeasible" for t < 1; the check verifies it, with the
+    method's separating directions ``certificate`` (a t < 1 that no certificate confirms is "inexact").
+    The directions are kept in ``info["certificate"]`` (for da_nullspace, whose B u is the same)."""
     u = u_star / t if t >= 1.0 else u_star
     u = prob.clip(u - du)
-    err = np.linalg.norm(prob.B @ u - v)
-    status = Status.SOLVED if err <= STATUS_RTOL * 1e2 * max(1.0, float(np.linalg.norm(v))) else Status.INFEASIBLE
-    info = {"scale": t, **info}
-    return AllocationResult.build(prob, v, u, method=method, status=status, solve_time=time.perf_counter() - t0,
-                                  info=info)
+    claim = Status.SOLVED if t >= 1.0 else Status.INFEASIBLE
+    info = {"scale": t, **info, "certificate": certificate}
+    return AllocationResult.build(prob, v, u, method=method, status=claim, solve_time=time.perf_counter() - t0,
+                                  info=info, certificate=certificate, lp=lp)
 
 
 def direct_allocation(prob: AllocationProblem, v) -> AllocationResult:
@@ -87,10 +101,10 @@ def direct_allocation(prob: AllocationProblem, v) -> AllocationResult:
     _check_full_rank(prob.B, "da")
     t0 = time.perf_counter()
     lo, hi, v_shift, du = _shift(prob, v)
-    t, u_star = boundary_scale(prob.B, lo, hi, v_shift)
+    t, u_star, normal = _boundary(prob.B, lo, hi, v_shift)  # a normal of the shifted set is one of Phi's
     if not np.isfinite(t):  # v' = 0: the origin (the box centre after a shift) allocates it
         return _scale_result(prob, v, np.zeros(prob.m), 1.0, du, "da", t0, {"boundary": np.zeros(prob.m) - du})
-    return _scale_result(prob, v, u_star, t, du, "da", t0, {"boundary": u_star - du})
+    return _scale_result(prob, v, u_star, t, du, "da", t0, {"boundary": u_star - du}, certificate=normal)
 
 
 def direct_allocation_lp(prob: AllocationProblem, v) -> AllocationResult:
@@ -113,7 +127,9 @@ def direct_allocation_lp(prob: AllocationProblem, v) -> AllocationResult:
         return AllocationResult.build(prob, v, u, method="da_lp", status=Status.NUMERICAL_ERROR,
                                       solve_time=time.perf_counter() - t0, info={"linprog": res.message})
     rho, u_star = float(res.x[-1]) / size, np.clip(res.x[:m], lo, hi)
-    out = _scale_result(prob, v, u_star, rho, du, "da_lp", t0, {"boundary": u_star - du})
+    dual = res.eqlin.marginals  # y'v' vs the support of y (either sign): the LP's own separating direction
+    out = _scale_result(prob, v, u_star, rho, du, "da_lp", t0, {"boundary": u_star - du},
+                        certificate=np.vstack([dual, -dual]), lp=True)  # an LP already: the exact test may follow
     out.iterations = int(getattr(res, "nit", 0))
     return out
 
@@ -176,5 +192,6 @@ def da_nullspace(prob: AllocationProblem, v, *, W=None, base: str = "geometric",
     u, alpha, x = nullspace_modification(da.u, null_space(prob.B), Wm, prob.umin, prob.umax, up=prob.up,
                                          line_search=line_search)
     return AllocationResult.build(prob, v, u, method="da_nullspace", status=da.status,
-                                  solve_time=time.perf_counter() - t_start,
+                                  solve_time=time.perf_counter() - t_start, certificate=da.info.get("certificate"),
+                                  lp=base == "lp" and da.status is Status.INFEASIBLE,  # B u = B u_DA: DA's verdict
                                   info={"alpha": alpha, "x": x, "u_da": da.u, "scale": da.info.get("scale")})

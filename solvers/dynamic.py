@@ -19,7 +19,8 @@ W2 (W2 = (K T)^{-1/2} N'), or any W2 (p x m) directly. The steady state for cons
 argmin ||W1 (u - us)|| s.t. B u = v, i.e. (2.32)-(2.33); W2 -> 0 gives the static solution.
 Actuator bounds are enforced as hard constraints (the QP is solved by the WLS active set of
 :mod:`solvers.wls`, hot-started), B u = v through the gamma term of (6.1) as for WLS - or with
-exact priority (``priority="exact"``, the SLS method).
+exact priority (``priority="exact"``, the SLS method). Statuses as for WLS and SLS
+(``AllocationProblem.checked_status``: "solved", "infeasible" with a certificate, else "inexact").
 
 :class:`NullspaceAllocator` (``alloc(y_c)``, the form of chapter 7): the controller supplies the
 whole input vector y_c (7.22), (7.26); the allocator state w follows (2.30a)/(7.29) exactly
@@ -186,11 +187,8 @@ class DynamicAllocator:
         elif self.priority == "weighted" and certified_unattainable(prob, u, v, self.gamma,
                                                                     _max_cost(L, centre, prob)):
             status = Status.INFEASIBLE
-        elif self.priority == "exact" and np.linalg.norm(prob.Wv @ (prob.B @ u - v)) > 1e-9 * max(
-                1.0, float(np.linalg.norm(prob.Wv @ v))):
-            status = Status.INFEASIBLE
-        else:
-            status = Status.SOLVED
+        else:  # the residual decides (AllocationResult.build): a finite gamma, or the exact priority's phase 1
+            status = Status.INEXACT
         return AllocationResult.build(prob, v, u, method="dynamic", status=status, iterations=iterations,
                                       solve_time=elapsed, info={"target": us, "working_set": ws.astype(int)})
 
@@ -276,6 +274,6 @@ class NullspaceAllocator:
         u_free = yc + self.N @ self.w
         u = np.clip(u_free, self.prob.umin, self.prob.umax)
         elapsed = time.perf_counter() - t0
-        status = Status.SOLVED if np.array_equal(u, u_free) else Status.INFEASIBLE
+        status = Status.SOLVED if np.array_equal(u, u_free) else Status.INEXACT  # clipped: the check decides
         return AllocationResult.build(self.prob, self.prob.B @ yc, u, method="dynamic_nullspace", status=status,
                                       solve_time=elapsed, info={"w": self.w.copy(), "unsaturated_u": u_free})

@@ -22,6 +22,10 @@ Choices (documented deviations from QCAT):
   actuator by more than ``tol`` times the largest box width; ``tol=0`` gives QCAT's behaviour
   (always ``max_iter`` iterations).
   Stopping at ``max_iter`` gives status "max_iter" (an approximate, feasible u).
+* statuses: a converged u is the (6.1) optimum, which misses v by the finite gamma's term; the check
+  (``AllocationProblem.checked_status``) reports "solved" when that miss is within SOLVED_RTOL of the
+  scale, "infeasible" when v is shown unattainable, "inexact" otherwise (with gamma = 1 on (6.64):
+  a miss of 1.06 on an attainable v).
 """
 
 from __future__ import annotations
@@ -104,7 +108,7 @@ def fxp(prob: AllocationProblem, v, **options) -> AllocationResult:
     u = np.clip(x + prob.up, prob.umin, prob.umax)
     elapsed = time.perf_counter() - t0
 
-    if status == Status.SOLVED and certified_unattainable(prob, u, v, gamma):
-        status = Status.INFEASIBLE
+    if status is Status.SOLVED:  # converged to the (6.1) optimum, which misses v by the finite gamma's term
+        status = Status.INFEASIBLE if certified_unattainable(prob, u, v, gamma) else Status.INEXACT
     return AllocationResult.build(prob, v, u, method="fxp", status=status, iterations=iterations,
                                   solve_time=elapsed, info={"step": step, "gamma": gamma})

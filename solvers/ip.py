@@ -26,7 +26,8 @@ Choices (documented deviations from QCAT):
   is then about the error in u relative to the box, also for gamma = 1e6 where H is ill-conditioned
   (measured: <= 2e-8 against WLS on (10, 5) random sets, rounding-limited). QCAT stops on
   mu < 1e-4 alone, which is why its result depends so much on gamma (section 6.5.1).
-  ``max_iter`` = 100 (QCAT's imax) gives status "max_iter";
+  ``max_iter`` = 100 (QCAT's imax) gives status "max_iter"; a converged u is the (6.1) optimum,
+  reported "solved", "infeasible" or "inexact" by ``AllocationProblem.checked_status`` (as for WLS);
 * actuators with umin = umax are fixed beforehand (they have no interior).
 """
 
@@ -175,6 +176,6 @@ def ip(prob: AllocationProblem, v, **options) -> AllocationResult:
     elif certified_unattainable(prob, u, v, gamma):
         status = Status.INFEASIBLE
     else:
-        status = Status.SOLVED
+        status = Status.INEXACT  # the (6.1) optimum: B u = v only up to the finite gamma's miss
     return AllocationResult.build(prob, v, u, method="ip", status=status, iterations=iterations,
                                   solve_time=elapsed, info={"mu": mu, "gamma": gamma})

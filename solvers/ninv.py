@@ -510,7 +510,10 @@ def _refined(Bu: np.ndarray, rank: int, umax: np.ndarray, result: GeneralizedInv
 def _wpinv(B0: np.ndarray, umax: np.ndarray) -> np.ndarray:
     """Weighted pseudoinverse (2.8b) with W = diag(1/umax): diag(umax) B0' (B0 diag(umax) B0')^-1."""
     DBt = B0.T * umax[:, None]
-    return DBt @ np.linalg.inv(B0 @ DBt)
+    try:
+        return DBt @ np.linalg.inv(B0 @ DBt)
+    except np.linalg.LinAlgError:  # full rank by the SVD test, singular to LAPACK: nearly rank-deficient
+        raise RankError("Bu: the weighted pseudoinverse (2.8b) is singular; Bu is numerically rank deficient") from None
 
 
 # --- TINV ------------------------------------------------------------------------------------------
@@ -680,13 +683,12 @@ def tailored_inverse(Bu, umax, *, start="pinv", split="first", maxiter: int = 40
 def _allocate(prob: AllocationProblem, v, method: str, inverse_fn, options: dict) -> AllocationResult:
     """u = G v' on the shifted box (8.47)-(8.49), saturated into [umin, umax]."""
     inverse = options.pop("inverse", None)
-    tol = float(options.pop("tol", 1e-9))
     allowed = ({"search", "baseline", "refine"} if method == "ninv"
                else {"start", "split", "maxiter", "tolerance", "max_evaluations", "keep_best", "optimizer"})
     unknown = sorted(set(options) - allowed)
     if unknown:
         raise UnknownOptionError(f"{method}: unknown option(s) {', '.join(unknown)}; "
-                                 f"known: {', '.join(sorted(allowed | {'inverse', 'tol'}))}")
+                                 f"known: {', '.join(sorted(allowed | {'inverse'}))}")
     v = prob.check_v(v)
     half = 0.5 * (prob.umax - prob.umin)
     if (half <= 0).any():
@@ -702,21 +704,22 @@ def _allocate(prob: AllocationProblem, v, method: str, inverse_fn, options: dict
     u_shifted = np.clip(inverse.allocation_matrix @ (v + prob.B @ shift), -half, half)   # (8.49)
     u = np.clip(u_shifted - shift, prob.umin, prob.umax)
     elapsed = time.perf_counter() - start
-    residual = np.linalg.norm(prob.B @ u - v)
-    status = Status.SOLVED if residual <= tol * (1.0 + np.linalg.norm(v)) else Status.INFEASIBLE
-    return AllocationResult.build(prob, v, u, method=method, status=status, solve_time=elapsed,
+    # a generalised inverse cannot tell an unattainable v from its own miss: the residual decides (the check
+    # of AllocationResult.build: "solved", "infeasible" with a certificate, else "inexact")
+    return AllocationResult.build(prob, v, u, method=method, status=Status.INEXACT, solve_time=elapsed,
                                   info={"volume_ratio": inverse.volume_ratio, "inverse": inverse})
 
 
 def ninv_allocate(prob: AllocationProblem, v, **options) -> AllocationResult:
     """Allocation u = Pn (Bv'Bv)^-1 Bv' v' with NINV (chapter 4, applied as in section 8.3.3.2).
 
-    Asymmetric bounds are shifted to symmetric ones (8.47)-(8.49); u is saturated into the box and the
-    status is "infeasible" when B u != v (v outside Pi). Wu, Wv, up are not used (NINV has no weights).
+    Asymmetric bounds are shifted to symmetric ones (8.47)-(8.49); u is saturated into the box. The status
+    is decided from the residual (``AllocationProblem.checked_status``): "solved" when B u = v within the
+    tolerance, "infeasible" when a certificate shows v outside the AMS, "inexact" otherwise (the saturated
+    inverse misses a v that may be attainable). Wu, Wv, up are not used (NINV has no weights).
 
     Options: ``search``, ``baseline``, ``refine`` (see :func:`normalized_inverse`), ``inverse`` (a precomputed
-    GeneralizedInverse of B for the half-widths (umax - umin)/2, to skip its computation),
-    ``tol`` (relative tolerance of B u = v, default 1e-9).
+    GeneralizedInverse of B for the half-widths (umax - umin)/2, to skip its computation).
     """
     return _allocate(prob, v, "ninv", normalized_inverse, dict(options))
 
@@ -724,5 +727,5 @@ def ninv_allocate(prob: AllocationProblem, v, **options) -> AllocationResult:
 def tinv_allocate(prob: AllocationProblem, v, **options) -> AllocationResult:
     """Allocation with TINV (4.2), otherwise as :func:`ninv_allocate`; options ``start``, ``split``,
     ``maxiter``, ``tolerance``, ``max_evaluations``, ``keep_best``, ``optimizer`` (see :func:`tailored_inverse`),
-    ``inverse``, ``tol``."""
+    ``inverse``."""
     return _allocate(prob, v, "tinv", tailored_inverse, dict(options))

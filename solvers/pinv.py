@@ -3,8 +3,11 @@ chaining (2.10)-(2.14), RPINV (2.15)-(2.21) with (3.49)-(3.51), ERPINV (section 
 traditional allocation (8.50).
 
 Every method is ``fn(prob, v, **options) -> AllocationResult``. None returns u outside the box: the
-unconstrained results are saturated, and the status is "infeasible" whenever B u differs from v
-(relative tolerance ``STATUS_RTOL``), "solved" otherwise.
+unconstrained results are saturated. None of them knows whether v is attainable, so the status is
+decided from the residual alone (:meth:`workbench.allocation.AllocationProblem.checked_status`):
+"solved" when ||B u - v||_inf is within ``SOLVED_RTOL`` of the scale, "infeasible" when a cheap
+certificate shows v outside the attainable set, "inexact" otherwise (a saturated or regularised
+inverse that misses an attainable, or possibly attainable, v); RPINV / ERPINV keep "max_iter".
 
 Conventions shared by the weighted methods (our choices, documented here once):
 
@@ -38,11 +41,13 @@ from workbench.errors import (
     UnknownOptionError,
 )
 from workbench.qp import Status
+from workbench.qp_fastpath import all_finite
 
 __all__ = ["ganging", "wpinv", "daisy_chain", "rpinv", "erpinv", "traditional", "weighted_pinv",
            "WPINVAllocator", "RPINVAllocator", "ERPINVAllocator"]
 
-#: ||B u - v|| <= STATUS_RTOL * max(1, ||v||) counts as "solved".
+#: The C mirror's (solvers/embedded) "solved" test ||B u - v|| <= STATUS_RTOL * max(1, ||v||), and daisy
+#: chaining's stop; the Python statuses are those of ``AllocationProblem.checked_status``.
 STATUS_RTOL = 1e-8
 #: Singular values below RANK_RTOL * (largest) count as zero.
 RANK_RTOL = 1e-10
@@ -62,15 +67,20 @@ def _start(prob: AllocationProblem, v, method: str) -> np.ndarray:
     return prob.check_v(v)
 
 
-def _finish(prob, v, u, method, t0, iterations=0, info=None) -> AllocationResult:
-    """The saturated u as a result; B u is computed once for the status and the result (what
-    :func:`_status` and AllocationResult.build compute, without doing it twice in a 1 kHz loop)."""
+def _finish(prob, v, u, method, t0, iterations=0, info=None, claim=Status.INEXACT) -> AllocationResult:
+    """The saturated u as a result, with the status of ``AllocationProblem.checked_status`` for the
+    claim "inexact" (the method cannot tell an unattainable v from its own miss) or "max_iter". What
+    AllocationResult.build does, with B u computed once (a 1 kHz loop); a non-finite u (an overflow on
+    a huge v) becomes the clipped preferred u and "numerical_error", as there."""
     u = np.minimum(np.maximum(u, prob.umin), prob.umax)
     achieved = prob.B @ u
     unallocated = v - achieved
-    error = math.sqrt(unallocated @ unallocated)
-    solved = error <= STATUS_RTOL * max(1.0, math.sqrt(v @ v))
-    status = prob.checked_status(v, unallocated, Status.SOLVED) if solved else Status.INFEASIBLE
+    if not all_finite(unallocated):
+        return AllocationResult.build(prob, v, u, method=method, status=claim, iterations=iterations,
+                                      solve_time=time.perf_counter() - t0, info=info)
+    status = prob.checked_status(v, unallocated, claim)
+    if claim is Status.MAX_ITER and status is not claim:
+        info = {**(info or {}), "method_status": claim.value}
     return AllocationResult(u=u, status=status, iterations=int(iterations),
                             solve_time=time.perf_counter() - t0, achieved=achieved, unallocated=unallocated,
                             saturation=prob.saturation(u), method=method, info=info or {})
@@ -231,7 +241,8 @@ def wpinv(prob: AllocationProblem, v, *, W=None, variant: str = "full", eps: flo
     ----------
     W : weighting override (default ``prob.W``).
     variant : "full" (2.8b; RankError when rank(B) < k), "svd" (rank-deficient SVD inverse), or
-        "regularized" (2.9) with ``eps``.
+        "regularized" (2.9) with ``eps`` (its u misses even an attainable v, by about eps relative to
+        B W^-1 B': status "inexact" unless that is within the "solved" tolerance).
     """
     v = _start(prob, v, "wpinv")
     t0 = time.perf_counter()
@@ -478,10 +489,8 @@ def _redistributed(prob, v, W, order, max_iter, method) -> AllocationResult:
     """The timed :func:`_redistribute` of RPINV / ERPINV as a result; its MAX_ITER status is kept."""
     t0 = time.perf_counter()
     u, iterations, status, info = _redistribute(prob, v, W, order, max_iter, method)
-    res = _finish(prob, v, u, method, t0, iterations, info)
-    if status is Status.MAX_ITER:
-        res.status = Status.MAX_ITER
-    return res
+    return _finish(prob, v, u, method, t0, iterations, info,
+                   claim=Status.MAX_ITER if status is Status.MAX_ITER else Status.INEXACT)
 
 
 def rpinv(prob: AllocationProblem, v, *, W=None, max_iter: int | None = None) -> AllocationResult:

@@ -32,11 +32,16 @@ Multipliers count as negative below minus a rounding-error bound of A'(b - A u)
 large, and with a hot start a too-large relative tolerance stopped early in a test, so the bound is
 derived rather than tuned.
 
-Attainability certificate (status ``"infeasible"``): WLS minimises a penalty, so B u = v only up to
-the gamma-induced tolerance. A result is reported ``"infeasible"`` only when it proves v outside
-the AMS: if gamma ||Wv (B u - v)||^2 exceeds the largest control cost ||Wu (u - up)||^2 over the
-box (bounded by ||Wu||_F^2 max ||u - up||^2), no u in the box can reach v (the WLS optimum is at
-most the cost of any exact solution). Inside that band the status is ``"solved"``.
+Statuses (``AllocationProblem.checked_status``): WLS minimises a penalty, so B u = v only up to the
+gamma-induced miss. The converged result is "solved" when ||B u - v||_inf is within SOLVED_RTOL of
+the scale, "infeasible" when v is shown outside the AMS, and "inexact" otherwise (the finite gamma's
+miss on a v that may be attainable: at gamma = 1e6 about 1e-4 of the scale on the hover's B).
+WLS's own certificate enters as its claim: if gamma ||Wv (B u - v)||^2 exceeds the largest control
+cost ||Wu (u - up)||^2 over the box (bounded by ||Wu||_F^2 max ||u - up||^2), no u in the box can
+reach v (the WLS optimum is at most the cost of any exact solution); the check then confirms it with
+a separating direction (the residual of a WLS optimum at large gamma is nearly the least-squares
+compromise's, the exact one). SLS's phase 1 is that compromise, so its "infeasible" is certified by
+its residual; a miss the check cannot certify is "inexact".
 """
 
 from __future__ import annotations
@@ -203,12 +208,14 @@ def _wls_matrices(prob: AllocationProblem, gamma: float):
 
 
 def _wls_result(prob, v, u, ws, iterations, converged, elapsed, gamma, control_bound):
+    """The result of (6.1): "max_iter" unless converged; else the status of the residual (module
+    docstring), with the gamma certificate of :func:`solvers._common.certified_unattainable`."""
     if not converged:
         status = Status.MAX_ITER
     elif certified_unattainable(prob, u, v, gamma, control_bound):
         status = Status.INFEASIBLE
     else:
-        status = Status.SOLVED
+        status = Status.INEXACT
     return AllocationResult.build(prob, v, u, method="wls", status=status, iterations=iterations,
                                   solve_time=elapsed, info={"working_set": ws.astype(int), "gamma": gamma})
 
@@ -429,8 +436,9 @@ def sls(prob: AllocationProblem, v, **options) -> AllocationResult:
     v : (k,) demanded virtual control.
     u0, ws0 : phase-1 start and working set (default: box centre, empty; QCAT).
     max_iter : iteration limit of each phase (default 100).
-    tol : v counts as attainable (status ``"solved"``) when the phase-1 error
-        ||Wv (B u - v)|| <= tol * max(1, ||Wv v||); otherwise the status is ``"infeasible"``.
+    tol : SLS claims "solved" when the phase-1 error ||Wv (B u - v)|| <= tol * max(1, ||Wv v||), else
+        "infeasible"; the check decides (``AllocationProblem.checked_status``: "solved" within its
+        tolerance, "infeasible" with a certificate - the phase-1 residual is one - else "inexact").
 
     Returns
     -------

@@ -38,12 +38,16 @@ from problems.ca_sets import random_cases, thesis_example_664  # noqa: E402
 from solvers import ALLOCATORS, allocate  # noqa: E402
 from workbench.allocation import AllocationProblem  # noqa: E402
 from workbench.errors import InvalidValueError
+from workbench.qp import Status
 
 NAME = "allocation-benchmark"
 SETS = ("example_664", "hover", "random_10_5")
 #: iterations of QCAT's / the thesis' implementations on (6.64), Tables 6.1, 6.2, 6.3 (None: not run)
 #: Options that make a method follow the thesis' tolerances (its iteration counts are compared).
 THESIS_OPTIONS = {"epa": {"preset": "thesis"}}
+#: The statuses counted per method in the summary (workbench.qp.Status values; "inexact": u misses v
+#: without a certificate that v is unattainable).
+_COUNTED = tuple(s.value for s in (Status.SOLVED, Status.INEXACT, Status.INFEASIBLE, Status.MAX_ITER))
 THESIS_ITERATIONS = {"wls": (3, 4, 6), "fxp": (200, 200, 200), "ip": (11, 10, None), "epa": (6, 11, 11)}
 HOVER_BOX = (0.0, 4.0)  # (8.30)
 
@@ -191,9 +195,8 @@ def summarize(records: list[dict], config: Config) -> dict:
             "median error (unattainable)": _median([c["allocation_error"] for c in ok if not c["attainable"]]),
             "max excess error over best": float(max(excess)) if excess else float("nan"),
             "max box violation": float(max([c["box_violation"] for c in ok], default=float("nan"))),
-            "solved / infeasible / max_iter / failed": "/".join(str(n) for n in (
-                sum(c["status"] == "solved" for c in ok), sum(c["status"] == "infeasible" for c in ok),
-                sum(c["status"] == "max_iter" for c in ok), len(rec["cases"]) - len(ok))),
+            "solved / inexact / infeasible / max_iter / failed": "/".join(str(n) for n in (
+                *(sum(c["status"] == status for c in ok) for status in _COUNTED), len(rec["cases"]) - len(ok))),
         })
     fig, ax = plt.subplots(figsize=(8, 4))
     labels = sorted({r["method"] for r in rows}, key=list(ALLOCATORS).index)

@@ -15,8 +15,10 @@ Each call is judged against that truth:
   or "infeasible" on a problem that is truly infeasible (an unattainable v);
 * ``wrong_solved``: "solved" on an infeasible problem (unattainable v), or with x failing the checks;
 * ``false_infeasible``: "infeasible" on a feasible problem (attainable v);
-* ``honest_failure``: another status (max_iter, numerical_error, ...) and x does not pass the checks
-  (or the problem is infeasible); ``missed_success``: another status although x passes them;
+* ``honest_failure``: another status (max_iter, numerical_error, and for allocation "inexact": u misses
+  v and the method did not show v unattainable) and x does not pass the checks (or the problem is
+  infeasible); ``missed_success``: another status although x passes them (the allocation status'
+  "solved" tolerance is relative to a scale at most the corpus', so an "inexact" u can pass here);
 * ``invalid_output`` (allocation): u not finite or outside the box, whatever the status;
 * ``exception``: the call raised (on a valid problem every exception is a failure; the type is kept,
   and whether it is one of the package's named errors, ``workbench.errors``); ``time_out``: the call
@@ -73,9 +75,9 @@ from problems.qp_corpus import (
     safe_norm,
 )
 from solvers import ALLOCATORS, allocate
-from workbench.allocation import AllocationProblem
+from workbench.allocation import SOLVED_RTOL, AllocationProblem
 from workbench.errors import InvalidValueError, WorkbenchError
-from workbench.qp import QP, QPSolver, available_solvers, solve_qp
+from workbench.qp import QP, QPSolver, Status, available_solvers, solve_qp
 
 NAME = "qp-robustness"
 
@@ -88,6 +90,8 @@ TIME_LIMIT_OPTIONS = {"osqp": "time_limit", "daqp": "time_limit", "clarabel": "t
 VERDICTS = ("correct", "wrong_solved", "false_infeasible", "honest_failure", "missed_success", "invalid_output",
             "exception", "time_out", "skipped")
 _STATUS_CORRECT = ("correct", "honest_failure")
+#: The allocation status of a u that misses v without a certificate of unattainability (counted per method).
+INEXACT = Status.INEXACT.value
 
 
 @dataclass
@@ -471,7 +475,9 @@ def _rates(calls: list[dict]) -> dict[str, Any]:
     return {"calls": len(calls), "judged": len(judged), "success %": _percent(counts["correct"], len(judged)),
             "correct status %": _percent(sum(counts[v] for v in _STATUS_CORRECT), len(judged)),
             "wrong solved": counts["wrong_solved"], "false infeasible": counts["false_infeasible"],
-            "missed success": counts["missed_success"], "invalid output": counts["invalid_output"],
+            "missed success": counts["missed_success"],
+            "inexact": sum(1 for c in judged if c["status"] == INEXACT),
+            "invalid output": counts["invalid_output"],
             "exceptions (named)": sum(1 for c in exceptions if c["named"]),
             "exceptions (other)": sum(1 for c in exceptions if not c["named"]),
             "time-outs": counts["time_out"], "skipped": sum(1 for c in calls if c["verdict"] == "skipped"),
@@ -501,8 +507,8 @@ def _class_table(by_solver: dict[str, list[dict]], label: str) -> list[dict]:
         for cls, group in by_class.items():
             rates = _rates(group)
             rows.append({label: name, "class": cls, **{k: rates[k] for k in (
-                "judged", "success %", "correct status %", "wrong solved", "false infeasible", "invalid output",
-                "exceptions (named)", "exceptions (other)", "time-outs", "skipped")}})
+                "judged", "success %", "correct status %", "wrong solved", "false infeasible", "inexact",
+                "invalid output", "exceptions (named)", "exceptions (other)", "time-outs", "skipped")}})
     return rows
 
 
@@ -647,6 +653,11 @@ def summarize(records: list[dict], config: Config) -> dict:
         f"objective <= optimum + {config.objective_tolerance:g} of its objective scale (thesis 6.5.1's 0.01 %, "
         "relative); allocation: |B u - v|_inf <= "
         f"{config.residual_tolerance:g} max(|v|_inf, reach of B over the box), u in the box to 1e-9.",
+        f"Allocation statuses: \"solved\" when |B u - v|_inf <= {SOLVED_RTOL:g} max(|v|_inf, the row ranges of "
+        "B u over the box) (a scale at most the corpus'), \"infeasible\" only when a certificate shows v "
+        "unattainable (row ranges, a separating direction, the method's own verified direction, an LP where "
+        "the method pays one), \"inexact\" when u misses v without one (column 'inexact', judged an honest "
+        "failure, or a missed success when u passes the corpus' tolerance).",
         "success % = correct claims (solved within tolerance, or infeasible when it is); correct status % = "
         "correct claims plus honest failures (max_iter / numerical_error when no acceptable point was returned), "
         "as qpbenchmark defines its correct rate. Rates are over the items whose references agree (judged).",

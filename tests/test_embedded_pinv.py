@@ -9,6 +9,13 @@ from problems.ca_sets import random_cases
 from solvers import allocate
 from solvers.embedded.cbind import CPinv
 from workbench.errors import RankError
+from workbench.qp import Status
+
+
+def c_status(py):
+    """The status the C mirror gives for a Python result: its own rule has no "inexact" (a miss without a
+    certificate) and no certificates, so every miss is "infeasible" there."""
+    return Status.INFEASIBLE if py.status is Status.INEXACT else py.status
 
 
 @pytest.mark.parametrize("method", ["wpinv", "rpinv", "erpinv"])
@@ -21,7 +28,7 @@ def test_c_pinv_family_matches_python(method, m, k):
             py = allocate(p, case.v, method=method)
             c.set_problem(p.W, p.B, p.umin, p.umax, up=p.up)
             u, status = c.solve(case.v)
-            assert status == py.status
+            assert status == c_status(py)
             np.testing.assert_allclose(u, py.u, atol=1e-11)
 
 
@@ -33,7 +40,7 @@ def test_c_erpinv_with_a_priority_list():
         py = allocate(p, case.v, method="erpinv", priority=[2, 0])
         c.set_problem(p.W, p.B, p.umin, p.umax)
         u, status = c.solve(case.v)
-        assert status == py.status
+        assert status == c_status(py)
         np.testing.assert_allclose(u, py.u, atol=1e-11)
         transformed += py.info["transformed_steps"] > 0
     assert transformed >= 5  # the priority steps were exercised
@@ -46,7 +53,7 @@ def test_c_pinv_float_build_and_rank_error():
         c.set_problem(p.W, p.B, p.umin, p.umax)
         u, status = c.solve(case.v)
         py = allocate(p, case.v, method="rpinv")
-        assert status == py.status
+        assert status == c_status(py)
         assert np.abs(u - py.u).max() <= 1e-4 * max(1.0, np.abs(py.u).max())
     B = np.ones((5, 10))
     c.set_problem(np.eye(10), B, -np.ones(10), np.ones(10))

@@ -574,10 +574,13 @@ def test_iteration_limit_gives_max_iter_and_u_in_the_box():
     prob, v_fea, v_inf = thesis_example_664(Wv=np.diag([100.0, 3.0, 52.0]))
     for v in (v_fea, v_inf):
         res = allocate(prob, v, method="epa", max_iter=1, infeasible="gradient_projection")
-        assert res.status == "max_iter"
+        # a certified unattainable v is "infeasible" first; EPA's own "max_iter" is kept in info
+        assert res.info.get("method_status", res.status) == "max_iter"
+        assert res.status in ("max_iter", "infeasible")
         assert np.all(res.u >= prob.umin) and np.all(res.u <= prob.umax)
     res = allocate(prob, v_inf, method="epa", gp_max_iter=1, infeasible="gradient_projection")
-    assert res.status == "max_iter" and np.all(res.u >= prob.umin) and np.all(res.u <= prob.umax)
+    assert res.info.get("method_status", res.status) == "max_iter"
+    assert np.all(res.u >= prob.umin) and np.all(res.u <= prob.umax)
 
 
 def test_one_shot_allocations_sharing_an_engine_equal_fresh_allocators():

@@ -52,7 +52,7 @@ def test_pinv_allocator_equals_the_one_shot_method_on_the_rebuilt_problem(method
         _same(res, allocate(prob.with_data(B=B, umin=lo, umax=hi), v, method, **options))
         assert np.all(res.u >= lo) and np.all(res.u <= hi)
         statuses.add(res.status.value)
-    assert statuses == {"solved", "infeasible"}  # both kinds of demand were exercised
+    assert statuses == {"solved", "infeasible", "inexact"}  # every kind of demand was exercised
 
 
 def test_unsaturated_wpinv_is_the_closed_form_and_reaches_v():

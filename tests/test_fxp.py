@@ -24,7 +24,8 @@ def test_fxp_converges_to_wls_on_example_664(which):
     prob, v_fea, v_inf = thesis_example_664()
     v = (v_fea, v_inf)[which]
     res = fxp(prob, v, gamma=100.0, max_iter=200_000, tol=1e-13)
-    assert res.status in ("solved", "infeasible")
+    # gamma = 100 misses the attainable v_fea by far more than the "solved" tolerance: "inexact"
+    assert res.status == ("inexact", "infeasible")[which]
     np.testing.assert_allclose(res.u, wls(prob, v, gamma=100.0).u, atol=1e-8)
 
 
@@ -42,7 +43,8 @@ def test_fxp_default_is_an_approximation_inside_the_box():
     prob, v_fea, v_inf = thesis_example_664()
     for v, limit in ((v_fea, 200), (v_inf, 400)):  # the limits of Tables 6.1 and 6.4
         res = allocate(prob, v, method="fxp", max_iter=limit, tol=0.0)
-        assert res.status == "max_iter" and res.iterations == limit
+        assert res.info.get("method_status", res.status) == "max_iter" and res.iterations == limit
+        assert res.status == ("max_iter" if v is v_fea else "infeasible")  # v_inf: certified unattainable
         assert in_box(prob, res.u)
         # a fixed-point step never increases the (6.1) cost: better than the start (box centre)
         start = 0.5 * (prob.umin + prob.umax)
@@ -61,9 +63,9 @@ def test_tol_zero_runs_every_iteration():
     qcat = fxp(prob, v_fea, gamma=1.0, max_iter=3000, tol=0.0)
     assert qcat.iterations == 3000 and qcat.status == "max_iter"
     early = fxp(prob, v_fea, gamma=1.0, max_iter=3000)
-    # fxp converged (its own claim), but gamma = 1 leaves B u 1.06 away from the attainable v: not "solved"
-    assert early.iterations < 3000 and early.info["method_status"] == "solved"
-    assert early.status == "numerical_error" and np.abs(early.unallocated).max() > 1.0
+    # fxp converged, but gamma = 1 leaves B u 1.06 away from the attainable v: "inexact", not "solved"
+    assert early.iterations < 3000
+    assert early.status == "inexact" and np.abs(early.unallocated).max() > 1.0
     np.testing.assert_allclose(early.u, qcat.u, atol=1e-10)
 
 

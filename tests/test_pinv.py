@@ -8,7 +8,7 @@ from hypothesis import strategies as st
 from problems.ca_sets import random_allocation_problem, random_weight
 from solvers import allocate
 from solvers.pinv import _free_inverse, _inverse_sqrt, daisy_chain, ganging, rpinv, traditional, wpinv
-from workbench.allocation import AllocationProblem
+from workbench.allocation import SOLVED_RTOL, AllocationProblem
 from workbench.errors import DimensionError, NotConvexError, RankError
 
 SEEDS = st.integers(0, 2**31 - 1)
@@ -349,8 +349,10 @@ def test_every_method_stays_in_the_box_and_flags_misses(seed, method, feasible, 
         v = v + prob.B @ np.full(6, offset)
     res = allocate(prob, v, method=method)
     assert prob.box_violation(res.u) == 0.0
-    miss = np.linalg.norm(prob.B @ res.u - v) > 1e-6 * max(1.0, np.linalg.norm(v))
-    assert (res.status == "infeasible") == miss
+    miss = np.abs(prob.B @ res.u - v).max() > SOLVED_RTOL * prob.status_scale(v)
+    assert res.status in (("inexact", "infeasible") if miss else ("solved",))
+    if res.status == "infeasible":  # only with a proof: the LP agrees
+        assert not prob.attainable(v)
 
 
 # --- the closed-form path for k = 3 against the general path ------------------------------------------

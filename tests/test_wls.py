@@ -186,10 +186,14 @@ def test_allocate_dispatch():
 def test_iteration_limit_keeps_u_in_box():
     prob, _, v_inf = thesis_example_664()
     res = wls(prob, v_inf, max_iter=1)
-    assert res.status == "max_iter" and res.iterations == 1
+    # v_inf is certified unattainable, which the status says first; the method's own claim is kept
+    assert res.status == "infeasible" and res.info["method_status"] == "max_iter" and res.iterations == 1
     assert in_box(prob, res.u)
     res = sls(prob, v_inf, max_iter=1)
-    assert res.status == "max_iter" and in_box(prob, res.u)
+    assert res.info.get("method_status", res.status) == "max_iter" and in_box(prob, res.u)
+    _, v_fea, _ = thesis_example_664()
+    stopped = wls(prob, v_fea, max_iter=1)
+    assert stopped.status == "max_iter" and in_box(prob, stopped.u)
 
 
 # --- PX4-style quad-x ---------------------------------------------------------------------------------

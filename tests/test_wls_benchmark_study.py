@@ -25,8 +25,10 @@ def test_study_protocol_small_run():
     assert {(r["set"], r["method"]) for r in rows} == {(s, m) for s in study.SETS for m in ("wls", "sls", "ip")}
     for row in rows:
         assert row["max box violation"] == 0.0
-        expected = "1/2/0/0" if row["set"] == "example_664" else "1/1/0/0"
-        assert row["solved / infeasible / max_iter / failed"] == expected
+        expected = "1/0/2/0/0" if row["set"] == "example_664" else "1/0/1/0/0"
+        if row["set"] == "hover" and row["method"] != "sls":  # gamma = 1e6 misses the hover's v by 1e-4 of its scale
+            expected = "0/1/1/0/0"
+        assert row["solved / inexact / infeasible / max_iter / failed"] == expected
     thesis = summary["tables"]["iterations on (6.64): ours vs Tables 6.1-6.3"]
     assert [r["ours"] for r in thesis if r["method"] == "wls"] == [3, 4, 6] == [
         r["thesis"] for r in thesis if r["method"] == "wls"]

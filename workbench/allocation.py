@@ -15,10 +15,12 @@ I`` and ``up = 0`` when not given.
 from __future__ import annotations
 
 import copy
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from workbench.allocation_fastpath import CERTIFIED, UNDECIDED, WITHIN, residual_verdict
 from workbench.errors import (
     ArgumentTypeError,
     BoundsError,
@@ -44,6 +46,9 @@ __all__ = [
 
 #: QCAT's default weight of the virtual-control error in (6.1).
 DEFAULT_GAMMA = 1e6
+
+#: k -> an empty (0, k) array: no directions beyond r and v (one per size, not one per call).
+_NO_DIRECTIONS: dict[int, np.ndarray] = {}
 
 
 def _real(name: str, value) -> np.ndarray:
@@ -92,6 +97,9 @@ class AllocationProblem:
     Wv : (k, k) full-rank virtual-control weighting (or its diagonal). Default I.
     up : (m,) preferred actuator position. Default 0.
     gamma : weight of the virtual-control error in (6.1a). Default 1e6 (QCAT).
+    certify_with_lp : when a method's u misses v and no cheap certificate decides, settle
+        "infeasible" against "inexact" by the LP of :meth:`attainability_gap` (HiGHS, about a
+        millisecond; see :meth:`checked_status`). Default False: closed loops pay only the cheap tests.
 
     Cheap checks run always; the rank of B is not checked here (methods that need full rank check
     it and name themselves in the error).
@@ -104,6 +112,7 @@ class AllocationProblem:
     Wv: np.ndarray | None = None
     up: np.ndarray | None = None
     gamma: float | None = None
+    certify_with_lp: bool = False
     W: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
@@ -132,6 +141,7 @@ class AllocationProblem:
         if not (np.isfinite(self.gamma) and self.gamma > 0):
             raise InvalidValueError(f"gamma: expected a finite positive number, got {self.gamma}")
         self.W = self.Wu.T @ self.Wu
+        self.certify_with_lp = bool(self.certify_with_lp)
 
     @property
     def k(self) -> int:
@@ -161,40 +171,178 @@ class AllocationProblem:
         AMS (1.34) lies in it, so a v outside it is certainly unattainable."""
         return self._reach()[:2]
 
-    def _reach(self) -> tuple[np.ndarray, np.ndarray, float]:
-        """(lo, hi, max |lo|, |hi|), kept like the saturation thresholds (by the identity of B, umin, umax)."""
+    def _reach(self) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
+        """(lo, hi, max |lo|, |hi|, |B| max(|umin|, |umax|)), kept like the saturation thresholds (by the
+        identity of B, umin, umax). The last is the magnitude of the terms summed in B u, for the rounding
+        margins of the certificates."""
         cached = getattr(self, "_reach_cache", None)
         if cached is None or cached[0] is not self.B or cached[1] is not self.umin or cached[2] is not self.umax:
             at_min, at_max = self.B * self.umin, self.B * self.umax
             lo, hi = np.minimum(at_min, at_max).sum(axis=1), np.maximum(at_min, at_max).sum(axis=1)
-            cached = self._reach_cache = (self.B, self.umin, self.umax,
-                                          lo, hi, float(max(np.abs(lo).max(), np.abs(hi).max())))
+            magnitude = np.maximum(np.abs(at_min), np.abs(at_max)).sum(axis=1)
+            cached = self._reach_cache = (self.B, self.umin, self.umax, lo, hi,
+                                          float(max(np.abs(lo).max(), np.abs(hi).max())), magnitude)
         return cached[3:]
 
-    def checked_status(self, v: np.ndarray, unallocated: np.ndarray, status: Status) -> Status:
-        """The method's claimed status, checked against the residual (overflow-safe: max norms only).
+    def status_scale(self, v) -> float:
+        """max(||v||_inf, max_i max(|lo_i|, |hi_i|)) (:meth:`reach`): the size of v and of the attainable
+        set, the scale of the "solved" tolerance."""
+        return max(float(np.abs(np.asarray(v, dtype=float)).max()), self._reach()[2])
 
-        With scale = max(||v||_inf, max_i max(|lo_i|, |hi_i|)) (v and the size of the attainable set,
-        :meth:`reach`):
+    def separates(self, c, v) -> bool:
+        """True when the direction c (k) proves v outside the AMS: c'v > h(c) = max over the box of
+        c'B u (the support function, in closed form sum_j max(w_j umin_j, w_j umax_j), w = B'c), by more
+        than the rounding of both sides (:data:`CERTIFICATE_RTOL`). Overflow-safe (c is normalised)."""
+        c = np.asarray(c, dtype=float)
+        size = float(np.abs(c).max()) if c.size else 0.0
+        if not (size > 0.0 and math.isfinite(size)):
+            return False
+        c = c / size
+        magnitude = self._reach()[3]
+        with np.errstate(over="ignore", invalid="ignore"):
+            w = c @ self.B
+            gap = float(c @ v) - float(np.maximum(w * self.umin, w * self.umax).sum())
+            margin = CERTIFICATE_RTOL * float(np.abs(c) @ (magnitude + np.abs(v)))
+        return math.isfinite(gap) and gap > margin
 
-        - "solved" stands when ||B u - v||_inf <= SOLVED_RTOL * scale;
-        - otherwise, a v outside the range of :meth:`reach` (by more than REACH_RTOL * scale) is certainly
-          unattainable: "solved" or "max_iter" becomes "infeasible" (u is the method's compromise in the box);
-        - a "solved" that fails both becomes "numerical_error".
+    def _outside_rows(self, v) -> bool:
+        """The row-range test of :meth:`reach`: some v_i beyond [lo_i, hi_i] by more than rounding."""
+        lo, hi, _, magnitude = self._reach()
+        margin = CERTIFICATE_RTOL * magnitude
+        return bool((v < lo - margin).any() or (v > hi + margin).any())
+
+    def _wv_square(self) -> np.ndarray | None:
+        """Wv'Wv, or None when Wv = I (kept by the identity of Wv)."""
+        cached = getattr(self, "_wv_square_cache", None)
+        if cached is None or cached[0] is not self.Wv:
+            Q = self.Wv.T @ self.Wv
+            cached = self._wv_square_cache = (self.Wv, None if np.array_equal(Q, np.eye(self.k)) else Q)
+        return cached[1]
+
+    def certified_unattainable(self, v, unallocated, certificate=None, lp: bool | None = None) -> bool:
+        """True when v is shown to lie outside the AMS (1.34), cheapest test first:
+
+        1. the row-range test of :meth:`reach`;
+        2. :meth:`separates` along the residual r = v - B u, along Wv'Wv r (when Wv != I), along v
+           itself, and along each row of the method's ``certificate`` (e.g. direct allocation's facet
+           normal, an LP's dual). The residual of a least-squares compromise (the minimiser of
+           ||Wv (B u - v)|| over the box: SLS, EPA's gradient projection, WLS at large gamma) is
+           the exact separating direction, by its optimality conditions;
+        3. with ``lp`` (default :attr:`certify_with_lp`): the dual of the LP of :meth:`attainability_gap`.
         """
-        if status is not Status.SOLVED and status is not Status.MAX_ITER:
+        if self._outside_rows(v):
+            return True
+        candidates = [unallocated]
+        Q = self._wv_square()
+        if Q is not None:
+            candidates.append(Q @ unallocated)
+        candidates.append(v)
+        if certificate is not None:
+            candidates.extend(np.atleast_2d(np.asarray(certificate, dtype=float)))
+        if any(self.separates(c, v) for c in candidates):
+            return True
+        return bool(self.certify_with_lp if lp is None else lp) and self._lp_separates(v)
+
+    def checked_status(self, v: np.ndarray, unallocated: np.ndarray, status: Status, certificate=None,
+                       lp: bool | None = None) -> Status:
+        """The status of an allocation, decided from its residual r = v - B u (max norms, overflow-safe)
+        and the method's claim. With scale = :meth:`status_scale` (v and the size of the attainable set):
+
+        - "solved" when ||r||_inf <= SOLVED_RTOL * scale, whatever the method claimed (a claimed
+          "infeasible" or "inexact" with such a residual is a solution); "max_iter" and
+          "numerical_error" claims are kept;
+        - otherwise "infeasible" when :meth:`certified_unattainable` shows v outside the AMS (u is the
+          method's compromise, inside the box), for every claim but "numerical_error";
+        - otherwise: a claimed "solved" (a method exact by construction) becomes "numerical_error";
+          "max_iter" stays; a claimed "infeasible" or "inexact" becomes "inexact" (u misses v, and v
+          was not shown to be unattainable).
+
+        ``certificate``: the method's own separating directions (rows), verified here, never trusted;
+        ``lp``: use the LP when the cheap tests fail (default :attr:`certify_with_lp`).
+        """
+        if status is Status.NUMERICAL_ERROR:
             return status
-        v_scale = float(np.abs(v).max())
-        if status is Status.SOLVED and float(np.abs(unallocated).max()) <= SOLVED_RTOL * v_scale:
-            return status  # passes with the smaller scale, so with the full one: no reach needed (a new B every step)
-        lo, hi, reach_scale = self._reach()
-        scale = max(v_scale, reach_scale)
-        if status is Status.SOLVED and float(np.abs(unallocated).max()) <= SOLVED_RTOL * scale:
-            return status
-        margin = REACH_RTOL * scale
-        if (v < lo - margin).any() or (v > hi + margin).any():
+        keeps_claim = status is Status.MAX_ITER
+        # the plain rules of status_scale and certified_unattainable (without the LP), in one compiled pass
+        verdict = residual_verdict(self.B, self.umin, self.umax, v, unallocated,
+                                   self._extra_directions(unallocated, certificate), SOLVED_RTOL, CERTIFICATE_RTOL)
+        if verdict == WITHIN:
+            return status if keeps_claim else Status.SOLVED
+        if verdict == UNDECIDED and (self.certify_with_lp if lp is None else lp):
+            verdict = CERTIFIED if self._lp_separates(v) else UNDECIDED
+        if verdict == CERTIFIED:
             return Status.INFEASIBLE
-        return Status.NUMERICAL_ERROR if status is Status.SOLVED else status
+        if status is Status.SOLVED:
+            return Status.NUMERICAL_ERROR
+        return status if keeps_claim else Status.INEXACT
+
+    def _extra_directions(self, unallocated, certificate) -> np.ndarray:
+        """The separating directions tried after r and v: Wv'Wv r (when Wv != I) and the method's own."""
+        rows = []
+        Q = self._wv_square()
+        if Q is not None:
+            rows.append(Q @ unallocated)
+        if certificate is not None:
+            rows.extend(np.atleast_2d(np.asarray(certificate, dtype=float)))
+        if not rows:
+            empty = _NO_DIRECTIONS.get(self.k)
+            if empty is None:
+                empty = _NO_DIRECTIONS[self.k] = np.zeros((0, self.k))
+            return empty
+        return np.ascontiguousarray(rows, dtype=float)
+
+    def _lp_separates(self, v) -> bool:
+        """The LP's dual direction separates v from the AMS (False when the LP fails)."""
+        try:
+            return self.separates(self._gap_lp(v)[1], v)
+        except RuntimeError:
+            return False
+
+    def _gap_lp(self, v) -> tuple[float, np.ndarray, np.ndarray]:
+        """(gap, c, u) of the LP min s s.t. -s <= (B u - v)_i <= s, u in the box (HiGHS), solved on the
+        data divided by its scale: gap = min ||B u - v||_inf (scaled back), c its dual (||c||_1 = 1, the
+        separating direction when gap > 0), u its point."""
+        from scipy.optimize import linprog
+
+        v = self.check_v(v)
+        k, m = self.k, self.m
+        scale = self.status_scale(v)
+        if not scale > 0.0:
+            return 0.0, np.zeros(k), self.clip(np.zeros(m))
+        B, target = self.B / scale, v / scale
+        cost = np.zeros(m + 1)
+        cost[-1] = 1.0
+        ones = np.ones((k, 1))
+        res = linprog(cost, A_ub=np.block([[B, -ones], [-B, -ones]]), b_ub=np.concatenate([target, -target]),
+                      bounds=list(zip(self.umin, self.umax)) + [(0.0, None)], method="highs")
+        if res.status != 0:
+            raise RuntimeError(f"attainability: the LP failed ({res.message})")
+        y = res.ineqlin.marginals
+        return float(res.x[-1]) * scale, y[:k] - y[k:], self.clip(res.x[:m])
+
+    def attainability_gap(self, v) -> float:
+        """min over the box of ||B u - v||_inf, by an LP (HiGHS, on the data divided by
+        :meth:`status_scale`): 0 when v is in the AMS (1.34), up to HiGHS' tolerance (about 1e-7 of the scale)."""
+        return self._gap_lp(v)[0]
+
+    def attainable(self, v, tol: float = 1e-9) -> bool:
+        """Whether some u in the box has ||B u - v||_inf <= tol * :meth:`status_scale` (v in the AMS (1.34)
+        for tol -> 0). Decided by the LP of :meth:`attainability_gap` and then checked exactly: True when
+        its point u meets the tolerance, False when its dual direction :meth:`separates` v from the AMS by
+        more than that; only in the band HiGHS cannot resolve (within its tolerance of the boundary) does
+        its gap decide alone."""
+        v = self.check_v(v)
+        gap, c, u = self._gap_lp(v)
+        limit = tol * self.status_scale(v)
+        if float(np.abs(self.B @ u - v).max()) <= limit:
+            return True
+        size = float(np.abs(c).sum())
+        if size > 0 and self.separates(c, v):
+            w = (c / size) @ self.B
+            separation = float((c / size) @ v) - float(np.maximum(w * self.umin, w * self.umax).sum())
+            if separation > limit:  # c'v - h(c) <= ||c||_1 ||B u - v||_inf for every u in the box
+                return False
+        return gap <= limit
 
     def check_B(self, B) -> np.ndarray:
         """B as a float matrix of this problem's shape with finite entries, or a clear error: the check of
@@ -266,13 +414,15 @@ class AllocationProblem:
 
 
 #: "solved" means ||B u - v||_inf <= SOLVED_RTOL times the scale of v and of the attainable set
-#: (:meth:`AllocationProblem.checked_status`): a net under every method's own, tighter test. Loose
-#: enough for the finite-gamma miss of (6.1) at QCAT's gamma = 1e6 (about 1e-4 of the scale on the
-#: hover's B), tight enough to catch a small gamma's (1.5e-2 with gamma = 1 on (6.64)).
-SOLVED_RTOL = 1e-3
+#: (:meth:`AllocationProblem.checked_status`), the QP interface's 1e-6 contract. The exact methods
+#: (EPA, the redistributed pseudoinverses, SLS, DA) reach far below it on ill-conditioned weights
+#: and nearly rank-deficient B; the finite-gamma miss of (6.1) (about 1e-4 of the scale at QCAT's
+#: gamma = 1e6 on the hover's B) does not, and is reported "inexact".
+SOLVED_RTOL = 1e-6
 
-#: Rounding margin of the row-range test of :meth:`AllocationProblem.reach`, relative to the same scale.
-REACH_RTOL = 1e-9
+#: Rounding margin of the certificates (row ranges, separating directions): relative to the magnitude
+#: of the terms summed, |c|'(|B| max(|umin|, |umax|) + |v|); a few hundred times the rounding of a sum.
+CERTIFICATE_RTOL = 1e-12
 
 #: Relative tolerance of "at a bound" in saturation flags.
 SATURATION_TOL = 1e-9
@@ -311,9 +461,10 @@ class AllocationResult:
 
     Attributes
     ----------
-    u : (m,) actuator command, always inside [umin, umax].
-    status : Status ("solved", "infeasible" when v was unattainable and a compromise is returned,
-        "max_iter", "numerical_error").
+    u : (m,) actuator command, always finite and inside [umin, umax].
+    status : Status, decided by :meth:`AllocationProblem.checked_status`: "solved" (||B u - v||_inf
+        within SOLVED_RTOL of the scale), "infeasible" (v shown to be unattainable; u is the method's
+        compromise), "inexact" (u misses v, unattainability not shown), "max_iter", "numerical_error".
     iterations : method's own iteration count (0 for closed forms).
     solve_time : seconds (perf_counter around the method's numerical work).
     achieved : B u.   unallocated : v - B u.   saturation : -1/0/+1 per actuator.
@@ -332,12 +483,15 @@ class AllocationResult:
 
     @classmethod
     def build(cls, prob: AllocationProblem, v, u, *, method: str, status=Status.SOLVED, iterations: int = 0,
-              solve_time: float = 0.0, info: dict | None = None, B=None) -> AllocationResult:
+              solve_time: float = 0.0, info: dict | None = None, B=None, certificate=None,
+              lp: bool | None = None) -> AllocationResult:
         """Assemble a result; ``B`` overrides ``prob.B`` for the achieved moment (e.g. a true plant).
 
-        The claimed status is checked (:meth:`AllocationProblem.checked_status`). A non-finite u is a
+        The claimed status is checked (:meth:`AllocationProblem.checked_status`, with the method's
+        separating directions ``certificate`` and the ``lp`` request). A non-finite u is a
         "numerical_error", replaced by the preferred u clipped into the box. A changed claim keeps the
-        method's own in ``info["method_status"]``. With ``B`` given, the residual check is skipped: the
+        method's own in ``info["method_status"]`` (unless it was "inexact", the claim of a method that cannot
+        tell). With ``B`` given, the residual check is skipped: the
         residual then measures the plant's mismatch, not the method.
         """
         u = np.asarray(u, dtype=float)
@@ -352,10 +506,10 @@ class AllocationResult:
             unallocated = v - achieved
             status = Status.NUMERICAL_ERROR
         elif B is None:
-            status = prob.checked_status(v, unallocated, claimed)
+            status = prob.checked_status(v, unallocated, claimed, certificate, lp)
         else:
             status = claimed
-        if status is not claimed:
+        if status is not claimed and claimed is not Status.INEXACT:  # "inexact" claims nothing to keep
             info = {**info, "method_status": claimed.value}
         return cls(u=u, status=status, iterations=int(iterations), solve_time=float(solve_time), achieved=achieved,
                    unallocated=unallocated, saturation=prob.saturation(u), method=method, info=info)
@@ -379,31 +533,14 @@ def _box_problem(prob_or_B, umin, umax) -> AllocationProblem:
 
 
 def attainability_gap(prob_or_B, v, umin=None, umax=None) -> float:
-    """min over the box of ||B u - v||_inf, by an LP (HiGHS): 0 exactly when v is in the AMS (1.34)."""
-    from scipy.optimize import linprog
-
-    prob = _box_problem(prob_or_B, umin, umax)
-    v = prob.check_v(v)
-    k, m = prob.k, prob.m
-    # variables [u, s]: min s  s.t.  B u - v <= s 1,  v - B u <= s 1
-    c = np.zeros(m + 1)
-    c[-1] = 1.0
-    ones = np.ones((k, 1))
-    A_ub = np.block([[prob.B, -ones], [-prob.B, -ones]])
-    b_ub = np.concatenate([v, -v])
-    res = linprog(c, A_ub=A_ub, b_ub=b_ub, bounds=list(zip(prob.umin, prob.umax)) + [(0.0, None)], method="highs")
-    if res.status != 0:
-        raise RuntimeError(f"attainability_gap: the LP failed ({res.message})")
-    return float(res.x[-1])
+    """:meth:`AllocationProblem.attainability_gap` of an AllocationProblem, or of B with umin and umax."""
+    return _box_problem(prob_or_B, umin, umax).attainability_gap(v)
 
 
 def attainable(prob_or_B, v, umin=None, umax=None, tol: float = 1e-9) -> bool:
-    """v in the AMS Phi = {B u : umin <= u <= umax} (1.34), within ``tol * max(1, ||v||_inf)``.
-
-    Accepts an AllocationProblem, or B with umin and umax.
-    """
-    gap = attainability_gap(prob_or_B, v, umin, umax)
-    return gap <= tol * max(1.0, float(np.abs(np.asarray(v, dtype=float)).max(initial=0.0)))
+    """:meth:`AllocationProblem.attainable` (v in the AMS Phi = {B u : umin <= u <= umax} (1.34), within
+    ``tol`` of the scale) of an AllocationProblem, or of B with umin and umax."""
+    return _box_problem(prob_or_B, umin, umax).attainable(v, tol)
 
 
 def direction_error(B, u, v) -> float:

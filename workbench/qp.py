@@ -100,13 +100,18 @@ class Status(str, enum.Enum):
       inside the bounds (the backend's compromise);
     * ``MAX_ITER``: an iteration or time limit was reached; x is the last iterate if finite;
     * ``NUMERICAL_ERROR``: anything else, including a backend's "solved" or "infeasible" that the
-      check refuted (``info["backend_status"]`` then holds the claim); x as for MAX_ITER.
+      check refuted (``info["backend_status"]`` then holds the claim); x as for MAX_ITER;
+    * ``INEXACT`` (allocation results only; a QP backend never returns it): the allocation method's
+      u, inside the box, misses v beyond the "solved" tolerance, and v was not shown to be
+      unattainable (a saturating generalised inverse, a regularisation, a finite gamma in (6.1)).
+      See :meth:`workbench.allocation.AllocationProblem.checked_status` for the exact rule.
     """
 
     SOLVED = "solved"
     INFEASIBLE = "infeasible"
     MAX_ITER = "max_iter"
     NUMERICAL_ERROR = "numerical_error"
+    INEXACT = "inexact"
 
     def __str__(self) -> str:
         return self.value
