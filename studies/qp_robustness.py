@@ -122,6 +122,8 @@ class Config:
     objective_tolerance: float = 1e-4
     residual_tolerance: float = 1e-6
     malformed: bool = True
+    #: build the allocation problems with ``certify_with_lp`` (an LP settles "inexact" against "infeasible")
+    certify_with_lp: bool = False
 
 
 # ---------------------------------------------------------------------------------------------
@@ -164,7 +166,8 @@ def tasks(config: Config):
         for method in _methods(config):
             yield {"id": f"allocation/{method}/{first:05d}", "kind": "allocation", "solver": method, "first": first,
                    "count": count, "options": config.method_options.get(method, {}),
-                   "size_limit": config.method_size_limits.get(method), **alloc_corpus, **common}
+                   "size_limit": config.method_size_limits.get(method), "certify_with_lp": config.certify_with_lp,
+                   **alloc_corpus, **common}
     if config.malformed:
         yield {"id": "malformed", "kind": "malformed", "solvers": _solvers(config), "methods": _methods(config)}
 
@@ -371,7 +374,8 @@ def _run_allocation(spec: dict) -> tuple[list[dict], list[float], dict]:
             calls.append({**call, "status": None, "verdict": "skipped", **_exception_fields(None)})
             walls.append(None)
             continue
-        prob, exc, _ = _timed(lambda item=item: AllocationProblem(item.B, item.umin, item.umax, Wu=item.Wu))
+        prob, exc, _ = _timed(lambda item=item: AllocationProblem(item.B, item.umin, item.umax, Wu=item.Wu,
+                                                                  certify_with_lp=spec.get("certify_with_lp", False)))
         res, exc, wall = (None, exc, 0.0) if exc is not None else _timed(
             lambda prob=prob, item=item: allocate(prob, item.v, method=method, **options))
         timed_out = wall > spec["time_limit"]

@@ -121,6 +121,24 @@ def test_allocation_judging_with_fake_methods(monkeypatch):
     assert {(c["verdict"], c["named"]) for c in calls} == {("exception", True)}
 
 
+def test_inexact_allocations_are_counted_and_judged_honest_failures(monkeypatch):
+    spec = {"kind": "allocation", "solver": "fake", "first": 0, "count": 14, "classes": ["identity_wu", "huge_v"],
+            "max_k": 3, "max_m": 6, "options": {}, "size_limit": None, "seed": 0, "time_limit": 5.0,
+            "max_timeouts": 2, "objective_tolerance": 1e-4, "residual_tolerance": 1e-6, "certify_with_lp": True}
+    seen = []
+
+    def centre_inexact(prob, v, method="wls", **options):
+        seen.append(prob.certify_with_lp)
+        return SimpleNamespace(status="inexact", u=0.5 * (prob.umin + prob.umax))
+
+    monkeypatch.setattr(study, "allocate", centre_inexact)
+    calls = study.run_task(spec)["calls"]
+    assert {c["verdict"] for c in calls} == {"honest_failure"}
+    assert seen.count(True) == len(calls)  # every corpus problem was built with the option (not the warm-up's)
+    (row,) = study._summary_table({"fake": [{**c, "wall": 0.0} for c in calls]}, "method")
+    assert row["inexact"] == row["judged"] > 0 and row["false infeasible"] == row["wrong solved"] == 0
+
+
 def test_a_session_that_returns_nan_after_updates_is_judged_wrong(monkeypatch):
     class NaNAfterUpdates:
         def __init__(self, solver, qp, **options):
@@ -162,7 +180,7 @@ def test_study_end_to_end_at_a_tiny_size():
     (qp_row,) = tables["QP backends"]
     assert qp_row["solver"] == "clarabel" and qp_row["calls"] == 4
     (alloc_row,) = tables["Allocation methods"]
-    assert alloc_row["method"] == "wls" and alloc_row["calls"] == 3
+    assert alloc_row["method"] == "wls" and alloc_row["calls"] == 3 and "inexact" in alloc_row
     for row in (qp_row, alloc_row):
         counted = sum(row[k] for k in ("wrong solved", "false infeasible", "missed success", "invalid output",
                                        "exceptions (named)", "exceptions (other)", "time-outs"))
