@@ -75,7 +75,7 @@ from problems.qp_corpus import (
 from solvers import ALLOCATORS, allocate
 from workbench.allocation import AllocationProblem
 from workbench.errors import InvalidValueError, WorkbenchError
-from workbench.qp import QP, QPSolver, available_solvers, solve_qp
+from workbench.qp import QP, QPSolver, available_solvers, get_backend, solve_qp
 
 NAME = "qp-robustness"
 
@@ -118,6 +118,9 @@ class Config:
     objective_tolerance: float = 1e-4
     residual_tolerance: float = 1e-6
     malformed: bool = True
+    #: also run every one-shot QP with the presolve the other way round from the backend's default
+    #: (``solve_qp(..., presolve=...)``), for the table of what the presolve buys
+    presolve_comparison: bool = True
 
 
 # ---------------------------------------------------------------------------------------------
@@ -131,6 +134,11 @@ def _solvers(config: Config) -> list[str]:
 
 def _methods(config: Config) -> list[str]:
     return list(config.methods) or [m for m in ALLOCATORS if m not in METHODS_NEEDING_DATA]
+
+
+def _presolve_default(solver: str) -> bool:
+    """Whether ``solve_qp`` presolves for ``solver`` by default."""
+    return bool(getattr(get_backend(solver), "presolve_default", False))
 
 
 def _chunks(count: int, per_task: int):
@@ -149,7 +157,12 @@ def tasks(config: Config):
     for first, count in _chunks(config.qp_problems, config.problems_per_task):
         for solver in _solvers(config):
             yield {"id": f"qp/{solver}/{first:05d}", "kind": "qp", "solver": solver, "first": first, "count": count,
-                   "options": config.solver_options.get(solver, {}), **qp_corpus, **common}
+                   "options": config.solver_options.get(solver, {}), "presolve": None, **qp_corpus, **common}
+            if config.presolve_comparison:
+                toggled = not _presolve_default(solver)
+                yield {"id": f"qp-presolve-{'on' if toggled else 'off'}/{solver}/{first:05d}", "kind": "qp_toggled",
+                       "solver": solver, "first": first, "count": count, "presolve": toggled,
+                       "options": config.solver_options.get(solver, {}), **qp_corpus, **common}
     for first, count in _chunks(config.sequences, config.problems_per_task):
         for solver in _solvers(config):
             yield {"id": f"session/{solver}/{first:05d}", "kind": "session", "solver": solver, "first": first,
@@ -287,11 +300,11 @@ def _run_qp(spec: dict) -> tuple[list[dict], list[float], dict]:
             continue
         qp, exc, _ = _timed(lambda item=item: QP(**item.fields()))
         sol, exc, wall = (None, exc, 0.0) if exc is not None else _timed(
-            lambda qp=qp: solve_qp(qp, solver=solver, **options))
+            lambda qp=qp: solve_qp(qp, solver=solver, presolve=spec.get("presolve"), **options))
         timeouts += wall > spec["time_limit"]
         calls.append(_judge_qp_call(spec, item, sol, exc, wall))
         walls.append(wall)
-    return calls, walls, {"time_limit_option": limit_option}
+    return calls, walls, {"time_limit_option": limit_option, "presolve": spec.get("presolve")}
 
 
 @functools.lru_cache(maxsize=4)
@@ -447,7 +460,8 @@ def run_task(spec: dict) -> dict:
         warnings.simplefilter("ignore", RuntimeWarning)
         if spec["kind"] == "malformed":
             return {"kind": "malformed", "rows": _run_malformed(spec)}
-        runner = {"qp": _run_qp, "session": _run_session, "allocation": _run_allocation}[spec["kind"]]
+        runner = {"qp": _run_qp, "qp_toggled": _run_qp, "session": _run_session,
+                  "allocation": _run_allocation}[spec["kind"]]
         calls, walls, extra = runner(spec)
     return {"kind": spec["kind"], "solver": spec["solver"], "first": spec["first"], "calls": calls, **extra,
             "timing": {"wall": walls}}
@@ -537,6 +551,25 @@ def _pivot(by_solver: dict[str, list[dict]], column: str) -> list[dict]:
     return rows
 
 
+def _presolve_table(default: dict[str, list[dict]], toggled: dict[str, list[dict]],
+                    records: list[dict]) -> list[dict]:
+    """Per backend, the one-shot counts with the presolve on and off (one of the two is its default)."""
+    default_on = {r["solver"]: not r["presolve"] for r in records if r["kind"] == "qp_toggled"}
+    rows = []
+    for name, toggled_calls in toggled.items():
+        runs = {True: default.get(name, []), False: toggled_calls}
+        if not default_on[name]:
+            runs = {True: toggled_calls, False: default.get(name, [])}
+        row: dict[str, Any] = {"solver": name, "default": "on" if default_on[name] else "off"}
+        for on in (True, False):
+            rates = _rates(runs[on])
+            tag = "on" if on else "off"
+            for column in ("success %", "wrong solved", "false infeasible", "exceptions (other)", "median wall ms"):
+                row[f"{column} ({tag})"] = rates[column]
+        rows.append(row)
+    return rows
+
+
 def _compromise_table(by_solver: dict[str, list[dict]]) -> list[dict]:
     """Per method, on unattainable v: the median and worst ||B u - v|| / r* (1 = the least residual)."""
     rows = []
@@ -611,11 +644,13 @@ def _reference_table(by_solver: dict[str, list[dict]]) -> list[dict]:
 def summarize(records: list[dict], config: Config) -> dict:
     qp_calls, allocation_calls = _calls(records, "qp"), _calls(records, "allocation")
     session_calls = _calls(records, "session")
+    toggled_calls = _calls(records, "qp_toggled")
     malformed = [row for r in records if r["kind"] == "malformed" for row in r["rows"]]
     tables = {
         "QP backends": _summary_table(qp_calls, "solver"),
         "Allocation methods": _summary_table(allocation_calls, "method"),
         "QP sessions (QPSolver with updates)": _summary_table(session_calls, "solver"),
+        "QP backends with the presolve on and off (one-shot)": _presolve_table(qp_calls, toggled_calls, records),
         "QP backends: correct status % by problem class": _pivot(qp_calls, "correct status %"),
         "QP backends: success % by problem class": _pivot(qp_calls, "success %"),
         "Allocation methods: correct status % by problem class": _pivot(allocation_calls, "correct status %"),

@@ -154,7 +154,8 @@ def test_study_end_to_end_at_a_tiny_size():
                           qp_classes=["identity", "infeasible_inequalities"],
                           allocation_classes=["identity_wu", "unattainable", "huge_v"])
     specs = list(study.tasks(config))
-    assert [s["id"] for s in specs] == ["qp/clarabel/00000", "qp/clarabel/00002", "session/clarabel/00000",
+    assert [s["id"] for s in specs] == ["qp/clarabel/00000", "qp-presolve-off/clarabel/00000", "qp/clarabel/00002",
+                                        "qp-presolve-off/clarabel/00002", "session/clarabel/00000",
                                         "allocation/wls/00000", "allocation/wls/00002", "malformed"]
     records = [study.run_task(spec) for spec in specs]
     summary = study.summarize(records, config)
@@ -167,6 +168,8 @@ def test_study_end_to_end_at_a_tiny_size():
         counted = sum(row[k] for k in ("wrong solved", "false infeasible", "missed success", "invalid output",
                                        "exceptions (named)", "exceptions (other)", "time-outs"))
         assert 0 <= counted <= row["judged"]
+    (presolve_row,) = tables["QP backends with the presolve on and off (one-shot)"]
+    assert presolve_row["default"] == "on" and presolve_row["success % (on)"] == qp_row["success %"]
     (session_row,) = tables["QP sessions (QPSolver with updates)"]
     assert session_row["calls"] == 3
     inputs = {row["input"] for row in tables["Malformed input"]}

@@ -30,6 +30,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from workbench import presolve as _presolve
 from workbench import qp_fastpath
 from workbench.errors import (
     ArgumentTypeError,
@@ -60,6 +61,7 @@ __all__ = [
     "Backend",
     "Session",
     "ResolveSession",
+    "PresolvedSession",
     "solve_qp",
     "QPSolver",
     "register_solver",
@@ -164,10 +166,11 @@ class _Rest:
     matters on the hot path: every reference taken or dropped touches the referenced object, and
     after a solve those are out of cache (measured: ~1 us of a DAQP update + solve at n = 10)."""
 
-    __slots__ = ("H", "A_eq", "A_in", "b_in", "lb", "ub", "check_pack")
+    __slots__ = ("H", "A_eq", "A_in", "b_in", "lb", "ub", "check_pack", "reduction")
 
     def __init__(self) -> None:
         self.check_pack = None  # the constraints packed for the post-solve check, made at the first check
+        self.reduction = None  # the presolve's Reduction (workbench.presolve), made at the first presolved solve
 
 
 _REST_FIELDS = ("H", "A_eq", "A_in", "b_in", "lb", "ub")
@@ -710,19 +713,137 @@ def _inside_bounds(qp: QP, x) -> bool:
     return bool((qp.lb - x <= tol).all() and (x - qp.ub <= tol).all())
 
 
-def solve_qp(qp: QP, solver: str = "daqp", warm_start=None, **options) -> Solution:
+def solve_qp(qp: QP, solver: str = "daqp", warm_start=None, presolve: bool | None = None, **options) -> Solution:
     """Solve ``qp`` with the named backend. Options pass through to the solver (unknown ones are
     rejected with a ``TypeError``, invalid values with a ``ValueError``, both the package's named
     errors). Never raises on an infeasible problem: returns status ``"infeasible"`` (x None or a
     point inside the bounds).
     Every backend's result passes the post-solve check (:func:`checked`): "solved" means x is finite
-    and satisfies the constraints to :data:`RESIDUAL_TOL` of the data's scale."""
+    and satisfies the constraints to :data:`RESIDUAL_TOL` of the data's scale.
+
+    ``presolve``: run :mod:`workbench.presolve` (fixed variables, redundant and dependent rows,
+    scaling) before the backend and map x back; None (default) = the backend's own default
+    (``backend.presolve_default``: on where the backend needs it and its solve costs far more than
+    the presolve, see the README). The structural part is made once per shared part of a QP, so a
+    loop of ``qp.replace(g=...)`` / ``replace(b_eq=...)`` solves pays for it once; a QP with nothing
+    to reduce is then solved as it is. ``info["presolve"]`` says what was reduced."""
     if not isinstance(qp, QP):
         raise ArgumentTypeError(f"qp: expected a workbench.qp.QP, got {type(qp).__name__}")
     if not isinstance(solver, str):
         raise ArgumentTypeError(f"solver: expected a solver name (str), got {type(solver).__name__}")
     backend = get_backend(solver)
-    return checked(backend.solve(qp, warm_start=_check_warm_start(qp, warm_start), **options), qp)
+    warm = _check_warm_start(qp, warm_start)
+    if _presolve_wanted(backend, presolve):
+        start = time.perf_counter()
+        reduction = _reduction_of(qp)
+        if not reduction.trivial:
+            return checked(_solve_reduced(backend, qp, reduction, warm, options, start), qp)
+    return checked(backend.solve(qp, warm_start=warm, **options), qp)
+
+
+def _presolve_wanted(backend: Backend, presolve) -> bool:
+    if presolve is None:
+        return bool(getattr(backend, "presolve_default", False))
+    if not isinstance(presolve, bool):
+        raise ArgumentTypeError(f"presolve: expected True, False or None (the backend's default), got {presolve!r}")
+    return presolve
+
+
+def _reduction_of(qp: QP) -> _presolve.Reduction:
+    """The presolve's structural reductions of ``qp``, made once per shared part of the QP."""
+    rest = qp._rest
+    reduction = rest.reduction
+    if reduction is None:
+        reduction = rest.reduction = _presolve.reduction(qp)
+    return reduction
+
+
+def _solve_reduced(backend: Backend, qp: QP, reduction, warm, options: dict, start: float) -> Solution:
+    """The backend's solve of the presolved ``qp``, mapped back (or the presolve's own verdict)."""
+    reduced, reason = reduction.reduce(qp)
+    if reduced is None:
+        if options and hasattr(backend, "options"):
+            backend.options(options)  # unknown or invalid options fail as they would with a backend call
+        return _decided_by_presolve(qp, reduction, reason, backend.name, time.perf_counter() - start)
+    presolve_time = time.perf_counter() - start
+    sol = backend.solve(reduced, warm_start=None if warm is None else reduction.reduce_point(warm), **options)
+    return _restored(sol, reduction, qp, presolve_time)
+
+
+def _restored(sol: Solution, reduction, qp: QP, presolve_time: float) -> Solution:
+    """A Solution of the reduced QP as one of ``qp``: x mapped back, the presolve's time added to the setup."""
+    info = dict(sol.info)
+    info["presolve"] = reduction.summary
+    return Solution(reduction.restore(sol.x), sol.status, sol.iterations, sol.solve_time,
+                    sol.setup_time + presolve_time, sol.solver, sol.raw, info, qp=qp)
+
+
+def _decided_by_presolve(qp: QP, reduction, reason: str, solver: str, presolve_time: float) -> Solution:
+    """The Solution when no backend is needed: a certificate of infeasibility (``reason``), or every
+    variable fixed (x is then the only point: "solved" if it passes the check, else "infeasible")."""
+    if reason:
+        return Solution(None, Status.INFEASIBLE, 0, 0.0, presolve_time, solver, None, {"presolve": reason}, qp=qp)
+    x = reduction.restore(np.zeros(0))
+    if _violation(qp, x) <= RESIDUAL_TOL:
+        return Solution(x, Status.SOLVED, 0, 0.0, presolve_time, solver, None, {"presolve": reduction.summary}, qp=qp)
+    return Solution(x, Status.INFEASIBLE, 0, 0.0, presolve_time, solver, None,
+                    {"presolve": "every variable fixed, and that point violates a constraint"}, qp=qp)
+
+
+class PresolvedSession:
+    """A backend's session on the presolved QP (``QPSolver(..., presolve=True)``).
+
+    The reductions are made once per structure: an update of g or b_eq alone (a closed loop's) maps
+    the two vectors through the same :class:`workbench.presolve.Reduction` and updates the
+    backend's workspace; an update of another field makes the reduction anew, and updates the
+    workspace if the same variables and rows are kept with the same scaling, else builds a new one
+    (its warm start is then lost). Each solve's x is mapped back to the original variables."""
+
+    def __init__(self, backend: Backend, qp: QP, **options) -> None:
+        self.backend, self.options = backend, options
+        self.qp = qp
+        self.reduction = _reduction_of(qp)
+        self.inner: Session | None = None
+        self.reason = ""
+        self._presolve_time = 0.0
+        self._build(qp)
+
+    def _build(self, qp: QP) -> None:
+        if self.reduction.trivial:
+            self.inner, self.reason = self.backend.session(qp, **self.options), ""
+            return
+        reduced, self.reason = self.reduction.reduce(qp)
+        self.inner = None if reduced is None else self.backend.session(reduced, **self.options)
+
+    def update(self, qp: QP, changed: frozenset[str]) -> None:
+        start = time.perf_counter()
+        old = self.reduction
+        if qp._rest is not self.qp._rest:  # a field other than g and b_eq changed: reduce anew
+            self.reduction = _reduction_of(qp)
+        self.qp = qp
+        if self.inner is None or not (self.reduction is old or self.reduction.same_structure(old)):
+            self._build(qp)
+        elif self.reduction.trivial:
+            self.inner.update(qp, changed)
+        else:
+            reduced, self.reason = self.reduction.reduce(qp)
+            if reduced is not None:
+                fixed = self.reduction.fixed is not None and self.reduction.fixed.size
+                self.inner.update(reduced, changed | _SHIFTED if fixed and changed - _VECTOR_FIELDS else changed)
+        self._presolve_time = time.perf_counter() - start
+
+    def solve(self) -> Solution:
+        presolve_time = self._presolve_time
+        if self.inner is None or self.reason:
+            return _decided_by_presolve(self.qp, self.reduction, self.reason, self.backend.name, presolve_time)
+        sol = self.inner.solve()
+        if self.reduction.trivial:
+            return sol
+        return _restored(sol, self.reduction, self.qp, presolve_time)
+
+
+#: The reduced fields a change of the bounds or matrices can shift through the fixed variables' values.
+_SHIFTED = frozenset(("g", "b_eq", "b_in"))
 
 
 class QPSolver:
@@ -735,13 +856,19 @@ class QPSolver:
     ``solve()`` returns the Solution with the current data, warm-started where the solver can, after
     the post-solve check of :func:`checked` (the same rules as :func:`solve_qp`).
 
+    ``presolve`` (default False): solve through :class:`PresolvedSession` (the reductions of
+    :mod:`workbench.presolve`, made once per structure). Off by default in sessions: a closed loop's
+    update writes g or b_eq straight into the backend's workspace (~1 us), and the presolve's map of
+    the two vectors costs a few microseconds more per step; turn it on for degenerate structures
+    (duplicate rows, fixed variables) and badly scaled data.
+
     Attributes
     ----------
     setup_time : float
         Seconds the backend took to build the session.
     """
 
-    def __init__(self, solver: str, qp: QP, **options) -> None:
+    def __init__(self, solver: str, qp: QP, presolve: bool = False, **options) -> None:
         if not isinstance(qp, QP):
             raise ArgumentTypeError(f"qp: expected a workbench.qp.QP, got {type(qp).__name__}")
         if not isinstance(solver, str):
@@ -750,8 +877,11 @@ class QPSolver:
         self.backend = get_backend(solver)
         self.qp = qp
         self._n, self._n_eq = qp.n, qp.n_eq  # fixed, like every size
+        if not isinstance(presolve, bool):
+            raise ArgumentTypeError(f"presolve: expected True or False, got {presolve!r}")
         start = time.perf_counter()
-        self._session = self.backend.session(qp, **options)
+        self._session = (PresolvedSession(self.backend, qp, **options) if presolve
+                         else self.backend.session(qp, **options))
         self.setup_time = time.perf_counter() - start
         self._session_update = self._session.update  # bound once
         self._session_solve = self._session.solve

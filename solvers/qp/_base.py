@@ -96,6 +96,12 @@ class BackendBase:
     value_rules: dict[str, str] = {}
     session_class: type  # the session class that drives the solver
     native_session = True  # False: sessions re-solve through workbench.qp.ResolveSession
+    #: whether ``solve_qp`` runs :mod:`workbench.presolve` by default. Chosen from the qp-robustness
+    #: study's one-shot table (presolve on / off): on where the corpus showed false claims without it
+    #: and a solve costs several times the presolve's analysis of a new QP (~50-100 us at n <= 30);
+    #: off for DAQP and PIQP, whose claims were true without it and whose one-shot solves of small
+    #: QPs cost about as much as that analysis.
+    presolve_default = False
 
     def version(self) -> str:
         try:

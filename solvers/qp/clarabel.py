@@ -122,6 +122,7 @@ class ClarabelBackend(BackendBase):
     value_rules = {"tol_gap_abs": "positive", "tol_gap_rel": "positive", "tol_feas": "positive",
                    "max_iter": "positive_int", "time_limit": "time"}
     session_class = ClarabelSession
+    presolve_default = True
 
     def _known_options(self):
         import clarabel

@@ -236,6 +236,7 @@ class OSQPBackend(BackendBase):
                    "eps_dual_inf": "positive", "max_iter": "positive_int", "time_limit": "time", "rho": "positive",
                    "sigma": "positive"}
     session_class = OSQPSession
+    presolve_default = True
 
     def _known_options(self):
         import osqp

@@ -8,6 +8,7 @@ from time import perf_counter
 import numpy as np
 
 from solvers.qp._base import (
+    DEFAULT_TIME_LIMIT,
     DUAL,
     INFEASIBLE,
     MAX_ITER,
@@ -43,6 +44,12 @@ def status_map() -> dict:
     return keyed_status_map(STATUS, lambda name: getattr(proxsuite.proxqp.QPSolverOutput, name))
 
 
+#: The iterations of the first call to proxsuite when a time limit is set; later calls are sized
+#: from the measured time per iteration to use at most half of the remaining budget each.
+FIRST_CHUNK = 100
+MIN_CHUNK = 10
+
+
 def _row_scaling(A: np.ndarray) -> np.ndarray:
     """1 / the largest magnitude in each row of A (1 for a zero row)."""
     top = np.abs(A).max(axis=1, initial=0.0)
@@ -67,12 +74,20 @@ class ProxQPSession(NativeSession):
         proxqp = proxsuite.proxqp
         self._status_map = status_map()
         self._solved = proxqp.QPSolverOutput.PROXQP_SOLVED
+        self._max_iter_reached = proxqp.QPSolverOutput.PROXQP_MAX_ITER_REACHED
+        self._primal_infeasible = proxqp.QPSolverOutput.PROXQP_PRIMAL_INFEASIBLE
+        self.options = dict(options)
+        self._time_limit = self.options.pop("time_limit", DEFAULT_TIME_LIMIT) or np.inf  # 0 = no limit
+        self._max_iter = int(self.options.get("max_iter", 10000))
         self._l_in = np.full(qp.n_in, -np.inf)
         self._init(qp)
         self._warm_start = warm_start if warm_start is None or self._d is None else warm_start / self._d
         # WARM_START_WITH_PREVIOUS_RESULT before any result exists segfaults (proxsuite 0.8): set
-        # it after the first solve, unless the caller chose an initial guess
-        self._previous = None if "initial_guess" in options else proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+        # it after the first solve, unless the caller chose an initial guess (kept between solves;
+        # the time limit's further calls within one solve continue from the previous result)
+        self._proxqp = proxqp
+        self._previous = proxqp.InitialGuess.WARM_START_WITH_PREVIOUS_RESULT
+        self._between = options.get("initial_guess", self._previous)
         if warm_start is not None:
             self.solver.settings.initial_guess = proxqp.InitialGuess.WARM_START
         self._first = True
@@ -85,6 +100,8 @@ class ProxQPSession(NativeSession):
         settings = self.solver.settings
         for key, value in self.options.items():
             setattr(settings, key, value)
+        self._first_chunk = min(self._max_iter, FIRST_CHUNK) if self._time_limit < np.inf else self._max_iter
+        settings.max_iter = self._first_chunk
         self._d = jacobi_scaling(qp.H)
         if self._d is None:
             self._r_eq = self._r_in = None
@@ -154,32 +171,72 @@ class ProxQPSession(NativeSession):
         self._first, self._warm_start = True, None
 
     def solve(self):
+        start = perf_counter()
+        warm = not self._first
         if self._first:
-            solve_time = self._first_solve()
+            self._first_solve()
         else:
-            start = perf_counter()
             self.solver.solve()
-            solve_time = perf_counter() - start
-        info = self._info
+        iterations = self._info.iter
+        if self._info.status is self._max_iter_reached and iterations < self._max_iter:
+            iterations = self._continue(start, iterations)
+        if warm and self._info.status is self._primal_infeasible and self._between is self._previous:
+            iterations += self._cold_solve(start)
+        solve_time = perf_counter() - start
+        return self._solution(self._info, iterations, solve_time)
+
+    def _cold_solve(self, start: float) -> int:
+        """The current QP solved again by a new proxsuite solver (a cold start); its iterations. A
+        warm start from the previous result carries that result's multipliers and proximal
+        parameters: after a step whose data was infeasible (or far from the new one) proxsuite then
+        claimed primal infeasibility on feasible QPs within a few iterations (51 of 180 session
+        steps of the qp-robustness corpus), which a new solver solved; setting the cold initial
+        guess on the same solver did not (it ran into max_iter). So a warm-started "infeasible" is
+        only reported if a new solver confirms it."""
+        self._init(self.qp)
+        self._first = True
+        self._first_solve()
+        iterations = self._info.iter
+        if self._info.status is self._max_iter_reached and iterations < self._max_iter:
+            iterations = self._continue(start, iterations)
+        return iterations
+
+    def _continue(self, start: float, iterations: int) -> int:
+        """More iterations from the previous result while the time limit and max_iter allow (proxsuite
+        has no time limit of its own); each call is sized to use at most half the remaining time."""
+        settings, info = self.solver.settings, self._info
+        while info.status is self._max_iter_reached and iterations < self._max_iter:
+            elapsed = perf_counter() - start
+            remaining = self._time_limit - elapsed
+            if remaining <= 0:
+                break
+            rate = iterations / max(elapsed, 1e-9)
+            settings.max_iter = int(min(self._max_iter - iterations, max(MIN_CHUNK, 0.5 * rate * remaining)))
+            settings.initial_guess = self._previous
+            self.solver.solve()
+            iterations += info.iter
+        settings.initial_guess = self._between
+        settings.max_iter = self._first_chunk
+        return iterations
+
+    def _solution(self, info, iterations: int, solve_time: float):
+        """The Solution of the last solve (``iterations`` over every call to proxsuite)."""
         # self._x is proxsuite's own memory, overwritten by the next solve: copied (or scaled to x)
         x = self._x.copy() if self._d is None else self._x * self._d
         if info.status is self._solved:  # an enum.Enum member (hashing one runs Python code: ~0.2 us)
-            return solved(x, info.iter, solve_time, self.name, self._results, self.qp)
-        return failed_solution(x, info.status, self._status_map, info.iter, solve_time, 0.0, self.name,
+            return solved(x, iterations, solve_time, self.name, self._results, self.qp)
+        return failed_solution(x, info.status, self._status_map, iterations, solve_time, 0.0, self.name,
                                self._results, self.qp)
 
-    def _first_solve(self) -> float:
-        """The first solve (from the caller's warm start, if any); then warm starts from the previous result."""
-        start = perf_counter()
+    def _first_solve(self) -> None:
+        """The first solve (from the caller's warm start, if any); then warm starts from the previous
+        result (also the time limit's further calls need that setting)."""
         if self._warm_start is not None:
             self.solver.solve(self._warm_start, None, None)
         else:
             self.solver.solve()
-        solve_time = perf_counter() - start
-        if self._previous is not None:
-            self.solver.settings.initial_guess = self._previous
+        self.solver.settings.initial_guess = self._between
         self._first, self._warm_start = False, None
-        return solve_time
 
 
 class ProxQPBackend(BackendBase):
@@ -190,18 +247,26 @@ class ProxQPBackend(BackendBase):
     runs into max_iter), ``eps_rel = 0``, ``check_duality_gap = True`` (without it a warm start
     whose constraints were relaxed stops at once with the old, now suboptimal x: primal and dual
     residuals alone do not see the stale multipliers), ``verbose = False``, ``max_iter = 10000``.
-    Options: the attributes of ``proxsuite.proxqp.Settings``.
+    Options: the attributes of ``proxsuite.proxqp.Settings``, and ``time_limit`` (seconds, default
+    10; 0 = none): proxsuite has only ``max_iter``, so a solve runs at most ``FIRST_CHUNK``
+    iterations, then continues from its previous result in calls sized to use at most half of the
+    remaining time, until it converges, reaches ``max_iter`` in total, or the time is used (status
+    "max_iter"). The limit is checked between calls, so one call's overrun (one outer iteration
+    with up to ``max_iter_in`` inner ones) can exceed it.
     """
 
     name, module, distribution = "proxqp", "proxsuite", "proxsuite"
     capabilities = Capabilities(dense=True, sparse=False, warm_start=True, hot_start=False, data_update=True,
                                 infeasibility_detection=True)
-    defaults = {"eps_abs": 1e-7, "eps_rel": 0.0, "check_duality_gap": True, "verbose": False, "max_iter": 10000}
+    defaults = {"eps_abs": 1e-7, "eps_rel": 0.0, "check_duality_gap": True, "verbose": False, "max_iter": 10000,
+                "time_limit": DEFAULT_TIME_LIMIT}
     value_rules = {"eps_abs": "positive", "eps_rel": "nonnegative", "eps_primal_inf": "positive",
-                   "eps_dual_inf": "positive", "max_iter": "positive_int", "max_iter_in": "positive_int"}
+                   "eps_dual_inf": "positive", "max_iter": "positive_int", "max_iter_in": "positive_int",
+                   "time_limit": "time"}
     session_class = ProxQPSession
+    presolve_default = True
 
     def _known_options(self):
         import proxsuite
 
-        return attribute_names(proxsuite.proxqp.dense.QP(1, 0, 0).settings)
+        return attribute_names(proxsuite.proxqp.dense.QP(1, 0, 0).settings) | {"time_limit"}

@@ -136,6 +136,7 @@ class QPOASESBackend(BackendBase):
     value_rules = {"nWSR": "positive_int", "CPUtime": "positive", "terminationTolerance": "positive",
                    "boundTolerance": "positive"}
     session_class = QPOASESSession
+    presolve_default = True
     #: CasADi's options of every conic Function (not listed by conic_options("qpoases")).
     GENERIC_OPTIONS = frozenset({"error_on_fail", "print_time", "print_problem", "record_time", "verbose", "dump_in",
                                  "dump_out", "dump", "discrete", "equality", "print_in", "print_out"})

@@ -101,6 +101,7 @@ class QuadprogBackend(BackendBase):
                                 infeasibility_detection=True)
     defaults: dict[str, Any] = {}
     session_class = QuadprogSession
+    presolve_default = True
 
     def _known_options(self):
         return frozenset({"factorized"})
