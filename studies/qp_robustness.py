@@ -36,9 +36,14 @@ solved (warm-started where the backend can); some steps are infeasible, so a ses
 and recover. Each solve is judged as above (a session that raised is rebuilt for the next QP).
 
 Time limit: each call runs in the task's process. Backends with a time-limit option get it set to
-``time_limit`` (OSQP, DAQP, Clarabel ``time_limit``; qpOASES ``CPUtime``; a backend that rejects the
-option runs without it, noted in the record); the others (PIQP, proxsuite, quadprog, EPA, the
-allocation methods) are timed from outside only. The verdict ``time_out`` depends on the machine's
+``time_limit`` (OSQP, DAQP, Clarabel, proxsuite ``time_limit``; qpOASES ``CPUtime``; a backend that
+rejects the option runs without it, noted in the record); the others (PIQP, quadprog, EPA, the
+allocation methods) are timed from outside only.
+
+Presolve: the one-shot calls use each backend's default (``solve_qp(..., presolve=None)``, see
+:mod:`workbench.presolve`); with ``presolve_comparison`` every one-shot call is repeated with the
+presolve the other way round, for the table of what it buys per backend. Sessions run without it
+(``QPSolver``'s default). The verdict ``time_out`` depends on the machine's
 load; every other field of a record is deterministic. Methods with a combinatorial cost are run only
 up to the sizes in ``method_size_limits``.
 
@@ -84,7 +89,8 @@ SLOW_SOLVERS = ("cvxpy",)
 #: Methods left out by default: ganging needs a gang matrix G chosen for the plant.
 METHODS_NEEDING_DATA = ("ganging",)
 #: Each backend's own time-limit option (seconds).
-TIME_LIMIT_OPTIONS = {"osqp": "time_limit", "daqp": "time_limit", "clarabel": "time_limit", "qpoases": "CPUtime"}
+TIME_LIMIT_OPTIONS = {"osqp": "time_limit", "daqp": "time_limit", "clarabel": "time_limit", "qpoases": "CPUtime",
+                      "proxqp": "time_limit"}
 VERDICTS = ("correct", "wrong_solved", "false_infeasible", "honest_failure", "missed_success", "invalid_output",
             "exception", "time_out", "skipped")
 _STATUS_CORRECT = ("correct", "honest_failure")

@@ -15,11 +15,12 @@ also pass MPC and hand-made QPs). The reductions, in this order:
   a combination c of the kept ones is dropped when its right-hand side agrees, ``|b_i - c'b_K| <=
   CONSISTENCY_TOL (1 + |c|_1) scale``; otherwise ``e_i - c`` is a Farkas certificate of
   infeasibility (``A'(e_i - c) = 0``, ``b'(e_i - c) != 0``) and no backend is called;
-* **scaling** of a badly scaled problem (H's diagonal spread over more than ``SCALING_SPREAD``, or
-  the rows' largest entries, or H's magnitude outside ``[1 / SCALING_SPREAD, SCALING_SPREAD]``):
-  x = d y with d = diag(H)^-1/2 (Jacobi; 1 where H_jj = 0), each constraint row divided by its
-  largest entry, the objective multiplied by ``sigma = 1 / max|d H d|``. The solution is the same;
-  the backends' tolerances then apply to comparable numbers.
+* **scaling** of a badly scaled problem (H's diagonal, or the rows' largest entries, spread over
+  more than ``SCALING_SPREAD``): x = d y with d = diag(H)^-1/2 (Jacobi; 1 where H_jj = 0), each
+  constraint row divided by its largest entry, the objective multiplied by ``sigma = 1 /
+  max|d H d|``. The solution is the same; the backends' tolerances then apply to comparable
+  numbers. H's magnitude alone is not a reason: (6.1) at gamma = 1e6 (H ~ 1e6, a narrow diagonal
+  spread) scaled to a unit diagonal cost proxqp two orders of accuracy in x (1e-4 against 1e-6).
 
 The structural part (which variables are fixed, which rows are kept, the scaling) depends on H, the
 matrices, b_in and the bounds: a :class:`Reduction` is made once per shared part of a QP (a closed
@@ -293,10 +294,8 @@ def _scaling(H: np.ndarray, A_eq: np.ndarray, A_in: np.ndarray):
     top_in = np.abs(A_in).max(axis=1, initial=0.0)
     tops = np.concatenate((top_eq, top_in))
     tops = tops[tops > 0]
-    magnitude = float(np.abs(H).max(initial=0.0))
     bad = ((positive.size and positive.max() > SCALING_SPREAD * positive.min())
-           or (tops.size and tops.max() > SCALING_SPREAD * tops.min())
-           or (magnitude > 0 and not 1.0 / SCALING_SPREAD <= magnitude <= SCALING_SPREAD))
+           or (tops.size and tops.max() > SCALING_SPREAD * tops.min()))
     if not bad:
         return None, None, None, 1.0
     d = np.ones(H.shape[0])

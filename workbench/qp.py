@@ -51,6 +51,7 @@ from workbench.qp_fastpath import (
     check_pack,
     relative_violation,
     solver_update,
+    vector_check,
 )
 
 __all__ = [
@@ -640,13 +641,23 @@ def _check_warm_start(qp: QP, warm_start) -> np.ndarray | None:
     return x0
 
 
+_NDARRAY = np.ndarray
+#: :func:`workbench.qp_fastpath.vector_check`, fetched by the first check (QPSolver.solve calls it
+#: only for a QP whose pack exists, that is after one)
+_VECTOR_CHECK: Any = None
+
+
 def _violation(qp: QP, x) -> float:
     """:func:`workbench.qp_fastpath.relative_violation` of ``x`` (inf if x is not a finite vector of
     length n); the packed constraints are made once per shared part of the QP."""
+    global _VECTOR_CHECK
     rest = qp._rest
     pack = rest.check_pack
     if pack is None:
-        pack = rest.check_pack = check_pack(qp)
+        pack = check_pack(qp)
+        if _VECTOR_CHECK is None:
+            _VECTOR_CHECK = vector_check()
+        rest.check_pack = pack
     if not (type(x) is np.ndarray and x.dtype is _FLOAT64 and x.ndim == 1):
         x = np.asarray(x, dtype=float) if x is not None else np.full(qp.n, np.nan)
     if x.shape != (qp.n,):
@@ -892,12 +903,11 @@ class QPSolver:
         sol = self._session_solve()
         qp = self.qp
         if sol.status is _SOLVED:
-            pack = qp._rest.check_pack
-            if pack is not None:
-                try:
-                    violation = relative_violation(pack, qp.b_eq, sol.x)
-                except Exception:  # x not a 1-D numeric array (numba cannot type it): the general path
-                    return checked(sol, qp)
+            pack = qp._rest.check_pack  # made by the first check (which also set _VECTOR_CHECK)
+            x = sol.x
+            # the compiled check without numba's dispatch, for the x it is made for (see vector_check)
+            if pack is not None and x.__class__ is _NDARRAY and x.dtype is _FLOAT64 and x.ndim == 1:
+                violation = _VECTOR_CHECK(pack, qp.b_eq, x)
                 return sol if violation <= RESIDUAL_TOL else _demoted(sol, qp, violation)
         return checked(sol, qp)
 

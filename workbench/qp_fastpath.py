@@ -30,7 +30,7 @@ import numba
 import numpy as np
 
 __all__ = ["all_finite", "maybe_not_finite", "solver_update", "solved", "check_pack", "relative_violation",
-           "UNCHANGED", "ONLY_G", "ONLY_B_EQ"]
+           "vector_check", "UNCHANGED", "ONLY_G", "ONLY_B_EQ"]
 
 #: The byte of a native float64 that holds its sign and the 7 high exponent bits.
 _TOP_BYTE = 7 if sys.byteorder == "little" else 0
@@ -174,7 +174,27 @@ def check_pack(qp) -> np.ndarray:
     return pack
 
 
-@numba.njit(cache=True)
+def vector_check():
+    """The compiled :func:`relative_violation` for float64 arrays (a C-contiguous 2-D pack and 1-D
+    b_eq, a 1-D x of any strides) as a plain builtin, called without numba's dispatcher: the dispatcher resolves the
+    types of the three arrays on every call, ~0.1 us of the ~0.6 us that the check of a solved x
+    added to a closed-loop step at (10, 5). It does not check its arguments (another dtype, ndim or
+    layout reads memory wrongly): the caller passes a pack of :func:`check_pack`, the QP's b_eq (a
+    C-contiguous float64 vector by construction) and an x it has tested to be a 1-D float64
+    ndarray (``x.ndim`` reads a cached int, ``x.strides`` would build a tuple). Compiles
+    relative_violation for that signature if needed."""
+    signature = (_C_MATRIX, _C_VECTOR, _ANY_VECTOR)
+    if signature not in relative_violation.overloads:
+        relative_violation.compile(signature)
+    return relative_violation.overloads[signature].entry_point
+
+
+_C_MATRIX = numba.types.Array(numba.types.float64, 2, "C")
+_C_VECTOR = numba.types.Array(numba.types.float64, 1, "C")
+_ANY_VECTOR = numba.types.Array(numba.types.float64, 1, "A")
+
+
+@numba.njit(cache=True, error_model="numpy")
 def relative_violation(pack, b_eq, x):  # pragma: no cover - compiled (tested through QPSolver / solve_qp)
     """The largest constraint violation at ``x`` (equalities, inequalities, bounds) divided by the
     data's scale ``max(|b_eq|, |b_in|, |lb|, |ub| (finite ones), max_i sum_j |a_ij x_j|, 1e-300)``;

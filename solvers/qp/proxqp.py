@@ -48,6 +48,9 @@ def status_map() -> dict:
 #: from the measured time per iteration to use at most half of the remaining budget each.
 FIRST_CHUNK = 100
 MIN_CHUNK = 10
+#: The infeasibility tolerance and least iteration budget of the confirming solve (see ProxQPSession._confirmed).
+CONFIRM_EPS_PRIMAL_INF = 1e-10
+CONFIRM_MIN_ITER = 200
 
 
 def _row_scaling(A: np.ndarray) -> np.ndarray:
@@ -79,6 +82,9 @@ class ProxQPSession(NativeSession):
         self.options = dict(options)
         self._time_limit = self.options.pop("time_limit", DEFAULT_TIME_LIMIT) or np.inf  # 0 = no limit
         self._max_iter = int(self.options.get("max_iter", 10000))
+        # a claim of infeasibility is confirmed (see _confirmed) unless the caller set the tolerance
+        self._confirm = "eps_primal_inf" not in self.options
+        self._eps_primal_inf = proxqp.dense.QP(1, 0, 0).settings.eps_primal_inf
         self._l_in = np.full(qp.n_in, -np.inf)
         self._init(qp)
         self._warm_start = warm_start if warm_start is None or self._d is None else warm_start / self._d
@@ -172,7 +178,6 @@ class ProxQPSession(NativeSession):
 
     def solve(self):
         start = perf_counter()
-        warm = not self._first
         if self._first:
             self._first_solve()
         else:
@@ -180,26 +185,33 @@ class ProxQPSession(NativeSession):
         iterations = self._info.iter
         if self._info.status is self._max_iter_reached and iterations < self._max_iter:
             iterations = self._continue(start, iterations)
-        if warm and self._info.status is self._primal_infeasible and self._between is self._previous:
-            iterations += self._cold_solve(start)
-        solve_time = perf_counter() - start
-        return self._solution(self._info, iterations, solve_time)
+        if self._info.status is self._primal_infeasible and self._confirm:
+            iterations += self._confirmed(iterations)
+            if self._info.status is not self._solved:
+                return self._solution(self._info, iterations, perf_counter() - start, self._primal_infeasible)
+        return self._solution(self._info, iterations, perf_counter() - start)
 
-    def _cold_solve(self, start: float) -> int:
-        """The current QP solved again by a new proxsuite solver (a cold start); its iterations. A
+    def _confirmed(self, iterations: int) -> int:
+        """A claim of primal infeasibility checked by a new proxsuite solver (a cold start) with the
+        infeasibility tolerance ``CONFIRM_EPS_PRIMAL_INF`` and at most ``max(CONFIRM_MIN_ITER,
+        10 x iterations)`` iterations; the new solver's iterations. Two causes of false claims:
+        proxsuite's default ``eps_primal_inf = 1e-4`` accepted certificates of feasible QPs after
+        7-16 iterations (3 of 960 corpus QPs: primal residual 3e-4 to 4e-3 when it stopped), and a
         warm start from the previous result carries that result's multipliers and proximal
-        parameters: after a step whose data was infeasible (or far from the new one) proxsuite then
-        claimed primal infeasibility on feasible QPs within a few iterations (51 of 180 session
-        steps of the qp-robustness corpus), which a new solver solved; setting the cold initial
-        guess on the same solver did not (it ran into max_iter). So a warm-started "infeasible" is
-        only reported if a new solver confirms it."""
+        parameters: after a step whose data was infeasible proxsuite claimed infeasibility on
+        feasible QPs within a few iterations (51 of 180 session steps); setting the cold initial
+        guess on the same solver did not help. The tight tolerance as a default would not do: it
+        ran 2 of 120 infeasible corpus QPs into the time limit. If the new solver does not solve
+        the QP the claim stands."""
         self._init(self.qp)
+        settings = self.solver.settings
+        settings.eps_primal_inf = CONFIRM_EPS_PRIMAL_INF
+        settings.max_iter = int(min(self._max_iter, max(CONFIRM_MIN_ITER, 10 * iterations)))
         self._first = True
         self._first_solve()
-        iterations = self._info.iter
-        if self._info.status is self._max_iter_reached and iterations < self._max_iter:
-            iterations = self._continue(start, iterations)
-        return iterations
+        settings.eps_primal_inf = self._eps_primal_inf
+        settings.max_iter = self._first_chunk
+        return self._info.iter
 
     def _continue(self, start: float, iterations: int) -> int:
         """More iterations from the previous result while the time limit and max_iter allow (proxsuite
@@ -219,13 +231,15 @@ class ProxQPSession(NativeSession):
         settings.max_iter = self._first_chunk
         return iterations
 
-    def _solution(self, info, iterations: int, solve_time: float):
-        """The Solution of the last solve (``iterations`` over every call to proxsuite)."""
+    def _solution(self, info, iterations: int, solve_time: float, status=None):
+        """The Solution of the last solve (``iterations`` over every call to proxsuite; ``status``:
+        proxsuite's status to report instead of the last one)."""
+        status = info.status if status is None else status
         # self._x is proxsuite's own memory, overwritten by the next solve: copied (or scaled to x)
         x = self._x.copy() if self._d is None else self._x * self._d
-        if info.status is self._solved:  # an enum.Enum member (hashing one runs Python code: ~0.2 us)
+        if status is self._solved:  # an enum.Enum member (hashing one runs Python code: ~0.2 us)
             return solved(x, iterations, solve_time, self.name, self._results, self.qp)
-        return failed_solution(x, info.status, self._status_map, iterations, solve_time, 0.0, self.name,
+        return failed_solution(x, status, self._status_map, iterations, solve_time, 0.0, self.name,
                                self._results, self.qp)
 
     def _first_solve(self) -> None:
