@@ -7,8 +7,9 @@ timed in two ways, ours and native interleaved case by case (which of the two ru
 from call to call, so that neither side always meets the caches the other has warmed; each side's
 previous result is freed inside its next timed call, see :func:`_timed`):
 
-* one-shot: ``solve_qp(qp, solver)`` vs the native API building and solving the same problem
-  (the same options: the adapter's documented defaults);
+* one-shot: ``solve_qp(qp, solver, presolve=False)`` vs the native API building and solving the
+  same problem (the same options: the adapter's documented defaults; no presolve on either side,
+  unless ``presolve_defaults``);
 * session: ``QPSolver(solver, qp)`` then ``steps`` updates of v (``update(b_eq=v)`` or
   ``update(g=...)``, a literal keyword as a closed loop writes it) each followed by ``solve()``,
   vs the native update + solve on the same data with the same solver calls (positional where the
@@ -61,6 +62,10 @@ class Config:
     seed: int = 0
     #: fewer cases for the solvers whose calls take milliseconds (keeps the default run ~2 min)
     case_limits: dict[str, int] = field(default_factory=lambda: {"cvxpy": 20, "clarabel": 50, "qpoases": 50})
+    #: one-shot: ``solve_qp(..., presolve=None)`` (each backend's default presolve) if True; the
+    #: default False times the interface alone (``presolve=False``): the native side has no presolve,
+    #: and the presolve's cost on a new QP (~0.05-0.2 ms) is reported by qp-robustness
+    presolve_defaults: bool = False
 
 
 def tasks(config: Config) -> Iterable[dict]:
@@ -69,7 +74,7 @@ def tasks(config: Config) -> Iterable[dict]:
             cases = min(int(config.cases), int(config.case_limits.get(solver, config.cases)))
             yield {"id": f"{solver}-m{m}-k{k}-{config.form}", "solver": solver, "m": int(m), "k": int(k),
                    "cases": cases, "steps": int(config.steps), "form": config.form,
-                   "seed": int(config.seed)}
+                   "seed": int(config.seed), "presolve": None if config.presolve_defaults else False}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -458,7 +463,8 @@ def run_task(spec: dict) -> dict:
         # one-shot
         ours_first = not ours_first
         kept = ([None], [None])
-        ours, base = _pair((solve_qp, qp), (native.oneshot, qp), ours_first, kept, solver=solver)
+        ours, base = _pair((solve_qp, qp), (native.oneshot, qp), ours_first, kept, solver=solver,
+                           presolve=spec.get("presolve", False))
         sol = kept[0][0]
         _record(t, "", sol, ours, base)
         solved += sol.status == "solved"

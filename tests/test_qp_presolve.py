@@ -182,3 +182,63 @@ def test_proxqp_sessions_recover_after_an_infeasible_step():
             assert item.objective(sol.x) <= item.truth["objective"] + 1e-4 * item.truth["objective_scale"]
         else:
             assert sol.status is not Status.SOLVED, item.id
+
+
+class _RawBackend:
+    """A backend whose sessions return "solved" with the x object given (not converted)."""
+
+    name = "raw-x"
+
+    def __init__(self):
+        from workbench.qp import Capabilities
+
+        self.capabilities, self.x = Capabilities(), None
+
+    def version(self):
+        return "0"
+
+    def available(self):
+        return True, ""
+
+    def solve(self, qp, warm_start=None, **options):
+        from workbench.qp import Solution
+
+        return Solution(self.x, "solved", 1, solver=self.name, qp=qp)
+
+    def session(self, qp, **options):
+        backend = self
+
+        class _Session:
+            def update(self, qp, changed):
+                pass
+
+            def solve(self):
+                return backend.solve(qp)
+
+        return _Session()
+
+
+@pytest.mark.parametrize("x, passes", [
+    (np.array([0.25, 0.25]), True),
+    (np.array([[0.25], [0.25]]), False),  # 2-D: not a solution vector
+    (np.array([0.25, 9.0, 0.25, 9.0])[::2], True),  # strided view of a feasible x
+    (np.array([0.25, 0.25], dtype=np.float32), True),
+    (np.array([0, 1]), False),  # integers, infeasible for b_eq = 0.5
+    ([0.25, 0.25], True),
+    (np.array([0.25]), False),  # wrong length
+])
+def test_the_closed_loop_check_takes_any_x_a_backend_returns(x, passes):
+    """QPSolver.solve calls the compiled check without numba's type checks: every x that is not a
+    1-D float64 ndarray must take the general path (and none may crash the process)."""
+    from workbench.qp import register_solver
+
+    backend = _RawBackend()
+    register_solver("raw-x", backend, replace=True)
+    qp = QP(np.eye(2), np.array([-1.0, 1.0]), A_eq=np.array([[1.0, 1.0]]), b_eq=np.array([0.5]),
+            lb=-np.ones(2), ub=np.ones(2))
+    session = QPSolver("raw-x", qp)
+    backend.x = np.array([0.25, 0.25])
+    assert session.solve().status is Status.SOLVED  # the first check packs the constraints
+    backend.x = x
+    status = session.solve().status
+    assert (status is Status.SOLVED) == passes, status
