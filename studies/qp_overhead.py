@@ -224,7 +224,8 @@ class _NativeProxQP(_Native):
 
         self.s = proxsuite.proxqp.dense.QP(qp.n, qp.n_eq, qp.n_in, True)
         for key, value in self.options.items():
-            setattr(self.s.settings, key, value)
+            if key != "time_limit":  # the adapter's own option (proxsuite has no time limit)
+                setattr(self.s.settings, key, value)
         self.s.init(qp.H, qp.g, qp.A_eq, qp.b_eq, qp.A_in, np.full(qp.n_in, -np.inf), qp.b_in, qp.lb, qp.ub)
         self.first = True
 
