@@ -694,6 +694,9 @@ def summarize(records: list[dict], config: Config) -> dict:
         f"Per-call time limit {config.time_limit:g} s; the backends' own time-limit options used: "
         + ", ".join(f"{s}: {o or 'none'}" for s, o in limit_options) + ". Time-outs depend on the load of the "
         f"machine; after {config.max_timeouts_per_task} in a task the rest of its calls are skipped.",
+        "Presolve: the one-shot table uses each backend's default (`solve_qp(..., presolve=None)`: on for "
+        "quadprog, osqp, clarabel, qpoases and proxqp); the presolve table repeats every one-shot call with it "
+        "the other way round. Sessions run without it (QPSolver's default).",
         "This study goes beyond the thesis: the thesis' correctness criterion (section 6.5.1) judges results, "
         "not statuses; here both are judged, on problems the thesis' random sets do not contain.",
     ]

@@ -25,6 +25,22 @@ from workbench.qp import Capabilities, Solution
 INFEASIBLE_PHRASE = "inconsistent"
 
 
+#: quadprog also solves in Jacobi-scaled variables when H's diagonal is positive and lies outside
+#: [1 / MAGNITUDE, MAGNITUDE], even if narrowly spread: on a box-only corpus QP with H ~ 1e6-3e9 and
+#: box widths ~1e-3 Goldfarb-Idnani called the bounds "inconsistent"; scaled, it solved it.
+MAGNITUDE = 1e4
+
+
+def magnitude_scaling(H: np.ndarray) -> np.ndarray | None:
+    """d = diag(H)^-1/2 if H's diagonal is positive and its largest entry is outside
+    [1 / MAGNITUDE, MAGNITUDE], else None."""
+    diag = H.diagonal()
+    if not diag.size or not diag.min() > 0:
+        return None
+    top = diag.max()
+    return 1.0 / np.sqrt(diag) if not 1.0 / MAGNITUDE <= top <= MAGNITUDE else None
+
+
 class QuadprogSession(NativeSession):
     """quadprog: ``min 1/2 x'Gx - a'x s.t. C'x >= b`` with ``C = [A_eq; I_fixed; -A_in; -I; I]'`` and
     ``b = [b_eq; lb_fixed; -b_in; -ub; lb]``, the first ``meq`` rows equalities (a variable with
@@ -55,7 +71,9 @@ class QuadprogSession(NativeSession):
             self._C, self._b = np.zeros((qp.n, 1)), np.array([-1.0])
         self._b_eq = self._b[:qp.n_eq]  # the view that b_eq updates overwrite
         self._H = qp.H  # kept: qp.H is a property reading the QP's shared part
-        self._d = jacobi_scaling(qp.H) if not self._factorized else None
+        self._d = None if self._factorized else jacobi_scaling(qp.H)
+        if self._d is None and not self._factorized:
+            self._d = magnitude_scaling(qp.H)
         if self._d is not None:
             self._H, self._C = scaled_hessian(qp.H, self._d), self._C * self._d[:, None]
         self._neg_g = self._scaled_neg_g(qp.g)
