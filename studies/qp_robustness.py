@@ -38,9 +38,14 @@ solved (warm-started where the backend can); some steps are infeasible, so a ses
 and recover. Each solve is judged as above (a session that raised is rebuilt for the next QP).
 
 Time limit: each call runs in the task's process. Backends with a time-limit option get it set to
-``time_limit`` (OSQP, DAQP, Clarabel ``time_limit``; qpOASES ``CPUtime``; a backend that rejects the
-option runs without it, noted in the record); the others (PIQP, proxsuite, quadprog, EPA, the
-allocation methods) are timed from outside only. The verdict ``time_out`` depends on the machine's
+``time_limit`` (OSQP, DAQP, Clarabel, proxsuite ``time_limit``; qpOASES ``CPUtime``; a backend that
+rejects the option runs without it, noted in the record); the others (PIQP, quadprog, EPA, the
+allocation methods) are timed from outside only.
+
+Presolve: the one-shot calls use each backend's default (``solve_qp(..., presolve=None)``, see
+:mod:`workbench.presolve`); with ``presolve_comparison`` every one-shot call is repeated with the
+presolve the other way round, for the table of what it buys per backend. Sessions run without it
+(``QPSolver``'s default). The verdict ``time_out`` depends on the machine's
 load; every other field of a record is deterministic. Methods with a combinatorial cost are run only
 up to the sizes in ``method_size_limits``.
 
@@ -77,7 +82,7 @@ from problems.qp_corpus import (
 from solvers import ALLOCATORS, allocate
 from workbench.allocation import SOLVED_RTOL, AllocationProblem
 from workbench.errors import InvalidValueError, WorkbenchError
-from workbench.qp import QP, QPSolver, Status, available_solvers, solve_qp
+from workbench.qp import QP, QPSolver, Status, available_solvers, get_backend, solve_qp
 
 NAME = "qp-robustness"
 
@@ -86,7 +91,8 @@ SLOW_SOLVERS = ("cvxpy",)
 #: Methods left out by default: ganging needs a gang matrix G chosen for the plant.
 METHODS_NEEDING_DATA = ("ganging",)
 #: Each backend's own time-limit option (seconds).
-TIME_LIMIT_OPTIONS = {"osqp": "time_limit", "daqp": "time_limit", "clarabel": "time_limit", "qpoases": "CPUtime"}
+TIME_LIMIT_OPTIONS = {"osqp": "time_limit", "daqp": "time_limit", "clarabel": "time_limit", "qpoases": "CPUtime",
+                      "proxqp": "time_limit"}
 VERDICTS = ("correct", "wrong_solved", "false_infeasible", "honest_failure", "missed_success", "invalid_output",
             "exception", "time_out", "skipped")
 _STATUS_CORRECT = ("correct", "honest_failure")
@@ -124,6 +130,9 @@ class Config:
     malformed: bool = True
     #: build the allocation problems with ``certify_with_lp`` (an LP settles "inexact" against "infeasible")
     certify_with_lp: bool = False
+    #: also run every one-shot QP with the presolve the other way round from the backend's default
+    #: (``solve_qp(..., presolve=...)``), for the table of what the presolve buys
+    presolve_comparison: bool = True
 
 
 # ---------------------------------------------------------------------------------------------
@@ -137,6 +146,11 @@ def _solvers(config: Config) -> list[str]:
 
 def _methods(config: Config) -> list[str]:
     return list(config.methods) or [m for m in ALLOCATORS if m not in METHODS_NEEDING_DATA]
+
+
+def _presolve_default(solver: str) -> bool:
+    """Whether ``solve_qp`` presolves for ``solver`` by default."""
+    return bool(getattr(get_backend(solver), "presolve_default", False))
 
 
 def _chunks(count: int, per_task: int):
@@ -155,7 +169,12 @@ def tasks(config: Config):
     for first, count in _chunks(config.qp_problems, config.problems_per_task):
         for solver in _solvers(config):
             yield {"id": f"qp/{solver}/{first:05d}", "kind": "qp", "solver": solver, "first": first, "count": count,
-                   "options": config.solver_options.get(solver, {}), **qp_corpus, **common}
+                   "options": config.solver_options.get(solver, {}), "presolve": None, **qp_corpus, **common}
+            if config.presolve_comparison:
+                toggled = not _presolve_default(solver)
+                yield {"id": f"qp-presolve-{'on' if toggled else 'off'}/{solver}/{first:05d}", "kind": "qp_toggled",
+                       "solver": solver, "first": first, "count": count, "presolve": toggled,
+                       "options": config.solver_options.get(solver, {}), **qp_corpus, **common}
     for first, count in _chunks(config.sequences, config.problems_per_task):
         for solver in _solvers(config):
             yield {"id": f"session/{solver}/{first:05d}", "kind": "session", "solver": solver, "first": first,
@@ -294,11 +313,11 @@ def _run_qp(spec: dict) -> tuple[list[dict], list[float], dict]:
             continue
         qp, exc, _ = _timed(lambda item=item: QP(**item.fields()))
         sol, exc, wall = (None, exc, 0.0) if exc is not None else _timed(
-            lambda qp=qp: solve_qp(qp, solver=solver, **options))
+            lambda qp=qp: solve_qp(qp, solver=solver, presolve=spec.get("presolve"), **options))
         timeouts += wall > spec["time_limit"]
         calls.append(_judge_qp_call(spec, item, sol, exc, wall))
         walls.append(wall)
-    return calls, walls, {"time_limit_option": limit_option}
+    return calls, walls, {"time_limit_option": limit_option, "presolve": spec.get("presolve")}
 
 
 @functools.lru_cache(maxsize=4)
@@ -455,7 +474,8 @@ def run_task(spec: dict) -> dict:
         warnings.simplefilter("ignore", RuntimeWarning)
         if spec["kind"] == "malformed":
             return {"kind": "malformed", "rows": _run_malformed(spec)}
-        runner = {"qp": _run_qp, "session": _run_session, "allocation": _run_allocation}[spec["kind"]]
+        runner = {"qp": _run_qp, "qp_toggled": _run_qp, "session": _run_session,
+                  "allocation": _run_allocation}[spec["kind"]]
         calls, walls, extra = runner(spec)
     return {"kind": spec["kind"], "solver": spec["solver"], "first": spec["first"], "calls": calls, **extra,
             "timing": {"wall": walls}}
@@ -547,6 +567,25 @@ def _pivot(by_solver: dict[str, list[dict]], column: str) -> list[dict]:
     return rows
 
 
+def _presolve_table(default: dict[str, list[dict]], toggled: dict[str, list[dict]],
+                    records: list[dict]) -> list[dict]:
+    """Per backend, the one-shot counts with the presolve on and off (one of the two is its default)."""
+    default_on = {r["solver"]: not r["presolve"] for r in records if r["kind"] == "qp_toggled"}
+    rows = []
+    for name, toggled_calls in toggled.items():
+        runs = {True: default.get(name, []), False: toggled_calls}
+        if not default_on[name]:
+            runs = {True: toggled_calls, False: default.get(name, [])}
+        row: dict[str, Any] = {"solver": name, "default": "on" if default_on[name] else "off"}
+        for on in (True, False):
+            rates = _rates(runs[on])
+            tag = "on" if on else "off"
+            for column in ("success %", "wrong solved", "false infeasible", "exceptions (other)", "median wall ms"):
+                row[f"{column} ({tag})"] = rates[column]
+        rows.append(row)
+    return rows
+
+
 def _compromise_table(by_solver: dict[str, list[dict]]) -> list[dict]:
     """Per method, on unattainable v: the median and worst ||B u - v|| / r* (1 = the least residual)."""
     rows = []
@@ -621,11 +660,13 @@ def _reference_table(by_solver: dict[str, list[dict]]) -> list[dict]:
 def summarize(records: list[dict], config: Config) -> dict:
     qp_calls, allocation_calls = _calls(records, "qp"), _calls(records, "allocation")
     session_calls = _calls(records, "session")
+    toggled_calls = _calls(records, "qp_toggled")
     malformed = [row for r in records if r["kind"] == "malformed" for row in r["rows"]]
     tables = {
         "QP backends": _summary_table(qp_calls, "solver"),
         "Allocation methods": _summary_table(allocation_calls, "method"),
         "QP sessions (QPSolver with updates)": _summary_table(session_calls, "solver"),
+        "QP backends with the presolve on and off (one-shot)": _presolve_table(qp_calls, toggled_calls, records),
         "QP backends: correct status % by problem class": _pivot(qp_calls, "correct status %"),
         "QP backends: success % by problem class": _pivot(qp_calls, "success %"),
         "Allocation methods: correct status % by problem class": _pivot(allocation_calls, "correct status %"),
@@ -668,6 +709,9 @@ def summarize(records: list[dict], config: Config) -> dict:
         f"Per-call time limit {config.time_limit:g} s; the backends' own time-limit options used: "
         + ", ".join(f"{s}: {o or 'none'}" for s, o in limit_options) + ". Time-outs depend on the load of the "
         f"machine; after {config.max_timeouts_per_task} in a task the rest of its calls are skipped.",
+        "Presolve: the one-shot table uses each backend's default (`solve_qp(..., presolve=None)`: on for "
+        "quadprog, osqp, clarabel, qpoases and proxqp); the presolve table repeats every one-shot call with it "
+        "the other way round. Sessions run without it (QPSolver's default).",
         "This study goes beyond the thesis: the thesis' correctness criterion (section 6.5.1) judges results, "
         "not statuses; here both are judged, on problems the thesis' random sets do not contain.",
     ]
