@@ -3,7 +3,8 @@ problems drawn by the generators of the thesis' Tables 6.4-6.7 (the tables thems
 qp-solvers').
 
 What is timed is what a user pays: for a new problem the whole ``solve_qp`` call (conversion, setup
-and solve), for a closed-loop sequence ``QPSolver.update`` + ``solve``. Solvers are measured
+and solve; without the interface's presolve, as each solver is), for a closed-loop sequence
+``QPSolver.update`` + ``solve``. Solvers are measured
 interleaved in one process on the same problems, the way qp-solvers times (:mod:`studies.timing`):
 ``repeats`` rounds over the task's problems, every solver on a problem before the next problem, so no
 solver meets the same data twice in a row (EPA would reuse the factorisation of an unchanged H).
@@ -140,7 +141,7 @@ def _entrant_call(name: str, qp):
         return lambda: (solve()[0], -1, 0)
 
     def call():
-        sol = solve_qp(qp, solver="epa" if name == "epa-wls" else name)
+        sol = solve_qp(qp, solver="epa" if name == "epa-wls" else name, presolve=False)  # each solver as it is
         return sol.x, sol.iterations, int(sol.info.get("gp_iterations", 0))
 
     return call

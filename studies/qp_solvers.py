@@ -126,6 +126,9 @@ class Config:
         default_factory=lambda: {"fxp": {"max_iter": 400}},
         metadata={"help": "keyword options per allocation method, passed to allocate (the thesis: FXP at 300-400 "
                           "iterations)"})
+    presolve: bool = field(default=False, metadata={
+        "help": "run the QP interface's presolve before every solver (off: each solver as it is, as the thesis "
+                "timed them; the random problems have nothing to reduce)"})
     repeats: int = field(default=1, metadata={
         "help": "timing rounds per case (median; the calls of a task run in turn, see studies.timing)", "min": 1})
     seed: int = field(default=0, metadata={"help": "seed of the random problem sets"})
@@ -231,7 +234,7 @@ def tasks(config: Config):
         raise InvalidValueError(f"epa_form: expected one of {EPA_FORMS}, got {config.epa_form!r}")
     common = {"seed": config.seed, "solvers": _solvers(config),
               "options": {**config.solver_options, **config.method_options},
-              "tolerance": config.tolerance, "repeats": config.repeats}
+              "tolerance": config.tolerance, "repeats": config.repeats, "presolve": config.presolve}
     for part, group, m, k, feasible, wu, wv, up, count in _allocation_cells(config):
         if not 0 < k < m:
             raise InvalidValueError(f"sizes / nullspace_m: expected 0 < k < m, got m = {m}, k = {k}")
@@ -302,16 +305,17 @@ def judge(measures: dict[str, tuple[float, float] | None], tolerance: float) -> 
     return {name: m is not None and m[0] <= tolerance and m[1] <= bound for name, m in measures.items()}
 
 
-def _solve(qp, solver: str, options: dict, epa_solve=None, prob=None, v=None):
+def _solve(qp, solver: str, options: dict, epa_solve=None, prob=None, v=None, presolve: bool = False):
     """(solution or None, error message or None) of one entrant: a QP solver on ``qp`` (``epa_solve``
-    replaces EPA's ``solve_qp`` call, see ``epa_form``) or an allocation method on (prob, v)."""
+    replaces EPA's ``solve_qp`` call, see ``epa_form``; ``presolve`` is the interface's, see the config)
+    or an allocation method on (prob, v)."""
     try:
         if solver in ALLOCATION_METHODS:
             res = allocate(prob, v, method=solver, **options)
             return Solution(res.u, res.status, res.iterations, res.solve_time, 0.0, solver), None
         if solver == "epa" and epa_solve is not None:
             return epa_solve(**options), None
-        return solve_qp(qp, solver=solver, **options), None
+        return solve_qp(qp, solver=solver, presolve=presolve, **options), None
     except Exception as exc:  # a solver that crashes on one case is recorded, not fatal to the study
         return None, f"{type(exc).__name__}: {exc}"
 
@@ -337,10 +341,11 @@ def _case(spec: dict, index: int):
         qp = prob.to_qp(v, "equality" if spec["feasible"] else "wls")
         thesis_way = not spec["feasible"] and spec.get("epa_form", "same") == "thesis"
         epa_solve = functools.partial(_epa_allocation, prob, v) if thesis_way else None
-        solve = functools.partial(_solve, qp, epa_solve=epa_solve, prob=prob, v=v)
+        solve = functools.partial(_solve, qp, epa_solve=epa_solve, prob=prob, v=v, presolve=spec.get("presolve", False))
         return solve, functools.partial(allocation_measures, prob, v, feasible=spec["feasible"])
     qp = inequality_case(spec, index)
-    return functools.partial(_solve, qp), functools.partial(inequality_measures, qp)
+    solve = functools.partial(_solve, qp, presolve=spec.get("presolve", False))
+    return solve, functools.partial(inequality_measures, qp)
 
 
 def _epa_allocation(prob, v, **options) -> Solution:
@@ -690,11 +695,15 @@ def _timing_note(config: Config) -> str:
     methods = (f"The allocation methods ({names}) "
                "are timed around `solvers.allocate(prob, v, method=...)` on the allocation problem itself "
                "(its input checks and result metrics included), as a user calls them. " if config.methods else "")
+    presolve = ("with the interface's presolve before every solver (`presolve = true`)" if config.presolve else
+                "without the interface's presolve (`presolve=False`: each solver as it is; the presolve of a new "
+                "QP costs tens of microseconds, and these problems have nothing to reduce)")
     return ("How the study times: in-process, in the task's own Python (serial run or one pool/Dask worker "
-            "per task), around one whole `solve_qp` call per solver and case: the adapter's conversion of the "
-            "QP, the solver's setup and solve, and the result's wrapping. " + describe_timing(config.repeats)
-            + " " + epa + methods + "No warm start is passed. Warm-up: each task solves its first case once with "
-            "every solver, untimed, so imports and first-call costs (numba compiles, lazy loading) stay out. "
+            "per task), around one whole `solve_qp` call per solver and case, " + presolve + ": the adapter's "
+            "conversion of the QP, the solver's setup and solve, and the result's wrapping. "
+            + describe_timing(config.repeats) + " " + epa + methods
+            + "No warm start is passed. Warm-up: each task solves its first case once with every solver, "
+            "untimed, so imports and first-call costs (numba compiles, lazy loading) stay out. "
             "epa-benchmark times the same way. Other processes on the machine add noise, so compare ratios "
             "within a cell.")
 
