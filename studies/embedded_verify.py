@@ -120,7 +120,7 @@ def write_hover_controller(out) -> dict:
     from pathlib import Path
 
     from problems.hover import SQUARED_VOLTAGE_BOUNDS, Hover, hover_model
-    from solvers.embedded.generate import CCompilerError, compiler, write_sources
+    from solvers.embedded.generate import LIBRARY_FLAGS, CCompilerError, compiler, write_sources
     from workbench.codegen import generate_model_code
 
     out = Path(out)
@@ -144,7 +144,7 @@ def write_hover_controller(out) -> dict:
     config.write_text("\n".join(["/* Generated: gains and data of the hover controller. */", "#ifndef HC_CONFIG_H",
                                  "#define HC_CONFIG_H", *lines, "#endif", ""]))
     demo = out / "hover_demo"
-    cmd = [compiler(), "-std=c99", "-O2", "-DWB_TIMING", "-I", str(out), "-o", str(demo),
+    cmd = [compiler(), *LIBRARY_FLAGS, "-DWB_TIMING", "-I", str(out), "-o", str(demo),
            *(str(out / f) for f in ("hover_demo.c", "hover_controller.c", "epa.c", "hover.c")), "-lm"]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode != 0:

@@ -194,18 +194,18 @@ static void lower_solve(const epa_workspace *ws, wb_real *z)
 {
     if (ws->diagonal)
         for (int i = 0; i < M; ++i)
-            z[i] /= ws->L[i * M + i];
+            z[i] *= ws->L_inv[i];
     else
-        wb_forward(ws->L, z, M, M);
+        wb_forward(ws->L, ws->L_inv, z, M, M);
 }
 
 static void upper_solve(const epa_workspace *ws, wb_real *z)
 {
     if (ws->diagonal)
         for (int i = 0; i < M; ++i)
-            z[i] /= ws->L[i * M + i];
+            z[i] *= ws->L_inv[i];
     else
-        wb_backward(ws->L, z, M, M);
+        wb_backward(ws->L, ws->L_inv, z, M, M);
 }
 
 static int is_diagonal(const wb_real *W)
@@ -226,8 +226,9 @@ static int factorize(epa_workspace *ws)
             if (!(ws->W[i * M + i] > 0))
                 return WB_NOT_POSITIVE_DEFINITE;
             ws->L[i * M + i] = WB_SQRT(ws->W[i * M + i]);
+            ws->L_inv[i] = 1 / ws->L[i * M + i];
         }
-    } else if (!wb_cholesky(ws->W, ws->L, M, M)) {
+    } else if (!wb_cholesky(ws->W, ws->L, ws->L_inv, M, M)) {
         return WB_NOT_POSITIVE_DEFINITE;
     }
     wb_real dmax = 0, dmin = WB_INF;
@@ -497,9 +498,9 @@ static void hessian(epa_workspace *ws, wb_real alpha)
 
 /* Cholesky factor of H or, when (max L_ii / min L_ii)^2 reaches kappa_max or it fails, of
  * H + gamma_H I, gamma_H = max_i H_ii / kappa_max (6.42). 0 if both fail. */
-static int modified_cholesky(wb_real *H, wb_real *L, int n, wb_real kappa_max)
+static int modified_cholesky(wb_real *H, wb_real *L, wb_real *L_inv, int n, wb_real kappa_max)
 {
-    if (wb_cholesky(H, L, n, n)) {
+    if (wb_cholesky(H, L, L_inv, n, n)) {
         wb_real dmax = 0, dmin = WB_INF;
         for (int i = 0; i < n; ++i) {
             dmax = WB_MAX(dmax, WB_FABS(L[i * n + i]));
@@ -514,17 +515,17 @@ static int modified_cholesky(wb_real *H, wb_real *L, int n, wb_real kappa_max)
     wb_real gamma = hmax / kappa_max;
     for (int i = 0; i < n; ++i)
         H[i * n + i] += gamma;
-    int ok = wb_cholesky(H, L, n, n);
+    int ok = wb_cholesky(H, L, L_inv, n, n);
     for (int i = 0; i < n; ++i)
         H[i * n + i] -= gamma;
     return ok;
 }
 
-static int shifted_cholesky(wb_real *Kmat, wb_real *L, int n, wb_real shift)
+static int shifted_cholesky(wb_real *Kmat, wb_real *L, wb_real *L_inv, int n, wb_real shift)
 {
     for (int a = 0; a < n; ++a)
         Kmat[a * n + a] += shift;
-    int ok = wb_cholesky(Kmat, L, n, n);
+    int ok = wb_cholesky(Kmat, L, L_inv, n, n);
     for (int a = 0; a < n; ++a)
         Kmat[a * n + a] -= shift;
     return ok;
@@ -570,7 +571,7 @@ static int low_rank_point(epa_workspace *ws, wb_real *x, wb_real alpha)
     wb_real shift = alpha, s = 0;
     int ok = 0;
     if (alpha + kmax < kappa_max * alpha)
-        ok = shifted_cholesky(Kmat, LK, n, shift);
+        ok = shifted_cholesky(Kmat, LK, ws->Lh_inv, n, shift);
     if (!ok) { /* (6.42): gamma_H = max_j H_jj / kappa_max, H_jj = 2 (alpha + sum_a Av_aj^2) */
         wb_real hmax = 0;
         for (int j = 0; j < NK; ++j) {
@@ -582,7 +583,7 @@ static int low_rank_point(epa_workspace *ws, wb_real *x, wb_real alpha)
         wb_real gamma = 2 * (alpha + hmax) / kappa_max;
         shift = alpha + (wb_real)0.5 * gamma;
         s = (wb_real)0.5 * gamma / shift;
-        if (!shifted_cholesky(Kmat, LK, n, shift))
+        if (!shifted_cholesky(Kmat, LK, ws->Lh_inv, n, shift))
             return 0;
         for (int a = 0; a < n; ++a) {
             wb_real acc = 0;
@@ -591,7 +592,7 @@ static int low_rank_point(epa_workspace *ws, wb_real *x, wb_real alpha)
             c[a] -= s * acc;
         }
     }
-    wb_chol_solve(LK, c, c, n, n);
+    wb_chol_solve(LK, ws->Lh_inv, c, c, n, n);
     for (int j = 0; j < NK; ++j)
         x[j] *= s;
     for (int a = 0; a < n; ++a)
@@ -613,9 +614,9 @@ static int newton_step(epa_workspace *ws, wb_real alpha, int have_gradient)
     if (!have_gradient)
         gradient(ws, ws->xn, alpha);
     hessian(ws, alpha);
-    if (!modified_cholesky(ws->Hp, ws->Lh, NK, ws->opt.kappa_max))
+    if (!modified_cholesky(ws->Hp, ws->Lh, ws->Lh_inv, NK, ws->opt.kappa_max))
         return 0;
-    wb_chol_solve(ws->Lh, ws->grad, ws->step, NK, NK);
+    wb_chol_solve(ws->Lh, ws->Lh_inv, ws->grad, ws->step, NK, NK);
     for (int j = 0; j < NK; ++j)
         ws->xn[j] -= ws->step[j];
     return 1;
@@ -723,13 +724,13 @@ static void subspace_step(epa_workspace *ws, wb_real shift)
     if (nf > K)
         for (int a = 0; a < nf; ++a)
             Gs[a * nf + a] += shift; /* (6.52) */
-    if (!wb_cholesky(Gs, Ls, nf, nf)) {
+    if (!wb_cholesky(Gs, Ls, ws->Ls_inv, nf, nf)) {
         for (int a = 0; a < nf; ++a)
             Gs[a * nf + a] += shift;
-        if (!wb_cholesky(Gs, Ls, nf, nf))
+        if (!wb_cholesky(Gs, Ls, ws->Ls_inv, nf, nf))
             return;
     }
-    wb_chol_solve(Ls, cs, ps, nf, nf); /* (6.51) */
+    wb_chol_solve(Ls, ws->Ls_inv, cs, ps, nf, nf); /* (6.51) */
     wb_real lH = 1;
     for (int a = 0; a < nf; ++a) {
         wb_real pa = -ps[a];

@@ -53,17 +53,17 @@ typedef struct {
     wb_real Ain[WB_DIM(WB_P * WB_M)], bin[WB_DIM(WB_P)];
     int p, factored, ain_n_valid, n_valid, equal_sv, error, diagonal;
     /* factorisations (6.35)-(6.38) */
-    wb_real L[WB_M * WB_M], BWT[WB_DIM(WB_M * WB_K)], tau[WB_DIM(WB_K)], Qf[WB_M * WB_M];
+    wb_real L[WB_M * WB_M], L_inv[WB_M], BWT[WB_DIM(WB_M * WB_K)], tau[WB_DIM(WB_K)], Qf[WB_M * WB_M];
     wb_real N[WB_DIM(WB_M * EPA_NK)], AinN[WB_DIM(WB_P * EPA_NK)];
     /* per solve */
     wb_real winvc[WB_M], z[WB_M], u0[WB_M], u[WB_M], tmp[WB_M], y[WB_DIM(WB_K)], bnull[WB_DIM(WB_P)];
     wb_real r[EPA_ROWS], Gv[WB_DIM(WB_K)];
     wb_real x[WB_DIM(EPA_NK)], x_state[WB_DIM(EPA_NK)], xn[WB_DIM(EPA_NK)], grad[WB_DIM(EPA_NK)];
-    wb_real step[WB_DIM(EPA_NK)], Hp[WB_DIM(EPA_NK * EPA_NK)], Lh[WB_DIM(EPA_NK * EPA_NK)];
+    wb_real step[WB_DIM(EPA_NK)], Hp[WB_DIM(EPA_NK * EPA_NK)], Lh[WB_DIM(EPA_NK * EPA_NK)], Lh_inv[WB_DIM(EPA_NK)];
     wb_real hist[WB_DIM((WB_EPA_WINDOW + 1) * EPA_NK)], Av[WB_DIM(EPA_NK * EPA_NK)], c[WB_DIM(EPA_NK)];
     /* gradient projection (6.33)-(6.54) */
     wb_real G[WB_M * WB_M], cG[WB_M], uc[WB_M], uH[WB_M], g[WB_M], d[WB_M], t[WB_M], gc[WB_M], Gd[WB_M];
-    wb_real Gs[WB_M * WB_M], Ls[WB_M * WB_M], cs[WB_M], ps[WB_M];
+    wb_real Gs[WB_M * WB_M], Ls[WB_M * WB_M], Ls_inv[WB_M], cs[WB_M], ps[WB_M];
     int free_idx[WB_M];
     unsigned char ain_row[WB_DIM(WB_P)]; /* EPA_LAZY: row q of A_in N formed */
 } epa_workspace;

@@ -112,7 +112,7 @@ def config_header(m: int, k: int, p: int = 0, options: EPAOptions | None = None)
 
 _MAKEFILE = """# Builds the demo (timing harness) and a shared library; FLOAT=1 for the single-precision build.
 CC ?= cc
-CFLAGS ?= -std=c99 -O2 -Wall -Wextra -pedantic
+CFLAGS ?= -std=c99 -O3 -Wall -Wextra -pedantic
 ifeq ($(FLOAT),1)
 CFLAGS += -DWB_FLOAT
 endif
@@ -171,6 +171,10 @@ def _demo_source(method: str, here) -> str:
 
 
 _BUILT: dict[tuple, Path] = {}
+#: Optimisation flags of the host builds (shared libraries and demos): -O3 vectorises the dot products
+#: of the small dense kernels without reassociating them (no -ffast-math: the results keep IEEE
+#: rounding, within 1e-9 of the Python allocators).
+LIBRARY_FLAGS = ("-std=c99", "-O3")
 
 
 def build_library(method: str, m: int, k: int, p: int = 0, precision: str = "double",
@@ -187,7 +191,7 @@ def build_library(method: str, m: int, k: int, p: int = 0, precision: str = "dou
     write_sources(method, m, k, out, p=p, options=options)
     sources = [str(out / s) for s in METHODS[method][0]]
     library = out / f"lib{method}_{precision}.so"
-    flags = ["-std=c99", "-O2", "-fPIC", "-shared", "-DWB_TIMING"] + (["-DWB_FLOAT"] if precision == "float" else [])
+    flags = [*LIBRARY_FLAGS, "-fPIC", "-shared", "-DWB_TIMING"] + (["-DWB_FLOAT"] if precision == "float" else [])
     cmd = [compiler(), *flags, "-o", str(library), *sources, "-lm"]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode != 0:
@@ -213,7 +217,7 @@ def cli_codegen_allocator(args) -> int:
         return 0
     sources = [str(out / s) for s in METHODS[args.method][0]]
     demo = out / f"{args.method}_demo"
-    cmd = [compiler(), "-std=c99", "-O2", "-DWB_TIMING", "-o", str(demo), *sources,
+    cmd = [compiler(), *LIBRARY_FLAGS, "-DWB_TIMING", "-o", str(demo), *sources,
            str(out / f"{args.method}_demo.c"), "-lm"]
     proc = subprocess.run(cmd, capture_output=True, text=True)
     if proc.returncode != 0:

@@ -65,14 +65,14 @@ void pinv_set_weights(pinv_workspace *ws, const wb_real *W)
         return;
     }
     wb_real *L = ws->Lw;
-    if (!wb_cholesky(W, L, M, M)) {
+    if (!wb_cholesky(W, L, ws->Lw_inv, M, M)) {
         ws->error = WB_NOT_POSITIVE_DEFINITE;
         return;
     }
     for (int c = 0; c < M; ++c) { /* column c of L'^-1: L' s = e_c */
         for (int i = 0; i < M; ++i)
             ws->wm[i] = (i == c) ? 1 : 0;
-        wb_backward(L, ws->wm, M, M);
+        wb_backward(L, ws->Lw_inv, ws->wm, M, M);
         for (int i = 0; i < M; ++i)
             S[i * M + c] = ws->wm[i];
     }
@@ -194,7 +194,7 @@ static int gram_factor(pinv_workspace *ws, const wb_real *A, int n, int ld)
                 s += A[a * ld + i] * A[b * ld + i];
             ws->Mk[a * K + b] = ws->Mk[b * K + a] = s;
         }
-    if (!wb_cholesky(ws->Mk, ws->Lk, K, K))
+    if (!wb_cholesky(ws->Mk, ws->Lk, ws->Lk_inv, K, K))
         return 0;
     wb_real dmax = 0, dmin = WB_INF;
     for (int a = 0; a < K; ++a) {
@@ -218,7 +218,7 @@ static void free_inverse(pinv_workspace *ws, int nf, const wb_real *target, wb_r
         }
     int full = nf >= K && gram_factor(ws, ws->BW, M, M);
     if (full) {
-        wb_chol_solve(ws->Lk, target, ws->z, K, K);
+        wb_chol_solve(ws->Lk, ws->Lk_inv, target, ws->z, K, K);
         for (int j = 0; j < M; ++j) {
             wb_real s = 0;
             for (int a = 0; a < K; ++a)

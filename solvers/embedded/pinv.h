@@ -21,8 +21,8 @@ typedef struct {
     int n_priority, priority[WB_K];
     int error;      /* WB_NOT_POSITIVE_DEFINITE when W is not, else 0 */
     wb_real Winv_sqrt[WB_M * WB_M], B[WB_K * WB_M], lb[WB_M], ub[WB_M], up[WB_M];
-    wb_real BW[WB_K * WB_M], Mk[WB_K * WB_K], Lk[WB_K * WB_K], target[WB_K], z[WB_K], wm[WB_M];
-    wb_real X[WB_M * WB_K], V[WB_K * WB_K], sigma[WB_K], Bj[WB_K * WB_K], Lw[WB_M * WB_M], delta[WB_M];
+    wb_real BW[WB_K * WB_M], Mk[WB_K * WB_K], Lk[WB_K * WB_K], Lk_inv[WB_K], target[WB_K], z[WB_K], wm[WB_M];
+    wb_real X[WB_M * WB_K], V[WB_K * WB_K], sigma[WB_K], Bj[WB_K * WB_K], Lw[WB_M * WB_M], Lw_inv[WB_M], delta[WB_M];
     int free_mask[WB_M], idx[WB_M];
 } pinv_workspace;
 

@@ -47,9 +47,10 @@ typedef double wb_real;
 /* Arrays of a dimension that may be zero (C99 forbids zero-length arrays). */
 #define WB_DIM(n) ((n) > 0 ? (n) : 1)
 
-/* L L' = A[:n, :n] (lower triangle of L written, upper set to 0; lda = ldl = ld); 0 if a pivot is not
- * positive. */
-static inline int wb_cholesky(const wb_real *A, wb_real *L, int n, int ld)
+/* L L' = A[:n, :n] (lower triangle of L written, upper set to 0; lda = ldl = ld) and dinv[j] = 1 / L_jj,
+ * which the triangular solves multiply by: their divisions would otherwise be a chain of n dependent
+ * long-latency operations. 0 if a pivot is not positive. */
+static inline int wb_cholesky(const wb_real *A, wb_real *L, wb_real *dinv, int n, int ld)
 {
     for (int j = 0; j < n; ++j) {
         wb_real s = A[j * ld + j];
@@ -57,13 +58,14 @@ static inline int wb_cholesky(const wb_real *A, wb_real *L, int n, int ld)
             s -= L[j * ld + q] * L[j * ld + q];
         if (!(s > 0))
             return 0;
-        wb_real d = WB_SQRT(s);
+        wb_real d = WB_SQRT(s), r = 1 / d;
         L[j * ld + j] = d;
+        dinv[j] = r;
         for (int i = j + 1; i < n; ++i) {
             wb_real t = A[i * ld + j];
             for (int q = 0; q < j; ++q)
                 t -= L[i * ld + q] * L[j * ld + q];
-            L[i * ld + j] = t / d;
+            L[i * ld + j] = t * r;
         }
         for (int i = 0; i < j; ++i)
             L[i * ld + j] = 0;
@@ -71,22 +73,22 @@ static inline int wb_cholesky(const wb_real *A, wb_real *L, int n, int ld)
     return 1;
 }
 
-/* z = L^-1 z (forward substitution). */
-static inline void wb_forward(const wb_real *L, wb_real *z, int n, int ld)
+/* z = L^-1 z (forward substitution; dinv from wb_cholesky). */
+static inline void wb_forward(const wb_real *L, const wb_real *dinv, wb_real *z, int n, int ld)
 {
     for (int i = 0; i < n; ++i) {
         wb_real s = z[i];
         for (int q = 0; q < i; ++q)
             s -= L[i * ld + q] * z[q];
-        z[i] = s / L[i * ld + i];
+        z[i] = s * dinv[i];
     }
 }
 
 /* z = L'^-1 z (back substitution by rows of L). */
-static inline void wb_backward(const wb_real *L, wb_real *z, int n, int ld)
+static inline void wb_backward(const wb_real *L, const wb_real *dinv, wb_real *z, int n, int ld)
 {
     for (int i = n - 1; i >= 0; --i) {
-        z[i] /= L[i * ld + i];
+        z[i] *= dinv[i];
         wb_real zi = z[i];
         for (int q = 0; q < i; ++q)
             z[q] -= L[i * ld + q] * zi;
@@ -94,13 +96,13 @@ static inline void wb_backward(const wb_real *L, wb_real *z, int n, int ld)
 }
 
 /* out = (L L')^-1 b (out may alias b). */
-static inline void wb_chol_solve(const wb_real *L, const wb_real *b, wb_real *out, int n, int ld)
+static inline void wb_chol_solve(const wb_real *L, const wb_real *dinv, const wb_real *b, wb_real *out, int n, int ld)
 {
     if (out != b)
         for (int i = 0; i < n; ++i)
             out[i] = b[i];
-    wb_forward(L, out, n, ld);
-    wb_backward(L, out, n, ld);
+    wb_forward(L, dinv, out, n, ld);
+    wb_backward(L, dinv, out, n, ld);
 }
 
 #endif
