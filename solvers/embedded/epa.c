@@ -132,11 +132,16 @@ void epa_set_bounds(epa_workspace *ws, const wb_real *umin, const wb_real *umax)
 
 int epa_set_inequalities(epa_workspace *ws, int p, const wb_real *A_in, const wb_real *b_in)
 {
-    if (p < 0 || p > WB_P)
+    return epa_set_inequality_rows(ws, p, 0, A_in, b_in);
+}
+
+int epa_set_inequality_rows(epa_workspace *ws, int p, int first, const wb_real *A_rows, const wb_real *b_in)
+{
+    if (p < 0 || p > WB_P || first < 0 || first > p)
         return WB_BAD_ARGUMENT;
     ws->p = p;
-    for (int i = 0; i < p * M; ++i)
-        ws->Ain[i] = A_in[i];
+    for (int i = 0; i < (p - first) * M; ++i)
+        ws->Ain[first * M + i] = A_rows[i];
     for (int q = 0; q < p; ++q)
         ws->bin[q] = b_in[q];
     ws->ain_n_valid = 0;
@@ -416,7 +421,32 @@ static wb_real residuals_at_u0(epa_workspace *ws)
     return pen;
 }
 
-/* grad P_alpha = 2 A'V(Ax - b) + 2 alpha x (6.58); returns its 2-norm. */
+/* Rows q of batch[0..nb-1] of AinN (holding a_q) become (A_in N)_q' = N' a_q = L^-1 a_q, solved together:
+ * per row of L, nb independent dot products (each in the order of wb_forward) share its loads. */
+#define EPA_LAZY_BATCH 4
+static void lower_solve_rows(epa_workspace *ws, const int *batch, int nb)
+{
+    wb_real *z[EPA_LAZY_BATCH];
+    for (int b = 0; b < nb; ++b)
+        z[b] = ws->AinN + batch[b] * NK;
+    if (ws->diagonal || nb == 1) {
+        for (int b = 0; b < nb; ++b)
+            lower_solve(ws, z[b]);
+        return;
+    }
+    for (int i = 0; i < M; ++i) {
+        const wb_real *li = ws->L + i * M;
+        wb_real s[EPA_LAZY_BATCH];
+        for (int b = 0; b < nb; ++b)
+            s[b] = z[b][i];
+        for (int q = 0; q < i; ++q)
+            for (int b = 0; b < nb; ++b)
+                s[b] -= li[q] * z[b][q];
+        for (int b = 0; b < nb; ++b)
+            z[b][i] = s[b] * ws->L_inv[i];
+    }
+}
+
 /* EPA_LAZY: the rows the violated set needs (see epa.h); N when a bound is violated. */
 static void lazy_rows(epa_workspace *ws)
 {
@@ -429,16 +459,23 @@ static void lazy_rows(epa_workspace *ws)
                 nullspace_matrix(ws);
                 break;
             }
+    int batch[EPA_LAZY_BATCH], nb = 0;
     for (int q = 0; q < P_IN(ws); ++q)
         if (r[2 * M + q] > 0 && !ws->ain_row[q]) {
             wb_real *row = ws->AinN + q * NK;
             for (int i = 0; i < M; ++i)
                 row[i] = ws->Ain[q * M + i];
-            lower_solve(ws, row); /* (A_in N)_q' = N' a_q = L^-1 a_q */
             ws->ain_row[q] = 1;
+            batch[nb++] = q;
+            if (nb == EPA_LAZY_BATCH) {
+                lower_solve_rows(ws, batch, nb);
+                nb = 0;
+            }
         }
+    lower_solve_rows(ws, batch, nb);
 }
 
+/* grad P_alpha = 2 A'V(Ax - b) + 2 alpha x (6.58); returns its 2-norm. */
 static wb_real gradient(epa_workspace *ws, const wb_real *x, wb_real alpha)
 {
     lazy_rows(ws);

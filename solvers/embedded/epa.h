@@ -81,6 +81,9 @@ void epa_set_B(epa_workspace *ws, const wb_real *B);
 void epa_set_bounds(epa_workspace *ws, const wb_real *umin, const wb_real *umax);
 /* p <= WB_P rows A_in (p x m) u <= b_in (+HUGE_VAL: no constraint). WB_BAD_ARGUMENT if p is too large. */
 int epa_set_inequalities(epa_workspace *ws, int p, const wb_real *A_in, const wb_real *b_in);
+/* The same for rows first..p-1 of A_in (A_rows: (p - first) x m) and all p entries of b_in; rows
+ * 0..first-1 keep the values of an earlier call (constant rows, such as the input rows of an MPC QP). */
+int epa_set_inequality_rows(epa_workspace *ws, int p, int first, const wb_real *A_rows, const wb_real *b_in);
 /* Forget the hot-start state. */
 void epa_reset(epa_workspace *ws);
 /* Solve for v (k); u (m) receives the result, always inside [umin, umax]. Returns the status

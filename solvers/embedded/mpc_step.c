@@ -18,11 +18,13 @@
 static const double mpc_default_p[WB_DIM(MPC_NPAR)] = MPC_PARAMETERS;
 static const double mpc_umin[MPC_NU] = MPC_UMIN;
 static const double mpc_umax[MPC_NU] = MPC_UMAX;
+static const double mpc_a_const[WB_DIM(MPC_NCONST * MPC_N)] = MPC_A_CONST;
+#define MPC_NVARY (MPC_NIN - MPC_NCONST) /* rows of A_iq the data function gives */
 
 static struct {
     epa_workspace epa;
-    /* QP data in EPA's form: W, c_u = 2 c, A_iq (row-major), b_iq */
-    double W[MPC_N * MPC_N], cu[MPC_N], A[WB_DIM(MPC_NIN * MPC_N)], b[WB_DIM(MPC_NIN)], du[MPC_N];
+    /* QP data in EPA's form: W, c_u = 2 c, the varying rows of A_iq (row-major), b_iq */
+    double W[MPC_N * MPC_N], cu[MPC_N], A[WB_DIM(MPC_NVARY * MPC_N)], b[WB_DIM(MPC_NIN)], du[MPC_N];
     double p[WB_DIM(MPC_NPAR)];
     casadi_int iw[WB_DIM(MPC_SZ_IW)];
     double w[WB_DIM(MPC_SZ_W)];
@@ -32,6 +34,9 @@ int mpc_init(void)
 {
     epa_init(&mpc.epa);
     mpc.epa.opt.hot_start = MPC_HOT_START; /* the tolerances and limits are those of wb_config.h */
+    for (int q = 0; q < MPC_NIN; ++q)
+        mpc.b[q] = HUGE_VAL;
+    epa_set_inequality_rows(&mpc.epa, MPC_NCONST, 0, mpc_a_const, mpc.b); /* the constant rows, once */
     mpc_set_parameters(mpc_default_p);
     return WB_SOLVED;
 }
@@ -53,18 +58,22 @@ void mpc_dimensions(int *dims)
         dims[i] = d[i];
 }
 
-/* The finiteness test of workbench.mpc (W, c, A finite; b without NaN or -inf: +inf is no row). */
+/* 1 when a[0..n-1] are finite: x - x is 0 for finite x and NaN for inf and NaN (a branch-free sum the
+ * compiler vectorises; the build keeps IEEE inf and NaN, no -ffinite-math-only). */
+static int all_finite(const double *a, int n)
+{
+    double acc = 0;
+    for (int i = 0; i < n; ++i)
+        acc += a[i] - a[i];
+    return acc == 0;
+}
+
+/* The finiteness test of workbench.mpc (W, c, A finite; b without NaN or -inf: +inf is no row); the
+ * constant rows of A are finite by construction. */
 static int finite_data(void)
 {
-    for (int i = 0; i < MPC_N * MPC_N; ++i)
-        if (!isfinite(mpc.W[i]))
-            return 0;
-    for (int i = 0; i < MPC_N; ++i)
-        if (!isfinite(mpc.cu[i]))
-            return 0;
-    for (int i = 0; i < MPC_NIN * MPC_N; ++i)
-        if (!isfinite(mpc.A[i]))
-            return 0;
+    if (!all_finite(mpc.W, MPC_N * MPC_N) || !all_finite(mpc.cu, MPC_N) || !all_finite(mpc.A, MPC_NVARY * MPC_N))
+        return 0;
     for (int i = 0; i < MPC_NIN; ++i)
         if (isnan(mpc.b[i]) || mpc.b[i] == -HUGE_VAL)
             return 0;
@@ -85,7 +94,7 @@ int mpc_step(const double *x, const double *u_prev, const double *r_preview, dou
     if (MPC_DATA(arg, res, mpc.iw, mpc.w, 0) != 0 || !finite_data())
         return hold(u_prev, u_out);
     epa_set_weights(&mpc.epa, mpc.W, mpc.cu, 0);
-    epa_set_inequalities(&mpc.epa, MPC_NIN, mpc.A, mpc.b);
+    epa_set_inequality_rows(&mpc.epa, MPC_NIN, MPC_NCONST, mpc.A, mpc.b);
     const double no_equalities[1] = {0};
     int status = epa_solve(&mpc.epa, no_equalities, mpc.du);
     if (status >= WB_NOT_POSITIVE_DEFINITE) /* W_delta indefinite in floating point (8.5.4.1) */

@@ -9,8 +9,9 @@ The C function (``mpc_step.h``)::
 
     int mpc_step(const double *x, const double *u_prev, const double *r_preview, double *u_out);
 
-evaluates the CasADi-generated QP data (8.104) in EPA's form (W_delta, c_u = 2 c_delta, A_iq row-major,
-b_iq; the Function :func:`epa_data_function`), solves min u'W u + c_u'u s.t. A_iq u <= b_iq with the C
+evaluates the CasADi-generated QP data (8.104) in EPA's form (W_delta, c_u = 2 c_delta, the rows of A_iq
+that depend on the state row-major, b_iq; the Function :func:`epa_data_function`; the constant input rows
+are set once, :func:`first_varying_row`), solves min u'W u + c_u'u s.t. A_iq u <= b_iq with the C
 EPA built for (n variables, no equalities, n_in rows) and the given options (hot start from the last
 step, 6.3.5), and returns u = u_prev + first move (8.86). Statuses and fallbacks are those of
 :class:`workbench.mpc.MPCController` with ``policy="send"``: a QP that is not solved sends the computed
@@ -41,14 +42,16 @@ from workbench.codegen import CodegenError, generate_mpc_code, print_mpc_result,
 from workbench.errors import DimensionError, UnknownOptionError
 from workbench.qp import Status
 
-__all__ = ["MPCStepBuild", "CMPCStep", "epa_data_function", "write_mpc_step", "cli_codegen_mpc_epa",
-           "BUILD_FLAGS"]
+__all__ = ["MPCStepBuild", "CMPCStep", "epa_data_function", "first_varying_row", "constant_rows", "write_mpc_step",
+           "cli_codegen_mpc_epa", "BUILD_FLAGS"]
 
 #: Compiler flags of the step's shared library (a host build, for this machine: -march=native).
-#: Reassociation lets the compiler vectorise the dot products (rounding changes only); inf and NaN
-#: keep their meaning (no -ffinite-math-only). A target build chooses its own flags.
+#: Reassociation lets the compiler vectorise the dot products (rounding changes only), and unrolling
+#: with variable expansion splits each dot product into independent partial sums (the factorisation
+#: and the triangular solves of the C EPA are otherwise bound by the latency of one chain of
+#: additions); inf and NaN keep their meaning (no -ffinite-math-only). A target build chooses its own flags.
 BUILD_FLAGS = ("-std=c99", "-O3", "-march=native", "-fassociative-math", "-fno-signed-zeros",
-               "-fno-trapping-math", "-fPIC")
+               "-fno-trapping-math", "-funroll-loops", "-fvariable-expansion-in-unroller", "-fPIC")
 _VERIFY_TOLERANCE = 1e-12
 
 
@@ -63,20 +66,38 @@ class MPCStepBuild:
     max_relative_error: float
 
 
-def epa_data_function(mpc) -> ca.Function:
-    """(x, u_prev, r (ny, np): the preview r_preview transposed, p) -> (W, c_u, A_iq', b_iq): the QP data
-    (8.104) in the C EPA's form, min u'W u + c_u'u s.t. A_iq u <= b_iq with c_u = 2 c; A_iq' stored by
-    columns is A_iq by rows, r by columns is r_preview by rows."""
+def first_varying_row(mpc) -> int:
+    """Index of the first row of A_iq that depends on an argument (x, u_prev, r, p), from the structural
+    Jacobian sparsity: the rows before it are constant (the input rows (8.95) of the rate form), set once
+    in the C step instead of being evaluated and copied at every step."""
+    fun, rows = mpc.function, mpc.n_inequalities
+    varying = set()
+    for i in range(fun.n_in()):
+        varying.update(int(nz) % rows for nz in fun.jac_sparsity(2, i).row())  # nz of vec(A_iq), by columns
+    return min(varying, default=rows)
+
+
+def epa_data_function(mpc, first_row: int = 0) -> ca.Function:
+    """(x, u_prev, r (ny, np): the preview r_preview transposed, p) -> (W, c_u, A_rows', b_iq): the QP data
+    (8.104) in the C EPA's form, min u'W u + c_u'u s.t. A_iq u <= b_iq with c_u = 2 c and A_rows = rows
+    first_row.. of A_iq; A_rows' stored by columns is A_rows by rows, r by columns is r_preview by rows.
+    The Function of the MPC is inlined, so the generated C computes only what these outputs need."""
     fun = mpc.function
     x, u_prev = ca.MX.sym("x", mpc.model.nx), ca.MX.sym("u_prev", mpc.nu)
     r, p = ca.MX.sym("r", mpc.ny, mpc.np), ca.MX.sym("p", mpc.model.np)
-    W, c, A, b = fun(x, u_prev, r.T, p)
-    return ca.Function(f"{fun.name()}_epa_data", [x, u_prev, r, p], [W, 2 * c, A.T, b],
-                       ["x", "u_prev", "r", "p"], ["W", "c_u", "A_iq_T", "b_iq"])
+    W, c, A, b = fun.call([x, u_prev, r.T, p], True, False)
+    return ca.Function(f"{fun.name()}_epa_data", [x, u_prev, r, p], [W, 2 * c, A[first_row:, :].T, b],
+                       ["x", "u_prev", "r", "p"], ["W", "c_u", "A_rows_T", "b_iq"])
+
+
+def constant_rows(mpc, first_row: int) -> np.ndarray:
+    """Rows 0..first_row-1 of A_iq (constant: see :func:`first_varying_row`), evaluated once."""
+    args = [np.zeros(mpc.model.nx), np.zeros(mpc.nu), np.zeros((mpc.np, mpc.ny)), mpc.model.parameter_vector()]
+    return np.asarray(mpc.function(*args)[2], dtype=float)[:first_row]
 
 
 def _c_array(values) -> str:
-    return "{" + ", ".join(repr(float(v)) for v in np.ravel(values)) + "}" if np.size(values) else "{0}"
+    return "{" + ", ".join(f"{float(v):.17g}" for v in np.ravel(values)) + "}" if np.size(values) else "{0}"
 
 
 def _split_epa_options(options: dict | None) -> tuple[EPAOptions, bool]:
@@ -87,12 +108,14 @@ def _split_epa_options(options: dict | None) -> tuple[EPAOptions, bool]:
     return EPAOptions.build(**options), hot_start  # infeasible: no equalities, so no gradient projection
 
 
-def _config_header(mpc, data: str, hot_start: bool) -> str:
+def _config_header(mpc, data: str, hot_start: bool, first_row: int) -> str:
     lines = ["/* Generated by `workbench codegen mpc`: sizes and data of this MPC step. */",
              "#ifndef MPC_CONFIG_H", "#define MPC_CONFIG_H", f'#include "{data}.h"', "",
              f"#define MPC_DATA {data}", f"#define MPC_NX {mpc.model.nx}", f"#define MPC_NU {mpc.nu}",
              f"#define MPC_NP {mpc.np}", f"#define MPC_NY {mpc.ny}", f"#define MPC_N {mpc.n_variables}",
              f"#define MPC_NIN {mpc.n_inequalities}", f"#define MPC_NPAR {mpc.model.np}",
+             "/* rows 0..MPC_NCONST-1 of A_iq are constant (row-major), the data function gives the others */",
+             f"#define MPC_NCONST {first_row}", f"#define MPC_A_CONST {_c_array(constant_rows(mpc, first_row))}",
              f"#define MPC_HOT_START {int(hot_start)}",
              f"#define MPC_PARAMETERS {_c_array(mpc.model.parameter_vector())}",
              f"#define MPC_UMIN {_c_array(mpc.umin)}".replace("inf", "HUGE_VAL"),
@@ -122,7 +145,8 @@ def write_mpc_step(mpc, out, *, epa_options: dict | None = None, verify_points: 
     out = Path(out)
     opts, hot_start = _split_epa_options(epa_options)
     paths = write_sources("epa", mpc.n_variables, 0, out, p=mpc.n_inequalities, options=opts)
-    fun = epa_data_function(mpc)
+    first_row = first_varying_row(mpc)
+    fun = epa_data_function(mpc, first_row)
     data = fun.name()
     gen = ca.CodeGenerator(f"{data}.c", {"with_header": True, "casadi_real": "double"})
     gen.add(fun)
@@ -130,7 +154,7 @@ def write_mpc_step(mpc, out, *, epa_options: dict | None = None, verify_points: 
     here = package_files("solvers.embedded")
     for name in ("mpc_step.h", "mpc_step.c"):
         (out / name).write_text(here.joinpath(name).read_text())
-    (out / "mpc_config.h").write_text(_config_header(mpc, data, hot_start))
+    (out / "mpc_config.h").write_text(_config_header(mpc, data, hot_start, first_row))
     sources = [out / "mpc_step.c", out / "epa.c", out / f"{data}.c"]
     library = out / "libmpc_step.so"
     cmd = [compiler(), *flags, "-shared", "-DWB_TIMING", "-o", str(library), *map(str, sources), "-lm"]
