@@ -121,6 +121,26 @@ def test_c_epa_float_build_relative_agreement():
     assert max(errors) < 2e-3
 
 
+def test_c_epa_float_polish_reaches_the_double_solution_on_the_boundary():
+    """Float build, v on the AMS boundary at 50 x 25: EPA alone ends about 1e-4 from the solution (its
+    last Newton systems have condition numbers up to kappa_max in single precision, and some active
+    bounds are still inside); the active-set polish ends at the double solution within 1e-4 relative."""
+    cases = list(random_cases(0, 50, 25, 12, placement="boundary", wu="diagonal", up="random"))
+    errors = {}
+    for polish in (True, False):
+        c = CEPA(50, 25, precision="float", hot_start=False, polish=polish)
+        errors[polish] = []
+        for case in cases:
+            prob = case.problem
+            py = allocate(prob, case.v, method="epa")
+            c.set_problem(prob.W, prob.B, prob.umin, prob.umax, c_u=-2.0 * prob.W @ prob.up, Wv=prob.Wv)
+            u, _ = c.solve(case.v)
+            assert np.all((u >= prob.umin - 1e-6) & (u <= prob.umax + 1e-6))
+            errors[polish].append(np.abs(u - py.u).max() / max(1.0, np.abs(py.u).max()))
+    assert max(errors[True]) <= 1e-4
+    assert sum(e > 1e-4 for e in errors[False]) >= 3     # without it, the misses this test is about
+
+
 def test_c_epa_input_errors():
     c = CEPA(4, 3)
     B = np.random.default_rng(0).standard_normal((3, 4))

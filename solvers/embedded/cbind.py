@@ -49,7 +49,7 @@ def _epa_structs(precision: str):
                     + [(n, real) for n in ("grad_tol", "progress_tol", "violation_tol", "kappa_max", "alpha_init",
                                            "f_offset", "hot_shrink", "hot_alpha_factor", "hot_alpha_min", "feas_tol",
                                            "gp_tol", "gp_shift", "rank_tol", "equal_sv_tol")]
-                    + [("infeasible", ctypes.c_int), ("hot_start", ctypes.c_int)])
+                    + [("infeasible", ctypes.c_int), ("hot_start", ctypes.c_int), ("polish", ctypes.c_int)])
 
     class Info(ctypes.Structure):
         _fields_ = [("status", ctypes.c_int), ("exterior_iterations", ctypes.c_int),
@@ -87,12 +87,14 @@ class CEPA:
     precision : "double" or "float" (``-DWB_FLOAT``).
     hot_start : start each solve from the last one's x and alpha (6.3.5).
     infeasible : "auto", "projection" or "gradient_projection", as for the Python EPA.
+    polish : re-solve a solved allocation on its final active set (``epa.c``, polish); None: the build's
+        default (on in the float build, where EPA alone ends about 1e-4 from the solution; off in double).
     **options : fields of :class:`solvers.epa.options.EPAOptions`; the iteration limits and tolerances
         are set in the C workspace (progress_window is a size, fixed by the build).
     """
 
     def __init__(self, m: int, k: int, p: int = 0, precision: str = "double", hot_start: bool = True,
-                 infeasible: str = "auto", **options) -> None:
+                 infeasible: str = "auto", polish: bool | None = None, **options) -> None:
         self.m, self.k, self.p, self.precision = m, k, p, precision
         opts = EPAOptions.build(**options)
         # the progress window sizes a buffer: a non-default one is a build of its own
@@ -115,6 +117,8 @@ class CEPA:
         lib.epa_init(self._ws)
         self._head = _epa_structs(precision).from_buffer(self._ws)
         self._set_options(opts, hot_start, infeasible)
+        if polish is not None:
+            self._head.opt.polish = 1 if polish else 0
         self._u = np.zeros(m, dtype=self._arrays.dtype)
 
     def _set_options(self, opts: EPAOptions, hot_start: bool, infeasible: str) -> None:

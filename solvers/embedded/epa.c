@@ -38,6 +38,11 @@ void epa_init(epa_workspace *ws)
     o->equal_sv_tol = WB_EPA_EQUAL_SV_TOL;
     o->infeasible = EPA_AUTO;
     o->hot_start = 1;
+#ifdef WB_FLOAT
+    o->polish = 1;
+#else
+    o->polish = 0;
+#endif
     for (int i = 0; i < M * M; ++i)
         ws->W[i] = 0;
     for (int i = 0; i < M; ++i) {
@@ -822,6 +827,160 @@ static int gradient_projection(epa_workspace *ws, wb_real *u)
     return 0;
 }
 
+/* --- active-set polish --------------------------------------------------------------------------------- */
+
+/* In single precision the Newton systems of the last exterior iterations have condition numbers up to
+ * kappa_max: EPA ends about 1e-4 from the solution, with some bounds that are active at the solution
+ * still slightly inside, although the problem itself is well conditioned. The polish is a primal
+ * active-set iteration started from where EPA ended (bounds within POLISH_NEAR of their range counted
+ * active): it solves the equality-constrained problem on the current set,
+ *     min u_F'W_FF u_F + g_F'u_F  s.t.  B_F u_F = w,   g_F = c_F + 2 W_FA u_A,  w = v - B_A u_A,
+ * through its KKT conditions (lambda = -S^-1 (2 w + B_F W_FF^-1 g_F), S = B_F W_FF^-1 B_F',
+ * u_F = -W_FF^-1 (g_F + B_F' lambda) / 2, one step of iterative refinement on B_F u_F = w), fixes the
+ * free variables beyond a bound at it, else frees the active bound whose multiplier has the wrong sign
+ * (2 W u + c + B'lambda > 0 at an upper bound, < 0 at a lower one, beyond tol), until a KKT point of
+ * the whole problem is found (u replaced, 1) or the set fails (rank, iteration limit: u kept, 0). */
+#define POLISH_NEAR ((wb_real)1e-3)
+
+/* The KKT solution on the set ws->pact into ws->pu (free entries, by F) and ws->plam; 0 if singular. */
+static int polish_kkt(epa_workspace *ws, const wb_real *v, const wb_real *u, int nf)
+{
+    const int *F = ws->free_idx, *act = ws->pact;
+    wb_real *Y = ws->pY, *S = ws->pS, *g = ws->pg, *w = ws->pw, *lam = ws->plam, *uf = ws->pu;
+    const wb_real *W = ws->W, *B = ws->B;
+    for (int a = 0; a < nf; ++a) /* W_FF (Gs) and g_F */
+        for (int b = 0; b < nf; ++b)
+            ws->Gs[a * nf + b] = W[F[a] * M + F[b]];
+    for (int a = 0; a < nf; ++a) {
+        wb_real s = ws->cu[F[a]];
+        for (int i = 0; i < M; ++i)
+            if (act[i])
+                s += 2 * W[F[a] * M + i] * u[i];
+        g[a] = s;
+    }
+    for (int c = 0; c < K; ++c) { /* w = v - B_A u_A */
+        wb_real s = v[c];
+        for (int i = 0; i < M; ++i)
+            if (act[i])
+                s -= B[c * M + i] * u[i];
+        w[c] = s;
+    }
+    if (!wb_cholesky(ws->Gs, ws->Ls, ws->Ls_inv, nf, nf))
+        return 0;
+    for (int c = 0; c < K; ++c) { /* Y = W_FF^-1 B_F' (nf x K, by rows) */
+        for (int a = 0; a < nf; ++a)
+            ws->ps[a] = B[c * M + F[a]];
+        wb_chol_solve(ws->Ls, ws->Ls_inv, ws->ps, ws->ps, nf, nf);
+        for (int a = 0; a < nf; ++a)
+            Y[a * K + c] = ws->ps[a];
+    }
+    for (int c = 0; c < K; ++c)
+        for (int d = 0; d < K; ++d) {
+            wb_real s = 0;
+            for (int a = 0; a < nf; ++a)
+                s += B[c * M + F[a]] * Y[a * K + d];
+            S[c * K + d] = s;
+        }
+    if (!wb_cholesky(S, ws->pLS, ws->pLS_inv, K, K))
+        return 0;
+    wb_real dmax = 0, dmin = WB_INF; /* B_F numerically rank deficient: no unique multipliers */
+    for (int c = 0; c < K; ++c) {
+        dmax = WB_MAX(dmax, ws->pLS[c * K + c]);
+        dmin = WB_MIN(dmin, ws->pLS[c * K + c]);
+    }
+    if (dmin <= ws->opt.rank_tol * dmax)
+        return 0;
+    wb_chol_solve(ws->Ls, ws->Ls_inv, g, ws->cs, nf, nf); /* W_FF^-1 g_F */
+    for (int c = 0; c < K; ++c) {
+        wb_real s = 2 * w[c];
+        for (int a = 0; a < nf; ++a)
+            s += B[c * M + F[a]] * ws->cs[a];
+        lam[c] = -s;
+    }
+    wb_chol_solve(ws->pLS, ws->pLS_inv, lam, lam, K, K);
+    for (int a = 0; a < nf; ++a) {
+        wb_real s = ws->cs[a];
+        for (int c = 0; c < K; ++c)
+            s += Y[a * K + c] * lam[c];
+        uf[a] = -(wb_real)0.5 * s;
+    }
+    /* refinement: d = Y S^-1 (w - B_F u_F) restores B_F u_F = w; lambda changes by -2 S^-1 (w - B_F u_F) */
+    for (int c = 0; c < K; ++c) {
+        wb_real s = w[c];
+        for (int a = 0; a < nf; ++a)
+            s -= B[c * M + F[a]] * uf[a];
+        ws->Gv[c] = s;
+    }
+    wb_chol_solve(ws->pLS, ws->pLS_inv, ws->Gv, ws->Gv, K, K);
+    for (int a = 0; a < nf; ++a)
+        for (int c = 0; c < K; ++c)
+            uf[a] += Y[a * K + c] * ws->Gv[c];
+    for (int c = 0; c < K; ++c)
+        lam[c] -= 2 * ws->Gv[c];
+    return 1;
+}
+
+static int polish(epa_workspace *ws, const wb_real *v, wb_real *u)
+{
+    int *F = ws->free_idx, *act = ws->pact;
+    wb_real *x = ws->tmp;
+    wb_real scale = 1;
+    for (int i = 0; i < M; ++i) {
+        wb_real near = POLISH_NEAR * (ws->ub[i] - ws->lb[i]);
+        act[i] = u[i] <= ws->lb[i] + near ? -1 : (u[i] >= ws->ub[i] - near ? 1 : 0);
+        x[i] = act[i] < 0 ? ws->lb[i] : (act[i] > 0 ? ws->ub[i] : u[i]);
+        scale = WB_MAX(scale, WB_FABS(u[i]));
+    }
+    wb_real tol = ws->opt.feas_tol * scale;
+    for (int it = 0; it < 2 * M; ++it) {
+        int nf = 0;
+        for (int i = 0; i < M; ++i)
+            if (!act[i])
+                F[nf++] = i;
+        if (nf < K || !polish_kkt(ws, v, x, nf))
+            return 0;
+        int fixed = 0;
+        for (int a = 0; a < nf; ++a) { /* free variables beyond a bound: fixed there */
+            int i = F[a];
+            if (ws->pu[a] < ws->lb[i] - tol || ws->pu[a] > ws->ub[i] + tol) {
+                act[i] = ws->pu[a] < ws->lb[i] ? -1 : 1;
+                x[i] = act[i] < 0 ? ws->lb[i] : ws->ub[i];
+                fixed = 1;
+            }
+        }
+        if (fixed)
+            continue;
+        for (int a = 0; a < nf; ++a)
+            x[F[a]] = WB_CLIP(ws->pu[a], ws->lb[F[a]], ws->ub[F[a]]);
+        wb_real gmax = 0;
+        for (int i = 0; i < M; ++i) { /* 2 W u + c + B'lambda */
+            wb_real s = ws->cu[i];
+            for (int j = 0; j < M; ++j)
+                s += 2 * ws->W[i * M + j] * x[j];
+            for (int c = 0; c < K; ++c)
+                s += ws->B[c * M + i] * ws->plam[c];
+            ws->gc[i] = s;
+            gmax = WB_MAX(gmax, WB_FABS(s));
+        }
+        int worst = -1;
+        wb_real worst_s = ws->opt.grad_tol * (1 + gmax);
+        for (int i = 0; i < M; ++i) {
+            wb_real wrong = act[i] > 0 ? ws->gc[i] : (act[i] < 0 ? -ws->gc[i] : 0);
+            if (wrong > worst_s) {
+                worst_s = wrong;
+                worst = i;
+            }
+        }
+        if (worst < 0) {
+            for (int i = 0; i < M; ++i)
+                u[i] = x[i];
+            return 1;
+        }
+        act[worst] = 0; /* its multiplier has the wrong sign: free it */
+    }
+    return 0;
+}
+
 /* --- Algorithm 1 -------------------------------------------------------------------------------------- */
 
 static wb_real largest_residual(const epa_workspace *ws)
@@ -976,6 +1135,8 @@ int epa_solve(epa_workspace *ws, const wb_real *v, wb_real *u_out)
     int status;
     if (worst <= o->feas_tol * scale) {
         status = converged ? WB_SOLVED : WB_MAX_ITER;
+        if (status == WB_SOLVED && o->polish && K > 0 && P_IN(ws) == 0)
+            polish(ws, v, u_out);
     } else {
         status = converged ? WB_INFEASIBLE : WB_MAX_ITER;
         if (K > 0 && (o->infeasible == EPA_GRADIENT_PROJECTION || (o->infeasible == EPA_AUTO && !ws->equal_sv))) {

@@ -37,6 +37,7 @@ typedef struct {
     wb_real hot_shrink, hot_alpha_factor, hot_alpha_min, feas_tol, gp_tol, gp_shift, rank_tol, equal_sv_tol;
     int infeasible; /* EPA_PROJECTION, EPA_GRADIENT_PROJECTION or EPA_AUTO */
     int hot_start;  /* 1: start from the last solve's x and alpha (6.3.5) */
+    int polish;     /* 1: re-solve a solved allocation on its final active set (see epa_solve); float default */
 } epa_options;
 
 typedef struct {
@@ -65,6 +66,10 @@ typedef struct {
     wb_real G[WB_M * WB_M], cG[WB_M], uc[WB_M], uH[WB_M], g[WB_M], d[WB_M], t[WB_M], gc[WB_M], Gd[WB_M];
     wb_real Gs[WB_M * WB_M], Ls[WB_M * WB_M], Ls_inv[WB_M], cs[WB_M], ps[WB_M];
     int free_idx[WB_M];
+    /* active-set polish: Y = W_FF^-1 B_F', S = B_F Y and the reduced problem's vectors */
+    wb_real pY[WB_DIM(WB_M * WB_K)], pS[WB_DIM(WB_K * WB_K)], pLS[WB_DIM(WB_K * WB_K)], pLS_inv[WB_DIM(WB_K)];
+    wb_real pw[WB_DIM(WB_K)], plam[WB_DIM(WB_K)], pu[WB_M], pg[WB_M];
+    int pact[WB_M]; /* -1 / +1: at the lower / upper bound, 0: free */
     unsigned char ain_row[WB_DIM(WB_P)]; /* EPA_LAZY: row q of A_in N formed */
 } epa_workspace;
 
