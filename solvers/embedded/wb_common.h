@@ -61,10 +61,26 @@ static inline int wb_cholesky(const wb_real *A, wb_real *L, wb_real *dinv, int n
         wb_real d = WB_SQRT(s), r = 1 / d;
         L[j * ld + j] = d;
         dinv[j] = r;
-        for (int i = j + 1; i < n; ++i) {
+        const wb_real *lj = L + j * ld;
+        int i = j + 1;
+        for (; i + 3 < n; i += 4) { /* four rows at once: independent sums that share the loads of row j */
+            const wb_real *l0 = L + i * ld, *l1 = l0 + ld, *l2 = l1 + ld, *l3 = l2 + ld;
+            wb_real t0 = A[i * ld + j], t1 = A[(i + 1) * ld + j], t2 = A[(i + 2) * ld + j], t3 = A[(i + 3) * ld + j];
+            for (int q = 0; q < j; ++q) {
+                t0 -= l0[q] * lj[q];
+                t1 -= l1[q] * lj[q];
+                t2 -= l2[q] * lj[q];
+                t3 -= l3[q] * lj[q];
+            }
+            L[i * ld + j] = t0 * r;
+            L[(i + 1) * ld + j] = t1 * r;
+            L[(i + 2) * ld + j] = t2 * r;
+            L[(i + 3) * ld + j] = t3 * r;
+        }
+        for (; i < n; ++i) {
             wb_real t = A[i * ld + j];
             for (int q = 0; q < j; ++q)
-                t -= L[i * ld + q] * L[j * ld + q];
+                t -= L[i * ld + q] * lj[q];
             L[i * ld + j] = t * r;
         }
         for (int i = 0; i < j; ++i)
