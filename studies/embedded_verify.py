@@ -312,6 +312,14 @@ def summarize(records: list[dict], config: Config) -> dict:
     notes.append("EPA stops a feasible v on the AMS boundary at its own accuracy (the gradient test 1e-10 and the "
                  "violation test 1e-12 relative): there the Python core and the Python NumPy reference differ by "
                  "up to ~1e-8 as well, so u within 1e-9 is a rounding-level statement only away from the boundary.")
+    if "float" in config.precisions:
+        notes.append("Float builds: EPA ends a solved allocation with an active-set polish (the equality-constrained "
+                     "problem on the bounds EPA ended on, kept only at a KKT point): EPA's last Newton systems have "
+                     "condition numbers up to kappa_max, which in single precision leaves u about 1e-4 from the "
+                     "solution although rounding the data to float moves it by only ~2e-7. WLS (gamma = 1e6) has a "
+                     "precision limit in float on the AMS boundary: at its solution ||B u - v|| is only 2-3 times the "
+                     "float rounding of B u, so the gradient of its gamma term, which decides the active set there, is "
+                     "mostly rounding noise.")
     figures = {}
     hover = [r for r in records if r.get("hover")]
     tables = {"Agreement of the C and Python allocators": agreement,

@@ -133,15 +133,18 @@ def test_c_step_speed_against_python_pipeline(configuration, tmp_path, capsys):
     log, ctrl = closed_loop(mpc, step, seconds=4.0)
     np.testing.assert_allclose(log["u_c"], log["u_py"], rtol=0, atol=1e-6)
     assert list(log["status_c"]) == list(log["status_py"])
+    cpu = time.thread_time()       # CPU time of this thread: the C loop runs in it; load-independent
     c_time, _ = step.time_steps(log["x"], log["u_prev"], log["r"], repeats=21)
-    python = []
+    c_cpu = (time.thread_time() - cpu) / (21 * len(log["x"]))
+    python, python_cpu = [], []
     for _ in range(5):
         ctrl.reset()
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.thread_time()
         for x, u, r in zip(log["x"], log["u_prev"], log["r"]):
             ctrl.step(x, u, r)
         python.append((time.perf_counter() - start) / len(log["x"]))
-    py_time = float(np.median(python))
+        python_cpu.append((time.thread_time() - cpu) / len(log["x"]))
+    py_time, py_cpu = float(np.median(python)), float(np.median(python_cpu))
     data = FastFunction(ca.external(built.data_function, str(built.library)))   # the QP data alone, in C
     for buf, value in zip(data.args, (log["x"][0], log["u_prev"][0], log["r"][0].T, mpc.model.parameter_vector())):
         buf[:] = np.ravel(value, order="F")
@@ -154,7 +157,8 @@ def test_c_step_speed_against_python_pipeline(configuration, tmp_path, capsys):
     with capsys.disabled():
         print(f"\nconfiguration {configuration} ({mpc.n_variables} variables, {mpc.n_inequalities} rows), "
               f"{len(log['x'])} steps: C mpc_step {c_time * 1e6:.0f} us/step, Python MPCController.step "
-              f"{py_time * 1e6:.0f} us/step, ratio {py_time / c_time:.1f}; of the C step the QP data alone "
+              f"{py_time * 1e6:.0f} us/step, ratio {py_time / c_time:.1f} (CPU time: C {c_cpu * 1e6:.0f}, Python "
+              f"{py_cpu * 1e6:.0f} us/step, ratio {py_cpu / c_cpu:.1f}); of the C step the QP data alone "
               f"{np.median(data_time) * 1e6:.0f} us; statuses {sorted(set(log['status_c']))}, "
               f"iterations C {log['iterations_c'].mean():.1f} / Python {log['iterations_py'].mean():.1f} mean")
 
