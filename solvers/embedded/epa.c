@@ -104,8 +104,9 @@ static void weighted_B(epa_workspace *ws)
 
 void epa_set_weights(epa_workspace *ws, const wb_real *W, const wb_real *c_u, const wb_real *Wv)
 {
-    for (int i = 0; i < M * M; ++i)
-        ws->W[i] = W[i];
+    if (W != ws->W) /* W may have been written into ws->W (the MPC step's data function does) */
+        for (int i = 0; i < M * M; ++i)
+            ws->W[i] = W[i];
     epa_set_linear(ws, c_u);
     for (int i = 0; i < K * K; ++i)
         ws->Wv[i] = Wv ? Wv[i] : ((i % (K + 1) == 0) ? 1 : 0);
@@ -145,10 +146,12 @@ int epa_set_inequality_rows(epa_workspace *ws, int p, int first, const wb_real *
     if (p < 0 || p > WB_P || first < 0 || first > p)
         return WB_BAD_ARGUMENT;
     ws->p = p;
-    for (int i = 0; i < (p - first) * M; ++i)
-        ws->Ain[first * M + i] = A_rows[i];
-    for (int q = 0; q < p; ++q)
-        ws->bin[q] = b_in[q];
+    if (A_rows != ws->Ain + first * M) /* or written in place */
+        for (int i = 0; i < (p - first) * M; ++i)
+            ws->Ain[first * M + i] = A_rows[i];
+    if (b_in != ws->bin)
+        for (int q = 0; q < p; ++q)
+            ws->bin[q] = b_in[q];
     ws->ain_n_valid = 0;
     return WB_SOLVED;
 }
@@ -441,6 +444,21 @@ static void lower_solve_rows(epa_workspace *ws, const int *batch, int nb)
     }
     for (int i = 0; i < M; ++i) {
         const wb_real *li = ws->L + i * M;
+        if (nb == EPA_LAZY_BATCH) { /* the full batch with named sums: the loop over q vectorises */
+            wb_real *z0 = z[0], *z1 = z[1], *z2 = z[2], *z3 = z[3];
+            wb_real s0 = z0[i], s1 = z1[i], s2 = z2[i], s3 = z3[i];
+            for (int q = 0; q < i; ++q) {
+                s0 -= li[q] * z0[q];
+                s1 -= li[q] * z1[q];
+                s2 -= li[q] * z2[q];
+                s3 -= li[q] * z3[q];
+            }
+            z0[i] = s0 * ws->L_inv[i];
+            z1[i] = s1 * ws->L_inv[i];
+            z2[i] = s2 * ws->L_inv[i];
+            z3[i] = s3 * ws->L_inv[i];
+            continue;
+        }
         wb_real s[EPA_LAZY_BATCH];
         for (int b = 0; b < nb; ++b)
             s[b] = z[b][i];

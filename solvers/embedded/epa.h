@@ -76,7 +76,8 @@ typedef struct {
 /* Default options (those of solvers.epa.options.EPAOptions, written into wb_config.h), no data. */
 void epa_init(epa_workspace *ws);
 /* W (m x m, positive definite), c_u (m; NULL: 0) and the weight Wv (k x k; NULL: identity) of the
- * unattainable-v cost ||Wv (B u - v)||^2 (6.33). Refactorises at the next solve. */
+ * unattainable-v cost ||Wv (B u - v)||^2 (6.33). Refactorises at the next solve. W may be ws->W itself,
+ * written in place (as A_rows and b_in of epa_set_inequality_rows may be ws->Ain + first m, ws->bin). */
 void epa_set_weights(epa_workspace *ws, const wb_real *W, const wb_real *c_u, const wb_real *Wv);
 /* Only the linear term c_u (no refactorisation). */
 void epa_set_linear(epa_workspace *ws, const wb_real *c_u);

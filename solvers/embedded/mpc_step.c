@@ -23,8 +23,9 @@ static const double mpc_a_const[WB_DIM(MPC_NCONST * MPC_N)] = MPC_A_CONST;
 
 static struct {
     epa_workspace epa;
-    /* QP data in EPA's form: W, c_u = 2 c, the varying rows of A_iq (row-major), b_iq */
-    double W[MPC_N * MPC_N], cu[MPC_N], A[WB_DIM(MPC_NVARY * MPC_N)], b[WB_DIM(MPC_NIN)], du[MPC_N];
+    /* c_u = 2 c of the QP data in EPA's form; W, the varying rows of A_iq (row-major) and b_iq are
+     * written by the data function straight into the EPA workspace */
+    double cu[MPC_N], du[MPC_N];
     double p[WB_DIM(MPC_NPAR)];
     casadi_int iw[WB_DIM(MPC_SZ_IW)];
     double w[WB_DIM(MPC_SZ_W)];
@@ -35,8 +36,8 @@ int mpc_init(void)
     epa_init(&mpc.epa);
     mpc.epa.opt.hot_start = MPC_HOT_START; /* the tolerances and limits are those of wb_config.h */
     for (int q = 0; q < MPC_NIN; ++q)
-        mpc.b[q] = HUGE_VAL;
-    epa_set_inequality_rows(&mpc.epa, MPC_NCONST, 0, mpc_a_const, mpc.b); /* the constant rows, once */
+        mpc.epa.bin[q] = HUGE_VAL;
+    epa_set_inequality_rows(&mpc.epa, MPC_NCONST, 0, mpc_a_const, mpc.epa.bin); /* the constant rows, once */
     mpc_set_parameters(mpc_default_p);
     return WB_SOLVED;
 }
@@ -72,10 +73,12 @@ static int all_finite(const double *a, int n)
  * constant rows of A are finite by construction. */
 static int finite_data(void)
 {
-    if (!all_finite(mpc.W, MPC_N * MPC_N) || !all_finite(mpc.cu, MPC_N) || !all_finite(mpc.A, MPC_NVARY * MPC_N))
+    const double *b = mpc.epa.bin;
+    if (!all_finite(mpc.epa.W, MPC_N * MPC_N) || !all_finite(mpc.cu, MPC_N)
+        || !all_finite(mpc.epa.Ain + MPC_NCONST * MPC_N, MPC_NVARY * MPC_N))
         return 0;
     for (int i = 0; i < MPC_NIN; ++i)
-        if (isnan(mpc.b[i]) || mpc.b[i] == -HUGE_VAL)
+        if (isnan(b[i]) || b[i] == -HUGE_VAL)
             return 0;
     return 1;
 }
@@ -90,11 +93,11 @@ static int hold(const double *u_prev, double *u_out)
 int mpc_step(const double *x, const double *u_prev, const double *r_preview, double *u_out)
 {
     const double *arg[WB_DIM(MPC_SZ_ARG)] = {x, u_prev, r_preview, mpc.p};
-    double *res[WB_DIM(MPC_SZ_RES)] = {mpc.W, mpc.cu, mpc.A, mpc.b};
+    double *res[WB_DIM(MPC_SZ_RES)] = {mpc.epa.W, mpc.cu, mpc.epa.Ain + MPC_NCONST * MPC_N, mpc.epa.bin};
     if (MPC_DATA(arg, res, mpc.iw, mpc.w, 0) != 0 || !finite_data())
         return hold(u_prev, u_out);
-    epa_set_weights(&mpc.epa, mpc.W, mpc.cu, 0);
-    epa_set_inequality_rows(&mpc.epa, MPC_NIN, MPC_NCONST, mpc.A, mpc.b);
+    epa_set_weights(&mpc.epa, mpc.epa.W, mpc.cu, 0); /* in place: marks the data new */
+    epa_set_inequality_rows(&mpc.epa, MPC_NIN, MPC_NCONST, mpc.epa.Ain + MPC_NCONST * MPC_N, mpc.epa.bin);
     const double no_equalities[1] = {0};
     int status = epa_solve(&mpc.epa, no_equalities, mpc.du);
     if (status >= WB_NOT_POSITIVE_DEFINITE) /* W_delta indefinite in floating point (8.5.4.1) */
