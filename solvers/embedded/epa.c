@@ -149,6 +149,16 @@ int epa_set_inequality_rows(epa_workspace *ws, int p, int first, const wb_real *
     if (A_rows != ws->Ain + first * M) /* or written in place */
         for (int i = 0; i < (p - first) * M; ++i)
             ws->Ain[first * M + i] = A_rows[i];
+    for (int q = first; q < p; ++q) { /* the span of non-zeros: the products outside it are exact zeros */
+        const wb_real *a = ws->Ain + q * M;
+        int lo = 0, hi = M;
+        while (lo < M && a[lo] == 0)
+            ++lo;
+        while (hi > lo && a[hi - 1] == 0)
+            --hi;
+        ws->ain_first[q] = lo;
+        ws->ain_end[q] = hi;
+    }
     if (b_in != ws->bin)
         for (int q = 0; q < p; ++q)
             ws->bin[q] = b_in[q];
@@ -390,7 +400,7 @@ static wb_real residuals(epa_workspace *ws, const wb_real *x)
         wb_real s;
         if (EPA_LAZY) { /* A_in N x - (b_in - A_in u0) = A_in u - b_in */
             s = -ws->bin[q];
-            for (int i = 0; i < M; ++i)
+            for (int i = ws->ain_first[q]; i < ws->ain_end[q]; ++i) /* its non-zero span */
                 s += ws->Ain[q * M + i] * ws->u[i];
         } else {
             s = -ws->bnull[q];
@@ -1045,7 +1055,7 @@ int epa_solve(epa_workspace *ws, const wb_real *v, wb_real *u_out)
     wb_real c0 = initial_solution(ws, v);
     for (int q = 0; q < P_IN(ws); ++q) {
         wb_real s = ws->bin[q];
-        for (int i = 0; i < M; ++i)
+        for (int i = ws->ain_first[q]; i < ws->ain_end[q]; ++i)
             s -= ws->Ain[q * M + i] * ws->u0[i];
         ws->bnull[q] = s;
     }

@@ -71,6 +71,7 @@ typedef struct {
     wb_real pw[WB_DIM(WB_K)], plam[WB_DIM(WB_K)], pu[WB_M], pg[WB_M];
     int pact[WB_M]; /* -1 / +1: at the lower / upper bound, 0: free */
     unsigned char ain_row[WB_DIM(WB_P)]; /* EPA_LAZY: row q of A_in N formed */
+    int ain_first[WB_DIM(WB_P)], ain_end[WB_DIM(WB_P)]; /* row q of A_in is zero outside [first, end) */
 } epa_workspace;
 
 /* Default options (those of solvers.epa.options.EPAOptions, written into wb_config.h), no data. */
