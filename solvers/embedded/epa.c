@@ -38,6 +38,11 @@ void epa_init(epa_workspace *ws)
     o->equal_sv_tol = WB_EPA_EQUAL_SV_TOL;
     o->infeasible = EPA_AUTO;
     o->hot_start = 1;
+#ifdef WB_FLOAT
+    o->polish = 1;
+#else
+    o->polish = 0;
+#endif
     for (int i = 0; i < M * M; ++i)
         ws->W[i] = 0;
     for (int i = 0; i < M; ++i) {
@@ -99,8 +104,9 @@ static void weighted_B(epa_workspace *ws)
 
 void epa_set_weights(epa_workspace *ws, const wb_real *W, const wb_real *c_u, const wb_real *Wv)
 {
-    for (int i = 0; i < M * M; ++i)
-        ws->W[i] = W[i];
+    if (W != ws->W) /* W may have been written into ws->W (the MPC step's data function does) */
+        for (int i = 0; i < M * M; ++i)
+            ws->W[i] = W[i];
     epa_set_linear(ws, c_u);
     for (int i = 0; i < K * K; ++i)
         ws->Wv[i] = Wv ? Wv[i] : ((i % (K + 1) == 0) ? 1 : 0);
@@ -132,13 +138,30 @@ void epa_set_bounds(epa_workspace *ws, const wb_real *umin, const wb_real *umax)
 
 int epa_set_inequalities(epa_workspace *ws, int p, const wb_real *A_in, const wb_real *b_in)
 {
-    if (p < 0 || p > WB_P)
+    return epa_set_inequality_rows(ws, p, 0, A_in, b_in);
+}
+
+int epa_set_inequality_rows(epa_workspace *ws, int p, int first, const wb_real *A_rows, const wb_real *b_in)
+{
+    if (p < 0 || p > WB_P || first < 0 || first > p)
         return WB_BAD_ARGUMENT;
     ws->p = p;
-    for (int i = 0; i < p * M; ++i)
-        ws->Ain[i] = A_in[i];
-    for (int q = 0; q < p; ++q)
-        ws->bin[q] = b_in[q];
+    if (A_rows != ws->Ain + first * M) /* or written in place */
+        for (int i = 0; i < (p - first) * M; ++i)
+            ws->Ain[first * M + i] = A_rows[i];
+    for (int q = first; q < p; ++q) { /* the span of non-zeros: the products outside it are exact zeros */
+        const wb_real *a = ws->Ain + q * M;
+        int lo = 0, hi = M;
+        while (lo < M && a[lo] == 0)
+            ++lo;
+        while (hi > lo && a[hi - 1] == 0)
+            --hi;
+        ws->ain_first[q] = lo;
+        ws->ain_end[q] = hi;
+    }
+    if (b_in != ws->bin)
+        for (int q = 0; q < p; ++q)
+            ws->bin[q] = b_in[q];
     ws->ain_n_valid = 0;
     return WB_SOLVED;
 }
@@ -194,18 +217,18 @@ static void lower_solve(const epa_workspace *ws, wb_real *z)
 {
     if (ws->diagonal)
         for (int i = 0; i < M; ++i)
-            z[i] /= ws->L[i * M + i];
+            z[i] *= ws->L_inv[i];
     else
-        wb_forward(ws->L, z, M, M);
+        wb_forward(ws->L, ws->L_inv, z, M, M);
 }
 
 static void upper_solve(const epa_workspace *ws, wb_real *z)
 {
     if (ws->diagonal)
         for (int i = 0; i < M; ++i)
-            z[i] /= ws->L[i * M + i];
+            z[i] *= ws->L_inv[i];
     else
-        wb_backward(ws->L, z, M, M);
+        wb_backward(ws->L, ws->L_inv, z, M, M);
 }
 
 static int is_diagonal(const wb_real *W)
@@ -226,8 +249,9 @@ static int factorize(epa_workspace *ws)
             if (!(ws->W[i * M + i] > 0))
                 return WB_NOT_POSITIVE_DEFINITE;
             ws->L[i * M + i] = WB_SQRT(ws->W[i * M + i]);
+            ws->L_inv[i] = 1 / ws->L[i * M + i];
         }
-    } else if (!wb_cholesky(ws->W, ws->L, M, M)) {
+    } else if (!wb_cholesky(ws->W, ws->L, ws->L_inv, M, M)) {
         return WB_NOT_POSITIVE_DEFINITE;
     }
     wb_real dmax = 0, dmin = WB_INF;
@@ -376,7 +400,7 @@ static wb_real residuals(epa_workspace *ws, const wb_real *x)
         wb_real s;
         if (EPA_LAZY) { /* A_in N x - (b_in - A_in u0) = A_in u - b_in */
             s = -ws->bin[q];
-            for (int i = 0; i < M; ++i)
+            for (int i = ws->ain_first[q]; i < ws->ain_end[q]; ++i) /* its non-zero span */
                 s += ws->Ain[q * M + i] * ws->u[i];
         } else {
             s = -ws->bnull[q];
@@ -415,7 +439,47 @@ static wb_real residuals_at_u0(epa_workspace *ws)
     return pen;
 }
 
-/* grad P_alpha = 2 A'V(Ax - b) + 2 alpha x (6.58); returns its 2-norm. */
+/* Rows q of batch[0..nb-1] of AinN (holding a_q) become (A_in N)_q' = N' a_q = L^-1 a_q, solved together:
+ * per row of L, nb independent dot products (each in the order of wb_forward) share its loads. */
+#define EPA_LAZY_BATCH 4
+static void lower_solve_rows(epa_workspace *ws, const int *batch, int nb)
+{
+    wb_real *z[EPA_LAZY_BATCH];
+    for (int b = 0; b < nb; ++b)
+        z[b] = ws->AinN + batch[b] * NK;
+    if (ws->diagonal || nb == 1) {
+        for (int b = 0; b < nb; ++b)
+            lower_solve(ws, z[b]);
+        return;
+    }
+    for (int i = 0; i < M; ++i) {
+        const wb_real *li = ws->L + i * M;
+        if (nb == EPA_LAZY_BATCH) { /* the full batch with named sums: the loop over q vectorises */
+            wb_real *z0 = z[0], *z1 = z[1], *z2 = z[2], *z3 = z[3];
+            wb_real s0 = z0[i], s1 = z1[i], s2 = z2[i], s3 = z3[i];
+            for (int q = 0; q < i; ++q) {
+                s0 -= li[q] * z0[q];
+                s1 -= li[q] * z1[q];
+                s2 -= li[q] * z2[q];
+                s3 -= li[q] * z3[q];
+            }
+            z0[i] = s0 * ws->L_inv[i];
+            z1[i] = s1 * ws->L_inv[i];
+            z2[i] = s2 * ws->L_inv[i];
+            z3[i] = s3 * ws->L_inv[i];
+            continue;
+        }
+        wb_real s[EPA_LAZY_BATCH];
+        for (int b = 0; b < nb; ++b)
+            s[b] = z[b][i];
+        for (int q = 0; q < i; ++q)
+            for (int b = 0; b < nb; ++b)
+                s[b] -= li[q] * z[b][q];
+        for (int b = 0; b < nb; ++b)
+            z[b][i] = s[b] * ws->L_inv[i];
+    }
+}
+
 /* EPA_LAZY: the rows the violated set needs (see epa.h); N when a bound is violated. */
 static void lazy_rows(epa_workspace *ws)
 {
@@ -428,16 +492,23 @@ static void lazy_rows(epa_workspace *ws)
                 nullspace_matrix(ws);
                 break;
             }
+    int batch[EPA_LAZY_BATCH], nb = 0;
     for (int q = 0; q < P_IN(ws); ++q)
         if (r[2 * M + q] > 0 && !ws->ain_row[q]) {
             wb_real *row = ws->AinN + q * NK;
             for (int i = 0; i < M; ++i)
                 row[i] = ws->Ain[q * M + i];
-            lower_solve(ws, row); /* (A_in N)_q' = N' a_q = L^-1 a_q */
             ws->ain_row[q] = 1;
+            batch[nb++] = q;
+            if (nb == EPA_LAZY_BATCH) {
+                lower_solve_rows(ws, batch, nb);
+                nb = 0;
+            }
         }
+    lower_solve_rows(ws, batch, nb);
 }
 
+/* grad P_alpha = 2 A'V(Ax - b) + 2 alpha x (6.58); returns its 2-norm. */
 static wb_real gradient(epa_workspace *ws, const wb_real *x, wb_real alpha)
 {
     lazy_rows(ws);
@@ -497,9 +568,9 @@ static void hessian(epa_workspace *ws, wb_real alpha)
 
 /* Cholesky factor of H or, when (max L_ii / min L_ii)^2 reaches kappa_max or it fails, of
  * H + gamma_H I, gamma_H = max_i H_ii / kappa_max (6.42). 0 if both fail. */
-static int modified_cholesky(wb_real *H, wb_real *L, int n, wb_real kappa_max)
+static int modified_cholesky(wb_real *H, wb_real *L, wb_real *L_inv, int n, wb_real kappa_max)
 {
-    if (wb_cholesky(H, L, n, n)) {
+    if (wb_cholesky(H, L, L_inv, n, n)) {
         wb_real dmax = 0, dmin = WB_INF;
         for (int i = 0; i < n; ++i) {
             dmax = WB_MAX(dmax, WB_FABS(L[i * n + i]));
@@ -514,17 +585,17 @@ static int modified_cholesky(wb_real *H, wb_real *L, int n, wb_real kappa_max)
     wb_real gamma = hmax / kappa_max;
     for (int i = 0; i < n; ++i)
         H[i * n + i] += gamma;
-    int ok = wb_cholesky(H, L, n, n);
+    int ok = wb_cholesky(H, L, L_inv, n, n);
     for (int i = 0; i < n; ++i)
         H[i * n + i] -= gamma;
     return ok;
 }
 
-static int shifted_cholesky(wb_real *Kmat, wb_real *L, int n, wb_real shift)
+static int shifted_cholesky(wb_real *Kmat, wb_real *L, wb_real *L_inv, int n, wb_real shift)
 {
     for (int a = 0; a < n; ++a)
         Kmat[a * n + a] += shift;
-    int ok = wb_cholesky(Kmat, L, n, n);
+    int ok = wb_cholesky(Kmat, L, L_inv, n, n);
     for (int a = 0; a < n; ++a)
         Kmat[a * n + a] -= shift;
     return ok;
@@ -570,7 +641,7 @@ static int low_rank_point(epa_workspace *ws, wb_real *x, wb_real alpha)
     wb_real shift = alpha, s = 0;
     int ok = 0;
     if (alpha + kmax < kappa_max * alpha)
-        ok = shifted_cholesky(Kmat, LK, n, shift);
+        ok = shifted_cholesky(Kmat, LK, ws->Lh_inv, n, shift);
     if (!ok) { /* (6.42): gamma_H = max_j H_jj / kappa_max, H_jj = 2 (alpha + sum_a Av_aj^2) */
         wb_real hmax = 0;
         for (int j = 0; j < NK; ++j) {
@@ -582,7 +653,7 @@ static int low_rank_point(epa_workspace *ws, wb_real *x, wb_real alpha)
         wb_real gamma = 2 * (alpha + hmax) / kappa_max;
         shift = alpha + (wb_real)0.5 * gamma;
         s = (wb_real)0.5 * gamma / shift;
-        if (!shifted_cholesky(Kmat, LK, n, shift))
+        if (!shifted_cholesky(Kmat, LK, ws->Lh_inv, n, shift))
             return 0;
         for (int a = 0; a < n; ++a) {
             wb_real acc = 0;
@@ -591,7 +662,7 @@ static int low_rank_point(epa_workspace *ws, wb_real *x, wb_real alpha)
             c[a] -= s * acc;
         }
     }
-    wb_chol_solve(LK, c, c, n, n);
+    wb_chol_solve(LK, ws->Lh_inv, c, c, n, n);
     for (int j = 0; j < NK; ++j)
         x[j] *= s;
     for (int a = 0; a < n; ++a)
@@ -613,9 +684,9 @@ static int newton_step(epa_workspace *ws, wb_real alpha, int have_gradient)
     if (!have_gradient)
         gradient(ws, ws->xn, alpha);
     hessian(ws, alpha);
-    if (!modified_cholesky(ws->Hp, ws->Lh, NK, ws->opt.kappa_max))
+    if (!modified_cholesky(ws->Hp, ws->Lh, ws->Lh_inv, NK, ws->opt.kappa_max))
         return 0;
-    wb_chol_solve(ws->Lh, ws->grad, ws->step, NK, NK);
+    wb_chol_solve(ws->Lh, ws->Lh_inv, ws->grad, ws->step, NK, NK);
     for (int j = 0; j < NK; ++j)
         ws->xn[j] -= ws->step[j];
     return 1;
@@ -723,13 +794,13 @@ static void subspace_step(epa_workspace *ws, wb_real shift)
     if (nf > K)
         for (int a = 0; a < nf; ++a)
             Gs[a * nf + a] += shift; /* (6.52) */
-    if (!wb_cholesky(Gs, Ls, nf, nf)) {
+    if (!wb_cholesky(Gs, Ls, ws->Ls_inv, nf, nf)) {
         for (int a = 0; a < nf; ++a)
             Gs[a * nf + a] += shift;
-        if (!wb_cholesky(Gs, Ls, nf, nf))
+        if (!wb_cholesky(Gs, Ls, ws->Ls_inv, nf, nf))
             return;
     }
-    wb_chol_solve(Ls, cs, ps, nf, nf); /* (6.51) */
+    wb_chol_solve(Ls, ws->Ls_inv, cs, ps, nf, nf); /* (6.51) */
     wb_real lH = 1;
     for (int a = 0; a < nf; ++a) {
         wb_real pa = -ps[a];
@@ -784,6 +855,160 @@ static int gradient_projection(epa_workspace *ws, wb_real *u)
     return 0;
 }
 
+/* --- active-set polish --------------------------------------------------------------------------------- */
+
+/* In single precision the Newton systems of the last exterior iterations have condition numbers up to
+ * kappa_max: EPA ends about 1e-4 from the solution, with some bounds that are active at the solution
+ * still slightly inside, although the problem itself is well conditioned. The polish is a primal
+ * active-set iteration started from where EPA ended (bounds within POLISH_NEAR of their range counted
+ * active): it solves the equality-constrained problem on the current set,
+ *     min u_F'W_FF u_F + g_F'u_F  s.t.  B_F u_F = w,   g_F = c_F + 2 W_FA u_A,  w = v - B_A u_A,
+ * through its KKT conditions (lambda = -S^-1 (2 w + B_F W_FF^-1 g_F), S = B_F W_FF^-1 B_F',
+ * u_F = -W_FF^-1 (g_F + B_F' lambda) / 2, one step of iterative refinement on B_F u_F = w), fixes the
+ * free variables beyond a bound at it, else frees the active bound whose multiplier has the wrong sign
+ * (2 W u + c + B'lambda > 0 at an upper bound, < 0 at a lower one, beyond tol), until a KKT point of
+ * the whole problem is found (u replaced, 1) or the set fails (rank, iteration limit: u kept, 0). */
+#define POLISH_NEAR ((wb_real)1e-3)
+
+/* The KKT solution on the set ws->pact into ws->pu (free entries, by F) and ws->plam; 0 if singular. */
+static int polish_kkt(epa_workspace *ws, const wb_real *v, const wb_real *u, int nf)
+{
+    const int *F = ws->free_idx, *act = ws->pact;
+    wb_real *Y = ws->pY, *S = ws->pS, *g = ws->pg, *w = ws->pw, *lam = ws->plam, *uf = ws->pu;
+    const wb_real *W = ws->W, *B = ws->B;
+    for (int a = 0; a < nf; ++a) /* W_FF (Gs) and g_F */
+        for (int b = 0; b < nf; ++b)
+            ws->Gs[a * nf + b] = W[F[a] * M + F[b]];
+    for (int a = 0; a < nf; ++a) {
+        wb_real s = ws->cu[F[a]];
+        for (int i = 0; i < M; ++i)
+            if (act[i])
+                s += 2 * W[F[a] * M + i] * u[i];
+        g[a] = s;
+    }
+    for (int c = 0; c < K; ++c) { /* w = v - B_A u_A */
+        wb_real s = v[c];
+        for (int i = 0; i < M; ++i)
+            if (act[i])
+                s -= B[c * M + i] * u[i];
+        w[c] = s;
+    }
+    if (!wb_cholesky(ws->Gs, ws->Ls, ws->Ls_inv, nf, nf))
+        return 0;
+    for (int c = 0; c < K; ++c) { /* Y = W_FF^-1 B_F' (nf x K, by rows) */
+        for (int a = 0; a < nf; ++a)
+            ws->ps[a] = B[c * M + F[a]];
+        wb_chol_solve(ws->Ls, ws->Ls_inv, ws->ps, ws->ps, nf, nf);
+        for (int a = 0; a < nf; ++a)
+            Y[a * K + c] = ws->ps[a];
+    }
+    for (int c = 0; c < K; ++c)
+        for (int d = 0; d < K; ++d) {
+            wb_real s = 0;
+            for (int a = 0; a < nf; ++a)
+                s += B[c * M + F[a]] * Y[a * K + d];
+            S[c * K + d] = s;
+        }
+    if (!wb_cholesky(S, ws->pLS, ws->pLS_inv, K, K))
+        return 0;
+    wb_real dmax = 0, dmin = WB_INF; /* B_F numerically rank deficient: no unique multipliers */
+    for (int c = 0; c < K; ++c) {
+        dmax = WB_MAX(dmax, ws->pLS[c * K + c]);
+        dmin = WB_MIN(dmin, ws->pLS[c * K + c]);
+    }
+    if (dmin <= ws->opt.rank_tol * dmax)
+        return 0;
+    wb_chol_solve(ws->Ls, ws->Ls_inv, g, ws->cs, nf, nf); /* W_FF^-1 g_F */
+    for (int c = 0; c < K; ++c) {
+        wb_real s = 2 * w[c];
+        for (int a = 0; a < nf; ++a)
+            s += B[c * M + F[a]] * ws->cs[a];
+        lam[c] = -s;
+    }
+    wb_chol_solve(ws->pLS, ws->pLS_inv, lam, lam, K, K);
+    for (int a = 0; a < nf; ++a) {
+        wb_real s = ws->cs[a];
+        for (int c = 0; c < K; ++c)
+            s += Y[a * K + c] * lam[c];
+        uf[a] = -(wb_real)0.5 * s;
+    }
+    /* refinement: d = Y S^-1 (w - B_F u_F) restores B_F u_F = w; lambda changes by -2 S^-1 (w - B_F u_F) */
+    for (int c = 0; c < K; ++c) {
+        wb_real s = w[c];
+        for (int a = 0; a < nf; ++a)
+            s -= B[c * M + F[a]] * uf[a];
+        ws->Gv[c] = s;
+    }
+    wb_chol_solve(ws->pLS, ws->pLS_inv, ws->Gv, ws->Gv, K, K);
+    for (int a = 0; a < nf; ++a)
+        for (int c = 0; c < K; ++c)
+            uf[a] += Y[a * K + c] * ws->Gv[c];
+    for (int c = 0; c < K; ++c)
+        lam[c] -= 2 * ws->Gv[c];
+    return 1;
+}
+
+static int polish(epa_workspace *ws, const wb_real *v, wb_real *u)
+{
+    int *F = ws->free_idx, *act = ws->pact;
+    wb_real *x = ws->tmp;
+    wb_real scale = 1;
+    for (int i = 0; i < M; ++i) {
+        wb_real near = POLISH_NEAR * (ws->ub[i] - ws->lb[i]);
+        act[i] = u[i] <= ws->lb[i] + near ? -1 : (u[i] >= ws->ub[i] - near ? 1 : 0);
+        x[i] = act[i] < 0 ? ws->lb[i] : (act[i] > 0 ? ws->ub[i] : u[i]);
+        scale = WB_MAX(scale, WB_FABS(u[i]));
+    }
+    wb_real tol = ws->opt.feas_tol * scale;
+    for (int it = 0; it < 2 * M; ++it) {
+        int nf = 0;
+        for (int i = 0; i < M; ++i)
+            if (!act[i])
+                F[nf++] = i;
+        if (nf < K || !polish_kkt(ws, v, x, nf))
+            return 0;
+        int fixed = 0;
+        for (int a = 0; a < nf; ++a) { /* free variables beyond a bound: fixed there */
+            int i = F[a];
+            if (ws->pu[a] < ws->lb[i] - tol || ws->pu[a] > ws->ub[i] + tol) {
+                act[i] = ws->pu[a] < ws->lb[i] ? -1 : 1;
+                x[i] = act[i] < 0 ? ws->lb[i] : ws->ub[i];
+                fixed = 1;
+            }
+        }
+        if (fixed)
+            continue;
+        for (int a = 0; a < nf; ++a)
+            x[F[a]] = WB_CLIP(ws->pu[a], ws->lb[F[a]], ws->ub[F[a]]);
+        wb_real gmax = 0;
+        for (int i = 0; i < M; ++i) { /* 2 W u + c + B'lambda */
+            wb_real s = ws->cu[i];
+            for (int j = 0; j < M; ++j)
+                s += 2 * ws->W[i * M + j] * x[j];
+            for (int c = 0; c < K; ++c)
+                s += ws->B[c * M + i] * ws->plam[c];
+            ws->gc[i] = s;
+            gmax = WB_MAX(gmax, WB_FABS(s));
+        }
+        int worst = -1;
+        wb_real worst_s = ws->opt.grad_tol * (1 + gmax);
+        for (int i = 0; i < M; ++i) {
+            wb_real wrong = act[i] > 0 ? ws->gc[i] : (act[i] < 0 ? -ws->gc[i] : 0);
+            if (wrong > worst_s) {
+                worst_s = wrong;
+                worst = i;
+            }
+        }
+        if (worst < 0) {
+            for (int i = 0; i < M; ++i)
+                u[i] = x[i];
+            return 1;
+        }
+        act[worst] = 0; /* its multiplier has the wrong sign: free it */
+    }
+    return 0;
+}
+
 /* --- Algorithm 1 -------------------------------------------------------------------------------------- */
 
 static wb_real largest_residual(const epa_workspace *ws)
@@ -830,7 +1055,7 @@ int epa_solve(epa_workspace *ws, const wb_real *v, wb_real *u_out)
     wb_real c0 = initial_solution(ws, v);
     for (int q = 0; q < P_IN(ws); ++q) {
         wb_real s = ws->bin[q];
-        for (int i = 0; i < M; ++i)
+        for (int i = ws->ain_first[q]; i < ws->ain_end[q]; ++i)
             s -= ws->Ain[q * M + i] * ws->u0[i];
         ws->bnull[q] = s;
     }
@@ -938,6 +1163,8 @@ int epa_solve(epa_workspace *ws, const wb_real *v, wb_real *u_out)
     int status;
     if (worst <= o->feas_tol * scale) {
         status = converged ? WB_SOLVED : WB_MAX_ITER;
+        if (status == WB_SOLVED && o->polish && K > 0 && P_IN(ws) == 0)
+            polish(ws, v, u_out);
     } else {
         status = converged ? WB_INFEASIBLE : WB_MAX_ITER;
         if (K > 0 && (o->infeasible == EPA_GRADIENT_PROJECTION || (o->infeasible == EPA_AUTO && !ws->equal_sv))) {

@@ -37,6 +37,7 @@ typedef struct {
     wb_real hot_shrink, hot_alpha_factor, hot_alpha_min, feas_tol, gp_tol, gp_shift, rank_tol, equal_sv_tol;
     int infeasible; /* EPA_PROJECTION, EPA_GRADIENT_PROJECTION or EPA_AUTO */
     int hot_start;  /* 1: start from the last solve's x and alpha (6.3.5) */
+    int polish;     /* 1: re-solve a solved allocation on its final active set (see epa_solve); float default */
 } epa_options;
 
 typedef struct {
@@ -53,25 +54,31 @@ typedef struct {
     wb_real Ain[WB_DIM(WB_P * WB_M)], bin[WB_DIM(WB_P)];
     int p, factored, ain_n_valid, n_valid, equal_sv, error, diagonal;
     /* factorisations (6.35)-(6.38) */
-    wb_real L[WB_M * WB_M], BWT[WB_DIM(WB_M * WB_K)], tau[WB_DIM(WB_K)], Qf[WB_M * WB_M];
+    wb_real L[WB_M * WB_M], L_inv[WB_M], BWT[WB_DIM(WB_M * WB_K)], tau[WB_DIM(WB_K)], Qf[WB_M * WB_M];
     wb_real N[WB_DIM(WB_M * EPA_NK)], AinN[WB_DIM(WB_P * EPA_NK)];
     /* per solve */
     wb_real winvc[WB_M], z[WB_M], u0[WB_M], u[WB_M], tmp[WB_M], y[WB_DIM(WB_K)], bnull[WB_DIM(WB_P)];
     wb_real r[EPA_ROWS], Gv[WB_DIM(WB_K)];
     wb_real x[WB_DIM(EPA_NK)], x_state[WB_DIM(EPA_NK)], xn[WB_DIM(EPA_NK)], grad[WB_DIM(EPA_NK)];
-    wb_real step[WB_DIM(EPA_NK)], Hp[WB_DIM(EPA_NK * EPA_NK)], Lh[WB_DIM(EPA_NK * EPA_NK)];
+    wb_real step[WB_DIM(EPA_NK)], Hp[WB_DIM(EPA_NK * EPA_NK)], Lh[WB_DIM(EPA_NK * EPA_NK)], Lh_inv[WB_DIM(EPA_NK)];
     wb_real hist[WB_DIM((WB_EPA_WINDOW + 1) * EPA_NK)], Av[WB_DIM(EPA_NK * EPA_NK)], c[WB_DIM(EPA_NK)];
     /* gradient projection (6.33)-(6.54) */
     wb_real G[WB_M * WB_M], cG[WB_M], uc[WB_M], uH[WB_M], g[WB_M], d[WB_M], t[WB_M], gc[WB_M], Gd[WB_M];
-    wb_real Gs[WB_M * WB_M], Ls[WB_M * WB_M], cs[WB_M], ps[WB_M];
+    wb_real Gs[WB_M * WB_M], Ls[WB_M * WB_M], Ls_inv[WB_M], cs[WB_M], ps[WB_M];
     int free_idx[WB_M];
+    /* active-set polish: Y = W_FF^-1 B_F', S = B_F Y and the reduced problem's vectors */
+    wb_real pY[WB_DIM(WB_M * WB_K)], pS[WB_DIM(WB_K * WB_K)], pLS[WB_DIM(WB_K * WB_K)], pLS_inv[WB_DIM(WB_K)];
+    wb_real pw[WB_DIM(WB_K)], plam[WB_DIM(WB_K)], pu[WB_M], pg[WB_M];
+    int pact[WB_M]; /* -1 / +1: at the lower / upper bound, 0: free */
     unsigned char ain_row[WB_DIM(WB_P)]; /* EPA_LAZY: row q of A_in N formed */
+    int ain_first[WB_DIM(WB_P)], ain_end[WB_DIM(WB_P)]; /* row q of A_in is zero outside [first, end) */
 } epa_workspace;
 
 /* Default options (those of solvers.epa.options.EPAOptions, written into wb_config.h), no data. */
 void epa_init(epa_workspace *ws);
 /* W (m x m, positive definite), c_u (m; NULL: 0) and the weight Wv (k x k; NULL: identity) of the
- * unattainable-v cost ||Wv (B u - v)||^2 (6.33). Refactorises at the next solve. */
+ * unattainable-v cost ||Wv (B u - v)||^2 (6.33). Refactorises at the next solve. W may be ws->W itself,
+ * written in place (as A_rows and b_in of epa_set_inequality_rows may be ws->Ain + first m, ws->bin). */
 void epa_set_weights(epa_workspace *ws, const wb_real *W, const wb_real *c_u, const wb_real *Wv);
 /* Only the linear term c_u (no refactorisation). */
 void epa_set_linear(epa_workspace *ws, const wb_real *c_u);
@@ -81,6 +88,9 @@ void epa_set_B(epa_workspace *ws, const wb_real *B);
 void epa_set_bounds(epa_workspace *ws, const wb_real *umin, const wb_real *umax);
 /* p <= WB_P rows A_in (p x m) u <= b_in (+HUGE_VAL: no constraint). WB_BAD_ARGUMENT if p is too large. */
 int epa_set_inequalities(epa_workspace *ws, int p, const wb_real *A_in, const wb_real *b_in);
+/* The same for rows first..p-1 of A_in (A_rows: (p - first) x m) and all p entries of b_in; rows
+ * 0..first-1 keep the values of an earlier call (constant rows, such as the input rows of an MPC QP). */
+int epa_set_inequality_rows(epa_workspace *ws, int p, int first, const wb_real *A_rows, const wb_real *b_in);
 /* Forget the hot-start state. */
 void epa_reset(epa_workspace *ws);
 /* Solve for v (k); u (m) receives the result, always inside [umin, umax]. Returns the status

@@ -47,9 +47,10 @@ typedef double wb_real;
 /* Arrays of a dimension that may be zero (C99 forbids zero-length arrays). */
 #define WB_DIM(n) ((n) > 0 ? (n) : 1)
 
-/* L L' = A[:n, :n] (lower triangle of L written, upper set to 0; lda = ldl = ld); 0 if a pivot is not
- * positive. */
-static inline int wb_cholesky(const wb_real *A, wb_real *L, int n, int ld)
+/* L L' = A[:n, :n] (lower triangle of L written, upper set to 0; lda = ldl = ld) and dinv[j] = 1 / L_jj,
+ * which the triangular solves multiply by: their divisions would otherwise be a chain of n dependent
+ * long-latency operations. 0 if a pivot is not positive. */
+static inline int wb_cholesky(const wb_real *A, wb_real *L, wb_real *dinv, int n, int ld)
 {
     for (int j = 0; j < n; ++j) {
         wb_real s = A[j * ld + j];
@@ -57,13 +58,30 @@ static inline int wb_cholesky(const wb_real *A, wb_real *L, int n, int ld)
             s -= L[j * ld + q] * L[j * ld + q];
         if (!(s > 0))
             return 0;
-        wb_real d = WB_SQRT(s);
+        wb_real d = WB_SQRT(s), r = 1 / d;
         L[j * ld + j] = d;
-        for (int i = j + 1; i < n; ++i) {
+        dinv[j] = r;
+        const wb_real *lj = L + j * ld;
+        int i = j + 1;
+        for (; i + 3 < n; i += 4) { /* four rows at once: independent sums that share the loads of row j */
+            const wb_real *l0 = L + i * ld, *l1 = l0 + ld, *l2 = l1 + ld, *l3 = l2 + ld;
+            wb_real t0 = A[i * ld + j], t1 = A[(i + 1) * ld + j], t2 = A[(i + 2) * ld + j], t3 = A[(i + 3) * ld + j];
+            for (int q = 0; q < j; ++q) {
+                t0 -= l0[q] * lj[q];
+                t1 -= l1[q] * lj[q];
+                t2 -= l2[q] * lj[q];
+                t3 -= l3[q] * lj[q];
+            }
+            L[i * ld + j] = t0 * r;
+            L[(i + 1) * ld + j] = t1 * r;
+            L[(i + 2) * ld + j] = t2 * r;
+            L[(i + 3) * ld + j] = t3 * r;
+        }
+        for (; i < n; ++i) {
             wb_real t = A[i * ld + j];
             for (int q = 0; q < j; ++q)
-                t -= L[i * ld + q] * L[j * ld + q];
-            L[i * ld + j] = t / d;
+                t -= L[i * ld + q] * lj[q];
+            L[i * ld + j] = t * r;
         }
         for (int i = 0; i < j; ++i)
             L[i * ld + j] = 0;
@@ -71,22 +89,22 @@ static inline int wb_cholesky(const wb_real *A, wb_real *L, int n, int ld)
     return 1;
 }
 
-/* z = L^-1 z (forward substitution). */
-static inline void wb_forward(const wb_real *L, wb_real *z, int n, int ld)
+/* z = L^-1 z (forward substitution; dinv from wb_cholesky). */
+static inline void wb_forward(const wb_real *L, const wb_real *dinv, wb_real *z, int n, int ld)
 {
     for (int i = 0; i < n; ++i) {
         wb_real s = z[i];
         for (int q = 0; q < i; ++q)
             s -= L[i * ld + q] * z[q];
-        z[i] = s / L[i * ld + i];
+        z[i] = s * dinv[i];
     }
 }
 
 /* z = L'^-1 z (back substitution by rows of L). */
-static inline void wb_backward(const wb_real *L, wb_real *z, int n, int ld)
+static inline void wb_backward(const wb_real *L, const wb_real *dinv, wb_real *z, int n, int ld)
 {
     for (int i = n - 1; i >= 0; --i) {
-        z[i] /= L[i * ld + i];
+        z[i] *= dinv[i];
         wb_real zi = z[i];
         for (int q = 0; q < i; ++q)
             z[q] -= L[i * ld + q] * zi;
@@ -94,13 +112,13 @@ static inline void wb_backward(const wb_real *L, wb_real *z, int n, int ld)
 }
 
 /* out = (L L')^-1 b (out may alias b). */
-static inline void wb_chol_solve(const wb_real *L, const wb_real *b, wb_real *out, int n, int ld)
+static inline void wb_chol_solve(const wb_real *L, const wb_real *dinv, const wb_real *b, wb_real *out, int n, int ld)
 {
     if (out != b)
         for (int i = 0; i < n; ++i)
             out[i] = b[i];
-    wb_forward(L, out, n, ld);
-    wb_backward(L, out, n, ld);
+    wb_forward(L, dinv, out, n, ld);
+    wb_backward(L, dinv, out, n, ld);
 }
 
 #endif
