@@ -38,6 +38,7 @@ Only candidates better than the weighted pseudoinverse with W = diag(1/umax) are
 
 from __future__ import annotations
 
+import copy
 import itertools
 import math
 import time
@@ -45,12 +46,13 @@ from dataclasses import dataclass, field, replace
 from functools import cache
 
 import numpy as np
-from scipy.linalg import qr
+from scipy.linalg import null_space, qr
 from scipy.optimize import minimize
 from scipy.spatial import ConvexHull, HalfspaceIntersection, QhullError
 
 from workbench.allocation import AllocationProblem, AllocationResult
 from workbench.errors import (
+    ArgumentTypeError,
     BoundsError,
     DimensionError,
     InvalidValueError,
@@ -70,6 +72,7 @@ __all__ = [
     "zonotope_volume",
     "offline_tables",
     "inverse_volume_ratio",
+    "NINVAllocator",
 ]
 
 #: Offline tables larger than this many rows are refused (memory and time of the online part).
@@ -726,3 +729,71 @@ def tinv_allocate(prob: AllocationProblem, v, **options) -> AllocationResult:
     ``maxiter``, ``tolerance``, ``max_evaluations``, ``keep_best``, ``optimizer`` (see :func:`tailored_inverse`),
     ``inverse``, ``tol``."""
     return _allocate(prob, v, "tinv", tailored_inverse, dict(options))
+
+
+# --- stateful form: the selection kept while the row space of B stays ---------------------------------------
+
+#: B counts as having the row space of the selection's B when ||B N||_max <= ROW_SPACE_RTOL ||B||_max
+#: (N an orthonormal basis of the selection's nullspace).
+ROW_SPACE_RTOL = 1e-10
+
+
+class NINVAllocator:
+    """Stateful NINV ``alloc(v, B=None, umin=None, umax=None)`` (options as :func:`ninv_allocate`).
+
+    The selection of P (the vertex matrix of (4.15)) depends on B only through its row space: for
+    B' = T B with T invertible every volume ratio (4.1) is the same (3.36)-(3.37), so the same P is
+    selected and only the factorisation Bv = B' P, (4.3), changes. The hover's B_u(x) = J_b^-1(x)
+    diag(J)^-1 K (D.1) keeps the row space of K at every state, so in its loop the candidates are
+    scored once instead of every step. A B whose rows leave that space (by more than
+    :data:`ROW_SPACE_RTOL`, e.g. a fault-scaled column) or new bounds select afresh. Every call is
+    :func:`ninv_allocate` with the kept inverse, refactorised for the new B (its ``inverse`` option), so
+    statuses and results are the one-shot function's; they equal ``allocate(prob.with_data(B=B), v,
+    "ninv")`` up to rounding, unless two candidates tie within the rounding of the volume ratios.
+    """
+
+    def __init__(self, prob: AllocationProblem, **options) -> None:
+        if not isinstance(prob, AllocationProblem):
+            raise ArgumentTypeError(f"prob: expected a workbench.allocation.AllocationProblem, "
+                                    f"got {type(prob).__name__}")
+        unknown = sorted(set(options) - _NINV_OPTIONS)
+        if unknown:
+            raise UnknownOptionError(f"ninv: unknown option(s) {', '.join(unknown)}; "
+                                     f"known: {', '.join(sorted(_NINV_OPTIONS))}")
+        self._selection = {key: options[key] for key in ("search", "baseline", "refine") if key in options}
+        self._tol = options.get("tol", 1e-9)
+        self._prob = copy.copy(prob)  # private: B is replaced in place below
+        self._inverse: GeneralizedInverse | None = None
+        self._nullspace: np.ndarray | None = None
+        self._inverse_B: np.ndarray | None = None  # the B the kept inverse is factorised for
+        self.selections = 0  # how often the candidates were scored (a new row space or new bounds)
+
+    @property
+    def prob(self) -> AllocationProblem:
+        """The problem of the last call (the latest B and bounds)."""
+        return self._prob
+
+    def __call__(self, v, B=None, umin=None, umax=None) -> AllocationResult:
+        if umin is not None or umax is not None:
+            self._prob = self._prob.with_data(umin=umin, umax=umax)
+            self._inverse = None
+        if B is not None:
+            self._prob.B = self._prob.check_B(B)
+        return ninv_allocate(self._prob, v, inverse=self._inverse_for(self._prob), tol=self._tol)
+
+    def _inverse_for(self, prob: AllocationProblem) -> GeneralizedInverse:
+        """The kept selection refactorised for prob.B (4.3), or a new selection."""
+        B = prob.B
+        if self._inverse is not None and np.abs(B @ self._nullspace).max() <= ROW_SPACE_RTOL * np.abs(B).max():
+            if B is not self._inverse_B:
+                Bv, B_factor = _factorization(B, self._inverse.P)
+                self._inverse, self._inverse_B = replace(self._inverse, Bv=Bv, B=B_factor), B
+            return self._inverse
+        self._inverse = normalized_inverse(B, 0.5 * (prob.umax - prob.umin), k=prob.k, **self._selection)
+        self._inverse_B = B
+        self._nullspace = null_space(B)
+        self.selections += 1
+        return self._inverse
+
+
+_NINV_OPTIONS = frozenset({"search", "baseline", "refine", "tol"})

@@ -592,9 +592,15 @@ class _PinvAllocator:
 
     The allocator keeps its own copy of the problem. A new B (same shape) is checked for shape and
     finiteness and put into that copy in place, instead of ``AllocationProblem.with_data`` making a new
-    problem every call; new bounds go through ``with_data`` (checked for order as well). The numerical
-    work is the one-shot function's, so results equal ``allocate(prob.with_data(B=B), v, method)``
-    exactly. The options are those of the one-shot function, checked by name here."""
+    problem every call; new bounds go through ``with_data`` (checked for order as well). The options are
+    those of the one-shot function, checked by name here.
+
+    At k = 3 with a diagonal W (the closed-form path of the one-shot function) the numerical work is
+    the compiled kernel of :mod:`solvers.allocation_fastpath`, and the result is built by the one-shot
+    methods' own :func:`_finish` (status included); steps where the one-shot function would leave its
+    closed forms, and every other problem, call the one-shot function. Results equal
+    ``allocate(prob.with_data(B=B), v, method)`` (up to rounding on the kernel's steps:
+    tests/test_allocation_fastpath.py)."""
 
     method: str = ""
     _function = None  # the one-shot function, set by the subclasses
@@ -610,24 +616,88 @@ class _PinvAllocator:
             raise UnknownOptionError(f"{self.method}: {exc}") from None
         self._fn, self.options = fn, options
         self._prob = copy.copy(prob)  # private: B is replaced in place below
+        self._kernel_args = self._fast_setup(self._prob)
 
     @property
     def prob(self) -> AllocationProblem:
         """The problem of the last call (the latest B and bounds)."""
         return self._prob
 
+    def _fast_setup(self, prob: AllocationProblem):
+        """(W^-1/2 diagonal, up == 0, iteration limit, priority count and tables) for the kernel, or None
+        where the one-shot function does not take its closed forms (k != 3, a full or overriding W, an
+        option the kernel has not) or numba is missing."""
+        limit = self._limit(prob)
+        if limit is None or prob.k != 3 or prob.k >= prob.m or self.options.get("W") is not None:
+            return None
+        d, zero_up = _closed_form_data(prob)
+        if d is None:
+            return None
+        try:
+            from solvers import allocation_fastpath as fast
+        except ImportError:  # numba missing: the plain path
+            return None
+        priority = self._priority_list()
+        bases = {j: _priority_basis(3, tuple(priority[:j])) for j in (1, 2) if j <= len(priority)}
+        return fast, d, zero_up, limit, len(priority), fast.priority_tables(bases)
+
+    def _limit(self, prob: AllocationProblem) -> int | None:
+        """The kernel's cap on pseudoinverse steps (m + 1, or max_iter), None for an invalid max_iter (the
+        one-shot function raises)."""
+        max_iter = self.options.get("max_iter")
+        limit = prob.m + 1 if max_iter is None else int(max_iter)
+        return limit if limit >= 1 else None
+
+    def _priority_list(self) -> list[int]:
+        return []
+
     def __call__(self, v, B=None, umin=None, umax=None) -> AllocationResult:
         if umin is not None or umax is not None:
             self._prob = self._prob.with_data(umin=umin, umax=umax)
         if B is not None:
             self._prob.B = self._prob.check_B(B)
-        return self._fn(self._prob, v, **self.options)
+        if self._kernel_args is None:
+            return self._fn(self._prob, v, **self.options)
+        return self._fast_call(self._prob, self._prob.check_v(v))
+
+    def _fast_call(self, prob: AllocationProblem, v: np.ndarray) -> AllocationResult:
+        """One step by the kernel; the one-shot function where the kernel hands the step back."""
+        fast, d, zero_up, limit, n_priority, tables = self._kernel_args
+        t0 = time.perf_counter()
+        lower, upper = _violation_limits(prob)
+        m = prob.m
+        u, free, T_inv = np.empty(m), np.empty(m, dtype=np.bool_), np.empty((3, 3))
+        code, iterations, transforms = fast.redistribute(prob.B, d, prob.up, zero_up, prob.umin, prob.umax, lower,
+                                                         upper, v, limit, n_priority, *tables, u, free, T_inv)
+        if code != fast.OK:
+            return self._fn(prob, v, **self.options)
+        info = {"free": np.flatnonzero(free).tolist(), "transformed_steps": transforms}
+        if transforms:
+            info["T_inv"] = T_inv
+        return _finish(prob, v, u, self.method, t0, iterations, info)
 
 
 class WPINVAllocator(_PinvAllocator):
     """Stateful form of :func:`wpinv` (2.8), (2.9); options as there."""
 
     method, _function = "wpinv", staticmethod(wpinv)
+
+    def _limit(self, prob: AllocationProblem) -> int | None:
+        return 0 if self.options.get("variant", "full") == "full" else None  # 0: the first step, unsaturated
+
+    def _fast_call(self, prob: AllocationProblem, v: np.ndarray) -> AllocationResult:
+        fast, d, zero_up, _, _, tables = self._kernel_args
+        t0 = time.perf_counter()
+        u = np.empty(prob.m)
+        code, _, _ = fast.redistribute(prob.B, d, prob.up, zero_up, prob.umin, prob.umax, prob.umin, prob.umax, v, 0,
+                                       0, *tables, u, np.empty(prob.m, dtype=np.bool_), _NO_T)
+        if code != fast.OK:
+            return self._fn(prob, v, **self.options)
+        return _finish(prob, v, u, "wpinv", t0, info={"rank": 3, "unsaturated": u})
+
+
+#: The unused T^-1 buffer of WPINV's kernel calls.
+_NO_T = np.empty((3, 3))
 
 
 class RPINVAllocator(_PinvAllocator):
@@ -640,3 +710,6 @@ class ERPINVAllocator(_PinvAllocator):
     """Stateful form of :func:`erpinv` (section 5.2.1); options as there."""
 
     method, _function = "erpinv", staticmethod(erpinv)
+
+    def _priority_list(self) -> list[int]:
+        return _priority(self.options.get("priority"), self._prob.k)

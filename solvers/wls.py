@@ -254,6 +254,11 @@ class WLSAllocator:
     working set; the previous u is clipped into the new box and working-set members are put on
     their new bounds. Options as for :func:`wls` (``gamma``, ``max_iter``, and ``u0``/``ws0`` for
     the first call).
+
+    At the hover's size (k = 3, m <= 8) the active set runs as one compiled kernel
+    (:func:`solvers.allocation_fastpath.wls_active_set`, Householder steps where :func:`wls` calls
+    LAPACK gels); the result is built by :func:`wls`'s own ``_wls_result`` (status included). The
+    iterates equal those of :func:`active_set_lsq` up to rounding (tests/test_allocation_fastpath.py).
     """
 
     def __init__(self, prob: AllocationProblem, hot_start: bool = True, **options) -> None:
@@ -263,13 +268,16 @@ class WLSAllocator:
         self.gamma = prob.gamma if opts["gamma"] is None else positive_number("gamma", opts["gamma"])
         self.max_iter = iteration_limit(opts["max_iter"])
         self._start = (opts["u0"], opts["ws0"])
+        self._kernel = _wls_kernel(prob)
         self._set_problem(copy.copy(prob))  # its own copy: a new B replaces the copy's B in place
         self.u, self.ws = start_point(prob, *self._start)
 
     def _set_problem(self, prob: AllocationProblem, bounds_changed: bool = True) -> None:
         self.prob = prob
         if not bounds_changed and getattr(self, "_A", None) is not None:
-            # only B changed: rewrite the top block of A and the multiplier tolerance in place
+            # only B changed: rewrite the top block of A (and the multiplier tolerance) in place
+            if self._kernel is not None:  # the kernel writes A and computes its tolerance itself
+                return
             np.matmul(self._WvT, prob.B, out=self._A[: prob.k])
             self._tolerance.refresh(self._A)
             return
@@ -301,12 +309,31 @@ class WLSAllocator:
         else:
             u, ws = start_point(prob, self.u, self.ws)
         t0 = time.perf_counter()
-        b = np.concatenate([self._WvT @ v, self._b_low])
-        iterations, converged = active_set_lsq(self._A, b, prob.umin, prob.umax, u, ws, self.max_iter,
-                                               ptol=self._ptol, tolerance=self._tolerance)
+        if self._kernel is not None:
+            code, iterations, converged = self._kernel.wls_active_set(
+                self._WvT, prob.B, prob.Wu, self._b_low, v, prob.umin, prob.umax, u, ws, self.max_iter, self._ptol,
+                self._A)
+            if code == self._kernel.RANK_DEFICIENT:
+                raise np.linalg.LinAlgError("least-squares matrix is rank deficient")
+        else:
+            b = np.concatenate([self._WvT @ v, self._b_low])
+            iterations, converged = active_set_lsq(self._A, b, prob.umin, prob.umax, u, ws, self.max_iter,
+                                                   ptol=self._ptol, tolerance=self._tolerance)
         elapsed = time.perf_counter() - t0
         self.u, self.ws, self._consistent = u.copy(), ws.copy(), True
         return _wls_result(prob, v, u, ws, iterations, converged, elapsed, self.gamma, self._control_bound)
+
+
+def _wls_kernel(prob: AllocationProblem):
+    """The compiled-kernel module for problems of the hover's size (k = 3, m <= 8), None otherwise or
+    without numba."""
+    if prob.k != 3 or prob.m > 8:
+        return None
+    try:
+        from solvers import allocation_fastpath
+    except ImportError:
+        return None
+    return allocation_fastpath
 
 
 # --- SLS -------------------------------------------------------------------------------------------------

@@ -30,9 +30,10 @@ def _hover_like_sequence(rng, steps: int, m: int = 4):
 
 
 def _same(a, b):
-    assert np.array_equal(a.u, b.u)
+    """The same result up to rounding: the compiled kernels sum in another order than NumPy's BLAS."""
+    np.testing.assert_allclose(a.u, b.u, rtol=0, atol=1e-12 * max(1.0, np.abs(b.u).max()))
     assert a.status == b.status and a.iterations == b.iterations and a.method == b.method
-    np.testing.assert_array_equal(a.achieved, b.achieved)
+    np.testing.assert_allclose(a.achieved, b.achieved, rtol=0, atol=1e-12 * max(1.0, np.abs(b.achieved).max()))
     np.testing.assert_array_equal(a.saturation, b.saturation)
 
 

@@ -19,7 +19,7 @@ import numpy as np
 from solvers.epa.engine import EPAEngine, cold_engine, counts_info
 from solvers.epa.options import INFO_EXTERIOR, INFO_GP, STATUS_NAMES, EPAOptions
 from workbench.allocation import AllocationProblem, AllocationResult
-from workbench.errors import ArgumentTypeError
+from workbench.errors import ArgumentTypeError, NotConvexError, RankError
 
 __all__ = ["epa_allocate", "EPAAllocator"]
 
@@ -40,8 +40,9 @@ class EPAAllocator:
     """Stateful EPA allocator ``alloc(v, B=None, umin=None, umax=None)`` with hot start (6.3.5).
 
     B, umin and umax may change between calls (B keeps its shape); the factorisations of W and B
-    (6.35)-(6.38) are redone only when B changes. With ``hot_start`` each call starts from the final
-    nullspace point and penalty parameter of the previous one.
+    (6.35)-(6.38) are redone only when B changes. After the first call every call is one call of the
+    compiled core (:meth:`EPAEngine.direct`), refactorising in the same call when B is new. With
+    ``hot_start`` each call starts from the final nullspace point and penalty parameter of the previous one.
 
     Parameters
     ----------
@@ -64,14 +65,20 @@ class EPAAllocator:
         self.infeasible = infeasible
         self._set_problem(copy.copy(prob))  # its own copy: a new B replaces the copy's B in place
         self._changed: frozenset | None = None  # None until the first solve has factorised
+        self._refactor_each_call = False  # what the engine's direct calls refactorise (prepare_direct)
 
     def _set_problem(self, prob: AllocationProblem) -> None:
         self.prob = prob
         self._c_u = -2.0 * prob.W @ prob.up
-        self._WvB = np.ascontiguousarray(prob.Wv @ prob.B)
         self._Wv = prob.Wv
+        # Wv = I (the default): G_B = B and G_v = v are passed as they are, no product per call
+        self._Wv_identity = bool(np.array_equal(prob.Wv, np.eye(prob.k)))
         self._W = np.ascontiguousarray(prob.W)
-        self._B = np.ascontiguousarray(prob.B)
+        self._set_B(prob.B)
+
+    def _set_B(self, B: np.ndarray) -> None:
+        self._B = np.ascontiguousarray(B)
+        self._WvB = self._B if self._Wv_identity else np.ascontiguousarray(self._Wv @ B)
 
     def __call__(self, v, B=None, umin=None, umax=None) -> AllocationResult:
         changed = self._changed
@@ -79,36 +86,48 @@ class EPAAllocator:
             self._set_problem(self.prob.with_data(B=B, umin=umin, umax=umax))
         elif B is not None:  # only B: replaced in the allocator's own problem, no new problem each call
             self.prob.B = B = self.prob.check_B(B)
-            self._B = np.ascontiguousarray(B)
-            self._WvB = np.ascontiguousarray(self._Wv @ B)
-        if B is not None:
-            changed = _B_CHANGED
+            self._set_B(B)
         prob = self.prob
         v = prob.check_v(v)
         A_in, b_in = _no_inequalities(prob.m)
         engine = self.engine
-        if changed is _NOTHING and engine.core is not None:  # the closed loop: the core called directly
-            return self._solve_fast(prob, v, A_in, b_in)
+        if engine.core is not None and changed is not None:
+            # the closed loop: the core called directly; a new B refactorises in the same call
+            return self._solve_fast(prob, v, A_in, b_in, refactor=B is not None)
+        if B is not None and changed is not None:
+            changed = _B_CHANGED
         start = time.perf_counter()
         out = engine.solve(self._W, 1.0, self._c_u, self._B, v, prob.umin, prob.umax, A_in, b_in, self._WvB,
-                           self._Wv @ v, changed=changed)  # None on the first call: factorise all
+                           self._Gv(v), changed=changed)  # None on the first call: factorise all
         elapsed = time.perf_counter() - start
         self._changed = _NOTHING
         if engine.core is not None:
-            engine.prepare_direct(1.0, refactor_each_call=False)  # _solve_fast's calls: W as given, no refactorisation
+            self._refactor_each_call = False
+            engine.prepare_direct(1.0, refactor_each_call=False)  # _solve_fast's calls: W as given
         info = counts_info((out.alpha, None, out.exterior_iterations, out.gp_iterations, out.newton_steps))
         info["x"] = out.x
         return AllocationResult.build(prob, v, out.u, method="epa", status=out.status,
                                       iterations=out.exterior_iterations + out.gp_iterations, solve_time=elapsed,
                                       info=info)
 
-    def _solve_fast(self, prob: AllocationProblem, v, A_in, b_in) -> AllocationResult:
-        """A call with B, W and the weights unchanged: the engine's direct call on its factored workspace,
-        without the outcome record."""
+    def _Gv(self, v: np.ndarray) -> np.ndarray:
+        return v if self._Wv_identity else self._Wv @ v
+
+    def _solve_fast(self, prob: AllocationProblem, v, A_in, b_in, refactor: bool) -> AllocationResult:
+        """A call with W and the weights unchanged: the engine's direct call on its workspace, without the
+        outcome record; ``refactor`` (a new B) factorises (6.35)-(6.38) afresh in the same call, as
+        :meth:`EPAEngine.solve` does for a changed B."""
         engine = self.engine
+        if refactor != self._refactor_each_call:
+            engine.prepare_direct(1.0, refactor_each_call=refactor)
+            self._refactor_each_call = refactor
         start = time.perf_counter()
-        u, code, counts = engine.direct(self._W, self._c_u, self._B, v, prob.umin, prob.umax, A_in, b_in,
-                                        self._WvB, self._Wv @ v)
+        try:
+            u, code, counts = engine.direct(self._W, self._c_u, self._B, v, prob.umin, prob.umax, A_in, b_in,
+                                            self._WvB, self._Gv(v))
+        except (NotConvexError, RankError):
+            self._changed = None  # the workspace holds no valid factorisation: the next call factorises all
+            raise
         elapsed = time.perf_counter() - start
         info = counts_info(counts)
         info["x"] = engine.x.copy()
