@@ -251,6 +251,7 @@ class ControlStep:
     saturated: bool        # a voltage at 0 or 4 V
     allocation_time: float  # seconds spent in the allocator call (the (8.50) product for TA)
     fallback: bool = False  # the allocator returned non-finite values; the thrust-only command was sent
+    allocation_cpu_time: float = 0.0  # CPU seconds of this thread in the same call (no scheduler pauses)
 
 
 class HoverCAController:
@@ -346,19 +347,19 @@ class HoverCAController:
         x_hat = np.asarray(x, dtype=float) if self.measurement is False else self.measurement(x)
         v = self.sta(x_hat, r, dr, ddr)
         B = self.input_matrix(x_hat)
-        u, elapsed, fallback = self._allocate(v, B)
+        u, elapsed, cpu, fallback = self._allocate(v, B)
         U = np.sqrt(np.clip(u, 0.0, _UMAX2))                                  # (8.38), (8.30)
         saturated = bool(((U <= 0.0) | (U >= VOLTAGE_BOUNDS[1])).any())
         model = B if self._eta is None else B * self._eta  # the effectiveness the allocation was told of
         return ControlStep(U=U, v=v, achieved=model @ (U * U), saturated=saturated, allocation_time=elapsed,
-                           fallback=fallback)
+                           fallback=fallback, allocation_cpu_time=cpu)
 
     def _allocate(self, v, B):
-        """Squared voltages u (before the limits) from v; (u, allocator seconds, fallback flag)."""
+        """Squared voltages u (before the limits) from v; (u, allocator seconds, its CPU seconds, fallback flag)."""
         if self.mapping == "traditional":
-            t0 = time.perf_counter()
+            c0, t0 = time.thread_time(), time.perf_counter()
             u = self._ta_inverse @ np.append(v, self.thrust)                   # (8.50)
-            return u, time.perf_counter() - t0, False
+            return u, time.perf_counter() - t0, time.thread_time() - c0, False
         B_alloc = B if self._eta is None else B * self._eta
         if self.mapping == "offset":
             # v = B u^ + B 1 u0^2 (8.39); the second term vanishes for the healthy B (D.2)
@@ -370,9 +371,9 @@ class HoverCAController:
             box = (None, None)
         else:
             self._last_box = box
-        t0 = time.perf_counter()
+        c0, t0 = time.thread_time(), time.perf_counter()
         res = self.allocator(target, B=B_alloc, umin=box[0], umax=box[1])
-        elapsed = time.perf_counter() - t0
+        elapsed, cpu = time.perf_counter() - t0, time.thread_time() - c0
         u_hat = np.asarray(res.u, dtype=float)
         if u_hat.shape != (4,):
             raise DimensionError(f"allocator: expected u of shape (4,), got {u_hat.shape}")
@@ -380,14 +381,14 @@ class HoverCAController:
         if self.mapping == "offset":
             if fallback:
                 u_hat = np.zeros(4)
-            return u_hat + self.u0_squared, elapsed, fallback                  # (8.38)
+            return u_hat + self.u0_squared, elapsed, cpu, fallback             # (8.38)
         if fallback:
-            return np.full(4, self.u0_squared), elapsed, True
+            return np.full(4, self.u0_squared), elapsed, cpu, True
         if self._shift is not None:
             u_hat = u_hat - self._shift                                         # back from (8.47)
         n = NULLSPACE if self._eta is None else _nullspace(B_alloc)
         u, _ = nullspace_correction(u_hat, n, self.thrust, self._eta)          # (8.43)-(8.46)
-        return u, elapsed, False
+        return u, elapsed, cpu, False
 
 
 def _nullspace(B: np.ndarray) -> np.ndarray:
@@ -413,6 +414,7 @@ class LoopLog:
     diverged_at: float | None = None
     wall_time: float = 0.0
     cpu_time: float = 0.0  # CPU seconds of this thread over the loop (wall time counts other jobs' load too)
+    allocation_cpu_time: np.ndarray | None = None  # (N,) CPU s of this thread in each allocator call
     info: dict = field(default_factory=dict)
 
     @property
@@ -453,7 +455,7 @@ def closed_loop(controller: HoverCAController, reference, t_end: float, *, dt: f
     step = plant.voltage_model.fast("rk4", dt=dt)
     p = plant.voltage_model.parameter_vector()
     X, U, V, A = (np.full((n, d), np.nan) for d in (6, 4, 3, 3))
-    sat, times = np.zeros(n, dtype=bool), np.zeros(n)
+    sat, times, cpu_times = np.zeros(n, dtype=bool), np.zeros(n), np.zeros(n)
     t_fault, scale, on_fault = _fault(fault)
     controller.reset(x)
     fallbacks, diverged_at = 0, None
@@ -468,13 +470,15 @@ def closed_loop(controller: HoverCAController, reference, t_end: float, *, dt: f
                 on_fault(controller)
         out = controller(x, R[k], dR[k], ddR[k])
         U[k], V[k], A[k], sat[k], times[k] = out.U, out.v, out.achieved, out.saturated, out.allocation_time
+        cpu_times[k] = out.allocation_cpu_time
         fallbacks += out.fallback
         applied = out.U if (t_fault is None or t[k] < t_fault) else out.U * scale
         x = step(x, applied, p)
     wall, cpu = time.perf_counter() - begin, time.thread_time() - begin_cpu
     last = n if diverged_at is None else int(round(diverged_at / dt))
     return LoopLog(t=t[:last], x=X[:last], reference=R[:last], U=U[:last], v=V[:last], achieved=A[:last],
-                   saturated=sat[:last], allocation_time=times[:last], fallbacks=fallbacks,
+                   saturated=sat[:last], allocation_time=times[:last], allocation_cpu_time=cpu_times[:last],
+                   fallbacks=fallbacks,
                    diverged=diverged_at is not None, diverged_at=diverged_at, wall_time=wall,
                    cpu_time=cpu)
 

@@ -149,15 +149,23 @@ def metrics(log: LoopLog, t_from: float = 0.0, t_to: float | None = None) -> dic
 
 
 def timing(log: LoopLog) -> dict:
-    """The allocator's time per step (us; median, 99th percentile, max without the first call) and the
-    loop's wall and CPU time with their real-time factors (simulated / elapsed; on a shared machine the
-    CPU figure is the one-core speed)."""
-    times = log.allocation_time[1:] * 1e6 if log.steps > 1 else log.allocation_time * 1e6
+    """The allocator's time per step (us; median, 99th percentile, max without the first call; wall clock
+    and, where the log has it, CPU time of the thread) and the loop's wall and CPU time with their
+    real-time factors (simulated / elapsed; on a shared machine the CPU figure is the one-core speed)."""
     simulated = log.steps * (log.t[1] - log.t[0] if log.steps > 1 else 0.0)
-    return {"allocation_median_us": float(np.median(times)), "allocation_p99_us": float(np.percentile(times, 99)),
-            "allocation_max_us": float(times.max()), "loop_wall_s": log.wall_time, "loop_cpu_s": log.cpu_time,
-            "realtime_factor": simulated / log.wall_time if log.wall_time > 0 else float("inf"),
-            "realtime_factor_cpu": simulated / log.cpu_time if log.cpu_time > 0 else float("inf")}
+    out = {**_step_stats(log.allocation_time, "allocation"), "loop_wall_s": log.wall_time, "loop_cpu_s": log.cpu_time,
+           "realtime_factor": simulated / log.wall_time if log.wall_time > 0 else float("inf"),
+           "realtime_factor_cpu": simulated / log.cpu_time if log.cpu_time > 0 else float("inf")}
+    if log.allocation_cpu_time is not None:
+        out.update(_step_stats(log.allocation_cpu_time, "allocation_cpu"))
+    return out
+
+
+def _step_stats(seconds: np.ndarray, prefix: str) -> dict:
+    """{prefix}_median_us, _p99_us, _max_us of per-step times (the first step, which builds caches, left out)."""
+    us = (seconds[1:] if seconds.size > 1 else seconds) * 1e6
+    return {f"{prefix}_median_us": float(np.median(us)), f"{prefix}_p99_us": float(np.percentile(us, 99)),
+            f"{prefix}_max_us": float(us.max())}
 
 
 def run_ca_loop(method: str, scenario: str, *, t_end: float, amplitude_deg, period: float, dt: float = 1e-3,
@@ -241,6 +249,8 @@ def _detail_rows(by: dict) -> list[dict]:
                      "alloc median [us]": round(t["allocation_median_us"], 1),
                      "alloc p99 [us]": round(t["allocation_p99_us"], 1),
                      "alloc max [us]": round(t["allocation_max_us"], 1),
+                     "alloc CPU median [us]": round(t.get("allocation_cpu_median_us", float("nan")), 1),
+                     "alloc CPU max [us]": round(t.get("allocation_cpu_max_us", float("nan")), 1),
                      "loop wall [s]": round(t["loop_wall_s"], 2), "x real time (wall)": round(t["realtime_factor"], 2),
                      "x real time (CPU)": round(t.get("realtime_factor_cpu", float("nan")), 2),
                      "U range [V]": "-" if rec["voltage_range"] is None else
@@ -379,7 +389,8 @@ def summarize(records: list[dict], config: Config) -> dict:
         "of (D.2) that changes the thrust but no torque, give the same attitude; that is why WLS, SLS and dynamic "
         "allocation (which adds a penalty on the change of u, W2 = I) track alike here.",
         "Allocator times are measured in the loop around each make_allocator call on a machine shared with other "
-        "jobs (max values include scheduler pauses; the p99 column is the robust upper figure).",
+        "jobs: 'alloc median / p99 / max' by the wall clock (max values include scheduler pauses), 'alloc CPU' by "
+        "the CPU time of the thread in the same calls (no pauses; a clock of ~0.1 us resolution and cost).",
     ]
     tables = {"Table 8.6 analogue: summed tracking error, allocation error, saturation":
               _table_8_6(by, methods, scenarios),

@@ -362,7 +362,10 @@ def run_task(spec: dict) -> dict:
                  "median_iterations": float(np.median(inner.iterations))}
     elif spec["controller"] == "CA":
         alloc = log.allocation_time[1:] * 1e6
-        timing.update({"allocation_median_us": float(np.median(alloc)), "allocation_max_us": float(alloc.max())})
+        alloc_cpu = log.allocation_cpu_time[1:] * 1e6
+        timing.update({"allocation_median_us": float(np.median(alloc)), "allocation_max_us": float(alloc.max()),
+                       "allocation_cpu_median_us": float(np.median(alloc_cpu)),
+                       "allocation_cpu_max_us": float(alloc_cpu.max())})
         extra = {"fallbacks": log.fallbacks}
     count, counted = tuning_parameters(spec)
     keep = slice(0, log.steps, spec["log_every"])
@@ -427,6 +430,12 @@ def _detail_rows(by: dict) -> list[dict]:
                      "p99 CPU [us]": round(tm["p99_us"], 1), "max CPU [us]": round(tm["max_us"], 1),
                      "load CPU [ms/s]": round(tm["load_ms_per_s"], 2),
                      "QP solve median, wall [us]": round(tm.get("qp_solve_median_us", float("nan")), 1),
+                     "QP solve max, wall [us]": round(tm.get("qp_solve_max_us", float("nan")), 1),
+                     "allocator median, wall [us]": round(tm.get("allocation_median_us", float("nan")), 1),
+                     "allocator max, wall [us]": round(tm.get("allocation_max_us", float("nan")), 1),
+                     "allocator median / max, CPU [us]": (f"{tm['allocation_cpu_median_us']:.1f} / "
+                                                          f"{tm['allocation_cpu_max_us']:.1f}"
+                                                          if "allocation_cpu_median_us" in tm else "-"),
                      "diverged": "no" if not rec["diverged"] else f"at {rec['diverged_at']:.2f} s",
                      "MPC infeasible steps": (f"{rec['infeasible_steps']}/{rec['mpc_steps']}"
                                               if "mpc_steps" in rec else "-")})

@@ -112,7 +112,11 @@ def summarize(records: list[dict], config: Config) -> dict:
                      "e_v after": f"{100 * rec['after']['e_v']:.0f} %",
                      "max error last 1 s [deg]": round(rec["last_second_max_error_deg"], 2),
                      "attitude held": "yes" if rec["held"] else ("diverged" if rec["diverged"] else "no"),
-                     "alloc median [us]": round(rec["timing"]["allocation_median_us"], 1)})
+                     "alloc median [us]": round(rec["timing"]["allocation_median_us"], 1),
+                     "alloc max [us]": round(rec["timing"]["allocation_max_us"], 1),
+                     "alloc CPU median / max [us]": f"{rec['timing']['allocation_cpu_median_us']:.1f} / "
+                                                    f"{rec['timing']['allocation_cpu_max_us']:.1f}",
+                     "x real time (CPU)": round(rec["timing"]["realtime_factor_cpu"], 2)})
     notes = [
         f"Reference: {config.scenario}, amplitudes {config.amplitude_deg} deg, period {config.period:g} s; fault at "
         f"t = {config.fault_time:g} s of {config.t_end:g} s; u0 = {config.u0} V; same controller tuning as "
@@ -120,6 +124,9 @@ def summarize(records: list[dict], config: Config) -> dict:
         "e_abs (8.51) before = over [0, t_fault), after = over [t_fault, t_end]. e_v is measured on the control "
         "model the allocator was given (for 'unaware' the healthy one, so it does not see the lost torque). "
         f"'attitude held': no divergence and every angle error below {HOLD_ERROR_DEG:g} deg over the last second.",
+        "Allocator times per step are wall-clock times around each allocator call in the loop (median, and max "
+        "including scheduler pauses on a shared machine); 'x real time (CPU)' is simulated time over the loop's CPU "
+        "time, the one-core speed.",
         "A failed rotor leaves three positive-only actuators for three torques: the attainable set no longer "
         "contains a neighbourhood of v = 0, so some torque directions are lost whatever the allocator knows.",
     ]

@@ -26,6 +26,10 @@ def test_metrics_are_the_definitions():
     assert study.metrics(log, t_from=2e-3)["e_abs_deg"][0] == pytest.approx(3.5)
     tm = study.timing(log)
     assert tm["allocation_median_us"] == pytest.approx(2.0) and tm["allocation_max_us"] == pytest.approx(3.0)
+    assert "allocation_cpu_median_us" not in tm  # a log without CPU times
+    log.allocation_cpu_time = np.array([8.0, 4.0, 1.0, 2.0]) * 1e-6
+    tm = study.timing(log)
+    assert tm["allocation_cpu_median_us"] == pytest.approx(2.0) and tm["allocation_cpu_max_us"] == pytest.approx(4.0)
 
 
 def test_references():
@@ -54,6 +58,7 @@ def test_protocol_and_report(run):
     json.dumps(specs), json.dumps(records)
     for rec in records:
         assert not rec["diverged"] and rec["non_finite_voltages"] == 0
+        assert 0.0 < rec["timing"]["allocation_cpu_median_us"] <= rec["timing"]["allocation_cpu_max_us"]
         lo, hi = rec["voltage_range"]
         assert 0.0 <= lo <= hi <= 4.0
     again = study.run_task(specs[3])

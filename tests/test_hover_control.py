@@ -138,7 +138,7 @@ def test_traditional_allocation_is_the_square_system():
     ctl = HoverCAController(None, mapping="traditional", u0=1.5, measurement=False)
     B2 = Hover(variant="small_angle").input_matrix(np.zeros(6))
     v = np.array([0.1, -0.05, 0.02])
-    u, _, _ = ctl._allocate(v, CONTROL.input_matrix(CONTROL.x_equilibrium))
+    u, *_ = ctl._allocate(v, CONTROL.input_matrix(CONTROL.x_equilibrium))
     np.testing.assert_allclose(np.vstack([B2, np.ones(4)]) @ u, [*v, 9.0], atol=1e-12)   # (8.50)
 
 
@@ -148,7 +148,7 @@ def test_symmetric_mapping_gives_the_allocator_a_symmetric_box():
     ctl = HoverCAController(alloc, mapping="symmetric_nullspace", u0=2.0, measurement=False)
     B = CONTROL.input_matrix(CONTROL.x_equilibrium)
     v = np.array([0.2, 0.1, 0.05])
-    u, _, _ = ctl._allocate(v, B)
+    u, *_ = ctl._allocate(v, B)
     v_sent, umin, umax = alloc.calls[-1]
     np.testing.assert_allclose(umin, -umax)
     np.testing.assert_allclose(v_sent, v, atol=1e-12)    # the shift (8.48) lies in the nullspace (D.2)
@@ -156,7 +156,7 @@ def test_symmetric_mapping_gives_the_allocator_a_symmetric_box():
     assert math.isclose(u.sum(), 16.0)                   # thrust corrected (8.44): 4 u0^2
     # a large demand: the correction would leave the box, so x = 0 (8.46) and u = u' - Delta u = u' + 8
     v = np.array([2.0, -1.0, 0.3])
-    u, _, _ = ctl._allocate(v, B)
+    u, *_ = ctl._allocate(v, B)
     u_prime = np.clip(np.linalg.pinv(B) @ v, -8.0, 8.0)
     assert (u_prime < -4).any()
     np.testing.assert_allclose(u, u_prime + 8.0, atol=1e-12)
@@ -209,7 +209,7 @@ def test_informed_allocation_compensates_a_weak_rotor(plant):
     ctl.set_actuator_health(eta, informed="scale")
     x = CONTROL.x_equilibrium + np.array([0.02, -0.01, 0.05, 0, 0, 0])
     v = np.array([0.1, -0.05, 0.03])
-    u, _, _ = ctl._allocate(v, CONTROL.input_matrix(x))
+    u, *_ = ctl._allocate(v, CONTROL.input_matrix(x))
     np.testing.assert_allclose((CONTROL.input_matrix(x) * eta) @ u, v, atol=1e-12)
     step = ctl(x, x[:3], np.zeros(3), np.zeros(3))     # the step reports the moment on B diag(eta)
     np.testing.assert_allclose(step.achieved, (CONTROL.input_matrix(x) * eta) @ step.U**2, atol=1e-12)
