@@ -29,7 +29,7 @@ import math
 import numpy as np
 from numba import njit
 
-__all__ = ["redistribute", "wls_active_set", "priority_tables", "OK", "FALLBACK", "RANK_DEFICIENT"]
+__all__ = ["redistribute", "problem_data", "priority_tables", "wls_active_set", "OK", "FALLBACK", "RANK_DEFICIENT"]
 
 #: Kernel return codes: the result is complete, or the plain method must decide this step.
 OK, FALLBACK = 0, 1
@@ -165,24 +165,30 @@ def _priority_step(B, idx, j, target, rows, rest, T_rest, N_T, delta, T_inv) -> 
 
 
 @njit(cache=True)
-def redistribute(B, d, up, zero_up, umin, umax, lower, upper, v, limit, n_priority, p_rows, p_rest, p_T, p_N,
-                 u, free, T_inv):
+def redistribute(B, v, data, zero_up, limit, n_priority, p_index, p_basis, out):
     """The RPINV iteration (2.15)-(2.19) of solvers.pinv._redistribute on its closed-form path (k = 3,
     diagonal W with W^-1/2 = diag(d)); with n_priority > 0 the ERPINV steps for j <= n_priority free
-    actuators (tables from :func:`priority_tables`); ``limit`` caps the pseudoinverses (m + 1 by
-    default), and ``limit = 0`` stops after the first one: WPINV (2.8b), unsaturated.
+    actuators; ``limit`` caps the pseudoinverses (m + 1 by default), and ``limit = 0`` stops after the
+    first one: WPINV (2.8b), unsaturated.
 
-    Writes u (saturated where fixed), free (1 = free at the end) and T_inv (the last transformation).
-    Returns (code, iterations, transformed steps); code FALLBACK where the plain path leaves the closed
-    forms (a nearly singular Gram matrix) or stops at its iteration limit.
+    data (6, m): the rows d, up, umin, umax and the violation limits lower, upper (:func:`problem_data`);
+    p_index, p_basis: the priority tables of :func:`priority_tables`. Writes u (saturated where fixed)
+    into out[:m] and the last transformation T^-1 into out[m:m + 9] (row by row). Few arguments on
+    purpose: numba's dispatch costs about 0.05-0.1 us per array argument, a tenth of the whole step.
+    Returns (code, iterations, transformed steps, free actuators at the end as a bit mask); code
+    FALLBACK where the plain path leaves the closed forms (a nearly singular Gram matrix) or stops at its
+    iteration limit.
     """
-    m = u.size
+    d, up, umin, umax, lower, upper = data[0], data[1], data[2], data[3], data[4], data[5]
+    m = B.shape[1]
+    u = out[:m]
+    T_inv = out[m:m + 9].reshape((3, 3))
+    free = np.ones(m, dtype=np.bool_)
     idx = np.empty(m, dtype=np.int64)
     delta = np.empty(m)
     target = np.empty(3)
     for i in range(m):
         idx[i] = i
-        free[i] = 1
     for i in range(3):  # the first step, all actuators free: the WPINV (2.8b)
         target[i] = v[i]
         if not zero_up:
@@ -191,28 +197,29 @@ def redistribute(B, d, up, zero_up, umin, umax, lower, upper, v, limit, n_priori
                 s += B[i, l] * up[l]
             target[i] -= s
     if not _free_step(B, d, idx, m, target, delta):
-        return FALLBACK, 0, 0
+        return FALLBACK, 0, 0, 0
     for i in range(m):
         u[i] = delta[i] if zero_up else up[i] + delta[i]
     if limit == 0:  # WPINV: the unsaturated (2.8b)
-        return OK, 1, 0
+        return OK, 1, 0, (1 << m) - 1
     iterations, transforms = 1, 0
     while True:
         changed = False
         for i in range(m):
             if free[i] and u[i] > upper[i]:
-                u[i], free[i], changed = umax[i], 0, True
+                u[i], free[i], changed = umax[i], False, True
             elif free[i] and u[i] < lower[i]:
-                u[i], free[i], changed = umin[i], 0, True
-        n = 0
+                u[i], free[i], changed = umin[i], False, True
+        n, mask = 0, 0
         for i in range(m):
             if free[i]:
                 idx[n] = i
                 n += 1
+                mask |= 1 << i
         if not changed or n == 0:
-            return OK, iterations, transforms
+            return OK, iterations, transforms, mask
         if iterations == limit:
-            return FALLBACK, iterations, transforms  # the plain path reports its iteration limit
+            return FALLBACK, iterations, transforms, mask  # the plain path reports its iteration limit
         iterations += 1
         for i in range(3):  # c of (2.15): the saturated actuators at their bounds, the free ones at up
             s = 0.0
@@ -227,24 +234,32 @@ def redistribute(B, d, up, zero_up, umin, umax, lower, upper, v, limit, n_priori
                 target[i] -= s
         done = False
         if 0 < n <= n_priority and n < 3:
-            done = _priority_step(B, idx, n, target, p_rows[n], p_rest[n], p_T[n], p_N[n], delta, T_inv)
+            done = _priority_step(B, idx, n, target, p_index[0, n], p_index[1, n], p_basis[0, n], p_basis[1, n],
+                                  delta, T_inv)
             transforms += done
         if not done and not _free_step(B, d, idx, n, target, delta):
-            return FALLBACK, iterations, transforms
+            return FALLBACK, iterations, transforms, mask
         for q in range(n):
             i = idx[q]
             u[i] = delta[q] if zero_up else up[i] + delta[q]
 
 
-def priority_tables(bases: dict[int, tuple]) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def problem_data(d: np.ndarray, up: np.ndarray, umin: np.ndarray, umax: np.ndarray, lower: np.ndarray,
+                 upper: np.ndarray) -> np.ndarray:
+    """The (6, m) ``data`` of :func:`redistribute`: W^-1/2's diagonal, up, the box and RPINV's violation
+    limits (solvers.pinv._violation_limits), one array per box."""
+    return np.ascontiguousarray(np.vstack([d, up, umin, umax, lower, upper]))
+
+
+def priority_tables(bases: dict[int, tuple]) -> tuple[np.ndarray, np.ndarray]:
     """The priority bases (rows, rest, T_{k-j}, N_T) of pinv._priority_basis for j = 1, 2 packed into
-    fixed-shape arrays for :func:`redistribute` (entry j; unused entries zero)."""
-    rows, rest = np.zeros((3, 3), dtype=np.int64), np.zeros((3, 3), dtype=np.int64)
-    T, N = np.zeros((3, 3, 3)), np.zeros((3, 3, 3))
-    for j, (r, s, T_rest, N_T) in bases.items():
-        rows[j, :j], rest[j, :3 - j] = r, s
-        T[j, :, :3 - j], N[j, :j, :] = T_rest, N_T
-    return rows, rest, T, N
+    fixed-shape arrays for :func:`redistribute`: p_index[0 | 1, j] the rows / rest, p_basis[0 | 1, j]
+    T_{k-j} (3, 3 - j) / N_T (j, 3), zero-padded (unused entries zero)."""
+    index, basis = np.zeros((2, 3, 3), dtype=np.int64), np.zeros((2, 3, 3, 3))
+    for j, (rows, rest, T_rest, N_T) in bases.items():
+        index[0, j, :j], index[1, j, :3 - j] = rows, rest
+        basis[0, j, :, :3 - j], basis[1, j, :j, :] = T_rest, N_T
+    return index, basis
 
 
 # --- WLS active set ----------------------------------------------------------------------------------------

@@ -662,19 +662,28 @@ class _PinvAllocator:
 
     def _fast_call(self, prob: AllocationProblem, v: np.ndarray) -> AllocationResult:
         """One step by the kernel; the one-shot function where the kernel hands the step back."""
-        fast, d, zero_up, limit, n_priority, tables = self._kernel_args
+        fast, _, zero_up, limit, n_priority, tables = self._kernel_args
         t0 = time.perf_counter()
-        lower, upper = _violation_limits(prob)
         m = prob.m
-        u, free, T_inv = np.empty(m), np.empty(m, dtype=np.bool_), np.empty((3, 3))
-        code, iterations, transforms = fast.redistribute(prob.B, d, prob.up, zero_up, prob.umin, prob.umax, lower,
-                                                         upper, v, limit, n_priority, *tables, u, free, T_inv)
+        out = np.empty(m + 9)
+        code, iterations, transforms, free = fast.redistribute(prob.B, v, self._data(prob), zero_up, limit, n_priority,
+                                                               *tables, out)
         if code != fast.OK:
             return self._fn(prob, v, **self.options)
-        info = {"free": np.flatnonzero(free).tolist(), "transformed_steps": transforms}
+        info = {"free": [i for i in range(m) if free >> i & 1], "transformed_steps": transforms}
         if transforms:
-            info["T_inv"] = T_inv
-        return _finish(prob, v, u, self.method, t0, iterations, info)
+            info["T_inv"] = out[m:].reshape(3, 3)
+        return _finish(prob, v, out[:m], self.method, t0, iterations, info)
+
+    def _data(self, prob: AllocationProblem) -> np.ndarray:
+        """The kernel's per-box data (W^-1/2, up, the box, the violation limits), kept for the box's arrays
+        (by identity: new bounds come with new arrays)."""
+        kept = getattr(self, "_kept_data", None)
+        if kept is None or kept[0] is not prob.umin or kept[1] is not prob.umax:
+            fast, d = self._kernel_args[:2]
+            kept = self._kept_data = (prob.umin, prob.umax,
+                                      fast.problem_data(d, prob.up, prob.umin, prob.umax, *_violation_limits(prob)))
+        return kept[2]
 
 
 class WPINVAllocator(_PinvAllocator):
@@ -686,18 +695,14 @@ class WPINVAllocator(_PinvAllocator):
         return 0 if self.options.get("variant", "full") == "full" else None  # 0: the first step, unsaturated
 
     def _fast_call(self, prob: AllocationProblem, v: np.ndarray) -> AllocationResult:
-        fast, d, zero_up, _, _, tables = self._kernel_args
+        fast, _, zero_up, _, _, tables = self._kernel_args
         t0 = time.perf_counter()
-        u = np.empty(prob.m)
-        code, _, _ = fast.redistribute(prob.B, d, prob.up, zero_up, prob.umin, prob.umax, prob.umin, prob.umax, v, 0,
-                                       0, *tables, u, np.empty(prob.m, dtype=np.bool_), _NO_T)
+        out = np.empty(prob.m + 9)
+        code = fast.redistribute(prob.B, v, self._data(prob), zero_up, 0, 0, *tables, out)[0]
         if code != fast.OK:
             return self._fn(prob, v, **self.options)
+        u = out[:prob.m]
         return _finish(prob, v, u, "wpinv", t0, info={"rank": 3, "unsaturated": u})
-
-
-#: The unused T^-1 buffer of WPINV's kernel calls.
-_NO_T = np.empty((3, 3))
 
 
 class RPINVAllocator(_PinvAllocator):

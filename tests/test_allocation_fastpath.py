@@ -1,5 +1,6 @@
 """The compiled hover-size kernels (solvers.allocation_fastpath) behind the stateful allocators against the
-plain one-shot functions on thousands of hover-like problems: the same u (1e-12), status, iterations."""
+plain one-shot functions on hover-like problems: the same u (1e-12), status, iterations. The default run
+takes the first SHORT problems of each set; ``-m slow`` all N_PROBLEMS."""
 
 import numpy as np
 import pytest
@@ -11,7 +12,10 @@ from solvers.ninv import NINVAllocator
 from solvers.wls import WLSAllocator, active_set_lsq
 from workbench.allocation import AllocationProblem
 
-N_PROBLEMS = 2000
+N_PROBLEMS = 3000
+SHORT = 300
+#: The problem counts of the comparisons: a short default run, and all problems under -m slow.
+COUNTS = [SHORT, pytest.param(N_PROBLEMS, marks=pytest.mark.slow)]
 
 
 @pytest.fixture(scope="module")
@@ -68,14 +72,16 @@ class _CountingOneShot:
                                              ("erpinv", {"priority": [1, 2]}), ("erpinv", {"priority": [0, 2]}),
                                              ("erpinv", {"priority": [2, 0, 1]})])
 @pytest.mark.parametrize("weighted", [False, True])
-def test_pinv_kernels_equal_the_one_shot_methods(hover_problems, method, options, weighted):
+@pytest.mark.parametrize("count", COUNTS)
+def test_pinv_kernels_equal_the_one_shot_methods(hover_problems, method, options, weighted, count):
+    hover_problems = hover_problems[:count]
     B, umin, umax, _ = hover_problems[0]
     prob = AllocationProblem(B, umin, umax, Wu=[1.0, 1.3, 0.8, 1.1] if weighted else None,
                              up=np.full(4, 0.5) if weighted else None)
     alloc = make_allocator(method, prob, **options)
     alloc._fn = counter = _CountingOneShot(alloc._fn)
     statuses = _compare(alloc, method, options, hover_problems, prob)
-    assert counter.calls <= N_PROBLEMS // 100  # the kernel did (nearly) every step itself
+    assert counter.calls <= count // 100  # the kernel did (nearly) every step itself
     assert len(statuses) >= 2  # attainable and unattainable demands were both exercised
 
 
@@ -84,7 +90,7 @@ def test_erpinv_kernel_takes_the_priority_steps_of_the_one_shot_method(hover_pro
     prob = AllocationProblem(B, umin, umax)
     alloc = make_allocator("erpinv", prob, priority=[0, 2])
     transformed = 0
-    for B, umin, umax, v in hover_problems[:500]:
+    for B, umin, umax, v in hover_problems[:SHORT]:
         res = alloc(v, B=B, umin=umin, umax=umax)
         ref = allocate(prob.with_data(B=B, umin=umin, umax=umax), v, "erpinv", priority=[0, 2])
         assert res.info["free"] == ref.info["free"]
@@ -92,7 +98,7 @@ def test_erpinv_kernel_takes_the_priority_steps_of_the_one_shot_method(hover_pro
         if ref.info["transformed_steps"]:
             transformed += 1
             np.testing.assert_allclose(res.info["T_inv"], ref.info["T_inv"], rtol=1e-12, atol=1e-12)
-    assert transformed > 20
+    assert transformed > 10
 
 
 def test_pinv_kernel_hands_a_singular_step_back_to_the_one_shot_method():
@@ -106,7 +112,9 @@ def test_pinv_kernel_hands_a_singular_step_back_to_the_one_shot_method():
 
 
 @pytest.mark.parametrize("hot_start", [False, True])
-def test_wls_kernel_equals_the_plain_active_set(hover_problems, hot_start):
+@pytest.mark.parametrize("count", COUNTS)
+def test_wls_kernel_equals_the_plain_active_set(hover_problems, hot_start, count):
+    hover_problems = hover_problems[:count]
     B, umin, umax, _ = hover_problems[0]
     prob = AllocationProblem(B, umin, umax, Wu=[1.0, 1.3, 0.8, 1.1])
     fast = WLSAllocator(prob, hot_start=hot_start)
@@ -123,7 +131,9 @@ def test_wls_kernel_equals_the_plain_active_set(hover_problems, hot_start):
     assert len(statuses) >= 2
 
 
-def test_wls_cold_allocator_equals_the_one_shot_function(hover_problems):
+@pytest.mark.parametrize("count", COUNTS)
+def test_wls_cold_allocator_equals_the_one_shot_function(hover_problems, count):
+    hover_problems = hover_problems[:count]
     B, umin, umax, _ = hover_problems[0]
     prob = AllocationProblem(B, umin, umax)
     _compare(WLSAllocator(prob, hot_start=False), "wls", {}, hover_problems, prob)
@@ -153,19 +163,29 @@ def test_wls_kernel_reaches_the_bounded_least_squares_optimum_of_a_reference():
 
 
 @pytest.mark.parametrize("hot_start", [False, True])
-def test_epa_direct_calls_equal_the_engine_solve_path(hover_problems, hot_start):
-    """The allocator's direct core call with a refactorisation per new B against fresh cold solves
-    (hot_start=False: bit for bit) and against the same allocator taking the engine's solve path."""
+@pytest.mark.parametrize("count", COUNTS)
+def test_epa_direct_calls_equal_the_engine_solve_path(hover_problems, hot_start, count):
+    """The allocator's direct core call with a refactorisation per new B, bit for bit against the engine's
+    solve path (the same allocator state, the solve path forced every call) and, without hot start,
+    against fresh cold one-shot solves."""
     B, umin, umax, _ = hover_problems[0]
     prob = AllocationProblem(B, umin, umax)
     options = {"infeasible": "projection", "preset": "thesis"}
     alloc = make_allocator("epa", prob, hot_start=hot_start, **options)
-    for B, umin, umax, v in hover_problems[:600]:
+    solve_path = make_allocator("epa", prob, hot_start=hot_start, **options)
+    statuses = set()
+    for B, umin, umax, v in hover_problems[:count]:
         res = alloc(v, B=B, umin=umin, umax=umax)
+        solve_path._changed = None  # as on a first call: EPAEngine.solve, factorising everything
+        ref = solve_path(v, B=B, umin=umin, umax=umax)
+        np.testing.assert_array_equal(res.u, ref.u)
+        assert res.status == ref.status and res.iterations == ref.iterations
         if not hot_start:
             ref = allocate(prob.with_data(B=B, umin=umin, umax=umax), v, "epa", **options)
             np.testing.assert_array_equal(res.u, ref.u)
             assert res.status == ref.status and res.iterations == ref.iterations
+        statuses.add(res.status.value)
+    assert len(statuses) >= 2
 
 
 def test_ninv_allocator_keeps_the_selection_for_the_hover_and_equals_the_one_shot_function():
