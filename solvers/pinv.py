@@ -601,9 +601,15 @@ class _PinvAllocator:
 
     The allocator keeps its own copy of the problem. A new B (same shape) is checked for shape and
     finiteness and put into that copy in place, instead of ``AllocationProblem.with_data`` making a new
-    problem every call; new bounds go through ``with_data`` (checked for order as well). The numerical
-    work is the one-shot function's, so results equal ``allocate(prob.with_data(B=B), v, method)``
-    exactly. The options are those of the one-shot function, checked by name here."""
+    problem every call; new bounds go through ``with_data`` (checked for order as well). The options are
+    those of the one-shot function, checked by name here.
+
+    At k = 3 with a diagonal W (the closed-form path of the one-shot function) the numerical work is
+    the compiled kernel of :mod:`solvers.allocation_fastpath`, and the result is built by the one-shot
+    methods' own :func:`_finish` (status included); steps where the one-shot function would leave its
+    closed forms, and every other problem, call the one-shot function. Results equal
+    ``allocate(prob.with_data(B=B), v, method)`` (up to rounding on the kernel's steps:
+    tests/test_allocation_fastpath.py)."""
 
     method: str = ""
     _function = None  # the one-shot function, set by the subclasses
@@ -619,24 +625,93 @@ class _PinvAllocator:
             raise UnknownOptionError(f"{self.method}: {exc}") from None
         self._fn, self.options = fn, options
         self._prob = copy.copy(prob)  # private: B is replaced in place below
+        self._kernel_args = self._fast_setup(self._prob)
 
     @property
     def prob(self) -> AllocationProblem:
         """The problem of the last call (the latest B and bounds)."""
         return self._prob
 
+    def _fast_setup(self, prob: AllocationProblem):
+        """(W^-1/2 diagonal, up == 0, iteration limit, priority count and tables) for the kernel, or None
+        where the one-shot function does not take its closed forms (k != 3, a full or overriding W, an
+        option the kernel has not) or numba is missing."""
+        limit = self._limit(prob)
+        if limit is None or prob.k != 3 or prob.k >= prob.m or self.options.get("W") is not None:
+            return None
+        d, zero_up = _closed_form_data(prob)
+        if d is None:
+            return None
+        try:
+            from solvers import allocation_fastpath as fast
+        except ImportError:  # numba missing: the plain path
+            return None
+        priority = self._priority_list()
+        bases = {j: _priority_basis(3, tuple(priority[:j])) for j in (1, 2) if j <= len(priority)}
+        return fast, d, zero_up, limit, len(priority), fast.priority_tables(bases)
+
+    def _limit(self, prob: AllocationProblem) -> int | None:
+        """The kernel's cap on pseudoinverse steps (m + 1, or max_iter), None for an invalid max_iter (the
+        one-shot function raises)."""
+        max_iter = self.options.get("max_iter")
+        limit = prob.m + 1 if max_iter is None else int(max_iter)
+        return limit if limit >= 1 else None
+
+    def _priority_list(self) -> list[int]:
+        return []
+
     def __call__(self, v, B=None, umin=None, umax=None) -> AllocationResult:
         if umin is not None or umax is not None:
             self._prob = self._prob.with_data(umin=umin, umax=umax)
         if B is not None:
             self._prob.B = self._prob.check_B(B)
-        return self._fn(self._prob, v, **self.options)
+        if self._kernel_args is None:
+            return self._fn(self._prob, v, **self.options)
+        return self._fast_call(self._prob, self._prob.check_v(v))
+
+    def _fast_call(self, prob: AllocationProblem, v: np.ndarray) -> AllocationResult:
+        """One step by the kernel; the one-shot function where the kernel hands the step back."""
+        fast, _, zero_up, limit, n_priority, tables = self._kernel_args
+        t0 = time.perf_counter()
+        m = prob.m
+        out = np.empty(m + 9)
+        code, iterations, transforms, free = fast.redistribute(prob.B, v, self._data(prob), zero_up, limit, n_priority,
+                                                               *tables, out)
+        if code != fast.OK:
+            return self._fn(prob, v, **self.options)
+        info = {"free": [i for i in range(m) if free >> i & 1], "transformed_steps": transforms}
+        if transforms:
+            info["T_inv"] = out[m:].reshape(3, 3)
+        return _finish(prob, v, out[:m], self.method, t0, iterations, info)
+
+    def _data(self, prob: AllocationProblem) -> np.ndarray:
+        """The kernel's per-box data (W^-1/2, up, the box, the violation limits), kept for the box's arrays
+        (by identity: new bounds come with new arrays)."""
+        kept = getattr(self, "_kept_data", None)
+        if kept is None or kept[0] is not prob.umin or kept[1] is not prob.umax:
+            fast, d = self._kernel_args[:2]
+            kept = self._kept_data = (prob.umin, prob.umax,
+                                      fast.problem_data(d, prob.up, prob.umin, prob.umax, *_violation_limits(prob)))
+        return kept[2]
 
 
 class WPINVAllocator(_PinvAllocator):
     """Stateful form of :func:`wpinv` (2.8), (2.9); options as there."""
 
     method, _function = "wpinv", staticmethod(wpinv)
+
+    def _limit(self, prob: AllocationProblem) -> int | None:
+        return 0 if self.options.get("variant", "full") == "full" else None  # 0: the first step, unsaturated
+
+    def _fast_call(self, prob: AllocationProblem, v: np.ndarray) -> AllocationResult:
+        fast, _, zero_up, _, _, tables = self._kernel_args
+        t0 = time.perf_counter()
+        out = np.empty(prob.m + 9)
+        code = fast.redistribute(prob.B, v, self._data(prob), zero_up, 0, 0, *tables, out)[0]
+        if code != fast.OK:
+            return self._fn(prob, v, **self.options)
+        u = out[:prob.m]
+        return _finish(prob, v, u, "wpinv", t0, info={"rank": 3, "unsaturated": u})
 
 
 class RPINVAllocator(_PinvAllocator):
@@ -649,3 +724,6 @@ class ERPINVAllocator(_PinvAllocator):
     """Stateful form of :func:`erpinv` (section 5.2.1); options as there."""
 
     method, _function = "erpinv", staticmethod(erpinv)
+
+    def _priority_list(self) -> list[int]:
+        return _priority(self.options.get("priority"), self._prob.k)
