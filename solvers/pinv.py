@@ -605,11 +605,11 @@ class _PinvAllocator:
     those of the one-shot function, checked by name here.
 
     At k = 3 with a diagonal W (the closed-form path of the one-shot function) the numerical work is
-    the compiled kernel of :mod:`solvers.allocation_fastpath`, and the result is built by the one-shot
+    the compiled kernel of :mod:`solvers.allocator_kernels`, and the result is built by the one-shot
     methods' own :func:`_finish` (status included); steps where the one-shot function would leave its
     closed forms, and every other problem, call the one-shot function. Results equal
     ``allocate(prob.with_data(B=B), v, method)`` (up to rounding on the kernel's steps:
-    tests/test_allocation_fastpath.py)."""
+    tests/test_allocator_kernels.py)."""
 
     method: str = ""
     _function = None  # the one-shot function, set by the subclasses
@@ -643,7 +643,7 @@ class _PinvAllocator:
         if d is None:
             return None
         try:
-            from solvers import allocation_fastpath as fast
+            from solvers import allocator_kernels as fast
         except ImportError:  # numba missing: the plain path
             return None
         priority = self._priority_list()

@@ -263,9 +263,9 @@ class WLSAllocator:
     the first call).
 
     At the hover's size (k = 3, m <= 8) the active set runs as one compiled kernel
-    (:func:`solvers.allocation_fastpath.wls_active_set`, Householder steps where :func:`wls` calls
+    (:func:`solvers.allocator_kernels.wls_active_set`, Householder steps where :func:`wls` calls
     LAPACK gels); the result is built by :func:`wls`'s own ``_wls_result`` (status included). The
-    iterates equal those of :func:`active_set_lsq` up to rounding (tests/test_allocation_fastpath.py).
+    iterates equal those of :func:`active_set_lsq` up to rounding (tests/test_allocator_kernels.py).
     """
 
     def __init__(self, prob: AllocationProblem, hot_start: bool = True, **options) -> None:
@@ -337,10 +337,10 @@ def _wls_kernel(prob: AllocationProblem):
     if prob.k != 3 or prob.m > 8:
         return None
     try:
-        from solvers import allocation_fastpath
+        from solvers import allocator_kernels
     except ImportError:
         return None
-    return allocation_fastpath
+    return allocator_kernels
 
 
 # --- SLS -------------------------------------------------------------------------------------------------

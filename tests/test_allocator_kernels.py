@@ -1,4 +1,4 @@
-"""The compiled hover-size kernels (solvers.allocation_fastpath) behind the stateful allocators against the
+"""The compiled hover-size kernels (solvers.allocator_kernels) behind the stateful allocators against the
 plain one-shot functions on hover-like problems: the same u (1e-12), status, iterations. The default run
 takes the first SHORT problems of each set; ``-m slow`` all N_PROBLEMS."""
 
@@ -7,7 +7,7 @@ import pytest
 
 from problems.hover import Hover
 from solvers import allocate, make_allocator
-from solvers.allocation_fastpath import wls_active_set
+from solvers.allocator_kernels import wls_active_set
 from solvers.ninv import NINVAllocator
 from solvers.wls import WLSAllocator, active_set_lsq
 from workbench.allocation import AllocationProblem

@@ -18,7 +18,7 @@ status rule has one home and the statuses are the plain path's by construction.
 The kernels return a ``fallback`` code where the plain method would leave its closed forms (a nearly
 singular Gram matrix, the SVD path, an iteration limit); the allocator then calls the plain method, so
 those rare steps are the plain path's exactly. Elsewhere the results equal the plain path's up to
-rounding (the summation order of BLAS against these loops; tests/test_allocation_fastpath.py checks
+rounding (the summation order of BLAS against these loops; tests/test_allocator_kernels.py checks
 1e-12 on thousands of hover-like problems).
 """
 
