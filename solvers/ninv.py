@@ -764,7 +764,6 @@ class NINVAllocator:
             raise UnknownOptionError(f"ninv: unknown option(s) {', '.join(unknown)}; "
                                      f"known: {', '.join(sorted(_NINV_OPTIONS))}")
         self._selection = {key: options[key] for key in ("search", "baseline", "refine") if key in options}
-        self._tol = options.get("tol", 1e-9)
         self._prob = copy.copy(prob)  # private: B is replaced in place below
         self._inverse: GeneralizedInverse | None = None
         self._nullspace: np.ndarray | None = None
@@ -782,7 +781,7 @@ class NINVAllocator:
             self._inverse = None
         if B is not None:
             self._prob.B = self._prob.check_B(B)
-        return ninv_allocate(self._prob, v, inverse=self._inverse_for(self._prob), tol=self._tol)
+        return ninv_allocate(self._prob, v, inverse=self._inverse_for(self._prob))
 
     def _inverse_for(self, prob: AllocationProblem) -> GeneralizedInverse:
         """The kept selection refactorised for prob.B (4.3), or a new selection."""
@@ -799,4 +798,4 @@ class NINVAllocator:
         return self._inverse
 
 
-_NINV_OPTIONS = frozenset({"search", "baseline", "refine", "tol"})
+_NINV_OPTIONS = frozenset({"search", "baseline", "refine"})
