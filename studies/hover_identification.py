@@ -45,7 +45,8 @@ from scipy.signal import savgol_filter
 
 from problems.hover import TABLE_8_2, TABLE_8_5, VOLTAGE_BOUNDS, Hover, linear_model
 from workbench.errors import InvalidValueError
-from workbench.identify import Experiment, estimate, estimate_least_squares, latin_hypercube, simulate, validate
+from workbench.identify import METHODS, Experiment, estimate, estimate_least_squares, latin_hypercube, simulate
+from workbench.identify import validate as validate_fit
 from workbench.model import Model
 
 NAME = "hover-identification"
@@ -224,10 +225,20 @@ def _mse_deg2(metrics: list[dict]) -> dict[str, dict[str, float]]:
 # ---------------------------------------------------------------------------------------------
 
 
-def tasks(config: Config) -> Iterable[dict]:
+def validate(config: Config) -> None:
+    """Refuse a configuration before any task runs (the runner calls this)."""
     unknown = sorted(set(config.variants) - set(VARIANTS))
     if unknown:
         raise InvalidValueError(f"variants: unknown {unknown}; expected {list(VARIANTS)}")
+    if config.method not in METHODS:
+        raise InvalidValueError(f"method: expected one of {list(METHODS)}, got {config.method!r}")
+    for key in ("librate", "fitting", "validation"):
+        if getattr(config, key) < 1:
+            raise InvalidValueError(f"{key}: expected at least one experiment, got {getattr(config, key)}")
+
+
+def tasks(config: Config) -> Iterable[dict]:
+    validate(config)
     base = {"config": {k: v for k, v in config.__dict__.items()}}
     for start in range(config.starts):
         for variant in config.variants:
@@ -263,7 +274,7 @@ def _chain(spec: dict, config: Config) -> dict:
     x0s = {}
     for e in validating:  # validation: initial state from the measurement (at rest)
         x0s[e.name] = state_guess(e)[0]
-    checked = validate(model, validating, {**step2.estimates, "mgz": TRUTH["mgz"]}, x0=x0s)
+    checked = validate_fit(model, validating, {**step2.estimates, "mgz": TRUTH["mgz"]}, x0=x0s)
     return {"kind": "chain", "variant": spec["variant"], "start": spec["start"], "initial": start,
             "step1": _summary(step1), "step2": _summary(step2), "fitting_mse": _mse_deg2(step2.metrics),
             "validation_mse": _mse_deg2(checked), "librate_mse": _mse_deg2(step1.metrics),

@@ -422,11 +422,15 @@ class _Problem:
         self._check_experiments()
         self.free_x0 = [self._free_states(e, free_x0) for e in experiments]
         dts = {round(e.sample_time(), 12) for e in experiments}
-        self.steps = {}
+        self.integrator, self.substeps = integrator, int(substeps)
+        self.jit = bool(jit)
+        if self.jit and integrator != "rk4":
+            raise InvalidValueError("jit: only the SX-based RK4 step can be compiled (not CVODES)")
+        self.sx_steps, self.steps = {}, {}
         for dt in dts:
             options = {"dt": dt, "substeps": substeps} if integrator == "rk4" else {"dt": dt}
-            step = model.function(integrator, **options)
-            self.steps[dt] = _compiled(step) if jit else step
+            self.sx_steps[dt] = model.function(integrator, **options)
+            self.steps[dt] = _compiled(self.sx_steps[dt]) if jit else self.sx_steps[dt]
         self.h = model.function("h")
 
     def _weights(self, weights) -> np.ndarray:
@@ -556,25 +560,153 @@ class _Problem:
         return x0[free]
 
 
-_COMPILED: dict[int, tuple[ca.Function, ca.Function]] = {}
+_JIT_OPTIONS = {"jit": True, "compiler": "shell", "jit_temp_suffix": True,
+                "jit_options": {"flags": ["-O2"], "verbose": False}}
+#: compiled Functions of this process, keyed by the serialisation of what they compute
+_COMPILED: dict[str, ca.Function] = {}
 
 
-def _compiled(step: ca.Function) -> ca.Function:
-    """The one-step Function just-in-time compiled to C (its derivatives too, as CasADi builds them),
-    via the system compiler; kept per step Function so that later estimations reuse the binaries."""
-    if step.is_a("MXFunction"):
-        raise InvalidValueError("jit: only the SX-based RK4 step can be compiled (not CVODES)")
-    if id(step) not in _COMPILED:
-        args = step.sx_in()
-        jitted = ca.Function(f"{step.name()}_jit", args, step.call(args), step.name_in(), step.name_out(),
-                             {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O1"], "verbose": False}})
-        _COMPILED[id(step)] = (step, jitted)  # the step itself is kept so that its id stays unique
-    return _COMPILED[id(step)][1]
+def _compiled(fun: ca.Function) -> ca.Function:
+    """``fun`` just-in-time compiled to C by the system compiler (CasADi's code generation).
+
+    Compiled once per process for every Function that computes the same expressions (the key is
+    its serialisation), so that repeated estimations, further starts and further study tasks in
+    the same worker process reuse the binary instead of compiling again."""
+    key = fun.serialize()
+    if key not in _COMPILED:
+        args = fun.mx_in() if fun.is_a("MXFunction") else fun.sx_in()
+        _COMPILED[key] = ca.Function(f"{fun.name()}_c", args, fun.call(args), fun.name_in(), fun.name_out(),
+                                     _JIT_OPTIONS)
+    return _COMPILED[key]
 
 
-# ---------------------------------------------------------------------------------------------
-# the NLP formulations
-# ---------------------------------------------------------------------------------------------
+class _Segments:
+    """Simulated segments of one problem and their least-squares pieces, as CasADi Functions.
+
+    A segment starts from a state s, simulates L steps with inputs U (nu x L) and parameters p,
+    and compares the outputs at its L + 1 samples with Y (ny x (L + 1)) under the sample mask M
+    (1 x (L + 1), the decimation and the samples owned by the segment). ``plain(L)`` returns
+    (end state, sum of squares); ``normal(L)`` also returns the forward sensitivities of the end
+    state with respect to q = (free parameters, s) and the Gauss-Newton pieces J'e and J'J of the
+    segment's residuals e (J = de/dq), from the sensitivity recursion S+ = F_x S + F_p of the
+    one-step map F, evaluated in one pass with the states (the structure the single- and
+    multiple-shooting NLPs share; no derivative of the simulation is formed by AD at run time).
+    """
+
+    def __init__(self, problem: _Problem, dt: float, compile: bool):
+        model = problem.model
+        step = problem.sx_steps[dt]
+        self.nx, self.nu, self.ny, self.np = model.nx, model.nu, model.ny, model.np
+        self.n = len(problem.params)
+        self.nq = self.n + self.nx
+        self.compile = compile and step.is_a("SXFunction")
+        sym = ca.SX if step.is_a("SXFunction") else ca.MX
+        x, u, p = sym.sym("x", self.nx), sym.sym("u", self.nu), sym.sym("p", self.np)
+        S = sym.sym("S", self.nx, self.nq)
+        x_next = step(x, u, p)
+        if problem.integrator == "rk4":
+            S_next = self._rk4_sensitivities(problem, dt, x, S, u, p)
+        else:
+            F_p = ca.jacobian(x_next, p)[:, problem.index]
+            S_next = ca.mtimes(ca.jacobian(x_next, x), S) + ca.horzcat(F_p, sym(self.nx, self.nx))
+        self.step = ca.Function("step", [x, u, p], [x_next])
+        self.sensitivity_step = ca.Function("sensitivity_step", [x, S, u, p], [x_next, S_next])
+        y, mask = sym.sym("y", self.ny), sym.sym("mask")
+        out = problem.h(x, p)
+        root = ca.diag(ca.DM(np.sqrt(problem.weights)))
+        e = ca.mtimes(root, out - y)
+        J = ca.mtimes(root, ca.mtimes(ca.jacobian(out, x), S)
+                      + ca.horzcat(ca.jacobian(out, p)[:, problem.index], sym(self.ny, self.nx)))
+        self.sample = ca.Function("sample_cost", [x, p, y, mask], [mask * ca.sumsqr(e)])
+        # the upper triangle of J'J only (symmetric; IPOPT takes the upper triangle too)
+        self.normal_sample = ca.Function("sample_normal", [x, S, p, y, mask],
+                                         [mask * ca.sumsqr(e), mask * ca.mtimes(J.T, e),
+                                          mask * ca.triu(ca.mtimes(J.T, J))])
+        if self.compile:
+            self.step, self.sensitivity_step, self.sample, self.normal_sample = (
+                _compiled(f) for f in (self.step, self.sensitivity_step, self.sample, self.normal_sample))
+        self.start_sensitivity = ca.DM(np.hstack([np.zeros((self.nx, self.n)), np.eye(self.nx)]))
+        self._built: dict[tuple[int, bool], ca.Function] = {}
+
+    def _rk4_sensitivities(self, problem: _Problem, dt: float, x, S, u, p):
+        """S+ = dx+/dq of the classical RK4 step (the model's "rk4" Function), differentiated
+        stage by stage: dk_i = f_x(x_i) dx_i/dq + f_p(x_i) (the exact derivative of the same discrete
+        map, with the sparsity of f_x, f_p; a third of the operations of the step's full Jacobian)."""
+        model = problem.model
+        derivative = ca.Function("rhs_derivative", [model.x, model.u, model.p],
+                                 [model.rhs, ca.jacobian(model.rhs, model.x), ca.jacobian(model.rhs, model.p)])
+        h = dt / problem.substeps
+        zero = ca.SX(self.nx, self.nx)
+
+        def stage(xi, Di):
+            k, f_x, f_p = derivative(xi, u, p)
+            return k, ca.mtimes(f_x, Di) + ca.horzcat(f_p[:, problem.index], zero)
+
+        xk, Sk = x, S
+        for _ in range(problem.substeps):
+            k1, d1 = stage(xk, Sk)
+            k2, d2 = stage(xk + h / 2 * k1, Sk + h / 2 * d1)
+            k3, d3 = stage(xk + h / 2 * k2, Sk + h / 2 * d2)
+            k4, d4 = stage(xk + h * k3, Sk + h * d3)
+            xk = xk + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+            Sk = Sk + h / 6 * (d1 + 2 * d2 + 2 * d3 + d4)
+        return Sk
+
+    def _symbols(self, L: int):
+        return (ca.MX.sym("s", self.nx), ca.MX.sym("U", self.nu, L), ca.MX.sym("p", self.np),
+                ca.MX.sym("Y", self.ny, L + 1), ca.MX.sym("M", 1, L + 1))
+
+    def plain(self, L: int) -> ca.Function:
+        if (L, False) not in self._built:
+            s, U, p, Y, M = self._symbols(L)
+            X = self.step.mapaccum("simulate", L)(s, U, p)
+            cost = self.sample.map(L + 1, [False, True, False, False], [True])(ca.horzcat(s, X), p, Y, M)
+            self._finish(L, False, [s, U, p, Y, M], [X[:, -1], cost], ["end", "cost"])
+        return self._built[L, False]
+
+    def normal(self, L: int) -> ca.Function:
+        if (L, True) not in self._built:
+            s, U, p, Y, M = self._symbols(L)
+            S0 = self.start_sensitivity
+            X, S = self.sensitivity_step.mapaccum("simulate_sensitivities", L, 2)(s, S0, U, p)
+            cost, Jte, JtJ = self.normal_sample.map(L + 1, [False, False, True, False, False], [True] * 3)(
+                ca.horzcat(s, X), ca.horzcat(S0, S), p, Y, M)
+            self._finish(L, True, [s, U, p, Y, M], [X[:, -1], S[:, -self.nq:], cost, Jte, JtJ],
+                         ["end", "end_sensitivity", "cost", "Jte", "JtJ"])
+        return self._built[L, True]
+
+    def _finish(self, L: int, normal: bool, inputs, outputs, names) -> None:
+        fun = ca.Function(f"segment_{'normal' if normal else 'plain'}_{L}", inputs, outputs,
+                          ["s", "U", "p", "Y", "M"], names)
+        self._built[L, normal] = fun
+
+
+class _Cached(ca.Callback):
+    """``fun`` evaluated once per point: IPOPT asks for the gradient, the constraint Jacobian and
+    the Hessian at the same iterate, and all of them come from one sensitivity pass."""
+
+    def __init__(self, fun: ca.Function):
+        ca.Callback.__init__(self)
+        self.fun, self.point, self.values = fun, None, None
+        self.construct(f"cached_{fun.name()}", {})
+
+    def get_n_in(self):
+        return self.fun.n_in()
+
+    def get_n_out(self):
+        return self.fun.n_out()
+
+    def get_sparsity_in(self, i):
+        return self.fun.sparsity_in(i)
+
+    def get_sparsity_out(self, i):
+        return self.fun.sparsity_out(i)
+
+    def eval(self, arg):
+        point = b"".join(np.array(a).tobytes() for a in arg)
+        if point != self.point:
+            self.values, self.point = self.fun.call(arg), point
+        return self.values
 
 
 def _segments(samples: int, interval: int) -> list[tuple[int, int]]:
@@ -583,110 +715,178 @@ def _segments(samples: int, interval: int) -> list[tuple[int, int]]:
     return [(start, min(interval, steps - start)) for start in range(0, steps, interval)]
 
 
+@dataclass
+class _Segment:
+    experiment: int
+    first: int
+    steps: int
+    start: Any  # MX expression of the start state in w
+    T: np.ndarray  # d q / d w, q = (free parameters, start state) in physical units
+    owned: np.ndarray  # mask of the samples whose errors this segment counts
+    next_start: int | None = None  # index of the next segment of the same experiment
+
+
 class _NLP:
-    """The NLP of one estimation (variables scaled), built once and solved from several starts."""
+    """The NLP of one estimation (variables scaled), built once and solved from several starts.
+
+    Variables w: the scaled free parameters, per experiment its free initial states and (multiple
+    shooting) the states at the shooting nodes. Single shooting is the case of one segment per
+    experiment. With ``hessian="gauss-newton"`` IPOPT gets its gradient, constraint Jacobian and
+    Hessian 2 J'J / n from the segments' sensitivities (:class:`_Segments`, compiled with
+    ``compile``); ``hessian="exact"`` lets CasADi differentiate the plain segments (exact Hessian
+    of the Lagrangian, not compiled)."""
 
     def __init__(self, problem: _Problem, method: str, interval: int, hessian: str, state_guess,
-                 scales: np.ndarray, start_theta: np.ndarray, ipopt_options: Mapping):
+                 scales: np.ndarray, start_theta: np.ndarray, ipopt_options: Mapping, compile: bool = False,
+                 unit: bool = False):
         self.problem, self.method, self.interval, self.state_guess = problem, method, interval, state_guess
         self.theta_scale = scales
-        nth = len(problem.params)
-        z = ca.MX.sym("z", nth)
-        theta = z * ca.DM(scales)
-        p = problem.full_parameters(theta)
-        variables, residuals, constraints = [z], [], []
+        n = len(problem.params)
+        nx = problem.model.nx
         self.x0_slices, self.node_slices, self.state_scales = [], [], []
-        offset = nth
-        for k in range(len(problem.experiments)):
+        offset = n
+        layout = []
+        for k, e in enumerate(problem.experiments):
             free = problem.free_x0[k]
             x0_guess = problem.x0_guess(k, state_guess)
             X_guess = problem.guess_states(k, start_theta, x0_guess, state_guess) if method == METHODS[0] else None
-            sx = (np.maximum(np.max(np.abs(X_guess), axis=0), 1e-2) if X_guess is not None
-                  else np.maximum(np.abs(x0_guess), 1e-2) if free.size else np.ones(0))
+            sx = (np.ones(nx) if unit else np.maximum(np.max(np.abs(X_guess), axis=0), 1e-2) if X_guess is not None
+                  else np.maximum(np.abs(x0_guess), 1e-2) if free.size else np.ones(nx))
             self.state_scales.append(sx)
-            xi0 = ca.MX.sym(f"x0_{k}", free.size)
-            x0_scale = sx[free] if method == METHODS[0] else sx
-            variables.append(xi0)
+            x0_scale = sx[free]
             self.x0_slices.append((offset, offset + free.size, x0_scale))
             offset += free.size
-            x0 = problem.initial_state(k, xi0 * ca.DM(x0_scale))
-            if method == METHODS[1]:
-                X = problem.trajectory(k, x0, p)
-                self.node_slices.append(None)
-            else:
-                X, nodes, g = self._shooting(k, x0, p, sx)
-                variables.append(nodes)
-                self.node_slices.append((offset, offset + nodes.numel()))
-                offset += nodes.numel()
-                constraints.append(g)
-            residuals.append(problem.residuals(k, X, p))
-        w = ca.vertcat(*variables)
-        r = ca.vertcat(*residuals)
-        g = ca.vertcat(*constraints) if constraints else ca.MX(0, 1)
+            pieces = _segments(e.samples, interval if method == METHODS[0] else e.samples)
+            self.node_slices.append((offset, offset + nx * (len(pieces) - 1)) if method == METHODS[0] else None)
+            layout.append((k, pieces, offset, sx))
+            offset += nx * (len(pieces) - 1)
+        self.nw = offset
+        w = ca.MX.sym("w", self.nw)
+        self.segments = self._layout(w, layout, scales)
         self.n_res = problem.residual_count
-        f = ca.sumsqr(r) / self.n_res
-        nlp = {"x": w, "f": f, "g": g}
+        theta = w[:n] * ca.DM(scales)
+        p = problem.full_parameters(theta)
+        # the plain segments are differentiated by CasADi for the exact Hessian, so not compiled then
+        self.blocks = {dt: _Segments(problem, dt, compile and hessian == "gauss-newton") for dt in problem.steps}
+        self.w, self.p = w, p
+        if unit:  # the normal equations only (covariance)
+            return
+        cost, g, _ = self._assemble(w, p, normal=False)
+        nlp = {"x": w, "f": cost / self.n_res, "g": g}
+        self.ng = g.numel()
         options = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.tol": 1e-10,
                    "ipopt.max_iter": 200, "ipopt.mu_strategy": "adaptive"}
         if hessian == "gauss-newton":
-            lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", g.numel())
-            J = ca.jacobian(r, w)
-            H = ca.triu(2 * lam_f / self.n_res * ca.mtimes(J.T, J))
-            options["hess_lag"] = ca.Function("hess_gn", [w, ca.MX(0, 1), lam_f, lam_g], [H],
-                                              ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])
+            options.update(self._gauss_newton(w, p))
         options.update({(key if key.startswith(("ipopt.", "print_time")) else f"ipopt.{key}"): val
                         for key, val in ipopt_options.items()})
         self.solver = ca.nlpsol("identify", "ipopt", nlp, options)
-        self.nw, self.ng = w.numel(), g.numel()
 
-    def _shooting(self, k: int, x0, p, sx: np.ndarray):
-        """States (nx x N), node variables (scaled) and continuity constraints (scaled) of experiment k."""
+    def _layout(self, w, layout, scales) -> list[_Segment]:
         problem = self.problem
-        e = problem.experiments[k]
-        step = problem.step(e)
-        nx = problem.model.nx
-        segments = _segments(e.samples, self.interval)
-        nodes = ca.MX.sym(f"nodes_{k}", nx, len(segments) - 1)
-        starts = ca.horzcat(x0, nodes * ca.DM(np.tile(sx[:, None], (1, len(segments) - 1))))
-        pieces = []
-        # one mapped Function over the full-length segments, one call for a shorter last one
-        full = [j for j, (_, n) in enumerate(segments) if n == self.interval]
-        if full:
-            acc = step.mapaccum(f"seg_{k}", self.interval)
-            xs, us = ca.MX.sym("x", nx), ca.MX.sym("u", problem.model.nu, self.interval)
-            ps = ca.MX.sym("p", p.numel())
-            seg = ca.Function(f"segment_{k}", [xs, us, ps], [acc(xs, us, ps)])
-            U = np.hstack([e.u[s:s + n].T for s, n in (segments[j] for j in full)])
-            X_full = seg.map(len(full))(starts[:, full], ca.DM(U), p)
-            pieces += [X_full[:, i * self.interval:(i + 1) * self.interval] for i in range(len(full))]
-        if len(full) < len(segments):
-            s, n = segments[-1]
-            pieces.append(step.mapaccum(f"last_{k}", n)(starts[:, -1], ca.DM(e.u[s:s + n].T), p))
-        ends = [piece[:, -1] for piece in pieces[:-1]]
-        g = (ca.vec((ca.horzcat(*ends) - starts[:, 1:]) / ca.DM(np.tile(sx[:, None], (1, len(ends)))))
-             if ends else ca.MX(0, 1))
-        # the states at samples: each segment's start node then its simulated steps (the end of a
-        # segment is the next node, so the node is used and the simulated end enters continuity only)
-        columns = [x0]
-        for j, piece in enumerate(pieces):
-            columns.append(piece[:, :-1] if j < len(pieces) - 1 else piece)
-            if j < len(pieces) - 1:
-                columns.append(starts[:, j + 1])
-        X = ca.horzcat(*columns)
-        return X, ca.vec(nodes), g
+        n, nx = len(problem.params), problem.model.nx
+        nq = n + nx
+        segments = []
+        for k, pieces, node_offset, sx in layout:
+            e = problem.experiments[k]
+            a, b, x0_scale = self.x0_slices[k]
+            free = problem.free_x0[k]
+            owned_all = np.zeros(e.samples)
+            owned_all[problem.cost_samples(e)] = 1.0
+            for j, (first, steps) in enumerate(pieces):
+                T = np.zeros((nq, self.nw))
+                T[range(n), range(n)] = scales
+                if j == 0:
+                    start = problem.initial_state(k, w[a:b] * ca.DM(x0_scale) if b > a else None)
+                    T[n + free, range(a, b)] = x0_scale
+                else:
+                    lo = node_offset + nx * (j - 1)
+                    start = w[lo:lo + nx] * ca.DM(sx)
+                    T[n + np.arange(nx), range(lo, lo + nx)] = sx
+                owned = owned_all[first:first + steps + 1].copy()
+                if j < len(pieces) - 1:
+                    owned[-1] = 0.0  # the next segment's start sample
+                segments.append(_Segment(k, first, steps, start, T, owned,
+                                         len(segments) + 1 if j < len(pieces) - 1 else None))
+        return segments
+
+    def _groups(self) -> dict[tuple[float, int], list[int]]:
+        groups: dict[tuple[float, int], list[int]] = {}
+        for i, seg in enumerate(self.segments):
+            dt = round(self.problem.experiments[seg.experiment].sample_time(), 12)
+            groups.setdefault((dt, seg.steps), []).append(i)
+        return groups
+
+    def _assemble(self, w, p, normal: bool):
+        """Sum of squares, continuity constraints and (normal) the per-segment sensitivities."""
+        problem = self.problem
+        ends, parts, cost = [None] * len(self.segments), [None] * len(self.segments), 0
+        for (dt, L), members in self._groups().items():
+            blocks = self.blocks[dt]
+            fun = (blocks.normal(L) if normal else blocks.plain(L)).map(len(members))
+            data = [self.segments[i] for i in members]
+            U = np.hstack([problem.experiments[s.experiment].u[s.first:s.first + L].T for s in data])
+            Y = np.hstack([problem.experiments[s.experiment].y[s.first:s.first + L + 1].T for s in data])
+            M = np.hstack([s.owned[None, :] for s in data])
+            out = fun(ca.horzcat(*[s.start for s in data]), ca.DM(U), p, ca.DM(Y), ca.DM(M))
+            cost = cost + ca.sum2(out[2 if normal else 1])
+            for c, i in enumerate(members):
+                ends[i] = out[0][:, c]
+                if normal:
+                    nq = blocks.nq
+                    parts[i] = (out[1][:, c * nq:(c + 1) * nq], out[3][:, c], out[4][:, c * nq:(c + 1) * nq])
+        g = [(ends[i] - self.segments[s.next_start].start) / ca.DM(self.state_scales[s.experiment])
+             for i, s in enumerate(self.segments) if s.next_start is not None]
+        return cost, (ca.vertcat(*g) if g else ca.MX(0, 1)), parts
+
+    def _normal_equations(self, w, p):
+        """(sum of squares, constraints, J'e, J'J, constraint Jacobian) in w, from the sensitivities."""
+        cost, g, parts = self._assemble(w, p, normal=True)
+        grad, hess, jac = 0, 0, []
+        for seg, (S_end, Jte, JtJ) in zip(self.segments, parts):
+            T = ca.DM(ca.sparsify(ca.DM(seg.T)))
+            grad = grad + ca.mtimes(T.T, Jte)
+            hess = hess + ca.mtimes(T.T, ca.mtimes(JtJ, T))
+            if seg.next_start is not None:
+                nxt = self.segments[seg.next_start].T[len(self.problem.params):]
+                scale = ca.DM(1.0 / self.state_scales[seg.experiment])
+                jac.append(ca.mtimes(ca.diag(scale), ca.mtimes(S_end, T) - ca.DM(ca.sparsify(ca.DM(nxt)))))
+        jac = ca.vertcat(*jac) if jac else ca.MX(0, self.nw)
+        return cost, g, grad, hess, jac
+
+    def normal_matrix(self, w: np.ndarray) -> tuple[float, np.ndarray]:
+        """(sum of squares, J'J) at w."""
+        cost, _, _, hess, _ = self._normal_equations(self.w, self.p)
+        out = ca.Function("normal_matrix", [self.w], [cost, hess])(w)
+        upper = np.array(ca.densify(out[1]))
+        return float(out[0]), upper + np.triu(upper, 1).T
+
+    def _gauss_newton(self, w, p) -> dict:
+        """IPOPT's derivative Functions from the segments' sensitivities: grad f = 2 J'e / n,
+        the Gauss-Newton Hessian 2 J'J / n (the continuity constraints' curvature left out) and
+        the exact constraint Jacobian."""
+        self.normal = _Cached(ca.Function("normal_equations", [w], list(self._normal_equations(w, p))))
+        cost, g, grad, hess, jac = self.normal(w)
+        empty = ca.MX(0, 1)
+        lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", g.numel())
+        f = cost / self.n_res
+        return {"grad_f": ca.Function("grad_f", [w, empty], [f, 2 * grad / self.n_res], ["x", "p"], ["f", "grad_f_x"]),
+                "jac_g": ca.Function("jac_g", [w, empty], [g, jac], ["x", "p"], ["g", "jac_g_x"]),
+                "hess_lag": ca.Function("hess_gn", [w, empty, lam_f, lam_g], [2 * lam_f / self.n_res * hess],
+                                        ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])}
 
     def initial_guess(self, theta: np.ndarray) -> np.ndarray:
         problem = self.problem
         w0 = [theta / self.theta_scale]
         for k, e in enumerate(problem.experiments):
-            start, stop, x0_scale = self.x0_slices[k]
+            _, _, x0_scale = self.x0_slices[k]
             free = problem.free_x0[k]
             x0_guess = problem.x0_guess(k, self.state_guess)
             w0.append(x0_guess / x0_scale if free.size else np.zeros(0))
             if self.node_slices[k] is not None:
                 X = problem.guess_states(k, theta, x0_guess, self.state_guess)
                 idx = [s for s, _ in _segments(e.samples, self.interval)][1:]
-                w0.append((X[idx] / self.state_scales[k]).ravel())  # column-major vec of nx x K
+                w0.append((X[idx] / self.state_scales[k]).ravel())
         return np.concatenate(w0)
 
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
@@ -695,7 +895,7 @@ class _NLP:
         lbw[:n], ubw[:n] = self.problem.lower / self.theta_scale, self.problem.upper / self.theta_scale
         return lbw, ubw
 
-    def solve(self, theta: np.ndarray) -> tuple[np.ndarray, list[np.ndarray], dict, float]:
+    def solve(self, theta: np.ndarray) -> tuple[np.ndarray, list[np.ndarray], float, dict, float]:
         lbw, ubw = self.bounds()
         w0 = np.clip(self.initial_guess(theta), lbw, ubw)
         tic = time.perf_counter()
@@ -712,19 +912,16 @@ class _NLP:
 # ---------------------------------------------------------------------------------------------
 
 
-def _covariance(problem: _Problem, theta: np.ndarray, x0s: list[np.ndarray]):
-    """Gauss-Newton covariance of (theta, free x0) at the estimate; (cov of theta, cost, dof)."""
-    fun = problem.single_shooting_function()
-    a, b = fun.mx_in()
-    r = fun(a, b)
-    jac = ca.Function("residual_jacobian", [a, b], [r, ca.horzcat(ca.jacobian(r, a), ca.jacobian(r, b))])
-    x0 = np.concatenate(x0s) if x0s else np.zeros(0)
-    r, J = (np.array(v) for v in jac(theta, x0))
-    cost = float(r.ravel() @ r.ravel())
-    dof = max(r.size - J.shape[1], 1)
-    sigma2 = cost / dof
-    cov = sigma2 * np.linalg.pinv(J.T @ J)
+def _covariance(problem: _Problem, theta: np.ndarray, x0s: list[np.ndarray], compile: bool = False):
+    """Gauss-Newton covariance of (theta, free x0) at the estimate; (cov of theta, cost, dof).
+
+    J'J of the single-shooting residuals in physical units, from the segments' sensitivities."""
     n = len(problem.params)
+    normal = _NLP(problem, METHODS[1], 1, "gauss-newton", None, np.ones(n), theta, {}, compile=compile, unit=True)
+    x0 = np.concatenate(x0s) if x0s else np.zeros(0)
+    cost, JtJ = normal.normal_matrix(np.concatenate([theta, x0]))
+    dof = max(problem.residual_count - JtJ.shape[0], 1)
+    cov = cost / dof * np.linalg.pinv(JtJ)
     return cov[:n, :n], cost, dof
 
 
@@ -756,7 +953,7 @@ def _result(problem: _Problem, theta, x0s, status, iterations, seconds, method, 
             covariance: bool) -> IdentificationResult:
     names = problem.params
     if covariance:
-        cov, cost, dof = _covariance(problem, theta, x0s)
+        cov, cost, dof = _covariance(problem, theta, x0s, problem.jit)
     else:  # the cost of the single-shooting simulation, as with the covariance
         r = np.array(problem.single_shooting_function()(theta, np.concatenate(x0s) if x0s else np.zeros(0)))
         cov, cost, dof = np.full((len(names),) * 2, np.nan), float(np.sum(r**2)), 0
@@ -843,7 +1040,7 @@ def estimate(model: Model, experiments: Sequence[Experiment], params: Sequence[s
     for point in points:
         if nlp is None:  # one NLP for all starts (the node guesses are part of each start's w0)
             nlp = _NLP(problem, method, int(shooting_interval), hessian, state_guess, scales, point,
-                       dict(ipopt_options or {}))
+                       dict(ipopt_options or {}), compile=problem.jit)
         theta, x0s, cost, stats, seconds = nlp.solve(point)
         solver_status = str(stats.get("return_status", ""))
         status = _IPOPT_STATUS.get(solver_status, "numerical_error")
