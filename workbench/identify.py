@@ -599,15 +599,20 @@ class _Segments:
         self.nx, self.nu, self.ny, self.np = model.nx, model.nu, model.ny, model.np
         self.n = len(problem.params)
         self.nq = self.n + self.nx
+        # sensitivities with respect to every parameter of the model: the compiled Functions are
+        # then the same for every choice of free parameters (one compilation per model and
+        # sampling time); the free columns are selected per segment
+        self.selection = list(problem.index) + [self.np + i for i in range(self.nx)]
+        nq = self.np + self.nx
         self.compile = compile and step.is_a("SXFunction")
         sym = ca.SX if step.is_a("SXFunction") else ca.MX
         x, u, p = sym.sym("x", self.nx), sym.sym("u", self.nu), sym.sym("p", self.np)
-        S = sym.sym("S", self.nx, self.nq)
+        S = sym.sym("S", self.nx, nq)
         x_next = step(x, u, p)
         if problem.integrator == "rk4":
             S_next = self._rk4_sensitivities(problem, dt, x, S, u, p)
         else:
-            F_p = ca.jacobian(x_next, p)[:, problem.index]
+            F_p = ca.jacobian(x_next, p)
             S_next = ca.mtimes(ca.jacobian(x_next, x), S) + ca.horzcat(F_p, sym(self.nx, self.nx))
         self.step = ca.Function("step", [x, u, p], [x_next])
         self.sensitivity_step = ca.Function("sensitivity_step", [x, S, u, p], [x_next, S_next])
@@ -616,7 +621,7 @@ class _Segments:
         root = ca.diag(ca.DM(np.sqrt(problem.weights)))
         e = ca.mtimes(root, out - y)
         J = ca.mtimes(root, ca.mtimes(ca.jacobian(out, x), S)
-                      + ca.horzcat(ca.jacobian(out, p)[:, problem.index], sym(self.ny, self.nx)))
+                      + ca.horzcat(ca.jacobian(out, p), sym(self.ny, self.nx)))
         self.sample = ca.Function("sample_cost", [x, p, y, mask], [mask * ca.sumsqr(e)])
         # the upper triangle of J'J only (symmetric; IPOPT takes the upper triangle too)
         self.normal_sample = ca.Function("sample_normal", [x, S, p, y, mask],
@@ -625,7 +630,7 @@ class _Segments:
         if self.compile:
             self.step, self.sensitivity_step, self.sample, self.normal_sample = (
                 _compiled(f) for f in (self.step, self.sensitivity_step, self.sample, self.normal_sample))
-        self.start_sensitivity = ca.DM(np.hstack([np.zeros((self.nx, self.n)), np.eye(self.nx)]))
+        self.start_sensitivity = ca.DM(np.hstack([np.zeros((self.nx, self.np)), np.eye(self.nx)]))
         self._built: dict[tuple[int, bool], ca.Function] = {}
 
     def _rk4_sensitivities(self, problem: _Problem, dt: float, x, S, u, p):
@@ -640,7 +645,7 @@ class _Segments:
 
         def stage(xi, Di):
             k, f_x, f_p = derivative(xi, u, p)
-            return k, ca.mtimes(f_x, Di) + ca.horzcat(f_p[:, problem.index], zero)
+            return k, ca.mtimes(f_x, Di) + ca.horzcat(f_p, zero)
 
         xk, Sk = x, S
         for _ in range(problem.substeps):
@@ -671,7 +676,10 @@ class _Segments:
             X, S = self.sensitivity_step.mapaccum("simulate_sensitivities", L, 2)(s, S0, U, p)
             cost, Jte, JtJ = self.normal_sample.map(L + 1, [False, False, True, False, False], [True] * 3)(
                 ca.horzcat(s, X), ca.horzcat(S0, S), p, Y, M)
-            self._finish(L, True, [s, U, p, Y, M], [X[:, -1], S[:, -self.nq:], cost, Jte, JtJ],
+            sel = self.selection
+            JtJ = JtJ + ca.triu(JtJ, False).T  # the symmetric matrix from its upper triangle
+            self._finish(L, True, [s, U, p, Y, M], [X[:, -1], S[:, -S0.size2():][:, sel], cost, Jte[sel],
+                                                    JtJ[sel, sel]],
                          ["end", "end_sensitivity", "cost", "Jte", "JtJ"])
         return self._built[L, True]
 
@@ -763,7 +771,6 @@ class _NLP:
         self.nw = offset
         w = ca.MX.sym("w", self.nw)
         self.segments = self._layout(w, layout, scales)
-        self.n_res = problem.residual_count
         theta = w[:n] * ca.DM(scales)
         p = problem.full_parameters(theta)
         # the plain segments are differentiated by CasADi for the exact Hessian, so not compiled then
@@ -772,7 +779,8 @@ class _NLP:
         if unit:  # the normal equations only (covariance)
             return
         cost, g, _ = self._assemble(w, p, normal=False)
-        nlp = {"x": w, "f": cost / self.n_res, "g": g}
+        self.cost_scale = self._objective_scale(w, cost, start_theta)
+        nlp = {"x": w, "f": cost / self.cost_scale, "g": g}
         self.ng = g.numel()
         options = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.tol": 1e-10,
                    "ipopt.max_iter": 200, "ipopt.mu_strategy": "adaptive"}
@@ -781,6 +789,15 @@ class _NLP:
         options.update({(key if key.startswith(("ipopt.", "print_time")) else f"ipopt.{key}"): val
                         for key, val in ipopt_options.items()})
         self.solver = ca.nlpsol("identify", "ipopt", nlp, options)
+
+    def _objective_scale(self, w, cost, theta: np.ndarray) -> float:
+        """The sum of squares at the first start (IPOPT minimises cost / this): the objective starts
+        at 1, so that IPOPT's absolute tolerances act relative to the misfit, whatever the units and
+        the noise level (dividing by the number of residuals left it at the noise variance, 1e-8 rad^2
+        for the hover, where IPOPT stopped short of the minimum)."""
+        lbw, ubw = self.bounds()
+        value = float(ca.Function("start_cost", [w], [cost])(np.clip(self.initial_guess(theta), lbw, ubw)))
+        return value if np.isfinite(value) and value > 0 else float(self.problem.residual_count)
 
     def _layout(self, w, layout, scales) -> list[_Segment]:
         problem = self.problem
@@ -858,8 +875,7 @@ class _NLP:
         """(sum of squares, J'J) at w."""
         cost, _, _, hess, _ = self._normal_equations(self.w, self.p)
         out = ca.Function("normal_matrix", [self.w], [cost, hess])(w)
-        upper = np.array(ca.densify(out[1]))
-        return float(out[0]), upper + np.triu(upper, 1).T
+        return float(out[0]), np.array(ca.densify(out[1]))
 
     def _gauss_newton(self, w, p) -> dict:
         """IPOPT's derivative Functions from the segments' sensitivities: grad f = 2 J'e / n,
@@ -869,10 +885,10 @@ class _NLP:
         cost, g, grad, hess, jac = self.normal(w)
         empty = ca.MX(0, 1)
         lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", g.numel())
-        f = cost / self.n_res
-        return {"grad_f": ca.Function("grad_f", [w, empty], [f, 2 * grad / self.n_res], ["x", "p"], ["f", "grad_f_x"]),
+        c = 1.0 / self.cost_scale
+        return {"grad_f": ca.Function("grad_f", [w, empty], [c * cost, 2 * c * grad], ["x", "p"], ["f", "grad_f_x"]),
                 "jac_g": ca.Function("jac_g", [w, empty], [g, jac], ["x", "p"], ["g", "jac_g_x"]),
-                "hess_lag": ca.Function("hess_gn", [w, empty, lam_f, lam_g], [2 * lam_f / self.n_res * hess],
+                "hess_lag": ca.Function("hess_gn", [w, empty, lam_f, lam_g], [ca.triu(2 * c * lam_f * hess)],
                                         ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])}
 
     def initial_guess(self, theta: np.ndarray) -> np.ndarray:
@@ -904,7 +920,7 @@ class _NLP:
         w = np.array(sol["x"]).ravel()
         n = len(self.problem.params)
         x0s = [w[a:b] * s for a, b, s in self.x0_slices]
-        return w[:n] * self.theta_scale, x0s, float(sol["f"]) * self.n_res, self.solver.stats(), seconds
+        return w[:n] * self.theta_scale, x0s, float(sol["f"]) * self.cost_scale, self.solver.stats(), seconds
 
 
 # ---------------------------------------------------------------------------------------------
