@@ -1,5 +1,6 @@
 """Parameter identification NLPs: recovery, uncertainty against closed forms, baseline, bad input."""
 
+import casadi as ca
 import numpy as np
 import pytest
 
@@ -9,6 +10,7 @@ from workbench.identify import (
     ExperimentDataError,
     estimate,
     estimate_least_squares,
+    expected_covariance,
     latin_hypercube,
     load_csv,
     load_npz,
@@ -225,3 +227,50 @@ def test_estimate_argument_errors(msd):
         estimate(msd, [exp], params=["k"], starts=2)  # Latin hypercube needs finite bounds
     with pytest.raises(TypeError, match="experiments"):
         estimate(msd, [exp.y], params=["k"])
+
+
+def _ad_jacobian(model, exps, params, values, free_x0):
+    """Residuals and their Jacobian by CasADi's AD of the plain single-shooting simulation."""
+    from workbench import identify
+
+    problem = identify._Problem(model, exps, params, fixed=None, bounds=None, free_x0=free_x0, weights=None,
+                                decimate=1, integrator="rk4", substeps=1)
+    fun = problem.single_shooting_function()
+    a, b = fun.mx_in()
+    jac = ca.Function("J", [a, b], [ca.horzcat(ca.jacobian(fun(a, b), a), ca.jacobian(fun(a, b), b))])
+    x0 = np.concatenate([e.x0[problem.free_x0[k]] for k, e in enumerate(exps)])
+    return np.array(jac(values, x0))
+
+
+@pytest.mark.parametrize("jit", [False, True])
+def test_expected_covariance_from_sensitivities_equals_ad_jacobian(msd, jit):
+    exps = [experiment(msd, TRUTH, seed=s, samples=200, name=f"e{s}") for s in range(2)]
+    values = np.array(list(TRUTH.values()))
+    J = _ad_jacobian(msd, exps, list(TRUTH), values, True)
+    expected = (0.01**2 * np.linalg.inv(J.T @ J))[:3, :3]
+    cov = expected_covariance(msd, exps, list(TRUTH), 0.01, values=TRUTH, free_x0=True, jit=jit)
+    np.testing.assert_allclose(cov, expected, rtol=1e-8)
+
+
+def test_expected_covariance_of_a_parameter_without_effect():
+    bld = ModelBuilder("idle")
+    x = bld.state("x")
+    u = bld.input("u")
+    a, b = bld.parameter("a", 1.0), bld.parameter("b", 1.0)
+    model = bld.build(f={"x": a * u - x + 0 * b})
+    exp = experiment(model, {"a": 1.0}, samples=100, x0=(0.0,))
+    cov = expected_covariance(model, [exp], ["a", "b"], 0.01)
+    assert np.isfinite(cov[0, 0]) and cov[0, 0] > 0 and cov[1, 1] == np.inf  # no information about b
+    with pytest.raises(ValueError, match="sigma"):
+        expected_covariance(model, [exp], ["a"], 0.0)
+    with pytest.raises(ValueError, match="no x0"):
+        expected_covariance(model, [Experiment(exp.t, exp.u, exp.y)], ["a"], 0.01)
+
+
+def test_compiled_estimate_equals_virtual_machine(msd):
+    exps = [experiment(msd, TRUTH, seed=s, noise=1e-3, name=f"e{s}") for s in range(2)]
+    plain = estimate(msd, exps, params=list(TRUTH), bounds=BOUNDS, method="single_shooting")
+    compiled = estimate(msd, exps, params=list(TRUTH), bounds=BOUNDS, method="single_shooting", jit=True)
+    assert compiled.status == plain.status == "solved"
+    np.testing.assert_allclose(list(compiled.estimates.values()), list(plain.estimates.values()), rtol=1e-9)
+    np.testing.assert_allclose(list(compiled.stderr.values()), list(plain.stderr.values()), rtol=1e-7)
