@@ -62,3 +62,20 @@ def test_study_at_a_tiny_size():
     assert {"librate_experiment", "fitting_experiment", "validation_experiment"} <= set(report["figures"])
     fitting = report["tables"]["MSE sums on the fitting experiments (Table 8.3 analogue, deg^2)"]
     assert {row["model variant"] for row in fitting} == {"full", "linear"}
+
+
+def test_measurement_sigma_adds_the_quantisation():
+    config = study.Config(noise=0.0, encoder_counts=8192)
+    assert study.measurement_sigma(config) == pytest.approx(2 * np.pi / 8192 / np.sqrt(12))
+    assert study.measurement_sigma(study.Config(noise=3e-4, encoder_counts=0)) == pytest.approx(3e-4)
+
+
+def test_recovery_note_separates_the_parameters_the_noise_hides():
+    record = {"estimates": {"Jx": study.TRUTH["Jx"] * (1 + 5e-4), "d_theta0": study.TRUTH["d_theta0"] * 3},
+              "relative_stderr": {"Jx": 0.01, "d_theta0": 900.0}, "status": "solved", "iterations": 9,
+              "sigma": 3e-4}
+    rows = {r["parameter"]: r for r in study._recovery_rows(record)}
+    assert rows["Jx"]["identifiable"] == "yes" and rows["d_theta0"]["identifiable"] == "no"
+    note = study._recovery_note(record)
+    assert "1 of the 1 identifiable parameters are recovered within 0.1 %" in note
+    assert "1 of all 2" in note and "Not identifiable from these experiments: d_theta0" in note
