@@ -39,6 +39,7 @@ import sys
 import time
 from collections.abc import Iterable
 from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 from scipy.signal import savgol_filter
@@ -566,7 +567,40 @@ def _thesis_note(best: dict) -> str:
             "thesis' small-angle column is a different scaling of a different model and is listed for reference.")
 
 
-if __name__ == "__main__":
-    from workbench.runner import print_serial_run
+def measure_scaling(config_name: str = "multistart", repeats: int = 2) -> list[dict]:
+    """Wall time of the same run with ``--workers 1`` and ``--workers 2``, alternated ``repeats``
+    times, each into a fresh directory; the model's compiled Functions are built (or loaded) once
+    first, as every later run on the machine finds them."""
+    import tempfile
 
-    print_serial_run(sys.modules[__name__], Config())
+    from workbench.runner import build_config, load_study, resolve_config_file, run_study
+
+    study = load_study(NAME)
+    config = build_config(study, resolve_config_file(study, config_name))
+    one = experiments("actuated", 1, config)
+    names = free_parameters("full", 2)
+    estimate(Hover().model, one, params=names, bounds=_subset(BOUNDS, names), fixed={"mgz": TRUTH["mgz"]},
+             initial=_subset(TRUTH, names), method="single_shooting", covariance=False, jit=config.jit,
+             ipopt_options={"max_iter": 1})
+    rows = []
+    with tempfile.TemporaryDirectory() as root:
+        for repeat in range(repeats):
+            times = {}
+            for workers in (1, 2):
+                result = run_study(study, config, Path(root) / f"w{workers}-{repeat}", workers=workers, progress=False,
+                                   report=False)
+                times[workers] = result.seconds
+            rows.append({"repeat": repeat, "workers 1 [s]": times[1], "workers 2 [s]": times[2],
+                         "speed-up": times[1] / times[2]})
+            print(rows[-1], flush=True)
+    return rows
+
+
+if __name__ == "__main__":
+    # python -m studies.hover_identification scaling [REPEATS]: the multistart's speed-up from a second worker
+    if sys.argv[1:2] == ["scaling"]:
+        measure_scaling(repeats=int(sys.argv[2]) if len(sys.argv) > 2 else 2)
+    else:
+        from workbench.runner import print_serial_run
+
+        print_serial_run(sys.modules[__name__], Config())
