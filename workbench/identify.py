@@ -17,7 +17,8 @@ Conventions (the choices where one has to be made):
   (``integrator="rk4"``, ``substeps``) or CVODES Function over dt; y_k = h(x_k, p).
 * Cost: the sum of squared errors, weighted per output, over the cost samples (every ``decimate``-th
   sample) of all experiments: cost = sum_e sum_k sum_i w_i (y_ik - yhat_ik)^2. IPOPT minimises
-  cost / (number of residuals); ``result.cost`` is the sum itself.
+  cost / cost(first start), so that its tolerances act relative to the misfit; ``result.cost`` is
+  the sum itself.
 * Free parameters are scaled by their starting values (or by their bounds when that value is zero),
   so the NLP's variables are of order one. Fixed parameters keep the model's defaults or ``fixed``.
 * Initial states: an experiment's ``x0`` is used as given; ``x0=None`` makes every initial state a
@@ -28,10 +29,13 @@ Conventions (the choices where one has to be made):
   continuity constraints join the segments. Node states start from ``state_guess`` (a callable
   experiment -> (N, nx) array) or from the simulation with the start parameters, with the states
   that are outputs replaced by their measurements.
-* Derivatives are exact (CasADi's algorithmic differentiation). ``hessian="gauss-newton"``
-  (default) gives IPOPT the Gauss-Newton Hessian 2 J'J / n of the residuals J = dr/dw, which
-  ignores the continuity constraints' curvature; ``hessian="exact"`` uses the exact Hessian of
-  the Lagrangian.
+* Derivatives are exact. ``hessian="gauss-newton"`` (default) gives IPOPT the gradient 2 J'r and
+  the Gauss-Newton Hessian 2 J'J of the residuals r (J = dr/dw; the continuity constraints'
+  curvature left out) and the constraint Jacobian, all from forward sensitivities propagated with
+  the states through each shooting segment (:class:`_Segments`), computed once per iterate;
+  ``hessian="exact"`` lets CasADi differentiate the simulation for the exact Hessian of the
+  Lagrangian. ``jit=True`` compiles the Functions to C (a library cache shared by later processes,
+  :func:`compile_cache`).
 * Uncertainty: the Gauss-Newton covariance cov = s^2 (J'J)^-1 of the single-shooting residuals at
   the estimate, J with respect to the free parameters and free initial states (physical units),
   s^2 = cost / (n - n_free). Standard errors are its diagonal's roots, the 95 % intervals use
@@ -688,7 +692,8 @@ class _Segments:
     def _rk4_sensitivities(self, problem: _Problem, dt: float, x, S, u, p):
         """S+ = dx+/dq of the classical RK4 step (the model's "rk4" Function), differentiated
         stage by stage: dk_i = f_x(x_i) dx_i/dq + f_p(x_i) (the exact derivative of the same discrete
-        map, with the sparsity of f_x, f_p; a third of the operations of the step's full Jacobian)."""
+        map, with the sparsity of f_x, f_p; two thirds of the operations of the step's full Jacobian
+        times S for the hover)."""
         model = problem.model
         derivative = ca.Function("rhs_derivative", [model.x, model.u, model.p],
                                  [model.rhs, ca.jacobian(model.rhs, model.x), ca.jacobian(model.rhs, model.p)])
@@ -1078,8 +1083,9 @@ def estimate(model: Model, experiments: Sequence[Experiment], params: Sequence[s
     hessian : "gauss-newton" or "exact".
     state_guess : experiment -> (N, nx) states for node and initial-state guesses.
     ipopt_options : IPOPT options (``tol``, ``max_iter``, ...), with or without the "ipopt." prefix.
-    jit : compile the RK4 step and its derivatives to C first (a few times faster per iteration for
-        long experiments, at a compile time of tens of seconds).
+    jit : compile the RK4 step, its sensitivities and the per-sample least-squares pieces to C (about
+        ten times faster per iteration; the first compilation of a model takes some seconds, later
+        estimations and processes load the cached libraries, see :func:`compile_cache`).
 
     Returns
     -------
