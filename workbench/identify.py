@@ -93,6 +93,7 @@ __all__ = [
     "estimate",
     "estimate_least_squares",
     "expected_covariance",
+    "compile_cache",
     "simulate",
     "validate",
     "fit_metrics",
