@@ -1160,10 +1160,16 @@ def expected_covariance(model: Model, experiments: Sequence[Experiment], params:
                   unit=True)
     _, JtJ = normal.normal_matrix(np.concatenate([theta, *x0s]))
     cov = sigma**2 * np.linalg.pinv(JtJ, hermitian=True)
-    # a direction without information (J'J singular) has no finite variance: the parameters in it get inf
-    values_, vectors = np.linalg.eigh(JtJ)
-    null = vectors[:, values_ <= 1e-12 * max(values_.max(), 0.0)]
-    blind = np.flatnonzero(np.any(np.abs(null[:theta.size]) > 1e-6, axis=1))
+    # directions without information (J'J singular to rounding, judged on the Jacobi-scaled matrix
+    # so that units do not matter) have no finite variance: the parameters in them get inf
+    diagonal = np.diag(JtJ).copy()
+    seen = diagonal > 0
+    root = np.sqrt(diagonal[seen])
+    eigenvalues, vectors = np.linalg.eigh(JtJ[np.ix_(seen, seen)] / np.outer(root, root))
+    null = vectors[:, eigenvalues <= JtJ.shape[0] * np.finfo(float).eps * eigenvalues.max()]
+    blind = ~seen
+    blind[np.flatnonzero(seen)[np.any(np.abs(null) > 1e-6, axis=1)]] = True
+    cov[blind, :] = cov[:, blind] = np.nan
     cov[blind, blind] = np.inf
     return cov[:theta.size, :theta.size]
 
