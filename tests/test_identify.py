@@ -274,3 +274,13 @@ def test_compiled_estimate_equals_virtual_machine(msd):
     assert compiled.status == plain.status == "solved"
     np.testing.assert_allclose(list(compiled.estimates.values()), list(plain.estimates.values()), rtol=1e-9)
     np.testing.assert_allclose(list(compiled.stderr.values()), list(plain.stderr.values()), rtol=1e-7)
+
+
+def test_a_diverged_estimate_has_no_covariance_but_a_record(msd):
+    from workbench import identify
+
+    exp = experiment(msd, TRUTH, samples=100)
+    problem = identify._Problem(msd, [exp], list(TRUTH), fixed=None, bounds=None, free_x0=False, weights=None,
+                                decimate=1, integrator="rk4", substeps=1)
+    cov, cost, _ = identify._covariance(problem, np.array([1e300, 1.0, 1e-300]), [])
+    assert np.all(np.isnan(cov)) and not np.isfinite(cost)

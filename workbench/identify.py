@@ -995,6 +995,8 @@ def _covariance(problem: _Problem, theta: np.ndarray, x0s: list[np.ndarray], com
     x0 = np.concatenate(x0s) if x0s else np.zeros(0)
     cost, JtJ = normal.normal_matrix(np.concatenate([theta, x0]))
     dof = max(problem.residual_count - JtJ.shape[0], 1)
+    if not (np.isfinite(cost) and np.all(np.isfinite(JtJ))):  # a start that diverged: no covariance
+        return np.full((n, n), np.nan), cost, dof
     cov = cost / dof * np.linalg.pinv(JtJ)
     return cov[:n, :n], cost, dof
 
