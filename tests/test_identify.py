@@ -267,13 +267,19 @@ def test_expected_covariance_of_a_parameter_without_effect():
         expected_covariance(model, [Experiment(exp.t, exp.u, exp.y)], ["a"], 0.01)
 
 
-def test_compiled_estimate_equals_virtual_machine(msd):
+def test_compiled_estimate_equals_virtual_machine(msd, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # CasADi's jit would write its scratch sources here: they go to the cache
+    monkeypatch.setenv("WORKBENCH_CACHE", str(tmp_path / "cache"))
+    from workbench import identify
+
+    monkeypatch.setattr(identify, "_COMPILED", {})  # compile afresh in this process
     exps = [experiment(msd, TRUTH, seed=s, noise=1e-3, name=f"e{s}") for s in range(2)]
     plain = estimate(msd, exps, params=list(TRUTH), bounds=BOUNDS, method="single_shooting")
     compiled = estimate(msd, exps, params=list(TRUTH), bounds=BOUNDS, method="single_shooting", jit=True)
     assert compiled.status == plain.status == "solved"
     np.testing.assert_allclose(list(compiled.estimates.values()), list(plain.estimates.values()), rtol=1e-9)
     np.testing.assert_allclose(list(compiled.stderr.values()), list(plain.stderr.values()), rtol=1e-7)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cache"]
 
 
 def test_a_diverged_estimate_has_no_covariance_but_a_record(msd):

@@ -595,8 +595,15 @@ def _jitted(fun: ca.Function) -> ca.Function:
     key = "jit " + hashlib.sha256(fun.serialize().encode()).hexdigest()
     if key not in _COMPILED:
         args = fun.sx_in()
-        _COMPILED[key] = ca.Function(f"{fun.name()}_jit", args, fun.call(args), fun.name_in(), fun.name_out(),
-                                     _JIT_OPTIONS)
+        scratch = compile_cache() / "jit"  # CasADi's jit writes its sources to its temporary work directory,
+        scratch.mkdir(parents=True, exist_ok=True)  # by default the current one: keep the user's folder clean
+        previous = ca.GlobalOptions.getTempWorkDir()
+        ca.GlobalOptions.setTempWorkDir(str(scratch) + os.sep)
+        try:
+            _COMPILED[key] = ca.Function(f"{fun.name()}_jit", args, fun.call(args), fun.name_in(), fun.name_out(),
+                                         _JIT_OPTIONS)
+        finally:
+            ca.GlobalOptions.setTempWorkDir(previous)
     return _COMPILED[key]
 
 
