@@ -11,8 +11,8 @@ through ctypes and run on the same problems as the Python allocator (``solvers.a
   problem each call: factorisations and cold start included), beside the Python path's time
   (``AllocationResult.solve_time``, the solver's own time, and the whole ``allocate`` call).
 
-The thesis ran its C implementations at 1 kHz on the plant (8.3.4, 8.5.3); the goals here are at most
-1 us for EPA at hover size (4 x 3) and 3 us at (10, 5) for attainable v.
+The thesis ran its C implementations at 1 kHz on the plant (8.3.4, 8.5.3); the report gives the slowest
+cell of EPA at hover size (4 x 3) and at (10, 5) for attainable v.
 
 The hover controller in C (:func:`write_hover_controller`): the generated B_u(x) and a(x) of the
 hover model, an LQR (2.44)-(2.51) on the virtual accelerations v and the generated EPA allocating
@@ -35,7 +35,7 @@ from workbench.qp import Status
 NAME = "embedded-verify"
 KINDS = ("interior", "boundary", "unattainable")
 TOLERANCE = {"double": 1e-9, "float": 1e-4}
-GOALS_US = {("epa", 4, 3): 1.0, ("epa", 10, 5): 3.0}
+SLOWEST_CELLS = (("epa", 4, 3), ("epa", 10, 5))
 
 
 @dataclass
@@ -306,7 +306,7 @@ def summarize(records: list[dict], config: Config) -> dict:
             timing.append({"method": method, "m x k": f"{m} x {k}", "v": kind, "C solve [us]": c_us,
                            "Python solve_time [us]": py_us, "Python allocate() [us]": call_us,
                            "Python / C": py_us / c_us})
-    for (method, m, k), goal in GOALS_US.items():
+    for method, m, k in SLOWEST_CELLS:
         if not timing:
             break
         kinds = ("interior", "boundary", "unattainable") if (m, k) == (4, 3) else ("interior", "boundary")
@@ -314,8 +314,8 @@ def summarize(records: list[dict], config: Config) -> dict:
                  if (method, m, k, kind, "double") in cells and cells[(method, m, k, kind, "double")]["c"]]
         if times:
             worst = max(times)
-            notes.append(f"Goal C {method.upper()} at {m} x {k} ({', '.join(kinds)}) <= {goal:g} us per call: "
-                         f"{'met' if worst <= goal else 'missed'} (slowest cell median {worst:.2f} us).")
+            notes.append(f"C {method.upper()} at {m} x {k} ({', '.join(kinds)}): slowest cell median "
+                         f"{worst:.2f} us per call.")
     notes.append("C times are measured in C (clock_gettime, median of 51 samples of 5 calls of a new problem: "
                  "factorisations and a cold start included); Python times are AllocationResult.solve_time and "
                  "the whole allocate() call, on the same problems in the same process. The machine was shared "

@@ -36,16 +36,15 @@ from workbench.qp import Status
 
 NAME = "hover-allocator-speed"
 
-#: Methods with a per-call goal of the hover loop (<= GOAL_US median) and the others measured beside them.
-GOAL_METHODS = ("WPINV", "RPINV", "ERPINV12", "ERPINV23", "ERPINV13", "WLS", "EPA")
-GOAL_US = 15.0
+#: The methods with a stateful fast path, and NINV measured beside them.
+FAST_METHODS = ("WPINV", "RPINV", "ERPINV12", "ERPINV23", "ERPINV13", "WLS", "EPA")
 
 
 @dataclass
 class Config:
     t_record: float = 2.0
     scenarios: list[str] = field(default_factory=lambda: ["sine", "square"])
-    methods: list[str] = field(default_factory=lambda: [*GOAL_METHODS, "NINV"])
+    methods: list[str] = field(default_factory=lambda: [*FAST_METHODS, "NINV"])
     passes: int = 4
     sine_amplitude_deg: list[float] = field(default_factory=lambda: [15.0, 15.0, 30.0])
     sine_period: float = 8.0
@@ -162,8 +161,6 @@ def summarize(records: list[dict], config: Config) -> dict:
                      "one-shot median [us]": round(o["median_us"], 1), "one-shot p99 [us]": round(o["p99_us"], 1),
                      "one-shot / stateful": round(o["median_us"] / s["median_us"], 2),
                      "status check median [us]": round(c["median_us"], 2),
-                     f"goal <= {GOAL_US:g} us": ("met" if s["median_us"] <= GOAL_US else "missed")
-                     if rec["method"] in GOAL_METHODS else "-",
                      "statuses": ", ".join(f"{k} {n}" for k, n in sorted(rec["statuses"].items())),
                      "calls": s["calls"]})
     notes = [f"Replayed {config.t_record:g} s of each method's own 1 kHz loop per scenario, {config.passes - 1} timed "

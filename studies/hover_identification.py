@@ -499,9 +499,9 @@ def _coverage_note(record: dict) -> str:
     inside = [n for n, (lo, hi) in intervals.items() if lo <= TRUTH[n] <= hi]
     share = len(inside) / len(intervals)
     outside = sorted(set(intervals) - set(inside))
+    tail = f"; outside: {', '.join(outside)}." if outside else "."
     return (f"Noisy, quantised data: the truth lies inside the 95 % interval for {len(inside)} of {len(intervals)} "
-            f"parameters ({100 * share:.0f} %; goal >= 90 %)" + (f"; outside: {', '.join(outside)}." if outside
-                                                                  else "."))
+            f"parameters ({100 * share:.0f} %; intervals true to the data's noise hold it for about 95 %)" + tail)
 
 
 def _shooting_rows(records: list[dict]) -> list[dict]:

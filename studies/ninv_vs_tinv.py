@@ -15,7 +15,7 @@ timed cold, online selection and whole call as medians of ``repeats`` calls) and
 
 "Equal" means |p_NINV - p_TINV| <= ``equal_tol``; the average difference where TINV is better is in
 percentage points of the volume ratio (4.1). Whether a faithful NINV (the best vertex matrix (4.15))
-can reach the goal "p_NINV >= p_TINV in 95 % of the cases" depends on how often the best
+can match TINV (p_NINV >= p_TINV) in a given share of the cases depends on how often the best
 generalized inverse is no vertex matrix: with ``refine`` each case also runs a local ascent of (4.1)
 from the NINV matrix (``normalized_inverse(..., refine=True)``, our addition beyond the thesis);
 any ratio above NINV's (refined, literal or strong TINV) proves that the optimum of that case is no
@@ -407,12 +407,12 @@ def _example_rows(records: list[dict]) -> list[dict]:
 
 
 def _goal_note(records: list[dict], tol: float) -> str:
-    """The 95 % goal in numbers: NINV against both baselines, and how often no vertex matrix is optimal."""
+    """NINV against both baselines in numbers, and how often no vertex matrix is optimal."""
     ninv = np.array([r["ratio_ninv"] for r in records])
     share = {name: 100.0 * float((ninv >= np.array([r[f"ratio_tinv_{name}"] for r in records]) - tol).mean())
              for name in BASELINES}
     gap = np.array([_best_known(r) for r in records]) - ninv
-    text = (f"Goal 'p_NINV >= p_TINV in 95 % of the cases': p_NINV >= p_TINV - {tol:g} in {share['literal']:.1f} % "
+    text = (f"p_NINV >= p_TINV - {tol:g} in {share['literal']:.1f} % "
             f"of {len(records)} cases against the thesis-literal TINV, {share['strong']:.1f} % against the strong "
             "TINV. In "
             f"{100.0 * float((gap > tol).mean()):.1f} % of the cases some generalized inverse found here beats the "
@@ -422,8 +422,8 @@ def _goal_note(records: list[dict], tol: float) -> str:
         grid_gap = np.array([r["ratio_grid"] - r["ratio_ninv"] for r in grid])
         text += (f"; for k = 2, m = 3 the optimum over all generalized inverses (grid) beats NINV in "
                  f"{100.0 * float((grid_gap > tol).mean()):.1f} % of {len(grid)} cases")
-    return text + (". A faithful NINV (the best vertex matrix) cannot reach 95 % against a TINV that finds the "
-                   "optimum whenever that share exceeds 5 %.")
+    return text + (". A faithful NINV (the best vertex matrix) falls short of a TINV that finds the optimum in "
+                   "at least that share of the cases.")
 
 
 def summarize(records: list[dict], config: Config) -> dict:
@@ -450,11 +450,11 @@ def summarize(records: list[dict], config: Config) -> dict:
         figures["fig_4_11_example_2"] = _figure_4_11(examples[2])
     if random:
         notes.append(_goal_note(random, config.equal_tol))
-    goal = [r["timing"]["ninv_online"] for r in random if r["k"] == 3 and r["m"] == 9]
-    if goal:
-        notes.append(f"NINV online selection at k = 3, m = 9: median {1e3 * np.median(goal):.3f} ms, "
-                     f"max {1e3 * np.max(goal):.3f} ms over {len(goal)} cases (goal <= 1 ms; the thesis' whole "
-                     f"NINV took 49.5 s there).")
+    online = [r["timing"]["ninv_online"] for r in random if r["k"] == 3 and r["m"] == 9]
+    if online:
+        notes.append(f"NINV online selection at k = 3, m = 9: median {1e3 * np.median(online):.3f} ms, "
+                     f"max {1e3 * np.max(online):.3f} ms over {len(online)} cases (a 1 kHz loop has 1 ms per "
+                     f"step; the thesis' whole NINV took 49.5 s there).")
     notes.append(f"Equal: |p_NINV - p_TINV| <= {config.equal_tol:g}; differences in percentage points (pp) of the "
                  "volume ratio (4.1). NINV keeps WPINV (W = diag(1/umax)) when no vertex candidate beats it "
                  "(section 4.4.3). TINV literal: Ba = first k independent columns, start (2.8b) with W = I, "

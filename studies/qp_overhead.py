@@ -27,7 +27,7 @@ Reported: medians of ``Solution.solve_time`` (perf_counter around the solver's s
 of the whole call, ours and native, and of the per-case difference ours - native: the adapter
 overhead. CPU time rather than wall time because
 on a shared machine the wall time of a call includes the time the process waited for a core (the
-wall times are kept in the records). Goal: overhead <= max(2 us, 10 % of the solver's solve time).
+wall times are kept in the records). Acceptable: overhead <= max(2 us, 10 % of the solver's solve time).
 The native sides use the adapter's documented default options and the same dense -> CSC
 conversions; qpOASES' licence banner is silenced on both sides. Default configuration: the issue's
 200 cases, except ``case_limits`` for the millisecond solvers, so that it runs in ~1-2 minutes.
@@ -490,11 +490,12 @@ def run_task(spec: dict) -> dict:
 
 
 def _limit(solve: float) -> float:
-    """The issue's goal for the overhead: 2 us or 10 % of the solver's solve time, whichever is larger."""
+    """The acceptable overhead: 2 us or 10 % of the solver's solve time, whichever is larger (less than a
+    closed loop at 1 kHz would notice, and small against the solve)."""
     return max(2e-6, 0.1 * solve)
 
 
-def _goal(overhead: float, solve: float) -> str:
+def _within(overhead: float, solve: float) -> str:
     return "yes" if overhead <= _limit(solve) else "no"
 
 
@@ -510,12 +511,12 @@ def summarize(records: list[dict], config: Config) -> dict:
         rows.append({"m": r["m"], "k": r["k"], "solver": r["solver"], "solved": f"{r['solved']}/{r['cases']}",
                      "solve_us": _us(t["solve"]), "setup_us": _us(t["setup"]), "ours_us": _us(t["ours"]),
                      "native_us": _us(t["native"]), "overhead_us": _us(t["diff"]),
-                     "limit_us": _us(_limit(t["solve"])), "goal": _goal(t["diff"], t["solve"])})
+                     "limit_us": _us(_limit(t["solve"])), "within limit": _within(t["diff"], t["solve"])})
         session_rows.append({"m": r["m"], "k": r["k"], "solver": r["solver"],
                              "iterations": round(r["session_mean_iterations"], 1), "solve_us": _us(t["s_solve"]),
                              "ours_us": _us(t["s_ours"]),
                              "native_us": _us(t["s_native"]), "overhead_us": _us(t["s_diff"]),
-                             "limit_us": _us(_limit(t["s_solve"])), "goal": _goal(t["s_diff"], t["s_solve"])})
+                             "limit_us": _us(_limit(t["s_solve"])), "within limit": _within(t["s_diff"], t["s_solve"])})
     notes = [
         f"{config.cases} random allocation QPs per size (fewer for {config.case_limits}: see 'solved'), "
         f"form {config.form!r}, seed {config.seed}; medians. "
@@ -523,7 +524,7 @@ def summarize(records: list[dict], config: Config) -> dict:
         "conversion and setup); ours/native = CPU time (time.thread_time) of the whole call, which a "
         "busy machine does not inflate (wall times are in the records); overhead = median over cases of "
         "ours - native. "
-        "Goal: overhead <= limit = max(2 us, 10 % of solve).",
+        "Within limit: overhead <= limit = max(2 us, 10 % of solve).",
         f"Session: QPSolver built once per case, then {config.steps} updates of v (b_eq in (6.2), g in (6.1)), each "
         "update + solve; native = the solver's own update + solve on the same data, with the same solver "
         "calls. quadprog: both sides keep C built and rewrite the changed block of b (or a); clarabel: its "

@@ -55,7 +55,7 @@ def test_run_task_and_summarize_on_a_small_configuration():
     assert set(summary["tables"]) == {"solve_qp: one-shot", "QPSolver: update + solve"}
     rows = summary["tables"]["solve_qp: one-shot"]
     assert [r["solver"] for r in rows] == ["daqp", "quadprog", "qpoases"]
-    assert all(r["goal"] in ("yes", "no") for r in rows)
+    assert all(r["within limit"] in ("yes", "no") for r in rows)
     fig, data = summary["figures"]["qp_overhead_times"]
     assert isinstance(fig, matplotlib.figure.Figure) and len(data) == 6
     assert summary["notes"]

@@ -1,5 +1,5 @@
 """The per-call benchmark script studies/hover_allocator_speed.py at a tiny size: it records a loop, replays
-it through both paths and reports the goal per method."""
+it through both paths and reports both per method."""
 
 import json
 
@@ -19,7 +19,8 @@ def test_benchmark_records_replays_and_reports():
         assert sum(rec["statuses"].values()) == 50
     assert records[1]["allocator"] == "NINVAllocator"
     rows = bench.summarize(records, cfg)["tables"]["CPU time per allocator call, hover loop replayed"]
-    assert rows[0]["goal <= 15 us"] in ("met", "missed") and rows[1]["goal <= 15 us"] == "-"
+    assert [row["method"] for row in rows] == ["RPINV", "NINV"]
+    assert all(row["stateful median [us]"] > 0 and row["one-shot median [us]"] > 0 for row in rows)
     with pytest.raises(InvalidValueError, match="passes"):
         list(bench.tasks(bench.Config(passes=1)))
     with pytest.raises(InvalidValueError, match="TA"):

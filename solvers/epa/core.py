@@ -4,7 +4,7 @@ Why numba and not a C99 extension: numba is a binary wheel (no compiler needed o
 machine, nothing to build at install time) and ``cache=True`` keeps the one-time compilation
 (about 20 s) out of every later process (about 0.5 s to load). Measured here: the dispatch of a
 jitted call costs about 60 ns an argument (0.35 us with 6, 0.69 with 12, 1.06 with 18; epa_core takes
-13); the whole ``solve_qp`` call of a new (10, 5) problem is about 8-9 us, within the 10 us goal, so a
+13); the whole ``solve_qp`` call of a new (10, 5) problem is about 8-9 us, so a
 C core (whose ctypes/CPython call would also cost about a microsecond) was not needed; it was not
 built or measured.
 
