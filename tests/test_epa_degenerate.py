@@ -80,3 +80,24 @@ def test_semidefinite_h_stays_a_named_error():
     qp = QP(np.diag([1.0, 0.0, 1e6]), [0.0, 1.0, 0.0], lb=-np.ones(3), ub=np.ones(3))
     with pytest.raises(NotConvexError, match="positive definite"):
         solve_qp(qp, "epa")
+
+
+def test_an_infeasible_claim_on_a_feasible_ill_conditioned_qp_is_resolved_at_a_tighter_progress_stop():
+    """Corpus QP 274 (ill-conditioned H, equalities and an inequality, feasible): the core's minimum-
+    progress stop ends short of feasibility and claims "infeasible"; the backend's confirming re-solve
+    reaches the optimum of an independent solver."""
+    from problems.qp_corpus import qp_item
+
+    qp = QP(**qp_item(0, 274, truth=False).fields())
+    sol = solve_qp(qp, "epa", presolve=False)
+    assert sol.status == "solved" and sol.info["first_status"] == "infeasible"
+    ref = solve_qp(qp, "clarabel")
+    assert ref.status == "solved"
+    assert abs(qp.objective(sol.x) - qp.objective(ref.x)) <= 1e-6 * max(1.0, abs(qp.objective(ref.x)))
+
+
+def test_a_truly_infeasible_qp_keeps_its_claim_after_the_confirming_resolve():
+    qp = QP(np.eye(2), np.zeros(2), A_in=np.array([[1.0, 1.0], [-1.0, -1.0]]), b_in=np.array([-1.0, -1.0]),
+            lb=-5 * np.ones(2), ub=5 * np.ones(2))
+    sol = solve_qp(qp, "epa")
+    assert sol.status == "infeasible" and "first_status" not in sol.info

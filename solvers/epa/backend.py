@@ -76,7 +76,7 @@ class EPABackend:
         (:func:`independent_rows`)."""
         start = time.perf_counter()
         try:
-            return self._solve(qp, options, start)
+            return self._confirmed(self._solve(qp, options, start), qp, options, start)
         except NotConvexError:
             d = jacobi_scaling(qp.H) if qp.A_in.shape[0] == 0 else None
             if d is None:  # not positive, not badly scaled, or with general inequalities (see above)
@@ -84,6 +84,21 @@ class EPABackend:
             return _unscaled(self._solve(_jacobi_scaled(qp, d), options, start), d, qp)
         except RankError:
             return self._solve_independent(qp, options, start)
+
+    def _confirmed(self, sol: Solution, qp: QP, options: dict, start: float) -> Solution:
+        """``sol``, unless it claims "infeasible" for a QP with equality or general inequality rows and a
+        re-solve at CONFIRM_PROGRESS_TOL solves it. The minimum-progress stop measures progress
+        in the nullspace coordinates, so on an ill-conditioned H it can end a feasible QP's exterior path
+        short of feasibility (6.8e8-conditioned corpus QPs); only such claims pay the second solve."""
+        if sol.status is not Status.INFEASIBLE or not (qp.A_eq.shape[0] or qp.A_in.shape[0]) \
+                or options.get("progress_tol", 1.0) <= CONFIRM_PROGRESS_TOL:
+            return sol
+        retry = self._solve(qp, {**options, "progress_tol": CONFIRM_PROGRESS_TOL}, start)
+        if retry.status is not Status.SOLVED:  # confirmed, or no better answer: the first claim stands
+            return sol
+        info = {**retry.info, "first_status": "infeasible"}
+        return Solution(retry.x, retry.status, sol.iterations + retry.iterations, time.perf_counter() - start,
+                        retry.setup_time, "epa", retry.raw, info, None, qp)
 
     def _solve(self, qp: QP, options: dict, start: float) -> Solution:
         if not options:
@@ -117,6 +132,9 @@ class EPABackend:
     def session(self, qp: QP, **options) -> EPASession:
         return EPASession(qp, **options)
 
+
+#: The minimum-progress tolerance of the re-solve that confirms an "infeasible" claim (:meth:`EPABackend._confirmed`).
+CONFIRM_PROGRESS_TOL = 1e-13
 
 #: Relative tolerances of :func:`independent_rows`: a row of A_eq is dependent when its pivot in the
 #: rank-revealing QR is below DEPENDENT_ROW_TOL of the largest; the dropped rows are consistent when
