@@ -7,15 +7,8 @@ import pytest
 
 from problems.ca_sets import random_cases
 from solvers import allocate
-from solvers.embedded.cbind import CPinv
+from solvers.embedded.cbind import CPinv, python_status_in_c_terms
 from workbench.errors import RankError
-from workbench.qp import Status
-
-
-def c_status(py):
-    """The status the C mirror gives for a Python result: its own rule has no "inexact" (a miss without a
-    certificate) and no certificates, so every miss is "infeasible" there."""
-    return Status.INFEASIBLE if py.status is Status.INEXACT else py.status
 
 
 @pytest.mark.parametrize("method", ["wpinv", "rpinv", "erpinv"])
@@ -28,7 +21,7 @@ def test_c_pinv_family_matches_python(method, m, k):
             py = allocate(p, case.v, method=method)
             c.set_problem(p.W, p.B, p.umin, p.umax, up=p.up)
             u, status = c.solve(case.v)
-            assert status == c_status(py)
+            assert status == python_status_in_c_terms(py, method)
             np.testing.assert_allclose(u, py.u, atol=1e-11)
 
 
@@ -40,7 +33,7 @@ def test_c_erpinv_with_a_priority_list():
         py = allocate(p, case.v, method="erpinv", priority=[2, 0])
         c.set_problem(p.W, p.B, p.umin, p.umax)
         u, status = c.solve(case.v)
-        assert status == c_status(py)
+        assert status == python_status_in_c_terms(py, "erpinv")
         np.testing.assert_allclose(u, py.u, atol=1e-11)
         transformed += py.info["transformed_steps"] > 0
     assert transformed >= 5  # the priority steps were exercised
@@ -53,7 +46,7 @@ def test_c_pinv_float_build_and_rank_error():
         c.set_problem(p.W, p.B, p.umin, p.umax)
         u, status = c.solve(case.v)
         py = allocate(p, case.v, method="rpinv")
-        assert status == c_status(py)
+        assert status == python_status_in_c_terms(py, "rpinv")
         assert np.abs(u - py.u).max() <= 1e-4 * max(1.0, np.abs(py.u).max())
     B = np.ones((5, 10))
     c.set_problem(np.eye(10), B, -np.ones(10), np.ones(10))

@@ -7,14 +7,7 @@ import pytest
 
 from problems.ca_sets import random_cases
 from solvers import allocate, make_allocator
-from solvers.embedded.cbind import CWLS
-from workbench.qp import Status
-
-
-def c_status(py):
-    """The status the C mirror gives for a Python result: its "solved" is the converged (6.1) optimum without
-    the gamma certificate, where Python says "inexact" when that optimum misses v beyond the tolerance."""
-    return Status.SOLVED if py.status is Status.INEXACT else py.status
+from solvers.embedded.cbind import CWLS, python_status_in_c_terms
 
 
 @pytest.mark.parametrize("m, k", [(4, 3), (10, 5)])
@@ -26,7 +19,7 @@ def test_c_wls_matches_python(m, k):
             py = allocate(p, case.v, method="wls")
             c.set_problem(p.Wu, p.Wv, p.gamma, p.B, p.umin, p.umax, up=p.up)
             u, status = c.solve(case.v)
-            assert status == c_status(py)
+            assert status == python_status_in_c_terms(py, "wls")
             np.testing.assert_allclose(u, py.u, atol=1e-10)
             assert (u >= p.umin).all() and (u <= p.umax).all()
 
@@ -41,7 +34,7 @@ def test_c_wls_hot_start_follows_the_python_allocator():
         v = case.v * np.cos(0.15 * step)
         r = py(v)
         u, status = c.solve(v)
-        assert status == c_status(r)
+        assert status == python_status_in_c_terms(r, "wls")
         assert c.iterations == r.iterations
         np.testing.assert_allclose(u, r.u, atol=1e-10)
 

@@ -15,15 +15,14 @@ def test_calls_run_in_turn_and_each_time_is_the_median_of_its_rounds():
     assert len(times) == 3 and all(t >= 0 for t in times)
 
 
-def test_a_slow_round_does_not_move_the_median():
-    rounds = iter([0.0, 0.02, 0.0])
+def test_a_slow_round_does_not_move_the_median(monkeypatch):
+    """A fake clock: the call's second round takes 20 ms, the others 1 ms; the median is 1 ms."""
+    from studies import timing
 
-    def call():
-        import time
-        time.sleep(next(rounds))
-
-    _, (t,) = timed_in_turn([call], repeats=3)
-    assert t < 0.015
+    ticks = iter([0.0, 0.001, 1.0, 1.020, 2.0, 2.001])
+    monkeypatch.setattr(timing.time, "perf_counter", lambda: next(ticks))
+    _, (t,) = timed_in_turn([lambda: None], repeats=3)
+    assert t == pytest.approx(0.001)
 
 
 @pytest.mark.parametrize("repeats", [0, -1, 1.5])

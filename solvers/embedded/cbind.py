@@ -19,6 +19,7 @@ import numpy as np
 from solvers.embedded.generate import build_library
 from solvers.epa.options import STATUS_NAMES, EPAOptions, infeasible_code
 from workbench.errors import DimensionError, InvalidValueError, NotConvexError, RankError, WorkbenchError
+from workbench.qp import Status
 
 __all__ = ["CEPA", "CPinv", "CWLS", "c_status"]
 
@@ -34,6 +35,16 @@ def c_status(code: int, method: str):
     if code == 11:
         raise RankError(f"{method}: B: expected full row rank")
     raise WorkbenchError(f"{method}: C code returned status {code}")
+
+
+def python_status_in_c_terms(py, method: str):
+    """The status the C code gives for the Python result ``py`` of ``method``: the C allocators report
+    their method's own claim and have no attainability certificate, so where Python says "inexact" (u
+    misses v and unattainability was not shown) C's pseudoinverses say "infeasible" (they saturated)
+    and C's WLS "solved" (it met its optimality conditions at the finite gamma)."""
+    if py.status is not Status.INEXACT:
+        return py.status
+    return Status.SOLVED if method == "wls" else Status.INFEASIBLE
 
 
 def _real(precision: str):
