@@ -22,6 +22,11 @@ previous result is freed inside its next timed call, see :func:`_timed`):
   public API (``osqp.OSQP``, a CasADi conic Function called with arrays); the adapter calls OSQP's
   C extension object and CasADi's ``Function.buffer()``, hence negative overheads there.
 
+* the post-solve check (``check_solvers``, default DAQP): the same closed-loop steps, update of v
+  and ``QPSolver.solve``, against update and the backend session's own solve (the check of
+  :func:`workbench.qp.checked` bypassed), in blocks interleaved on one session: the cost of the
+  check per step, CPU time, median of the paired differences (:func:`check_ab`).
+
 Reported: medians of ``Solution.solve_time`` (perf_counter around the solver's solve call) and
 ``setup_time`` (one-shot only: a session solve reports 0), of the CPU time (``time.thread_time``)
 of the whole call, ours and native, and of the per-case difference ours - native: the adapter
@@ -66,6 +71,12 @@ class Config:
     #: default False times the interface alone (``presolve=False``): the native side has no presolve,
     #: and the presolve's cost on a new QP (~0.05-0.2 ms) is reported by qp-robustness
     presolve_defaults: bool = False
+    #: the A/B of the post-solve check: for these solvers, the same closed-loop steps (update of v +
+    #: ``QPSolver.solve``) timed with the check and with it bypassed, interleaved block by block
+    check_solvers: list[str] = field(default_factory=lambda: ["daqp"])
+    check_cases: int = 20  # cases per size in the A/B
+    check_repeats: int = 20  # blocks per side and case (which side runs first alternates)
+    check_block: int = 50  # closed-loop steps per timed block
 
 
 def tasks(config: Config) -> Iterable[dict]:
@@ -74,7 +85,15 @@ def tasks(config: Config) -> Iterable[dict]:
             cases = min(int(config.cases), int(config.case_limits.get(solver, config.cases)))
             yield {"id": f"{solver}-m{m}-k{k}-{config.form}", "solver": solver, "m": int(m), "k": int(k),
                    "cases": cases, "steps": int(config.steps), "form": config.form,
-                   "seed": int(config.seed), "presolve": None if config.presolve_defaults else False}
+                   "seed": int(config.seed), "presolve": None if config.presolve_defaults else False,
+                   "check_ab": _check_ab_spec(config, solver, cases)}
+
+
+def _check_ab_spec(config: Config, solver: str, cases: int) -> dict | None:
+    if solver not in config.check_solvers:
+        return None
+    return {"cases": min(int(config.check_cases), cases), "repeats": int(config.check_repeats),
+            "block": int(config.check_block)}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -448,6 +467,63 @@ def _update_g_and_solve(session: QPSolver, value):
 _UPDATE_AND_SOLVE = {"b_eq": _update_b_eq_and_solve, "g": _update_g_and_solve}
 
 
+# The A/B of the post-solve check: a block of closed-loop steps (update with a literal keyword, then
+# solve) through ``QPSolver.solve`` (checked) or through the backend session's own solve, which
+# ``QPSolver.solve`` wraps (the check bypassed). Both sides bind the solve method once, so the only
+# difference between them is the check (with its call of QPSolver.solve).
+def _block_b_eq(session: QPSolver, solve, values: list) -> None:
+    for value in values:
+        session.update(b_eq=value)
+        sol = solve()  # noqa: F841 - rebound per step, as a loop does
+    return None
+
+
+def _block_g(session: QPSolver, solve, values: list) -> None:
+    for value in values:
+        session.update(g=value)
+        sol = solve()  # noqa: F841
+    return None
+
+
+_BLOCK = {"b_eq": _block_b_eq, "g": _block_g}
+
+
+def check_ab(spec: dict) -> dict:
+    """Per-step CPU time of closed-loop steps with the post-solve check and with it bypassed, at
+    ``spec``'s solver and size: for each of ``check_ab["cases"]`` cases, one session, a sequence of
+    ``block`` moves of v, then ``repeats`` pairs of blocks (the same steps on the same session: each
+    block ends at the last v, so both sides start from the same state), which side runs first
+    alternating. Returns the medians over the blocks (per step) and the median of the paired
+    differences checked - bypassed, and how many checked steps were "solved"."""
+    ab = spec["check_ab"]
+    solver, m, k, form = spec["solver"], spec["m"], spec["k"], spec["form"]
+    rng = np.random.default_rng((spec["seed"], m, k, 7))
+    on, off, diff = [], [], []
+    solved = steps = 0
+    for case in random_cases(spec["seed"], m, k, ab["cases"]):
+        qp = case.problem.to_qp(case.v, form=form)
+        sequence = _sequence(case, qp, form, ab["block"], rng)
+        changed, values = sequence[0][0], [value for _, _, value in sequence]
+        session = QPSolver(solver, qp)
+        block = _BLOCK[changed]
+        for value in values:  # warm-up pass (compiles the check, fills the caches); counts statuses
+            session.update(**{changed: value})
+            solved += session.solve().status == "solved"
+            steps += 1
+        sides = {True: session.solve, False: session._session_solve}
+        for r in range(ab["repeats"]):
+            times = {}
+            for checked in ((True, False) if r % 2 else (False, True)):
+                start = thread_time()
+                block(session, sides[checked], values)
+                times[checked] = (thread_time() - start) / len(values)
+            on.append(times[True])
+            off.append(times[False])
+            diff.append(times[True] - times[False])
+    return {"checked": float(np.median(on)), "bypassed": float(np.median(off)), "diff": float(np.median(diff)),
+            "blocks": len(diff), "block": ab["block"], "solved": int(solved), "steps": int(steps)}
+
+
 def run_task(spec: dict) -> dict:
     solver, m, k, form, steps = spec["solver"], spec["m"], spec["k"], spec["form"], spec["steps"]
     backend = get_backend(solver)
@@ -481,7 +557,8 @@ def run_task(spec: dict) -> dict:
             s_iterations.append(kept[0][0].iterations)
     timing = {key: float(np.median(values)) for key, values in t.items()}
     return {"id": spec["id"], "solver": solver, "m": m, "k": k, "form": form, "cases": spec["cases"],
-            "solved": int(solved), "session_mean_iterations": float(np.mean(s_iterations)), "timing": timing}
+            "solved": int(solved), "session_mean_iterations": float(np.mean(s_iterations)), "timing": timing,
+            "check": check_ab(spec) if spec.get("check_ab") else None}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -533,8 +610,28 @@ def summarize(records: list[dict], config: Config) -> dict:
         "~25 info fields per solve), hence negative overheads. qpoases native = a CasADi conic Function called with "
         "NumPy arrays; the adapter uses Function.buffer(), hence negative overheads.",
     ]
-    return {"tables": {"solve_qp: one-shot": rows, "QPSolver: update + solve": session_rows},
+    check_rows = [_check_row(r) for r in sorted(records, key=lambda r: (r["m"], order.get(r["solver"], 99)))
+                  if r.get("check")]
+    if check_rows:
+        notes.append(
+            f"Post-solve check: per case one session and {config.check_block} moves of v, then "
+            f"{config.check_repeats} pairs of blocks of those steps on {config.check_cases} cases per size: "
+            "update + QPSolver.solve (checked) against update + the backend session's own solve (the "
+            "check bypassed), interleaved, which side runs first alternating; CPU time per step, medians "
+            "over the blocks; check = median of the paired differences. 'solved' counts the checked "
+            "steps of a warm-up pass.")
+    tables = {"solve_qp: one-shot": rows, "QPSolver: update + solve": session_rows}
+    if check_rows:
+        tables["post-solve check: cost per closed-loop step"] = check_rows
+    return {"tables": tables,
             "figures": _figures(rows, session_rows), "notes": notes}
+
+
+def _check_row(record: dict) -> dict:
+    c = record["check"]
+    return {"m": record["m"], "k": record["k"], "solver": record["solver"], "solved": f"{c['solved']}/{c['steps']}",
+            "blocks": c["blocks"], "checked_us": round(1e6 * c["checked"], 2),
+            "bypassed_us": round(1e6 * c["bypassed"], 2), "check_us": round(1e6 * c["diff"], 2)}
 
 
 def _figures(rows: list[dict], session_rows: list[dict]) -> dict:
