@@ -44,7 +44,8 @@ def test_native_baselines_solve_the_same_problem(solver, form):
 
 
 def test_run_task_and_summarize_on_a_small_configuration():
-    config = study.Config(cases=3, sizes=[[6, 3]], solvers=["daqp", "quadprog", "qpoases"], steps=2)
+    config = study.Config(cases=3, sizes=[[6, 3]], solvers=["daqp", "quadprog", "qpoases"], steps=2,
+                          check_cases=2, check_repeats=2, check_block=5)
     records = [study.run_task(spec) for spec in study.tasks(config)]
     assert json.loads(json.dumps(records)) == records
     for record in records:
@@ -52,10 +53,34 @@ def test_run_task_and_summarize_on_a_small_configuration():
         assert set(record["timing"]) >= {"solve", "setup", "ours", "native", "diff", "s_ours", "s_native"}
         assert all(v > 0 for k, v in record["timing"].items() if "diff" not in k)
     summary = study.summarize(records, config)
-    assert set(summary["tables"]) == {"solve_qp: one-shot", "QPSolver: update + solve"}
+    assert set(summary["tables"]) == {"solve_qp: one-shot", "QPSolver: update + solve",
+                                      "post-solve check: cost per closed-loop step"}
+    [check] = summary["tables"]["post-solve check: cost per closed-loop step"]
+    assert check["solver"] == "daqp" and check["solved"] == "10/10" and check["blocks"] == 4
+    assert check["checked_us"] > 0 and check["bypassed_us"] > 0
     rows = summary["tables"]["solve_qp: one-shot"]
     assert [r["solver"] for r in rows] == ["daqp", "quadprog", "qpoases"]
     assert all(r["within limit"] in ("yes", "no") for r in rows)
     fig, data = summary["figures"]["qp_overhead_times"]
     assert isinstance(fig, matplotlib.figure.Figure) and len(data) == 6
     assert summary["notes"]
+
+
+def test_the_check_a_b_compares_the_checked_and_the_bypassed_step(monkeypatch):
+    """The A/B's two sides differ by the post-solve check only: the compiled check runs once per
+    checked step (the warm-up pass and every checked block) and never on the bypassed side."""
+    import solvers.qp.daqp as daqp_adapter
+
+    calls = []
+    real = daqp_adapter._CHECK or daqp_adapter.two_sided_check()
+
+    def counted(address, x):
+        calls.append(1)
+        return real(address, x)
+
+    monkeypatch.setattr(daqp_adapter, "_CHECK", counted)
+    config = study.Config(sizes=[[6, 3]], solvers=["daqp"], check_cases=1, check_repeats=4, check_block=3)
+    [spec] = study.tasks(config)
+    result = study.check_ab(spec)
+    assert result["blocks"] == 4 and result["steps"] == 3 and result["solved"] == 3
+    assert len(calls) == 3 + 4 * 3

@@ -480,7 +480,11 @@ class Session(Protocol):
 
     ``update`` gets the new (validated) QP and the names of the fields that changed. QPSolver
     passes a one-field change as the very set ``CHANGED_ONE[name]``, so that a session may take a
-    fast path by identity (``changed is CHANGED_ONE["b_eq"]``); any equal set must work as well."""
+    fast path by identity (``changed is CHANGED_ONE["b_eq"]``); any equal set must work as well.
+
+    A session may also offer ``checked_solve()``: its solve followed by the rules of
+    :func:`checked` for its current QP, in one call (DAQP's, whose check runs on the data it
+    holds); QPSolver.solve is then that method."""
 
     def update(self, qp: QP, changed: frozenset[str]) -> None: ...
 
@@ -901,10 +905,14 @@ class QPSolver:
         self.setup_time = time.perf_counter() - start
         self._session_update = self._session.update  # bound once
         self._session_solve = self._session.solve
+        checked_solve = getattr(self._session, "checked_solve", None)
+        if checked_solve is not None:  # the session solves and applies checked() in one call
+            self.solve = checked_solve
 
     def solve(self) -> Solution:
         """Solve with the current data; the result passes :func:`checked` (the case of a solved x,
-        the closed loop's, written out here: one compiled call on the shared packed constraints)."""
+        the closed loop's, written out here: one compiled call on the shared packed constraints).
+        For a session with ``checked_solve`` (see :class:`Session`), this is that method."""
         sol = self._session_solve()
         qp = self.qp
         if sol.status is _SOLVED:

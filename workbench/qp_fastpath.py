@@ -14,7 +14,11 @@ costs a measurable share. What is tuned for that lives here, and only here:
 * :func:`check_pack` and :func:`relative_violation`: the post-solve check of every "solved"
   (x finite, constraint violation relative to the data), one compiled call on a packed copy of the
   constraints that closed-loop snapshots share (the numerical rule is documented in
-  :data:`workbench.qp.RESIDUAL_TOL`).
+  :data:`workbench.qp.RESIDUAL_TOL`);
+* :class:`TwoSidedData` and :func:`two_sided_check`: the same check, to the last bit, on the data a
+  session holds in the two-sided form ``lower <= [x; A x] <= upper`` (DAQP's), reached through one
+  integer: a session that solves and checks in one call (``checked_solve``, see
+  :class:`workbench.qp.QPSolver`) pays ~0.3 us per closed-loop step at (10, 5) for it.
 
 The plain path is :mod:`workbench.qp`; tests/test_qp_fastpath.py checks that both validate and
 solve alike. This module knows the slots of :class:`workbench.qp.QP` and :class:`workbench.qp.Solution`.
@@ -28,9 +32,11 @@ from typing import Any
 
 import numba
 import numpy as np
+from numba.extending import intrinsic
 
 __all__ = ["all_finite", "maybe_not_finite", "solver_update", "solved", "check_pack", "relative_violation",
-           "vector_check", "UNCHANGED", "ONLY_G", "ONLY_B_EQ"]
+           "vector_check", "TwoSidedData", "two_sided_violation", "two_sided_check", "UNCHANGED", "ONLY_G",
+           "ONLY_B_EQ"]
 
 #: The byte of a native float64 that holds its sign and the 7 high exponent bits.
 _TOP_BYTE = 7 if sys.byteorder == "little" else 0
@@ -232,3 +238,116 @@ def relative_violation(pack, b_eq, x):  # pragma: no cover - compiled (tested th
         scale = max(scale, a)
         worst = max(worst, s - pack[row, n])
     return worst / max(scale, 1e-300)
+
+
+_MAX_FLOAT = 1.7976931348623157e308  # the largest finite float64: |v| <= it is False for NaN and inf
+
+
+class TwoSidedData:
+    """The constraints of a QP in the two-sided form ``lower <= [x; A x] <= upper`` (the first n
+    entries of lower / upper are the simple bounds, then one per row of A; an equality has
+    lower = upper, a one-sided row an infinite side, a row with both sides infinite is no
+    constraint), in one float64 buffer that a session writes its data into and keeps for its life:
+    ``buffer = [n, rows, A (rows x n, C order), upper (n + rows), lower (n + rows)]``.
+
+    A session whose solver takes this form (DAQP's ``A``, ``bupper``, ``blower``) builds its arrays
+    as the views :attr:`A`, :attr:`upper` and :attr:`lower`, so that the check of its solved x reads
+    the data the solver was given, updated in place by the session's own writes, through one
+    integer (:attr:`address`) instead of three array arguments (see :func:`two_sided_check`)."""
+
+    __slots__ = ("buffer", "A", "upper", "lower", "address")
+
+    def __init__(self, n: int, rows: int) -> None:
+        head = 2
+        self.buffer = np.zeros(head + rows * n + 2 * (n + rows))
+        self.buffer[0], self.buffer[1] = n, rows
+        start = head + rows * n
+        self.A = self.buffer[head:start].reshape(rows, n)
+        self.upper = self.buffer[start:start + n + rows]
+        self.lower = self.buffer[start + n + rows:]
+        self.address = self.buffer.ctypes.data
+
+
+@intrinsic
+def _float64_pointer(typingctx, address):  # pragma: no cover - compiled
+    """The float64 pointer held in the integer ``address``."""
+    if not isinstance(address, numba.types.Integer):
+        return None
+    signature = numba.types.CPointer(numba.types.float64)(address)
+
+    def codegen(context, builder, sig, args):
+        return builder.inttoptr(args[0], context.get_value_type(sig.return_type))
+
+    return signature, codegen
+
+
+@numba.njit(cache=True, error_model="numpy")
+def two_sided_violation(buffer, x):  # pragma: no cover - compiled (tested through QPSolver)
+    """:func:`relative_violation` of ``x`` for the constraints in a :class:`TwoSidedData` buffer:
+    the largest violation ``max(lower - [x; A x], [x; A x] - upper)`` divided by the scale
+    ``max(|lower|, |upper| (finite ones), sum_j |a_ij x_j| over the rows with a finite side,
+    1e-300)``; inf if x has not n entries or one is not finite.
+    For the same QP this is the value of relative_violation, to the last bit (the same sums in the
+    same order, the maxima of the same numbers)."""
+    n = int(buffer[0])
+    rows = int(buffer[1])
+    if x.shape[0] != n:
+        return np.inf
+    upper = 2 + rows * n  # where upper starts in the buffer; lower follows it
+    lower = upper + n + rows
+    scale = 0.0
+    worst = 0.0
+    for j in range(n):
+        xj = x[j]
+        if not abs(xj) <= _MAX_FLOAT:  # NaN or inf
+            return np.inf
+        u = buffer[upper + j]
+        lo = buffer[lower + j]
+        worst = max(worst, lo - xj, xj - u)
+        if abs(u) <= _MAX_FLOAT:
+            scale = max(scale, abs(u))
+        if abs(lo) <= _MAX_FLOAT:
+            scale = max(scale, abs(lo))
+    for i in range(rows):
+        u = buffer[upper + n + i]
+        lo = buffer[lower + n + i]
+        finite_u = abs(u) <= _MAX_FLOAT
+        finite_lo = abs(lo) <= _MAX_FLOAT
+        if not (finite_u or finite_lo):
+            continue  # both sides infinite: no constraint
+        s = 0.0
+        a = 0.0
+        row = 2 + i * n
+        for j in range(n):
+            t = buffer[row + j] * x[j]
+            s += t
+            a += abs(t)
+        scale = max(scale, a)
+        if finite_u:
+            scale = max(scale, abs(u))
+        if finite_lo:
+            scale = max(scale, abs(lo))
+        worst = max(worst, s - u, lo - s)
+    return worst / max(scale, 1e-300)
+
+
+@numba.njit(cache=True, error_model="numpy")
+def _two_sided_at(address, x):  # pragma: no cover - compiled
+    """:func:`two_sided_violation` of the :class:`TwoSidedData` buffer at ``address``."""
+    head = numba.carray(_float64_pointer(address), 2)
+    n, rows = int(head[0]), int(head[1])
+    return two_sided_violation(numba.carray(_float64_pointer(address), 2 + rows * n + 2 * (n + rows)), x)
+
+
+def two_sided_check():
+    """The compiled check of a session's solved x against its :class:`TwoSidedData`, as a plain
+    builtin ``check(address, x)`` (no numba dispatcher) returning :func:`two_sided_violation`: the
+    closed loop's check at (10, 5) with one array argument and one integer instead of
+    :func:`vector_check`'s three arrays (numba makes a reference record per array argument, ~0.1 us
+    each). Unchecked arguments: ``address`` must be the :attr:`TwoSidedData.address` of data kept
+    alive, x a 1-D float64 ndarray (any strides); the session that calls it guarantees both.
+    Compiles the function if needed (numba caches it on disk)."""
+    signature = (numba.types.intp, _ANY_VECTOR)
+    if signature not in _two_sided_at.overloads:
+        _two_sided_at.compile(signature)
+    return _two_sided_at.overloads[signature].entry_point

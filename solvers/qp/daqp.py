@@ -24,28 +24,33 @@ from solvers.qp._base import (
     scaled_hessian,
     solved,
 )
-from workbench.qp import QP, Capabilities, Solution
+from workbench.qp import QP, RESIDUAL_TOL, Capabilities, Solution, checked
+from workbench.qp_fastpath import TwoSidedData, two_sided_check
 
 #: DAQP's exitflags other than the solved ones (> 0) -> (Status, info); any other is a numerical error.
 STATUS = {-1: (INFEASIBLE, None), -3: (INFEASIBLE, DUAL), -4: (MAX_ITER, None)}
 EQUALITY_SENSE = 5  # ACTIVE + IMMUTABLE in DAQP's sense flags
+#: :func:`workbench.qp_fastpath.two_sided_check`, fetched by the first session (not at import)
+_CHECK: Any = None
 
 
 def session_arrays(qp: QP, min_rows: int):
     """DAQP's ``A`` (at least ``min_rows`` rows: zero rows with infinite bounds pad it), ``bupper``,
     ``blower`` and ``sense`` for ``blower <= [x; A_eq x; A_in x] <= bupper`` (the first n rows are
-    simple bounds, the A_eq rows equalities)."""
+    simple bounds, the A_eq rows equalities), and the :class:`workbench.qp_fastpath.TwoSidedData`
+    whose views A, bupper and blower are."""
     n, ne, ni = qp.n, qp.n_eq, qp.n_in
     rows = max(ne + ni, min_rows)
-    A = np.zeros((rows, n))
+    data = TwoSidedData(n, rows)
+    A, bu, bl = data.A, data.upper, data.lower
     A[:ne], A[ne:ne + ni] = qp.A_eq, qp.A_in
-    bu, bl = np.full(n + rows, np.inf), np.full(n + rows, -np.inf)
+    bu[:], bl[:] = np.inf, -np.inf
     bu[:n], bl[:n] = qp.ub, qp.lb
     bu[n:n + ne] = bl[n:n + ne] = qp.b_eq
     bu[n + ne:n + ne + ni] = qp.b_in
     sense = np.zeros(n + rows, dtype=np.int32)
     sense[n:n + ne] = EQUALITY_SENSE
-    return A, bu, bl, sense
+    return A, bu, bl, sense, data
 
 
 _SENSE: dict[tuple[int, int, int], np.ndarray] = {}  # (n, n_eq, n_in) -> sense flags
@@ -95,10 +100,17 @@ class DAQPSession(NativeSession):
     A badly scaled H (see :func:`solvers.qp._base.jacobi_scaling`) is solved in y = x / d, decided
     when the session is made and again only when an update changes H: DAQP then holds dHd, d g, the
     matrices' columns times d and the simple bounds divided by d; b_eq and b_in are unchanged, so
-    the closed loop's update of b_eq costs the same scaled or not."""
+    the closed loop's update of b_eq costs the same scaled or not.
+
+    DAQP's arrays are the views of one :class:`workbench.qp_fastpath.TwoSidedData`, so that
+    :meth:`checked_solve` (QPSolver's solve of this session) checks a solved x against the data
+    DAQP was given with one compiled call."""
 
     def __init__(self, backend, qp, options, warm_start):
         super().__init__(backend, qp, options, warm_start)
+        global _CHECK
+        if _CHECK is None:
+            _CHECK = two_sided_check()
         self._setup(qp, warm_start)
 
     def _setup(self, qp, warm_start):
@@ -108,7 +120,7 @@ class DAQPSession(NativeSession):
         self.model = daqp.Model()
         if self.options:
             self.model.settings = self.options
-        self._A, self._bu, self._bl, sense = session_arrays(qp, 1)
+        self._A, self._bu, self._bl, sense, self._data = session_arrays(qp, 1)
         self._d = d = jacobi_scaling(qp.H)
         H, g = qp.H, qp.g
         if d is not None:
@@ -184,6 +196,28 @@ class DAQPSession(NativeSession):
         if exitflag > 0:  # the hot path (a closed loop's step): no setup time to set, no status lookup
             return solved(x, info["iterations"], solve_time, self.name, result, self.qp)
         return failed_solution(x, exitflag, STATUS, info["iterations"], solve_time, 0.0, self.name, result, self.qp)
+
+
+    def checked_solve(self):
+        """:meth:`solve` and then the interface's check of :func:`workbench.qp.checked`, in one
+        call: ``QPSolver.solve`` of a DAQP session (a closed loop's step). A solved x (a new 1-D
+        float64 array, as the compiled check needs) is accepted by
+        :func:`workbench.qp_fastpath.two_sided_check` on DAQP's own arrays, the same numbers as the
+        plain check; whatever it does not accept, and every other case (scaled, failed), goes
+        through ``checked`` itself."""
+        if self._setup_flag < 0 or self._d is not None:
+            return checked(self.solve(), self.qp)
+        start = perf_counter()
+        result = self.model.solve()
+        solve_time = perf_counter() - start
+        x, _, exitflag, info = result
+        if exitflag > 0:
+            sol = solved(x, info["iterations"], solve_time, self.name, result, self.qp)
+            if _CHECK(self._data.address, x) <= RESIDUAL_TOL:
+                return sol
+            return checked(sol, self.qp)
+        return checked(failed_solution(x, exitflag, STATUS, info["iterations"], solve_time, 0.0, self.name, result,
+                                       self.qp), self.qp)
 
 
 class DAQPBackend(BackendBase):
