@@ -32,6 +32,10 @@ from workbench.qp import Capabilities, Solution
 #: The relative tolerance of our own test of OSQP's primal infeasibility certificate (see
 #: :func:`certificate_holds`): OSQP's default eps_prim_inf, applied relative to the data.
 CERTIFICATE_TOL = 1e-4
+#: OSQP's default eps_prim_inf, and the one of the re-solve that confirms a primal infeasibility
+#: claim (see :meth:`OSQPSession.solve`)
+DEFAULT_EPS_PRIM_INF, CONFIRM_EPS_PRIM_INF = 1e-4, 1e-9
+DEFAULT_RHO = 0.1  # OSQP's initial rho, which the re-solve starts from again (adaptive rho moved it)
 _SINK = io.StringIO()  # where OSQP's unconditional "Polishing not needed" line goes when not verbose
 
 #: OSQP's status names -> (Status, info).
@@ -111,6 +115,8 @@ class OSQPSession(NativeSession):
         self._status_map = status_map()
         self._quiet = not settings.get("verbose", False)
         self._x_last = None
+        self._confirming = False
+        self._eps_prim_inf = float(settings.get("eps_prim_inf", DEFAULT_EPS_PRIM_INF))
         self._setup(qp, warm_start)
 
     @staticmethod
@@ -191,11 +197,38 @@ class OSQPSession(NativeSession):
             self._x_last = x
             return solved(x, info.iter, solve_time, self.name, info, self.qp)
         self._x_last = None
-        if status is INFEASIBLE and info.status_val == self._primal_infeasible and not self._certified(solution):
-            return Solution(None, NUMERICAL_ERROR, info.iter, solve_time, 0.0, self.name, info,
-                            {"backend_status": "infeasible", "certificate": "rejected"}, qp=self.qp)
+        if status is INFEASIBLE and info.status_val == self._primal_infeasible:
+            if not self._certified(solution):
+                return Solution(None, NUMERICAL_ERROR, info.iter, solve_time, 0.0, self.name, info,
+                                {"backend_status": "infeasible", "certificate": "rejected"}, qp=self.qp)
+            if not self._confirming and self._eps_prim_inf > CONFIRM_EPS_PRIM_INF:
+                return self._confirmed(info.iter, solve_time)
         return failed_solution(x, info.status_val, self._status_map, info.iter, solve_time, 0.0, self.name, info,
                                self.qp)
+
+    def _confirmed(self, iterations: int, solve_time: float) -> Solution:
+        """The answer to a primal infeasibility claim made at eps_prim_inf = 1e-4 (OSQP's default),
+        re-solved from a cold start (x = y = 0, the initial rho) at :data:`CONFIRM_EPS_PRIM_INF`.
+        OSQP's test accepts an ADMM iterate's difference dy as a certificate when
+        ``|A'dy| <= eps_prim_inf |dy|`` and ``u'dy+ + l'dy- <= -eps_prim_inf |dy|`` (tolerances
+        scaled by its problem scaling): a feasible QP whose feasible points are large against the
+        data (an MPC QP with an ill-conditioned prediction matrix) can pass it before ADMM reaches
+        them. The re-solve's own status is returned (an infeasibility
+        it claims again, certified, is kept), its iterations and time added to the first solve's;
+        ``info["infeasibility_claim"]`` records the first claim. Each solve has the time limit."""
+        self._confirming = True
+        self.solver.update_settings(eps_prim_inf=CONFIRM_EPS_PRIM_INF, rho=self._settings.get("rho", DEFAULT_RHO))
+        self.solver.warm_start(x=np.zeros(self.qp.n), y=np.zeros(len(self._l)))
+        try:
+            sol = self.solve()
+        finally:
+            self.solver.update_settings(eps_prim_inf=self._eps_prim_inf)
+            self._confirming = False
+        sol.iterations += iterations
+        sol.solve_time += solve_time
+        sol.info = {**sol.info, "infeasibility_claim": f"at eps_prim_inf={self._eps_prim_inf:g}, re-solved at "
+                                                      f"{CONFIRM_EPS_PRIM_INF:g}"}
+        return sol
 
     @property
     def _primal_infeasible(self) -> int:
@@ -213,8 +246,11 @@ class OSQPBackend(BackendBase):
     Defaults: ``eps_abs = eps_rel = 1e-7``, ``polishing = True``, ``max_iter = 100000``,
     ``verbose = False`` (OSQP's own eps 1e-3 leaves residuals up to 1e-2; its "Polishing not
     needed" line is then discarded too), ``time_limit = 10`` s. A primal infeasibility claim is
-    kept only if OSQP's certificate passes our own relative test (:func:`certificate_holds`; at
-    tight eps OSQP has claimed infeasibility on feasible MPC QPs), else numerical_error.
+    kept only if OSQP's certificate passes our own relative test (:func:`certificate_holds`), else
+    numerical_error, and only if a cold re-solve at ``eps_prim_inf = 1e-9`` claims it again (see
+    :meth:`OSQPSession._confirmed`: at OSQP's default 1e-4 it claimed infeasibility on feasible MPC
+    QPs of 16 inputs and 32 output bounds, 4 of 480 in tests/test_qp_regressions.py's family); an
+    ``eps_prim_inf`` of the user's at or below 1e-9 is trusted as it is.
     Tolerances, max_iter and time_limit are checked before OSQP sees them. Options: OSQP's settings,
     plus ``algebra`` (default "builtin": ~5 us to construct instead of ~85 us). Sessions (and the
     one-shot solve) drive OSQP's C extension object directly where this OSQP version has it (see
