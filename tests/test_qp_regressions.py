@@ -86,13 +86,16 @@ def test_osqp_still_claims_a_true_infeasibility_after_confirming_it():
 
 
 def test_an_osqp_session_keeps_its_settings_after_a_confirmation():
-    feasible = QP(np.eye(2), np.zeros(2), A_in=np.array([[1.0, 1.0]]), b_in=np.array([-1.0]))
-    session = QPSolver("osqp", feasible)
-    session.update(b_in=np.array([-1.0]))
-    first = session.solve()
-    assert first.status is Status.SOLVED
-    np.testing.assert_allclose(first.x, [-0.5, -0.5], atol=1e-6)
+    """The re-solve's eps_prim_inf is the session's own again afterwards, and the next step solves."""
+    A = np.array([[1.0, 1.0], [-1.0, -1.0]])
+    session = QPSolver("osqp", QP(np.eye(2), np.zeros(2), A_in=A, b_in=np.array([-1.0, -1.0])))
+    sol = session.solve()
+    assert sol.status is Status.INFEASIBLE and "infeasibility_claim" in sol.info
     assert session._session.solver.settings.eps_prim_inf == pytest.approx(1e-4)
+    session.update(b_in=np.array([-1.0, 2.0]))
+    sol = session.solve()
+    assert sol.status is Status.SOLVED and "infeasibility_claim" not in sol.info
+    np.testing.assert_allclose(sol.x, [-0.5, -0.5], atol=1e-6)
 
 
 @pytest.mark.parametrize("scale", [1e12, 1e-12])
