@@ -18,7 +18,8 @@ costs a measurable share. What is tuned for that lives here, and only here:
 * :class:`TwoSidedData` and :func:`two_sided_check`: the same check, to the last bit, on the data a
   session holds in the two-sided form ``lower <= [x; A x] <= upper`` (DAQP's), reached through one
   integer: a session that solves and checks in one call (``checked_solve``, see
-  :class:`workbench.qp.QPSolver`) pays ~0.3 us per closed-loop step at (10, 5) for it.
+  :class:`workbench.qp.QPSolver`) pays ~0.35 us per closed-loop step at (10, 5) for it (the
+  A/B of `workbench run qp-overhead`; 0.54 us with vector_check).
 
 The plain path is :mod:`workbench.qp`; tests/test_qp_fastpath.py checks that both validate and
 solve alike. This module knows the slots of :class:`workbench.qp.QP` and :class:`workbench.qp.Solution`.
