@@ -162,3 +162,18 @@ def test_scaled_and_presolved_daqp_sessions_take_the_plain_check():
     presolved = QPSolver("daqp", BOX, presolve=True)
     assert "solve" not in vars(presolved)  # QPSolver.solve itself: checked against the original QP
     assert presolved.solve().status is Status.SOLVED
+
+
+@pytest.mark.parametrize("field, value", [("A_eq", np.array([[1.0, 1.0, 2.0]])), ("ub", np.array([1.0, 1.0, 0.4])),
+                                          ("lb", np.array([0.25, 0.0, 0.0])), ("b_eq", np.array([0.9]))])
+def test_the_check_follows_every_update_of_the_data(field, value):
+    """An x feasible for the data before the update and infeasible after it is refused."""
+    x = np.array([0.2, 0.3, 0.5])  # feasible for BOX
+    assert BOX.primal_residual(x) == 0.0
+    session = QPSolver("daqp", BOX)
+    assert session.solve().status is Status.SOLVED
+    session.update(**{field: value})
+    session._session.model = _FakeModel(x)
+    sol = session.solve()
+    assert sol.status is Status.NUMERICAL_ERROR and sol.info["backend_status"] == "solved"
+    _agree(sol, checked(session._session.solve(), session.qp))
