@@ -121,6 +121,7 @@ class DAQPSession(NativeSession):
         if self.options:
             self.model.settings = self.options
         self._A, self._bu, self._bl, sense, self._data = session_arrays(qp, 1)
+        self._check_address = self._data.address  # read by checked_solve at every step
         self._d = d = jacobi_scaling(qp.H)
         H, g = qp.H, qp.g
         if d is not None:
@@ -213,7 +214,7 @@ class DAQPSession(NativeSession):
         x, _, exitflag, info = result
         if exitflag > 0:
             sol = solved(x, info["iterations"], solve_time, self.name, result, self.qp)
-            if _CHECK(self._data.address, x) <= RESIDUAL_TOL:
+            if _CHECK(self._check_address, x) <= RESIDUAL_TOL:
                 return sol
             return checked(sol, self.qp)
         return checked(failed_solution(x, exitflag, STATUS, info["iterations"], solve_time, 0.0, self.name, result,
