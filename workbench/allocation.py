@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from workbench import allocation_fastpath
 from workbench.allocation_fastpath import CERTIFIED, UNDECIDED, WITHIN, residual_verdict
 from workbench.errors import (
     ArgumentTypeError,
@@ -156,15 +157,19 @@ class AllocationProblem:
         return _vector("v", v, self.k)
 
     def saturation(self, u) -> np.ndarray:
-        """:func:`saturation_flags` of u on this box. The thresholds umin + tol s, umax - tol s are kept
-        for the umin and umax arrays they were computed from (by identity: a new box, as
-        :meth:`with_data` makes, recomputes them): 1.6 us instead of 8.3 at m = 10, for the result of
-        every allocation of a closed loop."""
+        """:func:`saturation_flags` of u on this box, with the thresholds of :meth:`saturation_limits`."""
+        return _flags(u, *self.saturation_limits())
+
+    def saturation_limits(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lower, upper): u at or below lower counts as at umin, at or above upper as at umax (tolerance
+        SATURATION_TOL). Kept for the umin and umax arrays they were computed from (by identity: a new
+        box, as :meth:`with_data` makes, recomputes them): 1.6 us instead of 8.3 at m = 10 for the
+        saturation flags of every allocation of a closed loop."""
         cached = getattr(self, "_saturation_limits", None)
         if cached is None or cached[0] is not self.umin or cached[1] is not self.umax:
             cached = self._saturation_limits = (self.umin, self.umax,
                                                 *_saturation_limits(self.umin, self.umax, SATURATION_TOL))
-        return _flags(u, cached[2], cached[3])
+        return cached[2], cached[3]
 
     def reach(self) -> tuple[np.ndarray, np.ndarray]:
         """(lo, hi): the range of each row of B u over the box, lo_i <= (B u)_i <= hi_i. Every v of the
@@ -262,19 +267,12 @@ class AllocationProblem:
         """
         if status is Status.NUMERICAL_ERROR:
             return status
-        keeps_claim = status is Status.MAX_ITER
         # the plain rules of status_scale and certified_unattainable (without the LP), in one compiled pass
         verdict = residual_verdict(self.B, self.umin, self.umax, v, unallocated,
                                    self._extra_directions(unallocated, certificate), SOLVED_RTOL, CERTIFICATE_RTOL)
-        if verdict == WITHIN:
-            return status if keeps_claim else Status.SOLVED
         if verdict == UNDECIDED and (self.certify_with_lp if lp is None else lp):
             verdict = CERTIFIED if self._lp_separates(v) else UNDECIDED
-        if verdict == CERTIFIED:
-            return Status.INFEASIBLE
-        if status is Status.SOLVED:
-            return Status.NUMERICAL_ERROR
-        return status if keeps_claim else Status.INEXACT
+        return verdict_status(verdict, status)
 
     def _extra_directions(self, unallocated, certificate) -> np.ndarray:
         """The separating directions tried after r and v: Wv'Wv r (when Wv != I) and the method's own."""
@@ -420,6 +418,23 @@ class AllocationProblem:
 #: gamma = 1e6 on the hover's B) does not, and is reported "inexact".
 SOLVED_RTOL = 1e-6
 
+def verdict_status(verdict: int, claim: Status) -> Status:
+    """The status of an allocation from the verdict of its residual (WITHIN, CERTIFIED or UNDECIDED of
+    :func:`workbench.allocation_fastpath.residual_verdict`, after the LP if one was asked for) and the
+    method's claim: the rules listed in :meth:`AllocationProblem.checked_status` ("numerical_error" is
+    kept whatever the verdict)."""
+    if claim is Status.NUMERICAL_ERROR:
+        return claim
+    keeps_claim = claim is Status.MAX_ITER
+    if verdict == WITHIN:
+        return claim if keeps_claim else Status.SOLVED
+    if verdict == CERTIFIED:
+        return Status.INFEASIBLE
+    if claim is Status.SOLVED:
+        return Status.NUMERICAL_ERROR
+    return claim if keeps_claim else Status.INEXACT
+
+
 #: Rounding margin of the certificates (row ranges, separating directions): relative to the magnitude
 #: of the terms summed, |c|'(|B| max(|umin|, |umax|) + |v|); a few hundred times the rounding of a sum.
 CERTIFICATE_RTOL = 1e-12
@@ -557,3 +572,6 @@ def direction_error(B, u, v) -> float:
     # arccos loses accuracy near 0; use the sine part for a stable small angle
     sin = float(np.linalg.norm(a / na - cos * v / nv))
     return float(np.arctan2(sin, cos))
+
+
+allocation_fastpath.bind(AllocationResult, verdict_status, list(Status), SOLVED_RTOL, CERTIFICATE_RTOL)

@@ -19,6 +19,7 @@ import numpy as np
 from solvers.epa.engine import EPAEngine, cold_engine, counts_info
 from solvers.epa.options import INFO_EXTERIOR, INFO_GP, STATUS_NAMES, EPAOptions
 from workbench.allocation import AllocationProblem, AllocationResult
+from workbench.allocation_fastpath import checked_result, clean_array, fast_results_apply
 from workbench.errors import ArgumentTypeError, NotConvexError, RankError
 
 __all__ = ["epa_allocate", "EPAAllocator"]
@@ -74,6 +75,8 @@ class EPAAllocator:
         # Wv = I (the default): G_B = B and G_v = v are passed as they are, no product per call
         self._Wv_identity = bool(np.array_equal(prob.Wv, np.eye(prob.k)))
         self._W = np.ascontiguousarray(prob.W)
+        self._v_shape = (prob.k,)
+        self._fast_results = fast_results_apply(prob)
         self._set_B(prob.B)
 
     def _set_B(self, B: np.ndarray) -> None:
@@ -85,10 +88,13 @@ class EPAAllocator:
         if umin is not None or umax is not None:
             self._set_problem(self.prob.with_data(B=B, umin=umin, umax=umax))
         elif B is not None:  # only B: replaced in the allocator's own problem, no new problem each call
-            self.prob.B = B = self.prob.check_B(B)
+            if not clean_array(B, self.prob.B.shape):  # the plain check converts or names the error
+                B = self.prob.check_B(B)
+            self.prob.B = B
             self._set_B(B)
         prob = self.prob
-        v = prob.check_v(v)
+        if not clean_array(v, self._v_shape):
+            v = prob.check_v(v)
         A_in, b_in = _no_inequalities(prob.m)
         engine = self.engine
         if engine.core is not None and changed is not None:
@@ -131,9 +137,11 @@ class EPAAllocator:
         elapsed = time.perf_counter() - start
         info = counts_info(counts)
         info["x"] = engine.x.copy()
-        return AllocationResult.build(prob, v, u, method="epa", status=STATUS_NAMES[code],
-                                      iterations=int(counts[INFO_EXTERIOR] + counts[INFO_GP]), solve_time=elapsed,
-                                      info=info)
+        iterations = int(counts[INFO_EXTERIOR] + counts[INFO_GP])
+        if self._fast_results:  # the loop's result: one compiled pass, the statuses of AllocationResult.build
+            return checked_result(prob, v, u, "epa", STATUS_NAMES[code], iterations, elapsed, info)
+        return AllocationResult.build(prob, v, u, method="epa", status=STATUS_NAMES[code], iterations=iterations,
+                                      solve_time=elapsed, info=info)
 
 
 def epa_allocate(prob: AllocationProblem, v, *, infeasible: str = "auto", **options) -> AllocationResult:
