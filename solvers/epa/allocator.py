@@ -1,7 +1,10 @@
 """EPA as a control allocator: ``allocate(prob, v, method="epa")`` and ``make_allocator("epa", prob)``.
 
 The allocation problem (6.2) is solved with W = Wu'Wu, c_u = -2 W up (gamma plays no role: EPA
-treats B u = v as a hard constraint). When v is unattainable the status is "infeasible" and u is
+treats B u = v as a hard constraint). The core gets W as its factor L = R' from the QR of Wu
+(Wu = Q R, so L L' = Wu'Wu), not W itself: a Cholesky factorisation of the formed W would square
+the condition number of Wu (a Wu of condition 1e8 gives a W of 1e16, "not positive definite" in
+floating point), while (6.35)-(6.38) need only a factor. When v is unattainable the status is "infeasible" and u is
 the compromise of 6.2.4: the projection (6.15) of u*_E, followed by the gradient projection
 (6.33)-(6.54) minimising ||Wv (B u - v)||^2 over the box when the singular values of Wv B are not all
 equal (``infeasible="auto"``, default: the thesis' path, Theorem 6.2.1 with (6.32)); or always only
@@ -22,7 +25,7 @@ from workbench.allocation import AllocationProblem, AllocationResult
 from workbench.allocation_fastpath import checked_result, clean_array, fast_results_apply
 from workbench.errors import ArgumentTypeError, NotConvexError, RankError
 
-__all__ = ["epa_allocate", "EPAAllocator"]
+__all__ = ["epa_allocate", "EPAAllocator", "weight_factor"]
 
 _NO_INEQUALITIES: dict[int, tuple[np.ndarray, np.ndarray]] = {}
 
@@ -60,9 +63,11 @@ class EPAAllocator:
                                     f"got {type(prob).__name__}")
         self.options = EPAOptions.build(**options)
         if _one_shot:  # a single cold solve: the process-wide engine of this size will do
-            self.engine = cold_engine(prob.m, prob.k, 0, self.options, infeasible)
+            self.engine = cold_engine(prob.m, prob.k, 0, self.options, infeasible, factor_given=True)
         else:
-            self.engine = EPAEngine(prob.m, prob.k, 0, self.options, infeasible, hot_start=hot_start)
+            self.engine = EPAEngine(prob.m, prob.k, 0, self.options, infeasible, hot_start=hot_start,
+                                    factor_given=True)
+        self._weight_factor = weight_factor(prob.Wu)  # the weights stay: new problems come from with_data
         self.infeasible = infeasible
         self._set_problem(copy.copy(prob))  # its own copy: a new B replaces the copy's B in place
         self._changed: frozenset | None = None  # None until the first solve has factorised
@@ -74,7 +79,6 @@ class EPAAllocator:
         self._Wv = prob.Wv
         # Wv = I (the default): G_B = B and G_v = v are passed as they are, no product per call
         self._Wv_identity = bool(np.array_equal(prob.Wv, np.eye(prob.k)))
-        self._W = np.ascontiguousarray(prob.W)
         self._v_shape = (prob.k,)
         self._fast_results = fast_results_apply(prob)
         self._set_B(prob.B)
@@ -103,7 +107,7 @@ class EPAAllocator:
         if B is not None and changed is not None:
             changed = _B_CHANGED
         start = time.perf_counter()
-        out = engine.solve(self._W, 1.0, self._c_u, self._B, v, prob.umin, prob.umax, A_in, b_in, self._WvB,
+        out = engine.solve(self._weight_factor, 1.0, self._c_u, self._B, v, prob.umin, prob.umax, A_in, b_in, self._WvB,
                            self._Gv(v), changed=changed)  # None on the first call: factorise all
         elapsed = time.perf_counter() - start
         self._changed = _NOTHING
@@ -129,8 +133,8 @@ class EPAAllocator:
             self._refactor_each_call = refactor
         start = time.perf_counter()
         try:
-            u, code, counts = engine.direct(self._W, self._c_u, self._B, v, prob.umin, prob.umax, A_in, b_in,
-                                            self._WvB, self._Gv(v))
+            u, code, counts = engine.direct(self._weight_factor, self._c_u, self._B, v, prob.umin, prob.umax, A_in,
+                                            b_in, self._WvB, self._Gv(v))
         except (NotConvexError, RankError):
             self._changed = None  # the workspace holds no valid factorisation: the next call factorises all
             raise
@@ -142,6 +146,15 @@ class EPAAllocator:
             return checked_result(prob, v, u, "epa", STATUS_NAMES[code], iterations, elapsed, info)
         return AllocationResult.build(prob, v, u, method="epa", status=STATUS_NAMES[code], iterations=iterations,
                                       solve_time=elapsed, info=info)
+
+
+def weight_factor(Wu: np.ndarray) -> np.ndarray:
+    """L, lower triangular with a positive diagonal, with L L' = Wu'Wu = W: R' of the QR of Wu, each row
+    of R signed so that its diagonal entry is positive. Backward stable in Wu (the condition number of L
+    is that of Wu); a diagonal Wu gives L = |Wu| exactly."""
+    R = np.linalg.qr(np.asarray(Wu, dtype=float), mode="r")
+    signs = np.where(np.diag(R) < 0.0, -1.0, 1.0)
+    return np.ascontiguousarray((R * signs[:, None]).T)
 
 
 def epa_allocate(prob: AllocationProblem, v, *, infeasible: str = "auto", **options) -> AllocationResult:

@@ -48,6 +48,7 @@ from solvers.epa.options import (
     HEAD,
     I_C_VALID,
     I_DIAGONAL,
+    I_FACTOR_GIVEN,
     I_GP_MAX_ITER,
     I_GP_MODE,
     I_HOT,
@@ -565,23 +566,33 @@ def _is_diagonal(H):
 
 
 @njit(cache=True)
-def _factor_problem(H, wscale, Aeq, L, BWT, RVt, tau, Qf, rank_tol, w):
-    """Cholesky of W = wscale H and the Householder QR of B_W' (6.37) in LAPACK's convention (R and the
-    reflectors in RVt, rows = columns of B_W', their factors in tau): all that u0 (6.40) needs. N (6.38)
-    is formed later (_nullspace_matrix or row by row), only when the iterations start. BWT (m x k, B_W'
-    by rows) is the loops' layout below QR_LAPACK_FROM (then copied to RVt) and is left untouched from
-    it on, where B_W' is written to RVt directly. w: scratch of length m. Returns 0 (W dense),
-    1 (W diagonal: L diagonal too; only L's diagonal is written), or 10 (W not positive definite),
-    11 (B rank deficient)."""
+def _factor_problem(H, wscale, Aeq, L, BWT, RVt, tau, Qf, rank_tol, w, given):
+    """Cholesky of W = wscale H (or, with ``given``, L = sqrt(wscale) H for a lower-triangular factor H
+    with a positive diagonal, W = wscale H H': the allocator's R' of the QR of Wu, so W = Wu'Wu is never
+    formed and its condition number never squared) and the Householder QR of B_W' (6.37) in LAPACK's
+    convention (R and the reflectors in RVt, rows = columns of B_W', their factors in tau): all that u0
+    (6.40) needs. N (6.38) is formed later (_nullspace_matrix or row by row), only when the iterations
+    start. BWT (m x k, B_W' by rows) is the loops' layout below QR_LAPACK_FROM (then copied to RVt) and
+    is left untouched from it on, where B_W' is written to RVt directly. w: scratch of length m. Returns
+    0 (W dense), 1 (W diagonal: L diagonal too; only L's diagonal is written), or 10 (W not positive
+    definite, or L numerically singular: min L_ii / max L_ii, squared for a Cholesky factor of the
+    given W, at most rank_tol), 11 (B rank deficient)."""
     m = H.shape[0]
     k = Aeq.shape[0]
     diagonal = _is_diagonal(H)
+    root = np.sqrt(wscale)
     if diagonal:  # identity / diagonal weights: L = W^1/2 exactly what Cholesky gives, at O(m)
         for i in range(m):
-            wii = wscale * H[i, i]
+            wii = root * H[i, i] if given else wscale * H[i, i]
             if not wii > 0.0:
                 return NOT_POSITIVE_DEFINITE
-            L[i, i] = np.sqrt(wii)
+            L[i, i] = wii if given else np.sqrt(wii)
+    elif given:
+        for i in range(m):
+            if not H[i, i] > 0.0:
+                return NOT_POSITIVE_DEFINITE
+            for j in range(m):
+                L[i, j] = root * H[i, j] if j <= i else 0.0
     else:
         for i in range(m):
             for j in range(m):
@@ -592,7 +603,7 @@ def _factor_problem(H, wscale, Aeq, L, BWT, RVt, tau, Qf, rank_tol, w):
     for i in range(m):
         dmax = max(dmax, L[i, i])
         dmin = min(dmin, L[i, i])
-    if (dmin / dmax) ** 2 <= rank_tol:  # numerically singular: positive semidefinite only
+    if (dmin / dmax if given else (dmin / dmax) ** 2) <= rank_tol:  # numerically singular
         return NOT_POSITIVE_DEFINITE
     if diagonal and m >= QR_LAPACK_FROM:  # B_W' = L^-1 B' straight into LAPACK's layout
         for c in range(k):
@@ -1437,7 +1448,7 @@ def _setup(H, cu, Aeq, beq, lb, ub, Ain, bin_, ws, iws, lay):
         iopt[I_N_VALID] &= 1 if refactor == REFACTOR_INEQUALITIES else 0
     if refactor & 1:
         code = _factor_problem(H, ws[WSCALE], Aeq, L, ws[lay.BWT:lay.RVt].reshape(m, k), RVt, tau,
-                               ws[lay.Qf:lay.BWT].reshape(m, m), ws[F_RANK_TOL], tmp)
+                               ws[lay.Qf:lay.BWT].reshape(m, m), ws[F_RANK_TOL], tmp, iopt[I_FACTOR_GIVEN] == 1)
         if code >= NOT_POSITIVE_DEFINITE:
             return code, 0.0, 0.0
         iopt[I_DIAGONAL] = code  # 1: W (and L) diagonal

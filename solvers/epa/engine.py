@@ -17,6 +17,7 @@ import numpy as np
 from solvers.epa.options import (
     FOPT_LEN,
     HEAD,
+    I_FACTOR_GIVEN,
     I_GP_MODE,
     I_HOT,
     I_REFACTOR,
@@ -102,11 +103,16 @@ class EPAEngine:
 
     :meth:`direct` is the closed loop's call: the compiled core on the workspace as it stands, after
     :meth:`prepare_direct` has set W's scale and what each call refactorises.
+
+    With ``factor_given`` the H passed is not W / wscale but a lower-triangular factor L of it with a
+    positive diagonal (W = wscale L L'), used as the core's Cholesky factor: the allocator passes R' of
+    the QR of Wu, so W = Wu'Wu (condition number squared) is never formed.
     """
 
     def __init__(self, m: int, k: int, p: int, options: EPAOptions, infeasible: str = "auto",
-                 hot_start: bool = False, use_core: bool = True) -> None:
+                 hot_start: bool = False, use_core: bool = True, factor_given: bool = False) -> None:
         self.m, self.k, self.p = m, k, p
+        self.factor_given = factor_given
         self.options = options
         mode = infeasible_code(infeasible)
         self.infeasible = infeasible
@@ -130,6 +136,7 @@ class EPAEngine:
         self._iopt[:len(ints)] = ints
         self._iopt[I_GP_MODE] = mode
         self._iopt[I_HOT] = 1 if hot_start else 0
+        self._iopt[I_FACTOR_GIVEN] = 1 if factor_given else 0
 
     @property
     def x(self) -> np.ndarray:
@@ -189,7 +196,9 @@ class EPAEngine:
         from solvers.epa.reference import solve_reference
 
         alpha_start = self._info[INFO_ALPHA] if self.hot_start else 0.0
-        res = solve_reference(wscale * np.asarray(H), c_u, B, v, lb, ub, A_in, b_in, G_B=GB, G_v=Gv,
+        H = np.asarray(H)
+        W = wscale * (H @ H.T if self.factor_given else H)  # the reference factorises W itself
+        res = solve_reference(W, c_u, B, v, lb, ub, A_in, b_in, G_B=GB, G_v=Gv,
                               infeasible=self.infeasible, x_start=self._x.copy(), alpha_start=alpha_start,
                               options=self.options)
         self._factored = True
@@ -202,12 +211,13 @@ class EPAEngine:
 _COLD_ENGINES: dict[tuple, EPAEngine] = {}
 
 
-def cold_engine(m: int, k: int, p: int, options: EPAOptions, infeasible: str = "auto") -> EPAEngine:
-    """The engine without hot start for one (size, options, mode), shared by one-shot solves in this
-    process: a solve called with ``changed=None`` refactorises everything and uses no state of an
-    earlier one, so only the workspace (set up once, ~10 us at (10, 5)) is reused."""
-    key = (m, k, p, options, infeasible)
+def cold_engine(m: int, k: int, p: int, options: EPAOptions, infeasible: str = "auto",
+                factor_given: bool = False) -> EPAEngine:
+    """The engine without hot start for one (size, options, mode, form of H), shared by one-shot solves
+    in this process: a solve called with ``changed=None`` refactorises everything and uses no state of
+    an earlier one, so only the workspace (set up once, ~10 us at (10, 5)) is reused."""
+    key = (m, k, p, options, infeasible, factor_given)
     engine = _COLD_ENGINES.get(key)
     if engine is None:
-        engine = _COLD_ENGINES[key] = EPAEngine(m, k, p, options, infeasible)
+        engine = _COLD_ENGINES[key] = EPAEngine(m, k, p, options, infeasible, factor_given=factor_given)
     return engine

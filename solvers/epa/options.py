@@ -45,7 +45,8 @@ I_HOT = 8  # in: 1 hot start (6.3.5) from x and info[INFO_ALPHA] as the last cal
 I_DIAGONAL = 9  # out: 1 when W is diagonal (set at the factorisation)
 I_M_VALID = 10  # in/out: 1 when the workspace holds the session's M of u0
 I_C_VALID = 11  # in/out: 1 when it holds the session's c_u parts of u0
-IOPT_LEN = 12
+I_FACTOR_GIVEN = 12  # in: 1 when H is a lower-triangular factor L of W / wscale (W = wscale L L'), not W
+IOPT_LEN = 13
 REFACTOR_NONE, REFACTOR_INEQUALITIES, REFACTOR_ALL = 0, 2, 3
 #: Float slots (fopt, the head of the float workspace): the float options in pack()'s order ...
 (F_GRAD_TOL, F_PROGRESS_TOL, F_KAPPA_MAX, F_ALPHA_INIT, F_F_OFFSET, F_HOT_SHRINK, F_HOT_ALPHA_FACTOR, F_FEAS_TOL,
