@@ -67,7 +67,7 @@ class EPAAllocator:
         else:
             self.engine = EPAEngine(prob.m, prob.k, 0, self.options, infeasible, hot_start=hot_start,
                                     factor_given=True)
-        self._weight_factor = weight_factor(prob.Wu)  # the weights stay: new problems come from with_data
+        self._weight_factor = _kept_weight_factor(prob)  # the weights stay: new problems come from with_data
         self.infeasible = infeasible
         self._set_problem(copy.copy(prob))  # its own copy: a new B replaces the copy's B in place
         self._changed: frozenset | None = None  # None until the first solve has factorised
@@ -152,9 +152,25 @@ def weight_factor(Wu: np.ndarray) -> np.ndarray:
     """L, lower triangular with a positive diagonal, with L L' = Wu'Wu = W: R' of the QR of Wu, each row
     of R signed so that its diagonal entry is positive. Backward stable in Wu (the condition number of L
     is that of Wu); a diagonal Wu gives L = |Wu| exactly."""
-    R = np.linalg.qr(np.asarray(Wu, dtype=float), mode="r")
+    Wu = np.asarray(Wu, dtype=float)
+    if not np.any(Wu - np.diag(np.diag(Wu))):  # diagonal (the default I): no QR needed
+        return np.diag(np.abs(np.diag(Wu)))
+    R = np.linalg.qr(Wu, mode="r")
     signs = np.where(np.diag(R) < 0.0, -1.0, 1.0)
     return np.ascontiguousarray((R * signs[:, None]).T)
+
+
+#: (Wu, weight_factor(Wu)) of the last problem seen: the copies that ``with_data`` makes share Wu, so the
+#: one-shot solves of a loop, ``allocate(prob.with_data(B=B), v, "epa")``, factorise it once. Holding Wu
+#: keeps its identity from being reused by another array.
+_LAST_FACTOR: list = [None, None]
+
+
+def _kept_weight_factor(prob: AllocationProblem) -> np.ndarray:
+    """:func:`weight_factor` of prob.Wu, kept for the last Wu (by identity)."""
+    if _LAST_FACTOR[0] is not prob.Wu:
+        _LAST_FACTOR[:] = prob.Wu, weight_factor(prob.Wu)
+    return _LAST_FACTOR[1]
 
 
 def epa_allocate(prob: AllocationProblem, v, *, infeasible: str = "auto", **options) -> AllocationResult:
