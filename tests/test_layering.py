@@ -40,7 +40,7 @@ def test_epa_slots_are_distinct_and_the_options_fill_theirs():
     from solvers.epa import options as o
 
     ints = [o.I_MAX_ITER, o.I_NEWTON_STEPS, o.I_WINDOW, o.I_GP_MAX_ITER, o.I_REFACTOR, o.I_GP_MODE, o.I_S_VALID,
-            o.I_N_VALID, o.I_HOT, o.I_DIAGONAL, o.I_M_VALID, o.I_C_VALID]
+            o.I_N_VALID, o.I_HOT, o.I_DIAGONAL, o.I_M_VALID, o.I_C_VALID, o.I_FACTOR_GIVEN]
     assert sorted(ints) == list(range(o.IOPT_LEN))
     ints_packed, floats_packed = o.DEFAULT_OPTIONS.pack()
     assert len(ints_packed) == o.I_GP_MAX_ITER + 1 and len(floats_packed) == o.FOPT_LEN
