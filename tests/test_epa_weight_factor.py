@@ -121,3 +121,18 @@ def test_the_stateful_allocator_keeps_the_factor_for_new_b_and_bounds():
         assert res.status is Status.SOLVED
         ref = allocate(alloc.prob.with_data(B=B), v, "epa")
         np.testing.assert_allclose(res.u, ref.u, rtol=0, atol=1e-9)
+
+
+def test_the_numpy_reference_takes_the_factor_as_the_core_does():
+    rng = np.random.default_rng(8)
+    m, k = 6, 2
+    Wu = _spd(rng, np.logspace(0, -3, m))
+    B = rng.standard_normal((k, m))
+    prob = AllocationProblem(B, -0.3, 0.4, Wu=Wu)
+    L, c_u, none = weight_factor(Wu), -2.0 * prob.W @ prob.up, (np.zeros((0, m)), np.zeros(0))
+    for scale in (0.5, 3.0):  # attainable, and not
+        v = B @ rng.uniform(-0.3, 0.4, m) * scale
+        outcomes = [EPAEngine(m, k, 0, EPAOptions.build(), use_core=use_core, factor_given=True).solve(
+            L, 1.0, c_u, B, v, prob.umin, prob.umax, *none, B, v) for use_core in (True, False)]
+        assert outcomes[0].status == outcomes[1].status
+        np.testing.assert_allclose(outcomes[0].u, outcomes[1].u, rtol=0, atol=1e-7)

@@ -11,7 +11,8 @@ both decide alike.
 :func:`checked_result` is ``AllocationResult.build`` for the closed loop of a stateful allocator:
 NumPy's B u, then the residual, the verdict and the saturation flags in one compiled pass
 (:func:`result_pass`); :func:`clean_array` is the input test for arrays that need no conversion. At
-the hover's 3 x 4 this builds the result of an EPA step in ~4 us instead of ~10 us. The status rule
+the hover's 3 x 4 this builds a result in about 40 % of AllocationResult.build's time (5.8 against
+15.4 us, measured side by side on a shared machine). The status rule
 itself is the plain path's (:func:`workbench.allocation.verdict_status`, tabulated);
 tests/test_allocation_fastpath.py checks results (every field) and errors against the plain path on
 thousands of hover-size problems.
