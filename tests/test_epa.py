@@ -385,10 +385,10 @@ def test_properties_box_equality_and_hot_start(seed, feasible, scale):
     _hot_against_cold(seed, feasible, scale)
 
 
-@pytest.mark.xfail(strict=True, reason="known: re-solving the same v with hot start stops 'solved' 2e-4 from the "
-                   "optimum in u (objective 3.5e-8 above it); EPA's gradient test is met at a small hot-start alpha "
-                   "(1 of 6000 random cases of this set)")
 def test_hot_start_resolve_reaches_the_cold_solution_on_a_flat_case():
+    """The hot-start re-solve of the same v whose exterior path stopped 'solved' 2e-4 from the optimum in u
+    (the gradient test met at a small hot-start alpha): the optimality certificate of step 5 moves it to
+    the optimum (1 of 6000 random cases of this set)."""
     _hot_against_cold(2662, True, 1.0)
 
 

@@ -85,12 +85,14 @@ def test_semidefinite_h_stays_a_named_error():
 def test_an_infeasible_claim_on_a_feasible_ill_conditioned_qp_is_resolved_at_a_tighter_progress_stop():
     """Corpus QP 274 (ill-conditioned H, equalities and an inequality, feasible): the core's minimum-
     progress stop ends short of feasibility and claims "infeasible"; the backend's confirming re-solve
-    reaches the optimum of an independent solver."""
+    refutes the claim and reaches the optimum of an independent solver. Its end is not certified optimal
+    by step 5 (the active set at the path's end is not the optimum's), so the status is the honest
+    "numerical_error" (a "solved" would have to pass the certificate), with x at the optimum."""
     from problems.qp_corpus import qp_item
 
     qp = QP(**qp_item(0, 274, truth=False).fields())
     sol = solve_qp(qp, "epa", presolve=False)
-    assert sol.status == "solved" and sol.info["first_status"] == "infeasible"
+    assert sol.status in ("solved", "numerical_error") and sol.info["first_status"] == "infeasible"
     ref = solve_qp(qp, "clarabel")
     assert ref.status == "solved"
     assert abs(qp.objective(sol.x) - qp.objective(ref.x)) <= 1e-6 * max(1.0, abs(qp.objective(ref.x)))

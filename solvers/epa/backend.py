@@ -3,9 +3,11 @@
 The QP ``min 1/2 x'Hx + g'x s.t. A_eq x = b_eq, A_in x <= b_in, lb <= x <= ub`` is (6.2) with
 (6.65) for W = H/2 and c_u = g. EPA needs H positive definite (a strictly convex QP): a
 semidefinite H raises NotConvexError (EPA's nullspace method needs the Cholesky factor of W, (6.35);
-a proximal-point loop around it was not built), and so does a badly scaled H unless Jacobi scaling
-makes it well conditioned. Dependent equality rows are dropped when consistent ("infeasible" when
-not, one-shot solves; a session raises RankError). Equalities + box + general
+a proximal-point loop around it was not built), and so does a badly scaled H unless the presolve's
+scaling or Jacobi scaling makes it well conditioned (:meth:`EPABackend.solve`). "solved" is claimed
+only with the optimality certificate of step 5 (:func:`solvers.epa.reference.certified_optimum`);
+a feasible end it cannot certify is "numerical_error". Dependent equality rows are dropped when
+consistent ("infeasible" when not, one-shot solves; a session raises RankError). Equalities + box + general
 inequalities are handled; when the constraints are inconsistent the status is "infeasible" and x is
 the compromise of 6.2.4: x*_E projected onto the box (6.15), followed by the gradient projection
 (6.33) to the box-feasible x minimising ||A_eq x - b_eq||^2 (Wv = I) when the singular values of A_eq
@@ -50,6 +52,7 @@ class EPABackend:
 
     def __init__(self) -> None:
         self._plain: dict[tuple, EPAEngine] = {}  # default options, keyed by size only (the hot path)
+        self._presolving = False  # inside _presolved: a NotConvexError there is not presolved again
 
     def version(self) -> str:
         from importlib.metadata import PackageNotFoundError, version
@@ -68,33 +71,50 @@ class EPABackend:
         """One cold solve (the workspace of this size is reused, nothing else). ``warm_start`` is
         accepted and ignored: EPA starts from its own initial solution (6.36). Two inputs that the
         core rejects are solved after a transformation (no cost on the other calls): a positive H whose
-        Cholesky factor the core finds numerically singular, after Jacobi scaling (x = d y,
-        :func:`solvers.qp._base.jacobi_scaling`), for QPs without general inequalities only (with them,
-        the scaled solve stopped "solved" above the optimum on 10 of 60 badly scaled corpus QPs: the
-        penalty's rows keep their scale, so NotConvexError is the honest answer there); dependent
+        Cholesky factor the core finds numerically singular, through the interface's presolve (its
+        scaling of H and of the rows, :meth:`_presolved`) when the QP has general inequalities, else
+        after Jacobi scaling (x = d y, :func:`solvers.qp._base.jacobi_scaling`); the optimality
+        certificate of the core's step 5 keeps "solved" honest on the transformed QP (on the medium
+        qp-robustness corpus the 40 badly scaled QPs with inequalities that raised NotConvexError are
+        now 37 "solved" within the corpus' tolerances and 3 honest failures); dependent
         equality rows, without the dependent rows when they are consistent, else "infeasible"
         (:func:`independent_rows`)."""
         start = time.perf_counter()
         try:
             return self._confirmed(self._solve(qp, options, start), qp, options, start)
         except NotConvexError:
-            d = jacobi_scaling(qp.H) if qp.A_in.shape[0] == 0 else None
-            if d is None:  # not positive, not badly scaled, or with general inequalities (see above)
+            if qp.A_in.shape[0] and not self._presolving:  # badly scaled rows too: the interface's scaling
+                return self._presolved(qp, options)
+            d = jacobi_scaling(qp.H)
+            if d is None:  # not positive, or not badly scaled
                 raise
             return _unscaled(self._solve(_jacobi_scaled(qp, d), options, start), d, qp)
         except RankError:
             return self._solve_independent(qp, options, start)
 
+    def _presolved(self, qp: QP, options: dict) -> Solution:
+        """``qp`` through the interface's presolve (workbench.presolve: its scaling of H and of the rows),
+        mapped back; a NotConvexError of the presolved QP's solve is raised."""
+        from workbench.qp import solve_qp
+
+        self._presolving = True
+        try:
+            return solve_qp(qp, self.name, presolve=True, **options)
+        finally:
+            self._presolving = False
+
     def _confirmed(self, sol: Solution, qp: QP, options: dict, start: float) -> Solution:
         """``sol``, unless it claims "infeasible" for a QP with equality or general inequality rows and a
-        re-solve at CONFIRM_PROGRESS_TOL solves it. The minimum-progress stop measures progress
-        in the nullspace coordinates, so on an ill-conditioned H it can end a feasible QP's exterior path
-        short of feasibility (6.8e8-conditioned corpus QPs); only such claims pay the second solve."""
+        re-solve at CONFIRM_PROGRESS_TOL ends feasible: "solved", or "numerical_error" when its end is
+        feasible but the optimality certificate fails (that status then stands). The minimum-progress
+        stop measures progress in the nullspace coordinates, so on an ill-conditioned H it can end a
+        feasible QP's exterior path short of feasibility (6.8e8-conditioned corpus QPs); only such claims
+        pay the second solve."""
         if sol.status is not Status.INFEASIBLE or not (qp.A_eq.shape[0] or qp.A_in.shape[0]) \
                 or options.get("progress_tol", 1.0) <= CONFIRM_PROGRESS_TOL:
             return sol
         retry = self._solve(qp, {**options, "progress_tol": CONFIRM_PROGRESS_TOL}, start)
-        if retry.status is not Status.SOLVED:  # confirmed, or no better answer: the first claim stands
+        if retry.status not in _FEASIBLE_ENDS:  # confirmed, or the re-solve ran out of iterations
             return sol
         info = {**retry.info, "first_status": "infeasible"}
         return Solution(retry.x, retry.status, sol.iterations + retry.iterations, time.perf_counter() - start,
@@ -133,6 +153,8 @@ class EPABackend:
         return EPASession(qp, **options)
 
 
+#: Statuses of a re-solve that end the exterior path feasible, refuting an "infeasible" claim.
+_FEASIBLE_ENDS = (Status.SOLVED, Status.NUMERICAL_ERROR)
 #: The minimum-progress tolerance of the re-solve that confirms an "infeasible" claim (:meth:`EPABackend._confirmed`).
 CONFIRM_PROGRESS_TOL = 1e-13
 

@@ -69,6 +69,12 @@ from solvers.epa.options import (
     IOPT_LEN,
     MAX_ITER,
     NOT_POSITIVE_DEFINITE,
+    NUMERICAL_ERROR,
+    POLISH_PASSES,
+    POLISH_ROUNDING,
+    POLISH_SHIFT,
+    POLISH_SIGN_TOL,
+    POLISH_TOL,
     RANK_DEFICIENT,
     REFACTOR_INEQUALITIES,
     SOLVED,
@@ -1415,7 +1421,7 @@ def epa_core(H, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, u_out):
     k = Aeq.shape[0]
     mode, scale = _iteration_setup(lb, ub, Ain, ws, iws, lay, k)
     state = _exterior_iterations(lb, ub, Ain, ws, iws, lay, k, mode, scale, c0, pen)  # steps 3-4
-    return _finish(GB, Gv, lb, ub, ws, iws, lay, k, state, scale, u_out)  # step 5
+    return _finish(GB, Gv, lb, ub, bin_, ws, iws, lay, k, state, scale, u_out)  # step 5
 
 
 @njit(cache=True, inline="always")
@@ -1645,9 +1651,11 @@ def _accept(ws, lay, nk, alpha, pen, c0, f_offset, n_hist, window, scale):
 
 
 @njit(cache=True, inline="always")
-def _finish(GB, Gv, lb, ub, ws, iws, lay, k, state, scale, u_out):
+def _finish(GB, Gv, lb, ub, bin_, ws, iws, lay, k, state, scale, u_out):
     """Step 5): u_out = x's u projected onto the box (6.15), x kept for a hot start, and the status: solved
-    when u is feasible to feas_tol * scale and the iterations converged; for an unattainable v the
+    when u is feasible to feas_tol * scale, the iterations converged and the optimality certificate
+    (_certified, reference.certified_optimum) holds, u_out then being the certified point's u
+    (numerical_error when the certificate fails: x's u, not shown optimal); for an unattainable v the
     gradient projection (6.33) to the box-feasible minimiser of ||GB u - Gv||^2 when iopt[I_GP_MODE]
     asks for it (always, or "auto": unless GB has equal singular values). Writes the info slots."""
     it, converged, alpha_ok, newton_total, mode, r_is_x = state
@@ -1669,6 +1677,20 @@ def _finish(GB, Gv, lb, ub, ws, iws, lay, k, state, scale, u_out):
     gp_it = 0
     if worst <= ws[F_FEAS_TOL] * scale:
         status = SOLVED if converged else MAX_ITER
+        if converged:
+            int_lay = int_workspace_layout(m)
+            L, RVt, tau = ws[lay.L:lay.Qf].reshape(m, m), ws[lay.RVt:lay.tau].reshape(k, m), ws[lay.tau:lay.N]
+            N, AinN = ws[lay.N:lay.AinN].reshape(m, nk), ws[lay.AinN:lay.winvc].reshape(p, nk)
+            u0, bnull, xs = ws[lay.u0:lay.u], ws[lay.bnull:lay.r], ws[lay.xn:lay.grad]
+            diagonal = iopt[I_DIAGONAL] == 1
+            threshold = _certificate_threshold(lb, ub, bin_, scale)
+            if not _certified(x, xs, N, AinN, u0, lb, ub, bnull, r, u, threshold, mode, L, diagonal, RVt, tau,
+                              iws[int_lay.rowok:int_lay.size], ws[lay.tmp:lay.y],
+                              ws[lay.gather:lay.gather + (m + p) * nk].reshape(m + p, nk)):
+                status = NUMERICAL_ERROR
+                _residuals_of(mode, x, u0, N, lb, ub, AinN, bnull, u, r, L, diagonal, RVt, tau)
+            for i in range(m):
+                u_out[i] = min(max(u[i], lb[i]), ub[i])  # (6.15)
     else:
         status = INFEASIBLE if converged else MAX_ITER
         gp_mode = iopt[I_GP_MODE]
@@ -1685,6 +1707,135 @@ def _finish(GB, Gv, lb, ub, ws, iws, lay, k, state, scale, u_out):
     info[INFO_GP] = gp_it
     info[INFO_NEWTON] = newton_total
     return status
+
+
+@njit(cache=True, inline="always")
+def _certificate_threshold(lb, ub, bin_, scale):
+    """reference.certificate_threshold: POLISH_TOL (1 + max |lb|, |ub|, |b_in| over the finite entries)
+    + POLISH_ROUNDING eps scale."""
+    data = 0.0
+    for i in range(lb.shape[0]):
+        if np.isfinite(lb[i]):
+            data = max(data, abs(lb[i]))
+        if np.isfinite(ub[i]):
+            data = max(data, abs(ub[i]))
+    for q in range(bin_.shape[0]):
+        if np.isfinite(bin_[q]):
+            data = max(data, abs(bin_[q]))
+    return POLISH_TOL * (1.0 + data) + POLISH_ROUNDING * 2.220446049250313e-16 * scale
+
+
+@njit(cache=True)
+def _certified(x, xs, N, AinN, u0, lb, ub, bnull, r, u, threshold, mode, L, diagonal, RVt, tau, rowok, z, Av):
+    """reference.certified_optimum in the workspace: S = the rows of (6.9c) with r > -threshold at x (r:
+    x's residuals), then up to POLISH_PASSES passes of x_S = Av' w, (Av Av') w = b_S (with one step of
+    iterative refinement; Av: the rows of S, signed); True when w <= POLISH_SIGN_TOL max |w| and
+    r(x_S) <= threshold, with xs = x_S and u, r its u and residuals. Otherwise rows of the wrong sign
+    leave S and rows violated at x_S join it; a box row with both sides in S (lb = ub) is one equality
+    row of S, its multiplier of either sign. The lazy nullspace's rows are formed as S needs them (z:
+    scratch of length m). Overwrites u and r (the caller recomputes x's on False)."""
+    m, nk = N.shape
+    rows = r.shape[0]
+    in_s = np.empty(rows, dtype=np.bool_)
+    for i in range(rows):
+        in_s[i] = r[i] > -threshold
+    fixed = np.zeros(m, dtype=np.bool_)
+    for _pass in range(POLISH_PASSES):
+        for i in range(m):  # both sides of a box row (lb = ub): one equality row, its multiplier of either sign
+            if in_s[i] and in_s[m + i]:
+                in_s[m + i] = False
+                fixed[i] = True
+        nv = 0
+        for i in range(rows):
+            nv += in_s[i]
+        if nv > Av.shape[0]:  # a box row with both sides in S: no such point
+            return False
+        index = np.empty(nv, dtype=np.int64)
+        c = np.empty(nv)
+        a = 0
+        for i in range(rows):
+            if in_s[i]:
+                index[a] = i
+                a += 1
+        for a in range(nv):
+            i = index[a]
+            if i < 2 * m:
+                row = i if i < m else i - m
+                if mode == 2 and rowok[row] == 0:
+                    _nullspace_row(row, L, diagonal, RVt, tau, N, z)
+                    rowok[row] = 1
+                sign = 1.0 if i < m else -1.0
+                for j in range(nk):
+                    Av[a, j] = sign * N[row, j]
+                c[a] = ub[row] - u0[row] if i < m else u0[row] - lb[row]
+            else:
+                for j in range(nk):
+                    Av[a, j] = AinN[i - 2 * m, j]
+                c[a] = bnull[i - 2 * m]
+        w = np.empty(nv)
+        if not _least_norm_point(Av, c, nv, nk, w, xs):
+            return False
+        _residuals_of(mode, xs, u0, N, lb, ub, AinN, bnull, u, r, L, diagonal, RVt, tau)
+        wmax, worst = 0.0, 0.0
+        for a in range(nv):
+            wmax = max(wmax, abs(w[a]))
+        for i in range(rows):
+            worst = max(worst, r[i])
+        certified = worst <= threshold
+        for a in range(nv):
+            if w[a] > POLISH_SIGN_TOL * wmax and not (index[a] < m and fixed[index[a]]):
+                in_s[index[a]] = False
+                certified = False
+        if certified:
+            return True
+        for i in range(rows):
+            if r[i] > threshold:
+                in_s[i] = True
+    return False
+
+
+@njit(cache=True, fastmath=REASSOC)
+def _least_norm_point(Av, c, nv, nk, w, xs):
+    """xs = Av' w with (Av Av') w = c for the first nv rows of Av, the Cholesky factor of Av Av' (+
+    POLISH_SHIFT max diag I when it fails: dependent rows), one step of iterative refinement. False if
+    both factorisations fail."""
+    K, LK = np.empty((nv, nv)), np.empty((nv, nv))
+    kmax = 0.0
+    for a in range(nv):
+        for b in range(a + 1):
+            acc = 0.0
+            for j in range(nk):
+                acc += Av[a, j] * Av[b, j]
+            K[a, b] = acc
+            K[b, a] = acc
+        kmax = max(kmax, K[a, a])
+    if not _cholesky(K, LK, nv):
+        if not _cholesky_shifted(K, nv, POLISH_SHIFT * max(kmax, 2.2250738585072014e-308), LK):
+            return False
+    _chol_solve(LK, c, w, nv)
+    _transposed_product(Av, w, nv, nk, xs)
+    res, dw = np.empty(nv), np.empty(nv)
+    for a in range(nv):
+        acc = c[a]
+        for j in range(nk):
+            acc -= Av[a, j] * xs[j]
+        res[a] = acc
+    _chol_solve(LK, res, dw, nv)
+    for a in range(nv):
+        w[a] += dw[a]
+    _transposed_product(Av, w, nv, nk, xs)
+    return True
+
+
+@njit(cache=True, inline="always")
+def _transposed_product(Av, w, nv, nk, xs):
+    """xs = Av[:nv]' w."""
+    for j in range(nk):
+        xs[j] = 0.0
+    for a in range(nv):
+        wa = w[a]
+        for j in range(nk):
+            xs[j] += wa * Av[a, j]
 
 
 @njit(cache=True, inline="always")

@@ -33,6 +33,16 @@ NOT_POSITIVE_DEFINITE, RANK_DEFICIENT = 10, 11
 STATUS_NAMES = {SOLVED: Status.SOLVED, INFEASIBLE: Status.INFEASIBLE, MAX_ITER: Status.MAX_ITER,
                 NUMERICAL_ERROR: Status.NUMERICAL_ERROR}
 
+#: The optimality certificate of a "solved" exterior path (reference.certified_optimum, and the core's
+#: _certified in step 5): active-set passes; the relative shift of A_S A_S' when the active rows are
+#: dependent; the relative size of a multiplier of the wrong sign; the feasibility tolerance relative
+#: to the data's scale; the rounding allowance of the residuals, in eps times the residuals' scale.
+POLISH_PASSES = 4
+POLISH_SHIFT = 1e-13
+POLISH_SIGN_TOL = 1e-9
+POLISH_TOL = 1e-7
+POLISH_ROUNDING = 16.0
+
 # --- How Python talks to the compiled core: named slots of the heads of its two workspaces ----------
 #: Integer slots (iopt, the head of the int64 workspace). The first four hold options (pack()), the
 #: others state that the engine sets or the core keeps between calls.

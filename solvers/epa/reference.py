@@ -35,7 +35,15 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.linalg as sla
 
-from solvers.epa.options import EPAOptions, check_infeasible_mode
+from solvers.epa.options import (
+    POLISH_PASSES,
+    POLISH_ROUNDING,
+    POLISH_SHIFT,
+    POLISH_SIGN_TOL,
+    POLISH_TOL,
+    EPAOptions,
+    check_infeasible_mode,
+)
 from workbench.errors import NotConvexError, RankError
 
 __all__ = ["EPAResult", "NullspaceQP", "initial_solution", "nullspace_qp", "solve_reference",
@@ -112,6 +120,9 @@ class NullspaceQP:
     c0: float
     A: np.ndarray
     b: np.ndarray
+    #: the kept rows' indices in [upper bounds (m), lower bounds (m), A_in], and m
+    kept: np.ndarray | None = None
+    m: int = 0
 
     def f(self, x) -> float:
         return float(x @ self.Q @ x + self.c @ x + self.c0)
@@ -125,7 +136,7 @@ def nullspace_qp(W, c_u, u0, N, umin, umax, A_in, b_in) -> NullspaceQP:
     Q = N.T @ W @ N
     c = N.T @ (2.0 * W @ u0 + c_u)
     c0 = float((u0 @ W + c_u) @ u0)
-    return NullspaceQP(Q, c, c0, A[keep], b[keep])
+    return NullspaceQP(Q, c, c0, A[keep], b[keep], np.flatnonzero(keep), len(u0))
 
 
 # --- 6.2.3: penalty function and its derivatives (6.10)-(6.12), (6.58), (6.60) -------------------------
@@ -383,6 +394,74 @@ def _converged(qp: NullspaceQP, x, history, opts: EPAOptions, scale: float) -> b
     return bool(np.abs(x - history[-1 - opts.progress_window]).max() <= opts.progress_tol * scale)
 
 
+
+def _fixed_box_rows(qp: NullspaceQP, S, fixed) -> None:
+    """A box row with both sides N_i x <= b_i and -N_i x <= b_j in S (lb = ub) becomes one equality row
+    (the upper side, marked in ``fixed``: its multiplier may have either sign)."""
+    m = qp.m
+    side = np.full(2 * m, -1)
+    box = qp.kept < 2 * m
+    side[qp.kept[box]] = np.flatnonzero(box)
+    both = (side[:m] >= 0) & (side[m:] >= 0)
+    both[both] = S[side[:m][both]] & S[side[m:][both]]
+    S[side[m:][both]] = False
+    fixed[side[:m][both]] = True
+
+def _least_norm_factor(A_S):
+    """Cholesky factor of A_S A_S', or of A_S A_S' + POLISH_SHIFT max_i (A_S A_S')_ii I when the active rows
+    are dependent (the plain factorisation fails); None if both fail."""
+    K = A_S @ A_S.T
+    try:
+        return np.linalg.cholesky(K)
+    except np.linalg.LinAlgError:
+        pass
+    shift = POLISH_SHIFT * max(float(np.diag(K).max(initial=0.0)), np.finfo(float).tiny)
+    try:
+        return np.linalg.cholesky(K + shift * np.eye(K.shape[0]))
+    except np.linalg.LinAlgError:
+        return None
+
+
+def certificate_threshold(opts: EPAOptions, scale: float, umin, umax, b_in) -> float:
+    """Largest violation of (6.9c) the certificate accepts: POLISH_TOL times the scale of the data
+    (1 + max |umin|, |umax|, |b_in| over the finite entries: the problem's own units, not the distance of
+    u0 from the constraints that ``scale`` measures), plus the rounding of r = A x - b, POLISH_ROUNDING
+    eps scale (u = u0 + N x loses the digits of |u0| when u0 lies far outside the box)."""
+    data = [np.abs(a[np.isfinite(a)]) for a in (np.asarray(umin), np.asarray(umax), np.asarray(b_in))]
+    data_scale = 1.0 + max((float(a.max()) for a in data if a.size), default=0.0)
+    return POLISH_TOL * data_scale + POLISH_ROUNDING * np.finfo(float).eps * scale
+
+
+def certified_optimum(qp: NullspaceQP, x, threshold: float):
+    """x*_Q certified from the end x of a "solved" exterior path, or None (our addition to step 5).
+    x_alpha only tends to x*_Q as alpha -> 0, and the stop tests, made in the nullspace coordinates, can
+    end the path at a point of Psi away from x*_Q (a small alpha passes the gradient test of step 4.2
+    far from the minimiser of P_alpha). The alpha -> 0 limit of the Newton point on the rows S violated
+    or active to ``threshold`` at x (:func:`low_rank_newton_point`), x_S = A_S' w with (A_S A_S') w =
+    b_S, minimises f = x'x + c0 (Q = I, c = 0) on A_S x = b_S with multipliers -2 w; it is x*_Q when
+    the KKT conditions hold: w <= 0 (multipliers >= 0, to POLISH_SIGN_TOL of max |w|) and
+    A x_S <= b + threshold. Rows whose multiplier has the wrong sign leave S and rows violated at x_S
+    join it, for up to POLISH_PASSES; a box row with both sides in S (lb = ub) is one equality row."""
+    S = qp.A @ x - qp.b > -threshold
+    fixed = np.zeros_like(S)
+    for _ in range(POLISH_PASSES):
+        _fixed_box_rows(qp, S, fixed)
+        A_S, b_S = qp.A[S], qp.b[S]
+        L = _least_norm_factor(A_S)
+        if L is None:
+            return None
+        w = sla.cho_solve((L, True), b_S)
+        w += sla.cho_solve((L, True), b_S - A_S @ (A_S.T @ w))  # one step of iterative refinement
+        x_S = A_S.T @ w
+        r = qp.A @ x_S - qp.b
+        wrong_sign = (w > POLISH_SIGN_TOL * np.abs(w).max(initial=0.0)) & ~fixed[S]
+        if not wrong_sign.any() and r.max(initial=0.0) <= threshold:
+            return x_S
+        S[np.flatnonzero(S)[wrong_sign]] = False
+        S |= r > threshold
+    return None
+
+
 def _finish(qp, u0, N, x, alpha_ok, iterations, newton_total, converged, scale, W, B, v, G_B, G_v, umin, umax,
             A_in, b_in, k, infeasible, opts, path) -> EPAResult:
     """Step 5): result and infeasibility handling."""
@@ -392,6 +471,13 @@ def _finish(qp, u0, N, x, alpha_ok, iterations, newton_total, converged, scale, 
     gp_iterations = 0
     if violation <= opts.feas_tol * scale:
         status = "solved" if converged else "max_iter"
+        if converged:
+            x_S = certified_optimum(qp, x, certificate_threshold(opts, scale, umin, umax, b_in))
+            if x_S is None:
+                status = "numerical_error"
+            else:
+                u_E = u0 + N @ x_S
+                u = np.clip(u_E, umin, umax)
     else:
         status = "infeasible" if converged else "max_iter"
         G_B = B if G_B is None else np.asarray(G_B, dtype=float)
