@@ -1725,81 +1725,89 @@ def _certificate_threshold(lb, ub, bin_, scale):
     return POLISH_TOL * (1.0 + data) + POLISH_ROUNDING * 2.220446049250313e-16 * scale
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _certified(x, xs, N, AinN, u0, lb, ub, bnull, r, u, threshold, mode, L, diagonal, RVt, tau, rowok, z, Av):
-    """reference.certified_optimum in the workspace: S = the rows of (6.9c) with r > -threshold at x (r:
-    x's residuals), then up to POLISH_PASSES passes of x_S = Av' w, (Av Av') w = b_S (with one step of
-    iterative refinement; Av: the rows of S, signed); True when w <= POLISH_SIGN_TOL max |w| and
-    r(x_S) <= threshold, with xs = x_S and u, r its u and residuals. Otherwise rows of the wrong sign
-    leave S and rows violated at x_S join it; a box row with both sides in S (lb = ub) is one equality
-    row of S, its multiplier of either sign. The lazy nullspace's rows are formed as S needs them (z:
-    scratch of length m). Overwrites u and r (the caller recomputes x's on False)."""
+    """reference.certified_optimum in the workspace: S = the rows of (6.9c) with r > -threshold at x
+    (r: x's residuals), then up to POLISH_PASSES passes of x_S = Av' w, (Av Av') w = b_S (Av: the rows
+    of S, signed; one step of iterative refinement when x_S misses the threshold). True when
+    w <= POLISH_SIGN_TOL max |w| and r(x_S) <= threshold, with xs = x_S and u, r its u and residuals.
+    Otherwise rows of the wrong sign leave S and rows violated at x_S join it; a box row with both
+    sides in S (lb = ub) is one equality row of S, its multiplier of either sign. The lazy nullspace:
+    S starts with the rows formed (a row never violated on the path has multiplier 0 at its end), the
+    others are formed when they join (z: scratch of length m). Overwrites u and r (the caller
+    recomputes x's on False)."""
     m, nk = N.shape
     rows = r.shape[0]
-    in_s = np.empty(rows, dtype=np.bool_)
+    state = np.zeros(rows, dtype=np.int8)  # 1: in S, 2: in S as a fixed box row (an equality)
     for i in range(rows):
-        in_s[i] = r[i] > -threshold
-    fixed = np.zeros(m, dtype=np.bool_)
+        if r[i] > -threshold and not (mode == 2 and i < 2 * m and rowok[i % m] == 0):
+            state[i] = 1
     for _pass in range(POLISH_PASSES):
-        for i in range(m):  # both sides of a box row (lb = ub): one equality row, its multiplier of either sign
-            if in_s[i] and in_s[m + i]:
-                in_s[m + i] = False
-                fixed[i] = True
         nv = 0
+        for i in range(m):  # both sides of a box row (lb = ub): one equality row, its multiplier of either sign
+            if state[i] != 0 and state[m + i] != 0:
+                state[m + i] = 0
+                state[i] = 2
         for i in range(rows):
-            nv += in_s[i]
-        if nv > Av.shape[0]:  # a box row with both sides in S: no such point
+            nv += state[i] != 0
+        if nv > Av.shape[0]:
             return False
         index = np.empty(nv, dtype=np.int64)
-        c = np.empty(nv)
+        buffer = np.empty(4 * nv + 2 * nv * nv)  # c, w, K, its factor, _refine's scratch
+        c, w = buffer[:nv], buffer[nv:2 * nv]
         a = 0
         for i in range(rows):
-            if in_s[i]:
+            if state[i] != 0:
                 index[a] = i
+                _active_row(i, a, mode, N, AinN, u0, lb, ub, bnull, L, diagonal, RVt, tau, rowok, z, Av, c)
                 a += 1
-        for a in range(nv):
-            i = index[a]
-            if i < 2 * m:
-                row = i if i < m else i - m
-                if mode == 2 and rowok[row] == 0:
-                    _nullspace_row(row, L, diagonal, RVt, tau, N, z)
-                    rowok[row] = 1
-                sign = 1.0 if i < m else -1.0
-                for j in range(nk):
-                    Av[a, j] = sign * N[row, j]
-                c[a] = ub[row] - u0[row] if i < m else u0[row] - lb[row]
-            else:
-                for j in range(nk):
-                    Av[a, j] = AinN[i - 2 * m, j]
-                c[a] = bnull[i - 2 * m]
-        w = np.empty(nv)
-        if not _least_norm_point(Av, c, nv, nk, w, xs):
+        LK = buffer[2 * nv + nv * nv:2 * nv + 2 * nv * nv].reshape(nv, nv)
+        if not _least_norm_point(Av, c, nv, nk, w, xs, buffer[2 * nv:2 * nv + nv * nv].reshape(nv, nv), LK):
             return False
-        _residuals_of(mode, xs, u0, N, lb, ub, AinN, bnull, u, r, L, diagonal, RVt, tau)
-        wmax, worst = 0.0, 0.0
+        worst = _residuals_worst(mode, xs, u0, N, lb, ub, AinN, bnull, u, r, L, diagonal, RVt, tau)
+        if worst > threshold:  # one step of iterative refinement (rounding in A_S A_S'), then judged
+            _refine(Av, c, nv, nk, w, xs, LK, buffer[2 * nv + 2 * nv * nv:])
+            worst = _residuals_worst(mode, xs, u0, N, lb, ub, AinN, bnull, u, r, L, diagonal, RVt, tau)
+        wmax = 0.0
         for a in range(nv):
             wmax = max(wmax, abs(w[a]))
-        for i in range(rows):
-            worst = max(worst, r[i])
         certified = worst <= threshold
         for a in range(nv):
-            if w[a] > POLISH_SIGN_TOL * wmax and not (index[a] < m and fixed[index[a]]):
-                in_s[index[a]] = False
+            if w[a] > POLISH_SIGN_TOL * wmax and state[index[a]] == 1:
+                state[index[a]] = 0
                 certified = False
         if certified:
             return True
         for i in range(rows):
-            if r[i] > threshold:
-                in_s[i] = True
+            if r[i] > threshold and state[i] == 0:
+                state[i] = 1
     return False
 
 
+@njit(cache=True, inline="always")
+def _active_row(i, a, mode, N, AinN, u0, lb, ub, bnull, L, diagonal, RVt, tau, rowok, z, Av, c):
+    """Row a of Av and c: row i of (6.9c) (N_i, -N_i or (A_in N)_q) and its b; a row of the lazy N is
+    formed first if it is not yet."""
+    m, nk = N.shape
+    if i >= 2 * m:
+        for j in range(nk):
+            Av[a, j] = AinN[i - 2 * m, j]
+        c[a] = bnull[i - 2 * m]
+        return
+    row = i if i < m else i - m
+    if mode == 2 and rowok[row] == 0:
+        _nullspace_row(row, L, diagonal, RVt, tau, N, z)
+        rowok[row] = 1
+    sign = 1.0 if i < m else -1.0
+    for j in range(nk):
+        Av[a, j] = sign * N[row, j]
+    c[a] = ub[row] - u0[row] if i < m else u0[row] - lb[row]
+
+
 @njit(cache=True, fastmath=REASSOC)
-def _least_norm_point(Av, c, nv, nk, w, xs):
-    """xs = Av' w with (Av Av') w = c for the first nv rows of Av, the Cholesky factor of Av Av' (+
-    POLISH_SHIFT max diag I when it fails: dependent rows), one step of iterative refinement. False if
-    both factorisations fail."""
-    K, LK = np.empty((nv, nv)), np.empty((nv, nv))
+def _least_norm_point(Av, c, nv, nk, w, xs, K, LK):
+    """xs = Av' w with (Av Av') w = c for the first nv rows of Av; LK: the Cholesky factor of K = Av Av'
+    (+ POLISH_SHIFT max diag I when it fails: dependent rows). False if both factorisations fail."""
     kmax = 0.0
     for a in range(nv):
         for b in range(a + 1):
@@ -1807,14 +1815,19 @@ def _least_norm_point(Av, c, nv, nk, w, xs):
             for j in range(nk):
                 acc += Av[a, j] * Av[b, j]
             K[a, b] = acc
-            K[b, a] = acc
         kmax = max(kmax, K[a, a])
     if not _cholesky(K, LK, nv):
         if not _cholesky_shifted(K, nv, POLISH_SHIFT * max(kmax, 2.2250738585072014e-308), LK):
             return False
     _chol_solve(LK, c, w, nv)
     _transposed_product(Av, w, nv, nk, xs)
-    res, dw = np.empty(nv), np.empty(nv)
+    return True
+
+
+@njit(cache=True, fastmath=REASSOC)
+def _refine(Av, c, nv, nk, w, xs, LK, scratch):
+    """One step of iterative refinement of _least_norm_point's w and xs (scratch: 2 nv floats)."""
+    res, dw = scratch[:nv], scratch[nv:2 * nv]
     for a in range(nv):
         acc = c[a]
         for j in range(nk):
@@ -1824,7 +1837,16 @@ def _least_norm_point(Av, c, nv, nk, w, xs):
     for a in range(nv):
         w[a] += dw[a]
     _transposed_product(Av, w, nv, nk, xs)
-    return True
+
+
+@njit(cache=True, inline="always")
+def _residuals_worst(mode, x, u0, N, lb, ub, AinN, bnull, u, r, L, diagonal, RVt, tau):
+    """_residuals_of, then the largest residual (the worst violation of (6.9c), 0 if none)."""
+    _residuals_of(mode, x, u0, N, lb, ub, AinN, bnull, u, r, L, diagonal, RVt, tau)
+    worst = 0.0
+    for i in range(r.shape[0]):
+        worst = max(worst, r[i])
+    return worst
 
 
 @njit(cache=True, inline="always")

@@ -451,9 +451,12 @@ def certified_optimum(qp: NullspaceQP, x, threshold: float):
         if L is None:
             return None
         w = sla.cho_solve((L, True), b_S)
-        w += sla.cho_solve((L, True), b_S - A_S @ (A_S.T @ w))  # one step of iterative refinement
         x_S = A_S.T @ w
         r = qp.A @ x_S - qp.b
+        if r.max(initial=0.0) > threshold:  # one step of iterative refinement (rounding in A_S A_S')
+            w += sla.cho_solve((L, True), b_S - A_S @ x_S)
+            x_S = A_S.T @ w
+            r = qp.A @ x_S - qp.b
         wrong_sign = (w > POLISH_SIGN_TOL * np.abs(w).max(initial=0.0)) & ~fixed[S]
         if not wrong_sign.any() and r.max(initial=0.0) <= threshold:
             return x_S
