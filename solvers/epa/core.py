@@ -1686,7 +1686,7 @@ def _finish(GB, Gv, lb, ub, bin_, ws, iws, lay, k, state, scale, u_out):
             threshold = _certificate_threshold(lb, ub, bin_, scale)
             if not _certified(x, xs, N, AinN, u0, lb, ub, bnull, r, u, threshold, mode, L, diagonal, RVt, tau,
                               iws[int_lay.rowok:int_lay.size], ws[lay.tmp:lay.y],
-                              ws[lay.gather:lay.gather + (m + p) * nk].reshape(m + p, nk)):
+                              ws[lay.gather:lay.gather + (m + p) * nk].reshape(m + p, nk), ws[lay.free:lay.size]):
                 status = NUMERICAL_ERROR
                 _residuals_of(mode, x, u0, N, lb, ub, AinN, bnull, u, r, L, diagonal, RVt, tau)
             for i in range(m):
@@ -1726,7 +1726,8 @@ def _certificate_threshold(lb, ub, bin_, scale):
 
 
 @njit(cache=True, inline="always")
-def _certified(x, xs, N, AinN, u0, lb, ub, bnull, r, u, threshold, mode, L, diagonal, RVt, tau, rowok, z, Av):
+def _certified(x, xs, N, AinN, u0, lb, ub, bnull, r, u, threshold, mode, L, diagonal, RVt, tau, rowok, z, Av,
+               scratch):
     """reference.certified_optimum in the workspace: S = the rows of (6.9c) with r > -threshold at x
     (r: x's residuals), then up to POLISH_PASSES passes of x_S = Av' w, (Av Av') w = b_S (Av: the rows
     of S, signed; one step of iterative refinement when x_S misses the threshold). True when
@@ -1734,11 +1735,16 @@ def _certified(x, xs, N, AinN, u0, lb, ub, bnull, r, u, threshold, mode, L, diag
     Otherwise rows of the wrong sign leave S and rows violated at x_S join it; a box row with both
     sides in S (lb = ub) is one equality row of S, its multiplier of either sign. The lazy nullspace:
     S starts with the rows formed (a row never violated on the path has multiplier 0 at its end), the
-    others are formed when they join (z: scratch of length m). Overwrites u and r (the caller
-    recomputes x's on False)."""
+    others are formed when they join (z: scratch of length m). The row marks and the small systems live
+    in ``scratch`` (the gradient projection's region, free here) when they fit, else in new arrays.
+    Overwrites u and r (the caller recomputes x's on False)."""
     m, nk = N.shape
     rows = r.shape[0]
-    state = np.zeros(rows, dtype=np.int8)  # 1: in S, 2: in S as a fixed box row (an equality)
+    need = rows + 5 * Av.shape[0] + 2 * Av.shape[0] * Av.shape[0]
+    space = scratch if scratch.shape[0] >= need else np.empty(need)
+    state = space[:rows]  # 1: in S, 2: in S as a fixed box row (an equality), 0: not in S
+    for i in range(rows):
+        state[i] = 0.0
     for i in range(rows):
         if r[i] > -threshold and not (mode == 2 and i < 2 * m and rowok[i % m] == 0):
             state[i] = 1
@@ -1752,8 +1758,8 @@ def _certified(x, xs, N, AinN, u0, lb, ub, bnull, r, u, threshold, mode, L, diag
             nv += state[i] != 0
         if nv > Av.shape[0]:
             return False
-        index = np.empty(nv, dtype=np.int64)
-        buffer = np.empty(4 * nv + 2 * nv * nv)  # c, w, K, its factor, _refine's scratch
+        index = space[rows:rows + nv]  # the rows of S, in order (as floats)
+        buffer = space[rows + nv:rows + 5 * nv + 2 * nv * nv]  # c, w, K, its factor, _refine's scratch
         c, w = buffer[:nv], buffer[nv:2 * nv]
         a = 0
         for i in range(rows):
@@ -1773,8 +1779,8 @@ def _certified(x, xs, N, AinN, u0, lb, ub, bnull, r, u, threshold, mode, L, diag
             wmax = max(wmax, abs(w[a]))
         certified = worst <= threshold
         for a in range(nv):
-            if w[a] > POLISH_SIGN_TOL * wmax and state[index[a]] == 1:
-                state[index[a]] = 0
+            if w[a] > POLISH_SIGN_TOL * wmax and state[int(index[a])] == 1:
+                state[int(index[a])] = 0
                 certified = False
         if certified:
             return True
