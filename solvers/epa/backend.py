@@ -76,7 +76,7 @@ class EPABackend:
         after Jacobi scaling (x = d y, :func:`solvers.qp._base.jacobi_scaling`); the optimality
         certificate of the core's step 5 keeps "solved" honest on the transformed QP (on the medium
         qp-robustness corpus the 40 badly scaled QPs with inequalities that raised NotConvexError are
-        now 37 "solved" within the corpus' tolerances and 3 honest failures); dependent
+        all "solved" within the corpus' tolerances); dependent
         equality rows, without the dependent rows when they are consistent, else "infeasible"
         (:func:`independent_rows`)."""
         start = time.perf_counter()
