@@ -70,6 +70,12 @@ from solvers.epa.options import (
     IOPT_LEN,
     MAX_ITER,
     NOT_POSITIVE_DEFINITE,
+    NUMERICAL_ERROR,
+    POLISH_PASSES,
+    POLISH_ROUNDING,
+    POLISH_SHIFT,
+    POLISH_SIGN_TOL,
+    POLISH_TOL,
     RANK_DEFICIENT,
     REFACTOR_INEQUALITIES,
     SOLVED,
@@ -1426,7 +1432,7 @@ def epa_core(H, cu, Aeq, beq, lb, ub, Ain, bin_, GB, Gv, ws, iws, u_out):
     k = Aeq.shape[0]
     mode, scale = _iteration_setup(lb, ub, Ain, ws, iws, lay, k)
     state = _exterior_iterations(lb, ub, Ain, ws, iws, lay, k, mode, scale, c0, pen)  # steps 3-4
-    return _finish(GB, Gv, lb, ub, ws, iws, lay, k, state, scale, u_out)  # step 5
+    return _finish(GB, Gv, lb, ub, bin_, ws, iws, lay, k, state, scale, u_out)  # step 5
 
 
 @njit(cache=True, inline="always")
@@ -1656,9 +1662,11 @@ def _accept(ws, lay, nk, alpha, pen, c0, f_offset, n_hist, window, scale):
 
 
 @njit(cache=True, inline="always")
-def _finish(GB, Gv, lb, ub, ws, iws, lay, k, state, scale, u_out):
+def _finish(GB, Gv, lb, ub, bin_, ws, iws, lay, k, state, scale, u_out):
     """Step 5): u_out = x's u projected onto the box (6.15), x kept for a hot start, and the status: solved
-    when u is feasible to feas_tol * scale and the iterations converged; for an unattainable v the
+    when u is feasible to feas_tol * scale, the iterations converged and the optimality certificate
+    (_certified, reference.certified_optimum) holds, u_out then being the certified point's u
+    (numerical_error when the certificate fails: x's u, not shown optimal); for an unattainable v the
     gradient projection (6.33) to the box-feasible minimiser of ||GB u - Gv||^2 when iopt[I_GP_MODE]
     asks for it (always, or "auto": unless GB has equal singular values). Writes the info slots."""
     it, converged, alpha_ok, newton_total, mode, r_is_x = state
@@ -1680,6 +1688,20 @@ def _finish(GB, Gv, lb, ub, ws, iws, lay, k, state, scale, u_out):
     gp_it = 0
     if worst <= ws[F_FEAS_TOL] * scale:
         status = SOLVED if converged else MAX_ITER
+        if converged:
+            int_lay = int_workspace_layout(m)
+            L, RVt, tau = ws[lay.L:lay.Qf].reshape(m, m), ws[lay.RVt:lay.tau].reshape(k, m), ws[lay.tau:lay.N]
+            N, AinN = ws[lay.N:lay.AinN].reshape(m, nk), ws[lay.AinN:lay.winvc].reshape(p, nk)
+            u0, bnull, xs = ws[lay.u0:lay.u], ws[lay.bnull:lay.r], ws[lay.xn:lay.grad]
+            diagonal = iopt[I_DIAGONAL] == 1
+            threshold = _certificate_threshold(lb, ub, bin_, scale)
+            if not _certified(x, xs, N, AinN, u0, lb, ub, bnull, r, u, threshold, mode, L, diagonal, RVt, tau,
+                              iws[int_lay.rowok:int_lay.size], ws[lay.tmp:lay.y],
+                              ws[lay.gather:lay.gather + (m + p) * nk].reshape(m + p, nk), ws[lay.free:lay.size]):
+                status = NUMERICAL_ERROR
+                _residuals_of(mode, x, u0, N, lb, ub, AinN, bnull, u, r, L, diagonal, RVt, tau)
+            for i in range(m):
+                u_out[i] = min(max(u[i], lb[i]), ub[i])  # (6.15)
     else:
         status = INFEASIBLE if converged else MAX_ITER
         gp_mode = iopt[I_GP_MODE]
@@ -1696,6 +1718,163 @@ def _finish(GB, Gv, lb, ub, ws, iws, lay, k, state, scale, u_out):
     info[INFO_GP] = gp_it
     info[INFO_NEWTON] = newton_total
     return status
+
+
+@njit(cache=True, inline="always")
+def _certificate_threshold(lb, ub, bin_, scale):
+    """reference.certificate_threshold: POLISH_TOL (1 + max |lb|, |ub|, |b_in| over the finite entries)
+    + POLISH_ROUNDING eps scale."""
+    data = 0.0
+    for i in range(lb.shape[0]):
+        if np.isfinite(lb[i]):
+            data = max(data, abs(lb[i]))
+        if np.isfinite(ub[i]):
+            data = max(data, abs(ub[i]))
+    for q in range(bin_.shape[0]):
+        if np.isfinite(bin_[q]):
+            data = max(data, abs(bin_[q]))
+    return POLISH_TOL * (1.0 + data) + POLISH_ROUNDING * 2.220446049250313e-16 * scale
+
+
+@njit(cache=True, inline="always")
+def _certified(x, xs, N, AinN, u0, lb, ub, bnull, r, u, threshold, mode, L, diagonal, RVt, tau, rowok, z, Av,
+               scratch):
+    """reference.certified_optimum in the workspace: S = the rows of (6.9c) with r > -threshold at x
+    (r: x's residuals), then up to POLISH_PASSES passes of x_S = Av' w, (Av Av') w = b_S (Av: the rows
+    of S, signed; one step of iterative refinement when x_S misses the threshold). True when
+    w <= POLISH_SIGN_TOL max |w| and r(x_S) <= threshold, with xs = x_S and u, r its u and residuals.
+    Otherwise rows of the wrong sign leave S and rows violated at x_S join it; a box row with both
+    sides in S (lb = ub) is one equality row of S, its multiplier of either sign. The lazy nullspace:
+    S starts with the rows formed (a row never violated on the path has multiplier 0 at its end), the
+    others are formed when they join (z: scratch of length m). The row marks and the small systems live
+    in ``scratch`` (the gradient projection's region, free here) when they fit, else in new arrays.
+    Overwrites u and r (the caller recomputes x's on False)."""
+    m, nk = N.shape
+    rows = r.shape[0]
+    need = rows + 5 * Av.shape[0] + 2 * Av.shape[0] * Av.shape[0]
+    space = scratch if scratch.shape[0] >= need else np.empty(need)
+    state = space[:rows]  # 1: in S, 2: in S as a fixed box row (an equality), 0: not in S
+    for i in range(rows):
+        state[i] = 0.0
+    for i in range(rows):
+        if r[i] > -threshold and not (mode == 2 and i < 2 * m and rowok[i % m] == 0):
+            state[i] = 1
+    for _pass in range(POLISH_PASSES):
+        nv = 0
+        for i in range(m):  # both sides of a box row (lb = ub): one equality row, its multiplier of either sign
+            if state[i] != 0 and state[m + i] != 0:
+                state[m + i] = 0
+                state[i] = 2
+        for i in range(rows):
+            nv += state[i] != 0
+        if nv > Av.shape[0]:
+            return False
+        index = space[rows:rows + nv]  # the rows of S, in order (as floats)
+        buffer = space[rows + nv:rows + 5 * nv + 2 * nv * nv]  # c, w, K, its factor, _refine's scratch
+        c, w = buffer[:nv], buffer[nv:2 * nv]
+        a = 0
+        for i in range(rows):
+            if state[i] != 0:
+                index[a] = i
+                _active_row(i, a, mode, N, AinN, u0, lb, ub, bnull, L, diagonal, RVt, tau, rowok, z, Av, c)
+                a += 1
+        LK = buffer[2 * nv + nv * nv:2 * nv + 2 * nv * nv].reshape(nv, nv)
+        if not _least_norm_point(Av, c, nv, nk, w, xs, buffer[2 * nv:2 * nv + nv * nv].reshape(nv, nv), LK):
+            return False
+        worst = _residuals_worst(mode, xs, u0, N, lb, ub, AinN, bnull, u, r, L, diagonal, RVt, tau)
+        if worst > threshold:  # one step of iterative refinement (rounding in A_S A_S'), then judged
+            _refine(Av, c, nv, nk, w, xs, LK, buffer[2 * nv + 2 * nv * nv:])
+            worst = _residuals_worst(mode, xs, u0, N, lb, ub, AinN, bnull, u, r, L, diagonal, RVt, tau)
+        wmax = 0.0
+        for a in range(nv):
+            wmax = max(wmax, abs(w[a]))
+        certified = worst <= threshold
+        for a in range(nv):
+            if w[a] > POLISH_SIGN_TOL * wmax and state[int(index[a])] == 1:
+                state[int(index[a])] = 0
+                certified = False
+        if certified:
+            return True
+        for i in range(rows):
+            if r[i] > threshold and state[i] == 0:
+                state[i] = 1
+    return False
+
+
+@njit(cache=True, inline="always")
+def _active_row(i, a, mode, N, AinN, u0, lb, ub, bnull, L, diagonal, RVt, tau, rowok, z, Av, c):
+    """Row a of Av and c: row i of (6.9c) (N_i, -N_i or (A_in N)_q) and its b; a row of the lazy N is
+    formed first if it is not yet."""
+    m, nk = N.shape
+    if i >= 2 * m:
+        for j in range(nk):
+            Av[a, j] = AinN[i - 2 * m, j]
+        c[a] = bnull[i - 2 * m]
+        return
+    row = i if i < m else i - m
+    if mode == 2 and rowok[row] == 0:
+        _nullspace_row(row, L, diagonal, RVt, tau, N, z)
+        rowok[row] = 1
+    sign = 1.0 if i < m else -1.0
+    for j in range(nk):
+        Av[a, j] = sign * N[row, j]
+    c[a] = ub[row] - u0[row] if i < m else u0[row] - lb[row]
+
+
+@njit(cache=True, fastmath=REASSOC)
+def _least_norm_point(Av, c, nv, nk, w, xs, K, LK):
+    """xs = Av' w with (Av Av') w = c for the first nv rows of Av; LK: the Cholesky factor of K = Av Av'
+    (+ POLISH_SHIFT max diag I when it fails: dependent rows). False if both factorisations fail."""
+    kmax = 0.0
+    for a in range(nv):
+        for b in range(a + 1):
+            acc = 0.0
+            for j in range(nk):
+                acc += Av[a, j] * Av[b, j]
+            K[a, b] = acc
+        kmax = max(kmax, K[a, a])
+    if not _cholesky(K, LK, nv):
+        if not _cholesky_shifted(K, nv, POLISH_SHIFT * max(kmax, 2.2250738585072014e-308), LK):
+            return False
+    _chol_solve(LK, c, w, nv)
+    _transposed_product(Av, w, nv, nk, xs)
+    return True
+
+
+@njit(cache=True, fastmath=REASSOC)
+def _refine(Av, c, nv, nk, w, xs, LK, scratch):
+    """One step of iterative refinement of _least_norm_point's w and xs (scratch: 2 nv floats)."""
+    res, dw = scratch[:nv], scratch[nv:2 * nv]
+    for a in range(nv):
+        acc = c[a]
+        for j in range(nk):
+            acc -= Av[a, j] * xs[j]
+        res[a] = acc
+    _chol_solve(LK, res, dw, nv)
+    for a in range(nv):
+        w[a] += dw[a]
+    _transposed_product(Av, w, nv, nk, xs)
+
+
+@njit(cache=True, inline="always")
+def _residuals_worst(mode, x, u0, N, lb, ub, AinN, bnull, u, r, L, diagonal, RVt, tau):
+    """_residuals_of, then the largest residual (the worst violation of (6.9c), 0 if none)."""
+    _residuals_of(mode, x, u0, N, lb, ub, AinN, bnull, u, r, L, diagonal, RVt, tau)
+    worst = 0.0
+    for i in range(r.shape[0]):
+        worst = max(worst, r[i])
+    return worst
+
+
+@njit(cache=True, inline="always")
+def _transposed_product(Av, w, nv, nk, xs):
+    """xs = Av[:nv]' w."""
+    for j in range(nk):
+        xs[j] = 0.0
+    for a in range(nv):
+        wa = w[a]
+        for j in range(nk):
+            xs[j] += wa * Av[a, j]
 
 
 @njit(cache=True, inline="always")
