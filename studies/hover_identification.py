@@ -31,6 +31,23 @@ Besides the tables of the thesis the report measures: noise-free recovery of the
 parameters, the truth inside the 95 % intervals, the time of one step-2 identification against
 scipy.optimize.least_squares with finite-difference Jacobians on the same simulation, and the
 success share of multiple and single shooting over the same starts.
+
+The shooting comparison (``shooting_starts`` > 0) is designed for the case where single shooting
+is known to fail: step 1 (inertias and friction, initial states free) on ``shooting_experiments``
+librate experiments of ``shooting_duration`` s, i.e. several periods of a lightly damped free
+oscillation (roll about 5.4 s, pitch about 3.8 s, damping ratios about 0.1), from starts far off:
+a Latin hypercube log-uniform within [truth / shooting_spread, truth x shooting_spread] (and the
+bounds) over all step-1 parameters. A wrong inertia detunes the simulated oscillation and its phase
+drifts by a further fraction of a period every period, so the single-shooting cost over the
+parameters has many local minima (and far parameters can make the simulation diverge). Multiple
+shooting starts its node states from the measurements (the encoder angles and their Savitzky-Golay
+rates, :func:`state_guess`), not from a simulation with the start's parameters, so every segment
+starts on the data. Both methods get the same starts, data, bounds and IPOPT options. A reference
+task solves from the truth. Success (:func:`shooting_success`): IPOPT converged, the cost is within
+1e-6 (relative) of the lowest cost found by any task of either method, and Jx, Jy, Jz are within
+1 % of the truth (the lowest cost is then the true minimum, not a local one both reached; their
+standard errors at this noise are about 1e-4 relative). The report lists, per start, both
+costs, statuses, iterations and times.
 """
 
 from __future__ import annotations
@@ -38,7 +55,7 @@ from __future__ import annotations
 import sys
 import time
 from collections.abc import Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -72,6 +89,15 @@ BOUNDS = {"Jx": (0.01, 3.0), "Jy": (0.01, 3.0), "Jz": (0.01, 3.0), "d_phi0": (0.
           "d_psi2_pos": (1e-4, 5.0), "d_psi2_neg": (1e-4, 5.0), "k_phi": (1e-4, 1.0), "k_theta": (1e-4, 1.0),
           "k_psi": (1e-4, 1.0)}
 ACTUATED_KINDS = ("steps", "random", "operator")
+#: IPOPT options of both methods in the shooting comparison. The monotone (Fiacco-McCormick) barrier
+#: update: with the adaptive one, multiple shooting stalled at a barrier parameter of 0.06 with
+#: line-search steps of 1e-3 when the start's segments were far from continuous (one start of an
+#: earlier 20-start design ran into the iteration limit) or ended in a failed restoration phase
+SHOOTING_IPOPT = {"max_iter": 300, "mu_strategy": "monotone"}
+#: success in the shooting comparison: cost within this of the lowest found (relative) ...
+SHOOTING_COST_TOLERANCE = 1e-6
+#: ... and the inertias within this of the truth (relative)
+SHOOTING_INERTIA_TOLERANCE = 0.01
 RAD2DEG = 180.0 / np.pi
 
 
@@ -96,7 +122,8 @@ class Config:
     baseline: bool = True
     shooting_starts: int = 0
     shooting_spread: float = 3.0
-    shooting_experiments: int = 2
+    shooting_experiments: int = 1
+    shooting_duration: float = 3.0
 
 
 # ---------------------------------------------------------------------------------------------
@@ -259,6 +286,8 @@ def tasks(config: Config) -> Iterable[dict]:
         yield {"id": "noise-free", "kind": "noise_free", **base}
     if config.baseline:
         yield {"id": "baseline", "kind": "baseline", **base}
+    if config.shooting_starts:
+        yield {"id": "shooting-reference", "kind": "shooting", "start": None, **base}
     for start in range(config.shooting_starts):
         yield {"id": f"shooting-{start:03d}", "kind": "shooting", "start": start, **base}
 
@@ -363,21 +392,37 @@ def _baseline(spec: dict, config: Config) -> dict:
             "timing": {"ours": ours_wall, "single": single_wall, "scipy": peer_wall}}
 
 
+def shooting_experiments(config: Config) -> list[Experiment]:
+    """The librate experiments of the shooting comparison: the first ``shooting_experiments`` librate
+    experiments, ``shooting_duration`` long (free, lightly damped oscillations, initial states free)."""
+    long = replace(config, librate_duration=config.shooting_duration)
+    return experiments("librate", config.shooting_experiments, long)
+
+
+def shooting_starts(config: Config) -> list[dict[str, float]]:
+    """The comparison's starts: a Latin hypercube, log-uniform in [truth / spread, truth * spread]
+    (within the bounds), over step 1's parameters."""
+    names = free_parameters("full", 1)
+    return [_subset(p, names) for p in start_points(config.shooting_starts, config.shooting_spread, config.seed + 2)]
+
+
 def _shooting(spec: dict, config: Config) -> dict:
-    """Step 2 of the full model (the first ``shooting_experiments`` fitting experiments) from one wide
-    start, by multiple and by single shooting."""
-    fitting = experiments("actuated", min(config.shooting_experiments, config.fitting), config)
-    names = free_parameters("full", 2)
-    start = _subset(start_points(config.shooting_starts, config.shooting_spread, config.seed + 2)[spec["start"]],
-                    names)
+    """Step 1 of the full model on the comparison's librate experiments from one start (``start``
+    None: the truth, the reference), by multiple and by single shooting with the same options."""
+    names = free_parameters("full", 1)
+    start = _subset(TRUTH, names) if spec["start"] is None else shooting_starts(config)[spec["start"]]
+    data = shooting_experiments(config)
     rows = {}
-    for method in ("multiple_shooting", "single_shooting"):
-        res = estimate(Hover().model, fitting, params=names, initial=start, bounds=_subset(BOUNDS, names),
+    for method in METHODS:
+        tic = time.perf_counter()
+        res = estimate(Hover().model, data, params=names, initial=start, bounds=_subset(BOUNDS, names),
                        fixed={"mgz": TRUTH["mgz"]}, method=method, shooting_interval=config.shooting_interval,
-                       state_guess=state_guess, covariance=False, ipopt_options={"max_iter": 300}, jit=config.jit)
-        rows[method] = {"status": res.status, "cost": res.cost, "iterations": res.iterations,
+                       state_guess=state_guess, covariance=False, ipopt_options=SHOOTING_IPOPT, jit=config.jit)
+        rows[method] = {"status": res.status, "solver_status": res.solver_status, "cost": res.cost,
+                        "iterations": res.iterations, "seconds": time.perf_counter() - tic,
                         "estimates": res.estimates}
-    return {"kind": "shooting", "start": spec["start"], "methods": rows}
+    return {"kind": "shooting", "start": spec["start"], "initial": start, "methods": rows,
+            "ipopt_options": dict(SHOOTING_IPOPT)}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -425,9 +470,9 @@ def summarize(records: list[dict], config: Config) -> dict:
             notes.append(_speed_note(r, config))
     shooting = [r for r in records if r.get("kind") == "shooting"]
     if shooting:
-        tables["Multiple against single shooting from the same wide starts"] = _shooting_rows(shooting)
-        notes.append("A start succeeds when IPOPT reports solved or acceptable and the cost is within 0.1 % of the "
-                     "lowest cost of all starts and both methods.")
+        tables.update(_shooting_tables(shooting))
+        notes.append(_shooting_note(shooting, config))
+        figures["shooting_costs"] = _shooting_figure(shooting)
     if best:
         notes.append(_thesis_note(best))
     return {"tables": tables, "figures": figures, "notes": notes}
@@ -504,16 +549,111 @@ def _coverage_note(record: dict) -> str:
             f"parameters ({100 * share:.0f} %; intervals true to the data's noise hold it for about 95 %)" + tail)
 
 
-def _shooting_rows(records: list[dict]) -> list[dict]:
-    best = min(m["cost"] for r in records for m in r["methods"].values() if np.isfinite(m["cost"]))
-    rows = []
-    for method in ("multiple_shooting", "single_shooting"):
-        results = [r["methods"][method] for r in records]
-        success = [m["status"] in ("solved", "acceptable") and m["cost"] <= best * (1 + 1e-3) for m in results]
-        rows.append({"method": method.replace("_", " "), "starts": len(results), "successes": int(sum(success)),
-                     "success share": float(np.mean(success)),
-                     "median iterations": float(np.median([m["iterations"] for m in results]))})
-    return rows
+def shooting_success(record: dict, best_cost: float) -> bool:
+    """A start of the shooting comparison succeeds when IPOPT converged (solved or acceptable), its
+    cost is within SHOOTING_COST_TOLERANCE (relative) of the lowest cost found by any start of either
+    method or the truth-started reference, and each inertia is within SHOOTING_INERTIA_TOLERANCE of
+    the truth (so that the lowest cost is the true minimum, not a shared local one)."""
+    if record["status"] not in ("solved", "acceptable") or not np.isfinite(record["cost"]):
+        return False
+    inertias = all(abs(record["estimates"][n] / TRUTH[n] - 1) <= SHOOTING_INERTIA_TOLERANCE for n in ("Jx", "Jy", "Jz"))
+    return inertias and record["cost"] <= best_cost * (1 + SHOOTING_COST_TOLERANCE)
+
+
+def _lowest_cost(records: list[dict]) -> float:
+    costs = [m["cost"] for r in records for m in r["methods"].values() if np.isfinite(m["cost"])]
+    return min(costs) if costs else float("nan")
+
+
+def _inertia_error(record: dict) -> float:
+    return max(abs(record["estimates"][n] / TRUTH[n] - 1) for n in ("Jx", "Jy", "Jz"))
+
+
+def _shooting_tables(records: list[dict]) -> dict[str, list[dict]]:
+    best = _lowest_cost(records)
+    starts = sorted((r for r in records if r["start"] is not None), key=lambda r: r["start"])
+    summary = []
+    for method in METHODS:
+        results = [r["methods"][method] for r in starts]
+        success = [shooting_success(m, best) for m in results]
+        summary.append({"method": method.replace("_", " "), "starts": len(results), "successes": int(sum(success)),
+                        "success share": float(np.mean(success)) if results else float("nan"),
+                        "median iterations": float(np.median([m["iterations"] for m in results])) if results else 0,
+                        "total seconds": float(sum(m["seconds"] for m in results))})
+    per_start = []
+    for r in sorted(records, key=lambda r: -1 if r["start"] is None else r["start"]):
+        row = {"start": "truth" if r["start"] is None else r["start"],
+               **{f"{n}/true at start": r["initial"][n] / TRUTH[n] for n in ("Jx", "Jy", "Jz")}}
+        for method, short in zip(METHODS, ("MS", "SS")):
+            m = r["methods"][method]
+            row.update({f"{short} status": m["status"], f"{short} cost (rad^2)": m["cost"],
+                        f"{short} cost / lowest - 1": m["cost"] / best - 1,
+                        f"{short} iterations": m["iterations"], f"{short} seconds": m["seconds"],
+                        f"{short} max inertia error": _inertia_error(m),
+                        f"{short} success": "yes" if shooting_success(m, best) else "no"})
+        per_start.append(row)
+    return {"Multiple against single shooting from the same far starts (librate, step 1)": summary,
+            "Shooting comparison per start (MS multiple, SS single shooting)": per_start}
+
+
+def _failures(records: list[dict], method: str) -> str:
+    best = _lowest_cost(records)
+    failed = [r["methods"][method] for r in records if r["start"] is not None
+              and not shooting_success(r["methods"][method], best)]
+    if not failed:
+        return "none"
+    counts: dict[str, int] = {}
+    for m in failed:
+        label = m["status"] if m["status"] not in ("solved", "acceptable") else "converged elsewhere"
+        counts[label] = counts.get(label, 0) + 1
+    return ", ".join(f"{n} {label}" for label, n in sorted(counts.items()))
+
+
+def _shooting_note(records: list[dict], config: Config) -> str:
+    return (f"Shooting comparison: step 1 of the full model ({len(free_parameters('full', 1))} parameters: "
+            f"inertias and friction coefficients, m_g,z fixed, initial states free) on "
+            f"{config.shooting_experiments} librate experiment(s) of {config.shooting_duration:g} s, from "
+            f"{config.shooting_starts} Latin-hypercube starts "
+            f"log-uniform within [truth / {config.shooting_spread:g}, truth x {config.shooting_spread:g}] (and the "
+            f"bounds), the same starts and IPOPT options for both methods. The free oscillation is lightly damped, "
+            f"so a wrong inertia shifts the simulated phase more with every period and the single-shooting cost "
+            f"has many local minima, and far parameters can make the simulation diverge; multiple shooting "
+            f"({config.shooting_interval} samples per segment) starts its "
+            f"node states from the measurements (encoder angles, Savitzky-Golay rates), so each segment starts on "
+            f"the data whatever the parameters. A start succeeds when IPOPT converged, its cost is within "
+            f"{SHOOTING_COST_TOLERANCE:g} (relative) of the lowest cost found by any start of either method or by "
+            f"the reference started at the truth ({_lowest_cost(records):.9g} rad^2), and Jx, Jy, Jz are within "
+            f"{100 * SHOOTING_INERTIA_TOLERANCE:g} % of the truth. The cost is the single-shooting sum of "
+            f"squares at the estimate for both methods, so a multiple-shooting cost at the lowest one also shows "
+            f"that its continuity constraints were met. IPOPT options of both: {records[0].get('ipopt_options')}. "
+            f"Failed starts: "
+            f"multiple shooting {_failures(records, METHODS[0])}; single shooting {_failures(records, METHODS[1])} "
+            f"(numerical_error: IPOPT stopped on a simulation that diverged or a failed restoration phase).")
+
+
+def _shooting_figure(records: list[dict]):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
+
+    best = _lowest_cost(records)
+    starts = sorted((r for r in records if r["start"] is not None), key=lambda r: r["start"])
+    fig, ax = plt.subplots(figsize=(7, 3.5))
+    for method, marker in zip(METHODS, ("o", "x")):
+        excess = [max(r["methods"][method]["cost"] / best - 1, 1e-12) if np.isfinite(r["methods"][method]["cost"])
+                  else np.nan for r in starts]
+        ax.semilogy([r["start"] for r in starts], excess, marker, label=method.replace("_", " "))
+    ax.axhline(SHOOTING_COST_TOLERANCE, color="k", lw=0.8, ls="--", label="success tolerance")
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.set_xlabel("start")
+    ax.set_ylabel("cost / lowest cost - 1")
+    ax.set_title("Final cost per start (floored at 1e-12)")
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    rows = [{"start": r["start"], **{m: r["methods"][m]["cost"] for m in METHODS}} for r in starts]
+    return fig, rows
 
 
 def _figures(best: dict, config: Config) -> dict:

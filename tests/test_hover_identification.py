@@ -45,7 +45,7 @@ def test_study_at_a_tiny_size():
                           shooting_interval=50, shooting_starts=1, baseline=True, noise_free=True)
     specs = list(study.tasks(config))
     assert [s["id"] for s in specs] == ["chain-full-000", "chain-linear-000", "noise-free", "baseline",
-                                        "shooting-000"]
+                                        "shooting-reference", "shooting-000"]
     records = [study.run_task(s) for s in specs]
     full = records[0]
     # at this size multiple shooting may stop at IPOPT's iteration limit; the record must say so

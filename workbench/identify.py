@@ -17,8 +17,9 @@ Conventions (the choices where one has to be made):
   (``integrator="rk4"``, ``substeps``) or CVODES Function over dt; y_k = h(x_k, p).
 * Cost: the sum of squared errors, weighted per output, over the cost samples (every ``decimate``-th
   sample) of all experiments: cost = sum_e sum_k sum_i w_i (y_ik - yhat_ik)^2. IPOPT minimises
-  cost / cost(first start), so that its tolerances act relative to the misfit; ``result.cost`` is
-  the sum itself.
+  cost / cost(start), so that its tolerances act relative to the misfit; a start whose cost falls
+  by more than a factor 1000 is solved once more from its solution, scaled by the cost there.
+  ``result.cost`` is the sum itself.
 * Free parameters are scaled by their starting values (or by their bounds when that value is zero),
   so the NLP's variables are of order one. Fixed parameters keep the model's defaults or ``fixed``.
 * Initial states: an experiment's ``x0`` is used as given; ``x0=None`` makes every initial state a
@@ -110,6 +111,13 @@ INTEGRATORS = ("rk4", "cvodes")
 CORRELATION_FLAG = 0.95
 #: relative tolerance of the uniform-sampling check.
 UNIFORM_TOLERANCE = 1e-6
+#: a start whose cost fell below this share of its starting cost is solved once more, scaled anew
+POLISH_DROP = 1e-3
+#: IPOPT options of that second solve, which starts at the first one's primal-dual solution; its
+#: objective is 1 at the minimum, where a dual infeasibility of 1e-8 moves the cost by ~1e-16 relative
+#: (a tighter tol only meets the rounding floor and ends "acceptable")
+WARM_START = {"ipopt.warm_start_init_point": "yes", "ipopt.mu_init": 1e-9, "ipopt.warm_start_bound_push": 1e-9,
+              "ipopt.warm_start_mult_bound_push": 1e-9, "ipopt.tol": 1e-8}
 
 
 class ExperimentDataError(WorkbenchError, ValueError):
@@ -844,8 +852,9 @@ class _NLP:
         if unit:  # the normal equations only (covariance)
             return
         cost, g, _ = self._assemble(w, p, normal=False)
-        self.cost_scale = self._objective_scale(w, cost, start_theta)
-        nlp = {"x": w, "f": cost / self.cost_scale, "g": g}
+        self.cost = ca.Function("sum_of_squares", [w], [cost])
+        scale = ca.MX.sym("objective_scale")  # per solve, see _objective_scale
+        nlp = {"x": w, "p": scale, "f": cost / scale, "g": g}
         self.ng = g.numel()
         options = {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.tol": 1e-10,
                    "ipopt.max_iter": 200, "ipopt.mu_strategy": "adaptive"}
@@ -854,14 +863,14 @@ class _NLP:
         options.update({(key if key.startswith(("ipopt.", "print_time")) else f"ipopt.{key}"): val
                         for key, val in ipopt_options.items()})
         self.solver = ca.nlpsol("identify", "ipopt", nlp, options)
+        self._polish_spec, self._polisher = (nlp, {**options, **WARM_START}), None
 
-    def _objective_scale(self, w, cost, theta: np.ndarray) -> float:
-        """The sum of squares at the first start (IPOPT minimises cost / this): the objective starts
-        at 1, so that IPOPT's absolute tolerances act relative to the misfit, whatever the units and
-        the noise level (dividing by the number of residuals left it at the noise variance, 1e-8 rad^2
-        for the hover, where IPOPT stopped short of the minimum)."""
-        lbw, ubw = self.bounds()
-        value = float(ca.Function("start_cost", [w], [cost])(np.clip(self.initial_guess(theta), lbw, ubw)))
+    def _objective_scale(self, w0: np.ndarray) -> float:
+        """The sum of squares at the start w0 (IPOPT minimises cost / this): the objective starts at
+        1, so that IPOPT's absolute tolerances act relative to the misfit, whatever the units and the
+        noise level (dividing by the number of residuals left it at the noise variance, 1e-8 rad^2
+        for the hover, where IPOPT stopped short of the minimum). Each start has its own scale."""
+        value = float(self.cost(w0))
         return value if np.isfinite(value) and value > 0 else float(self.problem.residual_count)
 
     def _layout(self, w, layout, scales) -> list[_Segment]:
@@ -948,12 +957,12 @@ class _NLP:
         the exact constraint Jacobian."""
         self.normal = _Cached(ca.Function("normal_equations", [w], list(self._normal_equations(w, p))))
         cost, g, grad, hess, jac = self.normal(w)
-        empty = ca.MX(0, 1)
+        scale = ca.MX.sym("objective_scale")
         lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", g.numel())
-        c = 1.0 / self.cost_scale
-        return {"grad_f": ca.Function("grad_f", [w, empty], [c * cost, 2 * c * grad], ["x", "p"], ["f", "grad_f_x"]),
-                "jac_g": ca.Function("jac_g", [w, empty], [g, jac], ["x", "p"], ["g", "jac_g_x"]),
-                "hess_lag": ca.Function("hess_gn", [w, empty, lam_f, lam_g], [ca.triu(2 * c * lam_f * hess)],
+        c = 1.0 / scale
+        return {"grad_f": ca.Function("grad_f", [w, scale], [c * cost, 2 * c * grad], ["x", "p"], ["f", "grad_f_x"]),
+                "jac_g": ca.Function("jac_g", [w, scale], [g, jac], ["x", "p"], ["g", "jac_g_x"]),
+                "hess_lag": ca.Function("hess_gn", [w, scale, lam_f, lam_g], [ca.triu(2 * c * lam_f * hess)],
                                         ["x", "p", "lam_f", "lam_g"], ["hess_gamma_x_x"])}
 
     def initial_guess(self, theta: np.ndarray) -> np.ndarray:
@@ -976,16 +985,42 @@ class _NLP:
         lbw[:n], ubw[:n] = self.problem.lower / self.theta_scale, self.problem.upper / self.theta_scale
         return lbw, ubw
 
+    @property
+    def polisher(self):
+        """The solver of the polishing re-solve (built when first needed): it starts at a solution
+        with its multipliers, so it has no barrier to rebuild."""
+        if self._polisher is None:
+            nlp, options = self._polish_spec
+            self._polisher = ca.nlpsol("identify_polish", "ipopt", nlp, options)
+        return self._polisher
+
     def solve(self, theta: np.ndarray) -> tuple[np.ndarray, list[np.ndarray], float, dict, float]:
+        """One start: IPOPT from the guess of ``theta``, then, when it converged and the cost fell
+        by more than the factor 1 / POLISH_DROP, once more from the solution and its multipliers
+        (warm start) with the objective scaled by the cost there: a far start's scale leaves IPOPT's
+        tolerances coarse near the minimum. The second solve is kept if it converged at a cost no
+        higher; the stats are the kept solve's, with the iterations of both."""
         lbw, ubw = self.bounds()
         w0 = np.clip(self.initial_guess(theta), lbw, ubw)
         tic = time.perf_counter()
-        sol = self.solver(x0=w0, lbx=lbw, ubx=ubw, lbg=0.0, ubg=0.0)
+        scale = self._objective_scale(w0)
+        sol = self.solver(x0=w0, p=scale, lbx=lbw, ubx=ubw, lbg=0.0, ubg=0.0)
+        stats = dict(self.solver.stats())
+        w, cost = np.array(sol["x"]).ravel(), float(sol["f"]) * scale
+        iterations = int(stats.get("iter_count", 0))
+        if stats.get("success") and 0 < cost < POLISH_DROP * scale:
+            ratio = scale / cost  # the multipliers scale with the objective
+            again = self.polisher(x0=w, p=cost, lam_x0=sol["lam_x"] * ratio, lam_g0=sol["lam_g"] * ratio, lbx=lbw,
+                                  ubx=ubw, lbg=0.0, ubg=0.0)
+            polished = dict(self.polisher.stats())
+            iterations += int(polished.get("iter_count", 0))
+            if polished.get("success") and float(again["f"]) * cost <= cost:
+                w, cost, stats = np.array(again["x"]).ravel(), float(again["f"]) * cost, polished
+        stats["iter_count"] = iterations
         seconds = time.perf_counter() - tic
-        w = np.array(sol["x"]).ravel()
         n = len(self.problem.params)
         x0s = [w[a:b] * s for a, b, s in self.x0_slices]
-        return w[:n] * self.theta_scale, x0s, float(sol["f"]) * self.cost_scale, self.solver.stats(), seconds
+        return w[:n] * self.theta_scale, x0s, cost, stats, seconds
 
 
 # ---------------------------------------------------------------------------------------------
