@@ -116,3 +116,18 @@ def test_shooting_comparison_at_a_tiny_size():
             assert row[f"{short} success"] == ("yes" if expected else "no")
     assert "shooting_costs" in report["figures"]
     assert any("Shooting comparison" in note for note in report["notes"])
+
+
+def test_derivatives_of_jit_compiled_functions_keep_the_working_folder_clean(tmp_path, monkeypatch):
+    import casadi as ca
+
+    from workbench import identify
+
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("WORKBENCH_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setattr(identify, "_COMPILED", {})
+    x = ca.SX.sym("x", 2)
+    fun = identify._jitted(ca.Function("product", [x], [ca.sin(x[0]) * x[1]]))
+    adjoint = fun.reverse(1)  # compiled when asked, after the Function was built
+    np.testing.assert_allclose(np.array(adjoint(ca.DM([1.0, 2.0]), 0, 1)).ravel(), [2 * np.cos(1.0), np.sin(1.0)])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["cache"]

@@ -603,15 +603,12 @@ def _jitted(fun: ca.Function) -> ca.Function:
     key = "jit " + hashlib.sha256(fun.serialize().encode()).hexdigest()
     if key not in _COMPILED:
         args = fun.sx_in()
-        scratch = compile_cache() / "jit"  # CasADi's jit writes its sources to its temporary work directory,
-        scratch.mkdir(parents=True, exist_ok=True)  # by default the current one: keep the user's folder clean
-        previous = ca.GlobalOptions.getTempWorkDir()
-        ca.GlobalOptions.setTempWorkDir(str(scratch) + os.sep)
-        try:
-            _COMPILED[key] = ca.Function(f"{fun.name()}_jit", args, fun.call(args), fun.name_in(), fun.name_out(),
-                                         _JIT_OPTIONS)
-        finally:
-            ca.GlobalOptions.setTempWorkDir(previous)
+        # CasADi's jit writes its sources to the compiler's directory, by default the current one, also
+        # for the derivatives it compiles later (when IPOPT asks): keep the user's folder clean
+        scratch = compile_cache() / "jit"
+        scratch.mkdir(parents=True, exist_ok=True)
+        options = {**_JIT_OPTIONS, "jit_options": {**_JIT_OPTIONS["jit_options"], "directory": str(scratch) + os.sep}}
+        _COMPILED[key] = ca.Function(f"{fun.name()}_jit", args, fun.call(args), fun.name_in(), fun.name_out(), options)
     return _COMPILED[key]
 
 
