@@ -42,12 +42,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import scipy.stats
 from scipy.signal import savgol_filter
 
 from problems.hover import TABLE_8_2, TABLE_8_5, VOLTAGE_BOUNDS, Hover, linear_model
 from workbench.errors import InvalidValueError
 from workbench.identify import (
     METHODS,
+    MIN_DITHER,
     Experiment,
     estimate,
     estimate_least_squares,
@@ -97,6 +99,11 @@ class Config:
     shooting_starts: int = 0
     shooting_spread: float = 3.0
     shooting_experiments: int = 2
+    coverage_realisations: int = 2
+    coverage_from_truth: bool = False
+    coverage_white: bool = False
+    coverage_unmodelled: bool = False
+    model_encoder: bool = True
 
 
 # ---------------------------------------------------------------------------------------------
@@ -137,11 +144,14 @@ def _measure(X: np.ndarray, rng: np.random.Generator, noise: float, counts: int)
     return q * np.round((X[:, :3] + noise * rng.normal(size=(X.shape[0], 3))) / q)
 
 
-def experiments(kind: str, count: int, config: Config, offset: int = 0, noisy: bool = True) -> list[Experiment]:
+def experiments(kind: str, count: int, config: Config, offset: int = 0, noisy: bool = True,
+                realisation: int | None = None) -> list[Experiment]:
     """Synthetic experiments of ``kind`` ("librate" or "actuated"), reproducible from the config's seed.
 
     Experiment ``i`` uses the seed (seed, kind, offset + i); actuated experiments cycle through
-    steps (roll, pitch, yaw), random and operator inputs. ``x0`` is left free (None).
+    steps (roll, pitch, yaw), random and operator inputs. ``x0`` is left free (None). A
+    ``realisation`` r draws the measurement noise anew from the seed (seed, kind, offset + i, r):
+    the same inputs and true motion, another noise and hence another quantisation error.
     """
     truth = Hover().model
     duration = config.librate_duration if kind == "librate" else config.duration
@@ -160,6 +170,8 @@ def experiments(kind: str, count: int, config: Config, offset: int = 0, noisy: b
             x0 = x_e.copy()
             label = f"{sub}-{i}"
         X = _states(truth, t, u, x0)
+        if realisation is not None:
+            rng = np.random.default_rng([config.seed, 0 if kind == "librate" else 1, i, realisation])
         y = _measure(X, rng, config.noise, config.encoder_counts) if noisy else X[:, :3]
         out.append(Experiment(t, u, y, name=label))
     return out
@@ -210,14 +222,15 @@ def _subset(point: dict, names: list[str]) -> dict:
 
 
 def two_step(variant: str, start: dict, librate: list[Experiment], fitting: list[Experiment], method: str,
-             interval: int, jit: bool = False) -> tuple:
-    """Step 1 on the librate experiments, step 2 on the fitting experiments from step 1's estimates."""
+             interval: int, jit: bool = False, quantisation: dict | None = None) -> tuple:
+    """Step 1 on the librate experiments, step 2 on the fitting experiments from step 1's estimates;
+    ``quantisation`` (see :func:`encoder`) lets both compare the readings with their expectation."""
     model = model_of(variant)
     fixed = {"mgz": TRUTH["mgz"]}
     if variant == "linear":
         fixed["d_psi2_pos"] = start["d_psi2_pos"]
     common = dict(bounds=BOUNDS, method=method, fixed=fixed, shooting_interval=interval, state_guess=state_guess,
-                  jit=jit)
+                  jit=jit, quantisation=quantisation)
     names1 = free_parameters(variant, 1)
     step1 = estimate(model, librate, params=names1, initial=_subset(start, names1),
                      **{**common, "bounds": _subset(BOUNDS, names1)})
@@ -226,6 +239,14 @@ def two_step(variant: str, start: dict, librate: list[Experiment], fitting: list
     initial2 = {n: float(np.clip(v, *BOUNDS[n])) for n, v in {**_subset(start, names2), **step1.estimates}.items()}
     step2 = estimate(model, fitting, params=names2, initial=initial2, **{**common, "bounds": _subset(BOUNDS, names2)})
     return model, step1, step2
+
+
+def encoder(config: Config) -> dict[str, tuple[float, float]] | None:
+    """The angles' encoder as the estimator models it (``model_encoder``): output -> (count, noise
+    before the quantiser); None when the estimator takes the readings for the angles themselves."""
+    if not config.model_encoder or config.encoder_counts <= 0:
+        return None
+    return {angle: (2 * np.pi / config.encoder_counts, config.noise) for angle in ("phi", "theta", "psi")}
 
 
 def _mse_deg2(metrics: list[dict]) -> dict[str, dict[str, float]]:
@@ -244,6 +265,11 @@ def validate(config: Config) -> None:
         raise InvalidValueError(f"variants: unknown {unknown}; expected {list(VARIANTS)}")
     if config.method not in METHODS:
         raise InvalidValueError(f"method: expected one of {list(METHODS)}, got {config.method!r}")
+    count = 2 * np.pi / config.encoder_counts if config.encoder_counts > 0 else 0.0
+    if config.model_encoder and count > 0 and config.noise < MIN_DITHER * count:
+        raise InvalidValueError(f"noise: the estimator models the encoder's readings through the noise before the "
+                                f"quantiser, which needs at least {MIN_DITHER} counts (got {config.noise} rad); "
+                                f"set model_encoder = false to fit the readings as the angles")
     for key in ("librate", "fitting", "validation"):
         if getattr(config, key) < 1:
             raise InvalidValueError(f"{key}: expected at least one experiment, got {getattr(config, key)}")
@@ -261,6 +287,8 @@ def tasks(config: Config) -> Iterable[dict]:
         yield {"id": "baseline", "kind": "baseline", **base}
     for start in range(config.shooting_starts):
         yield {"id": f"shooting-{start:03d}", "kind": "shooting", "start": start, **base}
+    for realisation in range(config.coverage_realisations):
+        yield {"id": f"coverage-{realisation:03d}", "kind": "coverage", "realisation": realisation, **base}
 
 
 def _config(spec: dict) -> Config:
@@ -270,8 +298,8 @@ def _config(spec: dict) -> Config:
 def run_task(spec: dict) -> dict:
     config = _config(spec)
     tic = time.perf_counter()
-    record = {"noise_free": _noise_free, "baseline": _baseline, "shooting": _shooting}.get(spec["kind"], _chain)(
-        spec, config)
+    record = {"noise_free": _noise_free, "baseline": _baseline, "shooting": _shooting,
+              "coverage": _coverage}.get(spec["kind"], _chain)(spec, config)
     record["timing"] = {**record.get("timing", {}), "seconds": time.perf_counter() - tic}
     return record
 
@@ -282,7 +310,7 @@ def _chain(spec: dict, config: Config) -> dict:
     fitting = experiments("actuated", config.fitting, config)
     validating = experiments("actuated", config.validation, config, offset=config.fitting)
     model, step1, step2 = two_step(spec["variant"], start, librate, fitting, config.method, config.shooting_interval,
-                                   config.jit)
+                                   config.jit, encoder(config))
     x0s = {}
     for e in validating:  # validation: initial state from the measurement (at rest)
         x0s[e.name] = state_guess(e)[0]
@@ -290,7 +318,68 @@ def _chain(spec: dict, config: Config) -> dict:
     return {"kind": "chain", "variant": spec["variant"], "start": spec["start"], "initial": start,
             "step1": _summary(step1), "step2": _summary(step2), "fitting_mse": _mse_deg2(step2.metrics),
             "validation_mse": _mse_deg2(checked), "librate_mse": _mse_deg2(step1.metrics),
+            "yaw_probe": _yaw_probe(step2, fitting) if spec["variant"] == "full" else None,
             "timing": {"step1": step1.seconds, "step2": step2.seconds}}
+
+
+def _coverage(spec: dict, config: Config) -> dict:
+    """One noise realisation of the experiments: the full model's two-step chain from the first
+    start (as ``chain-full-000``); with ``coverage_from_truth`` also step 2 from the truth (which
+    minimum the chain finds), with ``coverage_white`` also the chain on unquantised white noise of
+    the same standard deviation (what the encoder's quantisation does to the intervals)."""
+    realisation = spec["realisation"]
+    fitting = experiments("actuated", config.fitting, config, realisation=realisation)
+    fits = {"chain": (_coverage_chain(config, realisation), fitting)}
+    if config.coverage_from_truth:
+        names = free_parameters("full", 2)
+        fits["truth start"] = (estimate(Hover().model, fitting, params=names, initial=_subset(TRUTH, names),
+                                        bounds=_subset(BOUNDS, names), fixed={"mgz": TRUTH["mgz"]},
+                                        method=config.method, shooting_interval=config.shooting_interval,
+                                        state_guess=state_guess, jit=config.jit, quantisation=encoder(config)),
+                              fitting)
+    if config.coverage_unmodelled:
+        plain = Config(**{**config.__dict__, "model_encoder": False})
+        fits["chain, encoder not modelled"] = (_coverage_chain(plain, realisation), fitting)
+    if config.coverage_white:
+        white = Config(**{**config.__dict__, "noise": measurement_sigma(config), "encoder_counts": 0})
+        fits["chain, white noise"] = (_coverage_chain(white, realisation),
+                                      experiments("actuated", white.fitting, white, realisation=realisation))
+    keys = ("estimates", "stderr", "intervals", "cost", "status", "dof")
+    return {"kind": "coverage", "realisation": realisation,
+            "fits": {label: {**{key: res.to_dict()[key] for key in keys}, "yaw_probe": _yaw_probe(res, data)}
+                     for label, (res, data) in fits.items()}}
+
+
+def _coverage_chain(config: Config, realisation: int):
+    librate = experiments("librate", config.librate, config, realisation=realisation)
+    fitting = experiments("actuated", config.fitting, config, realisation=realisation)
+    start = start_points(max(config.starts, 1), config.start_spread, config.seed)[0]
+    return two_step("full", start, librate, fitting, config.method, config.shooting_interval, config.jit,
+                    encoder(config))[2]
+
+
+#: relative change of d_psi,0 of the stick-slip probe
+YAW_PROBE_STEP = 1e-3
+#: probe value (cost rise in noise variances) above which a fit sits at a stick-slip edge
+EDGE_PROBE = 100.0
+
+
+def _yaw_probe(result, fitting: list[Experiment]) -> float:
+    """How sharply the fit depends on the yaw friction: the rise of the cost, in units of the noise
+    variance s^2 = cost / dof, when d_psi,0 alone changes by 0.1 % (the larger of up and down; the
+    initial states and the other parameters held). A smooth minimum gives far less than 1 (d_psi,0's
+    standard error is some 10 % of it); a minimum at the edge of the yaw's sticking, where a small
+    change lets the yaw break away or stick and moves its final angle by counts, gives orders of
+    magnitude more."""
+    params = {**result.estimates, "mgz": TRUTH["mgz"]}
+
+    def cost(values: dict) -> float:
+        return sum(float(np.sum((simulate(Hover().model, e, values, result.x0[e.name]) - e.y) ** 2)) for e in fitting)
+
+    base = cost(params)
+    rises = [cost({**params, "d_psi0": params["d_psi0"] * factor}) - base
+             for factor in (1 + YAW_PROBE_STEP, 1 - YAW_PROBE_STEP)]
+    return float(max(rises) / (result.cost / max(result.dof, 1)))
 
 
 def _summary(result) -> dict:
@@ -428,6 +517,12 @@ def summarize(records: list[dict], config: Config) -> dict:
         tables["Multiple against single shooting from the same wide starts"] = _shooting_rows(shooting)
         notes.append("A start succeeds when IPOPT reports solved or acceptable and the cost is within 0.1 % of the "
                      "lowest cost of all starts and both methods.")
+    coverage = [r for r in records if r.get("kind") == "coverage"]
+    if coverage:
+        for label in coverage[0]["fits"]:
+            tables[f"Monte Carlo coverage of the 95 % intervals (full model, {label})"] = _coverage_rows(coverage,
+                                                                                                          label)
+        notes.append(_monte_carlo_note(coverage))
     if best:
         notes.append(_thesis_note(best))
     return {"tables": tables, "figures": figures, "notes": notes}
@@ -500,8 +595,68 @@ def _coverage_note(record: dict) -> str:
     share = len(inside) / len(intervals)
     outside = sorted(set(intervals) - set(inside))
     tail = f"; outside: {', '.join(outside)}." if outside else "."
-    return (f"Noisy, quantised data: the truth lies inside the 95 % interval for {len(inside)} of {len(intervals)} "
+    text = (f"Noisy, quantised data: the truth lies inside the 95 % interval for {len(inside)} of {len(intervals)} "
             f"parameters ({100 * share:.0f} %; intervals true to the data's noise hold it for about 95 %)" + tail)
+    probe = record.get("yaw_probe")
+    if probe is not None:
+        text += (f" A 0.1 % change of d_psi,0 alone raises this fit's cost by {probe:.3g} noise variances: "
+                 + ("the minimum lies at a stick-slip edge of the yaw (see the Monte Carlo coverage below)."
+                    if probe > EDGE_PROBE else "a smooth minimum."))
+    return text
+
+
+def _z_scores(fit: dict) -> dict[str, float]:
+    """|estimate - truth| / standard error per parameter (inf for a zero standard error)."""
+    with np.errstate(divide="ignore"):
+        return {n: float(abs(v - TRUTH[n]) / fit["stderr"][n]) if fit["stderr"][n] > 0 else float("inf")
+                for n, v in fit["estimates"].items()}
+
+
+def _inside(fit: dict) -> dict[str, bool]:
+    return {n: bool(lo <= TRUTH[n] <= hi) for n, (lo, hi) in fit["intervals"].items()}
+
+
+def _coverage_rows(records: list[dict], label: str) -> list[dict]:
+    """Per parameter over the noise realisations: the share with the truth inside the 95 % interval
+    and the z-scores |estimate - truth| / standard error (about 0.8 mean, 1 RMS for true intervals)."""
+    fits = [r["fits"][label] for r in records]
+    names = list(fits[0]["estimates"])
+    inside = np.array([[_inside(f)[n] for n in names] for f in fits])
+    z = np.array([[_z_scores(f)[n] for n in names] for f in fits])
+    rows = [{"parameter": n, "realisations": len(fits), "truth inside": float(inside[:, j].mean()),
+             "mean |z|": float(np.mean(z[:, j])), "RMS z": float(np.sqrt(np.mean(z[:, j] ** 2))),
+             "largest |z|": float(np.max(z[:, j]))} for j, n in enumerate(names)]
+    rows.append({"parameter": "all (parameter, realisation) pairs", "realisations": len(fits),
+                 "truth inside": float(inside.mean()), "mean |z|": float(np.mean(z)),
+                 "RMS z": float(np.sqrt(np.mean(z**2))), "largest |z|": float(np.max(z))})
+    return rows
+
+
+def _at_edge(fit: dict) -> bool:
+    return fit["yaw_probe"] > EDGE_PROBE
+
+
+def _monte_carlo_note(records: list[dict]) -> str:
+    parts = []
+    for label in records[0]["fits"]:
+        fits = [r["fits"][label] for r in records]
+        inside = np.array([list(_inside(f).values()) for f in fits])
+        solved = sum(f["status"] in ("solved", "acceptable") for f in fits)
+        edge = np.array([_at_edge(f) for f in fits])
+        text = (f"{label}: {100 * inside.mean():.1f} % of {inside.size} (parameter, realisation) pairs, {solved} of "
+                f"{len(fits)} fits solved, {int(edge.sum())} at a stick-slip edge")
+        if edge.any() and not edge.all():
+            text += f" (the others: {100 * inside[~edge].mean():.1f} %)"
+        parts.append(text)
+    n = len(records[0]["fits"]["chain"]["estimates"])
+    least = int(np.ceil(0.9 * n))
+    chance = scipy.stats.binom.sf(least - 1, n, 0.95)
+    return (f"Monte Carlo coverage over {len(records)} noise realisations (the same inputs and true motion, the "
+            f"white noise and so the quantisation error drawn anew): the truth lies inside the 95 % interval for "
+            + "; ".join(parts) + f". A fit is at a stick-slip edge when a 0.1 % change of d_psi,0 alone raises the "
+            f"cost by more than {EDGE_PROBE:g} noise variances (smooth minima: far below 1). One realisation cannot "
+            f"show 90 % coverage: with exact 95 % intervals, at least {least} of {n} parameters are covered with "
+            f"probability {chance:.2f} only.")
 
 
 def _shooting_rows(records: list[dict]) -> list[dict]:

@@ -5,6 +5,7 @@ import pytest
 
 import studies.hover_identification as study
 from problems.hover import Hover, linear_model
+from workbench.errors import InvalidValueError
 
 
 def test_linear_variant_has_the_full_models_jacobians_at_rest():
@@ -42,10 +43,11 @@ def test_start_points_lie_in_the_bounds():
 @pytest.mark.slow
 def test_study_at_a_tiny_size():
     config = study.Config(duration=0.25, librate=1, fitting=1, validation=1, variants=["full", "linear"],
-                          shooting_interval=50, shooting_starts=1, baseline=True, noise_free=True)
+                          shooting_interval=50, shooting_starts=1, baseline=True, noise_free=True,
+                          coverage_realisations=1, coverage_white=True, coverage_unmodelled=True)
     specs = list(study.tasks(config))
     assert [s["id"] for s in specs] == ["chain-full-000", "chain-linear-000", "noise-free", "baseline",
-                                        "shooting-000"]
+                                        "shooting-000", "coverage-000"]
     records = [study.run_task(s) for s in specs]
     full = records[0]
     # at this size multiple shooting may stop at IPOPT's iteration limit; the record must say so
@@ -57,8 +59,13 @@ def test_study_at_a_tiny_size():
     assert records[2]["cost"] < 1e-12  # noise-free data: the truth is a zero-residual minimiser
     report = study.summarize(records, config)
     titles = " ".join(report["tables"])
-    for key in ("Table 8.3", "Table 8.4", "Table 8.5", "Noise-free", "scipy", "Multiple against single"):
+    for key in ("Table 8.3", "Table 8.4", "Table 8.5", "Noise-free", "scipy", "Multiple against single",
+                "Monte Carlo coverage of the 95 % intervals (full model, chain)",
+                "Monte Carlo coverage of the 95 % intervals (full model, chain, white noise)",
+                "Monte Carlo coverage of the 95 % intervals (full model, chain, encoder not modelled)"):
         assert key in titles
+    coverage = records[-1]["fits"]["chain"]
+    assert set(coverage["intervals"]) == set(study.free_parameters("full", 2)) and coverage["yaw_probe"] >= 0
     assert {"librate_experiment", "fitting_experiment", "validation_experiment"} <= set(report["figures"])
     fitting = report["tables"]["MSE sums on the fitting experiments (Table 8.3 analogue, deg^2)"]
     assert {row["model variant"] for row in fitting} == {"full", "linear"}
@@ -79,3 +86,51 @@ def test_recovery_note_separates_the_parameters_the_noise_hides():
     note = study._recovery_note(record)
     assert "1 of the 1 identifiable parameters are recovered within 0.1 %" in note
     assert "1 of all 2" in note and "Not identifiable from these experiments: d_theta0" in note
+
+
+def test_noise_realisations_redraw_the_noise_only():
+    config = study.Config(duration=0.5)
+    default = study.experiments("actuated", 2, config)
+    clean = study.experiments("actuated", 2, config, noisy=False)
+    first, again, second = (study.experiments("actuated", 2, config, realisation=r) for r in (0, 0, 1))
+    q = 2 * np.pi / config.encoder_counts
+    for d, c, a, b, b2 in zip(default, clean, first, again, second):
+        np.testing.assert_array_equal(a.u, d.u)  # the same inputs
+        np.testing.assert_array_equal(a.y, b.y)  # reproducible
+        assert not np.array_equal(a.y, d.y) and not np.array_equal(a.y, b2.y)  # another noise
+        error = a.y - c.y  # about the truth by the measurement's sigma, on the encoder's counts
+        assert np.std(error) == pytest.approx(study.measurement_sigma(config), rel=0.15)
+        np.testing.assert_allclose(a.y / q, np.round(a.y / q), atol=1e-9)
+    assert np.array_equal(study.experiments("actuated", 2, config)[1].y, default[1].y)  # default data unchanged
+
+
+def _fit(estimates, stderr):
+    return {"estimates": estimates, "stderr": stderr, "status": "solved", "cost": 1.0, "dof": 10, "yaw_probe": 0.01,
+            "intervals": {n: (v - 1.96 * stderr[n], v + 1.96 * stderr[n]) for n, v in estimates.items()}}
+
+
+def test_monte_carlo_coverage_counts_pairs_and_z_scores():
+    jx, jz = study.TRUTH["Jx"], study.TRUTH["Jz"]
+    records = [{"kind": "coverage", "realisation": r, "fits": {"chain": _fit(
+        {"Jx": jx + dz_x * 0.01, "Jz": jz + dz_z * 0.01}, {"Jx": 0.01, "Jz": 0.01})}}
+        for r, (dz_x, dz_z) in enumerate([(0.5, -1.0), (3.0, 0.0), (-1.5, 2.5), (0.0, 0.2)])]
+    rows = {r["parameter"]: r for r in study._coverage_rows(records, "chain")}
+    assert rows["Jx"]["truth inside"] == 0.75 and rows["Jz"]["truth inside"] == 0.75
+    assert rows["Jx"]["mean |z|"] == pytest.approx((0.5 + 3 + 1.5 + 0) / 4)
+    assert rows["Jz"]["RMS z"] == pytest.approx(np.sqrt((1 + 0 + 6.25 + 0.04) / 4))
+    assert rows["all (parameter, realisation) pairs"]["truth inside"] == 0.75
+    records[1]["fits"]["chain"]["yaw_probe"] = 5e5  # the realisation with Jx 3 standard errors off
+    note = study._monte_carlo_note(records)
+    assert "75.0 % of 8 (parameter, realisation) pairs, 4 of 4 fits solved, 1 at a stick-slip edge" in note
+    assert "(the others: 83.3 %)" in note and "at least 2 of 2 parameters are covered with probability 0.90" in note
+
+
+def test_the_estimator_models_the_encoder_of_the_study():
+    config = study.Config(noise=2e-4, encoder_counts=8192)
+    q = 2 * np.pi / 8192
+    assert study.encoder(config) == {"phi": (q, 2e-4), "theta": (q, 2e-4), "psi": (q, 2e-4)}
+    assert study.encoder(study.Config(model_encoder=False)) is None
+    assert study.encoder(study.Config(encoder_counts=0)) is None
+    with pytest.raises(InvalidValueError, match="model_encoder = false"):
+        study.validate(study.Config(noise=1e-6))
+    study.validate(study.Config(noise=1e-6, model_encoder=False))

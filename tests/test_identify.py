@@ -4,7 +4,15 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from workbench.errors import BoundsError, DimensionError, NonFiniteError, UnknownNameError, UnknownOptionError
+from workbench.errors import (
+    ArgumentTypeError,
+    BoundsError,
+    DimensionError,
+    InvalidValueError,
+    NonFiniteError,
+    UnknownNameError,
+    UnknownOptionError,
+)
 from workbench.identify import (
     Experiment,
     ExperimentDataError,
@@ -290,3 +298,90 @@ def test_a_diverged_estimate_has_no_covariance_but_a_record(msd):
                                 decimate=1, integrator="rk4", substeps=1)
     cov, cost, _ = identify._covariance(problem, np.array([1e300, 1.0, 1e-300]), [])
     assert np.all(np.isnan(cov)) and not np.isfinite(cost)
+
+
+def _encoder(y, rng, noise, q):
+    """White noise, then rounding to multiples of q (a dithered encoder, as the hover study measures)."""
+    return q * np.round((y + noise * rng.normal(size=y.shape)) / q)
+
+
+def test_intervals_cover_the_truth_under_dithered_quantisation(msd):
+    """Monte Carlo reference for the Gauss-Newton intervals: 40 measurement realisations of one
+    mass-spring-damper experiment (free initial state too), read through a dithered encoder whose
+    count is 1.5 noise standard deviations. Across realisations the spread of the estimates must
+    match the reported standard errors (RMS z-score near 1; intervals 2x too narrow give 2) and the
+    95 % intervals must hold the truth in about 95 % of the (parameter, realisation) pairs."""
+    clean = experiment(msd, TRUTH, seed=3, samples=400, x0=(0.3, 0.0))
+    rng = np.random.default_rng(11)
+    names = ["k", "d", "m"]
+    z, inside = [], []
+    for r in range(40):
+        y = _encoder(clean.y, rng, noise=0.004, q=0.006)
+        exp = Experiment(clean.t, clean.u, y, x0=None, name=f"r{r}")
+        res = estimate(msd, [exp], params=names, bounds=BOUNDS, method="single_shooting")
+        assert res.status == "solved"
+        z.append([(res.estimates[n] - TRUTH[n]) / res.stderr[n] for n in names])
+        inside.append([res.intervals[n][0] <= TRUTH[n] <= res.intervals[n][1] for n in names])
+    z = np.array(z)
+    assert 0.75 < np.sqrt(np.mean(z**2)) < 1.3
+    assert np.mean(inside) >= 0.88
+    assert np.all(np.abs(np.mean(z, axis=0)) < 0.6)  # no bias from the quantisation
+
+
+def test_quantiser_bias_equals_the_sum_over_the_counts():
+    """E[Q(x + n)] - x in closed form against the expectation summed over the counts k with their
+    probabilities Phi((k + 1/2) q - x) - Phi((k - 1/2) q - x) (Gaussian noise of standard deviation s)."""
+    from scipy.stats import norm
+
+    from workbench.identify import quantiser_bias
+
+    for q, s in ((1.0, 0.26), (7.7e-4, 2e-4), (0.5, 0.05)):
+        x = np.linspace(-3 * q, 3 * q, 61)
+        k = np.arange(-40, 41)[:, None]
+        exact = (k * q * (norm.cdf(((k + 0.5) * q - x) / s) - norm.cdf(((k - 0.5) * q - x) / s))).sum(axis=0) - x
+        np.testing.assert_allclose(quantiser_bias(x, q, s), exact, atol=1e-12 * q)
+        sym = ca.SX.sym("x")
+        value = ca.Function("b", [sym], [quantiser_bias(sym, q, s)])(x[7])
+        assert float(value) == pytest.approx(exact[7], abs=1e-12 * q)
+    assert np.max(np.abs(quantiser_bias(np.linspace(0, 1, 101), 1.0, 0.26))) == pytest.approx(0.084, abs=2e-3)
+
+
+def constant_output():
+    bld = ModelBuilder("level")
+    x = bld.state("x")
+    c = bld.parameter("c", 0.0)
+    return bld.build(f={"x": 0 * x}, outputs={"y": x + c})
+
+
+def test_modelled_quantiser_removes_the_bias_of_a_resting_signal():
+    """A level at rest read by a dithered encoder (count q, noise 0.26 q before the rounding): the
+    mean reading misses the level by the quantiser's bias (0.08 q at 0.33 q), which 800 samples do not
+    average out, so least squares on the readings puts the truth some 6 standard errors away. With
+    the encoder modelled the estimates scatter about the truth by their standard errors (20 noise
+    realisations: RMS z-score near 1, coverage about 95 %)."""
+    model = constant_output()
+    q, noise, level = 1e-3, 2.6e-4, 3.3e-4
+    t = np.arange(800) * 1e-3
+    rng = np.random.default_rng(5)
+    z = {"plain": [], "modelled": []}
+    for _ in range(20):
+        y = _encoder(np.full((t.size, 1), level), rng, noise, q)
+        exp = Experiment(t, np.zeros((t.size, 0)), y, x0=[0.0])
+        for label, quantisation in (("plain", None), ("modelled", {"y": (q, noise)})):
+            res = estimate(model, [exp], params=["c"], bounds={"c": (-5 * q, 5 * q)}, initial={"c": 0.1 * q},
+                           method="single_shooting", quantisation=quantisation)
+            z[label].append((res.estimates["c"] - level) / res.stderr["c"])
+    plain, modelled = np.array(z["plain"]), np.array(z["modelled"])
+    assert np.mean(plain) < -3 and np.all(np.abs(plain) > 1.96)  # the bias: E[Q(x + n)] - x = -0.08 q here
+    assert 0.7 < np.sqrt(np.mean(modelled**2)) < 1.35
+    assert np.mean(np.abs(modelled) < 1.96) >= 0.84
+
+
+def test_quantisation_argument_errors(msd):
+    exp = experiment(msd, TRUTH, noise=0.01)
+    with pytest.raises(UnknownNameError, match="quantisation"):
+        estimate(msd, [exp], params=["k"], quantisation={"speed": (1e-3, 1e-3)})
+    with pytest.raises(InvalidValueError, match="at least 0.02 steps"):
+        estimate(msd, [exp], params=["k"], quantisation={"pos": (1e-3, 0.0)})
+    with pytest.raises(ArgumentTypeError, match="step, noise"):
+        estimate(msd, [exp], params=["k"], quantisation={"pos": 1e-3})

@@ -41,6 +41,13 @@ Conventions (the choices where one has to be made):
   s^2 = cost / (n - n_free). Standard errors are its diagonal's roots, the 95 % intervals use
   Student's t with n - n_free degrees of freedom; parameter pairs with |correlation| > 0.95 are
   flagged as poorly identifiable.
+* Quantised outputs: an encoder reads Q(y + n), Q rounding to its step, n Gaussian noise. Its error
+  is not white noise about y: its mean E[Q(y + n)] - y is a smooth periodic function of y
+  (:func:`quantiser_bias`), the same whenever the output passes the same place, so on slow or
+  resting signals it is a bias that no amount of samples averages out, and least squares on
+  y - Q(y + n) is biased with too narrow intervals. ``quantisation`` makes the model's prediction
+  the reading's expectation y + E[Q(y + n)] - y; the residuals are then independent, zero-mean given
+  the motion (the noise is white and the quantiser has no memory), as the covariance assumes.
 * Fit per output: MSE and the fit % 100 (1 - ||y - yhat|| / ||y - mean(y)||) (the normalised RMSE
   of the usual system-identification tools), over all samples of an experiment.
 * Multistart: ``starts=N`` runs the model's defaults and N - 1 Latin-hypercube points within the
@@ -94,6 +101,7 @@ __all__ = [
     "estimate_least_squares",
     "expected_covariance",
     "compile_cache",
+    "quantiser_bias",
     "simulate",
     "validate",
     "fit_metrics",
@@ -400,12 +408,61 @@ _IPOPT_STATUS = {"Solve_Succeeded": "solved", "Solved_To_Acceptable_Level": "acc
                  "Maximum_WallTime_Exceeded": "max_iter", "Infeasible_Problem_Detected": "infeasible"}
 
 
+#: relative size of the last Fourier term kept in the expected reading of a quantiser
+QUANTISATION_TOLERANCE = 1e-12
+#: smallest noise before a quantiser, in steps, for which its expected reading is smooth enough
+MIN_DITHER = 0.02
+
+
+def quantiser_bias(x, step: float, noise: float):
+    """E[Q(x + n)] - x for the rounding quantiser Q(v) = step round(v / step) and Gaussian noise n of
+    standard deviation ``noise`` (CasADi or NumPy x): the Fourier series of the rounding error
+    (a sawtooth), each harmonic damped by the noise's characteristic function,
+    sum_k (step / (pi k)) (-1)^k exp(-2 pi^2 k^2 noise^2 / step^2) sin(2 pi k x / step).
+    It is periodic in x with the step and smooth; without noise it would be the staircase itself."""
+    ratio = noise / step
+    terms = int(np.ceil(np.sqrt(np.log(1 / QUANTISATION_TOLERANCE) / 2) / (np.pi * ratio)))
+    sin = ca.sin if isinstance(x, (ca.SX, ca.MX, ca.DM)) else np.sin
+    return sum(step / (np.pi * k) * (-1) ** k * np.exp(-2 * (np.pi * k * ratio) ** 2) * sin(2 * np.pi * k * x / step)
+               for k in range(1, terms + 1))
+
+
+def _expected_readings(model: Model, quantisation: Mapping[str, tuple[float, float]] | None) -> ca.Function:
+    """The model's output Function h, with each output of ``quantisation`` (name -> (step, noise))
+    replaced by the expectation of its quantised, noisy reading h + quantiser_bias(h)."""
+    h = model.function("h")
+    if not quantisation:
+        return h
+    unknown = sorted(set(quantisation) - set(model.output_names))
+    if unknown:
+        raise UnknownNameError(f"quantisation: unknown output(s) {unknown}; outputs: {model.output_names}")
+    x, p = ca.SX.sym("x", model.nx), ca.SX.sym("p", model.np)
+    y = h(x, p)
+    readings = []
+    for i, name in enumerate(model.output_names):
+        if name not in quantisation:
+            readings.append(y[i])
+            continue
+        try:
+            step, noise = (float(v) for v in quantisation[name])
+        except (TypeError, ValueError) as exc:
+            raise ArgumentTypeError(f"quantisation[{name!r}]: expected (step, noise), got "
+                                    f"{quantisation[name]!r}") from exc
+        if not (np.isfinite(step) and step > 0 and np.isfinite(noise) and noise >= MIN_DITHER * step):
+            raise InvalidValueError(f"quantisation[{name!r}]: expected a positive step and a noise of at least "
+                                    f"{MIN_DITHER} steps (the expected reading of a noise-free quantiser is a "
+                                    f"staircase), got ({step}, {noise})")
+        readings.append(y[i] + quantiser_bias(y[i], step, noise))
+    return ca.Function("h", [x, p], [ca.vertcat(*readings)], ["x", "p"], ["y"])
+
+
 class _Problem:
     """The symbolic pieces shared by both formulations, the baseline and the covariance."""
 
     def __init__(self, model: Model, experiments: Sequence[Experiment], params: Sequence[str], *,
                  fixed: Mapping[str, float] | None, bounds: Mapping | None, free_x0, weights, decimate: int,
-                 integrator: str, substeps: int, jit: bool = False):
+                 integrator: str, substeps: int, jit: bool = False,
+                 quantisation: Mapping[str, tuple[float, float]] | None = None):
         if not isinstance(model, Model):
             raise ArgumentTypeError(f"model: expected a workbench.model.Model, got {type(model).__name__}")
         experiments = list(experiments) if not isinstance(experiments, Experiment) else [experiments]
@@ -441,7 +498,7 @@ class _Problem:
             options = {"dt": dt, "substeps": substeps} if integrator == "rk4" else {"dt": dt}
             self.sx_steps[dt] = model.function(integrator, **options)
             self.steps[dt] = _jitted(self.sx_steps[dt]) if jit else self.sx_steps[dt]
-        self.h = model.function("h")
+        self.h = _expected_readings(model, quantisation)
 
     def _weights(self, weights) -> np.ndarray:
         names = self.model.output_names
@@ -1075,7 +1132,7 @@ def estimate(model: Model, experiments: Sequence[Experiment], params: Sequence[s
              substeps: int = 1, shooting_interval: int = 50, hessian: str = "gauss-newton",
              state_guess: Callable[[Experiment], np.ndarray] | None = None, seed: int = 0,
              covariance: bool = True, ipopt_options: Mapping[str, Any] | None = None, jit: bool = False,
-             **unknown) -> IdentificationResult:
+             quantisation: Mapping[str, tuple[float, float]] | None = None, **unknown) -> IdentificationResult:
     """Estimate the free ``params`` of ``model`` from ``experiments`` (see the module docstring).
 
     Parameters
@@ -1096,6 +1153,9 @@ def estimate(model: Model, experiments: Sequence[Experiment], params: Sequence[s
     jit : compile the RK4 step, its sensitivities and the per-sample least-squares pieces to C (about
         ten times faster per iteration; the first compilation of a model takes some seconds, later
         estimations and processes load the cached libraries, see :func:`compile_cache`).
+    quantisation : output name -> (step, noise) of outputs read through a rounding quantiser (an
+        encoder) after Gaussian noise of standard deviation ``noise``: the estimator compares the
+        readings with their expectation (:func:`quantiser_bias`), not with the output itself.
 
     Returns
     -------
@@ -1112,7 +1172,8 @@ def estimate(model: Model, experiments: Sequence[Experiment], params: Sequence[s
             or shooting_interval < 1:
         raise InvalidValueError(f"shooting_interval: expected a positive integer, got {shooting_interval!r}")
     problem = _Problem(model, experiments, params, fixed=fixed, bounds=bounds, free_x0=free_x0, weights=weights,
-                       decimate=decimate, integrator=integrator, substeps=substeps, jit=jit)
+                       decimate=decimate, integrator=integrator, substeps=substeps, jit=jit,
+                       quantisation=quantisation)
     points = _start_points(problem, starts, initial, seed)
     for point in points:
         outside = [n for n, v, lo, hi in zip(problem.params, point, problem.lower, problem.upper) if not lo <= v <= hi]
@@ -1144,7 +1205,8 @@ def estimate(model: Model, experiments: Sequence[Experiment], params: Sequence[s
 def expected_covariance(model: Model, experiments: Sequence[Experiment], params: Sequence[str], sigma: float, *,
                         values: Mapping[str, float] | None = None, free_x0: bool | Sequence[str] = False,
                         weights: Mapping[str, float] | None = None, decimate: int = 1, integrator: str = "rk4",
-                        substeps: int = 1, jit: bool = False) -> np.ndarray:
+                        substeps: int = 1, jit: bool = False,
+                        quantisation: Mapping[str, tuple[float, float]] | None = None) -> np.ndarray:
     """The Gauss-Newton covariance sigma^2 (J'J)^-1 of the free ``params`` (in their order) that
     experiments like these would give with white measurement noise of standard deviation ``sigma``,
     J the Jacobian of the single-shooting outputs at the parameter ``values`` (default the model's)
@@ -1162,7 +1224,7 @@ def expected_covariance(model: Model, experiments: Sequence[Experiment], params:
     free = [str(n) for n in params]
     problem = _Problem(model, experiments, free, fixed={k: v for k, v in values.items() if k not in free},
                        bounds=None, free_x0=free_x0, weights=weights, decimate=decimate, integrator=integrator,
-                       substeps=substeps, jit=jit)
+                       substeps=substeps, jit=jit, quantisation=quantisation)
     theta = np.array([float(values.get(n, d)) for n, d in zip(problem.params, problem.base[problem.index])])
     x0s = [e.x0[problem.free_x0[k]] for k, e in enumerate(problem.experiments)]
     normal = _NLP(problem, METHODS[1], 1, "gauss-newton", None, np.ones(theta.size), theta, {}, compile=jit,
@@ -1190,13 +1252,14 @@ def estimate_least_squares(model: Model, experiments: Sequence[Experiment], para
                            decimate: int = 1, integrator: str = "rk4", substeps: int = 1,
                            state_guess: Callable[[Experiment], np.ndarray] | None = None,
                            ftol: float = 1e-12, xtol: float = 1e-12, gtol: float = 1e-12,
-                           max_nfev: int | None = None, covariance: bool = True,
-                           jit: bool = False) -> IdentificationResult:
+                           max_nfev: int | None = None, covariance: bool = True, jit: bool = False,
+                           quantisation: Mapping[str, tuple[float, float]] | None = None) -> IdentificationResult:
     """The peer baseline: scipy.optimize.least_squares (trust-region reflective, 2-point
     finite-difference Jacobians) on the same single-shooting residuals (the same simulation
     Function, evaluated numerically), scaled like :func:`estimate`."""
     problem = _Problem(model, experiments, params, fixed=fixed, bounds=bounds, free_x0=free_x0, weights=weights,
-                       decimate=decimate, integrator=integrator, substeps=substeps, jit=jit)
+                       decimate=decimate, integrator=integrator, substeps=substeps, jit=jit,
+                       quantisation=quantisation)
     theta0 = _start_points(problem, 1, initial, 0)[0]
     scales = _scales(theta0, problem.lower, problem.upper)
     x0_parts = [problem.x0_guess(k, state_guess) for k in range(len(problem.experiments))]
