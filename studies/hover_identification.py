@@ -27,6 +27,13 @@ measured statically) and every other parameter of Table 8.5 is estimated. In the
 only the slopes of the friction at rest enter (d_phi,1, d_theta,1, d_psi,1 + d_psi,2+), so it
 estimates J, d_phi,1, d_theta,1, d_psi,1 and the gains, d_psi,2+ held at its starting value.
 
+The estimator models the encoder (``model_encoder``, default on; our addition, the thesis does
+not discuss it): it compares the readings with their expectation E[Q(angle + noise)], a smooth
+periodic function of the angle (:func:`workbench.identify.quantiser_bias`), because the rounding
+error of a resting or slow angle is a bias, not white noise, and least squares on the raw readings
+is biased with intervals that miss the truth. The ``coverage-NNN`` tasks measure the coverage of the
+95 % intervals over noise realisations (Monte Carlo), with and without the encoder modelled.
+
 Besides the tables of the thesis the report measures: noise-free recovery of the full model's
 parameters, the truth inside the 95 % intervals, the time of one step-2 identification against
 scipy.optimize.least_squares with finite-difference Jacobians on the same simulation, and the
@@ -55,6 +62,7 @@ from workbench.identify import (
     estimate_least_squares,
     expected_covariance,
     latin_hypercube,
+    quantiser_bias,
     simulate,
 )
 from workbench.identify import validate as validate_fit
@@ -367,10 +375,10 @@ EDGE_PROBE = 100.0
 def _yaw_probe(result, fitting: list[Experiment]) -> float:
     """How sharply the fit depends on the yaw friction: the rise of the cost, in units of the noise
     variance s^2 = cost / dof, when d_psi,0 alone changes by 0.1 % (the larger of up and down; the
-    initial states and the other parameters held). A smooth minimum gives far less than 1 (d_psi,0's
-    standard error is some 10 % of it); a minimum at the edge of the yaw's sticking, where a small
-    change lets the yaw break away or stick and moves its final angle by counts, gives orders of
-    magnitude more."""
+    initial states and the other parameters held, the angles simulated without the encoder). A smooth
+    minimum gives a value of the order of 1 (d_psi,0's standard error is some 10 % of it); a minimum at
+    the edge of the yaw's sticking, where a small change lets the yaw break away or stick and moves its
+    final angle by counts, gives orders of magnitude more."""
     params = {**result.estimates, "mgz": TRUTH["mgz"]}
 
     def cost(values: dict) -> float:
@@ -523,6 +531,7 @@ def summarize(records: list[dict], config: Config) -> dict:
             tables[f"Monte Carlo coverage of the 95 % intervals (full model, {label})"] = _coverage_rows(coverage,
                                                                                                           label)
         notes.append(_monte_carlo_note(coverage))
+        notes.append(_quantisation_note(config))
     if best:
         notes.append(_thesis_note(best))
     return {"tables": tables, "figures": figures, "notes": notes}
@@ -654,9 +663,36 @@ def _monte_carlo_note(records: list[dict]) -> str:
     return (f"Monte Carlo coverage over {len(records)} noise realisations (the same inputs and true motion, the "
             f"white noise and so the quantisation error drawn anew): the truth lies inside the 95 % interval for "
             + "; ".join(parts) + f". A fit is at a stick-slip edge when a 0.1 % change of d_psi,0 alone raises the "
-            f"cost by more than {EDGE_PROBE:g} noise variances (smooth minima: far below 1). One realisation cannot "
-            f"show 90 % coverage: with exact 95 % intervals, at least {least} of {n} parameters are covered with "
-            f"probability {chance:.2f} only.")
+            f"cost by more than {EDGE_PROBE:g} noise variances (a smooth minimum: of the order of 1). One realisation "
+            f"cannot show 90 % coverage: with exact 95 % intervals, at least {least} of {n} parameters are covered "
+            f"with probability {chance:.2f} only.")
+
+
+def _quantisation_note(config: Config) -> str:
+    """Why the encoder must be modelled, with its numbers at this configuration."""
+    if config.encoder_counts <= 0:
+        return "The angles are measured without an encoder (white noise only)."
+    count = 2 * np.pi / config.encoder_counts
+    dither = max(config.noise, MIN_DITHER * count)
+    bias = float(np.max(np.abs(quantiser_bias(np.linspace(0, count, 401), count, dither))))
+    samples = int(round(config.duration / config.dt)) + 1
+    averaged = measurement_sigma(config) / np.sqrt(samples)
+    return (f"Cause of intervals that miss the truth: the encoder's error is not white noise about the angle. The "
+            f"reading Q(angle + noise) rounds to a count of {count:.3g} rad after white noise of {config.noise:g} rad "
+            f"({config.noise / count:.2f} counts); its error has the standard deviation "
+            f"{measurement_sigma(config):.3g} rad per sample, but its mean E[Q(angle + noise)] - angle is a periodic "
+            f"function of the angle, up to "
+            f"{bias:.3g} rad ({bias / count:.3f} counts), the same whenever the angle passes the same place. On an "
+            f"angle at rest or moving slowly, and the hover's angles rest at the start of every actuated experiment, "
+            f"it is a bias that the samples do not average out (the noise of a mean over one experiment's "
+            f"{samples} samples is {averaged:.2g} rad). Least squares that takes the readings for the angles then "
+            f"fits the bias: the estimates move by several standard errors, and the yaw's friction at low speed, "
+            f"which decides whether the yaw sticks or slips by a fraction of a count, is pushed to the edge of "
+            f"sticking, where the Gauss-Newton standard errors collapse. The estimator therefore compares the "
+            f"readings with their expectation (workbench.identify.quantiser_bias, model_encoder = true); the "
+            f"residuals are then zero-mean and independent given the motion, as the covariance assumes. With "
+            f"unquantised white noise of the same standard deviation the plain least squares holds the truth in "
+            f"about 95 % (the white-noise rows of the Monte Carlo, when run).")
 
 
 def _shooting_rows(records: list[dict]) -> list[dict]:
