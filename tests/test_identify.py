@@ -288,6 +288,8 @@ def test_compiled_estimate_equals_virtual_machine(msd, tmp_path, monkeypatch):
     np.testing.assert_allclose(list(compiled.estimates.values()), list(plain.estimates.values()), rtol=1e-9)
     np.testing.assert_allclose(list(compiled.stderr.values()), list(plain.stderr.values()), rtol=1e-7)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["cache"]
+    # the derivatives of jitted Functions are compiled when first asked for: still into the cache
+    assert ca.GlobalOptions.getTempWorkDir() == str(tmp_path / "cache" / "identify" / "jit") + "/"
 
 
 def test_a_diverged_estimate_has_no_covariance_but_a_record(msd):

@@ -652,15 +652,14 @@ def _jitted(fun: ca.Function) -> ca.Function:
     key = "jit " + hashlib.sha256(fun.serialize().encode()).hexdigest()
     if key not in _COMPILED:
         args = fun.sx_in()
-        scratch = compile_cache() / "jit"  # CasADi's jit writes its sources to its temporary work directory,
-        scratch.mkdir(parents=True, exist_ok=True)  # by default the current one: keep the user's folder clean
-        previous = ca.GlobalOptions.getTempWorkDir()
+        # CasADi's jit writes its sources to its temporary work directory, by default the current one.
+        # The derivatives of a jitted Function are compiled later, when first asked for (IPOPT's
+        # set-up), so the directory stays the cache's for the process: the user's folder stays clean
+        scratch = compile_cache() / "jit"
+        scratch.mkdir(parents=True, exist_ok=True)
         ca.GlobalOptions.setTempWorkDir(str(scratch) + os.sep)
-        try:
-            _COMPILED[key] = ca.Function(f"{fun.name()}_jit", args, fun.call(args), fun.name_in(), fun.name_out(),
-                                         _JIT_OPTIONS)
-        finally:
-            ca.GlobalOptions.setTempWorkDir(previous)
+        _COMPILED[key] = ca.Function(f"{fun.name()}_jit", args, fun.call(args), fun.name_in(), fun.name_out(),
+                                     _JIT_OPTIONS)
     return _COMPILED[key]
 
 
