@@ -111,7 +111,9 @@ class Config:
     coverage_from_truth: bool = False
     coverage_white: bool = False
     coverage_unmodelled: bool = False
+    coverage_robust: bool = False
     model_encoder: bool = True
+    covariance: str = "gauss-newton"
 
 
 # ---------------------------------------------------------------------------------------------
@@ -229,10 +231,17 @@ def _subset(point: dict, names: list[str]) -> dict:
     return {n: point[n] for n in names}
 
 
+def _clipped(values: dict) -> dict:
+    """IPOPT may end a hair outside a bound (its bound relaxation): a start inside them."""
+    return {n: float(np.clip(v, *BOUNDS[n])) for n, v in values.items()}
+
+
 def two_step(variant: str, start: dict, librate: list[Experiment], fitting: list[Experiment], method: str,
-             interval: int, jit: bool = False, quantisation: dict | None = None) -> tuple:
+             interval: int, jit: bool = False, quantisation: dict | None = None,
+             covariance: str = "gauss-newton") -> tuple:
     """Step 1 on the librate experiments, step 2 on the fitting experiments from step 1's estimates;
-    ``quantisation`` (see :func:`encoder`) lets both compare the readings with their expectation."""
+    ``quantisation`` (see :func:`encoder`) lets both compare the readings with their expectation,
+    ``covariance`` is step 2's ("gauss-newton" or "robust", see :func:`workbench.identify.estimate`)."""
     model = model_of(variant)
     fixed = {"mgz": TRUTH["mgz"]}
     if variant == "linear":
@@ -243,9 +252,9 @@ def two_step(variant: str, start: dict, librate: list[Experiment], fitting: list
     step1 = estimate(model, librate, params=names1, initial=_subset(start, names1),
                      **{**common, "bounds": _subset(BOUNDS, names1)})
     names2 = free_parameters(variant, 2)
-    # IPOPT may end a hair outside a bound (its bound relaxation); step 2 starts inside them
-    initial2 = {n: float(np.clip(v, *BOUNDS[n])) for n, v in {**_subset(start, names2), **step1.estimates}.items()}
-    step2 = estimate(model, fitting, params=names2, initial=initial2, **{**common, "bounds": _subset(BOUNDS, names2)})
+    initial2 = _clipped({**_subset(start, names2), **step1.estimates})
+    step2 = estimate(model, fitting, params=names2, initial=initial2, covariance=covariance,
+                     **{**common, "bounds": _subset(BOUNDS, names2)})
     return model, step1, step2
 
 
@@ -271,6 +280,8 @@ def validate(config: Config) -> None:
     unknown = sorted(set(config.variants) - set(VARIANTS))
     if unknown:
         raise InvalidValueError(f"variants: unknown {unknown}; expected {list(VARIANTS)}")
+    if config.covariance not in ("gauss-newton", "robust"):
+        raise InvalidValueError(f"covariance: expected 'gauss-newton' or 'robust', got {config.covariance!r}")
     if config.method not in METHODS:
         raise InvalidValueError(f"method: expected one of {list(METHODS)}, got {config.method!r}")
     count = 2 * np.pi / config.encoder_counts if config.encoder_counts > 0 else 0.0
@@ -318,7 +329,7 @@ def _chain(spec: dict, config: Config) -> dict:
     fitting = experiments("actuated", config.fitting, config)
     validating = experiments("actuated", config.validation, config, offset=config.fitting)
     model, step1, step2 = two_step(spec["variant"], start, librate, fitting, config.method, config.shooting_interval,
-                                   config.jit, encoder(config))
+                                   config.jit, encoder(config), config.covariance)
     x0s = {}
     for e in validating:  # validation: initial state from the measurement (at rest)
         x0s[e.name] = state_guess(e)[0]
@@ -348,6 +359,14 @@ def _coverage(spec: dict, config: Config) -> dict:
     if config.coverage_unmodelled:
         plain = Config(**{**config.__dict__, "model_encoder": False})
         fits["chain, encoder not modelled"] = (_coverage_chain(plain, realisation), fitting)
+    if config.coverage_robust:
+        chain = fits["chain"][0]
+        other = "gauss-newton" if config.covariance == "robust" else "robust"
+        fits[f"chain, {other} covariance"] = (estimate(
+            Hover().model, fitting, params=list(chain.estimates), initial=_clipped(chain.estimates),
+            bounds=_subset(BOUNDS, list(chain.estimates)), fixed={"mgz": TRUTH["mgz"]}, method=config.method,
+            shooting_interval=config.shooting_interval, state_guess=state_guess, jit=config.jit,
+            quantisation=encoder(config), covariance=other), fitting)
     if config.coverage_white:
         white = Config(**{**config.__dict__, "noise": measurement_sigma(config), "encoder_counts": 0})
         fits["chain, white noise"] = (_coverage_chain(white, realisation),
@@ -363,7 +382,7 @@ def _coverage_chain(config: Config, realisation: int):
     fitting = experiments("actuated", config.fitting, config, realisation=realisation)
     start = start_points(max(config.starts, 1), config.start_spread, config.seed)[0]
     return two_step("full", start, librate, fitting, config.method, config.shooting_interval, config.jit,
-                    encoder(config))[2]
+                    encoder(config), config.covariance)[2]
 
 
 #: relative change of d_psi,0 of the stick-slip probe

@@ -387,3 +387,31 @@ def test_quantisation_argument_errors(msd):
         estimate(msd, [exp], params=["k"], quantisation={"pos": (1e-3, 0.0)})
     with pytest.raises(ArgumentTypeError, match="step, noise"):
         estimate(msd, [exp], params=["k"], quantisation={"pos": 1e-3})
+
+
+@pytest.mark.parametrize("method", ["single_shooting", "multiple_shooting"])
+def test_robust_stderr_matches_the_closed_form_sandwich(method):
+    """y = [a S1, b S2] + noise whose standard deviation grows with time: the heteroscedasticity-
+    consistent standard error of least squares is sqrt(n / (n - 2) sum S_i^2 e_i^2) / sum S_i^2."""
+    model = linear_in_parameters()
+    rng = np.random.default_rng(4)
+    exps = []
+    for s in range(2):
+        clean = experiment(model, {"a": 2.0, "b": -0.5}, seed=s, x0=(0.0, 0.0), name=f"e{s}")
+        scale = 0.002 + 0.3 * (clean.t[:, None] / clean.t[-1]) ** 3
+        exps.append(Experiment(clean.t, clean.u, clean.y + scale * rng.normal(size=clean.y.shape), x0=(0.0, 0.0),
+                               name=f"e{s}"))
+    res = estimate(model, exps, params=["a", "b"], method=method, shooting_interval=100, covariance="robust")
+    theta, _, _ = _ols(exps)
+    n = 2 * sum(e.samples for e in exps)
+    expected = []
+    for j, value in enumerate(theta):
+        S = np.concatenate([np.vstack([np.zeros((1, 2)), np.cumsum(e.u[:-1] * (e.t[1] - e.t[0]), axis=0)])[:, j]
+                            for e in exps])
+        y = np.concatenate([e.y[:, j] for e in exps])
+        expected.append(np.sqrt(n / (n - 2) * np.sum(S**2 * (y - value * S) ** 2)) / np.sum(S**2))
+    np.testing.assert_allclose([res.stderr["a"], res.stderr["b"]], expected, rtol=1e-6)
+    plain = estimate(model, exps, params=["a", "b"], method=method, shooting_interval=100)
+    assert abs(res.stderr["a"] / plain.stderr["a"] - 1) > 0.05  # unequal variances: not the Gauss-Newton value
+    with pytest.raises(InvalidValueError, match="covariance"):
+        estimate(model, exps, params=["a"], covariance="sandwich")

@@ -40,7 +40,8 @@ Conventions (the choices where one has to be made):
   the estimate, J with respect to the free parameters and free initial states (physical units),
   s^2 = cost / (n - n_free). Standard errors are its diagonal's roots, the 95 % intervals use
   Student's t with n - n_free degrees of freedom; parameter pairs with |correlation| > 0.95 are
-  flagged as poorly identifiable.
+  flagged as poorly identifiable. ``covariance="robust"`` gives the sandwich (J'J)^-1 J' diag(e^2) J
+  (J'J)^-1 n / (n - n_free) instead, for independent errors of unequal variance.
 * Quantised outputs: an encoder reads Q(y + n), Q rounding to its step, n Gaussian noise. Its error
   is not white noise about y: its mean E[Q(y + n)] - y is a smooth periodic function of y
   (:func:`quantiser_bias`), the same whenever the output passes the same place, so on slow or
@@ -113,6 +114,8 @@ __all__ = [
 
 METHODS = ("multiple_shooting", "single_shooting")
 HESSIANS = ("gauss-newton", "exact")
+#: the covariance of the estimates: True (Gauss-Newton), "robust" (sandwich) or False (none)
+COVARIANCES = (True, False, "gauss-newton", "robust")
 INTEGRATORS = ("rk4", "cvodes")
 #: |correlation| above which a pair of estimates is flagged as poorly identifiable.
 CORRELATION_FLAG = 0.95
@@ -1064,6 +1067,32 @@ def _covariance(problem: _Problem, theta: np.ndarray, x0s: list[np.ndarray], com
     return cov[:n, :n], cost, dof
 
 
+def _robust_covariance(problem: _Problem, theta: np.ndarray, x0s: list[np.ndarray]):
+    """Heteroscedasticity-consistent (sandwich) covariance of (theta, free x0) at the estimate;
+    (cov of theta, cost, dof).
+
+    cov = n / (n - n_free) (J'J)^-1 (sum_i e_i^2 J_i' J_i) (J'J)^-1 over the single-shooting residuals
+    e_i with Jacobian rows J_i (CasADi's forward derivatives of the simulation): right for independent
+    errors whose variance differs between samples, such as the readings of a dithered encoder, whose
+    variance depends on where the angle sits within a count."""
+    n = len(problem.params)
+    theta_sym = ca.MX.sym("theta", n)
+    x0_sym = ca.MX.sym("x0", sum(x.size for x in x0s))
+    r = problem.single_shooting_function()(theta_sym, x0_sym)
+    w = ca.vertcat(theta_sym, x0_sym)
+    jacobian = ca.Function("residual_jacobian", [theta_sym, x0_sym], [r, ca.jacobian(r, w)])
+    e, J = (np.array(v) for v in jacobian(theta, np.concatenate(x0s) if x0s else np.zeros(0)))
+    e = e.ravel()
+    cost = float(e @ e)
+    dof = max(e.size - J.shape[1], 1)
+    if not (np.isfinite(cost) and np.all(np.isfinite(J))):
+        return np.full((n, n), np.nan), cost, dof
+    bread = np.linalg.pinv(J.T @ J)
+    meat = (J * e[:, None] ** 2).T @ J
+    cov = e.size / dof * bread @ meat @ bread
+    return cov[:n, :n], cost, dof
+
+
 def _uncertainty(names: list[str], theta: np.ndarray, cov: np.ndarray, dof: int):
     stderr = np.sqrt(np.clip(np.diag(cov), 0.0, None))
     quantile = float(scipy.stats.t.ppf(0.975, dof))
@@ -1089,9 +1118,11 @@ def _metrics(problem: _Problem, theta: np.ndarray, x0s: list[np.ndarray]) -> lis
 
 
 def _result(problem: _Problem, theta, x0s, status, iterations, seconds, method, starts, solver_status,
-            covariance: bool) -> IdentificationResult:
+            covariance: bool | str) -> IdentificationResult:
     names = problem.params
-    if covariance:
+    if covariance == "robust":
+        cov, cost, dof = _robust_covariance(problem, theta, x0s)
+    elif covariance:
         cov, cost, dof = _covariance(problem, theta, x0s, problem.jit)
     else:  # the cost of the single-shooting simulation, as with the covariance
         r = np.array(problem.single_shooting_function()(theta, np.concatenate(x0s) if x0s else np.zeros(0)))
@@ -1130,7 +1161,7 @@ def estimate(model: Model, experiments: Sequence[Experiment], params: Sequence[s
              weights: Mapping[str, float] | None = None, decimate: int = 1, integrator: str = "rk4",
              substeps: int = 1, shooting_interval: int = 50, hessian: str = "gauss-newton",
              state_guess: Callable[[Experiment], np.ndarray] | None = None, seed: int = 0,
-             covariance: bool = True, ipopt_options: Mapping[str, Any] | None = None, jit: bool = False,
+             covariance: bool | str = True, ipopt_options: Mapping[str, Any] | None = None, jit: bool = False,
              quantisation: Mapping[str, tuple[float, float]] | None = None, **unknown) -> IdentificationResult:
     """Estimate the free ``params`` of ``model`` from ``experiments`` (see the module docstring).
 
@@ -1149,6 +1180,9 @@ def estimate(model: Model, experiments: Sequence[Experiment], params: Sequence[s
     hessian : "gauss-newton" or "exact".
     state_guess : experiment -> (N, nx) states for node and initial-state guesses.
     ipopt_options : IPOPT options (``tol``, ``max_iter``, ...), with or without the "ipopt." prefix.
+    covariance : True or "gauss-newton" for s^2 (J'J)^-1, "robust" for the heteroscedasticity-consistent
+        sandwich (J'J)^-1 J' diag(e^2) J (J'J)^-1 (errors of unequal variance, e.g. quantised readings),
+        False for none (faster; NaN standard errors).
     jit : compile the RK4 step, its sensitivities and the per-sample least-squares pieces to C (about
         ten times faster per iteration; the first compilation of a model takes some seconds, later
         estimations and processes load the cached libraries, see :func:`compile_cache`).
@@ -1167,6 +1201,8 @@ def estimate(model: Model, experiments: Sequence[Experiment], params: Sequence[s
         raise InvalidValueError(f"method: expected one of {METHODS}, got {method!r}")
     if hessian not in HESSIANS:
         raise InvalidValueError(f"hessian: expected one of {HESSIANS}, got {hessian!r}")
+    if covariance not in COVARIANCES:
+        raise InvalidValueError(f"covariance: expected one of {COVARIANCES}, got {covariance!r}")
     if isinstance(shooting_interval, bool) or not isinstance(shooting_interval, (int, np.integer)) \
             or shooting_interval < 1:
         raise InvalidValueError(f"shooting_interval: expected a positive integer, got {shooting_interval!r}")
