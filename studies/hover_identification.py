@@ -344,7 +344,9 @@ def _chain(spec: dict, config: Config) -> dict:
 def _coverage(spec: dict, config: Config) -> dict:
     """One noise realisation of the experiments: the full model's two-step chain from the first
     start (as ``chain-full-000``); with ``coverage_from_truth`` also step 2 from the truth (which
-    minimum the chain finds), with ``coverage_white`` also the chain on unquantised white noise of
+    minimum the chain finds), with ``coverage_unmodelled`` also the chain that takes the readings for
+    the angles, with ``coverage_robust`` the chain's step 2 again with the other covariance
+    (Gauss-Newton or sandwich), and with ``coverage_white`` the chain on unquantised white noise of
     the same standard deviation (what the encoder's quantisation does to the intervals)."""
     realisation = spec["realisation"]
     fitting = experiments("actuated", config.fitting, config, realisation=realisation)
