@@ -698,6 +698,7 @@ def _quantisation_note(config: Config) -> str:
     bias = float(np.max(np.abs(quantiser_bias(np.linspace(0, count, 401), count, dither))))
     samples = int(round(config.duration / config.dt)) + 1
     averaged = measurement_sigma(config) / np.sqrt(samples)
+    low, high = _reading_spread(config)
     return (f"Cause of intervals that miss the truth: the encoder's error is not white noise about the angle. The "
             f"reading Q(angle + noise) rounds to a count of {count:.3g} rad after white noise of {config.noise:g} rad "
             f"({config.noise / count:.2f} counts); its error has the standard deviation "
@@ -711,9 +712,25 @@ def _quantisation_note(config: Config) -> str:
             f"which decides whether the yaw sticks or slips by a fraction of a count, is pushed to the edge of "
             f"sticking, where the Gauss-Newton standard errors collapse. The estimator therefore compares the "
             f"readings with their expectation (workbench.identify.quantiser_bias, model_encoder = true); the "
-            f"residuals are then zero-mean and independent given the motion, as the covariance assumes. With "
-            f"unquantised white noise of the same standard deviation the plain least squares holds the truth in "
-            f"about 95 % (the white-noise rows of the Monte Carlo, when run).")
+            f"residuals are then zero-mean and independent given the motion. Their spread still depends on where "
+            f"the angle sits within a count (standard deviation {low:.3g} to {high:.3g} rad), which the sandwich "
+            f"covariance (covariance = \"robust\") accounts for and s^2 (J'J)^-1 does not; this run uses "
+            f"{config.covariance}. With unquantised white noise of the same standard deviation the plain least "
+            f"squares holds the truth in about 95 % (the white-noise rows of the Monte Carlo, when run).")
+
+
+def _reading_spread(config: Config) -> tuple[float, float]:
+    """Smallest and largest standard deviation of an encoder reading given the angle (over one
+    count), from the probabilities of the neighbouring counts."""
+    count = 2 * np.pi / config.encoder_counts
+    angle = np.linspace(0, count, 201)
+    k = np.arange(-8, 9)[:, None]
+    noise = max(config.noise, MIN_DITHER * count)
+    p = scipy.stats.norm.cdf(((k + 0.5) * count - angle) / noise) - scipy.stats.norm.cdf(((k - 0.5) * count - angle)
+                                                                                         / noise)
+    mean = (k * count * p).sum(axis=0)
+    sd = np.sqrt(np.clip(((k * count) ** 2 * p).sum(axis=0) - mean**2, 0, None))
+    return float(sd.min()), float(sd.max())
 
 
 def _shooting_rows(records: list[dict]) -> list[dict]:

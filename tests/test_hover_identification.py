@@ -134,3 +134,11 @@ def test_the_estimator_models_the_encoder_of_the_study():
     with pytest.raises(InvalidValueError, match="model_encoder = false"):
         study.validate(study.Config(noise=1e-6))
     study.validate(study.Config(noise=1e-6, model_encoder=False))
+
+
+def test_reading_spread_of_the_encoder():
+    q = 2 * np.pi / 8192
+    low, high = study._reading_spread(study.Config(noise=2 * q))  # much dither: the classical q^2 / 12 added
+    assert low == pytest.approx(np.sqrt((2 * q) ** 2 + q**2 / 12), rel=1e-3) and high == pytest.approx(low, rel=1e-3)
+    low, high = study._reading_spread(study.Config(noise=0.26 * q))
+    assert low < 0.25 * q and high == pytest.approx(q / 2, rel=0.01)  # between two counts: a coin flip of one count
