@@ -31,8 +31,10 @@ The estimator models the encoder (``model_encoder``, default on; our addition, t
 not discuss it): it compares the readings with their expectation E[Q(angle + noise)], a smooth
 periodic function of the angle (:func:`workbench.identify.quantiser_bias`), because the rounding
 error of a resting or slow angle is a bias, not white noise, and least squares on the raw readings
-is biased with intervals that miss the truth. The ``coverage-NNN`` tasks measure the coverage of the
-95 % intervals over noise realisations (Monte Carlo), with and without the encoder modelled.
+is biased with intervals that miss the truth. The readings' spread depends on where the angle sits
+within a count, so step 2's intervals come from the sandwich covariance (``covariance = "robust"``;
+``"gauss-newton"`` for s^2 (J'J)^-1). The ``coverage-NNN`` tasks measure the coverage of the 95 %
+intervals over noise realisations (Monte Carlo), with and without the encoder modelled.
 
 Besides the tables of the thesis the report measures: noise-free recovery of the full model's
 parameters, the truth inside the 95 % intervals, the time of one step-2 identification against
@@ -113,7 +115,7 @@ class Config:
     coverage_unmodelled: bool = False
     coverage_robust: bool = False
     model_encoder: bool = True
-    covariance: str = "gauss-newton"
+    covariance: str = "robust"
 
 
 # ---------------------------------------------------------------------------------------------
