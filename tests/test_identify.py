@@ -300,6 +300,11 @@ def test_a_diverged_estimate_has_no_covariance_but_a_record(msd):
                                 decimate=1, integrator="rk4", substeps=1)
     cov, cost, _ = identify._covariance(problem, np.array([1e300, 1.0, 1e-300]), [])
     assert np.all(np.isnan(cov)) and not np.isfinite(cost)
+    cov, cost, _ = identify._robust_covariance(problem, np.array([1e300, 1.0, 1e-300]), [])
+    assert np.all(np.isnan(cov)) and not np.isfinite(cost)
+    with np.errstate(over="ignore", invalid="ignore"):  # residuals finite, their Jacobian's products not
+        cov, cost, _ = identify._robust_covariance(problem, np.array([1e160, 1.0, 1e160]), [])
+    assert np.all(np.isnan(cov))
 
 
 def _encoder(y, rng, noise, q):

@@ -1085,10 +1085,11 @@ def _robust_covariance(problem: _Problem, theta: np.ndarray, x0s: list[np.ndarra
     e = e.ravel()
     cost = float(e @ e)
     dof = max(e.size - J.shape[1], 1)
-    if not (np.isfinite(cost) and np.all(np.isfinite(J))):
-        return np.full((n, n), np.nan), cost, dof
-    bread = np.linalg.pinv(J.T @ J)
-    meat = (J * e[:, None] ** 2).T @ J
+    with np.errstate(over="ignore", invalid="ignore"):
+        JtJ, meat = J.T @ J, (J * e[:, None] ** 2).T @ J
+    if not (np.isfinite(cost) and np.all(np.isfinite(JtJ)) and np.all(np.isfinite(meat))):
+        return np.full((n, n), np.nan), cost, dof  # a start that diverged: no covariance
+    bread = np.linalg.pinv(JtJ)
     cov = e.size / dof * bread @ meat @ bread
     return cov[:n, :n], cost, dof
 
