@@ -32,9 +32,13 @@ not discuss it): it compares the readings with their expectation E[Q(angle + noi
 periodic function of the angle (:func:`workbench.identify.quantiser_bias`), because the rounding
 error of a resting or slow angle is a bias, not white noise, and least squares on the raw readings
 is biased with intervals that miss the truth. The readings' spread depends on where the angle sits
-within a count, so step 2's intervals come from the sandwich covariance (``covariance = "robust"``;
-``"gauss-newton"`` for s^2 (J'J)^-1). The ``coverage-NNN`` tasks measure the coverage of the 95 %
-intervals over noise realisations (Monte Carlo), with and without the encoder modelled.
+within a count, which the sandwich covariance accounts for (``covariance = "robust"``, in the
+coverage config; the default ``"gauss-newton"`` s^2 (J'J)^-1 costs 0.2 s instead of 16 s). Only the
+full variant models the encoder: the small-angle and linear models miss the angles by their structural
+error, far more than a count, and the expectation's ripple of a count's period only makes their fit
+harder (the linear step 1 ended in a numerical error with it). The ``coverage-NNN`` tasks measure the
+coverage of the 95 % intervals over noise realisations (Monte Carlo), with and without the encoder
+modelled.
 
 Besides the tables of the thesis the report measures: noise-free recovery of the full model's
 parameters, the truth inside the 95 % intervals, the time of one step-2 identification against
@@ -115,7 +119,7 @@ class Config:
     coverage_unmodelled: bool = False
     coverage_robust: bool = False
     model_encoder: bool = True
-    covariance: str = "robust"
+    covariance: str = "gauss-newton"
 
 
 # ---------------------------------------------------------------------------------------------
@@ -330,8 +334,9 @@ def _chain(spec: dict, config: Config) -> dict:
     librate = experiments("librate", config.librate, config)
     fitting = experiments("actuated", config.fitting, config)
     validating = experiments("actuated", config.validation, config, offset=config.fitting)
+    quantisation = encoder(config) if spec["variant"] == "full" else None
     model, step1, step2 = two_step(spec["variant"], start, librate, fitting, config.method, config.shooting_interval,
-                                   config.jit, encoder(config), config.covariance)
+                                   config.jit, quantisation, config.covariance)
     x0s = {}
     for e in validating:  # validation: initial state from the measurement (at rest)
         x0s[e.name] = state_guess(e)[0]
