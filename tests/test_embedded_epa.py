@@ -122,9 +122,11 @@ def test_c_epa_float_build_relative_agreement():
 
 
 def test_c_epa_float_polish_reaches_the_double_solution_on_the_boundary():
-    """Float build, v on the AMS boundary at 50 x 25: EPA alone ends about 1e-4 from the solution (its
-    last Newton systems have condition numbers up to kappa_max in single precision, and some active
-    bounds are still inside); the active-set polish ends at the double solution within 1e-4 relative."""
+    """Float build, v on the AMS boundary at 50 x 25: the exterior path alone ends about 1e-4 from the
+    solution (its last Newton systems have condition numbers up to kappa_max in single precision, and
+    some active bounds are still inside; before step 5's certificate 6 of these 12 ends missed 1e-4);
+    the active-set polish ends at the double solution within 1e-4 relative, and so does the certificate
+    without the polish (its least-norm point on the active rows is that solution)."""
     cases = list(random_cases(0, 50, 25, 12, placement="boundary", wu="diagonal", up="random"))
     errors = {}
     for polish in (True, False):
@@ -138,7 +140,7 @@ def test_c_epa_float_polish_reaches_the_double_solution_on_the_boundary():
             assert np.all((u >= prob.umin - 1e-6) & (u <= prob.umax + 1e-6))
             errors[polish].append(np.abs(u - py.u).max() / max(1.0, np.abs(py.u).max()))
     assert max(errors[True]) <= 1e-4
-    assert sum(e > 1e-4 for e in errors[False]) >= 3     # without it, the misses this test is about
+    assert max(errors[False]) <= 1e-4
 
 
 def test_c_epa_input_errors():

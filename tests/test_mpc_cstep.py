@@ -57,9 +57,6 @@ def config3(tmp_path_factory):
     return mpc, built
 
 
-@pytest.mark.xfail(strict=True, reason="known: the C EPA has no optimality certificate (Python's step 5); at step 8 "
-                   "of this loop its exterior path stops 'solved' with u 1.6e-4 from the optimum, where the Python "
-                   "controller's certified u agrees with Clarabel to 1.3e-11")
 def test_c_step_equals_python_controller_on_a_closed_loop(config3):
     mpc, built = config3
     step = CMPCStep(built.library)

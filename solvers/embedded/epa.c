@@ -1032,6 +1032,172 @@ static int little_progress(const epa_workspace *ws, int n_hist, wb_real scale)
     return dmax <= ws->opt.progress_tol * scale;
 }
 
+/* --- step 5: optimality certificate of a solved exterior path ----------------------------------------- */
+
+/* The Python reference's certified_optimum (and the core's _certified), our addition to step 5: x_alpha
+ * only tends to x*_Q as alpha -> 0 and the stop tests can end the path at a point of Psi away from it.
+ * The alpha -> 0 limit of the Newton point (6.41) on the rows S of (6.9c) violated or active at x,
+ * x_S = A_S' w with (A_S A_S') w = b_S, minimises f = x'x + c0 on A_S x = b_S with multipliers -2 w; it is
+ * x*_Q when w <= EPA_CERT_SIGN_TOL max |w| (multipliers >= 0) and A x_S <= b + threshold. */
+
+/* Largest violation of (6.9c) accepted: EPA_CERT_TOL (1 + max |lb|, |ub|, |b_in| over the finite
+ * entries: the data's own units) + EPA_CERT_ROUNDING eps scale (the rounding of u = u0 + N x when u0
+ * lies far outside the box). */
+static wb_real certificate_threshold(const epa_workspace *ws, wb_real scale)
+{
+    wb_real data = 0;
+    for (int i = 0; i < M; ++i) {
+        if (WB_FABS(ws->lb[i]) < WB_INF)
+            data = WB_MAX(data, WB_FABS(ws->lb[i]));
+        if (WB_FABS(ws->ub[i]) < WB_INF)
+            data = WB_MAX(data, WB_FABS(ws->ub[i]));
+    }
+    for (int q = 0; q < P_IN(ws); ++q)
+        if (WB_FABS(ws->bin[q]) < WB_INF)
+            data = WB_MAX(data, WB_FABS(ws->bin[q]));
+    return WB_EPA_CERT_TOL * (1 + data) + WB_EPA_CERT_ROUNDING * WB_EPS * scale;
+}
+
+/* Row i of (6.9c) without its sign (N_i for both sides of box row i, (A_in N)_q), its sign and its b; EPA_LAZY
+ * forms N or the row of A_in N first when the path never needed it. */
+static const wb_real *certificate_row(epa_workspace *ws, int i, wb_real *sign, wb_real *b)
+{
+    if (i >= 2 * M) {
+        int q = i - 2 * M;
+        if (EPA_LAZY && !ws->ain_row[q]) {
+            for (int j = 0; j < M; ++j)
+                ws->AinN[q * NK + j] = ws->Ain[q * M + j];
+            ws->ain_row[q] = 1;
+            lower_solve_rows(ws, &q, 1);
+        }
+        *sign = 1;
+        *b = ws->bnull[q];
+        return ws->AinN + q * NK;
+    }
+    if (EPA_LAZY && !ws->n_valid)
+        nullspace_matrix(ws);
+    int row = i < M ? i : i - M;
+    *sign = i < M ? 1 : -1;
+    *b = i < M ? ws->ub[row] - ws->u0[row] : ws->u0[row] - ws->lb[row];
+    return ws->N + row * NK;
+}
+
+/* xs = A_S' w. */
+static void certificate_point(epa_workspace *ws, int nv, wb_real *xs)
+{
+    for (int j = 0; j < NK; ++j)
+        xs[j] = 0;
+    for (int a = 0; a < nv; ++a) {
+        const wb_real *row = ws->crow[a];
+        wb_real wa = ws->csign[a] * ws->cw[a];
+        for (int j = 0; j < NK; ++j)
+            xs[j] += wa * row[j];
+    }
+}
+
+/* K = A_S A_S' (lower triangle, leading dimension nv) and its largest diagonal entry. */
+static wb_real active_gram(epa_workspace *ws, int nv)
+{
+    wb_real kmax = 0;
+    for (int a = 0; a < nv; ++a) {
+        const wb_real *ra = ws->crow[a];
+        for (int c = 0; c <= a; ++c) {
+            const wb_real *rc = ws->crow[c];
+            wb_real acc = 0;
+            for (int j = 0; j < NK; ++j)
+                acc += ra[j] * rc[j];
+            ws->cK[a * nv + c] = ws->csign[a] * ws->csign[c] * acc;
+        }
+        kmax = WB_MAX(kmax, ws->cK[a * nv + a]);
+    }
+    return kmax;
+}
+
+/* w = (A_S A_S')^-1 b_S, factorised in place, + EPA_CERT_SHIFT max_a K_aa I when the rows are dependent
+ * (the plain factorisation fails); 0 if both fail. */
+static int least_norm_multipliers(epa_workspace *ws, int nv)
+{
+    wb_real kmax = active_gram(ws, nv);
+    if (!wb_cholesky(ws->cK, ws->cK, ws->cK_inv, nv, nv)) {
+        active_gram(ws, nv); /* the failed factorisation overwrote K */
+        wb_real shift = WB_EPA_CERT_SHIFT * WB_MAX(kmax, WB_TINY);
+        for (int a = 0; a < nv; ++a)
+            ws->cK[a * nv + a] += shift;
+        if (!wb_cholesky(ws->cK, ws->cK, ws->cK_inv, nv, nv))
+            return 0;
+    }
+    wb_chol_solve(ws->cK, ws->cK_inv, ws->cb, ws->cw, nv, nv);
+    return 1;
+}
+
+/* One step of iterative refinement of w and xs: w += (A_S A_S')^-1 (b_S - A_S xs). */
+static void refine_least_norm(epa_workspace *ws, int nv, wb_real *xs)
+{
+    for (int a = 0; a < nv; ++a) {
+        const wb_real *row = ws->crow[a];
+        wb_real acc = 0;
+        for (int j = 0; j < NK; ++j)
+            acc += row[j] * xs[j];
+        ws->cres[a] = ws->cb[a] - ws->csign[a] * acc;
+    }
+    wb_chol_solve(ws->cK, ws->cK_inv, ws->cres, ws->cres, nv, nv);
+    for (int a = 0; a < nv; ++a)
+        ws->cw[a] += ws->cres[a];
+    certificate_point(ws, nv, xs);
+}
+
+/* 1 when x*_Q is certified from the end x of the path (ws->r: x's residuals), with xs = x_S and ws->u,
+ * ws->r its u and residuals; else 0 (ws->u, ws->r overwritten). S starts as the rows with r > -threshold;
+ * each of up to EPA_CERT_PASSES passes solves for x_S (one step of iterative refinement when x_S misses
+ * the threshold); rows whose multiplier has the wrong sign leave S and rows violated at x_S join it. A box
+ * row with both sides in S (lb = ub) is one equality row, its multiplier of either sign. */
+static int certified_optimum(epa_workspace *ws, wb_real threshold, wb_real *xs)
+{
+    unsigned char *state = ws->cstate;
+    const int rows = 2 * M + P_IN(ws);
+    for (int i = 0; i < rows; ++i)
+        state[i] = ws->r[i] > -threshold;
+    for (int pass = 0; pass < WB_EPA_CERT_PASSES; ++pass) {
+        for (int i = 0; i < M; ++i)
+            if (state[i] && state[M + i]) {
+                state[M + i] = 0;
+                state[i] = 2;
+            }
+        int nv = 0;
+        for (int i = 0; i < rows; ++i)
+            if (state[i]) {
+                ws->cidx[nv] = i;
+                ws->crow[nv] = certificate_row(ws, i, &ws->csign[nv], &ws->cb[nv]);
+                ++nv;
+            }
+        if (!least_norm_multipliers(ws, nv))
+            return 0;
+        certificate_point(ws, nv, xs);
+        residuals(ws, xs);
+        wb_real worst = largest_residual(ws);
+        if (worst > threshold) { /* rounding in A_S A_S' */
+            refine_least_norm(ws, nv, xs);
+            residuals(ws, xs);
+            worst = largest_residual(ws);
+        }
+        wb_real wmax = 0;
+        for (int a = 0; a < nv; ++a)
+            wmax = WB_MAX(wmax, WB_FABS(ws->cw[a]));
+        int certified = worst <= threshold;
+        for (int a = 0; a < nv; ++a)
+            if (ws->cw[a] > WB_EPA_CERT_SIGN_TOL * wmax && state[ws->cidx[a]] == 1) {
+                state[ws->cidx[a]] = 0;
+                certified = 0;
+            }
+        if (certified)
+            return 1;
+        for (int i = 0; i < rows; ++i)
+            if (ws->r[i] > threshold && !state[i])
+                state[i] = 1;
+    }
+    return 0;
+}
+
 static void record_done(epa_workspace *ws, int status, int it, int newton)
 {
     ws->info.status = status;
@@ -1163,6 +1329,13 @@ int epa_solve(epa_workspace *ws, const wb_real *v, wb_real *u_out)
     int status;
     if (worst <= o->feas_tol * scale) {
         status = converged ? WB_SOLVED : WB_MAX_ITER;
+        if (status == WB_SOLVED) { /* solved only at a certified optimum; u is then x_S's */
+            if (certified_optimum(ws, certificate_threshold(ws, scale), ws->xn))
+                for (int i = 0; i < M; ++i)
+                    u_out[i] = WB_CLIP(ws->u[i], ws->lb[i], ws->ub[i]);
+            else
+                status = WB_NUMERICAL_ERROR;
+        }
         if (status == WB_SOLVED && o->polish && K > 0 && P_IN(ws) == 0)
             polish(ws, v, u_out);
     } else {

@@ -20,6 +20,9 @@
 
 #define EPA_NK (WB_M - WB_K)
 #define EPA_ROWS (2 * WB_M + WB_P)
+/* Rows of the certificate's active set S (step 5): at most one per box row (both sides of a fixed
+ * variable are one equality row) and one per inequality row. */
+#define EPA_CERT_ROWS (WB_M + WB_P)
 /* Problems without equalities from this many variables on (MPC QPs: n moves, many rows) never form
  * A_in N whole: N = W^-1/2 (6.38), so row q of A_in N is L^-1 a_q, formed when row q is first violated,
  * u = u0 + L'^-1 x, and N itself only when a bound is violated (the Python core's LAZY_FROM). */
@@ -70,6 +73,14 @@ typedef struct {
     wb_real pY[WB_DIM(WB_M * WB_K)], pS[WB_DIM(WB_K * WB_K)], pLS[WB_DIM(WB_K * WB_K)], pLS_inv[WB_DIM(WB_K)];
     wb_real pw[WB_DIM(WB_K)], plam[WB_DIM(WB_K)], pu[WB_M], pg[WB_M];
     int pact[WB_M]; /* -1 / +1: at the lower / upper bound, 0: free */
+    /* optimality certificate (step 5): marks of the rows of (6.9c) in S (0: out, 1: in, 2: in as a fixed
+     * box row), S's rows (index, row of N or A_in N, sign), b_S, the multipliers w, the refinement's residual and the
+     * Cholesky factor of A_S A_S' (formed in place) */
+    unsigned char cstate[EPA_ROWS];
+    int cidx[EPA_CERT_ROWS];
+    const wb_real *crow[EPA_CERT_ROWS];
+    wb_real csign[EPA_CERT_ROWS], cb[EPA_CERT_ROWS], cw[EPA_CERT_ROWS], cres[EPA_CERT_ROWS];
+    wb_real cK[EPA_CERT_ROWS * EPA_CERT_ROWS], cK_inv[EPA_CERT_ROWS];
     unsigned char ain_row[WB_DIM(WB_P)]; /* EPA_LAZY: row q of A_in N formed */
     int ain_first[WB_DIM(WB_P)], ain_end[WB_DIM(WB_P)]; /* row q of A_in is zero outside [first, end) */
 } epa_workspace;
@@ -94,8 +105,11 @@ int epa_set_inequality_rows(epa_workspace *ws, int p, int first, const wb_real *
 /* Forget the hot-start state. */
 void epa_reset(epa_workspace *ws);
 /* Solve for v (k); u (m) receives the result, always inside [umin, umax]. Returns the status
- * (WB_SOLVED, WB_INFEASIBLE, WB_MAX_ITER, or WB_NOT_POSITIVE_DEFINITE / WB_RANK_DEFICIENT for bad data);
- * ws->info holds the iteration counts. */
+ * (WB_SOLVED, WB_INFEASIBLE, WB_MAX_ITER, WB_NUMERICAL_ERROR, or WB_NOT_POSITIVE_DEFINITE /
+ * WB_RANK_DEFICIENT for bad data); ws->info holds the iteration counts. WB_SOLVED after iterations means
+ * the optimality certificate of step 5 held (KKT signs and feasibility of the least-norm point on the
+ * active rows, as in the Python core) and u is that point; when it fails the status is
+ * WB_NUMERICAL_ERROR and u the projected end of the exterior path. */
 int epa_solve(epa_workspace *ws, const wb_real *v, wb_real *u);
 /* sizeof(epa_workspace), for callers that allocate it elsewhere (e.g. Python's ctypes). */
 unsigned long epa_workspace_size(void);
