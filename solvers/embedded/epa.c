@@ -1146,8 +1146,18 @@ static void refine_least_norm(epa_workspace *ws, int nv, wb_real *xs)
     certificate_point(ws, nv, xs);
 }
 
+/* EPA_LAZY: 0 for a row of (6.9c) the path never violated (its N or A_in N row not formed): its
+ * multiplier at the end of the path is 0, so S starts without it (as in the core); it joins S, formed
+ * then, if x_S violates it. */
+static int formed_row(const epa_workspace *ws, int i)
+{
+    if (!EPA_LAZY)
+        return 1;
+    return i < 2 * M ? ws->n_valid : ws->ain_row[i - 2 * M];
+}
+
 /* 1 when x*_Q is certified from the end x of the path (ws->r: x's residuals), with xs = x_S and ws->u,
- * ws->r its u and residuals; else 0 (ws->u, ws->r overwritten). S starts as the rows with r > -threshold;
+ * ws->r its u and residuals; else 0 (ws->u, ws->r overwritten). S starts as the (formed) rows with r > -threshold;
  * each of up to EPA_CERT_PASSES passes solves for x_S (one step of iterative refinement when x_S misses
  * the threshold); rows whose multiplier has the wrong sign leave S and rows violated at x_S join it. A box
  * row with both sides in S (lb = ub) is one equality row, its multiplier of either sign. */
@@ -1156,7 +1166,7 @@ static int certified_optimum(epa_workspace *ws, wb_real threshold, wb_real *xs)
     unsigned char *state = ws->cstate;
     const int rows = 2 * M + P_IN(ws);
     for (int i = 0; i < rows; ++i)
-        state[i] = ws->r[i] > -threshold;
+        state[i] = ws->r[i] > -threshold && formed_row(ws, i);
     for (int pass = 0; pass < WB_EPA_CERT_PASSES; ++pass) {
         for (int i = 0; i < M; ++i)
             if (state[i] && state[M + i]) {
