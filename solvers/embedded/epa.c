@@ -1038,10 +1038,10 @@ static int little_progress(const epa_workspace *ws, int n_hist, wb_real scale)
  * only tends to x*_Q as alpha -> 0 and the stop tests can end the path at a point of Psi away from it.
  * The alpha -> 0 limit of the Newton point (6.41) on the rows S of (6.9c) violated or active at x,
  * x_S = A_S' w with (A_S A_S') w = b_S, minimises f = x'x + c0 on A_S x = b_S with multipliers -2 w; it is
- * x*_Q when w <= EPA_CERT_SIGN_TOL max |w| (multipliers >= 0) and A x_S <= b + threshold. */
+ * x*_Q when w <= WB_EPA_CERT_SIGN_TOL max |w| (multipliers >= 0) and A x_S <= b + threshold. */
 
-/* Largest violation of (6.9c) accepted: EPA_CERT_TOL (1 + max |lb|, |ub|, |b_in| over the finite
- * entries: the data's own units) + EPA_CERT_ROUNDING eps scale (the rounding of u = u0 + N x when u0
+/* Largest violation of (6.9c) accepted: WB_EPA_CERT_TOL (1 + max |lb|, |ub|, |b_in| over the finite
+ * entries: the data's own units) + WB_EPA_CERT_ROUNDING eps scale (the rounding of u = u0 + N x when u0
  * lies far outside the box). */
 static wb_real certificate_threshold(const epa_workspace *ws, wb_real scale)
 {
@@ -1058,8 +1058,8 @@ static wb_real certificate_threshold(const epa_workspace *ws, wb_real scale)
     return WB_EPA_CERT_TOL * (1 + data) + WB_EPA_CERT_ROUNDING * WB_EPS * scale;
 }
 
-/* Row i of (6.9c) without its sign (N_i for both sides of box row i, (A_in N)_q), its sign and its b; EPA_LAZY
- * forms N or the row of A_in N first when the path never needed it. */
+/* Row i of (6.9c) without its sign (N_i for both sides of box row i, (A_in N)_q), its sign and its b;
+ * EPA_LAZY forms N or the row of A_in N first when the path never needed it. */
 static const wb_real *certificate_row(epa_workspace *ws, int i, wb_real *sign, wb_real *b)
 {
     if (i >= 2 * M) {
@@ -1113,7 +1113,7 @@ static wb_real active_gram(epa_workspace *ws, int nv)
     return kmax;
 }
 
-/* w = (A_S A_S')^-1 b_S, factorised in place, + EPA_CERT_SHIFT max_a K_aa I when the rows are dependent
+/* w = (A_S A_S')^-1 b_S, factorised in place, + WB_EPA_CERT_SHIFT max_a K_aa I when the rows are dependent
  * (the plain factorisation fails); 0 if both fail. */
 static int least_norm_multipliers(epa_workspace *ws, int nv)
 {
@@ -1157,10 +1157,11 @@ static int formed_row(const epa_workspace *ws, int i)
 }
 
 /* 1 when x*_Q is certified from the end x of the path (ws->r: x's residuals), with xs = x_S and ws->u,
- * ws->r its u and residuals; else 0 (ws->u, ws->r overwritten). S starts as the (formed) rows with r > -threshold;
- * each of up to EPA_CERT_PASSES passes solves for x_S (one step of iterative refinement when x_S misses
- * the threshold); rows whose multiplier has the wrong sign leave S and rows violated at x_S join it. A box
- * row with both sides in S (lb = ub) is one equality row, its multiplier of either sign. */
+ * ws->r its u and residuals; else 0 (ws->u, ws->r overwritten). S starts as the (formed) rows with
+ * r > -threshold; each of up to WB_EPA_CERT_PASSES passes solves for x_S (one step of iterative
+ * refinement when x_S misses the threshold); rows whose multiplier has the wrong sign leave S and rows
+ * violated at x_S join it. A box row with both sides in S (lb = ub) is one equality row, its multiplier
+ * of either sign. */
 static int certified_optimum(epa_workspace *ws, wb_real threshold, wb_real *xs)
 {
     unsigned char *state = ws->cstate;

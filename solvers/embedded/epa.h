@@ -6,7 +6,8 @@
  * general inequality rows). The same steps as the Python core (solvers.epa.core): the nullspace
  * transformation (6.35)-(6.40), the exterior iterations with Newton steps on the penalty function
  * (6.41)-(6.44), the projection (6.15) and the gradient projection (6.33)-(6.54) when v is
- * unattainable, the hot start (6.3.5) and the general inequalities (6.65).
+ * unattainable, the hot start (6.3.5), the general inequalities (6.65) and the optimality certificate
+ * of a solved path (step 5, the core's).
  *
  * Use:  epa_init(&ws);  epa_set_weights(&ws, W, c_u, Wv);  epa_set_B(&ws, B);
  *       epa_set_bounds(&ws, umin, umax);  [epa_set_inequalities(&ws, p, A_in, b_in);]
