@@ -4,6 +4,7 @@ whose loop results it builds, against results built by the plain path from the s
 
 import numpy as np
 import pytest
+from hover_cases import random_hover_box
 
 from problems.hover import Hover
 from solvers import make_allocator
@@ -25,12 +26,7 @@ def hover_cases():
     rng = np.random.default_rng(11)
     cases = []
     for i in range(N_PROBLEMS):
-        x = hover.x_equilibrium + np.r_[rng.uniform(-0.5, 0.5, 3), rng.uniform(-2.0, 2.0, 3)]
-        B = hover.input_matrix(x)
-        if i % 4 == 0:
-            B = B * (1.0 + 0.3 * rng.normal(size=B.shape))
-        u0_squared = rng.uniform(1.0, 9.0)
-        umin, umax = np.full(4, -u0_squared), np.full(4, 16.0 - u0_squared)
+        B, umin, umax = random_hover_box(hover, rng, perturbed=i % 4 == 0)
         u = rng.uniform(umin, umax)
         kind = i % 4
         if kind == 1:  # entries at a bound, or within / beyond the saturation tolerance of one

@@ -4,6 +4,7 @@ takes the first SHORT problems of each set; ``-m slow`` all N_PROBLEMS."""
 
 import numpy as np
 import pytest
+from hover_cases import random_hover_box
 
 from problems.hover import Hover
 from solvers import allocate, make_allocator
@@ -27,12 +28,7 @@ def hover_problems():
     rng = np.random.default_rng(7)
     out = []
     for i in range(N_PROBLEMS):
-        x = hover.x_equilibrium + np.r_[rng.uniform(-0.5, 0.5, 3), rng.uniform(-2.0, 2.0, 3)]
-        B = hover.input_matrix(x)
-        if i % 4 == 0:
-            B = B * (1.0 + 0.3 * rng.normal(size=B.shape))
-        u0_squared = rng.uniform(1.0, 9.0)
-        umin, umax = np.full(4, -u0_squared), np.full(4, 16.0 - u0_squared)
+        B, umin, umax = random_hover_box(hover, rng, perturbed=i % 4 == 0)
         v = B @ rng.uniform(umin, umax) * rng.choice([0.3, 1.0, 1.6, 3.0])
         out.append((B, umin, umax, v))
     return out
