@@ -7,6 +7,7 @@ solvers/external.py), so an adapter's conversion bug cannot hide in the referenc
 import cvxpy as cp
 import numpy as np
 import pytest
+from references import clarabel_solve
 
 from problems.ca_sets import random_allocation_problem, random_cases
 from solvers import external
@@ -33,22 +34,9 @@ EXPECTED_CAPABILITIES = {
 
 def reference(qp: QP) -> tuple[np.ndarray, float]:
     """(x*, objective) by cvxpy + Clarabel with tight tolerances."""
-    x = cp.Variable(qp.n)
-    cons = []
-    if qp.n_eq:
-        cons.append(qp.A_eq @ x == qp.b_eq)
-    fin = np.isfinite(qp.b_in)
-    if fin.any():
-        cons.append(qp.A_in[fin] @ x <= qp.b_in[fin])
-    for bound, sign in ((qp.lb, 1.0), (qp.ub, -1.0)):
-        idx = np.flatnonzero(np.isfinite(bound))
-        if idx.size:
-            cons.append(sign * x[idx] >= sign * bound[idx])
-    prob = cp.Problem(cp.Minimize(0.5 * cp.quad_form(x, cp.psd_wrap(qp.H)) + qp.g @ x), cons)
-    prob.solve(solver="CLARABEL", tol_gap_abs=1e-12, tol_gap_rel=1e-12, tol_feas=1e-11)
-    assert prob.status == "optimal"
-    return x.value, prob.value
-
+    status, x, objective = clarabel_solve(qp, gap=1e-12, feas=1e-11)
+    assert status == "optimal"
+    return x, objective
 
 def random_qp(rng, n, n_eq, n_in, *, infinite=False) -> QP:
     """A feasible, well-conditioned, strictly convex QP whose solution has active constraints:

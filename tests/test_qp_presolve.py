@@ -1,9 +1,9 @@
 """The QP presolve (workbench.presolve) and its use by solve_qp / QPSolver, against Clarabel through
 cvxpy on the original (unreduced) problem; proxqp's time limit and its warm-started sessions."""
 
-import cvxpy as cp
 import numpy as np
 import pytest
+from references import clarabel_solve
 
 from workbench import presolve
 from workbench.errors import ArgumentTypeError
@@ -12,22 +12,8 @@ from workbench.qp import QP, QPSolver, Status, solve_qp
 
 def _reference(qp: QP) -> tuple[str, np.ndarray | None, float]:
     """(cvxpy status, x, objective) by Clarabel at tight tolerances on the QP as given."""
-    x = cp.Variable(qp.n)
-    cons = []
-    if qp.n_eq:
-        cons.append(qp.A_eq @ x == qp.b_eq)
-    fin = np.isfinite(qp.b_in)
-    if fin.any():
-        cons.append(qp.A_in[fin] @ x <= qp.b_in[fin])
-    for bound, sign in ((qp.lb, 1), (qp.ub, -1)):
-        keep = np.isfinite(bound)
-        if keep.any():
-            cons.append(sign * (x[keep] - bound[keep]) >= 0)
-    problem = cp.Problem(cp.Minimize(0.5 * cp.quad_form(x, cp.psd_wrap(qp.H)) + qp.g @ x), cons)
-    problem.solve(solver="CLARABEL", tol_gap_abs=1e-11, tol_gap_rel=1e-11, tol_feas=1e-11)
-    value = None if x.value is None else np.asarray(x.value)
-    return problem.status, value, (np.nan if value is None else qp.objective(value))
-
+    status, value, _ = clarabel_solve(qp, gap=1e-11, feas=1e-11)
+    return status, value, (np.nan if value is None else qp.objective(value))
 
 def _degenerate(rng, n=8):
     """Duplicate and parallel inequality rows (one active at the optimum), a dependent consistent

@@ -4,10 +4,10 @@ References: an LP feasibility test (HiGHS), Clarabel through cvxpy at tight tole
 
 from __future__ import annotations
 
-import cvxpy as cp
 import numpy as np
 import pytest
 import scipy.optimize
+from references import clarabel_solve
 
 from solvers import allocate
 from studies.qp_overhead import _NativeOSQP
@@ -40,12 +40,9 @@ def _condensed_mpc_qp(rng) -> QP:
 
 
 def _reference_objective(qp: QP) -> float:
-    x = cp.Variable(qp.n)
-    problem = cp.Problem(cp.Minimize(0.5 * cp.quad_form(x, cp.psd_wrap(qp.H)) + qp.g @ x), [qp.A_in @ x <= qp.b_in])
-    problem.solve(solver="CLARABEL", tol_feas=1e-10, tol_gap_abs=1e-10, tol_gap_rel=1e-10)
-    assert problem.status == "optimal"
-    return float(problem.value)
-
+    status, _, objective = clarabel_solve(qp, gap=1e-10, feas=1e-10)
+    assert status == "optimal"
+    return float(objective)
 
 @pytest.fixture(scope="module")
 def mpc_qps():

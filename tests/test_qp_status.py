@@ -5,9 +5,9 @@ cvxpy, closed forms."""
 
 import math
 
-import cvxpy as cp
 import numpy as np
 import pytest
+from references import clarabel_solve
 
 from solvers.qp.osqp import certificate_holds
 from workbench.errors import ArgumentTypeError, InvalidValueError
@@ -36,16 +36,8 @@ def _equality_box_qp(seed=0, n=6, k=3):
 
 def _clarabel_reference(qp: QP):
     """(status, x) of a tight Clarabel solve through cvxpy: an independent reference."""
-    x = cp.Variable(qp.n)
-    cons = [qp.lb <= x, x <= qp.ub]
-    if qp.n_eq:
-        cons.append(qp.A_eq @ x == qp.b_eq)
-    if qp.n_in:
-        cons.append(qp.A_in @ x <= qp.b_in)
-    prob = cp.Problem(cp.Minimize(0.5 * cp.quad_form(x, cp.psd_wrap(qp.H)) + qp.g @ x), cons)
-    prob.solve(solver="CLARABEL", tol_gap_abs=1e-12, tol_gap_rel=1e-12, tol_feas=1e-12)
-    return prob.status, x.value
-
+    status, x, _ = clarabel_solve(qp, gap=1e-12, feas=1e-12)
+    return status, x
 
 class _LyingBackend:
     """A backend that reports a fixed status with a fixed x, whatever the problem."""
